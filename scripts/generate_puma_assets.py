@@ -279,7 +279,7 @@ def build_skin() -> list[dict]:
     for side, sx in (("front", 1.0), ("back", -1.0)):
         n = np.array([sx, slope, 0.0])
         n /= np.linalg.norm(n)
-        for col, y in enumerate((0.0, 0.1, 0.2, 0.3)):
+        for col, y in enumerate((0.09, 0.17, 0.25, 0.33)):
             half_w = FOREARM_W0 / 2 - slope * (y - FOREARM_Y0)
             sensors.append(dict(name=f"L3_{side}_c{col}", link="link3",
                                 position=(FOREARM_X + sx * half_w, y, FOREARM_Z), normal=tuple(n)))

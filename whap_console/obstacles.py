@@ -153,6 +153,112 @@ class ObstacleArrays:
         )
 
 
+# --- exact distance: one formula for every kind --------------------------------------------------------
+#
+# Every primitive is written as a partition of its local axes into "groups"; the signed distance is
+#   q_g = |p_g| - H_g  (norm of the point's coordinates in group g minus that group's half size),
+#   d   = |max(q, 0)| + min(max_g q_g, 0),
+# and the closest surface point scales each group with q_g > 0 onto its boundary (for a point inside, the
+# group of the largest q_g, i.e. the nearest face). Box/plate: groups {x},{y},{z} -> the clamp formula;
+# cylinder: {x,y} (radial, H = r), {z} (axial, H = L/2); sphere: {x,y,z} (H = r). Unused groups get
+# H = +inf-like so they never count.
+
+_BIG = 1e30
+#: ``(4, 3)`` group of each local axis, by kind code (sphere, cylinder, box, plate).
+AXIS_GROUP = np.array([[0, 0, 0], [0, 0, 1], [0, 1, 2], [0, 1, 2]], dtype=np.intp)
+_GROUP_MATRIX = (AXIS_GROUP[:, :, None] == np.arange(3)[None, None, :]).astype(float)  # (4, axis, group)
+_UNUSED_GROUP = np.array([[False, True, True], [False, False, True], [False, False, False],
+                          [False, False, False]])
+_FIRST_AXIS_OF_GROUP = np.array([[0, 0, 0], [0, 2, 0], [0, 1, 2], [0, 1, 2]], dtype=np.intp)
+_ONES3 = np.ones(3)
+
+
+class DistanceDetails:
+    """Everything the distance pass computes, obstacle axis first (``K`` obstacles, ``m`` points).
+
+    Attributes:
+        distance: ``(K, m)`` signed distance [m], negative inside.
+        closest_in_obstacle: ``(K, m, 3)`` closest surface point in the obstacle's local frame [m].
+        point_in_obstacle: ``(K, m, 3)`` the query point in the obstacle's local frame [m].
+        face_group: ``(K, m)`` the axis group (see ``AXIS_GROUP``) of the face the closest point lies on
+            (box/plate: the face-normal axis; cylinder: 0 = side, 1 = cap; sphere: 0).
+        axis_group: ``(K, 3)`` ``AXIS_GROUP`` row of each obstacle.
+        rotation_obstacle_to_world: ``(K, 3, 3)``; position_in_world: ``(K, 3)`` [m].
+        closest_in_world: ``(K, m, 3)`` closest surface point [m] (computed on first access).
+    """
+
+    __slots__ = ("distance", "closest_in_obstacle", "point_in_obstacle", "face_group", "axis_group",
+                 "rotation_obstacle_to_world", "position_in_world", "_closest_in_world")
+
+    def __init__(self, distance, closest_in_obstacle, point_in_obstacle, face_group, axis_group,
+                 rotation_obstacle_to_world, position_in_world):
+        self.distance = distance
+        self.closest_in_obstacle = closest_in_obstacle
+        self.point_in_obstacle = point_in_obstacle
+        self.face_group = face_group
+        self.axis_group = axis_group
+        self.rotation_obstacle_to_world = rotation_obstacle_to_world
+        self.position_in_world = position_in_world
+        self._closest_in_world = None
+
+    @property
+    def closest_in_world(self) -> np.ndarray:
+        if self._closest_in_world is None:
+            self._closest_in_world = (self.closest_in_obstacle @ self.rotation_obstacle_to_world.transpose(0, 2, 1)
+                                      + self.position_in_world[:, None, :])
+        return self._closest_in_world
+
+
+def distance_details(points_in_world: np.ndarray, obstacles: ObstacleArrays) -> DistanceDetails:
+    """The exact distance pass behind :func:`signed_distance_and_closest_point`, obstacle-major, with the
+    local-frame quantities a sensor model needs.
+
+    Args:
+        points_in_world: ``(m, 3)`` [m].
+        obstacles: ``K`` packed obstacles.
+
+    Returns:
+        :class:`DistanceDetails` (``closest_in_world`` is computed on first access).
+
+    Fully vectorised: a fixed number of numpy operations on ``(K, m, 3)`` arrays, whatever the kinds.
+    """
+    points_in_world = np.asarray(points_in_world, dtype=float)
+    m = points_in_world.shape[0]
+    k = obstacles.count
+    if k == 0:
+        z3 = np.zeros((0, m, 3))
+        return DistanceDetails(np.zeros((0, m)), z3, z3.copy(), np.zeros((0, m), np.intp),
+                               np.zeros((0, 3), np.intp), np.zeros((0, 3, 3)), np.zeros((0, 3)))
+    kc = obstacles.kind_code
+    rot = obstacles.rotation_obstacle_to_world  # (K,3,3)
+    pos = obstacles.position_in_world  # (K,3)
+    group_matrix = _GROUP_MATRIX[kc]  # (K, 3 axes, 3 groups)
+    half = np.where(_UNUSED_GROUP[kc], _BIG, obstacles.half_sizes)[:, None, :]  # (K,1,3) per group
+    local = (points_in_world[None, :, :] - pos[:, None, :]) @ rot  # (K,m,3) = R^T (p - c)
+    norm_g = np.sqrt((local * local) @ group_matrix)  # (K,m,3) norm of the coordinates of each group
+    q = norm_g - half
+    qp = np.maximum(q, 0.0)
+    qmax = np.maximum(np.maximum(q[..., 0], q[..., 1]), q[..., 2])
+    dist = np.sqrt((qp * qp) @ _ONES3) + np.minimum(qmax, 0.0)
+    face_group = q.argmax(axis=-1)
+    scale_g = half / np.maximum(norm_g, half)  # H/|p_g| where the group is outside its boundary, else 1
+    inside = qmax <= 0.0
+    if inside.any():
+        face = (np.arange(3) == face_group[..., None]) & inside[..., None]
+        scale_g = np.where(face, half / np.maximum(norm_g, 1e-12), scale_g)
+    closest_local = local * (scale_g @ group_matrix.transpose(0, 2, 1))
+    if inside.any():
+        # a point inside at the exact centre of its nearest group (sphere centre, cylinder axis, box
+        # mid-plane): every direction in that group is nearest; take the group's first axis, + side.
+        degenerate = face & (norm_g <= 1e-12)
+        if degenerate.any():
+            kk, mm, gg = np.nonzero(degenerate)
+            ax = _FIRST_AXIS_OF_GROUP[kc[kk], gg]
+            closest_local[kk, mm, :] = np.where(group_matrix[kk, :, gg] > 0, 0.0, local[kk, mm, :])
+            closest_local[kk, mm, ax] = half[kk, 0, gg]
+    return DistanceDetails(dist, closest_local, local, face_group, AXIS_GROUP[kc], rot, pos)
+
+
 def signed_distance_and_closest_point(points_in_world: np.ndarray, obstacles: ObstacleArrays):
     """Exact signed distance from each point to each obstacle's surface, and the closest surface point.
 
@@ -166,71 +272,9 @@ def signed_distance_and_closest_point(points_in_world: np.ndarray, obstacles: Ob
         the nearest surface point).
 
     Sphere: ``|p| - r``; finite cylinder (axis z): with radial ``ρ`` and axial ``|z|``,
-    ``sqrt(max(ρ-r,0)² + max(|z|-L/2,0)²)`` outside; box: the usual clamp formula.
+    ``sqrt(max(ρ-r,0)² + max(|z|-L/2,0)²)`` outside, ``max(ρ-r, |z|-L/2)`` inside; box: the usual clamp
+    formula. All kinds go through one vectorised formula (see :func:`distance_details`).
     """
-    m = points_in_world.shape[0]
-    k = obstacles.count
-    if k == 0:
-        return np.zeros((m, 0)), np.zeros((m, 0, 3))
-    rot = obstacles.rotation_obstacle_to_world  # (K,3,3)
-    rel = points_in_world[:, None, :] - obstacles.position_in_world[None, :, :]  # (m,K,3)
-    local = np.einsum("kji,mkj->mki", rot, rel)  # R^T (p - c)
-    h = obstacles.half_sizes[None, :, :]  # (1,K,3)
-    code = obstacles.kind_code[None, :]
-
-    closest_local = np.empty_like(local)
-    dist = np.empty(local.shape[:2])
-
-    # boxes and plates: clamp
-    is_box = (code == KIND_CODE["box"]) | (code == KIND_CODE["plate"])
-    if np.any(is_box):
-        q = np.abs(local) - h
-        outside = np.linalg.norm(np.maximum(q, 0.0), axis=-1)
-        inside = np.minimum(np.max(q, axis=-1), 0.0)
-        d_box = outside + inside
-        cp = np.clip(local, -h, h)
-        # a point inside: project to the nearest face
-        ins = np.all(q <= 0, axis=-1)
-        if np.any(ins & is_box):
-            ax = np.argmax(q, axis=-1)
-            face = np.take_along_axis(h, ax[..., None], axis=-1)[..., 0] * np.sign(
-                np.take_along_axis(local, ax[..., None], axis=-1)[..., 0] + 1e-300)
-            cp_in = local.copy()
-            np.put_along_axis(cp_in, ax[..., None], face[..., None], axis=-1)
-            cp = np.where(ins[..., None], cp_in, cp)
-        dist = np.where(is_box, d_box, dist)
-        closest_local = np.where(is_box[..., None], cp, closest_local)
-
-    is_cyl = code == KIND_CODE["cylinder"]
-    if np.any(is_cyl):
-        r = h[..., 0]
-        half_l = h[..., 1]
-        rho = np.hypot(local[..., 0], local[..., 1])
-        az = np.abs(local[..., 2])
-        dr = rho - r
-        dz = az - half_l
-        d_out = np.hypot(np.maximum(dr, 0.0), np.maximum(dz, 0.0))
-        d_cyl = np.where((dr <= 0) & (dz <= 0), np.maximum(dr, dz), d_out)
-        safe_rho = np.where(rho > 1e-12, rho, 1.0)
-        ux = np.where(rho > 1e-12, local[..., 0] / safe_rho, 1.0)
-        uy = np.where(rho > 1e-12, local[..., 1] / safe_rho, 0.0)
-        rad = np.minimum(rho, r)
-        zc = np.clip(local[..., 2], -half_l, half_l)
-        inside = (dr <= 0) & (dz <= 0)
-        rad = np.where(inside & (dr > dz), r, rad)
-        zc = np.where(inside & (dr <= dz), np.sign(local[..., 2] + 1e-300) * half_l, zc)
-        cp = np.stack([ux * rad, uy * rad, zc], axis=-1)
-        dist = np.where(is_cyl, d_cyl, dist)
-        closest_local = np.where(is_cyl[..., None], cp, closest_local)
-
-    is_sph = code == KIND_CODE["sphere"]
-    if np.any(is_sph):
-        r = h[..., 0]
-        n = np.linalg.norm(local, axis=-1)
-        safe = np.where(n > 1e-12, n, 1.0)
-        u = np.where((n > 1e-12)[..., None], local / safe[..., None], np.array([0.0, 0.0, 1.0]))
-        dist = np.where(is_sph, n - r, dist)
-        closest_local = np.where(is_sph[..., None], u * r[..., None], closest_local)
-
-    closest_world = np.einsum("kij,mkj->mki", rot, closest_local) + obstacles.position_in_world[None]
-    return dist, closest_world
+    det = distance_details(points_in_world, obstacles)
+    return (np.ascontiguousarray(det.distance.T),
+            np.ascontiguousarray(det.closest_in_world.transpose(1, 0, 2)))

@@ -25,6 +25,10 @@ command — a repulsion of its own. ``allow_repulsion=False`` clips the bounds a
 A demanded retreat can be infeasible within the joint speed limits (e.g. obstacles on opposite sides
 inside ``d_s``); then the output is zero (fail-safe, ``info["status"]`` says why), or with
 ``on_infeasible="relax"`` the QP is re-solved with the bounds clipped at 0 (always feasible: q̇ = 0).
+
+Shortcuts (exact, and they keep the cost at zero when nothing binds): no sensor within influence → q̇_r
+clipped to the box; q̇_r already satisfying every row → q̇_r itself. Otherwise Clarabel runs with its default
+tolerances (1e-8), which leaves the solution ~1e-5 rad/s from the exact one when a bound is active at 0.
 """
 
 from __future__ import annotations
@@ -80,6 +84,7 @@ class QPVelocityDamper:
         self.on_infeasible = on_infeasible
         self._settings = clarabel.DefaultSettings()
         self._settings.verbose = False
+        self._p_cache: dict[int, sp.csc_matrix] = {}
 
     def constraints(self, ctx: ControlContext) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The damper rows: ``(sensor indices (k,), J rows (k, n), bounds (k,) [m/s])``, ``J_rows q̇ ≤ bounds``."""
@@ -94,15 +99,34 @@ class QPVelocityDamper:
             bounds = np.maximum(bounds, 0.0)
         return active, np.asarray(ctx.sensor_jacobian, dtype=float)[active], bounds
 
+    def _objective_matrix(self, n: int) -> sp.csc_matrix:
+        """``P = (1 + ρ) I`` in CSC (diagonal: its upper triangle is itself, as Clarabel expects). Cached per n —
+        a constant, so the strategy's output still depends on ``ctx`` only."""
+        P = self._p_cache.get(n)
+        if P is None:
+            P = sp.csc_matrix(
+                (np.full(n, 1.0 + self.regularization), np.arange(n, dtype=np.int32), np.arange(n + 1, dtype=np.int32)),
+                shape=(n, n),
+            )
+            self._p_cache[n] = P
+        return P
+
     def _solve(self, qd_ref, rows, bounds, qd_max):
+        """Solve the QP with Clarabel: ``A q̇ + s = b, s ≥ 0`` with ``A = [J_active; I; −I]`` (box rows only for
+        finite limits)."""
         n = qd_ref.shape[0]
-        box = np.isfinite(qd_max)
-        eye = sp.identity(n, format="csc")[np.flatnonzero(box)]
-        A = sp.vstack([sp.csc_matrix(rows), eye, -eye], format="csc")
+        box = np.flatnonzero(np.isfinite(qd_max))
+        eye = np.eye(n)[box]
+        dense = np.vstack([rows, eye, -eye])  # (k + 2 nb, n)
+        r = dense.shape[0]
+        # Dense → CSC directly (column-major data, every entry stored; the explicit zeros of ±I cost the solver
+        # nothing noticeable), ~10× cheaper than scipy.sparse.vstack at this size.
+        row_index = np.tile(np.arange(r, dtype=np.int32), n)
+        col_start = np.arange(0, r * n + 1, r, dtype=np.int32)
+        A = sp.csc_matrix((dense.ravel(order="F"), row_index, col_start), shape=(r, n))
         b = np.concatenate([bounds, qd_max[box], qd_max[box]])
-        P = sp.identity(n, format="csc") * (1.0 + self.regularization)  # diagonal: upper triangle = itself
-        q = -qd_ref
-        solver = clarabel.DefaultSolver(P.tocsc(), q, A, b, [clarabel.NonnegativeConeT(b.shape[0])], self._settings)
+        P = self._objective_matrix(n)
+        solver = clarabel.DefaultSolver(P, -qd_ref, A, b, [clarabel.NonnegativeConeT(b.shape[0])], self._settings)
         sol = solver.solve()
         x = np.asarray(sol.x, dtype=float)
         return sol.status, x, int(sol.iterations)
@@ -117,6 +141,11 @@ class QPVelocityDamper:
             # The QP without damper rows is separable: its solution is q̇_r clipped to the box.
             qd_f = np.clip(qd_ref, -qd_max, qd_max)
             info.update(status="no_active_constraint", solver="skipped", iterations=0)
+        elif np.all(rows @ qd_ref <= bounds) and np.all(np.abs(qd_ref) <= qd_max):
+            # q̇_r feasible → it is the unique minimiser; exact, whereas the interior point method would
+            # return it only to within ~sqrt(gap tolerance) (≈ 1e-5 rad/s) when a bound is exactly active.
+            qd_f = qd_ref.copy()
+            info.update(status="reference_feasible", solver="skipped", iterations=0)
         else:
             status, x, iters = self._solve(qd_ref, rows, bounds, qd_max)
             info.update(solver="clarabel", status=str(status), iterations=iters)

@@ -1,0 +1,181 @@
+"""The ``whap-console`` command.
+
+``whap-console`` with no sub-command starts the browser console on the built-in PUMA scene. Sub-commands run
+the headless tools. A user error prints one line ``whap-console: error: …`` and exits 2, without a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from .errors import WhapError
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str):  # one clear line, exit 2
+        sys.stderr.write(f"{self.prog}: error: {message}\n")
+        sys.exit(2)
+
+
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if v <= 0:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    return v
+
+
+def _port(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a port number 0-65535, got {text!r}") from None
+    if not 0 <= v <= 65535:
+        raise argparse.ArgumentTypeError(f"expected a port number 0-65535, got {text!r}")
+    return v
+
+
+def _add_console_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1, loopback only)")
+    p.add_argument("--port", type=_port, default=8080, help="viser port (default 8080; 0 = any free port)")
+    p.add_argument("--input-port", type=_port, default=0, help="port of the gamepad/keyboard page (0 = free)")
+    p.add_argument("--token", default=None, help="token required to drive (recommended beyond loopback)")
+    p.add_argument("--scenario", type=Path, default=None, help="scenario TOML file to open")
+    p.add_argument("--record", type=Path, default=None, help="record the session to this file")
+    p.add_argument("--rate", type=float, default=None, help="control rate [Hz] (default from scenario: 100)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="whap-console", description=__doc__.splitlines()[0])
+    _add_console_args(p)
+    sub = p.add_subparsers(dest="command", parser_class=_Parser)
+
+    c = sub.add_parser("console", help="start the browser console (the default)")
+    _add_console_args(c)
+
+    i = sub.add_parser("info", help="print the loaded robot and sensor skin")
+    i.add_argument("--json", action="store_true", help="machine-readable output")
+    i.add_argument("--scenario", type=Path, default=None)
+
+    r = sub.add_parser("reproduce", help="reproduce a figure of the paper headless")
+    r.add_argument("figure", choices=["fig3", "fig6"])
+    r.add_argument("--out", type=Path, required=True, help="output directory")
+
+    b = sub.add_parser("bench", help="benchmark the sensor model and the control step")
+    b.add_argument("--json", action="store_true")
+    b.add_argument("--quick", action="store_true", help="fewer repeats (for smoke tests)")
+
+    cmp_ = sub.add_parser("compare", help="compare avoidance strategies on scripted scenarios")
+    cmp_.add_argument("--out", type=Path, required=True)
+    cmp_.add_argument("--strategies", default=None, help="comma-separated subset")
+
+    s = sub.add_parser("stress", help="randomised safety campaign")
+    s.add_argument("--episodes", type=_positive_int, required=True)
+    s.add_argument("--workers", type=_positive_int, default=None)
+    s.add_argument("--out", type=Path, required=True)
+    s.add_argument("--strategies", default="whap")
+    s.add_argument("--seed", type=int, default=0)
+
+    v = sub.add_parser("validate", help="check a scenario file")
+    v.add_argument("file", type=Path)
+
+    pl = sub.add_parser("plot", help="PNG figures of a recording")
+    pl.add_argument("file", type=Path)
+    pl.add_argument("--out", type=Path, required=True)
+
+    sk = sub.add_parser("soak", help="long headless run at a high rate (benchmark)")
+    sk.add_argument("--seconds", type=float, default=600.0)
+    sk.add_argument("--rate", type=float, default=1000.0)
+    sk.add_argument("--json", action="store_true")
+    return p
+
+
+def _info(args) -> int:
+    from .info import describe
+
+    info = describe(args.scenario)
+    if args.json:
+        print(json.dumps(info, indent=2))
+    else:
+        print(f"robot {info['robot']['urdf']}: {len(info['joints'])} joints")
+        for j in info["joints"]:
+            print(f"  {j['name']:8s} [{j['lower']:+.3f}, {j['upper']:+.3f}] rad, {j['velocity']:.2f} rad/s")
+        print(f"skin {info['skin']['file']}: {len(info['sensors'])} sensors")
+        for s in info["sensors"]:
+            print(f"  {s['name']:14s} {s['link']:6s} p={s['position_world']} n={s['normal_world']}")
+    return 0
+
+
+def _dispatch(args) -> int:
+    cmd = args.command or "console"
+    if cmd == "console":
+        from .ui.console import run_console
+
+        return run_console(host=args.host, port=args.port, input_port=args.input_port, token=args.token,
+                           scenario=args.scenario, record=args.record, rate=args.rate)
+    if cmd == "info":
+        return _info(args)
+    if cmd == "reproduce":
+        if args.figure == "fig3":
+            from .reproduce_fig3 import run_fig3
+
+            run_fig3(args.out)
+        else:
+            from .reproduce_fig6 import run_fig6
+
+            run_fig6(args.out)
+        return 0
+    if cmd == "bench":
+        from .bench import run_bench
+
+        return run_bench(as_json=args.json, quick=args.quick)
+    if cmd == "compare":
+        from .compare import run_compare
+
+        strategies = args.strategies.split(",") if args.strategies else None
+        run_compare(args.out, strategies=strategies)
+        return 0
+    if cmd == "stress":
+        from .stress import run_stress
+
+        run_stress(args.episodes, args.out, workers=args.workers, strategies=args.strategies.split(","),
+                   seed=args.seed)
+        return 0
+    if cmd == "validate":
+        from .scenario import load_scenario
+
+        sc = load_scenario(args.file)
+        print(f"{args.file}: ok ({len(sc.obstacles)} obstacles, strategy {sc.config.strategy})")
+        return 0
+    if cmd == "plot":
+        from .plot_recording import plot_recording
+
+        for f in plot_recording(args.file, args.out):
+            print(f)
+        return 0
+    if cmd == "soak":
+        from .soak import run_soak
+
+        return run_soak(args.seconds, args.rate, as_json=args.json)
+    raise AssertionError(cmd)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return _dispatch(args)
+    except WhapError as exc:
+        sys.stderr.write(f"whap-console: error: {exc}\n")
+        return 2
+    except KeyboardInterrupt:
+        return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
