@@ -129,6 +129,10 @@ class ObstacleArrays:
         position_in_world: ``(K, 3)`` [m].
         rotation_obstacle_to_world: ``(K, 3, 3)``.
         half_sizes: ``(K, 3)`` sphere ``(r, 0, 0)``, cylinder ``(r, L/2, 0)``, box/plate half extents [m].
+
+    ``position_in_world`` and ``rotation_obstacle_to_world`` may be updated in place (moving obstacles).
+    ``kind_code`` and ``half_sizes`` are stored read-only: arrays derived from them are cached
+    (:meth:`derived`); assign a new array (or re-pack) to change them.
     """
 
     kind_code: np.ndarray
@@ -136,9 +140,29 @@ class ObstacleArrays:
     rotation_obstacle_to_world: np.ndarray
     half_sizes: np.ndarray
 
+    def __setattr__(self, name, value):
+        if name == "kind_code":
+            value = np.array(value, dtype=np.intp).reshape(-1)
+            value.setflags(write=False)
+        elif name == "half_sizes":
+            value = np.array(value, dtype=float).reshape(-1, 3)
+            value.setflags(write=False)
+        object.__setattr__(self, name, value)
+        if name in ("kind_code", "half_sizes"):
+            self.__dict__["_derived"] = {}
+
     @property
     def count(self) -> int:
         return int(self.kind_code.shape[0])
+
+    def derived(self, key: str, build):
+        """``build(self)``, cached until ``kind_code`` or ``half_sizes`` is reassigned (shape data only)."""
+        cache = self.__dict__.setdefault("_derived", {})
+        try:
+            return cache[key]
+        except KeyError:
+            value = cache[key] = build(self)
+            return value
 
     @staticmethod
     def pack(obstacles: list[Obstacle]) -> "ObstacleArrays":
@@ -209,6 +233,15 @@ class DistanceDetails:
         return self._closest_in_world
 
 
+def _distance_groups(obstacles: ObstacleArrays):
+    """Per-obstacle constants of the group formula: group matrix ``(K, 3 axes, 3 groups)`` and its
+    transpose, half size per group ``(K, 1, 3)`` [m] (unused groups: huge), ``AXIS_GROUP`` rows ``(K, 3)``."""
+    kc = obstacles.kind_code
+    gm = _GROUP_MATRIX[kc]
+    half = np.where(_UNUSED_GROUP[kc], _BIG, obstacles.half_sizes)[:, None, :]
+    return gm, np.ascontiguousarray(gm.transpose(0, 2, 1)), half, AXIS_GROUP[kc]
+
+
 def distance_details(points_in_world: np.ndarray, obstacles: ObstacleArrays) -> DistanceDetails:
     """The exact distance pass behind :func:`signed_distance_and_closest_point`, obstacle-major, with the
     local-frame quantities a sensor model needs.
@@ -232,8 +265,7 @@ def distance_details(points_in_world: np.ndarray, obstacles: ObstacleArrays) -> 
     kc = obstacles.kind_code
     rot = obstacles.rotation_obstacle_to_world  # (K,3,3)
     pos = obstacles.position_in_world  # (K,3)
-    group_matrix = _GROUP_MATRIX[kc]  # (K, 3 axes, 3 groups)
-    half = np.where(_UNUSED_GROUP[kc], _BIG, obstacles.half_sizes)[:, None, :]  # (K,1,3) per group
+    group_matrix, group_matrix_t, half, axis_group = obstacles.derived("distance_groups", _distance_groups)
     local = (points_in_world[None, :, :] - pos[:, None, :]) @ rot  # (K,m,3) = R^T (p - c)
     norm_g = np.sqrt((local * local) @ group_matrix)  # (K,m,3) norm of the coordinates of each group
     q = norm_g - half
@@ -246,7 +278,7 @@ def distance_details(points_in_world: np.ndarray, obstacles: ObstacleArrays) -> 
     if inside.any():
         face = (np.arange(3) == face_group[..., None]) & inside[..., None]
         scale_g = np.where(face, half / np.maximum(norm_g, 1e-12), scale_g)
-    closest_local = local * (scale_g @ group_matrix.transpose(0, 2, 1))
+    closest_local = local * (scale_g @ group_matrix_t)
     if inside.any():
         # a point inside at the exact centre of its nearest group (sphere centre, cylinder axis, box
         # mid-plane): every direction in that group is nearest; take the group's first axis, + side.
@@ -256,7 +288,7 @@ def distance_details(points_in_world: np.ndarray, obstacles: ObstacleArrays) -> 
             ax = _FIRST_AXIS_OF_GROUP[kc[kk], gg]
             closest_local[kk, mm, :] = np.where(group_matrix[kk, :, gg] > 0, 0.0, local[kk, mm, :])
             closest_local[kk, mm, ax] = half[kk, 0, gg]
-    return DistanceDetails(dist, closest_local, local, face_group, AXIS_GROUP[kc], rot, pos)
+    return DistanceDetails(dist, closest_local, local, face_group, axis_group, rot, pos)
 
 
 def signed_distance_and_closest_point(points_in_world: np.ndarray, obstacles: ObstacleArrays):

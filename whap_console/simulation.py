@@ -90,7 +90,9 @@ class Snapshot:
         clearance: [m] true minimum link↔obstacle distance; clearance_by_link: ``(L,)``.
         closest_points: ``(2, 3)`` [m] the nearest link and obstacle points (or None).
         manipulability, damping: differential-IK diagnostics; near_singular, at_limit: warnings.
-        faults: list of (sensor index, kind) currently flagged; events: what happened this step.
+        faults: list of (sensor index, kind) currently flagged; events: scene changes applied before this step
+            (tuples: ("reset", q, seed), ("obstacles", [Obstacle]), ("strategy", name), ("frame", f),
+            ("set_q", q), fault events, ...) and warnings ("near_singular", None).
     """
 
     t: float
@@ -145,8 +147,10 @@ class Simulation:
         self.fault_injector = None  # set by whap_console.faults (injection for tests and the GUI)
         self.fault_monitor = None  # set by whap_console.faults (detection + fail-safe)
         self.obstacles: list[Obstacle] = []
+        self._scene_events: list = []
         self.set_obstacles(obstacles or [])
         self.reset(q0)
+        self._scene_events.clear()
 
     # --- construction helpers -------------------------------------------------------------------
     @classmethod
@@ -173,6 +177,7 @@ class Simulation:
         self.last: Snapshot | None = None
         if self.fault_monitor is not None:
             self.fault_monitor.reset()
+        self._scene_events.append(("reset", [float(v) for v in self.q], int(self.config.seed)))
 
     def set_obstacles(self, obstacles: list[Obstacle]) -> None:
         names = [o.name for o in obstacles]
@@ -181,19 +186,27 @@ class Simulation:
         self.obstacles = [o.copy() for o in obstacles]
         self._obstacle_arrays = ObstacleArrays.pack(self.obstacles)
         self.clearance_model.set_obstacles(self.obstacles)
+        self._scene_events.append(("obstacles", [o.copy() for o in self.obstacles]))
 
     def set_strategy(self, name: str) -> None:
         self.controller.set_strategy(name)
         self.config.strategy = name
+        self._scene_events.append(("strategy", name))
 
     def set_twist_frame(self, frame: str) -> None:
         if frame not in ("world", "tool"):
             raise ConfigError(None, "twist_frame", f"got {frame!r}", "world | tool")
         self.controller.twist_frame = frame
         self.config.twist_frame = frame
+        self._scene_events.append(("frame", frame))
 
     def set_q(self, q: np.ndarray) -> None:
         self.q = np.clip(np.asarray(q, float), self.robot.q_lower, self.robot.q_upper)
+        self._scene_events.append(("set_q", [float(v) for v in self.q]))
+
+    def add_event(self, kind: str, *payload) -> None:
+        """Log a scene change (e.g. a fault injection) so it appears in the next snapshot's ``events``."""
+        self._scene_events.append((kind, *payload))
 
     # --- the step --------------------------------------------------------------------------------
     def sense(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -215,7 +228,8 @@ class Simulation:
             twist = np.zeros(6)
         dt = self.config.dt
         readings, _, _, true_d = self.sense()
-        events: list = []
+        events: list = self._scene_events
+        self._scene_events = []
         valid = np.ones(self.skin.count, dtype=bool)
         faults: list = []
         if self.fault_injector is not None:

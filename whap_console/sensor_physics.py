@@ -1,0 +1,389 @@
+"""Simulated WHAP sensor readings [V], sensor noise, and the per-sensor calibration of Eq. 9.
+
+The real sensor (paper §2–3) is a 20 mm disc inside a 30 mm i.d., 4 mm wide ring on a PCB over a grounded
+layer. The disc is driven, the ring feeds a charge amplifier; the output ``V_c`` is proportional to the
+mutual capacitance ``C12``. An obstacle entering the fringing field *shields* part of it and lowers
+``C12``, so **the reading decreases as an obstacle approaches**. Measured facts the model reproduces:
+noise 2–5 mV rms; range ≈ 330 mm for a flat metal plate; a 60 mm steel pipe is seen less far; the
+response is nonlinear overall, with the "knee" closer than ``d_min`` = 30 mm and an approximately linear
+region between 30 and 100 mm (Fig. 3, Fig. 6, §5); a pipe midway between two sensors 50 mm apart gives
+both a response like the "25 mm off centre" curve.
+
+Physical model (phenomenological fringing-field shielding)
+-----------------------------------------------------------
+For sensor ``i`` (position ``p``, outward unit normal ``n``) and obstacle ``k`` with exact signed distance
+``d`` and closest surface point ``c`` (:func:`whap_console.obstacles.distance_details`), the obstacle
+shields a fraction
+
+    s_ik = A(d) · G(θ) · Φ(d)                        ∈ [0, 1]
+
+of the field, where (``d⁺ = max(d, 0)``):
+
+* amplitude ``A(d) = 1 / (1 + (d⁺/d_half)^p)`` — how strongly a surface at distance ``d`` intercepts
+  field lines that could reach it. It saturates at contact (``A(0) = 1``) and falls as a power law far
+  away (fringing fields of a small electrode pair decay like a multipole, ``∝ d^-p``).
+* directivity ``G = ((1 + cos θ')/2)^q`` with ``cos θ' = (n·(c − p) + ℓ)/(d⁺ + ℓ)`` (clipped to 1) — the
+  field leaves the front face; ``θ`` is the angle between the sensor normal and the direction to the
+  closest point, so an obstacle behind the sensor (the robot side, ``θ = 180°``) is essentially not seen.
+  The contact length ``ℓ`` blends ``G`` smoothly to 1 at contact (``d ≤ 0`` gives ``G = 1``).
+* coverage ``Φ`` — the fraction of the field's footprint that the obstacle's lateral extent covers. The
+  footprint around the closest point has a logistic (``sech²``) lateral profile of half-width
+  ``w(d) = sqrt(w0² + (κ d⁺)²)``, which grows with distance, so the fraction of it inside ``[−a, b]`` is
+  ``(tanh(a/w) + tanh(b/w))/2``. Per local axis of the obstacle: an axis along the face the closest
+  point lies on contributes ``F = (tanh((e − c_i)/w) + tanh((e + c_i)/w))/2`` (``e`` the half-extent,
+  ``c_i`` the closest point's coordinate); the face-normal axis contributes 1. Box/plate: the two face
+  axes; cylinder side: ``tanh(r/w)`` across × ``F`` along the axis; cylinder cap: the disc's two axes;
+  sphere: ``tanh(0.886 r/w)²`` (its disc silhouette as the square of equal area). A large plate covers
+  the whole footprint (``Φ ≈ 1``), a 60 mm pipe only part of it, increasingly so with distance — that is
+  why the pipe's range is shorter than the plate's.
+
+Several obstacles shield independently: ``S_i = 1 − Π_k (1 − s_ik)``, so adding an obstacle never raises
+any reading (never makes anything look farther away). The reading is
+
+    V_i = v_bias − full_scale · S_i                  [V]
+
+plus Gaussian noise ``N(0, noise_rms²)`` drawn from a caller-supplied ``numpy.random.Generator``
+(reproducible from a seed). Contact or penetration (``d ≤ 0``) saturates at ``A = G = 1``: readings stay
+finite. Assumptions / limits: obstacles are grounded conductors (the sensor is insensitive to their
+potential, §2); no mutual shadowing between obstacles beyond the product rule; the robot's own links are
+not obstacles; the lateral coverage of an edge or corner view is approximate (it can jump slightly when
+the nearest face of a box changes).
+
+Everything is vectorised over sensors × obstacles: a fixed number of numpy operations on ``(K, m)`` /
+``(K, m, 3)`` arrays, no Python loop over sensors or obstacles.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, fields
+from typing import Mapping
+
+import numpy as np
+
+from .errors import ConfigError
+from .obstacles import KIND_CODE, Obstacle, ObstacleArrays, distance_details
+
+PIPE60_RADIUS = 0.030  #: [m] the paper's 60 mm diameter steel pipe (Fig. 3, Fig. 6)
+PIPE60_LENGTH = 1.0  #: [m] long compared with the field footprint
+PLATE_SIZE = 1.0  #: [m] side of the square flat metal plate (range test, §3)
+PLATE_THICKNESS = 0.005  #: [m]
+TARGETS = ("pipe60", "plate")
+
+_ONES3 = np.ones(3)
+_SPHERE_SQUARE = 0.5 * math.sqrt(math.pi)  # half-side of the square with the area of a unit disc
+# per kind code (sphere, cylinder, box, plate): which half_sizes entry is each local axis' half-extent,
+# its scale, and whether the axis is the first of its group (see obstacles.AXIS_GROUP)
+_EXTENT_INDEX = np.array([[0, 0, 0], [0, 0, 1], [0, 1, 2], [0, 1, 2]], dtype=np.intp)
+_EXTENT_SCALE = np.array([[_SPHERE_SQUARE] * 3, [1.0, 1.0, 1.0], [1.0, 1.0, 1.0], [1.0, 1.0, 1.0]])
+_FIRST_OF_GROUP = np.array([[True, False, False], [True, False, True], [True, True, True],
+                            [True, True, True]])
+assert KIND_CODE == {"sphere": 0, "cylinder": 1, "box": 2, "plate": 3}
+
+
+def _lateral_extents(obstacles: ObstacleArrays):
+    """Half-extents [m] of each obstacle along its local axes for the coverage factor, ``(K, 1, 3)`` twice:
+    ``extent`` (an axis along the face) and ``extent_across`` (inside the face's own axis group: +inf on the
+    group's first axis so that its factor is 1)."""
+    kc = obstacles.kind_code
+    extent = obstacles.half_sizes[np.arange(kc.shape[0])[:, None], _EXTENT_INDEX[kc]] * _EXTENT_SCALE[kc]
+    across = np.where(_FIRST_OF_GROUP[kc], np.inf, extent)
+    return extent[:, None, :], across[:, None, :]
+
+
+def _power(exponent: float):
+    """``x ** exponent`` for ``x >= 0``, by multiplications for the small integer exponents."""
+    if exponent == 1.0:
+        return lambda x: x
+    if exponent == 2.0:
+        return lambda x: x * x
+    if exponent == 3.0:
+        return lambda x: x * x * x
+    if exponent == 4.0:
+        def pow4(x):
+            x2 = x * x
+            return x2 * x2
+        return pow4
+    return lambda x: np.power(x, exponent)
+
+
+@dataclass(frozen=True)
+class SensorPhysicsParams:
+    """Parameters of the simulated WHAP sensor (all SI; readings in volts). See the module docstring.
+
+    Attributes:
+        v_bias: reading with nothing near, ``v_far`` [V].
+        full_scale: reading drop when the whole field is shielded (``S = 1``) [V]; ``≤ v_bias``.
+        half_shield_distance: ``d_half``, distance where the amplitude ``A`` is 1/2 [m].
+        decay_exponent: ``p``, power of the amplitude's far-field decay [-].
+        footprint_halfwidth: ``w0``, lateral half-width of the field footprint at the sensor face [m]
+            (the electrode pair is 38 mm across).
+        footprint_growth: ``κ``, growth of the footprint half-width per metre of distance [m/m].
+        directivity_exponent: ``q`` of ``G = ((1 + cos θ)/2)^q`` [-].
+        contact_length: ``ℓ``, length over which the directivity blends to 1 at contact [m].
+        noise_rms: standard deviation of the Gaussian reading noise [V] (paper: 2–5 mV rms).
+    """
+
+    v_bias: float = 2.0
+    full_scale: float = 1.2
+    half_shield_distance: float = 0.100
+    decay_exponent: float = 4.0
+    footprint_halfwidth: float = 0.015
+    footprint_growth: float = 0.5
+    directivity_exponent: float = 4.0
+    contact_length: float = 0.002
+    noise_rms: float = 0.003
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)) \
+                    or not math.isfinite(float(v)):
+                raise ConfigError(None, f"sensor_physics.{f.name}", f"must be a finite number, got {v!r}")
+            object.__setattr__(self, f.name, float(v))
+        positive = ("v_bias", "full_scale", "half_shield_distance", "decay_exponent", "footprint_halfwidth",
+                    "contact_length")
+        for name in positive:
+            if getattr(self, name) <= 0.0:
+                raise ConfigError(None, f"sensor_physics.{name}", f"must be > 0, got {getattr(self, name)}")
+        for name in ("footprint_growth", "directivity_exponent", "noise_rms"):
+            if getattr(self, name) < 0.0:
+                raise ConfigError(None, f"sensor_physics.{name}", f"must be >= 0, got {getattr(self, name)}")
+        if self.full_scale > self.v_bias:
+            raise ConfigError(None, "sensor_physics.full_scale",
+                              f"{self.full_scale} V exceeds v_bias {self.v_bias} V", "full_scale <= v_bias")
+
+    @staticmethod
+    def from_mapping(values: Mapping[str, object], file: str | None = None) -> "SensorPhysicsParams":
+        """Build from a mapping (e.g. a TOML table); unknown keys raise :class:`ConfigError`."""
+        known = {f.name for f in fields(SensorPhysicsParams)}
+        for key in values:
+            if key not in known:
+                raise ConfigError(file, f"sensor_physics.{key}", "unknown parameter", " | ".join(sorted(known)))
+        try:
+            return SensorPhysicsParams(**dict(values))
+        except ConfigError as e:
+            raise ConfigError(file, e.field, e.problem, e.expected) from None
+
+
+class SensorPhysics:
+    """The simulated WHAP sensor: noiseless and noisy readings [V] for sensor poses and obstacles."""
+
+    def __init__(self, params: SensorPhysicsParams = SensorPhysicsParams()):
+        if not isinstance(params, SensorPhysicsParams):
+            raise ConfigError(None, "sensor_physics", f"expected SensorPhysicsParams, got {type(params).__name__}")
+        self.params = params
+        p = params
+        self._inv_d_half = 1.0 / p.half_shield_distance
+        self._w0_sq = p.footprint_halfwidth ** 2
+        self._kappa = p.footprint_growth
+        self._ell = p.contact_length
+        self._pow_p = _power(p.decay_exponent)
+        self._pow_q = _power(p.directivity_exponent)
+
+    @property
+    def v_far(self) -> float:
+        """Reading with no obstacle in range [V] (``v_bias``)."""
+        return self.params.v_bias
+
+    # --- the model -------------------------------------------------------------------------------
+    def shielding(self, position_in_world: np.ndarray, normal_in_world: np.ndarray,
+                  obstacles: ObstacleArrays) -> np.ndarray:
+        """Shielded fraction ``s_ik ∈ [0, 1]`` of each sensor's field by each obstacle, ``(K, m)``.
+
+        Args:
+            position_in_world: ``(m, 3)`` sensor centres [m].
+            normal_in_world: ``(m, 3)`` outward unit normals (approach vectors).
+            obstacles: ``K`` packed obstacles.
+        """
+        det = distance_details(position_in_world, obstacles)
+        d = det.distance  # (K,m)
+        if d.shape[0] == 0:
+            return d
+        dpos = np.maximum(d, 0.0)
+
+        # directivity G(θ): direction to the closest point, in each obstacle's frame
+        normal_local = np.asarray(normal_in_world, dtype=float) @ det.rotation_obstacle_to_world  # (K,m,3)
+        toward = ((det.closest_in_obstacle - det.point_in_obstacle) * normal_local) @ _ONES3  # n·(c-p) [m]
+        cos_t = np.minimum((np.maximum(toward, -dpos) + self._ell) / (dpos + self._ell), 1.0)
+        g = self._pow_q((1.0 + cos_t) * 0.5)
+
+        # amplitude A(d)
+        amp = 1.0 / (1.0 + self._pow_p(dpos * self._inv_d_half))
+
+        # coverage Φ with a footprint of half-width w(d)
+        kd = self._kappa * dpos
+        inv_w = (1.0 / np.sqrt(kd * kd + self._w0_sq))[..., None]  # (K,m,1) [1/m]
+        extent, extent_across = obstacles.derived("whap_extents", _lateral_extents)  # (K,1,3) [m]
+        e = extent * inv_w
+        c = det.closest_in_obstacle * inv_w
+        along = np.tanh(e - c) + np.tanh(e + c)  # 2 F: an axis along the face
+        across = np.tanh(extent_across * inv_w)  # an axis of the face's own group (1 for its first axis)
+        in_face = det.axis_group[:, None, :] == det.face_group[..., None]  # (K,m,3)
+        factor = np.where(in_face, across + across, along)
+        cov = factor[..., 0] * factor[..., 1] * factor[..., 2] * 0.125
+
+        return amp * g * cov
+
+    def noiseless_readings(self, position_in_world: np.ndarray, normal_in_world: np.ndarray,
+                           obstacles: ObstacleArrays) -> np.ndarray:
+        """Noiseless readings ``V_i = v_bias − full_scale · (1 − Π_k (1 − s_ik))`` [V], shape ``(m,)``.
+
+        Args:
+            position_in_world: ``(m, 3)`` sensor centres [m].
+            normal_in_world: ``(m, 3)`` outward unit normals.
+            obstacles: ``K`` packed obstacles (``K = 0`` gives ``v_far`` everywhere).
+        """
+        position_in_world = np.asarray(position_in_world, dtype=float)
+        s = self.shielding(position_in_world, normal_in_world, obstacles)
+        if s.shape[0] == 0:
+            return np.full(position_in_world.shape[0], self.params.v_bias)
+        unshielded = (1.0 - s[0]) if s.shape[0] == 1 else np.prod(1.0 - s, axis=0)
+        return (self.params.v_bias - self.params.full_scale) + self.params.full_scale * unshielded
+
+    def readings(self, position_in_world: np.ndarray, normal_in_world: np.ndarray, obstacles: ObstacleArrays,
+                 rng: np.random.Generator | None, noise_rms: float | None = None) -> np.ndarray:
+        """Readings with Gaussian noise ``N(0, noise_rms²)`` [V], shape ``(m,)``.
+
+        Args:
+            rng: the noise source (same seed → identical readings); ``None`` → no noise.
+            noise_rms: [V]; ``None`` → ``params.noise_rms``.
+        """
+        v = self.noiseless_readings(position_in_world, normal_in_world, obstacles)
+        if rng is None:
+            return v
+        sigma = self.params.noise_rms if noise_rms is None else float(noise_rms)
+        if not math.isfinite(sigma) or sigma < 0.0:
+            raise ConfigError(None, "noise_rms", f"must be a finite number >= 0, got {noise_rms!r}")
+        if sigma == 0.0:
+            return v
+        return v + rng.normal(0.0, sigma, size=v.shape)
+
+    # --- the bench setups of Fig. 3 ---------------------------------------------------------------
+    def on_axis_reading(self, target: str, distance: float | np.ndarray, offset: float = 0.0) -> np.ndarray:
+        """Noiseless reading [V] of one sensor facing a bench target (Fig. 3 / §3).
+
+        Args:
+            target: ``"pipe60"`` — the 60 mm diameter steel pipe (1 m long), axis parallel to the sensor
+                plane, displaced by ``offset`` perpendicular to its axis; or ``"plate"`` — a 1 m × 1 m flat
+                plate facing the sensor, displaced by ``offset`` in its plane.
+            distance: gap [m] along the sensor normal from the sensor face to the obstacle's nearest surface
+                (pipe: axis height − radius); scalar or any shape.
+            offset: lateral offset [m] of the pipe axis / plate centre from the sensor axis.
+
+        Returns:
+            readings [V], same shape as ``distance``.
+        """
+        if target not in TARGETS:
+            raise ConfigError(None, "target", f"unknown bench target {target!r}", " | ".join(TARGETS))
+        dist = np.asarray(distance, dtype=float)
+        if not np.all(np.isfinite(dist)) or not math.isfinite(float(offset)):
+            raise ConfigError(None, "distance", "must be finite numbers")
+        flat = dist.reshape(-1)
+        if target == "pipe60":
+            # axis along world y at height R: its surface nearest the sensors is the line x = 0, z = 0
+            obstacle = Obstacle.cylinder("pipe60", [0.0, 0.0, PIPE60_RADIUS], [0.0, 1.0, 0.0], PIPE60_RADIUS,
+                                         PIPE60_LENGTH)
+        else:
+            obstacle = Obstacle.plate("plate", [0.0, 0.0, 0.5 * PLATE_THICKNESS], [0.0, 0.0, 1.0], PLATE_SIZE,
+                                      PLATE_SIZE, PLATE_THICKNESS)
+        positions = np.zeros((flat.shape[0], 3))
+        positions[:, 0] = -float(offset)
+        positions[:, 2] = -flat
+        normals = np.zeros_like(positions)
+        normals[:, 2] = 1.0
+        out = self.noiseless_readings(positions, normals, ObstacleArrays.pack([obstacle]))
+        return out.reshape(dist.shape)
+
+
+# --- calibration (Eq. 9) --------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class Calibration:
+    """Per-sensor breakpoints of the linear sensor model, Eq. 9.
+
+    ``c_i = (c_max,i − c_min,i)/(d_max − d_min) · (d_i − d_min) + c_min,i``
+
+    Attributes:
+        c_min: ``(m,)`` reading at ``d_min`` [V].
+        c_max: ``(m,)`` reading at ``d_max`` [V]; ``c_max > c_min`` (readings drop as obstacles approach).
+        d_min: distance where motion toward an obstacle must stop [m] (paper: 30 mm).
+        d_max: distance where the slowdown begins [m] (paper: 100 mm).
+        d_far: ceiling of :meth:`distance_estimate` [m].
+    """
+
+    c_min: np.ndarray
+    c_max: np.ndarray
+    d_min: float
+    d_max: float
+    d_far: float = 1.0
+
+    def __post_init__(self) -> None:
+        c_min = np.array(self.c_min, dtype=float).reshape(-1)
+        c_max = np.array(self.c_max, dtype=float).reshape(-1)
+        if c_min.shape != c_max.shape:
+            raise ConfigError(None, "calibration.c_min", f"shape {c_min.shape} differs from c_max {c_max.shape}")
+        if not (np.all(np.isfinite(c_min)) and np.all(np.isfinite(c_max))):
+            raise ConfigError(None, "calibration.c_max", "must be finite")
+        if np.any(c_max <= c_min):
+            bad = int(np.flatnonzero(c_max <= c_min)[0])
+            raise ConfigError(None, f"calibration.c_max[{bad}]",
+                              f"{c_max[bad]} V is not above c_min {c_min[bad]} V", "c_max > c_min")
+        d_min, d_max, d_far = float(self.d_min), float(self.d_max), float(self.d_far)
+        if not (math.isfinite(d_min) and d_min >= 0.0):
+            raise ConfigError(None, "calibration.d_min", f"must be >= 0, got {self.d_min}")
+        if not (math.isfinite(d_max) and d_max > d_min):
+            raise ConfigError(None, "calibration.d_max", f"must be > d_min ({d_min}), got {self.d_max}")
+        if not (math.isfinite(d_far) and d_far >= d_max):
+            raise ConfigError(None, "calibration.d_far", f"must be >= d_max ({d_max}), got {self.d_far}")
+        c_min.setflags(write=False)
+        c_max.setflags(write=False)
+        object.__setattr__(self, "c_min", c_min)
+        object.__setattr__(self, "c_max", c_max)
+        object.__setattr__(self, "d_min", d_min)
+        object.__setattr__(self, "d_max", d_max)
+        object.__setattr__(self, "d_far", d_far)
+
+    @property
+    def count(self) -> int:
+        return int(self.c_min.shape[0])
+
+    def distance_estimate(self, readings: np.ndarray) -> np.ndarray:
+        """Distance [m] from readings [V] by inverting Eq. 9, shape ``(m,)``.
+
+        ``d_i = d_min + (c_i − c_min,i) (d_max − d_min) / (c_max,i − c_min,i)``, clipped to ``[0, d_far]``;
+        readings above ``c_max`` map beyond ``d_max`` along the same line.
+        """
+        c = np.asarray(readings, dtype=float)
+        d = self.d_min + (c - self.c_min) * ((self.d_max - self.d_min) / (self.c_max - self.c_min))
+        return np.clip(d, 0.0, self.d_far)
+
+
+def calibrate(physics: SensorPhysics, m: int, d_min: float = 0.030, d_max: float = 0.100,
+              d_far: float = 1.0) -> Calibration:
+    """Calibrate ``m`` identical sensors as in §5: ``c_max`` = reading with the 60 mm pipe on the sensor
+    axis at ``d_max``, ``c_min`` the same at ``d_min`` (Eq. 9). Distances [m]."""
+    if isinstance(m, bool) or not isinstance(m, (int, np.integer)) or m < 0:
+        raise ConfigError(None, "calibration.m", f"must be an integer >= 0, got {m!r}")
+    if not (math.isfinite(d_min) and d_min >= 0.0):
+        raise ConfigError(None, "calibration.d_min", f"must be >= 0, got {d_min}")
+    if not (math.isfinite(d_max) and d_max > d_min):
+        raise ConfigError(None, "calibration.d_max", f"must be > d_min ({d_min}), got {d_max}")
+    c_min, c_max = physics.on_axis_reading("pipe60", np.array([d_min, d_max]))
+    return Calibration(np.full(int(m), c_min), np.full(int(m), c_max), d_min, d_max, d_far)
+
+
+def median_cost_us(physics: SensorPhysics, positions: np.ndarray, normals: np.ndarray,
+                   obstacles: ObstacleArrays, repeats: int = 2000, with_noise: bool = True) -> float:
+    """Median wall time [µs] of one :meth:`SensorPhysics.readings` call (noise from a fixed-seed rng)."""
+    rng = np.random.default_rng(0) if with_noise else None
+    for _ in range(min(50, repeats)):
+        physics.readings(positions, normals, obstacles, rng)
+    times = np.empty(max(1, int(repeats)))
+    for i in range(times.shape[0]):
+        t0 = time.perf_counter()
+        physics.readings(positions, normals, obstacles, rng)
+        times[i] = time.perf_counter() - t0
+    return float(np.median(times) * 1e6)
