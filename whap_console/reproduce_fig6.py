@@ -1,10 +1,11 @@
 """Figure 6 of the paper, headless: the forearm driven at a constant commanded Cartesian speed straight toward
 the 60 mm pipe, for 50, 200 and 500 mm/s, with 3 mV rms sensor noise.
 
-Set-up: the PUMA at its home pose; the pipe lies across the forearm, parallel to its inner face, on the axis of
-the face's third column of sensors, 200 mm away. The operator commands a world-frame translation of the tool
-along that face's outward normal (mostly a waist rotation, joint 1) and never lets go; the WHAP filter (Eq. 14)
-slows the arm from ``d_max`` = 100 mm and stops it at ``d_min`` = 30 mm.
+Set-up: the PUMA at its home pose (forearm vertical); the pipe stands vertical beside the forearm, parallel to
+its inner face, about 200 mm away, on the path of one row of four sensors (:func:`scenes.fig6_pipe`). The
+operator commands a constant tool-frame twist — the tool moving at the commanded speed by a waist rotation
+(joint 1), which swings the forearm's inner face straight at the pipe — and never lets go; the WHAP filter
+(Eq. 14) slows the arm from ``d_max`` = 100 mm and stops it at ``d_min`` = 30 mm.
 
 Outputs (``DIR``): ``fig6.csv`` (``speed_mm_s,time_s,distance_mm,clearance_mm,reading_v,filter``),
 ``fig6.png`` (panels a: raw reading, b: WHAP filter, as in the paper) and ``fig6_summary.json`` with, per speed,
@@ -21,7 +22,7 @@ from typing import Callable
 
 import numpy as np
 
-from .scenes import FIG6_SENSORS, pipe_facing_sensors
+from .scenes import fig6_pipe, waist_rotation_twist
 from .simulation import SimConfig, Simulation
 
 SPEEDS_MM_S = (50.0, 200.0, 500.0)
@@ -29,24 +30,19 @@ START_GAP = 0.20  # [m]
 
 
 def fig6_scene(gap: float = START_GAP, **config):
-    """A fresh :class:`Simulation` at home with the pipe ``gap`` [m] from the Fig. 6 sensors, and the unit
-    world direction toward the pipe ``(3,)``."""
-    cfg = SimConfig(noise_rms=0.003, **config)
+    """A fresh :class:`Simulation` (tool-frame twists) at home with the pipe about ``gap`` [m] from the
+    Fig. 6 sensors."""
+    cfg = SimConfig(noise_rms=0.003, twist_frame="tool", **config)
     sim = Simulation(cfg)
-    sim.robot.update(sim.q)
-    pipe = pipe_facing_sensors(sim.robot, sim.skin, FIG6_SENSORS, gap)
-    sim.set_obstacles([pipe])
-    _, nrm = sim.skin.world_poses(sim.robot)
-    idx = [sim.skin.names.index(s) for s in FIG6_SENSORS]
-    direction = nrm[idx].mean(axis=0)
-    return sim, direction / np.linalg.norm(direction)
+    sim.set_obstacles([fig6_pipe(sim.robot, sim.skin, gap, sim.config.d_min)])
+    return sim
 
 
 def run_speed(speed_mm_s: float, seed: int = 0, duration: float | None = None, **config) -> list[dict]:
     """One approach at ``speed_mm_s``; returns one row per control step."""
-    sim, direction = fig6_scene(seed=seed, **config)
+    sim = fig6_scene(seed=seed, **config)
     v = speed_mm_s / 1000.0
-    twist = np.concatenate([direction * v, np.zeros(3)])
+    twist = waist_rotation_twist(sim.robot, v)
     if duration is None:
         duration = 0.9 / v + 1.0  # approach plus about five time constants of the linear slowdown
     rows = []
@@ -121,7 +117,7 @@ def run_fig6(out_dir: Path, speeds=SPEEDS_MM_S, progress: Callable[[str], None] 
         for rows in by_speed.values():
             for r in rows:
                 w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()})
-    sim, _ = fig6_scene()
+    sim = fig6_scene()
     _plot(out_dir / "fig6.png", by_speed, sim.config.d_min, sim.config.d_max)
     result = {"speeds_mm_s": list(speeds), "d_min_mm": sim.config.d_min * 1000, "d_max_mm": sim.config.d_max * 1000,
               "noise_rms_v": sim.config.noise_rms, "per_speed": summary}

@@ -24,14 +24,14 @@ _DEG = math.pi / 180.0
 #   qs: "stretch", arm stretched horizontally — singular
 #   qn: "nominal", non-singular. Corke's qn has q3 = 180°, outside this model's ±135° joint-3 limit; here
 #       q3 is clamped to the limit (documented deviation).
-#   home: this project's default start pose, well away from every singularity, with the forearm's inner
-#       face near the default pipe.
+#   home: this project's default start pose, well away from every singularity (elbow 70° from stretched,
+#       q5 = −45°, wrist 0.43 m from the joint-1 axis), forearm vertical beside the default pipe.
 NAMED_POSES_6DOF: dict[str, np.ndarray] = {
     "qz": np.zeros(6),
     "qr": np.array([0.0, math.pi / 2, -math.pi / 2, 0.0, 0.0, 0.0]),
     "qs": np.array([0.0, 0.0, -math.pi / 2, 0.0, 0.0, 0.0]),
     "qn": np.array([0.0, math.pi / 4, 135.0 * _DEG, 0.0, math.pi / 4, 0.0]),
-    "home": np.array([0.0, 20.0 * _DEG, -45.0 * _DEG, 0.0, -45.0 * _DEG, 0.0]),
+    "home": np.array([0.0, 20.0 * _DEG, -20.0 * _DEG, 0.0, -45.0 * _DEG, 0.0]),
 }
 
 

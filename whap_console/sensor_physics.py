@@ -126,7 +126,7 @@ class SensorPhysicsParams:
     """
 
     v_bias: float = 2.0
-    full_scale: float = 1.2
+    full_scale: float = 1.12
     half_shield_distance: float = 0.100
     decay_exponent: float = 4.0
     footprint_halfwidth: float = 0.015
@@ -209,8 +209,8 @@ class SensorPhysics:
         cos_t = np.minimum((np.maximum(toward, -dpos) + self._ell) / (dpos + self._ell), 1.0)
         g = self._pow_q((1.0 + cos_t) * 0.5)
 
-        # amplitude A(d)
-        amp = 1.0 / (1.0 + self._pow_p(dpos * self._inv_d_half))
+        # amplitude A(d) (times the 1/8 of the three doubled coverage factors)
+        amp = 0.125 / (1.0 + self._pow_p(dpos * self._inv_d_half))  # × 1/8 of the coverage below
 
         # coverage Φ with a footprint of half-width w(d)
         kd = self._kappa * dpos
@@ -222,9 +222,9 @@ class SensorPhysics:
         across = np.tanh(extent_across * inv_w)  # an axis of the face's own group (1 for its first axis)
         in_face = det.axis_group[:, None, :] == det.face_group[..., None]  # (K,m,3)
         factor = np.where(in_face, across + across, along)
-        cov = factor[..., 0] * factor[..., 1] * factor[..., 2] * 0.125
+        cov8 = factor[..., 0] * factor[..., 1] * factor[..., 2]  # 8 Φ
 
-        return amp * g * cov
+        return amp * g * cov8
 
     def noiseless_readings(self, position_in_world: np.ndarray, normal_in_world: np.ndarray,
                            obstacles: ObstacleArrays) -> np.ndarray:
@@ -239,7 +239,7 @@ class SensorPhysics:
         s = self.shielding(position_in_world, normal_in_world, obstacles)
         if s.shape[0] == 0:
             return np.full(position_in_world.shape[0], self.params.v_bias)
-        unshielded = (1.0 - s[0]) if s.shape[0] == 1 else np.prod(1.0 - s, axis=0)
+        unshielded = np.multiply.reduce(1.0 - s, axis=0)
         return (self.params.v_bias - self.params.full_scale) + self.params.full_scale * unshielded
 
     def readings(self, position_in_world: np.ndarray, normal_in_world: np.ndarray, obstacles: ObstacleArrays,

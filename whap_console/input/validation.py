@@ -163,8 +163,11 @@ def _num_list(obj: dict, key: str, lo: float, hi: float, max_n: int) -> tuple[fl
     for i, x in enumerate(v):
         if not _is_num(x):
             raise InputRejected("wrong_type", f"{key}[{i}] must be a number")
-        x = float(x)
-        if not math.isfinite(x):  # ints too large for float end up here
+        try:
+            x = float(x)
+        except OverflowError:  # an integer literal too large for a float
+            raise InputRejected("non_finite", f"{key}[{i}] overflows") from None
+        if not math.isfinite(x):
             raise InputRejected("non_finite", f"{key}[{i}]")
         if not lo <= x <= hi:
             raise InputRejected("out_of_range", f"{key}[{i}] = {x!r} not in [{lo}, {hi}]")
