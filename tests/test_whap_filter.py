@@ -102,12 +102,13 @@ def test_at_or_inside_d_min_toward_is_stopped_away_is_free(f, reading):
 @SETTINGS
 def test_linear_slowdown_between_c_max_and_c_min(f, frac, qd, a, sign):
     """Eq. 6/10: gain = (c − c_min)/(c_max − c_min) for motion toward, for one joint and one sensor."""
+    # (speeds within 1e-12·|q̇_r| of a stop are snapped to an exact stop, hence abs=1e-11)
     reading = C_MIN + frac * (C_MAX - C_MIN)
     J, c, cmax, cmin, q = single(reading, sign * qd, a=sign * a)  # always moving toward
     r = f(J, c, cmax, cmin, q)
-    assert r.qd_filtered[0] == pytest.approx(sign * qd * frac, rel=1e-9, abs=1e-12)
-    assert filter_gain(r)[0] == pytest.approx(frac, rel=1e-9, abs=1e-12)
-    assert (r.gain_pos if sign > 0 else r.gain_neg)[0] == pytest.approx(frac, rel=1e-9, abs=1e-12)
+    assert r.qd_filtered[0] == pytest.approx(sign * qd * frac, rel=1e-9, abs=1e-11)
+    assert filter_gain(r)[0] == pytest.approx(frac, rel=1e-9, abs=1e-11)
+    assert (r.gain_pos if sign > 0 else r.gain_neg)[0] == pytest.approx(frac, rel=1e-9, abs=1e-11)
     assert (r.gain_neg if sign > 0 else r.gain_pos)[0] == 1.0
 
 
@@ -233,7 +234,7 @@ def test_invalid_rows_are_ignored_even_if_nan(f, p, mask):
     J2[~valid] = np.nan
     r = f(J2, c2, cmax2, cmin2, qd, valid)
     ref = f(J[valid], readings[valid], c_max[valid], c_min[valid], qd)
-    np.testing.assert_array_equal(r.qd_filtered, ref.qd_filtered)
+    np.testing.assert_allclose(r.qd_filtered, ref.qd_filtered, rtol=1e-12, atol=1e-15)  # BLAS order: ulps
     for field in ("e_c", "k_diag", "zd_ref", "zd_filtered"):
         assert np.all(np.isfinite(getattr(r, field)))
     assert np.all(r.e_c[~valid] == 0.0)

@@ -66,6 +66,8 @@ class Controller:
         self.twist_frame = twist_frame
         self.sensor_jacobian = SensorJacobian(skin)
         self._J = np.empty((skin.count, robot.n))
+        self._all_valid = np.ones(skin.count, dtype=bool)
+        self._all_valid.flags.writeable = False
         self.set_strategy(strategy)
 
     def set_strategy(self, strategy) -> None:
@@ -80,10 +82,10 @@ class Controller:
         robot.update(q)
         jac_ee = robot.ee_jacobian(self.twist_frame)
         ik = reference_joint_velocity(jac_ee, twist, q=q, q_lower=robot.q_lower, q_upper=robot.q_upper,
-                                      qd_max=robot.qd_max, dt=self.dt)
+                                      qd_max=robot.qd_max, dt=self.dt, check=False)
         J = self.sensor_jacobian.compute(robot, self._J)
         if valid is None:
-            valid = np.ones(self.skin.count, dtype=bool)
+            valid = self._all_valid
         normals = self._normals_in_world()
         ctx = ControlContext(q=q, twist=np.asarray(twist, float), qd_ref=ik.qd, jacobian_ee=jac_ee,
                              sensor_jacobian=J, readings=readings, c_max=self.calibration.c_max,
@@ -110,7 +112,7 @@ class Controller:
         qd = np.where(np.isfinite(qd), qd, 0.0)
         hi = np.maximum((robot.q_upper - q) / self.dt, 0.0)
         lo = np.minimum((robot.q_lower - q) / self.dt, 0.0)
-        qd = np.clip(qd, lo, hi)
+        qd = np.minimum(np.maximum(qd, lo), hi)
         ratio = np.max(np.abs(qd) / robot.qd_max)
         if ratio > 1.0:
             qd = qd / ratio

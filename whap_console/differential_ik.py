@@ -24,6 +24,9 @@ import numpy as np
 from whap_console.errors import WhapError
 
 
+_EPS = float(np.finfo(float).eps)
+
+
 class IkInputError(WhapError, ValueError):
     """Programming misuse of the differential IK: wrong shapes, non-finite or impossible arguments."""
 
@@ -84,10 +87,13 @@ def _damped_solve(A: np.ndarray, x: np.ndarray, s: np.ndarray, U: np.ndarray, Vt
     """``V diag(σ/(σ² + λ²)) Uᵀ x``; singular values at round-off level are dropped (pseudo-inverse)."""
     if s.size == 0:
         return np.zeros(A.shape[1])
-    tol = max(A.shape) * np.finfo(float).eps * (s[0] if s[0] > 0.0 else 1.0)
-    keep = s > tol
-    f = np.zeros_like(s)
-    f[keep] = s[keep] / (s[keep] ** 2 + lam2)
+    tol = max(A.shape) * _EPS * (s[0] if s[0] > 0.0 else 1.0)
+    if s[-1] > tol:
+        f = s / (s * s + lam2)
+    else:
+        keep = s > tol
+        f = np.zeros_like(s)
+        f[keep] = s[keep] / (s[keep] ** 2 + lam2)
     return Vt.T @ (f * (U.T @ x))
 
 
@@ -141,6 +147,7 @@ def reference_joint_velocity(
     weights=None,
     sigma_threshold: float = 0.04,
     lambda_max: float = 0.05,
+    check: bool = True,
 ) -> IkResult:
     """Eq. 4 with singularity handling and joint limits: ``q̇_r`` from the operator's twist.
 
@@ -170,36 +177,47 @@ def reference_joint_velocity(
     Raises:
         IkInputError: shape mismatch or non-finite / impossible arguments.
     """
-    J, x = _matrix_and_twist(jacobian_ee, twist)
-    n = J.shape[1]
-    q = _vector("q", q, n)
-    lo_q = _vector("q_lower", q_lower, n, allow_inf=True)
-    hi_q = _vector("q_upper", q_upper, n, allow_inf=True)
-    vmax = _vector("qd_max", qd_max, n)
-    if np.any(lo_q > hi_q):
-        raise IkInputError("q_lower must be ≤ q_upper")
-    if np.any(vmax < 0.0):
-        raise IkInputError("qd_max must be ≥ 0")
-    if not (np.isfinite(dt) and dt > 0.0):
-        raise IkInputError("dt must be finite and > 0")
-    if not (np.isfinite(sigma_threshold) and sigma_threshold >= 0.0 and np.isfinite(lambda_max) and lambda_max >= 0.0):
-        raise IkInputError("sigma_threshold and lambda_max must be finite and ≥ 0")
+    if check:
+        J, x = _matrix_and_twist(jacobian_ee, twist)
+        n = J.shape[1]
+        q = _vector("q", q, n)
+        lo_q = _vector("q_lower", q_lower, n, allow_inf=True)
+        hi_q = _vector("q_upper", q_upper, n, allow_inf=True)
+        vmax = _vector("qd_max", qd_max, n)
+        if np.any(lo_q > hi_q):
+            raise IkInputError("q_lower must be ≤ q_upper")
+        if np.any(vmax < 0.0):
+            raise IkInputError("qd_max must be ≥ 0")
+        if not (np.isfinite(dt) and dt > 0.0):
+            raise IkInputError("dt must be finite and > 0")
+        if not (np.isfinite(sigma_threshold) and sigma_threshold >= 0.0 and np.isfinite(lambda_max)
+                and lambda_max >= 0.0):
+            raise IkInputError("sigma_threshold and lambda_max must be finite and ≥ 0")
+    else:  # the controller's hot path: the caller guarantees shapes and finiteness
+        J, x, lo_q, hi_q, vmax = jacobian_ee, twist, q_lower, q_upper, qd_max
+        n = J.shape[1]
 
-    s_e = np.linalg.svd(J, compute_uv=False)
-    manipulability = float(np.prod(s_e))
-
-    w = np.ones(n) if weights is None else _weights(weights, n)
-    A = J * w[None, :]
-    U, s, Vt = np.linalg.svd(A, full_matrices=False)
-    sigma_min = float(s[-1])
-    lam2 = damping_from_sigma(sigma_min, sigma_threshold, lambda_max)
-    qd = w * _damped_solve(A, x, s, U, Vt, lam2)
+    if weights is None:
+        A = J
+        U, s, Vt = np.linalg.svd(A, full_matrices=False)
+        manipulability = float(np.prod(s))
+        sigma_min = float(s[-1])
+        lam2 = damping_from_sigma(sigma_min, sigma_threshold, lambda_max)
+        qd = _damped_solve(A, x, s, U, Vt, lam2)
+    else:
+        manipulability = float(np.prod(np.linalg.svd(J, compute_uv=False)))
+        w = _weights(weights, n)
+        A = J * w[None, :]
+        U, s, Vt = np.linalg.svd(A, full_matrices=False)
+        sigma_min = float(s[-1])
+        lam2 = damping_from_sigma(sigma_min, sigma_threshold, lambda_max)
+        qd = w * _damped_solve(A, x, s, U, Vt, lam2)
 
     # Position limits: the interval always contains 0 (no push back), and q + qd*dt stays inside.
     with np.errstate(invalid="ignore"):
         up = np.maximum((hi_q - q) / dt, 0.0)
         down = np.minimum((lo_q - q) / dt, 0.0)
-    clamped = np.clip(qd, down, up)
+    clamped = np.minimum(np.maximum(qd, down), up)
     limited = clamped != qd
     qd = clamped
 
@@ -211,7 +229,7 @@ def reference_joint_velocity(
         qd = qd * scale
     else:
         scale = 1.0
-    qd = np.clip(qd, -vmax, vmax)  # round-off guard only
+    qd = np.minimum(np.maximum(qd, -vmax), vmax)  # round-off guard only
     return IkResult(
         qd=qd,
         damping=lam2,

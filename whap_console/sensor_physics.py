@@ -15,17 +15,20 @@ For sensor ``i`` (position ``p``, outward unit normal ``n``) and obstacle ``k`` 
 ``d`` and closest surface point ``c`` (:func:`whap_console.obstacles.distance_details`), the obstacle
 shields a fraction
 
-    s_ik = A(d) · G(θ) · Φ(d)                        ∈ [0, 1]
+    s_ik = A(d) · G(ρ, h) · Φ(c, d)                  ∈ [0, 1]
 
 of the field, where (``d⁺ = max(d, 0)``):
 
 * amplitude ``A(d) = 1 / (1 + (d⁺/d_half)^p)`` — how strongly a surface at distance ``d`` intercepts
   field lines that could reach it. It saturates at contact (``A(0) = 1``) and falls as a power law far
   away (fringing fields of a small electrode pair decay like a multipole, ``∝ d^-p``).
-* directivity ``G = ((1 + cos θ')/2)^q`` with ``cos θ' = (n·(c − p) + ℓ)/(d⁺ + ℓ)`` (clipped to 1) — the
-  field leaves the front face; ``θ`` is the angle between the sensor normal and the direction to the
-  closest point, so an obstacle behind the sensor (the robot side, ``θ = 180°``) is essentially not seen.
-  The contact length ``ℓ`` blends ``G`` smoothly to 1 at contact (``d ≤ 0`` gives ``G = 1``).
+* directivity ``G = exp(−ρ² / (2 γ² w(d)²)) · clip(1 + h/ℓ_b, 0, 1)`` — the field fans out from the
+  sensor axis: ``ρ`` is the lateral offset of the closest point from the sensor axis and ``h = n·(c − p)``
+  its height above the sensor plane (``ρ² = d² − h²``); ``w(d)`` is the footprint half-width below. An
+  obstacle whose closest point is behind the sensor plane (the robot side, shielded by the grounded
+  middle layer) fades out within ``ℓ_b`` and gives no response. Because the closest point of an
+  off-centre pipe moves toward the sensor axis as the pipe approaches, the off-centre curves of Fig. 3
+  stay monotone (closer is never read as farther). At contact ``ρ, h → 0`` and ``G → 1``.
 * coverage ``Φ`` — the fraction of the field's footprint that the obstacle's lateral extent covers. The
   footprint around the closest point has a logistic (``sech²``) lateral profile of half-width
   ``w(d) = sqrt(w0² + (κ d⁺)²)``, which grows with distance, so the fraction of it inside ``[−a, b]`` is
@@ -120,19 +123,19 @@ class SensorPhysicsParams:
         footprint_halfwidth: ``w0``, lateral half-width of the field footprint at the sensor face [m]
             (the electrode pair is 38 mm across).
         footprint_growth: ``κ``, growth of the footprint half-width per metre of distance [m/m].
-        directivity_exponent: ``q`` of ``G = ((1 + cos θ)/2)^q`` [-].
-        contact_length: ``ℓ``, length over which the directivity blends to 1 at contact [m].
+        directivity_width: ``γ``, width of the lateral directivity in footprint half-widths [-].
+        rear_cutoff_length: ``ℓ_b``, depth behind the sensor plane over which the response fades to 0 [m].
         noise_rms: standard deviation of the Gaussian reading noise [V] (paper: 2–5 mV rms).
     """
 
     v_bias: float = 2.0
-    full_scale: float = 1.12
+    full_scale: float = 1.13
     half_shield_distance: float = 0.100
     decay_exponent: float = 4.0
     footprint_halfwidth: float = 0.015
-    footprint_growth: float = 0.5
-    directivity_exponent: float = 4.0
-    contact_length: float = 0.002
+    footprint_growth: float = 0.6
+    directivity_width: float = 1.0
+    rear_cutoff_length: float = 0.010
     noise_rms: float = 0.003
 
     def __post_init__(self) -> None:
@@ -143,11 +146,11 @@ class SensorPhysicsParams:
                 raise ConfigError(None, f"sensor_physics.{f.name}", f"must be a finite number, got {v!r}")
             object.__setattr__(self, f.name, float(v))
         positive = ("v_bias", "full_scale", "half_shield_distance", "decay_exponent", "footprint_halfwidth",
-                    "contact_length")
+                    "directivity_width", "rear_cutoff_length")
         for name in positive:
             if getattr(self, name) <= 0.0:
                 raise ConfigError(None, f"sensor_physics.{name}", f"must be > 0, got {getattr(self, name)}")
-        for name in ("footprint_growth", "directivity_exponent", "noise_rms"):
+        for name in ("footprint_growth", "noise_rms"):
             if getattr(self, name) < 0.0:
                 raise ConfigError(None, f"sensor_physics.{name}", f"must be >= 0, got {getattr(self, name)}")
         if self.full_scale > self.v_bias:
@@ -178,9 +181,9 @@ class SensorPhysics:
         self._inv_d_half = 1.0 / p.half_shield_distance
         self._w0_sq = p.footprint_halfwidth ** 2
         self._kappa = p.footprint_growth
-        self._ell = p.contact_length
+        self._neg_half_inv_gamma_sq = -0.5 / p.directivity_width ** 2
+        self._inv_rear = 1.0 / p.rear_cutoff_length
         self._pow_p = _power(p.decay_exponent)
-        self._pow_q = _power(p.directivity_exponent)
 
     @property
     def v_far(self) -> float:
@@ -203,18 +206,22 @@ class SensorPhysics:
             return d
         dpos = np.maximum(d, 0.0)
 
-        # directivity G(θ): direction to the closest point, in each obstacle's frame
+        # directivity G: lateral offset ρ of the closest point from the sensor axis, relative to the
+        # footprint, and the rear cut-off on its height h above the sensor plane (inside: h >= 0, ρ = 0)
         normal_local = np.asarray(normal_in_world, dtype=float) @ det.rotation_obstacle_to_world  # (K,m,3)
         toward = ((det.closest_in_obstacle - det.point_in_obstacle) * normal_local) @ _ONES3  # n·(c-p) [m]
-        cos_t = np.minimum((np.maximum(toward, -dpos) + self._ell) / (dpos + self._ell), 1.0)
-        g = self._pow_q((1.0 + cos_t) * 0.5)
+        height = np.maximum(toward, -dpos)
+        lateral_sq = np.maximum(dpos * dpos - height * height, 0.0)  # ρ² = |c - p|² - h² [m²]
+        kd = self._kappa * dpos
+        w_sq = kd * kd + self._w0_sq  # footprint half-width² [m²]
+        g = np.exp(lateral_sq * (self._neg_half_inv_gamma_sq / w_sq))
+        g *= np.minimum(np.maximum(height * self._inv_rear + 1.0, 0.0), 1.0)
 
         # amplitude A(d) (times the 1/8 of the three doubled coverage factors)
-        amp = 0.125 / (1.0 + self._pow_p(dpos * self._inv_d_half))  # × 1/8 of the coverage below
+        amp = 0.125 / (1.0 + self._pow_p(dpos * self._inv_d_half))
 
         # coverage Φ with a footprint of half-width w(d)
-        kd = self._kappa * dpos
-        inv_w = (1.0 / np.sqrt(kd * kd + self._w0_sq))[..., None]  # (K,m,1) [1/m]
+        inv_w = (1.0 / np.sqrt(w_sq))[..., None]  # (K,m,1) [1/m]
         extent, extent_across = obstacles.derived("whap_extents", _lateral_extents)  # (K,1,3) [m]
         e = extent * inv_w
         c = det.closest_in_obstacle * inv_w

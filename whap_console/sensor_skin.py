@@ -51,14 +51,18 @@ class SensorSkin:
     ring_width: float = 0.004
     source: str | None = None
     links: list[str] = field(init=False)
-    indices_by_link: dict[str, np.ndarray] = field(init=False)
+    indices_by_link: dict[str, np.ndarray | slice] = field(init=False)
 
     def __post_init__(self) -> None:
         self.position_in_link = np.asarray(self.position_in_link, dtype=float).reshape(-1, 3)
         self.normal_in_link = np.asarray(self.normal_in_link, dtype=float).reshape(-1, 3)
         self.links = list(dict.fromkeys(self.link_names))
-        self.indices_by_link = {l: np.array([i for i, n in enumerate(self.link_names) if n == l], dtype=int)
-                                for l in self.links}
+        self.indices_by_link = {}
+        for l in self.links:
+            idx = np.array([i for i, n in enumerate(self.link_names) if n == l], dtype=int)
+            # contiguous groups index as slices (views, several times faster on the hot path)
+            contiguous = idx.size and np.array_equal(idx, np.arange(idx[0], idx[-1] + 1))
+            self.indices_by_link[l] = slice(int(idx[0]), int(idx[-1]) + 1) if contiguous else idx
 
     @property
     def count(self) -> int:

@@ -111,7 +111,35 @@ def _vector(name: str, x, size: int) -> np.ndarray:
     return a
 
 
-def _prepare(sensor_jacobian, readings, c_max, c_min, qd_ref, valid, eps: float) -> _Prepared:
+def _prepare_fast(J, c, cmax, cmin, qd, eps: float) -> _Prepared | None:
+    """The common case (all sensors valid, finite readings): the same arithmetic with fewer passes."""
+    if c.size == 0 or not np.isfinite(c).all():
+        return None
+    dc = cmax - cmin
+    if not dc.min() > 0.0:
+        return None
+    Js = np.where(np.abs(J) >= eps, J, 0.0)
+    e_c = np.minimum(np.maximum(cmax - c, 0.0), dc)
+    zd_ref = Js @ qd
+    k_diag = np.maximum(zd_ref, 0.0) / dc
+    return _Prepared(J=Js, qd_ref=qd, dc=dc, e_c=e_c, g=None, zd_ref=zd_ref, k_diag=k_diag,
+                     valid=_ALL_VALID)
+
+
+_ALL_VALID = None  # marker: every row valid (the fast path)
+
+
+def _prepare(sensor_jacobian, readings, c_max, c_min, qd_ref, valid, eps: float, fast: bool = True) -> _Prepared:
+    if fast and (valid is None or (type(valid) is np.ndarray and valid.dtype == bool and valid.all())) \
+            and type(sensor_jacobian) is np.ndarray and sensor_jacobian.ndim == 2:
+        m, n = sensor_jacobian.shape
+        c, cmax, cmin, qd = (np.asarray(v, dtype=float) for v in (readings, c_max, c_min, qd_ref))
+        if c.shape == cmax.shape == cmin.shape == (m,) and qd.shape == (n,) and np.isfinite(qd).all() \
+                and (valid is None or valid.shape == (m,)) \
+                and np.isfinite(sensor_jacobian).all():
+            fast = _prepare_fast(sensor_jacobian, c, cmax, cmin, qd, eps)
+            if fast is not None:
+                return fast
     J = np.asarray(sensor_jacobian, dtype=float)
     if J.ndim != 2:
         raise WhapFilterInputError(f"sensor_jacobian must be 2-D (m, n), got shape {J.shape}")
@@ -152,7 +180,7 @@ def _prepare(sensor_jacobian, readings, c_max, c_min, qd_ref, valid, eps: float)
 def _gains(qd_ref: np.ndarray, qd_f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Per-direction filter values (Fig. 6b): ``q̇_f/q̇_r`` in the commanded direction, 1 otherwise."""
     ratio = np.divide(qd_f, qd_ref, out=np.ones_like(qd_ref), where=qd_ref != 0.0)
-    ratio = np.clip(ratio, 0.0, 1.0)
+    ratio = np.minimum(np.maximum(ratio, 0.0), 1.0)
     gain_pos = np.where(qd_ref > 0.0, ratio, 1.0)
     gain_neg = np.where(qd_ref < 0.0, ratio, 1.0)
     return gain_pos, gain_neg
@@ -200,29 +228,41 @@ def whap_filter_eq14(
     p = _prepare(sensor_jacobian, readings, c_max, c_min, qd_ref, valid, eps)
     m, n = p.J.shape
     ke = p.k_diag * p.e_c  # (m,) excess approach speed K_ii e_ic [m/s], >= 0
-    nz = p.J != 0.0
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ratio = np.divide(ke[:, None], p.J, out=np.zeros_like(p.J), where=nz)  # (m, n)
-    cand_pos = np.where(p.J > 0.0, ratio, 0.0)
-    cand_neg = np.where(p.J < 0.0, -ratio, 0.0)
-    if m:
-        e_pos = cand_pos.max(axis=0)
-        e_neg = cand_neg.max(axis=0)
-        act_pos = np.where(e_pos > 0.0, cand_pos.argmax(axis=0), -1)
-        act_neg = np.where(e_neg > 0.0, cand_neg.argmax(axis=0), -1)
-    else:
-        e_pos = np.zeros(n)
-        e_neg = np.zeros(n)
-        act_pos = np.full(n, -1)
-        act_neg = np.full(n, -1)
     qd = p.qd_ref
-    qd_f = np.where(qd > 0.0, np.maximum(qd - e_pos, 0.0), np.where(qd < 0.0, np.minimum(qd + e_neg, 0.0), 0.0))
-    # Round-off snap: at d_min a single joint gets e = (J q̇_r)/J = q̇_r only up to an ulp; the paper's
-    # boundary condition (§4) is an exact stop.
-    qd_f = np.where(np.abs(qd_f) <= _SNAP * np.abs(qd), 0.0, qd_f)
-    # Fig. 6b filter value: 1 − min(1, e/|q̇_r|) = q̇_f/q̇_r in the commanded direction, 1 in the other one.
-    gain_pos, gain_neg = _gains(qd, qd_f)
-    zd_f = np.maximum(p.zd_ref, 0.0) * p.g
+    # Only rows with K_ii e_ic > 0 (nearer than d_max AND approaching) can limit a joint: reduce to them.
+    rows = np.flatnonzero(ke > 0.0)
+    e_pos = np.zeros(n)
+    e_neg = np.zeros(n)
+    act_pos = np.full(n, -1)
+    act_neg = np.full(n, -1)
+    if rows.size:
+        Jr = p.J[rows]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratio = ke[rows, None] / Jr  # (r, n); zero entries of J give ±inf/nan, masked below
+        cand_pos = np.where(Jr > 0.0, ratio, 0.0)
+        cand_neg = np.where(Jr < 0.0, -ratio, 0.0)
+        ip = cand_pos.argmax(axis=0)
+        ineg = cand_neg.argmax(axis=0)
+        cols = np.arange(n)
+        e_pos = cand_pos[ip, cols]
+        e_neg = cand_neg[ineg, cols]
+        act_pos = np.where(e_pos > 0.0, rows[ip], -1)
+        act_neg = np.where(e_neg > 0.0, rows[ineg], -1)
+        qd_f = np.where(qd > 0.0, np.maximum(qd - e_pos, 0.0), np.where(qd < 0.0, np.minimum(qd + e_neg, 0.0), 0.0))
+        # Round-off snap: at d_min a single joint gets e = (J q̇_r)/J = q̇_r only up to an ulp; the paper's
+        # boundary condition (§4) is an exact stop.
+        qd_f = np.where(np.abs(qd_f) <= _SNAP * np.abs(qd), 0.0, qd_f)
+        # Fig. 6b filter value: 1 − min(1, e/|q̇_r|) = q̇_f/q̇_r in the commanded direction, 1 in the other.
+        gain_pos, gain_neg = _gains(qd, qd_f)
+    else:  # nothing near and approaching: q̇_f = q̇_r exactly
+        qd_f = qd.copy()
+        gain_pos = np.ones(n)
+        gain_neg = np.ones(n)
+    if p.valid is _ALL_VALID:
+        g = np.minimum(np.maximum(1.0 - p.e_c / p.dc, 0.0), 1.0)
+        zd_f = np.maximum(p.zd_ref, 0.0) * g
+    else:
+        zd_f = np.where(p.valid, np.maximum(p.zd_ref, 0.0) * p.g, 0.0)
     return WhapFilterResult(
         qd_filtered=qd_f,
         gain_pos=gain_pos,
@@ -234,7 +274,7 @@ def whap_filter_eq14(
         e_c=p.e_c,
         k_diag=p.k_diag,
         zd_ref=p.zd_ref,
-        zd_filtered=np.where(p.valid, zd_f, 0.0),
+        zd_filtered=zd_f,
     )
 
 
@@ -267,7 +307,7 @@ def whap_filter_eq8(
     gets ``ż_if = 0``, so joints that individually push it toward the obstacle are stopped — this is where
     Eq. 8 is "rather conservative". Arguments, returns and errors as :func:`whap_filter_eq14`.
     """
-    p = _prepare(sensor_jacobian, readings, c_max, c_min, qd_ref, valid, eps)
+    p = _prepare(sensor_jacobian, readings, c_max, c_min, qd_ref, valid, eps, fast=False)
     m, n = p.J.shape
     zd_f = np.where(p.valid, np.maximum(p.zd_ref, 0.0) * p.g, 0.0)  # Eq. 10, >= 0
     active = p.valid & (p.e_c > 0.0)

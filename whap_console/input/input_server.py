@@ -59,6 +59,22 @@ _CONTENT_TYPES = {".html": "text/html; charset=utf-8", ".js": "text/javascript; 
 _WILDCARD_HOSTS = ("", "0.0.0.0", "::", "[::]")
 
 
+class _ServerLog(logging.LoggerAdapter):
+    """websockets' logger: malformed HTTP (port scanners, junk) is counted and logged at DEBUG, not as an ERROR
+    traceback; everything else passes through."""
+
+    def __init__(self, server: "InputServer"):
+        super().__init__(log, {})
+        self.server = server
+
+    def log(self, level, msg, *args, **kwargs):  # noqa: D102
+        if msg == "opening handshake failed":
+            with self.server._lock:
+                self.server._refused["bad_http"] += 1
+            level = logging.DEBUG
+        super().log(level, msg, *args, **kwargs)
+
+
 @dataclass
 class _Conn:
     """Book-keeping for one websocket connection."""
@@ -232,7 +248,7 @@ class InputServer:
                 self._handler, self.host if self.host not in ("",) else None, self._req_port,
                 process_request=self._process_request, max_size=self.transport_max_bytes, max_queue=16,
                 compression=None, ping_interval=5, ping_timeout=5, close_timeout=0.5, open_timeout=5,
-                server_header="whap-console", logger=log,
+                server_header="whap-console", logger=_ServerLog(self),
             )
         except OSError as e:
             self._start_error = e

@@ -1,0 +1,292 @@
+"""Headless Chromium against the real input page with a mocked ``navigator.getGamepads``.
+
+Asserts, on the arbiter (what the control loop reads): motion only while the deadman is held, the default
+mapping's signs, keyboard jogging, and that after the page stops sending the twist is zero within 100 ms of the
+last frame *by the server's clock*.
+
+Timing tolerance: the arbiter evaluates the watchdog lazily at the time it is asked, so the exact boundary is
+checked deterministically with explicit server times (``current(now=last + 0.0999)`` moves,
+``current(now=last + 0.1001)`` does not); the live poll loop (every ~1 ms from the test thread) only has to see
+zero no later than ``last + 0.1 s + POLL_TOLERANCE_S`` (20 ms for thread scheduling of the poller, not of the
+server), and never before ``last + 0.1 s``.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from whap_console.input.arbiter import InputArbiter
+from whap_console.input.input_server import InputServer
+
+CHROMIUM = "/usr/bin/chromium"
+ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
+        "--disable-sync", "--no-first-run"]
+ARTIFACTS = Path(__file__).resolve().parent / "artifacts"
+POLL_TOLERANCE_S = 0.02
+
+FAKE_PAD = r"""
+(() => {
+  const pad = { id: "Fake Standard Pad (STANDARD GAMEPAD Vendor: 0000 Product: 0000)", mapping: "standard",
+                index: 0, connected: true, axes: [0, 0, 0, 0], buttons: new Array(17).fill(0), present: true };
+  window.__pad = pad;
+  const snapshot = () => ({
+    id: pad.id, index: 0, mapping: pad.mapping, connected: pad.connected, timestamp: performance.now(),
+    axes: pad.axes.slice(),
+    buttons: pad.buttons.map((v) => ({ pressed: v > 0.5, touched: v > 0, value: v })),
+  });
+  Object.defineProperty(Navigator.prototype, "getGamepads", {
+    configurable: true, writable: true,
+    value: function () { return pad.present ? [snapshot(), null, null, null] : [null, null, null, null]; },
+  });
+})();
+"""
+
+
+def _playwright_or_skip():
+    try:
+        from playwright.sync_api import sync_playwright  # noqa: F401
+    except ImportError:
+        if os.environ.get("CI") == "true":
+            pytest.fail("playwright is required in CI")
+        pytest.skip("playwright not installed")
+    if not Path(CHROMIUM).exists():
+        if os.environ.get("CI") == "true":
+            pytest.fail(f"{CHROMIUM} is required in CI")
+        pytest.skip(f"{CHROMIUM} not found")
+    return sync_playwright
+
+
+def wait_for(pred, timeout=3.0, step=0.002):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if pred():
+            return True
+        time.sleep(step)
+    return pred()
+
+
+@pytest.fixture(scope="module")
+def browser():
+    sync_playwright = _playwright_or_skip()
+    with sync_playwright() as p:
+        try:
+            b = p.chromium.launch(executable_path=CHROMIUM, args=ARGS, headless=True)
+        except Exception as e:  # pragma: no cover - broken browser install
+            if os.environ.get("CI") == "true":
+                raise
+            pytest.skip(f"chromium does not start: {e}")
+        yield b
+        b.close()
+
+
+@pytest.fixture
+def setup(browser):
+    arb = InputArbiter()
+    srv = InputServer(arb).start()
+    key = arb.connect("viser-1")          # what the console does for each viser client
+    ctx = browser.new_context(viewport={"width": 320, "height": 560})
+    ctx.add_init_script(FAKE_PAD)
+    page = ctx.new_page()
+    errors: list[str] = []
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    page.goto(srv.page_url(link=key))
+    page.wait_for_function("window.__whapInput && window.__whapInput.connected && window.__whapInput.config")
+    yield arb, srv, page
+    ctx.close()
+    srv.stop()
+    assert not errors, errors
+
+
+def pad(page, axes=None, buttons=None):
+    """Set the fake pad's axes {index: value} / buttons {index: value}."""
+    js = ""
+    for i, v in (axes or {}).items():
+        js += f"window.__pad.axes[{i}] = {v};"
+    for i, v in (buttons or {}).items():
+        js += f"window.__pad.buttons[{i}] = {v};"
+    page.evaluate(js or "0")
+
+
+DEADMAN = 4
+
+
+@pytest.mark.browser
+def test_gamepad_deadman_signs_and_watchdog(setup):
+    arb, srv, page = setup
+    assert arb.take_control("viser-1")
+    arb.set_active_source("gamepad")
+
+    # stick up, deadman released: frames arrive, nothing moves
+    pad(page, axes={1: -1.0})
+    assert wait_for(lambda: arb.current().status == "deadman released")
+    time.sleep(0.15)
+    assert not arb.current().moving and np.all(arb.current().twist_fraction == 0)
+
+    # deadman held: left stick up -> +vx, nothing else
+    pad(page, buttons={DEADMAN: 1})
+    assert wait_for(lambda: arb.current().moving)
+    assert wait_for(lambda: arb.current().twist_fraction[0] > 0.99)
+    tw = arb.current().twist_fraction
+    assert np.all(tw[1:] == 0)
+
+    # other documented signs, deadman still held
+    checks = [({1: 0.0, 0: -1.0}, {}, 1, +1),      # left stick left  -> +vy
+              ({0: 0.0, 3: -1.0}, {}, 4, +1),      # right stick up   -> +wy
+              ({3: 0.0, 2: -1.0}, {}, 5, +1),      # right stick left -> +wz
+              ({2: 0.0}, {7: 1}, 2, +1),           # RT               -> +vz
+              ({}, {7: 0, 6: 1}, 2, -1)]           # LT               -> -vz
+    for axes, buttons, k, sign in checks:
+        pad(page, axes=axes, buttons=buttons)
+        assert wait_for(lambda: np.sign(arb.current().twist_fraction[k]) == sign
+                        and np.count_nonzero(arb.current().twist_fraction) == 1), (axes, buttons,
+                                                                                     arb.current())
+    pad(page, buttons={6: 0})
+    pad(page, axes={1: -1.0})
+
+    # releasing the deadman stops at once (next frame); pressing again resumes
+    pad(page, buttons={DEADMAN: 0})
+    assert wait_for(lambda: not arb.current().moving, timeout=0.5)
+    assert arb.current().status == "deadman released"
+    pad(page, buttons={DEADMAN: 1})
+    assert wait_for(lambda: arb.current().moving)
+
+    ARTIFACTS.mkdir(exist_ok=True)
+    page.wait_for_timeout(150)  # let the status line catch up for the picture
+    page.screenshot(path=str(ARTIFACTS / "input_page_driving.png"), full_page=True)
+
+    # the page goes silent (streaming loop stopped, socket still open): watchdog
+    page.evaluate("window.__whapInput.stop()")
+    t_zero = None
+    end = time.monotonic() + 1.0
+    while time.monotonic() < end:
+        now = arb.clock()
+        if not arb.current(now).moving:
+            t_zero = now
+            break
+        time.sleep(0.001)
+    assert t_zero is not None, "twist never went to zero after the page stopped"
+    wd = arb.watchdog("gamepad")
+    last = wd.last_receipt_s
+    out = arb.current(t_zero)
+    assert out.status == "input lost" and np.all(out.twist_fraction == 0)
+    assert t_zero - last > 0.1                                   # not earlier than the timeout ...
+    assert t_zero - last <= 0.1 + POLL_TOLERANCE_S, t_zero - last  # ... and within 100 ms (+ poll tolerance)
+    # the exact boundary, on the server's clock
+    assert arb.current(last + 0.0999).moving and not arb.current(last + 0.1001).moving
+    # nothing arrives later that would restart it
+    time.sleep(0.2)
+    assert wd.last_receipt_s == last and arb.current().status == "input lost"
+
+    # fresh frames with the deadman still held: stays stopped until a release + re-press
+    page.evaluate("window.__whapInput.start()")
+    assert wait_for(lambda: arb.watchdog("gamepad").last_receipt_s > last)
+    time.sleep(0.1)
+    assert arb.current().status == "rearm deadman" and not arb.current().moving
+    pad(page, buttons={DEADMAN: 0})
+    assert wait_for(lambda: arb.current().status == "deadman released")
+    pad(page, buttons={DEADMAN: 1})
+    assert wait_for(lambda: arb.current().moving)
+
+    # the pad disconnects: the page stops sending gamepad frames, the watchdog stops the arm
+    page.evaluate("window.__pad.present = false")
+    assert wait_for(lambda: arb.current().status == "input lost", timeout=1.0)
+    st = srv.stats()
+    assert st["rejected"] == {}
+    page.screenshot(path=str(ARTIFACTS / "input_page_input_lost.png"), full_page=True)
+
+
+@pytest.mark.browser
+def test_stream_rate_at_least_50hz(setup):
+    """Gamepad frames counted at receipt by the server over 0.5 s of its own clock (sent even when unchanged)."""
+    arb, srv, page = setup
+    arb.take_control("viser-1")
+    wd = arb.watchdog("gamepad")
+    assert wait_for(lambda: wd.frames > 0)
+    n0, t0 = wd.frames, arb.clock()
+    time.sleep(0.5)
+    n1, t1 = wd.frames, arb.clock()
+    rate = (n1 - n0) / (t1 - t0)
+    assert rate >= 50, rate
+    assert max(c["rate_hz"] for c in srv.connections()) >= 50
+
+
+@pytest.mark.browser
+def test_keyboard_jog_and_take_control_button(setup):
+    arb, srv, page = setup
+    page.click("#take")                          # the page itself asks to drive (no token configured)
+    assert wait_for(lambda: arb.driver == "viser-1")
+    page.select_option("#source", "keyboard")
+    assert wait_for(lambda: arb.active_source == "keyboard")
+    page.click("#pad")                           # focus the page
+    page.keyboard.down("w")
+    time.sleep(0.1)
+    assert not arb.current().moving              # no deadman yet
+    page.keyboard.down("Shift")
+    assert wait_for(lambda: arb.current().twist_fraction[0] > 0)
+    tw = arb.current().twist_fraction
+    assert tw[0] == pytest.approx(0.5) and np.all(tw[1:] == 0)
+    page.keyboard.up("Shift")
+    assert wait_for(lambda: not arb.current().moving, timeout=0.5)
+    page.keyboard.up("w")
+    page.keyboard.down("Space")
+    page.keyboard.down("a")
+    assert wait_for(lambda: arb.current().twist_fraction[1] > 0)
+    assert arb.current().moving and arb.current().twist_fraction[1] == pytest.approx(0.5)
+    page.keyboard.up("a")
+    page.keyboard.up("Space")
+    page.click("#stop")
+    assert wait_for(lambda: arb.current().status == "stopped")
+
+
+@pytest.mark.browser
+def test_page_works_inside_an_iframe_from_another_local_port(browser):
+    """Like the viser panel: a parent page on another port embeds the input page with allow="gamepad"."""
+    import http.server
+    import threading
+
+    arb = InputArbiter()
+    srv = InputServer(arb).start()
+    key = arb.connect("viser-2")
+    arb.take_control("viser-2")
+    arb.set_active_source("gamepad")
+    parent_html = f"<!DOCTYPE html><html><body><h1>console</h1>{srv.iframe_html(link=key)}</body></html>".encode()
+
+    class Parent(http.server.BaseHTTPRequestHandler):
+        def do_GET(self):  # noqa: N802
+            self.send_response(200)
+            self.send_header("Content-Type", "text/html")
+            self.send_header("Content-Length", str(len(parent_html)))
+            self.end_headers()
+            self.wfile.write(parent_html)
+
+        def log_message(self, *a):
+            pass
+
+    httpd = http.server.ThreadingHTTPServer(("127.0.0.1", 0), Parent)
+    th = threading.Thread(target=httpd.serve_forever, daemon=True)
+    th.start()
+    ctx = browser.new_context()
+    ctx.add_init_script(FAKE_PAD)  # init scripts run in every frame, so the iframe sees the fake pad
+    try:
+        page = ctx.new_page()
+        page.goto(f"http://127.0.0.1:{httpd.server_address[1]}/")
+        frame = page.frame_locator("iframe")
+        frame.locator("#conn").wait_for()
+        assert wait_for(lambda: arb.watchdog("gamepad").frames > 5)
+        child = next(f for f in page.frames if f.url.startswith(srv.page_url()[:-1]))
+        child.evaluate("window.__pad.axes[1] = -1; window.__pad.buttons[4] = 0")
+        assert wait_for(lambda: arb.current().status == "deadman released")
+        child.evaluate("window.__pad.buttons[4] = 1")
+        assert wait_for(lambda: arb.current().twist_fraction[0] > 0.99)
+        assert srv.stats()["refused_handshakes"] == {}
+    finally:
+        ctx.close()
+        httpd.shutdown()
+        httpd.server_close()
+        th.join()
+        srv.stop()

@@ -1,0 +1,107 @@
+"""Benchmark (not a test): server-side cost of one console scene update — robot pose + 49 sensor colours.
+
+``python -m whap_console.ui.bench_scene`` prints the median [µs] of :meth:`SceneView.update` for a moving arm
+and changing readings (every update has new joint values and new colours, the worst case), measured on a
+real ``ViserServer`` on a free loopback port (no browser needed: viser queues the messages the same way; the
+websocket encoding then happens on viser's event-loop thread, which :func:`cpu_of_running_console` includes).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+
+import numpy as np
+
+
+def median_scene_update_us(repeats: int = 2000) -> dict:
+    """Median / p90 wall time [µs] of one full scene update (link poses + 49 colours) on a live server."""
+    import viser
+
+    from ..robot_model import RobotModel
+    from ..sensor_physics import SensorPhysics, SensorPhysicsParams, calibrate
+    from ..sensor_skin import load_skin
+    from .scene import SceneView
+
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        robot = RobotModel()
+        skin = load_skin()
+        physics = SensorPhysics(SensorPhysicsParams())
+        cal = calibrate(physics, skin.count)
+        view = SceneView(server, robot, skin, cal, physics.v_far)
+        view.build()
+        rng = np.random.default_rng(0)
+        q0 = robot.home
+        span = np.linspace(cal.c_min[0] - 0.05, physics.v_far, 64)
+        times = np.empty(repeats)
+        for i in range(repeats + 50):
+            q = q0 + 0.3 * np.sin(0.01 * i + np.arange(robot.n))
+            readings = rng.choice(span, size=skin.count)
+            t0 = time.perf_counter()
+            view.update(q, readings)
+            dt = time.perf_counter() - t0
+            if i >= 50:
+                times[i - 50] = dt
+        return {"scene_update_median_us": float(np.median(times) * 1e6),
+                "scene_update_p90_us": float(np.percentile(times, 90) * 1e6), "repeats": repeats}
+    finally:
+        server.stop()
+
+
+def cpu_of_running_console(seconds: float = 10.0, rate: float = 100.0, browser: bool = True) -> dict:
+    """CPU use [% of one core] of this process running a full console at ``rate`` Hz, optionally with one
+    headless Chromium connected (playwright + /usr/bin/chromium; its own CPU is not counted).
+
+    Measured from /proc/self/stat utime+stime deltas (no psutil)."""
+    import os
+
+    from .console import Console
+
+    def cpu_s() -> float:
+        with open("/proc/self/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+    console = Console(port=0, rate=rate)
+    console.start()
+    pw = browser_obj = None
+    try:
+        if browser:
+            from playwright.sync_api import sync_playwright
+
+            pw = sync_playwright().start()
+            browser_obj = pw.chromium.launch(executable_path="/usr/bin/chromium", headless=True, args=[
+                "--no-sandbox", "--disable-gpu", "--use-gl=swiftshader", "--enable-unsafe-swiftshader",
+                "--disable-background-networking", "--disable-component-update", "--disable-sync",
+                "--no-first-run"])
+            page = browser_obj.new_page(viewport={"width": 1280, "height": 800})
+            page.goto(console.url)
+            page.wait_for_selector("canvas", timeout=30000)
+        time.sleep(3.0)  # settle (initial scene transfer)
+        c0, w0, s0 = cpu_s(), time.perf_counter(), console.loop.stats.steps
+        time.sleep(seconds)
+        c1, w1, s1 = cpu_s(), time.perf_counter(), console.loop.stats.steps
+        return {"cpu_percent_one_core": 100.0 * (c1 - c0) / (w1 - w0), "control_rate_hz": (s1 - s0) / (w1 - w0),
+                "scene_updates_hz": console.ui_stats.get("scene_hz", 0.0), "browser": browser,
+                "step_time_median_ms": console.loop.stats.step_time_median_ms}
+    finally:
+        if browser_obj is not None:
+            browser_obj.close()
+        if pw is not None:
+            pw.stop()
+        console.stop()
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    out = median_scene_update_us()
+    if "--cpu" in argv:
+        out.update(cpu_of_running_console(browser="--no-browser" not in argv))
+    print(json.dumps(out, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
