@@ -25,7 +25,7 @@ from whap_console.obstacles import Obstacle  # noqa: E402
 from whap_console.paths import SCENARIO_DIR  # noqa: E402
 from whap_console.robot_model import RobotModel  # noqa: E402
 from whap_console.scenario import Scenario, load_scenario, same_scene, scenario_to_toml  # noqa: E402
-from whap_console.scenes import FIG6_SENSORS, pipe_facing_sensors  # noqa: E402
+from whap_console.scenes import FIG6_SENSORS, default_obstacles  # noqa: E402
 from whap_console.sensor_skin import load_skin  # noqa: E402
 from whap_console.simulation import SimConfig  # noqa: E402
 
@@ -33,19 +33,19 @@ S45 = math.sqrt(0.5)
 
 
 def fig6_pipe() -> tuple[Scenario, str]:
-    robot, skin = RobotModel.puma560(), load_skin()
-    robot.update(robot.home)
-    pipe = pipe_facing_sensors(robot, skin, FIG6_SENSORS, 0.20)
+    robot = RobotModel.puma560()
+    pipe = default_obstacles(gap=0.20)[0]
     sc = Scenario(
         name="fig6_pipe",
-        description=("The paper's Fig. 6 set-up: the 60 mm steel pipe 200 mm from the forearm's inner face, on "
-                     "the axis of sensors L3_in_r0c2 / L3_in_r1c2, PUMA at home. Drive the tool along +y "
-                     "(toward the pipe): the WHAP filter slows the arm from d_max = 100 mm and stops it at "
-                     "d_min = 30 mm."),
-        config=SimConfig(noise_rms=0.003, seed=0, strategy="whap", d_min=0.030, d_max=0.100),
+        description=("The paper's Fig. 6 set-up: the 60 mm steel pipe standing about 200 mm from the forearm's "
+                     "inner face, on the path of the sensor row " + ", ".join(FIG6_SENSORS) + " when the waist "
+                     "(joint 1) turns; PUMA at home, 3 mV rms noise. Turn the waist toward the pipe (a constant "
+                     "tool-frame twist, as `whap-console reproduce fig6` does): the WHAP filter slows the arm "
+                     "from d_max = 100 mm and stops it at d_min = 30 mm."),
+        config=SimConfig(noise_rms=0.003, seed=0, strategy="whap", d_min=0.030, d_max=0.100, twist_frame="tool"),
         obstacles=[pipe], start_pose=robot.home, start_pose_name="home")
-    notes = ("Same geometry as whap_console.scenes.default_obstacles(gap=0.2) and `whap-console reproduce fig6`\n"
-             "(pipe position/axis computed from the robot model by scripts/generate_scenarios.py).")
+    notes = ("Same pipe as whap_console.scenes.default_obstacles(gap=0.2) and `whap-console reproduce fig6`\n"
+             "(scenes.fig6_pipe; position and axis computed from the robot model by scripts/generate_scenarios.py).")
     return sc, notes
 
 

@@ -15,6 +15,7 @@ is a root of ``det J_e`` along one joint, refined by bisection to machine precis
 from __future__ import annotations
 
 import math
+import zlib
 
 import numpy as np
 import pytest
@@ -182,7 +183,7 @@ def test_10000_configurations_no_nan_speeds_within_limits_no_step_past_a_limit()
 
 @pytest.mark.parametrize("strategy", strategy_names())
 def test_every_strategy_keeps_the_limits_at_edge_configurations(strategy):
-    rng = np.random.default_rng(hash(strategy) % 2**32)
+    rng = np.random.default_rng(zlib.crc32(strategy.encode()))
     count = 300
     q, _ = _random_configs(rng, count)
     twists = _random_twists(rng, count)
@@ -235,18 +236,21 @@ def _escape_twists(q: np.ndarray, rng: np.random.Generator):
 
 
 def test_from_every_singular_configuration_some_twist_drives_the_arm_out():
+    """σ_min of ``J_e`` rises from round-off (≤ 1e-8) to ≥ 1e-4 within 10 periods (0.1 s) — or within 40 for
+    the few configurations where the folded elbow (a higher-order singularity: a2 = d4 also puts the wrist
+    centre on joint 2's axis) coincides with the wrist singularity, where σ_min grows only quadratically."""
     rng = np.random.default_rng(7)
     q, kinds = _random_configs(rng, 3000)
     singular = q[(kinds > 0) & (kinds < 4) | (kinds == 5)]
-    singular = singular[[sigma_min(x) < 1e-8 for x in singular]]  # exactly singular (a few % hit a limit)
+    singular = singular[[sigma_min(x) < 1e-8 for x in singular]]  # exactly singular
     assert len(singular) > 500
-    steps = 5
     failures = []
+    slow = 0
     for x in singular:
-        s0 = sigma_min(x)
-        for tw in _escape_twists(x, rng):
-            if sigma_min(_drive(x, tw, steps)) > s0 + 1e-3:
-                break
-        else:
+        if any(sigma_min(_drive(x, tw, 10)) >= 1e-4 for tw in _escape_twists(x, rng)):
+            continue
+        slow += 1
+        if not any(sigma_min(_drive(x, tw, 40)) >= 1e-4 for tw in _escape_twists(x, rng)):
             failures.append(x)
     assert not failures, f"{len(failures)} singular configurations could not be left, e.g. {failures[0]}"
+    assert slow < 0.05 * len(singular)

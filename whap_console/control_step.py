@@ -92,7 +92,8 @@ class Controller:
                              c_min=self.calibration.c_min, d_min=self.calibration.d_min,
                              d_max=self.calibration.d_max,
                              distance_estimate=self.calibration.distance_estimate(readings),
-                             normal_in_world=normals, valid=valid, dt=self.dt, qd_max=robot.qd_max)
+                             normal_in_world=normals, valid=valid, dt=self.dt, qd_max=robot.qd_max,
+                             q_lower=robot.q_lower, q_upper=robot.q_upper)
         out: StrategyOutput = self.strategy(ctx)
         qd_f = self._enforce_limits(q, out.qd_filtered)
         return ControlOutput(ik.qd, qd_f, out.gain_pos, out.gain_neg, ik, J, ctx.distance_estimate, normals,

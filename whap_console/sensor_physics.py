@@ -76,23 +76,34 @@ TARGETS = ("pipe60", "plate")
 
 _ONES3 = np.ones(3)
 _SPHERE_SQUARE = 0.5 * math.sqrt(math.pi)  # half-side of the square with the area of a unit disc
-# per kind code (sphere, cylinder, box, plate): which half_sizes entry is each local axis' half-extent,
-# its scale, and whether the axis is the first of its group (see obstacles.AXIS_GROUP)
-_EXTENT_INDEX = np.array([[0, 0, 0], [0, 0, 1], [0, 1, 2], [0, 1, 2]], dtype=np.intp)
-_EXTENT_SCALE = np.array([[_SPHERE_SQUARE] * 3, [1.0, 1.0, 1.0], [1.0, 1.0, 1.0], [1.0, 1.0, 1.0]])
-_FIRST_OF_GROUP = np.array([[True, False, False], [True, False, True], [True, True, True],
-                            [True, True, True]])
+_CONTACT = 1e-9  # [m] below this |d| the view direction falls back to the nearest face's normal
+# Coverage tables by kind code (sphere, cylinder, box, plate); see _coverage_constants.
+_AXIS_INDEX = np.array([[0, 0, 0], [0, 0, 1], [0, 1, 2], [0, 1, 2]], dtype=np.intp)  # half_sizes entry
+_AXIS_MASK = np.array([[0, 0, 0], [0, 0, 1], [1, 1, 1], [1, 1, 1]], dtype=float)  # straight-edged axes
 assert KIND_CODE == {"sphere": 0, "cylinder": 1, "box": 2, "plate": 3}
 
 
-def _lateral_extents(obstacles: ObstacleArrays):
-    """Half-extents [m] of each obstacle along its local axes for the coverage factor, ``(K, 1, 3)`` twice:
-    ``extent`` (an axis along the face) and ``extent_across`` (inside the face's own axis group: +inf on the
-    group's first axis so that its factor is 1)."""
+def _coverage_constants(obstacles: ObstacleArrays):
+    """Per-obstacle constants of the coverage factor Φ.
+
+    Returns:
+        extent: ``(K, 1, 3)`` half-extent along each local axis that has straight edges [m] (box/plate:
+            all three; cylinder: z, ``L/2``); ``inf`` elsewhere (that axis' factor is then 1).
+        round_radius: ``(K, 1)`` radius of the round cross-section [m] (cylinder ``r``, sphere ``0.886 r``
+            — its disc as the square of equal area; box: ``inf``, i.e. no round factor).
+        round_select: ``(K, 3, 1)``; ``b = 1 + lat · round_select`` (``lat = (1 − u²)/2``) is the weight of
+            the second round factor: cylinder ``u_z²`` (1 when seen end-on), sphere 1.
+    """
     kc = obstacles.kind_code
-    extent = obstacles.half_sizes[np.arange(kc.shape[0])[:, None], _EXTENT_INDEX[kc]] * _EXTENT_SCALE[kc]
-    across = np.where(_FIRST_OF_GROUP[kc], np.inf, extent)
-    return extent[:, None, :], across[:, None, :]
+    hs = obstacles.half_sizes
+    k = kc.shape[0]
+    is_cyl = kc == KIND_CODE["cylinder"]
+    is_sph = kc == KIND_CODE["sphere"]
+    extent = np.where(_AXIS_MASK[kc] > 0, hs[np.arange(k)[:, None], _AXIS_INDEX[kc]], np.inf)
+    round_radius = np.where(is_cyl, hs[:, 0], np.where(is_sph, _SPHERE_SQUARE * hs[:, 0], np.inf))
+    select = np.zeros((k, 3, 1))
+    select[is_cyl, 2, 0] = -2.0
+    return extent[:, None, :], round_radius[:, None], select
 
 
 def _power(exponent: float):
@@ -178,12 +189,12 @@ class SensorPhysics:
             raise ConfigError(None, "sensor_physics", f"expected SensorPhysicsParams, got {type(params).__name__}")
         self.params = params
         p = params
-        self._inv_d_half = 1.0 / p.half_shield_distance
+        self._inv_d_half_sq = 1.0 / p.half_shield_distance ** 2
         self._w0_sq = p.footprint_halfwidth ** 2
-        self._kappa = p.footprint_growth
+        self._kappa_sq = p.footprint_growth ** 2
         self._neg_half_inv_gamma_sq = -0.5 / p.directivity_width ** 2
         self._inv_rear = 1.0 / p.rear_cutoff_length
-        self._pow_p = _power(p.decay_exponent)
+        self._pow_half_p = _power(0.5 * p.decay_exponent)
 
     @property
     def v_far(self) -> float:
@@ -205,33 +216,41 @@ class SensorPhysics:
         if d.shape[0] == 0:
             return d
         dpos = np.maximum(d, 0.0)
+        dpos_sq = dpos * dpos
 
         # directivity G: lateral offset ρ of the closest point from the sensor axis, relative to the
         # footprint, and the rear cut-off on its height h above the sensor plane (inside: h >= 0, ρ = 0)
         normal_local = np.asarray(normal_in_world, dtype=float) @ det.rotation_obstacle_to_world  # (K,m,3)
-        toward = ((det.closest_in_obstacle - det.point_in_obstacle) * normal_local) @ _ONES3  # n·(c-p) [m]
-        height = np.maximum(toward, -dpos)
-        lateral_sq = np.maximum(dpos * dpos - height * height, 0.0)  # ρ² = |c - p|² - h² [m²]
-        kd = self._kappa * dpos
-        w_sq = kd * kd + self._w0_sq  # footprint half-width² [m²]
+        view = det.closest_in_obstacle - det.point_in_obstacle  # c - p in the obstacle frame (K,m,3) [m]
+        height = np.maximum((view * normal_local) @ _ONES3, -dpos)  # h = n·(c - p) [m]
+        lateral_sq = np.maximum(dpos_sq - height * height, 0.0)  # ρ² = |c - p|² - h² [m²]
+        w_sq = dpos_sq * self._kappa_sq + self._w0_sq  # footprint half-width² w(d)² [m²]
         g = np.exp(lateral_sq * (self._neg_half_inv_gamma_sq / w_sq))
         g *= np.minimum(np.maximum(height * self._inv_rear + 1.0, 0.0), 1.0)
 
-        # amplitude A(d) (times the 1/8 of the three doubled coverage factors)
-        amp = 0.125 / (1.0 + self._pow_p(dpos * self._inv_d_half))
+        # amplitude A(d) = 1 / (1 + (d/d_half)^p)
+        amp = 1.0 / (1.0 + self._pow_half_p(dpos_sq * self._inv_d_half_sq))
 
-        # coverage Φ with a footprint of half-width w(d)
-        inv_w = (1.0 / np.sqrt(w_sq))[..., None]  # (K,m,1) [1/m]
-        extent, extent_across = obstacles.derived("whap_extents", _lateral_extents)  # (K,1,3) [m]
-        e = extent * inv_w
-        c = det.closest_in_obstacle * inv_w
-        along = np.tanh(e - c) + np.tanh(e + c)  # 2 F: an axis along the face
-        across = np.tanh(extent_across * inv_w)  # an axis of the face's own group (1 for its first axis)
-        in_face = det.axis_group[:, None, :] == det.face_group[..., None]  # (K,m,3)
-        factor = np.where(in_face, across + across, along)
-        cov8 = factor[..., 0] * factor[..., 1] * factor[..., 2]  # 8 Φ
+        # coverage Φ with a footprint of half-width w(d) across the view direction u = (c - p)/|d|
+        extent, round_radius, round_select = obstacles.derived("whap_coverage", _coverage_constants)
+        inv_w = 1.0 / np.sqrt(w_sq)  # (K,m) [1/m]
+        inv_w3 = inv_w[..., None]
+        d_sq = d * d
+        # lat = (1 - u_i²)/2 per local axis
+        lat = (d_sq[..., None] - view * view) * (0.5 / np.maximum(d_sq, _CONTACT * _CONTACT))[..., None]
+        if np.any(d_sq < _CONTACT * _CONTACT):  # touching: the nearest face's normal is the view
+            touching = (d_sq < _CONTACT * _CONTACT)[..., None]
+            face = det.axis_group[:, None, :] == det.face_group[..., None]
+            lat = np.where(touching, np.where(face, 0.0, 0.5), lat)
+        e = extent * inv_w3
+        c = det.closest_in_obstacle * inv_w3
+        # straight edges: u_i² + (1 - u_i²) F_i = 1 - (1 - u_i²)(1 - F_i), 2(1 - F_i) = 2 - tanh - tanh
+        edge = 1.0 - lat * ((2.0 - np.tanh(e - c)) - np.tanh(e + c))
+        t = np.tanh(round_radius * inv_w)  # round factor T
+        b = 1.0 + (lat @ round_select)[..., 0]  # weight of the second round factor
+        cov = edge[..., 0] * edge[..., 1] * edge[..., 2] * (t * (1.0 - b * (1.0 - t)))  # Φ
 
-        return amp * g * cov8
+        return amp * g * cov
 
     def noiseless_readings(self, position_in_world: np.ndarray, normal_in_world: np.ndarray,
                            obstacles: ObstacleArrays) -> np.ndarray:

@@ -39,6 +39,7 @@ class ControlContext:
         valid: ``(m,)`` True where the sensor reading is trusted.
         dt: control period [s].
         qd_max: ``(n,)`` joint speed limits [rad/s].
+        q_lower, q_upper: ``(n,)`` joint position limits [rad].
     """
 
     q: np.ndarray
@@ -56,6 +57,8 @@ class ControlContext:
     valid: np.ndarray
     dt: float
     qd_max: np.ndarray
+    q_lower: np.ndarray | None = None
+    q_upper: np.ndarray | None = None
 
 
 @dataclass

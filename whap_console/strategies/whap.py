@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..differential_ik import weighted_pseudo_inverse_velocity
+from ..differential_ik import reference_joint_velocity
 from ..whap_filter import filter_gain, whap_filter_eq8, whap_filter_eq14
 from .base import ControlContext, StrategyOutput
 
@@ -45,9 +45,15 @@ class WhapEq17:
 
     1. Eq. 14 on the operator's ``q̇_r`` gives per-joint filter values ``W_jj`` (in the commanded direction).
     2. Eq. 17 re-solves the twist with the filtered joints down-weighted, so the remaining joints take over
-       the end-effector motion where the arm has spare degrees of freedom.
+       the end-effector motion where the arm has spare degrees of freedom. The pseudo-inverse is the damped
+       one of :func:`~whap_console.differential_ik.reference_joint_velocity` (damping only near a
+       singularity of ``J_e W``), with the same joint limits, so an unreachable part of the twist cannot
+       blow up the joint speeds.
     3. Eq. 14 is applied once more to ``q̇_c`` so no joint ever moves a sensor toward an obstacle faster than
        the WHAP filter allows (the re-solve could otherwise recruit a joint that drives another sensor in).
+
+    On a non-redundant arm (``n ≤ 6``) there is nothing to re-solve with (§5: "for a redundant robot"):
+    ``J_e W`` loses rank as soon as a weight reaches 0, so this strategy is then exactly Eq. 14.
     """
 
     name = "whap_eq17"
@@ -56,12 +62,10 @@ class WhapEq17:
     def __call__(self, ctx: ControlContext) -> StrategyOutput:
         first = whap_filter_eq14(ctx.sensor_jacobian, ctx.readings, ctx.c_max, ctx.c_min, ctx.qd_ref, ctx.valid)
         w = filter_gain(first)
-        if np.all(w >= 1.0):
+        if np.all(w >= 1.0) or ctx.jacobian_ee.shape[1] <= ctx.jacobian_ee.shape[0]:
             return _output(first, {"weights": w})
-        qd_c = weighted_pseudo_inverse_velocity(ctx.jacobian_ee, ctx.twist, w, damping=1e-6)
-        scale = np.max(np.abs(qd_c) / np.maximum(ctx.qd_max, 1e-12))
-        if scale > 1.0:
-            qd_c = qd_c / scale
+        qd_c = reference_joint_velocity(ctx.jacobian_ee, ctx.twist, q=ctx.q, q_lower=ctx.q_lower,
+                                        q_upper=ctx.q_upper, qd_max=ctx.qd_max, dt=ctx.dt, weights=w).qd
         second = whap_filter_eq14(ctx.sensor_jacobian, ctx.readings, ctx.c_max, ctx.c_min, qd_c, ctx.valid)
         out = _output(second, {"weights": w})
         # report the filter values of the first pass: how much each commanded joint was restricted

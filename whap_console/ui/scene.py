@@ -217,6 +217,7 @@ class SceneView:
                                    flat_shading=False, cast_shadow=False, receive_shadow=False)
         sv, sf = sensor_geometry(self.skin.disc_diameter, self.skin.ring_inner_diameter, self.skin.ring_width)
         for link, idx in self.skin.indices_by_link.items():
+            idx = np.arange(self.skin.count)[idx]  # a slice or an index array -> index array
             if link not in self.link_frames:
                 self.link_frames[link] = sc.add_frame(f"/robot/{link}", show_axes=False)
             nrm = self.skin.normal_in_link[idx]

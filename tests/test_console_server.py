@@ -1,0 +1,330 @@
+"""Headless console tests: the real viser server, driven by a raw websocket client that speaks viser's protocol
+(msgpack messages; server frames are zstd-compressed msgpack + binary buffers), exactly as the browser does:
+``GuiUpdateMessage`` for sliders / checkboxes / dropdowns / buttons and ``TransformControls*Message`` for the
+obstacle gizmo. No browser needed."""
+
+from __future__ import annotations
+
+import socket
+import threading
+import time
+
+import msgspec
+import numpy as np
+import pytest
+import viser
+import zstandard
+from websockets.sync.client import connect
+
+from whap_console.scenes import waist_rotation_twist
+from whap_console.ui.console import Console
+from whap_console.ui.transforms import rotation_from_wxyz, wxyz_from_rotation
+
+
+class ViserWire:
+    """A minimal viser client: decodes the server's message windows, sends client messages."""
+
+    def __init__(self, url: str):
+        self.ws = connect(url.replace("http://", "ws://"), subprotocols=[f"viser-v{viser.__version__}"],
+                          open_timeout=10, max_size=None)
+        self.messages: list[dict] = []
+        self._lock = threading.Lock()
+        self._dctx = zstandard.ZstdDecompressor()
+        self._closed = False
+        self._thread = threading.Thread(target=self._recv, daemon=True)
+        self._thread.start()
+
+    def _recv(self) -> None:
+        try:
+            while not self._closed:
+                raw = self.ws.recv()
+                if not isinstance(raw, bytes):
+                    continue
+                n_inner = int.from_bytes(raw[:8], "little")
+                n_comp = int.from_bytes(raw[8:16], "little")
+                inner = self._dctx.decompress(raw[16:16 + n_comp], max_output_size=n_inner)
+                window = msgspec.msgpack.decode(inner)
+                with self._lock:
+                    self.messages.extend(window["messages"])
+        except Exception:
+            pass
+
+    def send(self, msg: dict) -> None:
+        self.ws.send(msgspec.msgpack.encode(msg))
+
+    def close(self) -> None:
+        self._closed = True
+        self.ws.close()
+        self._thread.join(2.0)
+
+    # --- finding things ---------------------------------------------------------------------------------
+    def find_gui(self, label: str, type_: str | None = None, timeout: float = 10.0) -> str:
+        """uuid of the (last created) GUI element labelled ``label``."""
+        t_end = time.monotonic() + timeout
+        while time.monotonic() < t_end:
+            with self._lock:
+                found = [m for m in self.messages if m.get("type", "").startswith("Gui")
+                         and isinstance(m.get("props"), dict) and m["props"].get("label") == label
+                         and (type_ is None or m["type"] == type_)]
+            if found:
+                return found[-1]["uuid"]
+            time.sleep(0.05)
+        raise AssertionError(f"no GUI element labelled {label!r}")
+
+    def gui_values(self, uuid: str) -> list:
+        with self._lock:
+            return [m["updates"]["value"] for m in self.messages
+                    if m.get("type") == "GuiUpdateMessage" and m.get("uuid") == uuid and "value" in m["updates"]]
+
+    def find_gizmos(self, timeout: float = 10.0) -> list[str]:
+        t_end = time.monotonic() + timeout
+        while time.monotonic() < t_end:
+            with self._lock:
+                names = [m["name"] for m in self.messages if m.get("type") == "TransformControlsMessage"]
+            if names:
+                return names
+            time.sleep(0.05)
+        raise AssertionError("no transform controls")
+
+    # --- acting like the browser ----------------------------------------------------------------------------
+    def set_value(self, uuid: str, value) -> None:
+        self.send({"type": "GuiUpdateMessage", "uuid": uuid, "updates": {"value": value}})
+
+    def click(self, uuid: str) -> None:
+        self.set_value(uuid, True)
+
+    def drag(self, gizmo: str, wxyz, positions) -> None:
+        """Grab the gizmo, move it through ``positions``, release (what three.js TransformControls sends)."""
+        self.send({"type": "TransformControlsDragStartMessage", "name": gizmo, "owner": ""})
+        for p in positions:
+            self.send({"type": "TransformControlsUpdateMessage", "name": gizmo, "wxyz": [float(v) for v in wxyz],
+                       "position": [float(v) for v in p], "owner": ""})
+            time.sleep(0.02)
+        self.send({"type": "TransformControlsDragEndMessage", "name": gizmo, "owner": ""})
+
+
+def wait_for(cond, timeout: float, what: str, step: float = 0.02):
+    t_end = time.monotonic() + timeout
+    while time.monotonic() < t_end:
+        v = cond()
+        if v:
+            return v
+        time.sleep(step)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def port_free(port: int) -> bool:
+    s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    try:
+        s.bind(("127.0.0.1", port))
+        return True
+    except OSError:
+        return False
+    finally:
+        s.close()
+
+
+def test_drive_drag_slow_stop_and_clean_shutdown():
+    threads_before = {t.ident for t in threading.enumerate()}
+    c = Console(port=0).start()
+    port, input_port = c.port, c.input_server.port
+    samples: list[tuple] = []
+    c.loop.subscribe(lambda s: samples.append((s.t, s.q.copy(), float(np.linalg.norm(s.qd_applied)),
+                                               s.clearance)))
+    try:
+        w = ViserWire(c.url)
+        wait_for(lambda: c.arbiter.driver == "viser-0", 10, "the first browser to drive")
+        enable = w.find_gui("Enable motion", "GuiCheckboxMessage")
+        frame = w.find_gui("Twist frame", "GuiDropdownMessage")
+        sliders = [w.find_gui(lbl, "GuiSliderMessage") for lbl in ("vx", "vy", "vz", "ωx", "ωy", "ωz")]
+        gizmo = w.find_gizmos()[0]
+
+        # --- drag the pipe 40 mm closer to the forearm, the way the browser's gizmo does ----------------------
+        pipe = c.sim.obstacles[0]
+        robot = c.scene.robot
+        robot.update(c.sim.robot.home)
+        sensors, _ = c.sim.skin.world_poses(robot)
+        near = sensors[np.argmin(np.linalg.norm(sensors - pipe.position_in_world, axis=1))]
+        toward = near - pipe.position_in_world
+        toward[2] = 0.0
+        toward /= np.linalg.norm(toward)
+        start = pipe.position_in_world.copy()
+        target = start + 0.040 * toward
+        wxyz = wxyz_from_rotation(pipe.rotation_obstacle_to_world)
+        w.drag(gizmo, wxyz, [start + f * (target - start) for f in np.linspace(0.2, 1.0, 5)])
+        wait_for(lambda: np.linalg.norm(c.sim.obstacles[0].position_in_world - target) < 1e-6, 5,
+                 "the pipe to follow the gizmo")
+        wait_for(lambda: np.linalg.norm(c.obstacles[0].position_in_world - target) < 1e-6, 5,
+                 "the scene to show the moved pipe")
+        np.testing.assert_allclose(c.sim.obstacles[0].rotation_obstacle_to_world, pipe.rotation_obstacle_to_world,
+                                   atol=1e-9)
+
+        # --- tool frame, sliders for a waist-rotation approach at 0.1 m/s, motion on -------------------------
+        w.set_value(frame, "tool")
+        wait_for(lambda: c.sim.config.twist_frame == "tool", 5, "the tool frame")
+        op = c.loop.operator
+        twist = waist_rotation_twist(c.scene.robot, 0.10)
+        fraction = np.round(twist / np.array([op.v_max] * 3 + [op.w_max] * 3), 2)
+        assert np.all(np.abs(fraction) <= 1.0)
+        for uuid, f in zip(sliders, fraction):
+            w.set_value(uuid, float(f))
+        q_before = c.loop.latest().q.copy()
+        time.sleep(0.3)
+        assert np.allclose(c.loop.latest().q, q_before), "moved before Enable motion"
+        w.set_value(enable, True)
+        wait_for(lambda: c.loop.operator.enabled, 5, "motion enabled")
+        t_enabled = c.loop.latest().t
+
+        def stopped():
+            recent = [s for s in samples if s[0] > t_enabled + 1.0]
+            return len(recent) > 60 and max(s[2] for s in recent[-50:]) < 0.01
+
+        wait_for(stopped, 20, "the arm to stop in front of the pipe", step=0.1)
+        run = [s for s in samples if s[0] > t_enabled]
+        speeds = np.array([s[2] for s in run])
+        clearance = np.array([s[3] for s in run])
+        assert np.linalg.norm(run[-1][1] - q_before) > 0.05, "the arm did not move"
+        assert speeds.max() > 0.1, f"never moved fast: {speeds.max()}"
+        peak = int(np.argmax(speeds))
+        assert speeds[-1] < 0.1 * speeds.max(), "did not slow down"
+        # it slowed down gradually (WHAP slowdown band), not a jump from full speed to zero
+        assert np.any((speeds[peak:] < 0.7 * speeds.max()) & (speeds[peak:] > 0.2 * speeds.max()))
+        assert clearance.min() >= 0.025, f"too close: {clearance.min() * 1000:.1f} mm"
+        assert clearance[-1] < 0.06, f"stopped far from the pipe: {clearance[-1] * 1000:.1f} mm"
+
+        # --- STOP zeroes the twist; the slider echo goes back to 0 -------------------------------------------
+        stop_btn = w.find_gui("STOP", "GuiButtonMessage")
+        w.click(stop_btn)
+        wait_for(lambda: c.arbiter.current().status == "stopped", 5, "the stop")
+        assert np.allclose(c.loop.operator_twist(), 0.0)
+        wait_for(lambda: w.gui_values(sliders[1]) and w.gui_values(sliders[1])[-1] == 0.0, 5,
+                 "the sliders to show zero")
+
+        # --- a second browser is a viewer: its slider and its drag are refused ---------------------------------
+        v = ViserWire(c.url)
+        wait_for(lambda: "viser-1" in c.arbiter.clients(), 10, "the viewer")
+        v_slider = v.find_gui("vy", "GuiSliderMessage")
+        posts = c.arbiter.counters.get("posts_sliders", 0)
+        v.set_value(v_slider, 0.9)
+        v_gizmo = v.find_gizmos()[0]
+        before = c.sim.obstacles[0].position_in_world.copy()
+        v.drag(v_gizmo, wxyz, [before + np.array([0.0, 0.0, 0.2])])
+        time.sleep(0.5)
+        assert c.arbiter.counters.get("posts_sliders", 0) == posts
+        np.testing.assert_allclose(c.sim.obstacles[0].position_in_world, before)
+        assert c.arbiter.driver == "viser-0"
+
+        # --- take control moves the driver role; the old driver's disconnect no longer matters ----------------
+        v.click(v.find_gui("Take control", "GuiButtonMessage"))
+        wait_for(lambda: c.arbiter.driver == "viser-1", 5, "the take-over")
+        # the new driver drives; its disconnect zeroes the twist (no driver)
+        v.set_value(v_slider, 0.5)
+        wait_for(lambda: c.arbiter.current().status == "driving", 5, "driving after take-over")
+        v.close()
+        wait_for(lambda: c.arbiter.driver is None, 5, "the driver's disconnect")
+        assert c.arbiter.current().status == "no driver"
+        assert np.allclose(c.loop.operator_twist(), 0.0)
+        w.close()
+        assert not c.errors, c.errors
+        assert not c.loop.errors, c.loop.errors
+    finally:
+        c.stop()
+
+    # --- clean shutdown: no threads left, ports released -------------------------------------------------------
+    def leftover():
+        return [t for t in threading.enumerate() if t.ident not in threads_before and t.is_alive()]
+
+    try:
+        wait_for(lambda: not leftover(), 10, "threads to end")
+    except AssertionError:
+        raise AssertionError(f"threads left: {[t.name for t in leftover()]}")
+    assert port_free(port), "viser port still bound"
+    assert port_free(input_port), "input port still bound"
+
+
+def test_token_protects_driving():
+    c = Console(port=0, token="s3cret").start()
+    try:
+        w = ViserWire(c.url)
+        wait_for(lambda: "viser-0" in c.arbiter.clients(), 10, "the client")
+        assert c.arbiter.driver is None  # with a token nobody drives until they take control
+        take = w.find_gui("Take control", "GuiButtonMessage")
+        token = w.find_gui("Token", "GuiTextMessage")
+        enable = w.find_gui("Enable motion", "GuiCheckboxMessage")
+        w.set_value(enable, True)  # a viewer's switch is refused
+        time.sleep(0.3)
+        assert not c.loop.operator.enabled
+        w.set_value(token, "wrong")
+        w.click(take)
+        time.sleep(0.3)
+        assert c.arbiter.driver is None
+        w.set_value(token, "s3cret")
+        w.click(take)
+        wait_for(lambda: c.arbiter.driver == "viser-0", 5, "control with the token")
+        w.set_value(enable, True)
+        wait_for(lambda: c.loop.operator.enabled, 5, "motion enabled by the driver")
+        w.close()
+    finally:
+        c.stop()
+
+
+def test_gui_edits_obstacles_strategy_and_pose():
+    c = Console(port=0).start()
+    try:
+        w = ViserWire(c.url)
+        wait_for(lambda: c.arbiter.driver == "viser-0", 10, "driver")
+        add = w.find_gui("Add", "GuiButtonGroupMessage")
+        w.set_value(add, "sphere")
+        wait_for(lambda: any(o.kind == "sphere" for o in c.sim.obstacles), 5, "the new sphere")
+        wait_for(lambda: len(w.find_gizmos()) == 2, 5, "a gizmo for the sphere")
+        name = next(o.name for o in c.sim.obstacles if o.kind == "sphere")
+        dd = w.find_gui("Obstacle", "GuiDropdownMessage")
+        wait_for(lambda: name in c.panels[0].obstacle_dd.options, 5, "the dropdown to list it")
+        w.set_value(dd, name)
+        radius = w.find_gui("Radius [m]", "GuiNumberMessage")
+        wait_for(lambda: c.panels[0]._selected == name, 5, "selection")
+        w.set_value(radius, 0.08)
+        wait_for(lambda: any(o.name == name and abs(o.radius - 0.08) < 1e-12 for o in c.sim.obstacles), 5,
+                 "the resize")
+        w.click(w.find_gui("Remove selected", "GuiButtonMessage"))
+        wait_for(lambda: not any(o.name == name for o in c.sim.obstacles), 5, "the removal")
+        strategy = w.find_gui("Strategy", "GuiDropdownMessage")
+        w.set_value(strategy, "uniform_slowdown")
+        wait_for(lambda: c.sim.config.strategy == "uniform_slowdown", 5, "the strategy")
+        pose = w.find_gui("Pose", "GuiButtonGroupMessage")
+        w.set_value(pose, "qn")
+        wait_for(lambda: np.allclose(c.loop.latest().q, c.sim.robot.named_poses["qn"]), 5, "pose qn")
+        w.click(w.find_gui("Reset simulation", "GuiButtonMessage"))
+        wait_for(lambda: np.allclose(c.loop.latest().q, c.sim.robot.home), 5, "reset to home")
+        if c.faults_available:
+            sensor = w.find_gui("Sensor", "GuiDropdownMessage")
+            w.set_value(sensor, c.sim.skin.names[5])
+            action = w.find_gui("Action", "GuiButtonGroupMessage")
+            wait_for(lambda: c.panels[0].fault_sensor_dd.value == c.sim.skin.names[5], 5, "sensor choice")
+            w.set_value(action, "inject")  # default kind: dead
+            wait_for(lambda: any(int(f[0]) == 5 for f in c.loop.latest().faults), 5, "the injected fault")
+            assert "sensor fault" in c.status_text(c.loop.latest())
+        w.close()
+        assert not c.errors, c.errors
+    finally:
+        c.stop()
+
+
+def test_transforms_round_trip():
+    rng = np.random.default_rng(1)
+    q = rng.normal(size=(200, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    q *= np.where(q[:, :1] < 0, -1, 1)
+    r = rotation_from_wxyz(q)
+    np.testing.assert_allclose(wxyz_from_rotation(r), q, atol=1e-12)
+    # 180° rotations (the numerically hard branch)
+    for axis in np.eye(3):
+        rot = 2 * np.outer(axis, axis) - np.eye(3)
+        np.testing.assert_allclose(rotation_from_wxyz(wxyz_from_rotation(rot)), rot, atol=1e-12)
+    import pinocchio as pin
+
+    from whap_console.ui.transforms import wxyz_from_se3, xyzw_from_wxyz
+
+    m = pin.SE3(r[0], np.zeros(3))
+    np.testing.assert_allclose(wxyz_from_se3(m), q[0], atol=1e-12)
+    np.testing.assert_allclose(pin.Quaternion(xyzw_from_wxyz(q[0])).matrix(), r[0], atol=1e-12)
