@@ -33,6 +33,10 @@ class ViserWire:
         self._closed = False
         self._thread = threading.Thread(target=self._recv, daemon=True)
         self._thread.start()
+        # viser registers a client (and runs on_client_connect) at its first camera report, as the browser sends
+        self.send({"type": "ViewerCameraMessage", "wxyz": [1.0, 0.0, 0.0, 0.0], "position": [2.0, -2.0, 1.5],
+                   "fov": 1.3, "near": 0.01, "far": 100.0, "image_height": 800, "image_width": 1280,
+                   "look_at": [0.3, 0.0, 0.8], "up_direction": [0.0, 0.0, 1.0]})
 
     def _recv(self) -> None:
         try:
@@ -114,9 +118,13 @@ def wait_for(cond, timeout: float, what: str, step: float = 0.02):
 
 
 def port_free(port: int) -> bool:
+    """Whether a server could listen on ``port`` again (SO_REUSEADDR, as asyncio servers do: connections the
+    server closed may sit in TIME_WAIT, which does not block a new listener)."""
     s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
     try:
         s.bind(("127.0.0.1", port))
+        s.listen(1)
         return True
     except OSError:
         return False

@@ -232,7 +232,7 @@ def test_empty_obstacle_list():
     d, c = signed_distance_and_closest_point(np.zeros((5, 3)), ObstacleArrays.pack([]))
     assert d.shape == (5, 0) and c.shape == (5, 0, 3)
     det = distance_details(np.zeros((5, 3)), ObstacleArrays.pack([]))
-    assert det.distance.shape == (0, 5)
+    assert det.distance.shape == (0, 5) and det.closest_in_obstacle.shape == (0, 3, 5)
 
 
 def test_distance_details_face_group():
@@ -242,7 +242,7 @@ def test_distance_details_face_group():
     det = distance_details(p, ObstacleArrays.pack([box, cyl]))
     assert det.face_group[0].tolist() == [0, 2, 1]  # box: the face-normal axis
     assert det.face_group[1].tolist() == [0, 1, 0]  # cylinder: side, cap, side
-    np.testing.assert_allclose(det.closest_in_world.transpose(1, 0, 2),
+    np.testing.assert_allclose(det.closest_in_world.transpose(2, 0, 1),
                                signed_distance_and_closest_point(p, ObstacleArrays.pack([box, cyl]))[1])
 
 

@@ -282,7 +282,7 @@ def _kinds_at(z_near_surface, front=True):
         "sphere": Obstacle.sphere("s", [0, 0, s * (z + 0.05)], 0.05),
         "cylinder": Obstacle.cylinder("c", [0, 0, s * (z + 0.03)], [1, 1, 0], 0.03, 0.8),  # parallel to plane
         "cylinder_end_on": Obstacle.cylinder("c", [0, 0, s * (z + 0.2)], [0, 0, 1], 0.04, 0.4),
-        "cylinder_oblique": Obstacle.cylinder("c", [0, 0, s * (z + 0.03 * np.sqrt(2))], [1, 0, 1], 0.03, 0.8),
+        "cylinder_oblique": Obstacle.cylinder("c", [0, 0, s * (z + 0.03 * np.sqrt(2))], [1, 0, 1], 0.03, 0.12),
         "box": Obstacle.box("b", [0, 0, s * (z + 0.05)], [0.15, 0.2, 0.1]),
         "tilted_box": Obstacle.box("b", [0, 0, s * (z + 0.09)], [0.15, 0.2, 0.1], tilt),
         "plate": Obstacle.plate("p", [0, 0, s * (z + 0.0025)], [0, 0, 1], 1.0, 1.0, 0.005),

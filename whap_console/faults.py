@@ -240,6 +240,14 @@ class FaultMonitor:
         if unknown:
             raise ConfigError(None, "fault_monitor.checks", f"unknown check {unknown[0]!r}", " | ".join(FAULT_KINDS))
         self.checks = frozenset(checks)
+        self._noise_on = "noisy" in self.checks and self.noise_rms > 0
+        self._stuck_on = "stuck" in self.checks and self.noise_rms > 0
+        self._noise_every = max(1, self.noise_window // 5)
+        self._noise_limit = self.noise_factor * _MEDIAN_ABS_NORMAL * math.sqrt(6.0) * self.noise_rms
+        # readings outside [lo, hi] need a closer look (out of range, or dead when 0 V is below lo)
+        self._range_lo = self.v_low - self.margin
+        self._range_hi = self.v_high + self.margin
+        self._gate_lo = max(self._range_lo, self.dead_threshold * (1 + 1e-12) + 1e-300)
         #: ``(m,)`` latched fault code (0 = healthy), see :data:`FAULT_KINDS`
         self.latched = np.zeros(self.count, dtype=np.int8)
         #: ``(m,)`` True where the operator bypassed the sensor
@@ -281,7 +289,7 @@ class FaultMonitor:
             self.latched[i] = 0
             self.bypassed[i] = False
             self._unchanged_time[i] = 0.0
-            self._d2[:, i] = 0.0
+            self._d2[i] = 0.0
             if self._last is not None:
                 self._last[i] = np.nan
                 self._prev[i] = np.nan
@@ -297,9 +305,12 @@ class FaultMonitor:
         self._last: np.ndarray | None = None  # previous reading
         self._prev: np.ndarray | None = None  # the one before
         self._unchanged_time = np.zeros(self.count)
-        self._d2 = np.zeros((self.noise_window, self.count))
+        self._d2 = np.zeros((self.count, self.noise_window))  # |Δ²c| history, one row per sensor
         self._d2_pos = 0
         self._d2_filled = 0
+        self._d2_count = 0
+        self._noisy: np.ndarray | None = None
+        self._any_unchanged = False
 
     # --- queries ---------------------------------------------------------------------------------
     def _kind_name(self, i: int) -> str:
@@ -317,39 +328,79 @@ class FaultMonitor:
         return [(int(i), self._kind_name(int(i)), bool(self.bypassed[i])) for i in idx]
 
     # --- the cycle -------------------------------------------------------------------------------
-    def detect(self, readings: np.ndarray, moving_time: float) -> np.ndarray:
-        """Fault codes ``(m,)`` (0 = healthy) of this sample and update the history. ``moving_time`` [s] is
-        the time since the previous sample if the arm moved in it, else 0."""
+    def detect(self, readings: np.ndarray, moving_time: float) -> np.ndarray | None:
+        """Fault codes ``(m,)`` (0 = healthy) of this sample, or None when every sensor is healthy, and update
+        the history. ``moving_time`` [s] is the time since the previous sample if the arm moved in it, else 0.
+
+        Written for the 1 kHz loop: a handful of vectorised operations on the healthy path; the ``noisy``
+        median is evaluated every ``noise_window // 5`` samples.
+        """
         c = readings
-        m = self.count
-        code = np.zeros(m, dtype=np.int8)
         checks = self.checks
         finite = np.isfinite(c)
-        cf = np.where(finite, c, 0.0)
-        # precedence: later assignments only where nothing more severe was found
-        if "noisy" in checks and self.noise_rms > 0 and self._prev is not None:
-            d2 = cf - 2.0 * self._last + self._prev
-            d2 = np.where(np.isfinite(d2), np.abs(d2), 0.0)
-            self._d2[self._d2_pos] = d2
+        all_finite = bool(finite.all())
+        cf = c if all_finite else np.where(finite, c, 0.0)
+        code = None
+
+        def mark(mask: np.ndarray, kind: str) -> None:
+            nonlocal code
+            if code is None:
+                code = np.zeros(self.count, dtype=np.int8)
+            code[mask] = _CODE[kind]
+
+        # precedence: later marks overwrite earlier (less severe) ones
+        last, prev = self._last, self._prev
+        if self._noise_on and prev is not None:
+            row = cf - last
+            row -= last
+            row += prev
+            np.abs(row, out=row)
+            if not all_finite:
+                row[~np.isfinite(row)] = 0.0
+            self._d2[:, self._d2_pos] = row
             self._d2_pos = (self._d2_pos + 1) % self.noise_window
             self._d2_filled = min(self._d2_filled + 1, self.noise_window)
-            if self._d2_filled >= self.noise_window:
-                med = np.median(self._d2, axis=0)
-                limit = self.noise_factor * _MEDIAN_ABS_NORMAL * math.sqrt(6.0) * self.noise_rms
-                code[med > limit] = _CODE["noisy"]
-        if "stuck" in checks and self.noise_rms > 0:
-            if self._last is not None:
-                same = finite & (np.abs(cf - self._last) <= self.stuck_tolerance)
-                self._unchanged_time = np.where(same, self._unchanged_time + moving_time, 0.0)
-                code[self._unchanged_time >= self.stuck_time - 1e-9] = _CODE["stuck"]
-        if "out_of_range" in checks:
-            code[finite & ((cf < self.v_low - self.margin) | (cf > self.v_high + self.margin))] = \
-                _CODE["out_of_range"]
-        if "dead" in checks:
-            code[finite & (np.abs(cf) <= self.dead_threshold)] = _CODE["dead"]
-        code[~finite] = _CODE["non_finite"]  # always checked: NaN must never reach the controller
-        self._prev = self._last if self._last is not None else cf
-        self._last = cf
+            self._d2_count += 1
+            if self._d2_filled >= self.noise_window and self._d2_count % self._noise_every == 0:
+                k = self.noise_window // 2  # the (upper) median of each sensor's row
+                self._noisy = np.partition(self._d2, k, axis=1)[:, k] > self._noise_limit
+            if self._noisy is not None and self._noisy.any():
+                mark(self._noisy, "noisy")
+        if self._stuck_on and last is not None:
+            same = np.abs(cf - last) <= self.stuck_tolerance
+            if not all_finite:
+                same &= finite
+            if same.any():
+                self._unchanged_time[same] += moving_time
+                self._unchanged_time[~same] = 0.0
+                self._any_unchanged = True
+                stuck = self._unchanged_time >= self.stuck_time - 1e-9
+                if stuck.any():
+                    mark(stuck, "stuck")
+            elif self._any_unchanged:
+                self._unchanged_time.fill(0.0)
+                self._any_unchanged = False
+        lo, hi = self._range_lo, self._range_hi
+        if float(cf.min()) <= self._gate_lo or float(cf.max()) > hi:
+            if "out_of_range" in checks:
+                bad = (cf < lo) | (cf > hi)
+                if not all_finite:
+                    bad &= finite
+                if bad.any():
+                    mark(bad, "out_of_range")
+            if "dead" in checks:
+                dead = np.abs(cf) <= self.dead_threshold
+                if not all_finite:
+                    dead &= finite
+                if dead.any():
+                    mark(dead, "dead")
+        if not all_finite:
+            mark(~finite, "non_finite")  # always checked: NaN must never reach the controller
+        if prev is None or last is None:
+            self._prev = cf.copy() if last is None else last
+        else:
+            self._prev = last
+        self._last = cf.copy()
         return code
 
     def update(self, readings: np.ndarray, q: np.ndarray, t: float, calibration):
@@ -377,8 +428,8 @@ class FaultMonitor:
         moving_time = 0.0
         if self._q_prev is not None and self._q_prev.shape == q.shape and t > self._t_prev:
             dt = t - self._t_prev
-            qd = np.abs(q - self._q_prev) / dt
-            if np.all(np.isfinite(qd)) and qd.size and float(qd.max()) > self.motion_threshold:
+            step = float(np.abs(q - self._q_prev).max()) if q.size else 0.0
+            if math.isfinite(step) and step > self.motion_threshold * dt:
                 moving_time = dt
         self._q_prev = q.copy()
         self._t_prev = t
@@ -386,19 +437,20 @@ class FaultMonitor:
         code = self.detect(c, moving_time)
         events = self._pending_events
         self._pending_events = []
-        new = np.flatnonzero((code > 0) & (self.latched == 0))
-        for i in new:
-            self.latched[i] = code[i]
-            events.append(("fault", int(i), FAULT_KINDS[code[i] - 1], t))
-
+        if code is not None:
+            for i in np.flatnonzero((code > 0) & (self.latched == 0)):
+                self.latched[i] = code[i]
+                events.append(("fault", int(i), FAULT_KINDS[code[i] - 1], t))
+        flagged = self.latched > 0
+        if not (flagged.any() or self.bypassed.any()):
+            return (c.copy() if code is None else np.where(np.isfinite(c), c, calibration.c_min),
+                    np.ones(self.count, dtype=bool), [], events)
         c_min = np.asarray(calibration.c_min, dtype=float)
         c_max = np.asarray(calibration.c_max, dtype=float)
         out = np.where(np.isfinite(c), c, c_min)
-        failsafe = (self.latched > 0) & ~self.bypassed
-        out = np.where(failsafe, c_min, out)
+        out = np.where(flagged & ~self.bypassed, c_min, out)
         out = np.where(self.bypassed, c_max, out)
-        valid = ~self.bypassed
-        return out, valid, self.faults(), events
+        return out, ~self.bypassed, self.faults(), events
 
 
 def install_faults(sim, stuck_time: float = 0.5, seed: int | None = None, **monitor_options):

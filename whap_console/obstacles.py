@@ -183,9 +183,9 @@ class ObstacleArrays:
 #   q_g = |p_g| - H_g  (norm of the point's coordinates in group g minus that group's half size),
 #   d   = |max(q, 0)| + min(max_g q_g, 0),
 # and the closest surface point scales each group with q_g > 0 onto its boundary (for a point inside, the
-# group of the largest q_g, i.e. the nearest face). Box/plate: groups {x},{y},{z} -> the clamp formula;
-# cylinder: {x,y} (radial, H = r), {z} (axial, H = L/2); sphere: {x,y,z} (H = r). Unused groups get
-# H = +inf-like so they never count.
+# group of the largest q_g, i.e. the nearest face); |d| is then |closest - point|. Box/plate: groups
+# {x},{y},{z} -> the clamp formula; cylinder: {x,y} (radial, H = r), {z} (axial, H = L/2); sphere: {x,y,z}
+# (H = r). Unused groups get H = +inf-like so they never count.
 
 _BIG = 1e30
 #: ``(4, 3)`` group of each local axis, by kind code (sphere, cylinder, box, plate).
@@ -194,101 +194,126 @@ _GROUP_MATRIX = (AXIS_GROUP[:, :, None] == np.arange(3)[None, None, :]).astype(f
 _UNUSED_GROUP = np.array([[False, True, True], [False, False, True], [False, False, False],
                           [False, False, False]])
 _FIRST_AXIS_OF_GROUP = np.array([[0, 0, 0], [0, 2, 0], [0, 1, 2], [0, 1, 2]], dtype=np.intp)
-_ONES3 = np.ones(3)
+_ONES_ROW = np.ones((1, 3))
 
 
 class DistanceDetails:
-    """Everything the distance pass computes, obstacle axis first (``K`` obstacles, ``m`` points).
+    """Everything the distance pass computes, component-major: ``(K, 3, m)`` = (obstacle, local axis,
+    point) for vectors and ``(K, m)`` for scalars (``K`` obstacles, ``m`` points).
 
     Attributes:
         distance: ``(K, m)`` signed distance [m], negative inside.
-        closest_in_obstacle: ``(K, m, 3)`` closest surface point in the obstacle's local frame [m].
-        point_in_obstacle: ``(K, m, 3)`` the query point in the obstacle's local frame [m].
-        face_group: ``(K, m)`` the axis group (see ``AXIS_GROUP``) of the face the closest point lies on
-            (box/plate: the face-normal axis; cylinder: 0 = side, 1 = cap; sphere: 0).
+        distance_sq: ``(K, m)`` its square [m²].
+        point_in_obstacle: ``(K, 3, m)`` the query point in each obstacle's local frame [m].
+        closest_in_obstacle: ``(K, 3, m)`` the closest surface point in the local frame [m].
+        offset_in_obstacle: ``(K, 3, m)`` ``closest − point`` in the local frame [m] (length ``|distance|``).
+        offset_sq: ``(K, 3, m)`` its squared components [m²].
         axis_group: ``(K, 3)`` ``AXIS_GROUP`` row of each obstacle.
         rotation_obstacle_to_world: ``(K, 3, 3)``; position_in_world: ``(K, 3)`` [m].
-        closest_in_world: ``(K, m, 3)`` closest surface point [m] (computed on first access).
+        rotation_flat_t: ``(3K, 3)`` the transposed rotations stacked (world → local of all obstacles in one
+            product: ``(rotation_flat_t @ v.T).reshape(K, 3, m)``).
+        face_group: ``(K, m)`` the axis group of the face the closest point lies on (box/plate: the
+            face-normal axis; cylinder: 0 = side, 1 = cap; sphere: 0) — computed on first access.
+        closest_in_world: ``(K, 3, m)`` the closest surface point in the world [m] — on first access.
     """
 
-    __slots__ = ("distance", "closest_in_obstacle", "point_in_obstacle", "face_group", "axis_group",
-                 "rotation_obstacle_to_world", "position_in_world", "_closest_in_world")
+    __slots__ = ("distance", "distance_sq", "point_in_obstacle", "closest_in_obstacle", "offset_in_obstacle",
+                 "offset_sq", "axis_group", "rotation_obstacle_to_world", "position_in_world", "rotation_flat_t",
+                 "_excess", "_face_group", "_closest_in_world")
 
-    def __init__(self, distance, closest_in_obstacle, point_in_obstacle, face_group, axis_group,
-                 rotation_obstacle_to_world, position_in_world):
+    def __init__(self, distance, distance_sq, point_in_obstacle, closest_in_obstacle, offset_in_obstacle,
+                 offset_sq, axis_group, rotation_obstacle_to_world, position_in_world, excess, rotation_flat_t):
         self.distance = distance
-        self.closest_in_obstacle = closest_in_obstacle
+        self.distance_sq = distance_sq
         self.point_in_obstacle = point_in_obstacle
-        self.face_group = face_group
+        self.closest_in_obstacle = closest_in_obstacle
+        self.offset_in_obstacle = offset_in_obstacle
+        self.offset_sq = offset_sq
         self.axis_group = axis_group
         self.rotation_obstacle_to_world = rotation_obstacle_to_world
         self.position_in_world = position_in_world
+        self.rotation_flat_t = rotation_flat_t  # (3K, 3): the R^T stacked, for (3K,3) @ (3,m) rotations
+        self._excess = excess  # (K, 3 groups, m) q_g
+        self._face_group = None
         self._closest_in_world = None
+
+    @property
+    def face_group(self) -> np.ndarray:
+        if self._face_group is None:
+            self._face_group = self._excess.argmax(axis=1)
+        return self._face_group
 
     @property
     def closest_in_world(self) -> np.ndarray:
         if self._closest_in_world is None:
-            self._closest_in_world = (self.closest_in_obstacle @ self.rotation_obstacle_to_world.transpose(0, 2, 1)
-                                      + self.position_in_world[:, None, :])
+            self._closest_in_world = (self.rotation_obstacle_to_world @ self.closest_in_obstacle
+                                      + self.position_in_world[:, :, None])
         return self._closest_in_world
 
 
 def _distance_groups(obstacles: ObstacleArrays):
-    """Per-obstacle constants of the group formula: group matrix ``(K, 3 axes, 3 groups)`` and its
-    transpose, half size per group ``(K, 1, 3)`` [m] (unused groups: huge), ``AXIS_GROUP`` rows ``(K, 3)``."""
+    """Per-obstacle constants of the group formula: group matrix ``(K, 3 axes, 3 groups)``, its transpose,
+    half size per group ``(K, 3, 1)`` [m] (unused groups: huge), ``AXIS_GROUP`` rows ``(K, 3)``."""
     kc = obstacles.kind_code
     gm = _GROUP_MATRIX[kc]
-    half = np.where(_UNUSED_GROUP[kc], _BIG, obstacles.half_sizes)[:, None, :]
+    half = np.where(_UNUSED_GROUP[kc], _BIG, obstacles.half_sizes)[:, :, None]
     return gm, np.ascontiguousarray(gm.transpose(0, 2, 1)), half, AXIS_GROUP[kc]
 
 
 def distance_details(points_in_world: np.ndarray, obstacles: ObstacleArrays) -> DistanceDetails:
-    """The exact distance pass behind :func:`signed_distance_and_closest_point`, obstacle-major, with the
-    local-frame quantities a sensor model needs.
+    """The exact distance pass behind :func:`signed_distance_and_closest_point`, with the local-frame
+    quantities a sensor model needs.
 
     Args:
         points_in_world: ``(m, 3)`` [m].
         obstacles: ``K`` packed obstacles.
 
     Returns:
-        :class:`DistanceDetails` (``closest_in_world`` is computed on first access).
+        :class:`DistanceDetails`, component-major ``(K, 3, m)``.
 
-    Fully vectorised: a fixed number of numpy operations on ``(K, m, 3)`` arrays, whatever the kinds.
+    Fully vectorised: a fixed number of numpy operations, whatever the kinds (no Python loop).
     """
     points_in_world = np.asarray(points_in_world, dtype=float)
     m = points_in_world.shape[0]
     k = obstacles.count
     if k == 0:
-        z3 = np.zeros((0, m, 3))
-        return DistanceDetails(np.zeros((0, m)), z3, z3.copy(), np.zeros((0, m), np.intp),
-                               np.zeros((0, 3), np.intp), np.zeros((0, 3, 3)), np.zeros((0, 3)))
+        z3, z = np.zeros((0, 3, m)), np.zeros((0, m))
+        return DistanceDetails(z, z.copy(), z3, z3.copy(), z3.copy(), z3.copy(), np.zeros((0, 3), np.intp),
+                               np.zeros((0, 3, 3)), np.zeros((0, 3)), z3.copy(), np.zeros((0, 3)))
     kc = obstacles.kind_code
     rot = obstacles.rotation_obstacle_to_world  # (K,3,3)
     pos = obstacles.position_in_world  # (K,3)
     group_matrix, group_matrix_t, half, axis_group = obstacles.derived("distance_groups", _distance_groups)
-    local = (points_in_world[None, :, :] - pos[:, None, :]) @ rot  # (K,m,3) = R^T (p - c)
-    norm_g = np.sqrt((local * local) @ group_matrix)  # (K,m,3) norm of the coordinates of each group
+    rot_t = rot.transpose(0, 2, 1)
+    rot_flat_t = rot_t.reshape(3 * k, 3)  # the R^T stacked: (3K, 3)
+    # (K,3,m) = R^T (p - c), as one (3K, 3) @ (3, m) product
+    local = (rot_flat_t @ points_in_world.T).reshape(k, 3, m) - rot_t @ pos[:, :, None]
+    norm_g = np.sqrt(group_matrix_t @ (local * local))  # (K,3 groups,m) norm of each group's coordinates
     q = norm_g - half
-    qp = np.maximum(q, 0.0)
-    qmax = np.maximum(np.maximum(q[..., 0], q[..., 1]), q[..., 2])
-    dist = np.sqrt((qp * qp) @ _ONES3) + np.minimum(qmax, 0.0)
-    face_group = q.argmax(axis=-1)
+    qmax = q.max(axis=1)  # (K,m) > 0 outside, <= 0 inside
     scale_g = half / np.maximum(norm_g, half)  # H/|p_g| where the group is outside its boundary, else 1
     inside = qmax <= 0.0
-    if inside.any():
-        face = (np.arange(3) == face_group[..., None]) & inside[..., None]
+    any_inside = bool(inside.any())
+    if any_inside:
+        face = (np.arange(3)[None, :, None] == q.argmax(axis=1)[:, None, :]) & inside[:, None, :]
         scale_g = np.where(face, half / np.maximum(norm_g, 1e-12), scale_g)
-    closest_local = local * (scale_g @ group_matrix_t)
-    if inside.any():
+    closest = local * (group_matrix @ scale_g)
+    if any_inside:
         # a point inside at the exact centre of its nearest group (sphere centre, cylinder axis, box
         # mid-plane): every direction in that group is nearest; take the group's first axis, + side.
         degenerate = face & (norm_g <= 1e-12)
         if degenerate.any():
-            kk, mm, gg = np.nonzero(degenerate)
+            kk, gg, mm = np.nonzero(degenerate)
             ax = _FIRST_AXIS_OF_GROUP[kc[kk], gg]
-            closest_local[kk, mm, :] = np.where(group_matrix[kk, :, gg] > 0, 0.0, local[kk, mm, :])
-            closest_local[kk, mm, ax] = half[kk, 0, gg]
-    return DistanceDetails(dist, closest_local, local, face_group, axis_group, rot, pos)
+            closest[kk, :, mm] = np.where(group_matrix[kk, :, gg] > 0, 0.0, local[kk, :, mm])
+            closest[kk, ax, mm] = half[kk, gg, 0]
+    offset = closest - local
+    offset_sq = offset * offset
+    dist_sq = (_ONES_ROW @ offset_sq)[:, 0, :]  # (K,m): |c - p|² = d² inside and outside
+    dist = np.sqrt(dist_sq)
+    if any_inside:
+        dist = np.where(inside, -dist, dist)
+    return DistanceDetails(dist, dist_sq, local, closest, offset, offset_sq, axis_group, rot, pos, q, rot_flat_t)
 
 
 def signed_distance_and_closest_point(points_in_world: np.ndarray, obstacles: ObstacleArrays):
@@ -309,4 +334,4 @@ def signed_distance_and_closest_point(points_in_world: np.ndarray, obstacles: Ob
     """
     det = distance_details(points_in_world, obstacles)
     return (np.ascontiguousarray(det.distance.T),
-            np.ascontiguousarray(det.closest_in_world.transpose(1, 0, 2)))
+            np.ascontiguousarray(det.closest_in_world.transpose(2, 0, 1)))

@@ -59,8 +59,9 @@ def _mark(ax, marks, label: bool = False) -> None:
     for x, text in marks:
         ax.axvline(x, color="tab:purple", lw=0.8, ls=":", alpha=0.8)
         if label:
-            ax.annotate(text, (x, 1.0), xycoords=("data", "axes fraction"), xytext=(2, -2),
-                        textcoords="offset points", fontsize=7, color="tab:purple", va="top", rotation=90)
+            ann = ax.annotate(text, (x, 1.0), xycoords=("data", "axes fraction"), xytext=(2, -2),
+                              textcoords="offset points", fontsize=7, color="tab:purple", va="top", rotation=90)
+            ann.set_in_layout(False)
 
 
 def _min_commanded_gain(rec: Recording) -> np.ndarray:
@@ -154,9 +155,12 @@ def _plot_joint_velocities(rec: Recording, t, marks, path: Path, title: str) -> 
         ax.plot(t, a["qd_ref"][:, j], lw=1.2, color="tab:gray", label="commanded q̇_r")
         ax.plot(t, a["qd_filtered"][:, j], lw=1.0, color="tab:red", label="filtered q̇_f")
         ax.plot(t, a["qd_applied"][:, j], lw=0.7, ls="--", color="tab:blue", label="applied")
+        peak = max(float(np.nanmax(np.abs(a[k][:, j]))) for k in ("qd_ref", "qd_filtered", "qd_applied"))
+        lim = max(peak * 1.1, 0.01)  # a still joint shows as flat, not as round-off noise
+        ax.set_ylim(-lim, lim)
         ax.set_ylabel(f"{rec.joint_names[j]}\n[rad/s]", fontsize=8)
         ax.grid(alpha=0.3)
-        _mark(ax, marks, label=(j == 0))
+        _mark(ax, marks)
     axes[0].legend(fontsize=7, ncol=3, loc="upper right")
     axes[-1].set_xlabel("time [s]")
     fig.suptitle(title + "\njoint velocities: commanded vs filtered", fontsize=9)

@@ -8,9 +8,15 @@ API::
     r = load_recording(path)                   # -> Recording (ConfigError naming the file if bad or corrupt)
     r.metadata, r.frames, r.arrays[name]       # arrays are (N, ...) per frame
     r.snapshot(i)                              # a simulation.Snapshot rebuilt from frame i (same attributes)
-    r.obstacles_at(i), r.obstacle_state_index(i), r.strategy_at(i), r.events_at(i), r.scenario()
+    r.obstacles_at(i), r.obstacle_state_index(i), r.strategy_at(i), r.faults_at(i), r.events_at(i)
+    r.scenario(), r.elapsed(), r.dt, r.duration, r.joint_names, r.sensor_names
     snaps = resimulate(r)                      # re-runs the simulation: q, readings, qd_filtered bit for bit
-    cur = ReplayCursor(r)                      # play/pause/seek/advance for the console (no viser)
+    compare_resimulation(r, snaps)             # {field: first differing frame or None}
+    cur = ReplayCursor(r, speed=1.0, loop=False)   # for the console (pure logic, no viser):
+    cur.play() / pause() / toggle() / seek(i) / seek_time(t) / step(k) / set_speed(s)
+    cur.advance(wall_dt) -> bool               # call from a timer; True when the frame changed
+    cur.index, cur.frames, cur.time, cur.at_end, cur.playing, cur.snapshot(), cur.obstacles(),
+    cur.obstacles_changed()                    # rebuild obstacle meshes only when True
 
 What is recorded, per frame (one :class:`~whap_console.simulation.Snapshot` per control step):
 ``t, step, q, qd_ref, qd_filtered, qd_applied, twist, readings, valid, gain_pos, gain_neg, clearance,
@@ -27,7 +33,8 @@ description and input mapping from the ``scenario`` argument when given), ``sour
 scenario's file and TOML, or None), ``seed``, ``dt``, ``joint_names``, ``sensor_names``, ``link_names``,
 ``strategy``, ``twist_frame``, ``start`` (q, t, step, noise generator state, command-delay pipeline,
 obstacles — everything needed to re-simulate from the middle of a session), ``calibration``,
-``sensor_physics``, ``fault_hooks``, ``frames``, ``duration_s``, ``gaps`` (frames after which snapshots
+``sensor_physics``, ``fault_hooks`` (class and full state of the :mod:`whap_console.faults` injector and
+monitor, so a run with injected faults re-simulates too), ``frames``, ``duration_s``, ``gaps`` (frames after which snapshots
 were missed), ``arrays`` (dtype/shape/encoding of each array), ``events``, ``faults``.
 
 File format (``FORMAT_VERSION = 1``, extension ``.whaprec`` by convention): a zip container (deflate) with
@@ -579,10 +586,16 @@ class Recording:
             events=events)
 
     def scenario(self):
-        """The scene when recording started (:class:`~whap_console.scenario.Scenario`)."""
-        from .scenario import loads_scenario
+        """The scene when recording started (:class:`~whap_console.scenario.Scenario`; a recorded input mapping
+        that no longer exists is dropped)."""
+        from .scenario import _loads_toml, parse_scenario
 
-        return loads_scenario(self.metadata["scenario_toml"], None if self.path is None else str(self.path))
+        source = None if self.path is None else str(self.path)
+        data = _loads_toml(self.metadata["scenario_toml"], source)
+        mapping = data.get("input", {}).get("mapping") if isinstance(data.get("input"), dict) else None
+        if isinstance(mapping, str) and not mapping.startswith("builtin:") and not Path(mapping).is_file():
+            data.pop("input")  # the gamepad mapping of another machine does not matter for the scene
+        return parse_scenario(data, source)
 
 
 def load_recording(path: str | Path) -> Recording:
@@ -819,10 +832,10 @@ class ReplayCursor:
             return False
         self._accum += wall_dt * self.speed
         dt = self.recording.dt
-        n = int(self._accum // dt)
+        n = int(self._accum / dt + 1e-9)  # tolerate float fuzz: 0.03 s at 10 ms is 3 frames
         if n == 0:
             return False
-        self._accum -= n * dt
+        self._accum = max(self._accum - n * dt, 0.0)
         old = self.index
         new = self.index + n
         if new >= self.frames:

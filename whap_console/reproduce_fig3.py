@@ -108,32 +108,46 @@ def _plot(path: Path, physics: SensorPhysics, curves, summary: dict) -> None:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(7.5, 5.0), dpi=120)
+    fig = Figure(figsize=(12.0, 5.0), dpi=110)
     FigureCanvasAgg(fig)
-    ax = fig.add_subplot(1, 1, 1)
+    ax, ax_log = fig.subplots(1, 2, gridspec_kw={"width_ratios": [3, 2]})
     styles = {("pipe60", 0): ("C0", "-", "60 mm pipe, on centre"),
               ("pipe60", 25): ("C1", "--", "60 mm pipe, 25 mm off centre"),
               ("pipe60", 50): ("C2", "-.", "60 mm pipe, 50 mm off centre"),
               ("plate", 0): ("C3", ":", "flat plate")}
+    threshold = summary["threshold_v"]
     for target, off, readings in curves:
         color, ls, label = styles[(target, off)]
         ax.plot(DISTANCES_MM, readings, color=color, linestyle=ls, linewidth=1.8, label=label)
+        change_mv = 1000.0 * np.maximum(physics.v_far - readings, 1e-6)
+        ax_log.semilogy(DISTANCES_MM, change_mv, color=color, linestyle=ls, linewidth=1.6)
     ax.axvspan(summary["d_min_mm"], summary["d_max_mm"], color="0.85", alpha=0.6, zorder=0,
                label=r"$d_{min}$–$d_{max}$ (Eq. 9)")
     ax.axhline(physics.v_far, color="k", linewidth=0.8)
-    ax.axhline(physics.v_far - summary["threshold_v"], color="k", linestyle="--", linewidth=0.8,
+    ax.axhline(physics.v_far - threshold, color="k", linestyle="--", linewidth=0.8,
                label=rf"$v_{{far}} - 3\sigma$ ($\sigma$ = {1000 * summary['noise_rms_v']:.0f} mV)")
     ax.plot([summary["d_min_mm"], summary["d_max_mm"]], [summary["c_min_v"], summary["c_max_v"]], "ko",
             markersize=4, label=r"$c_{min}$, $c_{max}$")
-    ax.annotate(f"plate range {summary['plate_range_mm']:.0f} mm", xy=(summary["plate_range_mm"],
-                physics.v_far - summary["threshold_v"]), xytext=(summary["plate_range_mm"] - 150,
-                physics.v_far - 0.25), arrowprops={"arrowstyle": "->", "linewidth": 0.8}, fontsize=8)
     ax.set_xlabel("distance from sensor face [mm]")
     ax.set_ylabel("WHAP output [V]")
-    ax.set_title("WHAP output versus distance (simulated; cf. paper Fig. 3)")
+    ax.set_title("WHAP output versus distance (simulated; cf. paper Fig. 3)", fontsize=10)
     ax.set_xlim(0, float(DISTANCES_MM[-1]))
     ax.grid(True, linewidth=0.3)
     ax.legend(loc="lower right", fontsize=8)
+
+    ax_log.axhline(1000.0 * threshold, color="k", linestyle="--", linewidth=0.8)
+    ax_log.axvspan(summary["d_min_mm"], summary["d_max_mm"], color="0.85", alpha=0.6, zorder=0)
+    for key, color in (("plate_range_mm", "C3"), ("pipe_range_mm", "C0")):
+        ax_log.axvline(summary[key], color=color, linewidth=0.8, alpha=0.7)
+        ax_log.annotate(f"{summary[key]:.0f} mm", xy=(summary[key], 1000.0 * threshold), xytext=(4, 30),
+                        textcoords="offset points", fontsize=8, color=color, rotation=90, ha="right")
+    ax_log.text(8, 1000.0 * threshold * 1.15, r"3$\sigma$ detection threshold", fontsize=8)
+    ax_log.set_xlabel("distance from sensor face [mm]")
+    ax_log.set_ylabel(r"change from $v_{far}$ [mV]")
+    ax_log.set_title("range: change above 3σ", fontsize=10)
+    ax_log.set_xlim(0, float(DISTANCES_MM[-1]))
+    ax_log.set_ylim(0.1, 2000.0)
+    ax_log.grid(True, which="both", linewidth=0.3)
     fig.tight_layout()
     fig.savefig(path)
 

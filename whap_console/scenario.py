@@ -136,9 +136,9 @@ def _remember(key: str, values: np.ndarray, rot: np.ndarray) -> np.ndarray:
     return rot
 
 
-@dataclass
+@dataclass(eq=False)
 class Scenario:
-    """A complete scene. See the module docstring for the file layout."""
+    """A complete scene. See the module docstring for the file layout. Compare with :func:`same_scene`."""
 
     name: str
     description: str = ""
@@ -677,7 +677,9 @@ def _atomic_write_bytes(path: Path, data: bytes) -> None:
 
 def scenario_from_simulation(sim: Simulation, name: str = "saved", description: str = "") -> Scenario:
     """The simulation's current scene: its config (strategy, frame, seed, ...), obstacles and the arm's current
-    configuration as the start pose (by name when it equals a named pose)."""
+    configuration as the start pose (by name when it equals a named pose). Call it where the simulation is
+    stepped (the console: in the loop thread, via ``loop.post(Call(...))``); for the download, pass the
+    result to :func:`scenario_to_toml`."""
     q = np.array(sim.q, dtype=float)
     pose_name = next((k for k, v in sim.robot.named_poses.items() if np.array_equal(v, q)), None)
     return Scenario(name=name, description=description, config=replace(sim.config),

@@ -22,23 +22,27 @@ of the field, where (``d⁺ = max(d, 0)``):
 * amplitude ``A(d) = 1 / (1 + (d⁺/d_half)^p)`` — how strongly a surface at distance ``d`` intercepts
   field lines that could reach it. It saturates at contact (``A(0) = 1``) and falls as a power law far
   away (fringing fields of a small electrode pair decay like a multipole, ``∝ d^-p``).
-* directivity ``G = exp(−ρ² / (2 γ² w(d)²)) · clip(1 + h/ℓ_b, 0, 1)`` — the field fans out from the
-  sensor axis: ``ρ`` is the lateral offset of the closest point from the sensor axis and ``h = n·(c − p)``
-  its height above the sensor plane (``ρ² = d² − h²``); ``w(d)`` is the footprint half-width below. An
+* directivity ``G = exp(−ρ² / (2 γ² w(d)²) − max(−h, 0)/ℓ_b)`` — the field fans out from the sensor
+  axis: ``ρ`` is the lateral offset of the closest point from the sensor axis and ``h = n·(c − p)`` its
+  height above the sensor plane (``ρ² = d² − h²``); ``w(d)`` is the footprint half-width below. An
   obstacle whose closest point is behind the sensor plane (the robot side, shielded by the grounded
-  middle layer) fades out within ``ℓ_b`` and gives no response. Because the closest point of an
-  off-centre pipe moves toward the sensor axis as the pipe approaches, the off-centre curves of Fig. 3
-  stay monotone (closer is never read as farther). At contact ``ρ, h → 0`` and ``G → 1``.
+  middle layer) fades out with the e-folding depth ``ℓ_b``: 50 mm behind, the response is ~4e-6 of the
+  front one. Because the closest point of an off-centre pipe moves toward the sensor axis as the pipe
+  approaches, the off-centre curves of Fig. 3 stay monotone (closer is never read as farther). At
+  contact ``ρ, h → 0`` and ``G → 1``.
 * coverage ``Φ`` — the fraction of the field's footprint that the obstacle's lateral extent covers. The
-  footprint around the closest point has a logistic (``sech²``) lateral profile of half-width
-  ``w(d) = sqrt(w0² + (κ d⁺)²)``, which grows with distance, so the fraction of it inside ``[−a, b]`` is
-  ``(tanh(a/w) + tanh(b/w))/2``. Per local axis of the obstacle: an axis along the face the closest
-  point lies on contributes ``F = (tanh((e − c_i)/w) + tanh((e + c_i)/w))/2`` (``e`` the half-extent,
-  ``c_i`` the closest point's coordinate); the face-normal axis contributes 1. Box/plate: the two face
-  axes; cylinder side: ``tanh(r/w)`` across × ``F`` along the axis; cylinder cap: the disc's two axes;
-  sphere: ``tanh(0.886 r/w)²`` (its disc silhouette as the square of equal area). A large plate covers
-  the whole footprint (``Φ ≈ 1``), a 60 mm pipe only part of it, increasingly so with distance — that is
-  why the pipe's range is shorter than the plate's.
+  footprint has a logistic (``sech²``) lateral profile of half-width ``w(d) = sqrt(w0² + (κ d⁺)²)``,
+  which grows with distance; the fraction of it inside ``[−a, b]`` is ``(tanh(a/w) + tanh(b/w))/2``.
+  Centred on the closest point and seen along the view direction ``u = (c − p)/|d|`` (in the obstacle's
+  frame), each straight-edged local axis ``i`` with half-extent ``e_i`` contributes
+  ``u_i² + (1 − u_i²) F_i`` with ``F_i = (tanh((e_i − c_i)/w) + tanh((e_i + c_i)/w))/2``: an axis along
+  the view is depth, not width (factor 1), an axis across it limits the coverage (at a face's edge
+  ``F ≈ 1/2``). Round cross-sections contribute ``T = tanh(r/w)``: a cylinder ``T·(1 − u_z²(1 − T))``
+  (``T`` from the side, ``T²`` end-on, times the factor of its axis), a sphere ``T²`` with
+  ``r → 0.886 r`` (its disc as the square of equal area). A large plate covers the whole footprint
+  (``Φ ≈ 1``), a 60 mm pipe only part of it, increasingly so with distance — which is why the pipe's
+  range is shorter than the plate's. Everything is continuous in the sensor pose (no switching between
+  faces).
 
 Several obstacles shield independently: ``S_i = 1 − Π_k (1 − s_ik)``, so adding an obstacle never raises
 any reading (never makes anything look farther away). The reading is
@@ -49,11 +53,17 @@ plus Gaussian noise ``N(0, noise_rms²)`` drawn from a caller-supplied ``numpy.r
 (reproducible from a seed). Contact or penetration (``d ≤ 0``) saturates at ``A = G = 1``: readings stay
 finite. Assumptions / limits: obstacles are grounded conductors (the sensor is insensitive to their
 potential, §2); no mutual shadowing between obstacles beyond the product rule; the robot's own links are
-not obstacles; the lateral coverage of an edge or corner view is approximate (it can jump slightly when
-the nearest face of a box changes).
+not obstacles; edge, corner and end-on views are approximations (separable per-axis factors, a disc as a
+square); exactly at contact (``|d| < 1 nm``) the view falls back to the nearest face's normal.
 
 Everything is vectorised over sensors × obstacles: a fixed number of numpy operations on ``(K, m)`` /
-``(K, m, 3)`` arrays, no Python loop over sensors or obstacles.
+``(K, 3, m)`` arrays, no Python loop over sensors or obstacles.
+
+Default parameters (:class:`SensorPhysicsParams`) and what they are tuned to: ``v_bias`` 2.0 V,
+``full_scale`` 1.13 V (the flat plate changes the reading by 3σ = 9 mV at ≈ 331 mm), ``d_half`` 100 mm and
+``p`` = 4 (on-axis 60 mm pipe: R² ≈ 0.999 for a line through 30–100 mm, knee ≈ 20 mm, range ≈ 225 mm),
+``w0`` 15 mm (the electrodes are 38 mm across), ``κ`` 0.6, ``γ`` 1.0 (the 25/50 mm off-centre curves
+weaker than on-centre at every distance, and monotone), ``ℓ_b`` 4 mm, ``noise_rms`` 3 mV.
 """
 
 from __future__ import annotations
@@ -74,7 +84,7 @@ PLATE_SIZE = 1.0  #: [m] side of the square flat metal plate (range test, §3)
 PLATE_THICKNESS = 0.005  #: [m]
 TARGETS = ("pipe60", "plate")
 
-_ONES3 = np.ones(3)
+_ONES_ROW = np.ones((1, 3))
 _SPHERE_SQUARE = 0.5 * math.sqrt(math.pi)  # half-side of the square with the area of a unit disc
 _CONTACT = 1e-9  # [m] below this |d| the view direction falls back to the nearest face's normal
 # Coverage tables by kind code (sphere, cylinder, box, plate); see _coverage_constants.
@@ -87,11 +97,11 @@ def _coverage_constants(obstacles: ObstacleArrays):
     """Per-obstacle constants of the coverage factor Φ.
 
     Returns:
-        extent: ``(K, 1, 3)`` half-extent along each local axis that has straight edges [m] (box/plate:
+        extent: ``(K, 3, 1)`` half-extent along each local axis that has straight edges [m] (box/plate:
             all three; cylinder: z, ``L/2``); ``inf`` elsewhere (that axis' factor is then 1).
         round_radius: ``(K, 1)`` radius of the round cross-section [m] (cylinder ``r``, sphere ``0.886 r``
             — its disc as the square of equal area; box: ``inf``, i.e. no round factor).
-        round_select: ``(K, 3, 1)``; ``b = 1 + lat · round_select`` (``lat = (1 − u²)/2``) is the weight of
+        round_select: ``(K, 1)``; ``b = 1 − round_select · lat_z`` (``lat = (1 − u²)/2``) is the weight of
             the second round factor: cylinder ``u_z²`` (1 when seen end-on), sphere 1.
     """
     kc = obstacles.kind_code
@@ -101,9 +111,8 @@ def _coverage_constants(obstacles: ObstacleArrays):
     is_sph = kc == KIND_CODE["sphere"]
     extent = np.where(_AXIS_MASK[kc] > 0, hs[np.arange(k)[:, None], _AXIS_INDEX[kc]], np.inf)
     round_radius = np.where(is_cyl, hs[:, 0], np.where(is_sph, _SPHERE_SQUARE * hs[:, 0], np.inf))
-    select = np.zeros((k, 3, 1))
-    select[is_cyl, 2, 0] = -2.0
-    return extent[:, None, :], round_radius[:, None], select
+    select = np.where(is_cyl, 2.0, 0.0)[:, None]
+    return extent[:, :, None], round_radius[:, None], select
 
 
 def _power(exponent: float):
@@ -135,7 +144,7 @@ class SensorPhysicsParams:
             (the electrode pair is 38 mm across).
         footprint_growth: ``κ``, growth of the footprint half-width per metre of distance [m/m].
         directivity_width: ``γ``, width of the lateral directivity in footprint half-widths [-].
-        rear_cutoff_length: ``ℓ_b``, depth behind the sensor plane over which the response fades to 0 [m].
+        rear_cutoff_length: ``ℓ_b``, e-folding depth of the response behind the sensor plane [m].
         noise_rms: standard deviation of the Gaussian reading noise [V] (paper: 2–5 mV rms).
     """
 
@@ -146,7 +155,7 @@ class SensorPhysicsParams:
     footprint_halfwidth: float = 0.015
     footprint_growth: float = 0.6
     directivity_width: float = 1.0
-    rear_cutoff_length: float = 0.010
+    rear_cutoff_length: float = 0.004
     noise_rms: float = 0.003
 
     def __post_init__(self) -> None:
@@ -193,7 +202,7 @@ class SensorPhysics:
         self._w0_sq = p.footprint_halfwidth ** 2
         self._kappa_sq = p.footprint_growth ** 2
         self._neg_half_inv_gamma_sq = -0.5 / p.directivity_width ** 2
-        self._inv_rear = 1.0 / p.rear_cutoff_length
+        self._neg_inv_rear = -1.0 / p.rear_cutoff_length
         self._pow_half_p = _power(0.5 * p.decay_exponent)
 
     @property
@@ -204,29 +213,31 @@ class SensorPhysics:
     # --- the model -------------------------------------------------------------------------------
     def shielding(self, position_in_world: np.ndarray, normal_in_world: np.ndarray,
                   obstacles: ObstacleArrays) -> np.ndarray:
-        """Shielded fraction ``s_ik ∈ [0, 1]`` of each sensor's field by each obstacle, ``(K, m)``.
+        """Shielded fraction ``s_ik ∈ [0, 1]`` of sensor ``i``'s field by obstacle ``k``, returned ``(K, m)``.
 
         Args:
             position_in_world: ``(m, 3)`` sensor centres [m].
             normal_in_world: ``(m, 3)`` outward unit normals (approach vectors).
             obstacles: ``K`` packed obstacles.
         """
-        det = distance_details(position_in_world, obstacles)
-        d = det.distance  # (K,m)
+        det = distance_details(position_in_world, obstacles)  # component-major (K, 3, m)
+        d = det.distance  # (K,m) [m]
         if d.shape[0] == 0:
             return d
         dpos = np.maximum(d, 0.0)
         dpos_sq = dpos * dpos
+        d_sq = det.distance_sq
 
         # directivity G: lateral offset ρ of the closest point from the sensor axis, relative to the
-        # footprint, and the rear cut-off on its height h above the sensor plane (inside: h >= 0, ρ = 0)
-        normal_local = np.asarray(normal_in_world, dtype=float) @ det.rotation_obstacle_to_world  # (K,m,3)
-        view = det.closest_in_obstacle - det.point_in_obstacle  # c - p in the obstacle frame (K,m,3) [m]
-        height = np.maximum((view * normal_local) @ _ONES3, -dpos)  # h = n·(c - p) [m]
-        lateral_sq = np.maximum(dpos_sq - height * height, 0.0)  # ρ² = |c - p|² - h² [m²]
+        # footprint, and the rear fade-out on its height h above the sensor plane (inside: h = ρ = 0)
+        k, m = d.shape
+        normal_local = (det.rotation_flat_t @ np.asarray(normal_in_world, float).T).reshape(k, 3, m)  # R^T n
+        toward = (_ONES_ROW @ (det.offset_in_obstacle * normal_local))[:, 0, :]  # n·(c - p) [m]
+        height = np.minimum(np.maximum(toward, -dpos), dpos)  # h; 0 inside
+        lateral_sq = dpos_sq - height * height  # ρ² = |c - p|² - h² [m²]
         w_sq = dpos_sq * self._kappa_sq + self._w0_sq  # footprint half-width² w(d)² [m²]
-        g = np.exp(lateral_sq * (self._neg_half_inv_gamma_sq / w_sq))
-        g *= np.minimum(np.maximum(height * self._inv_rear + 1.0, 0.0), 1.0)
+        g = np.exp(lateral_sq * (self._neg_half_inv_gamma_sq / w_sq)
+                   - np.maximum(height * self._neg_inv_rear, 0.0))
 
         # amplitude A(d) = 1 / (1 + (d/d_half)^p)
         amp = 1.0 / (1.0 + self._pow_half_p(dpos_sq * self._inv_d_half_sq))
@@ -234,21 +245,20 @@ class SensorPhysics:
         # coverage Φ with a footprint of half-width w(d) across the view direction u = (c - p)/|d|
         extent, round_radius, round_select = obstacles.derived("whap_coverage", _coverage_constants)
         inv_w = 1.0 / np.sqrt(w_sq)  # (K,m) [1/m]
-        inv_w3 = inv_w[..., None]
-        d_sq = d * d
-        # lat = (1 - u_i²)/2 per local axis
-        lat = (d_sq[..., None] - view * view) * (0.5 / np.maximum(d_sq, _CONTACT * _CONTACT))[..., None]
+        inv_w3 = inv_w[:, None, :]
+        # lat = (1 - u_i²)/2 per local axis, (K,3,m)
+        lat = 0.5 - det.offset_sq * (0.5 / np.maximum(d_sq, _CONTACT * _CONTACT))[:, None, :]
         if np.any(d_sq < _CONTACT * _CONTACT):  # touching: the nearest face's normal is the view
-            touching = (d_sq < _CONTACT * _CONTACT)[..., None]
-            face = det.axis_group[:, None, :] == det.face_group[..., None]
+            touching = (d_sq < _CONTACT * _CONTACT)[:, None, :]
+            face = det.axis_group[:, :, None] == det.face_group[:, None, :]
             lat = np.where(touching, np.where(face, 0.0, 0.5), lat)
         e = extent * inv_w3
         c = det.closest_in_obstacle * inv_w3
         # straight edges: u_i² + (1 - u_i²) F_i = 1 - (1 - u_i²)(1 - F_i), 2(1 - F_i) = 2 - tanh - tanh
         edge = 1.0 - lat * ((2.0 - np.tanh(e - c)) - np.tanh(e + c))
         t = np.tanh(round_radius * inv_w)  # round factor T
-        b = 1.0 + (lat @ round_select)[..., 0]  # weight of the second round factor
-        cov = edge[..., 0] * edge[..., 1] * edge[..., 2] * (t * (1.0 - b * (1.0 - t)))  # Φ
+        b = 1.0 - round_select * lat[:, 2, :]  # weight of the second round factor (cylinder: u_z²)
+        cov = edge[:, 0] * edge[:, 1] * edge[:, 2] * (t * (1.0 - b * (1.0 - t)))  # Φ
 
         return amp * g * cov
 

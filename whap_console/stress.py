@@ -9,8 +9,9 @@ run) or after :data:`EPISODE_STEPS` periods.
 Scenes — one to three obstacles, each placed *in front of a sensed face*: at a random gap of 60–250 mm along
 the outward normal of a random sensor (on ``link2`` / ``link3``, the links that carry the skin), with random
 kinds and sizes (spheres 10–100 mm radius, pipes 10–60 mm radius, boxes, plates, thin rods of ~10 mm
-diameter), from a random start pose near ``home``. A scene whose obstacles come within 20 mm of any link at
-the start is redrawn.
+diameter), from a random start pose near ``home``. A scene whose obstacles come within 50 mm of any link at
+the start is redrawn (every obstacle must be approached; none starts inside the slowdown band of an unseen
+part of the arm).
 
 Operators (:data:`SCENARIOS`):
 
@@ -61,7 +62,8 @@ OBSTACLE_KINDS = ("sphere", "pipe", "box", "plate", "rod")
 EPISODE_STEPS = 300  #: 3 s at the 10 ms period
 FULL_SPEED = 0.5  #: [m/s] the operator's full-speed approach of a link point
 GAP_RANGE = (0.060, 0.250)  #: [m] initial gap between a sensor and the obstacle placed in front of it
-START_CLEARANCE = 0.020  #: [m] minimum clearance of every link to every obstacle at the start
+START_CLEARANCE = 0.050  #: [m] minimum clearance of every link to every obstacle at the start
+FACE_TOLERANCE = 0.002  #: [m] a contact point this close to a sensor's plane is "on a sensed face"
 START_SPREAD = np.array([0.35, 0.2, 0.25, 0.6, 0.4, 0.6])  #: [rad] std of the start pose around home
 
 
@@ -327,6 +329,7 @@ def run_episode(sim: Simulation, episode: Episode, strategy: str, steps: int = E
             hit = [links[j] for j in np.flatnonzero(clr <= 0.0)]
             contact = {"step": snap.step, "links": hit, "sensed": bool(any(l in sensed_links for l in hit)),
                        "unsensed": bool(any(l not in sensed_links for l in hit))}
+            contact.update(_contact_location(sim, snap))
             break
     return {
         "seed": episode.seed, "index": episode.index, "strategy": strategy, "scenario": episode.scenario,
@@ -337,6 +340,23 @@ def run_episode(sim: Simulation, episode: Episode, strategy: str, steps: int = E
         "min_clearance_unsensed": _r(min_by_link[~sensed].min()),
         "min_clearance_by_link": {l: _r(v) for l, v in zip(links, min_by_link)},
     }
+
+
+def _contact_location(sim: Simulation, snap) -> dict:
+    """Where on the arm the contact is: the nearest sensor to the contact point, the point's offset along that
+    sensor's normal and across it [m], and whether it lies on a face that carries sensors."""
+    if snap.closest_points is None:
+        return {}
+    point = snap.closest_points[0]
+    sim.robot.update(snap.q)
+    pos, nrm = sim.skin.world_poses(sim.robot)
+    rel = point - pos
+    along = np.einsum("ij,ij->i", rel, nrm)
+    lateral = np.linalg.norm(rel - along[:, None] * nrm, axis=1)
+    on_face = np.abs(along) <= FACE_TOLERANCE
+    j = int(np.argmin(np.where(on_face, lateral, np.inf))) if on_face.any() else int(np.argmin(np.linalg.norm(rel, axis=1)))
+    return {"on_sensed_face": bool(on_face.any()), "nearest_sensor": sim.skin.names[j],
+            "lateral_to_sensor": _r(float(lateral[j])), "normal_offset": _r(float(along[j]))}
 
 
 def _run_all(sim: Simulation, seed: int, index: int, strategies: tuple[str, ...]) -> list[dict]:

@@ -31,9 +31,9 @@ LINK_COLORS = {
     "link4": (70, 72, 78), "link5": (70, 72, 78), "link6": (60, 62, 66),
 }
 LINK_DEFAULT = (200, 200, 200)
-OBSTACLE_COLORS = {"cylinder": (120, 130, 145), "sphere": (150, 110, 90), "box": (140, 120, 90),
-                   "plate": (110, 125, 140)}
-OBSTACLE_SELECTED = (80, 160, 255)
+OBSTACLE_COLORS = {"cylinder": (112, 118, 128), "sphere": (135, 112, 98), "box": (138, 122, 96),
+                   "plate": (110, 120, 132)}
+OBSTACLE_SELECTED = (178, 186, 200)  # lighter steel (blue is taken by "far" sensors)
 CLEARANCE_LINE = (255, 40, 40)
 SERIES = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#17becf")
 

@@ -37,7 +37,7 @@ from ..input import InputArbiter, InputServer
 from ..loop import Call, ControlLoop, SetFrame, UpdateObstacle
 from ..obstacles import Obstacle
 from ..robot_model import RobotModel
-from ..simulation import SimConfig, Simulation
+from ..simulation import Simulation
 from .panel import ClientPanel
 from .plots import PlotHistory
 from .scene import SceneView
@@ -178,7 +178,7 @@ class Console:
         try:
             self.server = viser.ViserServer(host=self.host, port=self.requested_port, verbose=self.verbose)
             port = self.server.get_port()
-            origins = {f"http://127.0.0.1:{port}", f"http://localhost:{port}", f"http://[::1]:{port}"}
+            origins = {f"http://127.0.0.1:{port}", f"http://localhost:{port}"}
             if self.host not in _WILDCARD:
                 origins.add(f"http://{self.url_host}:{port}")
             self.input_server = InputServer(self.arbiter, host=self.host, port=self.input_port,
@@ -206,8 +206,9 @@ class Console:
             s.gui.set_panel_label("whap-console")
         except Exception:
             pass
-        s.initial_camera.position = (1.75, -1.45, 1.45)
-        s.initial_camera.look_at = (0.30, 0.0, 0.80)
+        # from the side the forearm's sensed inner face and the default pipe are seen from
+        s.initial_camera.position = (1.70, 0.75, 1.35)
+        s.initial_camera.look_at = (0.32, 0.0, 0.80)
         robot_ui = RobotModel(self.sim.robot.urdf_path, tool_frame=self.sim.robot.tool_frame)
         self.scene = SceneView(s, robot_ui, self.sim.skin, self.calibration, self.v_far,
                                sim_joint_names=self.sim.robot.joint_names)
@@ -363,34 +364,103 @@ class Console:
     def recording_available(self) -> bool:
         return self.recording_module is not None and hasattr(self.recording_module, "Recorder")
 
-    def start_recording(self, path) -> None:
-        """Subclass/extension point; implemented in :mod:`whap_console.ui.replay` when recording exists."""
-        if not self.recording_available:
-            sys.stderr.write("whap-console: warning: recording is not available in this build; --record ignored\n")
-            return
+    @property
+    def recording(self) -> bool:
+        return self.recorder is not None
 
-    def stop_recording(self) -> None:
-        rec, self.recorder = self.recorder, None
-        if rec is not None:
+    def start_recording(self, path) -> None:
+        """Start recording to ``path`` (the Recorder is created in the loop thread, where the simulation lives;
+        :meth:`_on_snapshot` appends every step)."""
+        if not self.recording_available:
+            sys.stderr.write("whap-console: warning: recording is not available in this build; not recording\n")
+            return
+        mod = self.recording_module
+        path = Path(path)
+        done = threading.Event()
+        err: list = []
+
+        def fn(loop: ControlLoop) -> None:
             try:
-                rec.close()
-            except Exception as exc:
-                self._error(f"recorder: {exc}")
+                self.recorder = mod.Recorder(path, loop.sim, getattr(self, "scenario", None))
+            except Exception as exc:  # e.g. the folder does not exist
+                err.append(exc)
+            finally:
+                done.set()
+
+        if self.loop._thread is None:  # not running yet (--record at start-up): create it here
+            fn(self.loop)
+        else:
+            self.loop.post(Call(fn, "start recording"))
+            done.wait(2.0)
+        if err:
+            raise err[0]
+
+    def stop_recording(self) -> Path | None:
+        rec, self.recorder = self.recorder, None
+        if rec is None:
+            return None
+        try:
+            return rec.close()
+        except Exception as exc:
+            self._error(f"recorder: {exc}")
+            return None
 
     def toggle_recording(self, panel) -> None:
-        pass
+        if self.recording:
+            path = self.stop_recording()
+            if path is not None:
+                panel.notify("Recording saved", str(path), "green")
+                try:
+                    panel.client.send_file_download(Path(path).name, Path(path).read_bytes())
+                except Exception as exc:
+                    self._error(f"download: {exc}")
+        else:
+            text = panel.replay_path.value.strip()
+            path = Path(text) if text else Path.cwd() / time.strftime("whap-%Y%m%d-%H%M%S.whaprec")
+            try:
+                self.start_recording(path)
+                panel.notify("Recording", f"to {path}", "blue")
+            except Exception as exc:
+                panel.notify("Cannot record", str(exc), "red")
+        self.sync_panels()
 
     def open_replay(self, path: str, panel) -> None:
-        pass
+        """Replay a recording: the loop pauses, the scene and plots follow the recording."""
+        if not self.recording_available:
+            return
+        try:
+            rec = self.recording_module.load_recording(path.strip())
+        except Exception as exc:
+            panel.notify("Cannot open recording", str(exc), "red")
+            return
+        if rec.frames == 0:
+            panel.notify("Empty recording", path, "yellow")
+            return
+        from ..loop import SetEnabled
+
+        self.loop.post(SetEnabled(False))  # leaving replay must not start the arm moving
+        self.loop.pause(True)
+        self.replay = Replay(self.recording_module.ReplayCursor(rec), rec, self.sim.skin.count)
+        self.sync_panels()
 
     def replay_play(self, playing: bool) -> None:
-        pass
+        r = self.replay
+        if r is not None:
+            r.cursor.play() if playing else r.cursor.pause()
 
     def replay_seek(self, t: float) -> None:
-        pass
+        r = self.replay
+        if r is not None:
+            r.cursor.seek_time(t)
 
     def close_replay(self) -> None:
-        pass
+        if self.replay is None:
+            return
+        self.replay = None
+        self.scene.set_obstacles(self.obstacles)
+        self.history.clear()
+        self.loop.pause(False)
+        self.sync_panels()
 
     # --- loop thread ----------------------------------------------------------------------------------------
     def _on_snapshot(self, snap) -> None:
@@ -405,7 +475,7 @@ class Console:
         rec = self.recorder
         if rec is not None:
             try:
-                rec.add(snap)
+                rec.append(snap)
             except Exception as exc:
                 self.recorder = None
                 self._error(f"recorder stopped: {exc}")
@@ -426,6 +496,9 @@ class Console:
             now = time.perf_counter()
             try:
                 self._process_events()
+                replay = self.replay
+                if replay is not None:
+                    replay.advance(now, self.scene)
                 snap = self.current_snapshot()
                 if snap is not None and snap is not last_snap:
                     t0 = time.perf_counter()
@@ -551,14 +624,57 @@ class Console:
     def _update_panels(self, snap) -> None:
         text = self.status_text(snap)
         fault_text = self._fault_text(snap) if self.faults_available else None
-        arrays = self.replay.plot_arrays() if self.replay is not None else self.history.arrays()
-        version = None if self.replay is not None else self.history.version
+        replay = self.replay
+        arrays = replay.plot_arrays(self.calibration) if replay is not None else self.history.arrays()
+        version = None if replay is not None else self.history.version
         for p in self._panel_list():
             try:
                 p.update_status(text, fault_text)
                 p.update_plots(arrays, version)
             except Exception as exc:
                 self._error(f"panel update: {exc}")
+
+
+class Replay:
+    """Console-side replay state: a :class:`whap_console.recording.ReplayCursor` advanced by the UI thread."""
+
+    def __init__(self, cursor, recording, m: int):
+        self.cursor = cursor
+        self.recording = recording
+        self.m = m
+        self._last_wall: float | None = None
+
+    def advance(self, now: float, scene) -> None:
+        if self._last_wall is not None:
+            self.cursor.advance(now - self._last_wall)
+        self._last_wall = now
+        if self.cursor.obstacles_changed():
+            scene.set_obstacles(self.cursor.obstacles())
+
+    def current(self):
+        return self.cursor.snapshot()
+
+    @property
+    def time(self) -> float:
+        return self.cursor.time
+
+    def describe(self) -> str:
+        c = self.cursor
+        name = self.recording.path.name if self.recording.path is not None else "recording"
+        return (f"{name}: {c.time:.2f} / {self.recording.duration:.2f} s, "
+                f"{'playing' if c.playing else 'paused'}")
+
+    def plot_arrays(self, calibration, window_s: float = 8.0, rate_hz: float = 25.0) -> dict:
+        rec, i = self.recording, self.cursor.index
+        a = rec.arrays
+        step = max(1, int(round(1.0 / (rate_hz * rec.dt))))
+        lo = max(0, i - int(window_s / rec.dt))
+        idx = np.arange(lo, i + 1)[::-1][::step][::-1]
+        readings = a["readings"][idx]
+        cal = rec.calibration()
+        return dict(t=rec.elapsed()[idx], readings=readings, gain=a["gain"][idx], qd_ref=a["qd_ref"][idx],
+                    qd_f=a["qd_filtered"][idx], clearance=a["clearance"][idx] * 1000.0,
+                    nearest=np.min(cal.distance_estimate(readings), axis=1) * 1000.0)
 
 
 # --- CLI entry ------------------------------------------------------------------------------------------------

@@ -188,8 +188,10 @@ class ClientPanel:
                                *self.sliders, self.zero_btn, self.pose_bg, self.reset_btn, self.strategy_dd,
                                self.add_bg, self.remove_btn, self.pos_vec, self.radius_num, self.length_num,
                                self.extents_vec, self.clearance_cb, self.source_dd, self.release_btn]
+        self._button_groups = [self.pose_bg, self.add_bg]
         if self.fault_controls:
             self._driver_inputs += list(self.fault_controls)
+            self._button_groups.append(self.fault_bg)
         if self.record_controls:
             self._driver_inputs += list(self.record_controls)
         self._bind()
@@ -441,6 +443,8 @@ class ClientPanel:
             if force or role != self._role:
                 self._role = role
                 for h in self._driver_inputs:
+                    if h in self._button_groups:
+                        continue  # viser cannot disable button groups; their callbacks refuse viewers
                     h.disabled = role != ROLE_DRIVER
                 self.take_btn.disabled = role == ROLE_DRIVER
             driver = arb.driver
@@ -473,6 +477,8 @@ class ClientPanel:
                 self.source_dd.value = arb.active_source
             if self.clearance_cb.value != app.scene.show_clearance:
                 self.clearance_cb.value = app.scene.show_clearance
+            if self.record_controls:
+                self._sync_record(role)
             out = arb.current()
             if role == ROLE_DRIVER:
                 # the arbiter zeroes the sliders on stop / source or driver change: show that
@@ -483,6 +489,36 @@ class ClientPanel:
                 for s, v in zip(self.sliders, f):
                     if abs(s.value - float(v)) > 1e-6:
                         s.value = round(float(v), 2)
+
+    def _sync_record(self, role: str) -> None:
+        app = self.app
+        rec = app.recorder
+        replay = app.replay
+        label = "Stop recording" if rec is not None else "Record"
+        if self.record_btn.label != label:
+            self.record_btn.label = label
+        if replay is not None:
+            text = f"**Replay** {replay.describe()}"
+        elif rec is not None:
+            text = f"**Recording** {rec.path.name}: {rec.frames} frames"
+        else:
+            text = "Not recording."
+        if self.record_md.content != text:
+            self.record_md.content = text
+        driving = role == ROLE_DRIVER
+        self.replay_slider.disabled = not (driving and replay is not None)
+        self.replay_play_cb.disabled = not (driving and replay is not None)
+        self.replay_exit_btn.disabled = not (driving and replay is not None)
+        self.record_btn.disabled = not driving or replay is not None
+        if replay is not None:
+            dur = round(float(replay.recording.duration), 2)
+            if self.replay_slider.max != dur:
+                self.replay_slider.max = dur
+            t = min(round(float(replay.time), 2), dur)
+            if abs(self.replay_slider.value - t) > 1e-9:
+                self.replay_slider.value = t
+            if self.replay_play_cb.value != replay.cursor.playing:
+                self.replay_play_cb.value = replay.cursor.playing
 
     def update_status(self, text: str, fault_text: str | None = None) -> None:
         if not self.ready or self.removed:

@@ -124,11 +124,14 @@ class PlotPanel:
         n = len(joint_names)
         empty = np.zeros(2)
         legend = {"show": True, "live": False}
+        # fixed series labels (#1..#4): changing a uPlot's series config on the fly froze the chart in the
+        # browser, so the names of the plotted sensors go in a line of text under it
         self.readings = gui.add_uplot(
             data=(empty,) * (len(self.active) + 3),
             series=self._reading_series(),
-            title="Readings [V] (Fig. 6a)", scales={**_SCALES_X, "y": {"auto": True}}, height=height,
-            legend=legend, cursor={"show": False})
+            title="Readings [V] of the most active sensors (Fig. 6a)", scales={**_SCALES_X, "y": {"auto": True}},
+            height=height, legend=legend, cursor={"show": False})
+        self.reading_names = gui.add_markdown(self._names_text())
         self.gains = gui.add_uplot(
             data=(empty,) * (n + 1),
             series=({"label": "t"},) + tuple(_series(self.joint_names[j], colors.SERIES[j % 8]) for j in range(n)),
@@ -150,10 +153,14 @@ class PlotPanel:
             legend=legend, cursor={"show": False})
         self._last_version = -1
 
+    def _names_text(self) -> str:
+        return "<small>" + " · ".join(f"#{k + 1} {self.sensor_names[i]}" for k, i in enumerate(self.active)) + \
+            "</small>"
+
     def _reading_series(self) -> tuple:
         out = [{"label": "t"}]
-        for k, i in enumerate(self.active):
-            out.append(_series(self.sensor_names[i], colors.SERIES[k % 8]))
+        for k in range(len(self.active)):
+            out.append(_series(f"#{k + 1}", colors.SERIES[k % 8]))
         out.append(_series("c_max", "#bbbb00", 1.0, (5, 4)))
         out.append(_series("c_min", "#cc0000", 1.0, (5, 4)))
         return tuple(out)
@@ -166,7 +173,7 @@ class PlotPanel:
         active = most_active(a["readings"], self.v_far, self.active, len(self.active))
         if active != self.active:
             self.active = active
-            self.readings.series = self._reading_series()
+            self.reading_names.content = self._names_text()
         ones = np.ones_like(t)
         self.readings.data = (t, *[a["readings"][:, i] for i in self.active],
                               ones * float(np.mean(self.c_max[self.active])),

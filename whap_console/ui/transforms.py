@@ -81,7 +81,8 @@ def wxyz_from_se3(placement) -> np.ndarray:
     """viser ``wxyz`` of a ``pin.SE3`` placement (through pinocchio's own quaternion, ``xyzw``)."""
     import pinocchio as pin
 
-    return wxyz_from_xyzw(np.asarray(pin.Quaternion(placement.rotation).coeffs()))
+    q = wxyz_from_xyzw(np.asarray(pin.Quaternion(placement.rotation).coeffs()))
+    return -q if q[0] < 0 else q  # canonical sign, as wxyz_from_rotation
 
 
 def poses_from_se3(placements) -> list[tuple[tuple[float, float, float, float], tuple[float, float, float]]]:

@@ -1,0 +1,142 @@
+"""Real-browser test of the console: headless Debian Chromium (SwiftShader WebGL) through playwright.
+
+Opens the page, waits for the 3-D canvas and the panel, switches motion on, moves a slider with the mouse
+(located by its label), drags the obstacle's gizmo with the mouse (the screen position of its x arrow is
+projected from the camera pose the browser reports to the server), and checks from the server that the arm
+and the obstacle moved. Saves ``tests/artifacts/console.png``.
+
+Skipped when chromium or playwright is missing, except under ``CI=true`` (conftest turns skips into failures).
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytestmark = pytest.mark.browser
+
+CHROMIUM = "/usr/bin/chromium"
+ARTIFACTS = Path(__file__).parent / "artifacts"
+ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
+        "--disable-sync", "--no-first-run", "--use-gl=swiftshader", "--enable-unsafe-swiftshader",
+        "--disable-dev-shm-usage"]
+
+
+def _require_browser():
+    try:
+        import playwright.sync_api  # noqa: F401
+    except ImportError:
+        pytest.skip("playwright is not installed")
+    if not (os.path.exists(CHROMIUM) or shutil.which("chromium")):
+        pytest.skip("Debian chromium is not installed")
+
+
+def wait_for(cond, timeout: float, what: str, step: float = 0.05):
+    t_end = time.monotonic() + timeout
+    while time.monotonic() < t_end:
+        v = cond()
+        if v:
+            return v
+        time.sleep(step)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def project(camera, point, box) -> tuple[float, float]:
+    """Page coordinates of world ``point`` for viser's reported camera (OpenCV convention, +z forward,
+    vertical fov) drawn into the canvas ``box``."""
+    from whap_console.ui.transforms import rotation_from_wxyz
+
+    rot = rotation_from_wxyz(np.asarray(camera.wxyz, float))
+    p = rot.T @ (np.asarray(point, float) - np.asarray(camera.position, float))
+    h, w = camera.image_height, camera.image_width
+    f = (h / 2) / np.tan(camera.fov / 2)
+    u, v = f * p[0] / p[2] + w / 2, f * p[1] / p[2] + h / 2
+    return box["x"] + u * box["width"] / w, box["y"] + v * box["height"] / h
+
+
+def labelled(page, label: str):
+    """The element a viser panel label (``<label for=...>``) belongs to."""
+    lab = page.locator("label", has_text=label).filter(has_text=label).first
+    lab.wait_for(timeout=20000)
+    target = lab.get_attribute("for")
+    return page.locator(f'[id="{target}"]')
+
+
+def drag(page, start, end, steps: int = 12) -> None:
+    page.mouse.move(*start)
+    time.sleep(0.2)
+    page.mouse.down()
+    for k in range(1, steps + 1):
+        page.mouse.move(start[0] + (end[0] - start[0]) * k / steps, start[1] + (end[1] - start[1]) * k / steps)
+        time.sleep(0.05)
+    page.mouse.up()
+
+
+def test_console_in_chromium():
+    _require_browser()
+    from playwright.sync_api import sync_playwright
+
+    from whap_console.ui.console import Console
+
+    ARTIFACTS.mkdir(exist_ok=True)
+    c = Console(port=0).start()
+    try:
+        with sync_playwright() as pw:
+            browser = pw.chromium.launch(executable_path=CHROMIUM if os.path.exists(CHROMIUM) else
+                                         shutil.which("chromium"), headless=True, args=ARGS)
+            try:
+                page = browser.new_page(viewport={"width": 1400, "height": 900})
+                page.goto(c.url)
+                page.wait_for_selector("canvas", timeout=60000)
+                enable = labelled(page, "Enable motion")
+                wait_for(lambda: c.arbiter.driver is not None, 20, "the browser to drive")
+                wait_for(lambda: len(c.server.get_clients()) == 1, 10, "the viser client")
+                client = next(iter(c.server.get_clients().values()))
+                time.sleep(2.0)  # first frames (SwiftShader is slow)
+
+                # --- drag the obstacle's gizmo with the mouse: its y arrow, 40 mm toward the forearm ------------
+                pipe = c.obstacles[0]
+                centre = pipe.position_in_world.copy()
+                axis = pipe.rotation_obstacle_to_world[:, 1]  # the pipe's local y = world +y, away from the arm
+                scale = 0.22  # SceneView's gizmo scale
+                box = page.locator("canvas").first.bounding_box()
+                cam = client.camera
+                grab = project(cam, centre + 0.75 * scale * axis, box)
+                to = project(cam, centre + (0.75 * scale - 0.04) * axis, box)
+                drag(page, grab, to)
+                wait_for(lambda: np.linalg.norm(c.sim.obstacles[0].position_in_world - centre) > 0.015, 10,
+                         "the pipe to follow the mouse drag")
+                time.sleep(0.5)
+                moved = c.sim.obstacles[0].position_in_world - centre
+                assert moved @ axis < -0.015, moved  # along the dragged arrow, toward the arm
+                assert np.linalg.norm(moved - (moved @ axis) * axis) < 0.005, moved
+
+                # --- motion on (checkbox by its label), then the vy slider with the mouse -----------------------
+                enable.check()
+                wait_for(lambda: c.loop.operator.enabled, 10, "Enable motion")
+                q0 = c.loop.latest().q.copy()
+                slider = labelled(page, "vy")
+                thumb = slider.locator('[role="slider"]')
+                tb = thumb.bounding_box()
+                track = slider.bounding_box()
+                start = (tb["x"] + tb["width"] / 2, tb["y"] + tb["height"] / 2)
+                drag(page, start, (start[0] + 0.2 * track["width"], start[1]))  # to about +0.4
+                wait_for(lambda: abs(float(thumb.get_attribute("aria-valuenow"))) > 0.2, 10, "the slider value")
+                wait_for(lambda: c.arbiter.current().twist_fraction[1] > 0.2, 10, "the slider twist at the server")
+                # world +y swings the forearm's inner face onto the pipe: WHAP slows joint 1 down
+                wait_for(lambda: np.linalg.norm(c.loop.latest().q - q0) > 0.05, 20, "the arm to move")
+                wait_for(lambda: c.loop.latest().clearance < 0.06, 20, "the approach")
+                time.sleep(1.0)  # let the sensor colours reach the screen
+                page.screenshot(path=str(ARTIFACTS / "console.png"))
+                assert np.linalg.norm(c.loop.latest().q - q0) > 0.05
+                assert c.scene.updates > 10
+                assert not c.errors, c.errors
+            finally:
+                browser.close()
+    finally:
+        c.stop()
