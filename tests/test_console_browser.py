@@ -131,6 +131,8 @@ def test_console_in_chromium():
                 # world +y swings the forearm's inner face onto the pipe: WHAP slows joint 1 down
                 wait_for(lambda: np.linalg.norm(c.loop.latest().q - q0) > 0.05, 20, "the arm to move")
                 wait_for(lambda: c.loop.latest().clearance < 0.06, 20, "the approach")
+                enable.uncheck()  # done: motion off (the screenshot shows the arm at rest in front of the pipe)
+                wait_for(lambda: not c.loop.operator.enabled, 10, "motion off")
                 time.sleep(1.0)  # let the sensor colours reach the screen
                 page.screenshot(path=str(ARTIFACTS / "console.png"))
                 assert np.linalg.norm(c.loop.latest().q - q0) > 0.05

@@ -269,3 +269,27 @@ def test_bad_obstacles_raise_config_error(kwargs, field):
     with pytest.raises(ConfigError) as e:
         Obstacle(name="x", **kwargs)
     assert field in str(e.value)
+
+
+def test_points_exactly_on_the_surface():
+    obs = [Obstacle.sphere("s", [0, 0, 0], 0.5), Obstacle.box("b", [0, 0, 0], [1.0, 2.0, 3.0]),
+           Obstacle.cylinder("c", [0, 0, 0], [0, 0, 1], 0.5, 2.0)]
+    p = np.array([[0, 0, 0.5], [0.5, 0.3, 1.5], [0.5, 0.0, 0.2]])
+    for o, pt in zip(obs, p):
+        arr = ObstacleArrays.pack([o])
+        d, c = signed_distance_and_closest_point(pt[None], arr)
+        assert abs(d[0, 0]) < 1e-15
+        np.testing.assert_allclose(c[0, 0], pt, atol=1e-15)
+        det = distance_details(pt[None], arr)
+        assert det.any_inside and det.inside[0, 0]
+
+
+def test_inside_flags_match_the_sign():
+    rng = np.random.default_rng(5)
+    obs = [make(k, rng) for k in ("sphere", "cylinder", "box", "plate")]
+    p = rng.normal(size=(300, 3)) * 0.15
+    det = distance_details(p, ObstacleArrays.pack(obs))
+    assert det.any_inside == bool(det.inside.any())
+    np.testing.assert_array_equal(det.inside, det.distance <= 0)
+    np.testing.assert_allclose(det.distance_sq, det.distance ** 2, rtol=1e-12, atol=1e-30)
+    np.testing.assert_allclose(det.offset_in_obstacle, det.closest_in_obstacle - det.point_in_obstacle)

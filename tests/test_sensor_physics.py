@@ -325,6 +325,14 @@ def test_contact_and_penetration_give_finite_saturated_readings():
     touching = one_reading([Obstacle.sphere("s", [0, 0, 0.05], 0.05)])
     near = one_reading([Obstacle.sphere("s", [0, 0, 0.051], 0.05)])
     assert touching <= near
+    # exactly on a flat face (|d| = 0: the view falls back to the face normal) and just off it
+    for make_obstacle in (lambda z: Obstacle.plate("p", [0, 0, z + 0.0025], [0, 0, 1], 1.0, 1.0, 0.005),
+                          lambda z: Obstacle.box("b", [0, 0, z + 0.1], [0.3, 0.3, 0.2]),
+                          lambda z: Obstacle.cylinder("c", [0, 0, z + 0.2], [0, 0, 1], 0.04, 0.4)):
+        on_face = one_reading([make_obstacle(0.0)])
+        off_face = one_reading([make_obstacle(1e-6)])
+        assert np.isfinite(on_face) and abs(on_face - off_face) < 1e-4
+        assert on_face <= one_reading([make_obstacle(0.001)])
 
 
 # --- calibration (Eq. 9) ------------------------------------------------------------------------------------

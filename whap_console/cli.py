@@ -30,6 +30,16 @@ def _positive_int(text: str) -> int:
     return v
 
 
+def _positive_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}") from None
+    if not (v > 0 and v != float("inf")):
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
+    return v
+
+
 def _port(text: str) -> int:
     try:
         v = int(text)
@@ -47,7 +57,8 @@ def _add_console_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--token", default=None, help="token required to drive (recommended beyond loopback)")
     p.add_argument("--scenario", type=Path, default=None, help="scenario TOML file to open")
     p.add_argument("--record", type=Path, default=None, help="record the session to this file")
-    p.add_argument("--rate", type=float, default=None, help="control rate [Hz] (default from scenario: 100)")
+    p.add_argument("--rate", type=_positive_float, default=None,
+                   help="control rate [Hz] (default from scenario: 100)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -89,8 +100,8 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--out", type=Path, required=True)
 
     sk = sub.add_parser("soak", help="long headless run at a high rate (benchmark)")
-    sk.add_argument("--seconds", type=float, default=600.0)
-    sk.add_argument("--rate", type=float, default=1000.0)
+    sk.add_argument("--seconds", type=_positive_float, default=600.0)
+    sk.add_argument("--rate", type=_positive_float, default=1000.0)
     sk.add_argument("--json", action="store_true")
     return p
 
@@ -172,6 +183,11 @@ def main(argv: list[str] | None = None) -> int:
         return _dispatch(args)
     except WhapError as exc:
         sys.stderr.write(f"whap-console: error: {exc}\n")
+        return 2
+    except OSError as exc:  # e.g. an output directory that cannot be created: one line, no traceback
+        where = f"{exc.filename}: " if exc.filename else ""
+        sys.stderr.write(f"whap-console: error: {where}{exc.strerror or exc} (expected a readable input and a "
+                         "writable output path)\n")
         return 2
     except KeyboardInterrupt:
         return 0

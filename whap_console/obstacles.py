@@ -6,7 +6,8 @@ local z is its thickness (normal) direction.
 
 :class:`ObstacleArrays` packs a list of obstacles into flat arrays so that the sensor model and the
 strategies can evaluate every sensor against every obstacle in one vectorised pass
-(:func:`signed_distance_and_closest_point`).
+(:func:`signed_distance_and_closest_point`; :func:`distance_details` is the same exact pass, component-major
+``(K, 3, m)``, with the local-frame quantities the sensor model uses).
 """
 
 from __future__ import annotations
@@ -212,6 +213,8 @@ class DistanceDetails:
         rotation_obstacle_to_world: ``(K, 3, 3)``; position_in_world: ``(K, 3)`` [m].
         rotation_flat_t: ``(3K, 3)`` the transposed rotations stacked (world → local of all obstacles in one
             product: ``(rotation_flat_t @ v.T).reshape(K, 3, m)``).
+        inside: ``(K, m)`` True where the point is inside or exactly on the obstacle (``distance <= 0``);
+            any_inside: whether any is.
         face_group: ``(K, m)`` the axis group of the face the closest point lies on (box/plate: the
             face-normal axis; cylinder: 0 = side, 1 = cap; sphere: 0) — computed on first access.
         closest_in_world: ``(K, 3, m)`` the closest surface point in the world [m] — on first access.
@@ -219,10 +222,11 @@ class DistanceDetails:
 
     __slots__ = ("distance", "distance_sq", "point_in_obstacle", "closest_in_obstacle", "offset_in_obstacle",
                  "offset_sq", "axis_group", "rotation_obstacle_to_world", "position_in_world", "rotation_flat_t",
-                 "_excess", "_face_group", "_closest_in_world")
+                 "inside", "any_inside", "_excess", "_face_group", "_closest_in_world")
 
     def __init__(self, distance, distance_sq, point_in_obstacle, closest_in_obstacle, offset_in_obstacle,
-                 offset_sq, axis_group, rotation_obstacle_to_world, position_in_world, excess, rotation_flat_t):
+                 offset_sq, axis_group, rotation_obstacle_to_world, position_in_world, group_norm_and_half,
+                 rotation_flat_t, inside, any_inside):
         self.distance = distance
         self.distance_sq = distance_sq
         self.point_in_obstacle = point_in_obstacle
@@ -233,14 +237,17 @@ class DistanceDetails:
         self.rotation_obstacle_to_world = rotation_obstacle_to_world
         self.position_in_world = position_in_world
         self.rotation_flat_t = rotation_flat_t  # (3K, 3): the R^T stacked, for (3K,3) @ (3,m) rotations
-        self._excess = excess  # (K, 3 groups, m) q_g
+        self.inside = inside
+        self.any_inside = any_inside
+        self._excess = group_norm_and_half  # (|p_g| (K,3,m), H_g (K,3,1)): q_g = |p_g| - H_g
         self._face_group = None
         self._closest_in_world = None
 
     @property
     def face_group(self) -> np.ndarray:
         if self._face_group is None:
-            self._face_group = self._excess.argmax(axis=1)
+            norm_g, half = self._excess
+            self._face_group = (norm_g - half).argmax(axis=1)
         return self._face_group
 
     @property
@@ -279,7 +286,8 @@ def distance_details(points_in_world: np.ndarray, obstacles: ObstacleArrays) -> 
     if k == 0:
         z3, z = np.zeros((0, 3, m)), np.zeros((0, m))
         return DistanceDetails(z, z.copy(), z3, z3.copy(), z3.copy(), z3.copy(), np.zeros((0, 3), np.intp),
-                               np.zeros((0, 3, 3)), np.zeros((0, 3)), z3.copy(), np.zeros((0, 3)))
+                               np.zeros((0, 3, 3)), np.zeros((0, 3)), (z3.copy(), np.zeros((0, 3, 1))),
+                               np.zeros((0, 3)), np.zeros((0, m), bool), False)
     kc = obstacles.kind_code
     rot = obstacles.rotation_obstacle_to_world  # (K,3,3)
     pos = obstacles.position_in_world  # (K,3)
@@ -289,16 +297,19 @@ def distance_details(points_in_world: np.ndarray, obstacles: ObstacleArrays) -> 
     # (K,3,m) = R^T (p - c), as one (3K, 3) @ (3, m) product
     local = (rot_flat_t @ points_in_world.T).reshape(k, 3, m) - rot_t @ pos[:, :, None]
     norm_g = np.sqrt(group_matrix_t @ (local * local))  # (K,3 groups,m) norm of each group's coordinates
-    q = norm_g - half
-    qmax = q.max(axis=1)  # (K,m) > 0 outside, <= 0 inside
     scale_g = half / np.maximum(norm_g, half)  # H/|p_g| where the group is outside its boundary, else 1
-    inside = qmax <= 0.0
-    any_inside = bool(inside.any())
+    closest = local * (group_matrix @ scale_g)
+    offset = closest - local
+    offset_sq = offset * offset
+    dist_sq = (_ONES_ROW @ offset_sq)[:, 0, :]  # (K,m): |c - p|²
+    # outside, some group is moved onto its boundary (|c - p| > 0); inside or on the surface nothing moved
+    any_inside = bool(dist_sq.min() == 0.0)
     if any_inside:
+        inside = dist_sq == 0.0
+        q = norm_g - half  # q_g; the largest is the nearest face of an inside point
         face = (np.arange(3)[None, :, None] == q.argmax(axis=1)[:, None, :]) & inside[:, None, :]
         scale_g = np.where(face, half / np.maximum(norm_g, 1e-12), scale_g)
-    closest = local * (group_matrix @ scale_g)
-    if any_inside:
+        closest = local * (group_matrix @ scale_g)
         # a point inside at the exact centre of its nearest group (sphere centre, cylinder axis, box
         # mid-plane): every direction in that group is nearest; take the group's first axis, + side.
         degenerate = face & (norm_g <= 1e-12)
@@ -307,13 +318,15 @@ def distance_details(points_in_world: np.ndarray, obstacles: ObstacleArrays) -> 
             ax = _FIRST_AXIS_OF_GROUP[kc[kk], gg]
             closest[kk, :, mm] = np.where(group_matrix[kk, :, gg] > 0, 0.0, local[kk, :, mm])
             closest[kk, ax, mm] = half[kk, gg, 0]
-    offset = closest - local
-    offset_sq = offset * offset
-    dist_sq = (_ONES_ROW @ offset_sq)[:, 0, :]  # (K,m): |c - p|² = d² inside and outside
-    dist = np.sqrt(dist_sq)
-    if any_inside:
-        dist = np.where(inside, -dist, dist)
-    return DistanceDetails(dist, dist_sq, local, closest, offset, offset_sq, axis_group, rot, pos, q, rot_flat_t)
+        offset = closest - local
+        offset_sq = offset * offset
+        dist_sq = (_ONES_ROW @ offset_sq)[:, 0, :]  # inside too: |c - p|² = d²
+        dist = np.where(inside, -np.sqrt(dist_sq), np.sqrt(dist_sq))
+    else:
+        inside = np.zeros(dist_sq.shape, dtype=bool)
+        dist = np.sqrt(dist_sq)
+    return DistanceDetails(dist, dist_sq, local, closest, offset, offset_sq, axis_group, rot, pos,
+                           (norm_g, half), rot_flat_t, inside, any_inside)
 
 
 def signed_distance_and_closest_point(points_in_world: np.ndarray, obstacles: ObstacleArrays):

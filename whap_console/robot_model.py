@@ -52,11 +52,12 @@ class RobotModel:
         self.urdf_path = Path(urdf_path)
         if not self.urdf_path.is_file():
             raise ConfigError(self.urdf_path, None, "URDF file not found")
+        _check_urdf_xml(self.urdf_path)
         try:
-            self.model = pin.buildModelFromUrdf(str(self.urdf_path))
-        except Exception as exc:  # pinocchio raises plain RuntimeError/ValueError on bad XML
-            first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-            raise ConfigError(self.urdf_path, None, f"not a valid URDF: {first}") from None
+            self.model, _ = _quiet_native_stderr(pin.buildModelFromUrdf, str(self.urdf_path))
+        except _NativeError as exc:  # pinocchio raises plain RuntimeError/ValueError; urdfdom prints to fd 2
+            raise ConfigError(self.urdf_path, None, f"not a valid URDF: {exc}",
+                              "a URDF robot with links and joints (parent, child, limits)") from None
         self.data = self.model.createData()
         if self.model.nq != self.model.nv:
             raise ModelError(f"{self.urdf_path}: only revolute/prismatic joints are supported (nq != nv)")
@@ -67,7 +68,9 @@ class RobotModel:
         self.qd_max = np.array(self.model.velocityLimit, dtype=float)
         if np.any(self.qd_max <= 0):
             bad = [self.joint_names[i] for i in np.flatnonzero(self.qd_max <= 0)]
-            raise ConfigError(self.urdf_path, f"joint {bad[0]}.limit.velocity", "must be > 0")
+            raise ConfigError(self.urdf_path, f"joint {bad[0]}.limit.velocity",
+                              f"got {float(self.qd_max[self.joint_names.index(bad[0])])!r}",
+                              "a speed limit > 0 [rad/s or m/s]")
         self.joint_is_prismatic = np.array(
             [self.model.joints[i].shortname().startswith("JointModelP") for i in range(1, self.model.njoints)])
         self.link_names = [f.name for f in self.model.frames if f.type == pin.FrameType.BODY]
@@ -162,6 +165,65 @@ class RobotModel:
                      type="prismatic" if p else "revolute")
                 for n, lo, hi, v, p in zip(self.joint_names, self.q_lower, self.q_upper, self.qd_max,
                                            self.joint_is_prismatic)]
+
+
+class _NativeError(Exception):
+    """A native (C++) loader failed; the message is its first meaningful line."""
+
+
+def _quiet_native_stderr(fn, *args):
+    """Call ``fn(*args)`` with the process's stderr (fd 2) captured, so native libraries (urdfdom) cannot print
+    multi-line diagnostics around our one-line error. Returns ``(result, captured text)``; captured text of a
+    successful call is written back to stderr. Raises :class:`_NativeError` with the most useful line."""
+    import os
+    import sys
+    import tempfile
+
+    try:
+        sys.stderr.flush()
+        saved = os.dup(2)
+    except (OSError, ValueError):  # no usable fd 2 (embedded interpreter): just call
+        try:
+            return fn(*args), ""
+        except Exception as exc:
+            raise _NativeError(str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__)
+    with tempfile.TemporaryFile() as tmp:
+        os.dup2(tmp.fileno(), 2)
+        error = None
+        try:
+            result = fn(*args)
+        except Exception as exc:
+            error = exc
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            tmp.seek(0)
+            text = tmp.read().decode("utf-8", errors="replace")
+    if error is None:
+        if text:
+            sys.stderr.write(text)
+        return result, text
+    lines = [ln.strip() for ln in text.splitlines() if ln.strip() and not ln.strip().startswith("at line ")]
+    native = lines[0].removeprefix("Error:").strip() if lines else ""
+    own = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+    raise _NativeError(f"{native}; {own}" if native else own)
+
+
+def _check_urdf_xml(path: Path) -> None:
+    """Well-formed XML with a ``<robot>`` root, or a :class:`ConfigError` naming the line."""
+    import xml.etree.ElementTree as ET
+
+    try:
+        root = ET.parse(path).getroot()
+    except ET.ParseError as exc:
+        line = exc.position[0] if getattr(exc, "position", None) else None
+        msg = str(exc).split(":")[0]
+        raise ConfigError(path, f"line {line}" if line else None, f"not well-formed XML ({msg})",
+                          "a URDF robot description (XML)") from None
+    except OSError as exc:
+        raise ConfigError(path, None, f"cannot read the URDF ({exc.strerror})") from None
+    if root.tag != "robot":
+        raise ConfigError(path, f"<{root.tag}>", "the root element is not <robot>", "a URDF <robot> element")
 
 
 def dh_standard_transform(theta: float, d: float, a: float, alpha: float) -> np.ndarray:

@@ -61,7 +61,7 @@ Everything is vectorised over sensors × obstacles: a fixed number of numpy oper
 
 Default parameters (:class:`SensorPhysicsParams`) and what they are tuned to: ``v_bias`` 2.0 V,
 ``full_scale`` 1.13 V (the flat plate changes the reading by 3σ = 9 mV at ≈ 331 mm), ``d_half`` 100 mm and
-``p`` = 4 (on-axis 60 mm pipe: R² ≈ 0.999 for a line through 30–100 mm, knee ≈ 20 mm, range ≈ 225 mm),
+``p`` = 4 (on-axis 60 mm pipe: R² = 0.9986 for a line through 30–100 mm, knee 20 mm, range 225 mm),
 ``w0`` 15 mm (the electrodes are 38 mm across), ``κ`` 0.6, ``γ`` 1.0 (the 25/50 mm off-centre curves
 weaker than on-centre at every distance, and monotone), ``ℓ_b`` 4 mm, ``noise_rms`` 3 mV.
 """
@@ -224,17 +224,19 @@ class SensorPhysics:
         d = det.distance  # (K,m) [m]
         if d.shape[0] == 0:
             return d
-        dpos = np.maximum(d, 0.0)
-        dpos_sq = dpos * dpos
         d_sq = det.distance_sq
+        k, m = d.shape
 
         # directivity G: lateral offset ρ of the closest point from the sensor axis, relative to the
         # footprint, and the rear fade-out on its height h above the sensor plane (inside: h = ρ = 0)
-        k, m = d.shape
         normal_local = (det.rotation_flat_t @ np.asarray(normal_in_world, float).T).reshape(k, 3, m)  # R^T n
-        toward = (_ONES_ROW @ (det.offset_in_obstacle * normal_local))[:, 0, :]  # n·(c - p) [m]
-        height = np.minimum(np.maximum(toward, -dpos), dpos)  # h; 0 inside
-        lateral_sq = dpos_sq - height * height  # ρ² = |c - p|² - h² [m²]
+        height = (_ONES_ROW @ (det.offset_in_obstacle * normal_local))[:, 0, :]  # h = n·(c - p) [m]
+        if det.any_inside:  # d⁺² = max(d, 0)²; inside: h = 0
+            dpos_sq = np.where(det.inside, 0.0, d_sq)
+            height = np.where(det.inside, 0.0, height)
+        else:
+            dpos_sq = d_sq
+        lateral_sq = np.maximum(dpos_sq - height * height, 0.0)  # ρ² = |c - p|² - h² [m²]
         w_sq = dpos_sq * self._kappa_sq + self._w0_sq  # footprint half-width² w(d)² [m²]
         g = np.exp(lateral_sq * (self._neg_half_inv_gamma_sq / w_sq)
                    - np.maximum(height * self._neg_inv_rear, 0.0))
@@ -247,11 +249,13 @@ class SensorPhysics:
         inv_w = 1.0 / np.sqrt(w_sq)  # (K,m) [1/m]
         inv_w3 = inv_w[:, None, :]
         # lat = (1 - u_i²)/2 per local axis, (K,3,m)
-        lat = 0.5 - det.offset_sq * (0.5 / np.maximum(d_sq, _CONTACT * _CONTACT))[:, None, :]
-        if np.any(d_sq < _CONTACT * _CONTACT):  # touching: the nearest face's normal is the view
+        if det.any_inside and d_sq.min() < _CONTACT * _CONTACT:  # touching: the nearest face's normal is u
+            lat = 0.5 - det.offset_sq * (0.5 / np.maximum(d_sq, _CONTACT * _CONTACT))[:, None, :]
             touching = (d_sq < _CONTACT * _CONTACT)[:, None, :]
             face = det.axis_group[:, :, None] == det.face_group[:, None, :]
             lat = np.where(touching, np.where(face, 0.0, 0.5), lat)
+        else:
+            lat = 0.5 - det.offset_sq * (0.5 / d_sq)[:, None, :]
         e = extent * inv_w3
         c = det.closest_in_obstacle * inv_w3
         # straight edges: u_i² + (1 - u_i²) F_i = 1 - (1 - u_i²)(1 - F_i), 2(1 - F_i) = 2 - tanh - tanh

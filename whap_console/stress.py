@@ -15,6 +15,8 @@ part of the arm).
 
 Operators (:data:`SCENARIOS`):
 
+* ``pipe60`` — the paper's calibration object, the 60 mm steel pipe (0.6 m long), lying parallel to a sensed
+  face on a sensor's axis, that sensor driven straight into it at full speed (the condition of Fig. 6);
 * ``straight`` — drive a sensor straight into the obstacle in front of it along the sensor's normal at full
   speed (0.5 m/s), either closed-loop (the operator keeps aiming that point of the link along the line) or
   as a constant stick deflection (the twist of the first instant held);
@@ -56,14 +58,16 @@ from .obstacles import Obstacle, rotation_with_z_along
 from .simulation import SimConfig, Simulation
 from .strategies.registry import strategy_names
 
-SCENARIOS = ("straight", "grazing", "between", "thin_rod", "random")
-SCENARIO_WEIGHTS = (0.3, 0.2, 0.15, 0.15, 0.2)
-OBSTACLE_KINDS = ("sphere", "pipe", "box", "plate", "rod")
+SCENARIOS = ("pipe60", "straight", "grazing", "between", "thin_rod", "random")
+SCENARIO_WEIGHTS = (0.1, 0.25, 0.15, 0.15, 0.15, 0.2)
+OBSTACLE_KINDS = ("pipe60", "sphere", "pipe", "box", "plate", "rod")
 EPISODE_STEPS = 300  #: 3 s at the 10 ms period
 FULL_SPEED = 0.5  #: [m/s] the operator's full-speed approach of a link point
 GAP_RANGE = (0.060, 0.250)  #: [m] initial gap between a sensor and the obstacle placed in front of it
 START_CLEARANCE = 0.050  #: [m] minimum clearance of every link to every obstacle at the start
 FACE_TOLERANCE = 0.002  #: [m] a contact point this close to a sensor's plane is "on a sensed face"
+SENSOR_RADIUS = 0.019  #: [m] outer radius of a sensor's ring electrode: a contact "over a sensor"
+BETWEEN_RADIUS = 0.060  #: [m] ≈ the farthest a point inside the 75 × 90 mm grid is from a sensor centre
 START_SPREAD = np.array([0.35, 0.2, 0.25, 0.6, 0.4, 0.6])  #: [rad] std of the start pose around home
 
 
@@ -123,6 +127,8 @@ def _place(rng: np.random.Generator, kind: str, name: str, p: np.ndarray, n: np.
     if kind == "sphere":
         r = rng.uniform(0.010, 0.100)
         return Obstacle.sphere(name, p + n * (gap + r), r)
+    if kind == "pipe60":
+        return Obstacle.cylinder(name, p + n * (gap + 0.030), in_plane, 0.030, 0.6)
     if kind in ("pipe", "rod"):
         if kind == "pipe":
             r, length = rng.uniform(0.010, 0.060), rng.uniform(0.2, 1.0)
@@ -173,13 +179,13 @@ def _draw(rng: np.random.Generator, robot, skin, scenario: str) -> tuple:
     kinds: list[str] = []
     segments: list[Segment] = []
 
-    if scenario in ("straight", "grazing"):
-        kind = str(rng.choice(["sphere", "pipe", "box", "plate"]))
+    if scenario in ("pipe60", "straight", "grazing"):
+        kind = "pipe60" if scenario == "pipe60" else str(rng.choice(["sphere", "pipe", "box", "plate"]))
         obstacles.append(_place(rng, kind, "obstacle0", p, n, gap))
         kinds.append(kind)
-        if scenario == "straight":
+        if scenario != "grazing":
             direction = n
-            hold = bool(rng.random() < 0.3)
+            hold = scenario == "straight" and bool(rng.random() < 0.3)
         else:
             t1, t2 = _basis(n)
             phi = rng.uniform(0.0, 2.0 * math.pi)
@@ -416,6 +422,17 @@ def summarise(results: list[dict], strategies: tuple[str, ...]) -> dict:
             if sub:
                 by_kind[kind] = {"episodes": len(sub),
                                  "sensed_contacts": sum(1 for r in sub if r["contact"] and r["contact"]["sensed"])}
+        where = {"over_a_sensor": 0, "between_sensors": 0, "beyond_the_sensor_grid": 0, "off_the_sensed_faces": 0}
+        for r in sensed:
+            c = r["contact"]
+            if not c.get("on_sensed_face"):
+                where["off_the_sensed_faces"] += 1
+            elif c["lateral_to_sensor"] <= SENSOR_RADIUS:
+                where["over_a_sensor"] += 1
+            elif c["lateral_to_sensor"] <= BETWEEN_RADIUS:
+                where["between_sensors"] += 1
+            else:
+                where["beyond_the_sensor_grid"] += 1
         by_link: dict[str, int] = {}
         for r in contacts:
             for l in r["contact"]["links"]:
@@ -426,6 +443,7 @@ def summarise(results: list[dict], strategies: tuple[str, ...]) -> dict:
             "sensed_contacts": len(sensed),
             "unsensed_contacts": len(unsensed),
             "contact_links": dict(sorted(by_link.items())),
+            "sensed_contact_location": where,
             "min_clearance": _r(_min(min(r["min_clearance_sensed"], r["min_clearance_unsensed"]) for r in rs)),
             "min_clearance_sensed": _r(_min(msens)),
             "min_clearance_unsensed": _r(_min(r["min_clearance_unsensed"] for r in rs)),
@@ -435,7 +453,10 @@ def summarise(results: list[dict], strategies: tuple[str, ...]) -> dict:
             "contacts": [{"seed": r["seed"], "index": r["index"], "scenario": r["scenario"],
                           "obstacles": r["obstacles"], "links": r["contact"]["links"],
                           "sensed": r["contact"]["sensed"], "step": r["contact"]["step"],
-                          "target_sensor": r["target_sensor"], "gap": r["gap"]} for r in contacts],
+                          "target_sensor": r["target_sensor"], "gap": r["gap"],
+                          "on_sensed_face": r["contact"].get("on_sensed_face"),
+                          "nearest_sensor": r["contact"].get("nearest_sensor"),
+                          "lateral_to_sensor": r["contact"].get("lateral_to_sensor")} for r in contacts],
         }
     return out
 
@@ -456,6 +477,17 @@ def _markdown(report: dict) -> str:
         lines.append(f"| {s} | {v['episodes']} | {v['sensed_contacts']} | {v['unsensed_contacts']} | "
                      f"{v['min_clearance_sensed'] * 1000:.1f} | {v['median_min_clearance_sensed'] * 1000:.1f} | "
                      f"{v['min_clearance_unsensed'] * 1000:.1f} |")
+    lines += ["", "## Where the contacts on sensed links are", "",
+              "Contact point on the link relative to the nearest sensor of a face that carries sensors (the point "
+              f"within {FACE_TOLERANCE * 1000:.0f} mm of that sensor's plane): over the sensor's own electrodes "
+              f"(≤ {SENSOR_RADIUS * 1000:.0f} mm from its centre), between sensors (≤ {BETWEEN_RADIUS * 1000:.0f} mm), "
+              "beyond the sensor grid (face ends and margins); or off the sensed faces (edges, unsensed sides).", "",
+              "| strategy | over a sensor | between sensors | beyond the grid | off the sensed faces |",
+              "|---|---:|---:|---:|---:|"]
+    for s, v in report["strategies"].items():
+        w = v["sensed_contact_location"]
+        lines.append(f"| {s} | {w['over_a_sensor']} | {w['between_sensors']} | {w['beyond_the_sensor_grid']} | "
+                     f"{w['off_the_sensed_faces']} |")
     lines += ["", "## By scenario (sensed contacts / unsensed-only contacts / episodes)", "",
               "| strategy | " + " | ".join(SCENARIOS) + " |", "|---|" + "---:|" * len(SCENARIOS)]
     for s, v in report["strategies"].items():
@@ -479,15 +511,18 @@ def _markdown(report: dict) -> str:
         lines.append(f"### {s}: {len(v['contacts'])} contact(s)")
         lines.append("")
         if v["contacts"]:
-            lines += ["| seed | index | scenario | obstacles | links | sensed | step | target sensor | gap [mm] |",
-                      "|---:|---:|---|---|---|---|---:|---|---:|"]
+            lines += ["| seed | index | scenario | obstacles | links | sensed | step | target sensor | gap [mm] | "
+                      "nearest sensor to the contact | lateral [mm] |",
+                      "|---:|---:|---|---|---|---|---:|---|---:|---|---:|"]
             shown = v["contacts"][:200]
             for c in shown:
                 lines.append(f"| {c['seed']} | {c['index']} | {c['scenario']} | {', '.join(c['obstacles'])} | "
                              f"{', '.join(c['links'])} | {'yes' if c['sensed'] else 'no'} | {c['step']} | "
-                             f"{c['target_sensor']} | {c['gap'] * 1000:.0f} |")
+                             f"{c['target_sensor']} | {c['gap'] * 1000:.0f} | "
+                             f"{c['nearest_sensor'] if c['on_sensed_face'] else '(not on a sensed face)'} | "
+                             f"{c['lateral_to_sensor'] * 1000 if c['on_sensed_face'] else float('nan'):.0f} |")
             if len(v["contacts"]) > len(shown):
-                lines.append(f"| … {len(v['contacts']) - len(shown)} more in stress.json | | | | | | | | |")
+                lines.append(f"| … {len(v['contacts']) - len(shown)} more in stress.json | | | | | | | | | | |")
         lines.append("")
     return "\n".join(lines) + "\n"
 
@@ -519,8 +554,16 @@ def run_stress(episodes: int, out_dir, workers: int | None = None, strategies=("
             raise ConfigError(None, "--strategies", f"unknown strategy '{s}'", " | ".join(known))
     if not strategies:
         raise ConfigError(None, "--strategies", "empty", " | ".join(known))
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, (int, np.integer))
+                                or workers <= 0):
+        raise ConfigError(None, "--workers", f"got {workers!r}", "a positive integer")
     workers = max(1, min(int(workers or os.cpu_count() or 1), int(episodes)))
     out_dir = Path(out_dir)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(out_dir, "--out", f"cannot create the output directory ({exc.strerror})",
+                          "a writable directory") from None
     say = progress or (lambda _msg: None)
     tasks = [(int(seed), i, strategies) for i in range(int(episodes))]
     results: list[dict] = []

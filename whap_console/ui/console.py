@@ -207,8 +207,13 @@ class Console:
         except Exception:
             pass
         # from the side the forearm's sensed inner face and the default pipe are seen from
-        s.initial_camera.position = (1.70, 0.75, 1.35)
-        s.initial_camera.look_at = (0.32, 0.0, 0.80)
+        s.initial_camera.position = (1.10, 1.05, 1.35)
+        s.initial_camera.look_at = (0.33, -0.08, 0.82)
+        try:  # controls docked left, plots docked right (ClientPanel), the 3-D view in between
+            s.gui.main_panel.dock_left()
+            s.gui.main_panel.set_width(330)
+        except Exception:
+            pass
         robot_ui = RobotModel(self.sim.robot.urdf_path, tool_frame=self.sim.robot.tool_frame)
         self.scene = SceneView(s, robot_ui, self.sim.skin, self.calibration, self.v_far,
                                sim_joint_names=self.sim.robot.joint_names)

@@ -1,0 +1,101 @@
+"""The stress campaign: a small run writes its report, every episode replays bit for bit from (seed, index),
+the report does not depend on the number of worker processes, and the scenes are what they claim to be."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from whap_console.obstacles import ObstacleArrays, signed_distance_and_closest_point
+from whap_console.stress import (EPISODE_STEPS, SCENARIOS, START_CLEARANCE, generate_episode, make_simulation,
+                                 replay_episode, run_stress)
+
+
+@pytest.fixture(scope="module")
+def campaign(tmp_path_factory):
+    out = tmp_path_factory.mktemp("stress")
+    report = run_stress(20, out, workers=1, strategies=("whap", "none"), seed=3, progress=None)
+    return out, report
+
+
+def test_small_campaign_writes_the_report(campaign):
+    out, report = campaign
+    data = json.loads((out / "stress.json").read_text())
+    md = (out / "stress.md").read_text()
+    assert data["episodes"] == 20 and data["sensed_links"] == ["link2", "link3"]
+    assert set(data["unsensed_links"]) >= {"link1", "link4", "link5", "link6"}
+    for name in ("whap", "none"):
+        s = data["strategies"][name]
+        assert s["episodes"] == 20
+        assert s["sensed_contacts"] + s["unsensed_contacts"] == len(s["contacts"])
+        assert sum(s["sensed_contact_location"].values()) == s["sensed_contacts"]
+        assert sum(b["episodes"] for b in s["by_scenario"].values()) == 20
+        for c in s["contacts"]:
+            assert c["seed"] == 3 and 0 <= c["index"] < 20 and c["links"]
+        assert f"| {name} | 20 |" in md
+    assert data["strategies"] == report["strategies"]
+
+
+def test_replay_gives_the_identical_result(campaign):
+    out, _ = campaign
+    data = json.loads((out / "stress.json").read_text())
+    picks = [(0, "whap"), (7, "none")]
+    picks += [(c["index"], "whap") for c in data["strategies"]["whap"]["contacts"][:1]]
+    picks += [(c["index"], "none") for c in data["strategies"]["none"]["contacts"][:1]]
+    sim = make_simulation()
+    for index, strategy in picks:
+        a = replay_episode(3, index, strategy)
+        b = replay_episode(3, index, strategy)  # a fresh simulation each time
+        c = replay_episode(3, index, strategy, sim=sim)  # and a reused one, as in the workers
+        assert a == b == c
+    contacts = {(c["index"]) for c in data["strategies"]["none"]["contacts"]}
+    if contacts:
+        i = min(contacts)
+        r = replay_episode(3, i, "none")
+        assert r["contact"] is not None
+        assert r["min_clearance_sensed"] <= 0 or r["min_clearance_unsensed"] <= 0
+
+
+def test_parallel_report_equals_serial(tmp_path):
+    a = run_stress(4, tmp_path / "a", workers=1, strategies=("whap",), seed=11, progress=None)
+    b = run_stress(4, tmp_path / "b", workers=2, strategies=("whap",), seed=11, progress=None)
+    assert a["strategies"] == b["strategies"]
+
+
+def test_scenes_are_in_front_of_sensed_faces_and_start_clear():
+    sim = make_simulation()
+    seen = set()
+    for i in range(40):
+        ep = generate_episode(5, i, sim.robot, sim.skin, sim.clearance_model)
+        seen.add(ep.scenario)
+        assert 0.060 <= ep.gap <= 0.250
+        assert sim.clearance_model.compute(ep.q0).minimum() >= START_CLEARANCE
+        assert sim.skin.link_names[sim.skin.names.index(ep.target_sensor)] in ("link2", "link3")
+        if ep.scenario in ("pipe60", "straight", "grazing") or "between" not in ep.details:
+            sim.robot.update(ep.q0)
+            pos, nrm = sim.skin.world_poses(sim.robot)
+            k = sim.skin.names.index(ep.target_sensor)
+            d, _ = signed_distance_and_closest_point(pos[k:k + 1], ObstacleArrays.pack(ep.obstacles[:1]))
+            end_on = ep.obstacles[0].kind == "cylinder" and abs(
+                ep.obstacles[0].rotation_obstacle_to_world[:, 2] @ nrm[k]) > 0.99
+            assert d[0, 0] == pytest.approx(ep.gap, abs=1e-9 if not end_on else 1e-6)
+        assert ep.segments and ep.segments[0].start == 0
+    assert seen == set(SCENARIOS)
+    # different indices give different scenes, the same index the same one
+    a = generate_episode(5, 1, sim.robot, sim.skin, sim.clearance_model)
+    b = generate_episode(5, 1, sim.robot, sim.skin, sim.clearance_model)
+    c = generate_episode(5, 2, sim.robot, sim.skin, sim.clearance_model)
+    assert np.array_equal(a.q0, b.q0) and not np.array_equal(a.q0, c.q0)
+
+
+def test_cli_stress(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "whap_console.cli", "stress", "--episodes", "2", "--workers", "1",
+                        "--out", str(tmp_path), "--strategies", "whap,none", "--seed", "1"],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    data = json.loads((tmp_path / "stress.json").read_text())
+    assert set(data["strategies"]) == {"whap", "none"}
+    assert all(v["episodes"] == 2 for v in data["strategies"].values())
+    assert data["episode_steps"] == EPISODE_STEPS
