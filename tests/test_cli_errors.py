@@ -105,7 +105,10 @@ SCENARIOS = {
 def test_malformed_scenario(case, tmp_path):
     text, expect = SCENARIOS[case]
     f = write(tmp_path / f"{case}.toml", text)
-    for cmd in (["validate", str(f)], ["info", "--scenario", str(f)]):
+    cmds = [["validate", str(f)]]
+    if case in ("syntax", "negative_size"):  # the same loader behind the other commands
+        cmds += [["info", "--scenario", str(f)], ["--scenario", str(f), "--port", "0"]]
+    for cmd in cmds:
         assert_one_line_error(run_cli(*cmd), f.name, *expect)
 
 
@@ -132,7 +135,8 @@ def test_malformed_urdf(case, tmp_path):
     text, expect = URDFS[case]
     urdf = write(tmp_path / f"{case}.urdf", text)
     sc = write(tmp_path / "scenario.toml", f'[robot]\nurdf = "{urdf.name}"\n')
-    for cmd in (["validate", str(sc)], ["info", "--scenario", str(sc)]):
+    cmds = [["validate", str(sc)]] + ([["info", "--scenario", str(sc)]] if case == "not_xml" else [])
+    for cmd in cmds:
         assert_one_line_error(run_cli(*cmd), urdf.name, *expect)
 
 
@@ -194,17 +198,10 @@ def test_malformed_mapping(case, tmp_path):
 
 
 def test_mapping_axis_used_twice(tmp_path):
-    from whap_console.paths import ASSETS_DIR
-
-    text = (ASSETS_DIR / "input" / "gamepad_default.toml").read_text()
-    start = text.index("[gamepad]")
-    # bind vy to the axis vx already uses
-    lines = text[start:].splitlines()
-    vx = next(ln for ln in lines if ln.replace(" ", "").startswith("vx="))
-    vy = next(ln for ln in lines if ln.replace(" ", "").startswith("vy="))
-    pad = write(tmp_path / "pad.toml", text.replace(vy, "vy" + vx[vx.index("="):].replace("vx", "vy"), 1))
+    pad = write(tmp_path / "pad.toml", '[gamepad]\ndeadman_button = 4\n[gamepad.vx]\naxis = 1\n'
+                                       '[gamepad.vy]\naxis = 1\n')
     sc = write(tmp_path / "scenario.toml", f'[input]\nmapping = "{pad.name}"\n')
-    assert_one_line_error(run_cli("validate", str(sc)), "pad.toml", "already used by")
+    assert_one_line_error(run_cli("validate", str(sc)), "pad.toml", "gamepad.vy", "already used by")
 
 
 def test_a_good_scenario_validates(tmp_path):

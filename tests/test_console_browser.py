@@ -99,21 +99,22 @@ def test_console_in_chromium():
                 client = next(iter(c.server.get_clients().values()))
                 time.sleep(2.0)  # first frames (SwiftShader is slow)
 
-                # --- drag the obstacle's gizmo with the mouse: its y arrow, 40 mm toward the forearm ------------
+                # --- drag the obstacle's gizmo with the mouse: up its z arrow (the one the default camera sees
+                #     best), 50 mm -----------------------------------------------------------------------------
                 pipe = c.obstacles[0]
                 centre = pipe.position_in_world.copy()
-                axis = pipe.rotation_obstacle_to_world[:, 1]  # the pipe's local y = world +y, away from the arm
+                axis = pipe.rotation_obstacle_to_world[:, 2]  # the pipe's axis = world +z
                 scale = 0.22  # SceneView's gizmo scale
                 box = page.locator("canvas").first.bounding_box()
                 cam = client.camera
                 grab = project(cam, centre + 0.75 * scale * axis, box)
-                to = project(cam, centre + (0.75 * scale - 0.04) * axis, box)
+                to = project(cam, centre + (0.75 * scale + 0.05) * axis, box)
                 drag(page, grab, to)
-                wait_for(lambda: np.linalg.norm(c.sim.obstacles[0].position_in_world - centre) > 0.015, 10,
+                wait_for(lambda: np.linalg.norm(c.sim.obstacles[0].position_in_world - centre) > 0.02, 10,
                          "the pipe to follow the mouse drag")
                 time.sleep(0.5)
                 moved = c.sim.obstacles[0].position_in_world - centre
-                assert moved @ axis < -0.015, moved  # along the dragged arrow, toward the arm
+                assert moved @ axis > 0.02, moved  # along the dragged arrow
                 assert np.linalg.norm(moved - (moved @ axis) * axis) < 0.005, moved
 
                 # --- motion on (checkbox by its label), then the vy slider with the mouse -----------------------
@@ -133,6 +134,15 @@ def test_console_in_chromium():
                 wait_for(lambda: c.loop.latest().clearance < 0.06, 20, "the approach")
                 enable.uncheck()  # done: motion off (the screenshot shows the arm at rest in front of the pipe)
                 wait_for(lambda: not c.loop.operator.enabled, 10, "motion off")
+                # --- the gamepad/keyboard page is embedded and linked to this browser's identity --------------
+                page.get_by_text("Gamepad / keyboard page").first.click()
+                wait_for(lambda: any(cn["client"] == c.arbiter.driver for cn in c.input_server.connections()), 20,
+                         "the embedded input page to connect as this browser")
+                page.mouse.move(660, 450)  # no tooltip in the picture
+                try:  # viser's "software WebGL" notice would cover part of the view
+                    page.locator(".mantine-Notification-closeButton").first.click(timeout=2000)
+                except Exception:
+                    pass
                 time.sleep(1.0)  # let the sensor colours reach the screen
                 page.screenshot(path=str(ARTIFACTS / "console.png"))
                 assert np.linalg.norm(c.loop.latest().q - q0) > 0.05

@@ -6,6 +6,7 @@ obstacle gizmo. No browser needed."""
 from __future__ import annotations
 
 import socket
+from pathlib import Path
 import threading
 import time
 
@@ -312,6 +313,21 @@ def test_gui_edits_obstacles_strategy_and_pose():
             w.set_value(action, "inject")  # default kind: dead
             wait_for(lambda: any(int(f[0]) == 5 for f in c.loop.latest().faults), 5, "the injected fault")
             assert "sensor fault" in c.status_text(c.loop.latest())
+            from whap_console.ui import colors
+
+            wait_for(lambda: c.scene._last_rgb is not None and tuple(c.scene._last_rgb[5]) == colors.FAULT, 5,
+                     "the fault colour on the disk")
+            w.set_value(action, "bypass")
+            wait_for(lambda: any(int(f[0]) == 5 and f[2] for f in c.loop.latest().faults), 5, "the bypass")
+            wait_for(lambda: tuple(c.scene._last_rgb[5]) == colors.BYPASSED, 5, "the bypass colour")
+            w.set_value(action, "clear")
+            wait_for(lambda: not c.loop.latest().faults, 5, "the cleared fault")
+        show = w.find_gui("Show clearance line", "GuiCheckboxMessage")
+        w.set_value(show, True)
+        wait_for(lambda: c.scene.clearance_line.visible, 5, "the clearance line")
+        pts = c.scene.clearance_line.points.reshape(2, 3)
+        snap = c.loop.latest()
+        assert abs(np.linalg.norm(pts[1] - pts[0]) - snap.clearance) < 0.02
         w.close()
         assert not c.errors, c.errors
     finally:
@@ -336,3 +352,101 @@ def test_transforms_round_trip():
     m = pin.SE3(r[0], np.zeros(3))
     np.testing.assert_allclose(wxyz_from_se3(m), q[0], atol=1e-12)
     np.testing.assert_allclose(pin.Quaternion(xyzw_from_wxyz(q[0])).matrix(), r[0], atol=1e-12)
+
+
+def test_record_button_and_replay(tmp_path):
+    c = Console(port=0).start()
+    try:
+        if not c.recording_available:
+            pytest.skip("whap_console.recording is not available")
+        w = ViserWire(c.url)
+        wait_for(lambda: c.arbiter.driver == "viser-0", 10, "driver")
+        path = tmp_path / "run.whaprec"
+        w.set_value(w.find_gui("Recording file", "GuiTextMessage"), str(path))
+        wait_for(lambda: c.panels[0].replay_path.value == str(path), 5, "the file name")
+        record = w.find_gui("Record", "GuiButtonMessage")
+        w.click(record)
+        wait_for(lambda: c.recorder is not None, 5, "recording")
+        w.set_value(w.find_gui("vy", "GuiSliderMessage"), 0.4)
+        w.set_value(w.find_gui("Enable motion", "GuiCheckboxMessage"), True)
+        wait_for(lambda: c.recorder is not None and c.recorder.frames > 100, 10, "frames")
+        w.set_value(w.find_gui("Enable motion", "GuiCheckboxMessage"), False)
+        w.click(record)  # same button, now "Stop recording"
+        wait_for(lambda: c.recorder is None and path.exists(), 10, "the saved file")
+
+        w.click(w.find_gui("Open for replay", "GuiButtonMessage"))
+        wait_for(lambda: c.replay is not None, 10, "replay mode")
+        assert c.loop.paused
+        frames = c.replay.recording.frames
+        assert frames > 100
+        timeline = w.find_gui("Timeline [s]", "GuiSliderMessage")
+        w.set_value(timeline, 0.5)
+        wait_for(lambda: abs(c.replay.time - 0.5) < 0.011, 5, "the seek")
+        snap = c.replay.current()
+        wait_for(lambda: c.scene._last_q is not None and np.allclose(c.scene._last_q, snap.q), 5,
+                 "the arm to show the recorded pose")
+        w.set_value(w.find_gui("Play", "GuiCheckboxMessage"), True)
+        wait_for(lambda: c.replay.time > 0.8, 5, "playback")
+        steps = c.loop.stats.steps
+        time.sleep(0.2)
+        assert c.loop.stats.steps == steps or c.loop.latest() is None or c.loop.paused  # the loop does not step
+        w.click(w.find_gui("Back to live", "GuiButtonMessage"))
+        wait_for(lambda: c.replay is None and not c.loop.paused, 5, "live again")
+        w.close()
+        assert not c.errors, c.errors
+    finally:
+        c.stop()
+
+
+def test_run_console_exits_cleanly_on_sigint():
+    """``whap-console`` in a subprocess: prints the URL, Ctrl-C (SIGINT) -> exit 0, port released."""
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    proc = subprocess.Popen([sys.executable, "-m", "whap_console.cli", "--port", str(port)], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, env=env, cwd=Path(__file__).resolve().parents[1])
+    try:
+        t_end = time.monotonic() + 40
+        lines = []
+        while time.monotonic() < t_end:
+            line = proc.stdout.readline()
+            if not line:
+                break
+            lines.append(line)
+            if f"http://127.0.0.1:{port}" in line and "open" in line:
+                break
+        assert any(f"http://127.0.0.1:{port}" in ln for ln in lines), "".join(lines)
+        assert not port_free(port)
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=20)
+        assert proc.returncode == 0, out
+        assert "Traceback" not in out, out
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert port_free(port)
+
+
+def test_console_opens_a_shipped_scenario():
+    from whap_console.scenario import load_scenario, shipped_scenarios
+
+    files = shipped_scenarios()
+    assert files
+    path = next((f for f in files if "waste" in f.name), files[0])
+    sc = load_scenario(path)
+    c = Console(port=0, scenario=path, rate=200).start()
+    try:
+        wait_for(lambda: c.loop.latest() is not None, 5, "the first step")
+        assert [o.name for o in c.obstacles] == [o.name for o in sc.obstacles]
+        assert set(c.scene.obstacle_nodes) == {o.name for o in sc.obstacles}
+        assert abs(c.sim.config.dt - 0.005) < 1e-12
+        wait_for(lambda: c.loop.stats.rate_hz > 150, 5, "200 Hz")
+    finally:
+        c.stop()

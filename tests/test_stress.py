@@ -99,3 +99,15 @@ def test_cli_stress(tmp_path):
     assert set(data["strategies"]) == {"whap", "none"}
     assert all(v["episodes"] == 2 for v in data["strategies"].values())
     assert data["episode_steps"] == EPISODE_STEPS
+
+
+def test_soak_smoke():
+    """The soak benchmark (``whap-console soak``) runs, reports its numbers and stays healthy."""
+    r = subprocess.run([sys.executable, "-m", "whap_console.cli", "soak", "--seconds", "1.5", "--rate", "200",
+                        "--json"], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    data = json.loads(r.stdout)
+    assert data["finite"] and data["faults_flagged"] == []
+    assert data["steps"] > 100 and data["target_rate_hz"] == 200
+    assert data["step_ms"]["median"] > 0 and data["rss"]["start_mib"] > 0
+    assert {"worst_overrun_ms", "overruns", "achieved_rate_hz", "python_objects"} <= set(data)

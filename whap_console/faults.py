@@ -36,7 +36,7 @@ cannot be trusted would otherwise be read as "nothing near" or as a random dista
   stuck         no change at all (``|Δc| ≤ stuck_tolerance``) during          ``stuck_time`` of arm motion
                 ``stuck_time`` [s] of arm motion (``|q̇|`` from successive
                 ``q`` above ``motion_threshold``); needs sensor noise > 0
-  noisy         the median of ``|Δ²c|`` over the last ``noise_window``         ≈ ``noise_window / 2``
+  noisy         the median of ``|Δ²c|`` over the last ``noise_window``         ≈ ``0.7 noise_window``
                 samples exceeds ``noise_factor`` × its expected value for      samples
                 the configured noise (``0.6745·√6·σ``); needs noise > 0
   ============  ============================================================  ============================

@@ -504,7 +504,13 @@ def _markdown(report: dict) -> str:
             b = v["by_obstacle_kind"].get(k)
             cells.append(f"{b['sensed_contacts']} / {b['episodes']}" if b else "–")
         lines.append(f"| {s} | " + " | ".join(cells) + " |")
-    lines += ["", "## Contacts", "",
+    lines += ["", "## Notes", "",
+              "* *Sensed links* carry sensors somewhere; a contact on a sensed link can still be on a part of it "
+              "without sensors (its edges, the unsensed sides): the location table above tells which.",
+              "* The wrist (link4–link6) and link1 carry no sensors, as in the paper: contacts there are coverage "
+              "holes of the skin, not failures of the filter.",
+              "* Every contact below replays bit for bit from its (seed, index) with the same code.", ""]
+    lines += ["## Contacts", "",
               "Replay one with `python -c \"from whap_console.stress import replay_episode; "
               "print(replay_episode(SEED, INDEX, 'STRATEGY'))\"`.", ""]
     for s, v in report["strategies"].items():

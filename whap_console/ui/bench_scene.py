@@ -50,10 +50,13 @@ def median_scene_update_us(repeats: int = 2000) -> dict:
         server.stop()
 
 
-def cpu_of_running_console(seconds: float = 10.0, rate: float = 100.0, browser: bool = True) -> dict:
+def cpu_of_running_console(seconds: float = 10.0, rate: float = 100.0, browser: bool = True,
+                           moving: bool = True) -> dict:
     """CPU use [% of one core] of this process running a full console at ``rate`` Hz, optionally with one
     headless Chromium connected (playwright + /usr/bin/chromium; its own CPU is not counted).
 
+    ``moving``: the driver moves the tool up and down (vz = ±30 % of full speed, reversed every second) so
+    that every scene update carries new link poses and colours; otherwise the arm rests.
     Measured from /proc/self/stat utime+stime deltas (no psutil)."""
     import os
 
@@ -80,11 +83,34 @@ def cpu_of_running_console(seconds: float = 10.0, rate: float = 100.0, browser: 
             page.goto(console.url)
             page.wait_for_selector("canvas", timeout=30000)
         time.sleep(3.0)  # settle (initial scene transfer)
+        from ..loop import SetEnabled
+
+        driver = console.arbiter.driver
+        if driver is None:
+            driver = "bench"
+            console.arbiter.connect(driver)
+            console.arbiter.take_control(driver)
+        sign = 1.0
+        if moving:
+            console.loop.post(SetEnabled(True))
+            console.arbiter.post_sliders(driver, (0.0, 0.0, 0.3, 0.0, 0.0, 0.0))
+            time.sleep(0.5)
         c0, w0, s0 = cpu_s(), time.perf_counter(), console.loop.stats.steps
-        time.sleep(seconds)
+        l0, u0 = console.ui_stats.get("loop_thread_cpu_s", 0.0), console.ui_stats.get("ui_thread_cpu_s", 0.0)
+        t_end = w0 + seconds
+        while time.perf_counter() < t_end:
+            time.sleep(1.0)
+            if moving:
+                sign = -sign
+                console.arbiter.post_sliders(driver, (0.0, 0.0, 0.3 * sign, 0.0, 0.0, 0.0))
         c1, w1, s1 = cpu_s(), time.perf_counter(), console.loop.stats.steps
-        return {"cpu_percent_one_core": 100.0 * (c1 - c0) / (w1 - w0), "control_rate_hz": (s1 - s0) / (w1 - w0),
-                "scene_updates_hz": console.ui_stats.get("scene_hz", 0.0), "browser": browser,
+        l1, u1 = console.ui_stats.get("loop_thread_cpu_s", 0.0), console.ui_stats.get("ui_thread_cpu_s", 0.0)
+        wall = w1 - w0
+        return {"cpu_percent_one_core": 100.0 * (c1 - c0) / wall, "control_rate_hz": (s1 - s0) / wall,
+                "loop_thread_percent": 100.0 * (l1 - l0) / wall, "ui_thread_percent": 100.0 * (u1 - u0) / wall,
+                "other_threads_percent": 100.0 * ((c1 - c0) - (l1 - l0) - (u1 - u0)) / wall,
+                "scene_updates_hz": console.ui_stats.get("scene_hz", 0.0), "browser": browser, "moving": moving,
+                "overruns": console.loop.stats.overruns,
                 "step_time_median_ms": console.loop.stats.step_time_median_ms}
     finally:
         if browser_obj is not None:
@@ -98,7 +124,7 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     out = median_scene_update_us()
     if "--cpu" in argv:
-        out.update(cpu_of_running_console(browser="--no-browser" not in argv))
+        out.update(cpu_of_running_console(browser="--no-browser" not in argv, moving="--idle" not in argv))
     print(json.dumps(out, indent=2))
     return 0
 

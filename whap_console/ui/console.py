@@ -33,8 +33,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..input import InputArbiter, InputServer
-from ..loop import Call, ControlLoop, SetFrame, UpdateObstacle
+from ..input import InputArbiter, InputServer, SpaceMouseSource
+from ..loop import Call, ControlLoop, SetEnabled, SetFrame, UpdateObstacle
 from ..obstacles import Obstacle
 from ..robot_model import RobotModel
 from ..simulation import Simulation
@@ -53,6 +53,21 @@ def is_loopback(host: str) -> bool:
         return ipaddress.ip_address(host.strip("[]")).is_loopback
     except ValueError:
         return False
+
+
+def lan_address() -> str:
+    """This machine's address on its default route (no packet is sent), for pages served on a wildcard bind;
+    127.0.0.1 when there is none."""
+    import socket
+
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        sock.connect(("10.255.255.255", 1))
+        return sock.getsockname()[0]
+    except OSError:
+        return "127.0.0.1"
+    finally:
+        sock.close()
 
 
 def _optional(module: str):
@@ -111,6 +126,7 @@ class Console:
         self.obstacles: list[Obstacle] = [o.copy() for o in self.sim.obstacles]
         self.server = None
         self.input_server = None
+        self.spacemouse = None
         self.scene: SceneView | None = None
         self.panels: dict[int, ClientPanel] = {}
         self._panels_lock = threading.RLock()
@@ -122,6 +138,8 @@ class Console:
         self._ui_thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._obstacle_counter = 0
+        self._driver_lock = threading.Lock()
+        self._last_driver = None
         self.ui_stats: dict = {"scene_hz": 0.0, "scene_update_ms": 0.0}
         self.errors: list[str] = []
         self.recorder = None
@@ -163,10 +181,22 @@ class Console:
     def url(self) -> str:
         return f"http://{self.url_host}:{self.port}"
 
+    @property
+    def public_host(self) -> str:
+        """The host name browsers use for the embedded input page: the bind address, or on a wildcard bind
+        this machine's LAN address (so that remote browsers reach it too)."""
+        if self.host in _WILDCARD:
+            if not hasattr(self, "_lan"):
+                self._lan = lan_address()
+            return self._lan
+        return self.url_host
+
     def input_iframe_html(self, link: str) -> str:
+        """The ``<iframe>`` of the gamepad/keyboard page, acting as the browser's arbiter identity (link key;
+        the token is never put in the URL: the page asks for it when taking control)."""
         if self.input_server is None:
             return "<small>input page unavailable</small>"
-        return self.input_server.iframe_html(link=link, height_px=330)
+        return self.input_server.iframe_html(link=link, host=self.public_host, height_px=330)
 
     # --- lifecycle ------------------------------------------------------------------------------------------
     def start(self) -> "Console":
@@ -179,10 +209,12 @@ class Console:
             self.server = viser.ViserServer(host=self.host, port=self.requested_port, verbose=self.verbose)
             port = self.server.get_port()
             origins = {f"http://127.0.0.1:{port}", f"http://localhost:{port}"}
-            if self.host not in _WILDCARD:
-                origins.add(f"http://{self.url_host}:{port}")
+            origins.add(f"http://{self.public_host}:{port}")
             self.input_server = InputServer(self.arbiter, host=self.host, port=self.input_port,
                                             allowed_origins=sorted(origins)).start()
+            self.spacemouse = SpaceMouseSource(self.arbiter)
+            if not self.spacemouse.start():  # no pyspacemouse / no device: the source stays silent
+                self.spacemouse = None
             self._build_scene()
             self.loop.subscribe(self._on_snapshot)
             if self.record_path is not None:
@@ -207,8 +239,8 @@ class Console:
         except Exception:
             pass
         # from the side the forearm's sensed inner face and the default pipe are seen from
-        s.initial_camera.position = (1.10, 1.05, 1.35)
-        s.initial_camera.look_at = (0.33, -0.08, 0.82)
+        s.initial_camera.position = (-0.45, 1.25, 1.45)
+        s.initial_camera.look_at = (0.30, -0.10, 0.80)
         try:  # controls docked left, plots docked right (ClientPanel), the 3-D view in between
             s.gui.main_panel.dock_left()
             s.gui.main_panel.set_width(330)
@@ -230,6 +262,9 @@ class Console:
             self._ui_thread = None
         self.loop.stop()
         self.stop_recording()
+        if self.spacemouse is not None:
+            self.spacemouse.stop()
+            self.spacemouse = None
         if self.input_server is not None:
             self.input_server.stop()
             self.input_server = None
@@ -266,13 +301,24 @@ class Console:
             panel.close()  # the arbiter zeroes the twist if it was the driver
         else:
             self.arbiter.disconnect(self.arbiter_key(client.client_id))
-        self.sync_panels()
+        if not self._stop.is_set():
+            self.sync_panels()
 
     def _panel_list(self) -> list[ClientPanel]:
         with self._panels_lock:
             return [p for p in self.panels.values() if p.ready and not p.removed]
 
+    def _check_driver_change(self) -> None:
+        """A new driver (or none) starts with motion off: Enable motion is a deliberate act of the driver."""
+        with self._driver_lock:
+            driver = self.arbiter.driver
+            if driver != self._last_driver:
+                if self._last_driver is not None:
+                    self.loop.post(SetEnabled(False))
+                self._last_driver = driver
+
     def sync_panels(self) -> None:
+        self._check_driver_change()
         for p in self._panel_list():
             try:
                 p.sync()
@@ -441,8 +487,6 @@ class Console:
         if rec.frames == 0:
             panel.notify("Empty recording", path, "yellow")
             return
-        from ..loop import SetEnabled
-
         self.loop.post(SetEnabled(False))  # leaving replay must not start the arm moving
         self.loop.pause(True)
         self.replay = Replay(self.recording_module.ReplayCursor(rec), rec, self.sim.skin.count)
@@ -470,6 +514,7 @@ class Console:
     # --- loop thread ----------------------------------------------------------------------------------------
     def _on_snapshot(self, snap) -> None:
         """Control-loop subscriber: cheap book-keeping only (the UI thread does the viser work)."""
+        self.ui_stats["loop_thread_cpu_s"] = time.thread_time()
         self.history.push(snap)
         if snap.events:
             with self._events_lock:
@@ -519,6 +564,7 @@ class Console:
                     self.sync_panels()
             except Exception as exc:  # never let the UI thread die
                 self._error(f"ui: {type(exc).__name__}: {exc}")
+            self.ui_stats["ui_thread_cpu_s"] = time.thread_time()
             if now - window_start >= 1.0:
                 self.ui_stats["scene_hz"] = window_n / (now - window_start)
                 window_start, window_n = now, 0
@@ -708,13 +754,18 @@ def run_console(host: str = "127.0.0.1", port: int = 8080, input_port: int = 0, 
             sys.stderr.write(f"whap-console: port {port} is busy, using {console.port}\n")
         print(f"whap-console: open {console.url}  (input page on port {console.input_server.port}; Ctrl-C stops)",
               flush=True)
+        if host in _WILDCARD:
+            print(f"whap-console: from other machines: http://{console.public_host}:{console.port}", flush=True)
         while not stop.wait(0.5):
             pass
     except KeyboardInterrupt:
         pass
     finally:
+        recording = console.recorder.path if console.recorder is not None else None
         console.stop()
         for sig, h in old.items():
             signal.signal(sig, h)
+    if recording is not None and Path(recording).exists():
+        print(f"whap-console: recording saved to {recording}", flush=True)
     print("whap-console: stopped", flush=True)
     return 0

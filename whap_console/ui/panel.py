@@ -29,9 +29,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ..loop import (AddObstacle, Call, RemoveObstacle, ResetSim, SetEnabled, SetFrame, SetPose, SetSliderTwist,
+from ..loop import (AddObstacle, RemoveObstacle, ResetSim, SetEnabled, SetFrame, SetPose, SetSliderTwist,
                     SetSpeed, SetStrategy, Stop, UpdateObstacle)
-from ..obstacles import Obstacle
 from ..strategies.registry import STRATEGIES, strategy_names
 from . import colors
 from .plots import PlotPanel
@@ -46,6 +45,7 @@ OBSTACLE_KINDS = {"pipe": "cylinder", "sphere": "sphere", "box": "box", "plate":
 FAULT_KINDS = ("dead", "stuck", "noisy", "offset")
 ROLE_DRIVER = "driver"
 ROLE_VIEWER = "viewer"
+EDIT_GRACE_S = 1.5  # [s] a control the user just changed is not overwritten by the mirrored state
 
 
 class ClientPanel:
@@ -65,7 +65,12 @@ class ClientPanel:
         self._obstacle_names: tuple = ()
         self._driver_inputs: list = []
         self._last_fault_text = None
-        self.build()
+        self._touched: dict[int, float] = {}
+        try:
+            self.build()
+        except BaseException:
+            app.arbiter.disconnect(self.key)
+            raise
         self.ready = True
         self.sync(force=True)
 
@@ -78,10 +83,20 @@ class ClientPanel:
         """True for a real browser event (programmatic value changes carry no client id)."""
         return event is not None and event.client_id is not None
 
+    def _touch(self, handle) -> None:
+        """Remember a user edit: :meth:`sync` leaves that control alone for ``EDIT_GRACE_S`` so the loop can
+        apply the command first (otherwise a slow cycle would briefly flip the control back)."""
+        self._touched[id(handle)] = time.monotonic()
+
+    def _recently_edited(self, handle) -> bool:
+        t = self._touched.get(id(handle))
+        return t is not None and time.monotonic() - t < EDIT_GRACE_S
+
     def _driver_only(self, event) -> bool:
         if not self._from_user(event):
             return False
         if self.is_driver:
+            self._touch(event.target)
             return True
         self.notify("View only", "Another browser is driving. Press “Take control” first.", "yellow")
         self.sync(force=True)  # put the mirrored values back
@@ -408,13 +423,14 @@ class ClientPanel:
             h.visible = o is not None
         if o is None:
             return
-        self.pos_vec.value = tuple(round(float(v), 4) for v in o.position_in_world)
         self.radius_num.visible = o.kind in ("sphere", "cylinder")
         self.length_num.visible = o.kind == "cylinder"
         self.extents_vec.visible = o.kind in ("box", "plate")
-        self.radius_num.value = round(float(o.radius), 4)
-        self.length_num.value = round(float(o.length), 4)
-        self.extents_vec.value = tuple(round(float(v), 4) for v in o.extents)
+        for h, v in ((self.pos_vec, tuple(round(float(x), 4) for x in o.position_in_world)),
+                     (self.radius_num, round(float(o.radius), 4)), (self.length_num, round(float(o.length), 4)),
+                     (self.extents_vec, tuple(round(float(x), 4) for x in o.extents))):
+            if not self._recently_edited(h):  # the user may still be typing
+                h.value = v
 
     # --- mirroring the shared state (UI thread) ----------------------------------------------------------------
     def refresh_obstacles(self) -> None:
@@ -458,31 +474,29 @@ class ClientPanel:
                 text += " (token required)"
             if self.role_md.content != text:
                 self.role_md.content = text
-            if self.enable_cb.value != op.enabled:
-                self.enable_cb.value = op.enabled
-            if abs(self.speed_sl.value - op.speed_scale) > 1e-9:
-                self.speed_sl.value = op.speed_scale
-            if abs(self.vmax_num.value - op.v_max) > 1e-9:
-                self.vmax_num.value = op.v_max
-            if abs(self.wmax_num.value - op.w_max) > 1e-9:
-                self.wmax_num.value = op.w_max
+            def mirror(handle, value, differs) -> None:
+                if differs and not self._recently_edited(handle):
+                    handle.value = value
+
+            mirror(self.enable_cb, op.enabled, self.enable_cb.value != op.enabled)
+            mirror(self.speed_sl, op.speed_scale, abs(self.speed_sl.value - op.speed_scale) > 1e-9)
+            mirror(self.vmax_num, op.v_max, abs(self.vmax_num.value - op.v_max) > 1e-9)
+            mirror(self.wmax_num, op.w_max, abs(self.wmax_num.value - op.w_max) > 1e-9)
             frame = app.current_frame()
-            if self.frame_dd.value != frame:
-                self.frame_dd.value = frame
+            mirror(self.frame_dd, frame, self.frame_dd.value != frame)
             strategy = app.current_strategy()
-            if self.strategy_dd.value != strategy:
+            if self.strategy_dd.value != strategy and not self._recently_edited(self.strategy_dd):
                 self.strategy_dd.value = strategy
                 self.strategy_md.content = self._strategy_label(strategy)
-            if self.source_dd.value != arb.active_source:
-                self.source_dd.value = arb.active_source
-            if self.clearance_cb.value != app.scene.show_clearance:
-                self.clearance_cb.value = app.scene.show_clearance
+            mirror(self.source_dd, arb.active_source, self.source_dd.value != arb.active_source)
+            mirror(self.clearance_cb, app.scene.show_clearance, self.clearance_cb.value != app.scene.show_clearance)
             if self.record_controls:
                 self._sync_record(role)
             out = arb.current()
             if role == ROLE_DRIVER:
                 # the arbiter zeroes the sliders on stop / source or driver change: show that
-                if out.source == "sliders" and out.status != "driving":
+                if out.source == "sliders" and out.status != "driving" and \
+                        not any(self._recently_edited(s) for s in self.sliders):
                     self._zero_sliders()
             else:
                 f = out.twist_fraction if out.source == "sliders" else np.zeros(6)

@@ -9,6 +9,11 @@ Cost model (measured, see DEVELOPERS.md and :mod:`whap_console.ui.bench_scene`):
   link frame, so they follow the link for free; a live update changes only ``batched_colors`` (~50 µs
   instead of ~2.5 ms for separate meshes).
 * Unchanged poses and colours are not re-sent.
+* Link poses are written through :func:`set_pose` (viser's own Set{Orientation,Position} messages queued
+  directly: the public setters' per-call ``np.allclose`` cost ~35 µs each, ~0.5 ms for the arm).
+
+Measured here (``python -m whap_console.ui.bench_scene``): one full update (7 moving link frames + 49 colours,
+both changing) ≈ 0.23 ms median on the server.
 
 The scene is shared by every browser (viser's server-level scene). Obstacles are dragged with transform gizmos
 (``/obstacles/<id>``, the shape is the gizmo's child so it follows the drag in the browser at once); the
@@ -28,7 +33,8 @@ from viser import _messages as _vmsg
 from ..obstacles import Obstacle
 from ..robot_model import RobotModel
 from . import colors
-from .transforms import pose_from_transform, poses_from_se3, rotation_from_wxyz, wxyz_from_rotation, wxyz_z_along
+from .transforms import (pose_from_transform, poses_from_se3, rotation_from_wxyz, wxyz_from_rotation,
+                         wxyz_z_along)
 
 DISC_SEGMENTS = 28
 SENSOR_LIFT = 0.0008  # [m] disks drawn this far above the link surface (no z-fighting)
@@ -229,7 +235,9 @@ class SceneView:
                 side="double", lod="off", cast_shadow=False, receive_shadow=False, material="standard")
             self.sensor_batches[link] = (handle, idx)
         # links whose placement depends on q (the others are posed once)
-        qa, qb = self.robot.q_lower * 0.3 + self.robot.q_upper * 0.7, self.robot.q_lower * 0.6 + self.robot.q_upper * 0.4
+        lo = np.where(np.isfinite(self.robot.q_lower), self.robot.q_lower, -np.pi)
+        hi = np.where(np.isfinite(self.robot.q_upper), self.robot.q_upper, np.pi)
+        qa, qb = lo * 0.3 + hi * 0.7, lo * 0.6 + hi * 0.4
         self.robot.update(qa)
         ta = {n: self.robot.transform_link_to_world(n) for n in self.link_frames}
         self.robot.update(qb)
