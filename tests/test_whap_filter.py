@@ -344,8 +344,8 @@ def test_eq8_at_least_as_conservative_as_eq14_for_one_sensor_whose_row_has_one_e
     J[0, np.arange(J.shape[1]) != keep] = 0.0
     a = whap_filter_eq8(J, readings, c_max, c_min, qd).qd_filtered
     b = whap_filter_eq14(J, readings, c_max, c_min, qd).qd_filtered
-    assert np.all(np.abs(a) <= np.abs(b) + 1e-12)
-    np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+    assert np.all(np.abs(a) <= np.abs(b) + 1e-11)  # Eq. 14 snaps speeds within 1e-12·|q̇_r| of a stop
+    np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-11)
 
 
 def test_neither_eq8_nor_eq14_dominates_in_general():

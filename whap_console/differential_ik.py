@@ -20,11 +20,21 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.linalg.lapack import dgesdd as _dgesdd
 
 from whap_console.errors import WhapError
 
 
 _EPS = float(np.finfo(float).eps)
+
+
+def _svd(a: np.ndarray):
+    """Thin SVD ``(U, σ, Vᵀ)`` straight from LAPACK's dgesdd (numpy's wrapper costs more than the
+    decomposition itself for a 6 × 6 matrix); falls back to numpy if LAPACK reports a problem."""
+    u, s, vt, info = _dgesdd(a, full_matrices=0)
+    if info != 0:
+        return np.linalg.svd(a, full_matrices=False)
+    return u, s, vt
 
 
 class IkInputError(WhapError, ValueError):
@@ -199,8 +209,8 @@ def reference_joint_velocity(
 
     if weights is None:
         A = J
-        U, s, Vt = np.linalg.svd(A, full_matrices=False)
-        manipulability = float(np.prod(s))
+        U, s, Vt = _svd(A)
+        manipulability = float(s.prod())
         sigma_min = float(s[-1])
         lam2 = damping_from_sigma(sigma_min, sigma_threshold, lambda_max)
         qd = _damped_solve(A, x, s, U, Vt, lam2)
@@ -224,7 +234,7 @@ def reference_joint_velocity(
     # Speed limits: one factor for the whole vector.
     absq = np.abs(qd)
     over = absq > vmax
-    if np.any(over):
+    if over.any():
         scale = float(np.min(vmax[over] / absq[over]))
         qd = qd * scale
     else:

@@ -116,7 +116,7 @@ def _prepare_fast(J, c, cmax, cmin, qd, eps: float) -> _Prepared | None:
     if c.size == 0 or not np.isfinite(c).all():
         return None
     dc = cmax - cmin
-    if not dc.min() > 0.0:
+    if not (dc > 0.0).all():
         return None
     Js = np.where(np.abs(J) >= eps, J, 0.0)
     e_c = np.minimum(np.maximum(cmax - c, 0.0), dc)
@@ -133,7 +133,8 @@ def _prepare(sensor_jacobian, readings, c_max, c_min, qd_ref, valid, eps: float,
     if fast and (valid is None or (type(valid) is np.ndarray and valid.dtype == bool and valid.all())) \
             and type(sensor_jacobian) is np.ndarray and sensor_jacobian.ndim == 2:
         m, n = sensor_jacobian.shape
-        c, cmax, cmin, qd = (np.asarray(v, dtype=float) for v in (readings, c_max, c_min, qd_ref))
+        c, cmax, cmin, qd = (v if type(v) is np.ndarray and v.dtype == np.float64 else np.asarray(v, dtype=float)
+                             for v in (readings, c_max, c_min, qd_ref))
         if c.shape == cmax.shape == cmin.shape == (m,) and qd.shape == (n,) and np.isfinite(qd).all() \
                 and (valid is None or valid.shape == (m,)) \
                 and np.isfinite(sensor_jacobian).all():
@@ -230,11 +231,11 @@ def whap_filter_eq14(
     ke = p.k_diag * p.e_c  # (m,) excess approach speed K_ii e_ic [m/s], >= 0
     qd = p.qd_ref
     # Only rows with K_ii e_ic > 0 (nearer than d_max AND approaching) can limit a joint: reduce to them.
-    rows = np.flatnonzero(ke > 0.0)
+    rows = (ke > 0.0).nonzero()[0]
     e_pos = np.zeros(n)
     e_neg = np.zeros(n)
-    act_pos = np.full(n, -1)
-    act_neg = np.full(n, -1)
+    act_pos = -np.ones(n, dtype=int)
+    act_neg = -np.ones(n, dtype=int)
     if rows.size:
         Jr = p.J[rows]
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -257,7 +258,7 @@ def whap_filter_eq14(
     else:  # nothing near and approaching: q̇_f = q̇_r exactly
         qd_f = qd.copy()
         gain_pos = np.ones(n)
-        gain_neg = np.ones(n)
+        gain_neg = gain_pos.copy()
     if p.valid is _ALL_VALID:
         g = np.minimum(np.maximum(1.0 - p.e_c / p.dc, 0.0), 1.0)
         zd_f = np.maximum(p.zd_ref, 0.0) * g
