@@ -30,8 +30,8 @@ Body dimensions (approximate, from the published PUMA 560 outline):
 * wrist housing, wrist cross and flange.
 
 Sensor skin — 49 WHAP sensors (paper §3): 27 on the upper arm's large planar outer face (9 × 3 grid at 75 ×
-90 mm pitch), 22 on the forearm (8 on the inner face, 6 on the exposed part of the outer face, 4 on each of the
-front and back faces). Each sensor is a 20 mm disc in a ring of 30 mm inner diameter and 4 mm width.
+90 mm pitch), 22 on the forearm (10 on the inner face down to the elbow end, 6 on the exposed part of the outer face, 3 on
+each of the front and back faces). Each sensor is a 20 mm disc in a ring of 30 mm inner diameter and 4 mm width.
 
 Run ``python scripts/generate_puma_assets.py`` from the repository root; it rewrites ``assets/urdf/``.
 """
@@ -263,8 +263,8 @@ def build_skin() -> list[dict]:
                                 normal=(0.0, 0.0, 1.0)))
     z_in = FOREARM_Z - FOREARM_THICK / 2
     z_out = FOREARM_Z + FOREARM_THICK / 2
-    # link 3 inner face (−z): 2 rows × 4
-    for col, y in enumerate((0.02, 0.12, 0.22, 0.32)):
+    # link 3 inner face (−z): 2 rows × 5, down to the elbow end
+    for col, y in enumerate((-0.06, 0.04, 0.14, 0.24, 0.34)):
         for row, dx in enumerate((-0.032, 0.032)):
             sensors.append(dict(name=f"L3_in_r{row}c{col}", link="link3", position=(FOREARM_X + dx, y, z_in),
                                 normal=(0.0, 0.0, -1.0)))
@@ -273,13 +273,13 @@ def build_skin() -> list[dict]:
         for row, dx in enumerate((-0.032, 0.032)):
             sensors.append(dict(name=f"L3_out_r{row}c{col}", link="link3", position=(FOREARM_X + dx, y, z_out),
                                 normal=(0.0, 0.0, 1.0)))
-    # link 3 front (+x) and back (−x) faces of the tapered prism: 4 each
+    # link 3 front (+x) and back (−x) faces of the tapered prism: 3 each
     length = FOREARM_Y1 - FOREARM_Y0
     slope = (FOREARM_W0 - FOREARM_W1) / 2 / length  # half-width shrink per metre of y
     for side, sx in (("front", 1.0), ("back", -1.0)):
         n = np.array([sx, slope, 0.0])
         n /= np.linalg.norm(n)
-        for col, y in enumerate((0.09, 0.17, 0.25, 0.33)):
+        for col, y in enumerate((0.08, 0.19, 0.30)):
             half_w = FOREARM_W0 / 2 - slope * (y - FOREARM_Y0)
             sensors.append(dict(name=f"L3_{side}_c{col}", link="link3",
                                 position=(FOREARM_X + sx * half_w, y, FOREARM_Z), normal=tuple(n)))

@@ -2,7 +2,7 @@
 the 60 mm pipe, for 50, 200 and 500 mm/s, with 3 mV rms sensor noise.
 
 Set-up: the PUMA at its home pose (forearm vertical); the pipe stands vertical beside the forearm, parallel to
-its inner face, about 200 mm away, on the path of one row of four sensors (:func:`scenes.fig6_pipe`). The
+its inner face, about 200 mm away, on the path of one row of five sensors (:func:`scenes.fig6_pipe`). The
 operator commands a constant tool-frame twist — the tool moving at the commanded speed by a waist rotation
 (joint 1), which swings the forearm's inner face straight at the pipe — and never lets go; the WHAP filter
 (Eq. 14) slows the arm from ``d_max`` = 100 mm and stops it at ``d_min`` = 30 mm.

@@ -37,7 +37,7 @@ def pipe_facing_sensors(robot: RobotModel, skin, sensor_names: list[str], gap: f
 
 
 #: the forearm's inner-face sensor row the Fig. 6 pipe runs over (on their axis), parallel to the forearm
-FIG6_SENSORS = ["L3_in_r1c0", "L3_in_r1c1", "L3_in_r1c2", "L3_in_r1c3"]
+FIG6_SENSORS = ["L3_in_r1c0", "L3_in_r1c1", "L3_in_r1c2", "L3_in_r1c3", "L3_in_r1c4"]
 
 
 def fig6_pipe(robot: RobotModel, skin, gap: float = 0.20, rest_gap: float = 0.030) -> Obstacle:
