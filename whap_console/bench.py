@@ -131,7 +131,8 @@ def bench_cases(quick: bool = False) -> list[dict]:
             "kinematics": kin,
             "sensor_jacobian": lambda: sj.compute(robot, jac),
             "inverse_kinematics": lambda: reference_joint_velocity(
-                jac_ee, twist, q=q, q_lower=robot.q_lower, q_upper=robot.q_upper, qd_max=robot.qd_max, dt=0.01),
+                jac_ee, twist, q=q, q_lower=robot.q_lower, q_upper=robot.q_upper, qd_max=robot.qd_max, dt=0.01,
+                check=False),
             "filter": lambda: whap_filter_eq14(jac, readings, cal.c_max, cal.c_min, qd_ref),
             "control_step": control_step,
             "sim_step": sim_step,

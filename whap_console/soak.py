@@ -114,11 +114,14 @@ def soak(seconds: float = 600.0, rate: float = 1000.0, trace_memory: bool = Fals
     operator = LissajousOperator(sim.robot, sim.q)
     pipe = sim.obstacles[0]
     max_steps = int(math.ceil(seconds * rate)) + 16
-    step_time = np.empty(max_steps)
-    lateness = np.empty(max_steps)
+    # measurement buffers, filled now so that their pages are resident before the start RSS is taken (an
+    # untouched np.empty is committed page by page while the run writes it: 16 bytes per step would look
+    # like a leak)
+    step_time = np.full(max_steps, np.nan)
+    lateness = np.full(max_steps, np.nan)
     n_samples = int(seconds) + 2
-    rss_t = np.empty(n_samples)
-    rss_v = np.empty(n_samples)
+    rss_t = np.full(n_samples, np.nan)
+    rss_v = np.full(n_samples, np.nan)
     faults_seen: set = set()
     min_clearance = math.inf
     finite = True
@@ -208,6 +211,9 @@ def soak(seconds: float = 600.0, rate: float = 1000.0, trace_memory: bool = Fals
                     "max": round(float(st.max()) * 1e3, 3)},
         "overruns": int(overruns), "overrun_fraction": round(overruns / steps, 4) if steps else 0.0,
         "worst_overrun_ms": round(max(0.0, float(late.max())) * 1e3, 3), "resyncs": int(resyncs),
+        "worst_overrun_at_s": round(float(np.argmax(late)) / steps * elapsed, 1) if steps else 0.0,
+        "slow_steps": {"over_1_period": int((st > period).sum()), "over_2_periods": int((st > 2 * period).sum()),
+                       "over_10_ms": int((st > 0.010).sum())},
         "rss": {"start_mib": round(rss0 / 2**20, 2), "end_mib": round(rss1 / 2**20, 2),
                 "growth_mib": round((rss1 - rss0) / 2**20, 3), "slope_kib_per_min": round(slope / 1024, 2),
                 "samples": int(n_rss)},
@@ -226,7 +232,9 @@ def _table(r: dict) -> str:
         ("achieved rate", f"{r['achieved_rate_hz']:.1f} Hz ({r['achieved_fraction'] * 100:.1f} % of target)"),
         ("step time", f"median {st['median']:.3f} ms, p99 {st['p99']:.3f} ms, max {st['max']:.2f} ms"),
         ("overruns", f"{r['overruns']} ({r['overrun_fraction'] * 100:.2f} %), worst {r['worst_overrun_ms']:.2f} ms "
-                     f"past the deadline, {r['resyncs']} resyncs"),
+                     f"past the deadline (at {r['worst_overrun_at_s']:.0f} s), {r['resyncs']} resyncs"),
+        ("slow steps", f"{r['slow_steps']['over_1_period']} > 1 period, {r['slow_steps']['over_2_periods']} > 2 "
+                       f"periods, {r['slow_steps']['over_10_ms']} > 10 ms"),
         ("RSS", f"{r['rss']['start_mib']:.1f} → {r['rss']['end_mib']:.1f} MiB (growth {r['rss']['growth_mib']:+.2f} "
                 f"MiB, slope {r['rss']['slope_kib_per_min']:+.1f} KiB/min)"),
         ("Python objects", f"{r['python_objects']['start']} → {r['python_objects']['end']} "

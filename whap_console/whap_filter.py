@@ -196,6 +196,7 @@ def whap_filter_eq14(
     valid=None,
     *,
     eps: float = JACOBIAN_EPS,
+    check: bool = True,
 ) -> WhapFilterResult:
     """The WHAP filter, Eq. 11–14: scale ``q̇_r`` per joint and per direction from the sensor readings.
 
@@ -218,6 +219,8 @@ def whap_filter_eq14(
         c_max: ``(m,)`` reading at ``d_max`` [V]. c_min: ``(m,)`` reading at ``d_min`` [V]; ``c_max > c_min``.
         qd_ref: ``(n,)`` reference joint velocity ``q̇_r`` [rad/s] (finite).
         valid: ``(m,)`` bool or None (all valid). Invalid rows are ignored entirely (they may hold NaN).
+        check: validate shapes and finiteness of ``J``/``q̇_r`` (False only on the controller's hot path, whose
+            caller guarantees them; non-finite readings are still caught).
 
     Returns:
         :class:`WhapFilterResult` (``qd_upper``/``qd_lower`` are None).
@@ -226,7 +229,11 @@ def whap_filter_eq14(
         WhapFilterInputError: shape mismatch, ``c_max ≤ c_min`` or non-finite ``J``/calibration in a valid
             row, non-finite ``q̇_r``.
     """
-    p = _prepare(sensor_jacobian, readings, c_max, c_min, qd_ref, valid, eps)
+    p = None
+    if not check and valid is None:
+        p = _prepare_fast(sensor_jacobian, readings, c_max, c_min, qd_ref, eps)
+    if p is None:
+        p = _prepare(sensor_jacobian, readings, c_max, c_min, qd_ref, valid, eps)
     m, n = p.J.shape
     ke = p.k_diag * p.e_c  # (m,) excess approach speed K_ii e_ic [m/s], >= 0
     qd = p.qd_ref

@@ -25,7 +25,9 @@ class WhapEq14:
     label = "WHAP (Eq. 14)"
 
     def __call__(self, ctx: ControlContext) -> StrategyOutput:
-        r = whap_filter_eq14(ctx.sensor_jacobian, ctx.readings, ctx.c_max, ctx.c_min, ctx.qd_ref, ctx.valid)
+        all_valid = bool(ctx.valid.all())
+        r = whap_filter_eq14(ctx.sensor_jacobian, ctx.readings, ctx.c_max, ctx.c_min, ctx.qd_ref,
+                             None if all_valid else ctx.valid, check=False)
         return _output(r)
 
 
