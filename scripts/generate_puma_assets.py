@@ -29,8 +29,8 @@ Body dimensions (approximate, from the published PUMA 560 outline):
   d3 = 0.15005 m;
 * wrist housing, wrist cross and flange.
 
-Sensor skin — 49 WHAP sensors (paper §3): 27 on the upper arm's large planar outer face (9 × 3 grid at 75 ×
-90 mm pitch), 22 on the forearm (10 on the inner face down to the elbow end, 6 on the exposed part of the outer face, 3 on
+Sensor skin — 49 WHAP sensors (paper §3): 27 on the upper arm's large planar outer face (9 × 3 grid at 78 ×
+80 mm pitch, reaching to 50 mm from the rounded ends), 22 on the forearm (10 on the inner face down to the elbow end, 6 on the exposed part of the outer face, 3 on
 each of the front and back faces). Each sensor is a 20 mm disc in a ring of 30 mm inner diameter and 4 mm width.
 
 Run ``python scripts/generate_puma_assets.py`` from the repository root; it rewrites ``assets/urdf/``.
@@ -256,9 +256,10 @@ def build_skin() -> list[dict]:
     """49 sensors: ``name``, ``link``, ``position`` and outward ``normal`` in the link frame."""
     sensors = []
     # link 2: outer face z = UPPER_ARM_Z_OUT, 9 columns × 3 rows
+    # columns span the whole face, 50 mm from each rounded end (faces' ends are where a swinging link leads)
     for col in range(9):
-        x = UPPER_ARM_CENTRE_X + (col - 4) * 0.075
-        for row, y in enumerate((-0.09, 0.0, 0.09)):
+        x = UPPER_ARM_CENTRE_X + (col - 4) * 0.0775
+        for row, y in enumerate((-0.08, 0.0, 0.08)):
             sensors.append(dict(name=f"L2_r{row}c{col}", link="link2", position=(x, y, UPPER_ARM_Z_OUT),
                                 normal=(0.0, 0.0, 1.0)))
     z_in = FOREARM_Z - FOREARM_THICK / 2

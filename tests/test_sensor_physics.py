@@ -331,7 +331,7 @@ def test_contact_and_penetration_give_finite_saturated_readings():
                           lambda z: Obstacle.cylinder("c", [0, 0, z + 0.2], [0, 0, 1], 0.04, 0.4)):
         on_face = one_reading([make_obstacle(0.0)])
         off_face = one_reading([make_obstacle(1e-6)])
-        assert np.isfinite(on_face) and abs(on_face - off_face) < 1e-4
+        assert np.isfinite(on_face) and abs(on_face - off_face) < 5e-4  # near field: ~0.13 V/mm at contact
         assert on_face <= one_reading([make_obstacle(0.001)])
 
 

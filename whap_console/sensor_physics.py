@@ -19,9 +19,15 @@ shields a fraction
 
 of the field, where (``d⁺ = max(d, 0)``):
 
-* amplitude ``A(d) = 1 / (1 + (d⁺/d_half)^p)`` — how strongly a surface at distance ``d`` intercepts
-  field lines that could reach it. It saturates at contact (``A(0) = 1``) and falls as a power law far
-  away (fringing fields of a small electrode pair decay like a multipole, ``∝ d^-p``).
+* amplitude ``A(d) = (1 − f) / (1 + (d⁺/d_half)^p) + f·exp(−d⁺/λ_n)`` — how strongly a surface at distance
+  ``d`` intercepts field lines that could reach it. The first term is the far field: flat near the face and
+  falling as a power law far away (fringing fields of a small electrode pair decay like a multipole,
+  ``∝ d^-p``); it makes the 30–100 mm band nearly linear. The second is the near field of the electrode gap
+  (the disc–ring gap is a few mm; its field is shielded only by a surface within about one gap width): it
+  adds a steep rise below ~20 mm — the "knee" of Fig. 3 — up to ``A(0) = 1`` at contact. It matters for
+  safety: the calibrated stop reading ``c_min`` (the on-axis pipe at 30 mm) then uses only about half of the
+  achievable change, so an obstacle seen off-axis (between sensors, at a face's end) still reaches ``c_min``
+  before it touches instead of saturating short of it.
 * directivity ``G = exp(−ρ² / (2 γ² w(d)²) − max(−h, 0)/ℓ_b)`` — the field fans out from the sensor
   axis: ``ρ`` is the lateral offset of the closest point from the sensor axis and ``h = n·(c − p)`` its
   height above the sensor plane (``ρ² = d² − h²``); ``w(d)`` is the footprint half-width below. An
@@ -59,8 +65,9 @@ square); exactly at contact (``|d| < 1 nm``) the view falls back to the nearest 
 Everything is vectorised over sensors × obstacles: a fixed number of numpy operations on ``(K, m)`` /
 ``(K, 3, m)`` arrays, no Python loop over sensors or obstacles.
 
-Default parameters (:class:`SensorPhysicsParams`) and what they are tuned to: ``v_bias`` 2.0 V,
-``full_scale`` 1.13 V (the flat plate changes the reading by 3σ = 9 mV at ≈ 331 mm), ``d_half`` 100 mm and
+Default parameters (:class:`SensorPhysicsParams`) and what they are tuned to: ``v_bias`` 3.0 V,
+``full_scale`` 2.05 V (far-field share 0.55 × 2.05 V = 1.13 V: the flat plate changes the reading by 3σ = 9 mV
+at ≈ 331 mm), near field ``f`` 0.45 with ``λ_n`` 7 mm (knee below 20 mm), ``d_half`` 100 mm and
 ``p`` = 4 (on-axis 60 mm pipe: R² = 0.9986 for a line through 30–100 mm, knee 20 mm, range 225 mm),
 ``w0`` 15 mm (the electrodes are 38 mm across), ``κ`` 0.6, ``γ`` 1.0 (the 25/50 mm off-centre curves
 weaker than on-centre at every distance, and monotone), ``ℓ_b`` 4 mm, ``noise_rms`` 3 mV.
@@ -140,6 +147,8 @@ class SensorPhysicsParams:
         full_scale: reading drop when the whole field is shielded (``S = 1``) [V]; ``≤ v_bias``.
         half_shield_distance: ``d_half``, distance where the amplitude ``A`` is 1/2 [m].
         decay_exponent: ``p``, power of the amplitude's far-field decay [-].
+        near_field_fraction: ``f``, share of the amplitude carried by the near-field term [-] in [0, 1).
+        near_field_length: ``λ_n``, e-folding distance of the near-field term [m].
         footprint_halfwidth: ``w0``, lateral half-width of the field footprint at the sensor face [m]
             (the electrode pair is 38 mm across).
         footprint_growth: ``κ``, growth of the footprint half-width per metre of distance [m/m].
@@ -148,10 +157,12 @@ class SensorPhysicsParams:
         noise_rms: standard deviation of the Gaussian reading noise [V] (paper: 2–5 mV rms).
     """
 
-    v_bias: float = 2.0
-    full_scale: float = 1.13
+    v_bias: float = 3.0
+    full_scale: float = 2.05
     half_shield_distance: float = 0.100
     decay_exponent: float = 4.0
+    near_field_fraction: float = 0.45
+    near_field_length: float = 0.007
     footprint_halfwidth: float = 0.015
     footprint_growth: float = 0.6
     directivity_width: float = 1.0
@@ -170,6 +181,12 @@ class SensorPhysicsParams:
         for name in positive:
             if getattr(self, name) <= 0.0:
                 raise ConfigError(None, f"sensor_physics.{name}", f"must be > 0, got {getattr(self, name)}")
+        if not 0.0 <= self.near_field_fraction < 1.0:
+            raise ConfigError(None, "sensor_physics.near_field_fraction",
+                              f"must be in [0, 1), got {self.near_field_fraction}")
+        if self.near_field_length <= 0.0:
+            raise ConfigError(None, "sensor_physics.near_field_length",
+                              f"must be > 0, got {self.near_field_length}")
         for name in ("footprint_growth", "noise_rms"):
             if getattr(self, name) < 0.0:
                 raise ConfigError(None, f"sensor_physics.{name}", f"must be >= 0, got {getattr(self, name)}")
@@ -199,6 +216,9 @@ class SensorPhysics:
         self.params = params
         p = params
         self._inv_d_half_sq = 1.0 / p.half_shield_distance ** 2
+        self._far_share = 1.0 - p.near_field_fraction
+        self._near_share = p.near_field_fraction
+        self._neg_inv_near = -1.0 / p.near_field_length
         self._w0_sq = p.footprint_halfwidth ** 2
         self._kappa_sq = p.footprint_growth ** 2
         self._neg_half_inv_gamma_sq = -0.5 / p.directivity_width ** 2
@@ -241,8 +261,9 @@ class SensorPhysics:
         g = np.exp(lateral_sq * (self._neg_half_inv_gamma_sq / w_sq)
                    - np.maximum(height * self._neg_inv_rear, 0.0))
 
-        # amplitude A(d) = 1 / (1 + (d/d_half)^p)
-        amp = 1.0 / (1.0 + self._pow_half_p(dpos_sq * self._inv_d_half_sq))
+        # amplitude A(d) = (1 − f) / (1 + (d/d_half)^p) + f exp(−d/λ_n)
+        amp = self._far_share / (1.0 + self._pow_half_p(dpos_sq * self._inv_d_half_sq)) \
+            + self._near_share * np.exp(np.sqrt(dpos_sq) * self._neg_inv_near)
 
         # coverage Φ with a footprint of half-width w(d) across the view direction u = (c - p)/|d|
         extent, round_radius, round_select = obstacles.derived("whap_coverage", _coverage_constants)
