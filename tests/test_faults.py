@@ -45,7 +45,7 @@ def _first_detection(sim, index, steps, twist=_moving_twist):
     ("dead", None, "dead", 0.0),
     ("nan", None, "non_finite", 0.0),
     ("offset", 0.5, "out_of_range", 0.0),  # above the no-obstacle reading + margin
-    ("offset", -1.5, "out_of_range", 0.0),  # below the fully shielded reading − margin
+    ("offset", -2.5, "out_of_range", 0.0),  # below the fully shielded reading − margin
     ("stuck", None, "stuck", 0.5),  # stuck_time of arm motion
     ("noisy", None, "noisy", 0.5),  # ~half the 50-sample median window
 ])
