@@ -1,6 +1,6 @@
 // whap-console operator input page (see input.html). No dependencies, no external resources.
 //
-// Every SEND_MS (about 60 Hz) it sends, over ws://<this host:port>/ws:
+// Every SEND_MS (about 100 Hz) it sends, over ws://<this host:port>/ws:
 //   {"type":"gamepad","seq","id","mapping","axes":[<=16],"buttons":[<=32]}  while a pad is connected
 //   {"type":"keyboard","seq","keys":[codes]}                               while this page has focus
 // Frames are sent even when nothing changed: the server's watchdog (100 ms, server clock) treats silence as
@@ -10,7 +10,7 @@
 (() => {
   "use strict";
 
-  const SEND_MS = 16;               // ~60 Hz, comfortably above the required 50 Hz
+  const SEND_MS = 10;               // ~100 Hz: stays above the required 50 Hz even when timers are throttled
   const MAX_BUFFERED = 8192;        // bytes queued in the socket: above this, drop frames instead of queueing stale ones
   const params = new URLSearchParams(location.search);
   const token = params.get("token");

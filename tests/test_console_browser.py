@@ -10,40 +10,26 @@ Skipped when chromium or playwright is missing, except under ``CI=true`` (confte
 
 from __future__ import annotations
 
-import os
-import shutil
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 pytestmark = pytest.mark.browser
 
-CHROMIUM = "/usr/bin/chromium"
-ARTIFACTS = Path(__file__).parent / "artifacts"
-ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
-        "--disable-sync", "--no-first-run", "--use-gl=swiftshader", "--enable-unsafe-swiftshader",
-        "--disable-dev-shm-usage"]
+from support import ARTIFACTS, WEBGL_ARGS, chromium_path, wait_for
 
 
-def _require_browser():
-    try:
-        import playwright.sync_api  # noqa: F401
-    except ImportError:
-        pytest.skip("playwright is not installed")
-    if not (os.path.exists(CHROMIUM) or shutil.which("chromium")):
-        pytest.skip("Debian chromium is not installed")
-
-
-def wait_for(cond, timeout: float, what: str, step: float = 0.05):
-    t_end = time.monotonic() + timeout
-    while time.monotonic() < t_end:
-        v = cond()
-        if v:
-            return v
-        time.sleep(step)
-    raise AssertionError(f"timed out waiting for {what}")
+def _set_checkbox(box, server_state, want: bool) -> None:
+    """Click a viser checkbox until the server reports ``want`` (its state makes a round trip to the server,
+    so playwright's check() can give up before the page updates on a loaded machine)."""
+    for _ in range(3):
+        if server_state() == want:
+            return
+        box.click()
+        if wait_for(lambda: server_state() == want, 8):
+            return
+    raise AssertionError(f"the checkbox did not reach {want} at the server")
 
 
 def project(camera, point, box) -> tuple[float, float]:
@@ -78,7 +64,7 @@ def drag(page, start, end, steps: int = 12) -> None:
 
 
 def test_console_in_chromium():
-    _require_browser()
+    chromium = chromium_path()
     from playwright.sync_api import sync_playwright
 
     from whap_console.ui.console import Console
@@ -87,8 +73,7 @@ def test_console_in_chromium():
     c = Console(port=0).start()
     try:
         with sync_playwright() as pw:
-            browser = pw.chromium.launch(executable_path=CHROMIUM if os.path.exists(CHROMIUM) else
-                                         shutil.which("chromium"), headless=True, args=ARGS)
+            browser = pw.chromium.launch(executable_path=chromium, headless=True, args=WEBGL_ARGS)
             try:
                 page = browser.new_page(viewport={"width": 1400, "height": 900})
                 page.goto(c.url)
@@ -118,8 +103,7 @@ def test_console_in_chromium():
                 assert np.linalg.norm(moved - (moved @ axis) * axis) < 0.005, moved
 
                 # --- motion on (checkbox by its label), then the vy slider with the mouse -----------------------
-                enable.check()
-                wait_for(lambda: c.loop.operator.enabled, 10, "Enable motion")
+                _set_checkbox(enable, lambda: c.loop.operator.enabled, True)
                 q0 = c.loop.latest().q.copy()
                 slider = labelled(page, "vy")
                 thumb = slider.locator('[role="slider"]')
@@ -132,7 +116,7 @@ def test_console_in_chromium():
                 # world +y swings the forearm's inner face onto the pipe: WHAP slows joint 1 down
                 wait_for(lambda: np.linalg.norm(c.loop.latest().q - q0) > 0.05, 20, "the arm to move")
                 wait_for(lambda: c.loop.latest().clearance < 0.06, 20, "the approach")
-                enable.uncheck()  # done: motion off (the screenshot shows the arm at rest in front of the pipe)
+                _set_checkbox(enable, lambda: c.loop.operator.enabled, False)  # done: motion off (the screenshot shows the arm at rest in front of the pipe)
                 wait_for(lambda: not c.loop.operator.enabled, 10, "motion off")
                 # --- the gamepad/keyboard page is embedded and linked to this browser's identity --------------
                 page.get_by_text("Gamepad / keyboard page").first.click()

@@ -13,6 +13,7 @@ import time
 import msgspec
 import numpy as np
 import pytest
+from support import wait_for
 import viser
 import zstandard
 from websockets.sync.client import connect
@@ -108,14 +109,6 @@ class ViserWire:
         self.send({"type": "TransformControlsDragEndMessage", "name": gizmo, "owner": ""})
 
 
-def wait_for(cond, timeout: float, what: str, step: float = 0.02):
-    t_end = time.monotonic() + timeout
-    while time.monotonic() < t_end:
-        v = cond()
-        if v:
-            return v
-        time.sleep(step)
-    raise AssertionError(f"timed out waiting for {what}")
 
 
 def port_free(port: int) -> bool:

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import os
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -23,10 +22,13 @@ import pytest
 from whap_console.input.arbiter import InputArbiter
 from whap_console.input.input_server import InputServer
 
-CHROMIUM = "/usr/bin/chromium"
-ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
-        "--disable-sync", "--no-first-run"]
-ARTIFACTS = Path(__file__).resolve().parent / "artifacts"
+import functools
+
+import support
+from support import ARTIFACTS, CHROMIUM_ARGS, chromium_path
+
+wait_for = functools.partial(support.wait_for, timeout=3.0, step=0.002)  # fine polling: 100 ms watchdog
+
 POLL_TOLERANCE_S = 0.02
 
 FAKE_PAD = r"""
@@ -48,34 +50,18 @@ FAKE_PAD = r"""
 
 
 def _playwright_or_skip():
-    try:
-        from playwright.sync_api import sync_playwright  # noqa: F401
-    except ImportError:
-        if os.environ.get("CI") == "true":
-            pytest.fail("playwright is required in CI")
-        pytest.skip("playwright not installed")
-    if not Path(CHROMIUM).exists():
-        if os.environ.get("CI") == "true":
-            pytest.fail(f"{CHROMIUM} is required in CI")
-        pytest.skip(f"{CHROMIUM} not found")
-    return sync_playwright
+    chromium = chromium_path()
+    from playwright.sync_api import sync_playwright
 
-
-def wait_for(pred, timeout=3.0, step=0.002):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(step)
-    return pred()
+    return sync_playwright, chromium
 
 
 @pytest.fixture(scope="module")
 def browser():
-    sync_playwright = _playwright_or_skip()
+    sync_playwright, chromium = _playwright_or_skip()
     with sync_playwright() as p:
         try:
-            b = p.chromium.launch(executable_path=CHROMIUM, args=ARGS, headless=True)
+            b = p.chromium.launch(executable_path=chromium, args=CHROMIUM_ARGS, headless=True)
         except Exception as e:  # pragma: no cover - broken browser install
             if os.environ.get("CI") == "true":
                 raise

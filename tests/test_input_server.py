@@ -12,7 +12,11 @@ import urllib.error
 import urllib.request
 
 import numpy as np
+import functools
+
 import pytest
+
+import support
 from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.sync.client import connect
 
@@ -45,13 +49,7 @@ def ws_connect(srv, origin="own", query="", **kw):
     return connect(f"ws://127.0.0.1:{srv.port}/ws{query}", open_timeout=3, close_timeout=1, **kwargs, **kw)
 
 
-def wait_for(pred, timeout=2.0, step=0.005):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(step)
-    return pred()
+wait_for = functools.partial(support.wait_for, timeout=2.0, step=0.005)
 
 
 def make_driver(srv, ws):

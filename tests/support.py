@@ -1,0 +1,45 @@
+"""Helpers shared by the server and browser tests."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import time
+from pathlib import Path
+
+import pytest
+
+CHROMIUM = "/usr/bin/chromium"
+ARTIFACTS = Path(__file__).resolve().parent / "artifacts"
+#: flags for Debian chromium here: as root, headless, with no background traffic on the closed network
+CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
+                 "--disable-sync", "--no-first-run"]
+#: plus WebGL through SwiftShader for the 3-D view
+WEBGL_ARGS = CHROMIUM_ARGS + ["--use-gl=swiftshader", "--enable-unsafe-swiftshader", "--disable-dev-shm-usage"]
+
+
+def chromium_path() -> str:
+    """The system Chromium, or skip (a failure under CI=true: tests/conftest.py turns skips into failures)."""
+    try:
+        import playwright.sync_api  # noqa: F401  (presence check)
+    except ImportError:
+        pytest.skip("playwright is not installed")
+    path = CHROMIUM if os.path.exists(CHROMIUM) else shutil.which("chromium")
+    if not path:
+        pytest.skip("Debian chromium is not installed")
+    return path
+
+
+def wait_for(cond, timeout: float = 2.0, what: str | None = None, step: float = 0.01):
+    """Poll ``cond`` until it returns something truthy and return that; on timeout raise if ``what`` names what
+    was awaited, else return the last (falsy) value."""
+    t_end = time.monotonic() + timeout
+    while time.monotonic() < t_end:
+        v = cond()
+        if v:
+            return v
+        time.sleep(step)
+    v = cond()
+    if not v and what is not None:
+        raise AssertionError(f"timed out waiting for {what}")
+    return v
