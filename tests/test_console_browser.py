@@ -35,7 +35,7 @@ def _set_checkbox(box, server_state, want: bool) -> None:
 def project(camera, point, box) -> tuple[float, float]:
     """Page coordinates of world ``point`` for viser's reported camera (OpenCV convention, +z forward,
     vertical fov) drawn into the canvas ``box``."""
-    from whap_console.ui.transforms import rotation_from_wxyz
+    from whap_console.rotations import rotation_from_wxyz
 
     rot = rotation_from_wxyz(np.asarray(camera.wxyz, float))
     p = rot.T @ (np.asarray(point, float) - np.asarray(camera.position, float))

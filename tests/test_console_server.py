@@ -20,7 +20,7 @@ from websockets.sync.client import connect
 
 from whap_console.scenes import waist_rotation_twist
 from whap_console.ui.console import Console
-from whap_console.ui.transforms import rotation_from_wxyz, wxyz_from_rotation
+from whap_console.rotations import rotation_from_wxyz, wxyz_from_rotation
 
 
 class ViserWire:
@@ -340,7 +340,7 @@ def test_transforms_round_trip():
         np.testing.assert_allclose(rotation_from_wxyz(wxyz_from_rotation(rot)), rot, atol=1e-12)
     import pinocchio as pin
 
-    from whap_console.ui.transforms import wxyz_from_se3, xyzw_from_wxyz
+    from whap_console.rotations import wxyz_from_se3, xyzw_from_wxyz
 
     m = pin.SE3(r[0], np.zeros(3))
     np.testing.assert_allclose(wxyz_from_se3(m), q[0], atol=1e-12)

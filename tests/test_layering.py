@@ -7,7 +7,9 @@ CORE = [
     "whap_console.obstacles", "whap_console.robot_model", "whap_console.sensor_skin",
     "whap_console.sensor_jacobian", "whap_console.clearance", "whap_console.sensor_physics",
     "whap_console.whap_filter", "whap_console.differential_ik", "whap_console.simulation",
-    "whap_console.control_step", "whap_console.strategies.registry",
+    "whap_console.control_step", "whap_console.strategies.registry", "whap_console.rotations",
+    "whap_console.scenario", "whap_console.recording", "whap_console.loop", "whap_console.faults",
+    "whap_console.compare", "whap_console.stress", "whap_console.input.arbiter", "whap_console.input.mapping",
 ]
 
 

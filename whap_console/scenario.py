@@ -86,6 +86,8 @@ from typing import Any
 
 import numpy as np
 
+from .rotations import rotation_from_wxyz, wxyz_from_rotation
+
 from .errors import ConfigError, ModelError
 from .obstacles import KINDS, Obstacle, rotation_with_z_along
 from .paths import ASSETS_DIR, PUMA560_RAIL_URDF, PUMA560_SKIN, PUMA560_URDF, SCENARIO_DIR
@@ -172,32 +174,13 @@ def matrix_to_rpy(rot: np.ndarray) -> np.ndarray:
 
 
 def quaternion_wxyz_to_matrix(qwxyz) -> np.ndarray:
-    """``(3, 3)`` rotation of the (normalised) quaternion ``[w, x, y, z]``."""
-    w, x, y, z = np.asarray(qwxyz, float) / np.linalg.norm(np.asarray(qwxyz, float))
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+    """``(3, 3)`` rotation of the (normalised) quaternion ``[w, x, y, z]`` (see :mod:`whap_console.rotations`)."""
+    return rotation_from_wxyz(np.asarray(qwxyz, float))
 
 
 def matrix_to_quaternion_wxyz(rot: np.ndarray) -> np.ndarray:
-    """``(4,)`` unit quaternion ``[w, x, y, z]`` (w >= 0) of a rotation matrix."""
-    m = np.asarray(rot, float)
-    tr = m[0, 0] + m[1, 1] + m[2, 2]
-    if tr > 0:
-        s = math.sqrt(tr + 1.0) * 2
-        q = [0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s]
-    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-        s = math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2]) * 2
-        q = [(m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s]
-    elif m[1, 1] > m[2, 2]:
-        s = math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2]) * 2
-        q = [(m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s]
-    else:
-        s = math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1]) * 2
-        q = [(m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s]
-    q = np.array(q)
-    q /= np.linalg.norm(q)
-    return -q if q[0] < 0 else q
+    """``(4,)`` unit quaternion ``[w, x, y, z]`` (w >= 0) of a rotation matrix (see :mod:`whap_console.rotations`)."""
+    return wxyz_from_rotation(np.asarray(rot, float))
 
 
 # --------------------------------------------------------------------------------------------- reading

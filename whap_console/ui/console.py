@@ -41,7 +41,7 @@ from ..simulation import Simulation
 from .panel import ClientPanel
 from .plots import PlotHistory
 from .scene import SceneView
-from .transforms import rotation_from_wxyz
+from ..rotations import rotation_from_wxyz
 
 _WILDCARD = ("", "0.0.0.0", "::", "[::]")
 

@@ -33,7 +33,7 @@ from viser import _messages as _vmsg
 from ..obstacles import Obstacle
 from ..robot_model import RobotModel
 from . import colors
-from .transforms import (pose_from_transform, poses_from_se3, rotation_from_wxyz, wxyz_from_rotation,
+from ..rotations import (pose_from_transform, poses_from_se3, rotation_from_wxyz, wxyz_from_rotation,
                          wxyz_z_along)
 
 DISC_SEGMENTS = 28

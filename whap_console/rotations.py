@@ -1,4 +1,5 @@
-"""THE one place where quaternion conventions meet (see docs/architecture.md).
+"""THE one place where quaternion conventions meet (see docs/architecture.md): used by the viser UI and by the
+scenario files (``quaternion_wxyz``). Core module: numpy only (pinocchio imported lazily), never viser.
 
 * viser: ``wxyz`` (scalar first), unit quaternions, ``(4,)`` or ``(N, 4)``;
 * pinocchio / Eigen: ``xyzw`` (scalar last), ``pin.Quaternion.coeffs()``;
