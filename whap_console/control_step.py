@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .differential_ik import IkResult, reference_joint_velocity
+from .differential_ik import IkResult, limit_joint_velocity, reference_joint_velocity
 from .sensor_jacobian import SensorJacobian
 from .strategies.base import ControlContext, StrategyOutput
 from .strategies.registry import make_strategy
@@ -86,7 +86,7 @@ class Controller:
         J = self.sensor_jacobian.compute(robot, self._J)
         if valid is None:
             valid = self._all_valid
-        normals = self._normals_in_world()
+        normals = self.skin.normals_in_world(robot)
         ctx = ControlContext(q=q, twist=np.asarray(twist, float), qd_ref=ik.qd, jacobian_ee=jac_ee,
                              sensor_jacobian=J, readings=readings, c_max=self.calibration.c_max,
                              c_min=self.calibration.c_min, d_min=self.calibration.d_min,
@@ -99,22 +99,8 @@ class Controller:
         return ControlOutput(ik.qd, qd_f, out.gain_pos, out.gain_neg, ik, J, ctx.distance_estimate, normals,
                              out.info)
 
-    def _normals_in_world(self) -> np.ndarray:
-        skin = self.skin
-        nrm = np.empty((skin.count, 3))
-        for link, idx in skin.indices_by_link.items():
-            rot, _ = self.robot.rotation_translation(link)
-            nrm[idx] = skin.normal_in_link[idx] @ rot.T
-        return nrm
-
     def _enforce_limits(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
         """Whatever the strategy said: finite, within speed limits (direction kept), no step past a limit."""
         robot = self.robot
         qd = np.where(np.isfinite(qd), qd, 0.0)
-        hi = np.maximum((robot.q_upper - q) / self.dt, 0.0)
-        lo = np.minimum((robot.q_lower - q) / self.dt, 0.0)
-        qd = np.minimum(np.maximum(qd, lo), hi)
-        ratio = np.max(np.abs(qd) / robot.qd_max)
-        if ratio > 1.0:
-            qd = qd / ratio
-        return qd
+        return limit_joint_velocity(qd, q, robot.q_lower, robot.q_upper, robot.qd_max, self.dt)[0]

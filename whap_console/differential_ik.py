@@ -107,6 +107,34 @@ def _damped_solve(A: np.ndarray, x: np.ndarray, s: np.ndarray, U: np.ndarray, Vt
     return Vt.T @ (f * (U.T @ x))
 
 
+def limit_joint_velocity(qd: np.ndarray, q: np.ndarray, q_lower: np.ndarray, q_upper: np.ndarray,
+                         qd_max: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray, float]:
+    """Joint position and speed limits on a joint velocity ``(n,)`` [rad/s]; returns
+    ``(q̇, limited (n,) bool, scale)``.
+
+    1. Position limits: ``q̇_j`` is clamped to ``[min((q_lower − q)/dt, 0), max((q_upper − q)/dt, 0)]``, so
+       ``q + q̇ dt`` never crosses a limit, a joint at/over a limit can only move back, and nothing is ever
+       pushed back (the interval contains 0). ``limited`` marks the clamped joints.
+    2. Speed limits: the whole vector is scaled by ``scale = min(1, min_j qd_max_j / |q̇_j|)``, keeping its
+       direction (and the position clamp, an interval containing 0).
+    """
+    with np.errstate(invalid="ignore"):
+        up = np.maximum((q_upper - q) / dt, 0.0)
+        down = np.minimum((q_lower - q) / dt, 0.0)
+    clamped = np.minimum(np.maximum(qd, down), up)
+    limited = clamped != qd
+    qd = clamped
+    absq = np.abs(qd)
+    over = absq > qd_max
+    if over.any():
+        scale = float(np.min(qd_max[over] / absq[over]))
+        qd = qd * scale
+    else:
+        scale = 1.0
+    qd = np.minimum(np.maximum(qd, -qd_max), qd_max)  # round-off guard only
+    return qd, limited, scale
+
+
 def damping_from_sigma(sigma_min: float, sigma_threshold: float, lambda_max: float) -> float:
     """The variable damping ``λ²`` of the damped least-squares inverse (Nakamura / Maciejewski).
 
@@ -223,23 +251,7 @@ def reference_joint_velocity(
         lam2 = damping_from_sigma(sigma_min, sigma_threshold, lambda_max)
         qd = w * _damped_solve(A, x, s, U, Vt, lam2)
 
-    # Position limits: the interval always contains 0 (no push back), and q + qd*dt stays inside.
-    with np.errstate(invalid="ignore"):
-        up = np.maximum((hi_q - q) / dt, 0.0)
-        down = np.minimum((lo_q - q) / dt, 0.0)
-    clamped = np.minimum(np.maximum(qd, down), up)
-    limited = clamped != qd
-    qd = clamped
-
-    # Speed limits: one factor for the whole vector.
-    absq = np.abs(qd)
-    over = absq > vmax
-    if over.any():
-        scale = float(np.min(vmax[over] / absq[over]))
-        qd = qd * scale
-    else:
-        scale = 1.0
-    qd = np.minimum(np.maximum(qd, -vmax), vmax)  # round-off guard only
+    qd, limited, scale = limit_joint_velocity(qd, q, lo_q, hi_q, vmax, dt)
     return IkResult(
         qd=qd,
         damping=lam2,

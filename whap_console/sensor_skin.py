@@ -78,12 +78,18 @@ class SensorSkin:
         Uses ``robot``'s placements from its last ``update(q)``.
         """
         pos = np.empty((self.count, 3))
-        nrm = np.empty((self.count, 3))
         for link, idx in self.indices_by_link.items():
             rot, trans = robot.rotation_translation(link)
             pos[idx] = self.position_in_link[idx] @ rot.T + trans
+        return pos, self.normals_in_world(robot)
+
+    def normals_in_world(self, robot) -> np.ndarray:
+        """Outward unit normals ``(m, 3)`` in the world frame (``robot`` updated at the configuration)."""
+        nrm = np.empty((self.count, 3))
+        for link, idx in self.indices_by_link.items():
+            rot, _ = robot.rotation_translation(link)
             nrm[idx] = self.normal_in_link[idx] @ rot.T
-        return pos, nrm
+        return nrm
 
     def check_links(self, robot) -> None:
         """Raise :class:`ConfigError` if a sensor names a link the robot does not have."""

@@ -85,18 +85,23 @@ class SpaceMouseSource:
         """
         if self._thread is not None:
             return True
+        opened = self._open()
+        if opened is None:
+            return False
+        self._close(*opened)
+        return True
+
+    def _open(self) -> tuple[Any, Any] | None:
+        """``(backend, device)`` or None when the library, hidapi, a device or the permission is missing."""
         be = self._get_backend()
         if be is None:
-            return False
+            return None
         try:
             dev = be.open()
         except Exception as e:  # noqa: BLE001 - any backend failure means "not available"
             log.info("SpaceMouse not available: %s", e)
-            return False
-        if not dev:
-            return False
-        self._close(be, dev)
-        return True
+            return None
+        return (be, dev) if dev else None
 
     @staticmethod
     def _close(be: Any, dev: Any) -> None:
@@ -112,16 +117,10 @@ class SpaceMouseSource:
         """Open the device and start the polling thread. Returns False (and does nothing) when unavailable."""
         if self._thread is not None:
             return True
-        be = self._get_backend()
-        if be is None:
+        opened = self._open()
+        if opened is None:
             return False
-        try:
-            dev = be.open()
-        except Exception as e:  # noqa: BLE001
-            log.info("SpaceMouse not available: %s", e)
-            return False
-        if not dev:
-            return False
+        _, dev = opened
         self._device = dev
         self._stop.clear()
         self._thread = threading.Thread(target=self._loop, name="whap-spacemouse", daemon=True)
