@@ -6,7 +6,7 @@ import pytest
 
 from whap_console.clearance import ClearanceModel
 from whap_console.errors import ConfigError
-from whap_console.paths import PUMA560_SKIN
+from whap_console.paths import PUMA560_SKIN, URDF_DIR
 from whap_console.robot_model import RobotModel
 from whap_console.sensor_skin import load_skin
 
@@ -18,6 +18,30 @@ def setup():
     skin.check_links(robot)
     robot.update(robot.home)
     return robot, skin, ClearanceModel(robot)
+
+
+@pytest.fixture(scope="module", params=["puma560_skin.toml", "puma560_skin_dense.toml"])
+def any_skin(request):
+    """The paper's 49-sensor skin and the dense what-if skin: both must sit on the arm's faces."""
+    robot = RobotModel.puma560()
+    skin = load_skin(URDF_DIR / request.param)
+    skin.check_links(robot)
+    robot.update(robot.home)
+    return robot, skin, ClearanceModel(robot)
+
+
+def test_dense_skin_is_a_40_mm_grid_on_the_same_links(any_skin):
+    _, skin, _ = any_skin
+    if skin.count == 49:
+        return
+    assert skin.count > 150 and set(skin.links) == {"link2", "link3"}
+    for link, idx in skin.indices_by_link.items():
+        p, n = skin.position_in_link[idx], skin.normal_in_link[idx]
+        d = np.linalg.norm(p[:, None] - p[None], axis=-1)
+        d[n @ n.T < 0.99] = np.inf  # spacing within a face
+        np.fill_diagonal(d, np.inf)
+        assert d.min() >= 0.038 - 1e-9, link  # 38 mm rings never overlap
+        assert d.min(axis=1).max() <= 0.045, link
 
 
 def _distance_to_link(cm, link, point):
@@ -51,8 +75,8 @@ def test_counts_and_geometry(setup):
     assert np.allclose(np.linalg.norm(skin.normal_in_link, axis=1), 1.0)
 
 
-def test_centres_on_surface_and_normals_point_out(setup):
-    robot, skin, cm = setup
+def test_centres_on_surface_and_normals_point_out(any_skin):
+    robot, skin, cm = any_skin
     pos, nrm = skin.world_poses(robot)
     for i, name in enumerate(skin.names):
         link = skin.link_names[i]
@@ -62,8 +86,8 @@ def test_centres_on_surface_and_normals_point_out(setup):
         assert _distance_to_link(cm, link, pos[i] - 0.01 * nrm[i]) < 0, name
 
 
-def test_whole_ring_lies_on_the_face(setup):
-    robot, skin, cm = setup
+def test_whole_ring_lies_on_the_face(any_skin):
+    robot, skin, cm = any_skin
     pos, nrm = skin.world_poses(robot)
     r = skin.ring_outer_radius
     for i, name in enumerate(skin.names):

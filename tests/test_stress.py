@@ -111,3 +111,36 @@ def test_soak_smoke():
     assert data["steps"] > 100 and data["target_rate_hz"] == 200
     assert data["step_ms"]["median"] > 0 and data["rss"]["start_mib"] > 0
     assert {"worst_overrun_ms", "overruns", "achieved_rate_hz", "python_objects"} <= set(data)
+
+
+def test_ideal_sensor_and_custom_skin_campaign_is_recorded_and_replays(tmp_path):
+    """``--sensor ideal --skin FILE``: the workers build the same simulation as the parent (serial = parallel),
+    the report says which skin and sensor model it measured, and contacts replay with the same options."""
+    from whap_console.paths import URDF_DIR
+
+    dense = URDF_DIR / "puma560_skin_dense.toml"
+    a = run_stress(4, tmp_path / "a", workers=1, seed=2, progress=None, skin=dense, sensor="ideal")
+    b = run_stress(4, tmp_path / "b", workers=2, seed=2, progress=None, skin=dense, sensor="ideal")
+    assert a["strategies"] == b["strategies"]
+    assert a["sensor_model"] == "ideal" and a["sensors"] == 190 and a["skin"].endswith("puma560_skin_dense.toml")
+    assert "ideal range sensor" in (tmp_path / "a" / "stress.md").read_text()
+    default = run_stress(4, tmp_path / "c", workers=1, seed=2, progress=None)
+    assert default["sensor_model"] == "whap" and default["sensors"] == 49
+    assert default["strategies"] != a["strategies"]  # a different campaign: other scenes, other sensing
+    for index in range(4):
+        r = replay_episode(2, index, "whap", skin=dense, sensor="ideal")
+        assert r == replay_episode(2, index, "whap", skin=dense, sensor="ideal")
+        in_report = [c for c in a["strategies"]["whap"]["contacts"] if c["index"] == index]
+        assert (r["contact"] is not None) == bool(in_report)
+        assert r["target_sensor"] in make_simulation(skin=dense, sensor="ideal").skin.names
+
+
+@pytest.mark.parametrize("args,needle", [(["--sensor", "sonar"], "--sensor"),
+                                          (["--skin", "/nonexistent/skin.toml"], "skin.toml")])
+def test_cli_stress_rejects_a_bad_sensor_or_skin_in_one_line(tmp_path, args, needle):
+    r = subprocess.run([sys.executable, "-m", "whap_console.cli", "stress", "--episodes", "1", "--workers", "1",
+                        "--out", str(tmp_path)] + args, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2
+    lines = [l for l in r.stderr.splitlines() if l.strip()]
+    assert len(lines) == 1 and needle in lines[0], r.stderr
+    assert "Traceback" not in r.stderr

@@ -79,6 +79,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", type=Path, required=True)
     s.add_argument("--strategies", default="whap")
     s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--skin", type=Path, default=None, help="skin TOML file (default: the paper's 49 sensors)")
+    s.add_argument("--sensor", choices=("whap", "ideal"), default="whap",
+                   help="sensor model: the fringing-field model, or the ideal range sensor (an oracle)")
 
     v = sub.add_parser("validate", help="check a scenario file")
     v.add_argument("file", type=Path)
@@ -143,7 +146,7 @@ def _dispatch(args) -> int:
         from .stress import run_stress
 
         run_stress(args.episodes, args.out, workers=args.workers, strategies=args.strategies.split(","),
-                   seed=args.seed)
+                   seed=args.seed, skin=args.skin, sensor=args.sensor)
         return 0
     if cmd == "validate":
         from .scenario import load_scenario

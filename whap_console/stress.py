@@ -306,9 +306,28 @@ class Operator:
 
 
 # --- running --------------------------------------------------------------------------------------------
-def make_simulation(strategy: str = "whap") -> Simulation:
-    """The campaign's simulation: the default PUMA 560, skin, 10 ms period, 3 mV sensor noise."""
-    return Simulation(SimConfig(strategy=strategy), obstacles=[])
+SENSORS = ("whap", "ideal")  #: the fringing-field model, or the ideal range sensor (the oracle)
+
+
+def make_simulation(strategy: str = "whap", skin: str | Path | None = None, sensor: str = "whap") -> Simulation:
+    """The campaign's simulation: the default PUMA 560, 10 ms period, 3 mV sensor noise.
+
+    Args:
+        skin: a skin TOML file (default: the paper's 49-sensor skin).
+        sensor: ``"whap"`` — the fringing-field model (:mod:`whap_console.sensor_physics`); ``"ideal"`` — the
+            exact per-sensor distance (:mod:`whap_console.ideal_sensor`), which leaves only the filter and the
+            skin's layout to fail.
+    """
+    if sensor not in SENSORS:
+        raise ConfigError(None, "--sensor", f"unknown sensor model '{sensor}'", " | ".join(SENSORS))
+    config = SimConfig(strategy=strategy) if skin is None else SimConfig(strategy=strategy, skin=str(skin))
+    physics = None
+    if sensor == "ideal":
+        from .ideal_sensor import IdealRangeSensor
+        from .sensor_physics import SensorPhysicsParams
+
+        physics = IdealRangeSensor(SensorPhysicsParams(noise_rms=config.noise_rms))
+    return Simulation(config, obstacles=[], physics=physics)
 
 
 def _r(x: float) -> float:
@@ -373,9 +392,9 @@ def _run_all(sim: Simulation, seed: int, index: int, strategies: tuple[str, ...]
 _WORKER_SIM: Simulation | None = None
 
 
-def _worker_init() -> None:
+def _worker_init(skin: str | None = None, sensor: str = "whap") -> None:
     global _WORKER_SIM
-    _WORKER_SIM = make_simulation()
+    _WORKER_SIM = make_simulation(skin=skin, sensor=sensor)
 
 
 def _worker_task(task: tuple) -> list[dict]:
@@ -383,9 +402,11 @@ def _worker_task(task: tuple) -> list[dict]:
     return _run_all(_WORKER_SIM, seed, index, strategies)
 
 
-def replay_episode(seed: int, index: int, strategy: str = "whap", sim: Simulation | None = None) -> dict:
-    """Re-run episode ``(seed, index)`` with ``strategy``: the same result as in the campaign, bit for bit."""
-    sim = sim or make_simulation(strategy)
+def replay_episode(seed: int, index: int, strategy: str = "whap", sim: Simulation | None = None,
+                   skin: str | Path | None = None, sensor: str = "whap") -> dict:
+    """Re-run episode ``(seed, index)`` with ``strategy``: the same result as in the campaign, bit for bit
+    (pass the campaign's ``skin`` and ``sensor``)."""
+    sim = sim or make_simulation(strategy, skin=skin, sensor=sensor)
     episode = generate_episode(seed, index, sim.robot, sim.skin, sim.clearance_model)
     return run_episode(sim, episode, strategy)
 
@@ -468,6 +489,11 @@ def _markdown(report: dict) -> str:
              f"periods of {report['dt'] * 1000:.0f} ms, sensor noise {report['noise_rms'] * 1000:.0f} mV rms, "
              f"d_min = {report['d_min'] * 1000:.0f} mm, d_max = {report['d_max'] * 1000:.0f} mm. "
              "A contact is a ground-truth clearance ≤ 0 (coal, collision geometry); the episode ends there.",
+             "", f"Skin: `{report.get('skin')}` ({report.get('sensors')} sensors); sensor model: "
+             f"{report.get('sensor_model', 'whap')}"
+             + (" — the ideal range sensor (exact distance from each sensor centre; an oracle that leaves only the "
+                "filter and the skin layout to fail)" if report.get("sensor_model") == "ideal" else
+                " — the fringing-field model") + ".",
              "", f"Sensed links: {', '.join(report['sensed_links'])}. Unsensed links (no sensors, as in the paper): "
              f"{', '.join(report['unsensed_links'])}.", "",
              "| strategy | episodes | contacts on sensed links | contacts on unsensed links only | "
@@ -540,7 +566,8 @@ def _write(out_dir: Path, report: dict) -> None:
 
 
 def run_stress(episodes: int, out_dir, workers: int | None = None, strategies=("whap",), seed: int = 0,
-               progress: Callable[[str], None] | None = print) -> dict:
+               progress: Callable[[str], None] | None = print, skin: str | Path | None = None,
+               sensor: str = "whap") -> dict:
     """Run the campaign and write ``out_dir/stress.json`` and ``out_dir/stress.md``; returns the report.
 
     Args:
@@ -549,6 +576,8 @@ def run_stress(episodes: int, out_dir, workers: int | None = None, strategies=("
         workers: processes (default ``os.cpu_count()``; 1 runs in this process).
         strategies: registry names.
         seed: campaign seed; episode ``i`` is determined by ``(seed, i)``.
+        skin: skin TOML file (default: the paper's 49 sensors); sensor: ``"whap"`` | ``"ideal"``
+            (see :func:`make_simulation`).
         progress: called with a status line now and then (None: silent).
     """
     if isinstance(episodes, bool) or not isinstance(episodes, (int, np.integer)) or episodes <= 0:
@@ -575,8 +604,10 @@ def run_stress(episodes: int, out_dir, workers: int | None = None, strategies=("
     results: list[dict] = []
     t0 = time.perf_counter()
     every = max(1, int(episodes) // 20)
-    probe = make_simulation()
+    skin = None if skin is None else str(skin)
+    probe = make_simulation(skin=skin, sensor=sensor)
     base = {"seed": int(seed), "episodes": int(episodes), "workers": workers, "episode_steps": EPISODE_STEPS,
+            "skin": probe.skin.source, "sensors": probe.skin.count, "sensor_model": sensor,
             "dt": probe.config.dt, "noise_rms": probe.config.noise_rms, "d_min": probe.config.d_min,
             "d_max": probe.config.d_max, "sensed_links": list(probe.skin.links),
             "unsensed_links": [l for l in probe.clearance_model.links if l not in probe.skin.links],
@@ -604,7 +635,7 @@ def run_stress(episodes: int, out_dir, workers: int | None = None, strategies=("
             note(n)
     else:
         ctx = mp.get_context("spawn")
-        with ctx.Pool(workers, initializer=_worker_init) as pool:
+        with ctx.Pool(workers, initializer=_worker_init, initargs=(skin, sensor)) as pool:
             chunk = max(1, min(16, int(episodes) // (workers * 8)))
             for n, res in enumerate(pool.imap_unordered(_worker_task, tasks, chunksize=chunk), 1):
                 results += res
