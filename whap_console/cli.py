@@ -94,6 +94,13 @@ def build_parser() -> argparse.ArgumentParser:
     sk.add_argument("--seconds", type=_positive_float, default=600.0)
     sk.add_argument("--rate", type=_positive_float, default=1000.0)
     sk.add_argument("--json", action="store_true")
+
+    cv = sub.add_parser("coverage", help="static coverage map of a sensor skin (blind spots, stop gaps)")
+    cv.add_argument("--skin", type=Path, default=None, help="skin TOML file (default: the paper's 49 sensors)")
+    cv.add_argument("--pose", default="home", help="named robot pose (default home)")
+    cv.add_argument("--grid", type=_positive_float, default=0.005, help="sampling pitch on each face [m] (0.005)")
+    cv.add_argument("--kinds", default=None, help="comma-separated obstacle kinds (default: all)")
+    cv.add_argument("--out", type=Path, required=True, help="output directory")
     return p
 
 
@@ -164,6 +171,12 @@ def _dispatch(args) -> int:
         from .soak import run_soak
 
         return run_soak(args.seconds, args.rate, as_json=args.json)
+    if cmd == "coverage":
+        from .coverage import run_coverage
+
+        run_coverage(args.skin, pose=args.pose, grid=args.grid, out_dir=args.out,
+                     kinds=args.kinds.split(",") if args.kinds else None)
+        return 0
     raise AssertionError(cmd)
 
 
