@@ -34,7 +34,8 @@ def test_small_campaign_writes_the_report(campaign):
         assert sum(b["episodes"] for b in s["by_scenario"].values()) == 20
         for c in s["contacts"]:
             assert c["seed"] == 3 and 0 <= c["index"] < 20 and c["links"]
-        assert f"| {name} | 20 |" in md
+        assert f"| {name} | 20 | {s['sensed_face_contacts']} | {s['sensed_contacts']} |" in md
+        assert s["sensed_face_contacts"] == s["sensed_contacts"] - s["sensed_contact_location"]["off_the_sensed_faces"]
     assert data["strategies"] == report["strategies"]
 
 

@@ -82,6 +82,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--skin", type=Path, default=None, help="skin TOML file (default: the paper's 49 sensors)")
     s.add_argument("--sensor", choices=("whap", "ideal"), default="whap",
                    help="sensor model: the fringing-field model, or the ideal range sensor (an oracle)")
+    s.add_argument("--calibration", choices=("on_axis", "coverage"), default="on_axis",
+                   help="the paper's on-axis calibration, or the coverage-aware one (stop over each sensor's cell)")
 
     v = sub.add_parser("validate", help="check a scenario file")
     v.add_argument("file", type=Path)
@@ -153,7 +155,7 @@ def _dispatch(args) -> int:
         from .stress import run_stress
 
         run_stress(args.episodes, args.out, workers=args.workers, strategies=args.strategies.split(","),
-                   seed=args.seed, skin=args.skin, sensor=args.sensor)
+                   seed=args.seed, skin=args.skin, sensor=args.sensor, calibration=args.calibration)
         return 0
     if cmd == "validate":
         from .scenario import load_scenario

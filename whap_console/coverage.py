@@ -227,6 +227,39 @@ def face_grid(face: Face, grid: float) -> tuple[np.ndarray, tuple[int, int]]:
     return np.column_stack([uu.ravel(), vv.ravel()]), (vs.size, us.size)
 
 
+# --- cells and the coverage-aware calibration ------------------------------------------------------------
+def cell_radii(skin, robot, grid: float = DEFAULT_GRID) -> np.ndarray:
+    """``(m,)`` [m]: each sensor's cell radius — the farthest sampled point of its face (:func:`face_grid`)
+    whose nearest sensor centre on that face is this sensor's.
+
+    A point sensor knows only how far an obstacle is from its centre, so an obstacle touching its cell may be
+    this far away; the faces are rigid in their links, so the radii do not depend on the pose (computed at
+    ``robot.home``). The skin's covering radius is the maximum.
+    """
+    robot.update(robot.home)
+    pos, nrm = skin.world_poses(robot)
+    radii = np.zeros(skin.count)
+    for face in find_faces(skin, pos, nrm):
+        uv, _ = face_grid(face, grid)
+        d = np.linalg.norm(uv[:, None, :] - face.sensor_uv[None, :, :], axis=-1)  # (P, k) in the face plane
+        nearest = d.argmin(axis=1)
+        far = np.zeros(face.sensors.size)
+        np.maximum.at(far, nearest, d[np.arange(d.shape[0]), nearest])
+        radii[face.sensors] = far
+    return radii
+
+
+def coverage_stop_offsets(skin, robot, d_min: float, grid: float = DEFAULT_GRID) -> np.ndarray:
+    """``(m,)`` [m]: ``s_i = max(R_i − d_min, 0)`` with ``R_i`` the cell radius (:func:`cell_radii`).
+
+    Given to :func:`whap_console.sensor_physics.calibrate` (the coverage-aware calibration): sensor ``i``'s
+    Eq. 9 estimate reaches ``d_min`` — and the filter (Eq. 13) zero — when the pipe on its axis is still
+    ``d_min + s_i`` away, so an ideal range sensor stops an obstacle anywhere in its cell before contact. The
+    price is the paper's behaviour on the axis: the arm stops ``s_i`` farther away there.
+    """
+    return np.maximum(cell_radii(skin, robot, grid) - float(d_min), 0.0)
+
+
 # --- readings and the stop-gap search ------------------------------------------------------------------------
 def _obstacles(kind: Kind, points: np.ndarray, normal: np.ndarray, axis: np.ndarray | None,
                gap: np.ndarray) -> ObstacleArrays:

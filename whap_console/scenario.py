@@ -32,6 +32,7 @@ TOML layout (every section and key is optional; defaults are :class:`SimConfig`'
     [calibration]
     d_min = 0.03                        # [m] motion toward an obstacle stops here (0 < d_min < d_max <= 1)
     d_max = 0.1                         # [m] the slowdown starts here
+    mode = "on_axis"                    # "on_axis" (the paper's, §5) or "coverage" (stop over each sensor's cell)
 
     [sensors]
     noise_rms = 0.003                   # [V] Gaussian reading noise (paper: 2-5 mV rms)
@@ -102,7 +103,7 @@ MAX_SIZE = 20.0  # [m] sanity bound on obstacle sizes and |position| components
 _SECTION_KEYS: dict[str, tuple[str, ...]] = {
     "scenario": ("name", "description"),
     "robot": ("urdf", "skin", "start_pose"),
-    "calibration": ("d_min", "d_max"),
+    "calibration": ("d_min", "d_max", "mode"),
     "sensors": ("noise_rms", "seed"),
     "control": ("strategy", "rate_hz", "dt", "command_delay", "twist_frame"),
     "input": ("mapping",),
@@ -357,6 +358,9 @@ def parse_scenario(data: dict, source: str | Path | None) -> Scenario:
     if d_max <= d_min:
         raise ConfigError(file, "calibration.d_max", f"d_max = {d_max!r} is not above d_min = {d_min!r}",
                           "d_min < d_max [m]")
+    from .simulation import CALIBRATIONS
+
+    calibration_mode = c.string("mode", SimConfig.calibration, list(CALIBRATIONS))
     sn = sec["sensors"]
     noise_rms = sn.number("noise_rms", SimConfig.noise_rms, lo=0.0, hi=1.0, unit="V")
     seed = sn.integer("seed", SimConfig.seed, 0, 2 ** 63 - 1)
@@ -386,7 +390,7 @@ def parse_scenario(data: dict, source: str | Path | None) -> Scenario:
 
     obstacles = _parse_obstacles(file, data.get("obstacle", []))
     config = SimConfig(dt=dt, command_delay=command_delay, noise_rms=noise_rms, seed=seed, d_min=d_min,
-                       d_max=d_max, strategy=strategy, twist_frame=twist_frame, urdf=str(urdf), skin=str(skin_path))
+                       d_max=d_max, calibration=calibration_mode, strategy=strategy, twist_frame=twist_frame, urdf=str(urdf), skin=str(skin_path))
     config.validate(file)
     return Scenario(name=name, description=description, config=config, obstacles=obstacles, start_pose=start_pose,
                     start_pose_name=start_pose_name, input_mapping=mapping, source=file)
@@ -560,8 +564,9 @@ _HEADER = """\
 # whap-console scenario (load: whap-console --scenario FILE; check: whap-console validate FILE).
 # Layout: [scenario] name, description | [robot] urdf, skin ("builtin:puma560", "builtin:puma560_rail",
 # "builtin:puma560_skin" or paths relative to this file), start_pose (named pose or joint values [rad]) |
-# [calibration] d_min, d_max [m] | [sensors] noise_rms [V], seed | [control] strategy, rate_hz [Hz] (or dt [s]),
-# command_delay [s], twist_frame (world|tool) | [input] mapping (gamepad mapping TOML, optional) |
+# [calibration] d_min, d_max [m], mode (on_axis | coverage) | [sensors] noise_rms [V], seed |
+# [control] strategy, rate_hz [Hz] (or dt [s]), command_delay [s], twist_frame (world|tool) |
+# [input] mapping (gamepad mapping TOML, optional) |
 # [[obstacle]] type (sphere|cylinder|box|plate), name, position [m], orientation (axis = local z: cylinder
 # axis / plate normal, or rpy [rad] = Rz(y) Ry(p) Rx(r), or quaternion_wxyz, or rotation = 3x3 matrix),
 # sizes [m]: sphere radius | cylinder radius, length | box extents [x, y, z] | plate width, height, thickness.
@@ -601,7 +606,8 @@ def scenario_to_toml(sc: Scenario, relative_to: str | Path | None = None, header
     pose = _start_pose_text(sc)
     if pose is not None:
         out.append(f"start_pose = {pose}")
-    out += ["", "[calibration]", f"d_min = {_f(cfg.d_min)}", f"d_max = {_f(cfg.d_max)}", ""]
+    out += ["", "[calibration]", f"d_min = {_f(cfg.d_min)}", f"d_max = {_f(cfg.d_max)}",
+            f"mode = {_s(cfg.calibration)}", ""]
     out += ["[sensors]", f"noise_rms = {_f(cfg.noise_rms)}", f"seed = {int(cfg.seed)}", ""]
     out += ["[control]", f"strategy = {_s(cfg.strategy)}"]
     dt = float(cfg.dt)

@@ -423,17 +423,32 @@ class Calibration:
 
 
 def calibrate(physics: SensorPhysics, m: int, d_min: float = 0.030, d_max: float = 0.100,
-              d_far: float = 1.0) -> Calibration:
-    """Calibrate ``m`` identical sensors as in §5: ``c_max`` = reading with the 60 mm pipe on the sensor
-    axis at ``d_max``, ``c_min`` the same at ``d_min`` (Eq. 9). Distances [m]."""
+              d_far: float = 1.0, stop_offset: np.ndarray | None = None) -> Calibration:
+    """Calibrate ``m`` sensors as in §5 (Eq. 9): ``c_max`` = reading with the 60 mm pipe on the sensor axis at
+    ``d_max``, ``c_min`` the same at ``d_min``. Distances [m].
+
+    ``stop_offset``: optional ``(m,)`` [m] ``s_i ≥ 0`` that moves sensor ``i``'s breakpoints out along its axis
+    (``c_min,i`` at ``d_min + s_i``, ``c_max,i`` at ``d_max + s_i``): the estimate of Eq. 9 then reaches
+    ``d_min`` — and the filter of Eq. 13 zero — with the pipe still ``d_min + s_i`` away on the axis. The
+    coverage-aware calibration (:func:`whap_console.coverage.coverage_stop_offsets`) sets ``s_i`` so the stop
+    holds over the sensor's whole cell of the face, not only on its axis. ``None``: the paper's calibration.
+    """
     if isinstance(m, bool) or not isinstance(m, (int, np.integer)) or m < 0:
         raise ConfigError(None, "calibration.m", f"must be an integer >= 0, got {m!r}")
     if not (math.isfinite(d_min) and d_min >= 0.0):
         raise ConfigError(None, "calibration.d_min", f"must be >= 0, got {d_min}")
     if not (math.isfinite(d_max) and d_max > d_min):
         raise ConfigError(None, "calibration.d_max", f"must be > d_min ({d_min}), got {d_max}")
-    c_min, c_max = physics.on_axis_reading("pipe60", np.array([d_min, d_max]))
-    return Calibration(np.full(int(m), c_min), np.full(int(m), c_max), d_min, d_max, d_far)
+    if stop_offset is None:
+        c_min, c_max = physics.on_axis_reading("pipe60", np.array([d_min, d_max]))
+        return Calibration(np.full(int(m), c_min), np.full(int(m), c_max), d_min, d_max, d_far)
+    offset = np.asarray(stop_offset, dtype=float).reshape(-1)
+    if offset.shape[0] != int(m) or not np.all(np.isfinite(offset)) or np.any(offset < 0.0):
+        raise ConfigError(None, "calibration.stop_offset", f"got shape {offset.shape}",
+                          f"{int(m)} finite distances >= 0 [m]")
+    c_min = physics.on_axis_reading("pipe60", d_min + offset)
+    c_max = physics.on_axis_reading("pipe60", d_max + offset)
+    return Calibration(c_min, c_max, d_min, d_max, d_far)
 
 
 def median_cost_us(physics: SensorPhysics, positions: np.ndarray, normals: np.ndarray,

@@ -30,6 +30,9 @@ from .sensor_physics import SensorPhysics, SensorPhysicsParams, calibrate
 from .sensor_skin import load_skin
 
 
+CALIBRATIONS = ("on_axis", "coverage")  #: see :attr:`SimConfig.calibration`
+
+
 @dataclass
 class SimConfig:
     """Simulation settings (all SI).
@@ -40,6 +43,11 @@ class SimConfig:
         noise_rms: sensor noise [V] (the paper measured 2–5 mV rms).
         seed: noise seed.
         d_min, d_max: calibration distances [m] (stop at d_min, slowdown from d_max).
+        calibration: ``"on_axis"`` — the paper's (§5): the 60 mm pipe on each sensor's axis stops at d_min;
+            ``"coverage"`` — coverage-aware: each sensor's breakpoints move out by ``max(R_i − d_min, 0)``
+            (``R_i`` its cell radius on the face, :func:`whap_console.coverage.coverage_stop_offsets`), so an
+            obstacle anywhere in the cell is stopped by an ideal range sensor; on the axis the arm then
+            stops farther away than d_min.
         strategy: strategy name (see :mod:`whap_console.strategies.registry`).
         twist_frame: ``"world"`` or ``"tool"``.
         urdf, skin: robot and skin files.
@@ -51,6 +59,7 @@ class SimConfig:
     seed: int = 0
     d_min: float = 0.030
     d_max: float = 0.100
+    calibration: str = "on_axis"
     strategy: str = "whap"
     twist_frame: str = "world"
     urdf: str = str(PUMA560_URDF)
@@ -70,6 +79,8 @@ class SimConfig:
         pos("d_max", self.d_max)
         if self.d_max <= self.d_min:
             raise ConfigError(source, "d_max", f"d_max={self.d_max} ≤ d_min={self.d_min}", "d_max > d_min")
+        if self.calibration not in CALIBRATIONS:
+            raise ConfigError(source, "calibration", f"got {self.calibration!r}", " | ".join(CALIBRATIONS))
         if self.twist_frame not in ("world", "tool"):
             raise ConfigError(source, "twist_frame", f"got {self.twist_frame!r}", "world | tool")
 
@@ -139,7 +150,13 @@ class Simulation:
         self.robot = robot or RobotModel(self.config.urdf)
         self.skin = skin or load_skin(self.config.skin)
         self.physics = physics or SensorPhysics(SensorPhysicsParams(noise_rms=self.config.noise_rms))
-        self.calibration = calibrate(self.physics, self.skin.count, self.config.d_min, self.config.d_max)
+        offset = None
+        if self.config.calibration == "coverage":
+            from .coverage import coverage_stop_offsets
+
+            offset = coverage_stop_offsets(self.skin, self.robot, self.config.d_min)
+        self.calibration = calibrate(self.physics, self.skin.count, self.config.d_min, self.config.d_max,
+                                     stop_offset=offset)
         self.controller = Controller(self.robot, self.skin, self.calibration, self.config.strategy,
                                      self.config.dt, self.config.twist_frame)
         self.clearance_model = ClearanceModel(self.robot)

@@ -309,7 +309,8 @@ class Operator:
 SENSORS = ("whap", "ideal")  #: the fringing-field model, or the ideal range sensor (the oracle)
 
 
-def make_simulation(strategy: str = "whap", skin: str | Path | None = None, sensor: str = "whap") -> Simulation:
+def make_simulation(strategy: str = "whap", skin: str | Path | None = None, sensor: str = "whap",
+                    calibration: str = "on_axis") -> Simulation:
     """The campaign's simulation: the default PUMA 560, 10 ms period, 3 mV sensor noise.
 
     Args:
@@ -317,10 +318,17 @@ def make_simulation(strategy: str = "whap", skin: str | Path | None = None, sens
         sensor: ``"whap"`` — the fringing-field model (:mod:`whap_console.sensor_physics`); ``"ideal"`` — the
             exact per-sensor distance (:mod:`whap_console.ideal_sensor`), which leaves only the filter and the
             skin's layout to fail.
+        calibration: ``"on_axis"`` (the paper's) or ``"coverage"`` (see :class:`SimConfig`).
     """
     if sensor not in SENSORS:
         raise ConfigError(None, "--sensor", f"unknown sensor model '{sensor}'", " | ".join(SENSORS))
-    config = SimConfig(strategy=strategy) if skin is None else SimConfig(strategy=strategy, skin=str(skin))
+    from .simulation import CALIBRATIONS
+
+    if calibration not in CALIBRATIONS:
+        raise ConfigError(None, "--calibration", f"unknown calibration '{calibration}'", " | ".join(CALIBRATIONS))
+    config = SimConfig(strategy=strategy, calibration=calibration)
+    if skin is not None:
+        config.skin = str(skin)
     physics = None
     if sensor == "ideal":
         from .ideal_sensor import IdealRangeSensor
@@ -392,9 +400,9 @@ def _run_all(sim: Simulation, seed: int, index: int, strategies: tuple[str, ...]
 _WORKER_SIM: Simulation | None = None
 
 
-def _worker_init(skin: str | None = None, sensor: str = "whap") -> None:
+def _worker_init(skin: str | None = None, sensor: str = "whap", calibration: str = "on_axis") -> None:
     global _WORKER_SIM
-    _WORKER_SIM = make_simulation(skin=skin, sensor=sensor)
+    _WORKER_SIM = make_simulation(skin=skin, sensor=sensor, calibration=calibration)
 
 
 def _worker_task(task: tuple) -> list[dict]:
@@ -403,10 +411,10 @@ def _worker_task(task: tuple) -> list[dict]:
 
 
 def replay_episode(seed: int, index: int, strategy: str = "whap", sim: Simulation | None = None,
-                   skin: str | Path | None = None, sensor: str = "whap") -> dict:
+                   skin: str | Path | None = None, sensor: str = "whap", calibration: str = "on_axis") -> dict:
     """Re-run episode ``(seed, index)`` with ``strategy``: the same result as in the campaign, bit for bit
-    (pass the campaign's ``skin`` and ``sensor``)."""
-    sim = sim or make_simulation(strategy, skin=skin, sensor=sensor)
+    (pass the campaign's ``skin``, ``sensor`` and ``calibration``)."""
+    sim = sim or make_simulation(strategy, skin=skin, sensor=sensor, calibration=calibration)
     episode = generate_episode(seed, index, sim.robot, sim.skin, sim.clearance_model)
     return run_episode(sim, episode, strategy)
 
@@ -462,6 +470,7 @@ def summarise(results: list[dict], strategies: tuple[str, ...]) -> dict:
         out[s] = {
             "episodes": len(rs),
             "sensed_contacts": len(sensed),
+            "sensed_face_contacts": len(sensed) - where["off_the_sensed_faces"],
             "unsensed_contacts": len(unsensed),
             "contact_links": dict(sorted(by_link.items())),
             "sensed_contact_location": where,
@@ -493,14 +502,18 @@ def _markdown(report: dict) -> str:
              f"{report.get('sensor_model', 'whap')}"
              + (" — the ideal range sensor (exact distance from each sensor centre; an oracle that leaves only the "
                 "filter and the skin layout to fail)" if report.get("sensor_model") == "ideal" else
-                " — the fringing-field model") + ".",
+                " — the fringing-field model") + "; calibration: "
+             + ("coverage-aware (each sensor's stop moved out to cover its cell of the face)"
+                if report.get("calibration") == "coverage" else "on the sensor axis (the paper's, §5)") + ".",
              "", f"Sensed links: {', '.join(report['sensed_links'])}. Unsensed links (no sensors, as in the paper): "
              f"{', '.join(report['unsensed_links'])}.", "",
-             "| strategy | episodes | contacts on sensed links | contacts on unsensed links only | "
+             "| strategy | episodes | contacts on sensed faces (the target: 0) | contacts on sensed links | "
+             "contacts on unsensed links only | "
              "min clearance sensed [mm] | median min clearance sensed [mm] | min clearance unsensed [mm] |",
-             "|---|---:|---:|---:|---:|---:|---:|"]
+             "|---|---:|---:|---:|---:|---:|---:|---:|"]
     for s, v in report["strategies"].items():
-        lines.append(f"| {s} | {v['episodes']} | {v['sensed_contacts']} | {v['unsensed_contacts']} | "
+        lines.append(f"| {s} | {v['episodes']} | {v['sensed_face_contacts']} | {v['sensed_contacts']} | "
+                     f"{v['unsensed_contacts']} | "
                      f"{v['min_clearance_sensed'] * 1000:.1f} | {v['median_min_clearance_sensed'] * 1000:.1f} | "
                      f"{v['min_clearance_unsensed'] * 1000:.1f} |")
     lines += ["", "## Where the contacts on sensed links are", "",
@@ -567,7 +580,7 @@ def _write(out_dir: Path, report: dict) -> None:
 
 def run_stress(episodes: int, out_dir, workers: int | None = None, strategies=("whap",), seed: int = 0,
                progress: Callable[[str], None] | None = print, skin: str | Path | None = None,
-               sensor: str = "whap") -> dict:
+               sensor: str = "whap", calibration: str = "on_axis") -> dict:
     """Run the campaign and write ``out_dir/stress.json`` and ``out_dir/stress.md``; returns the report.
 
     Args:
@@ -577,7 +590,7 @@ def run_stress(episodes: int, out_dir, workers: int | None = None, strategies=("
         strategies: registry names.
         seed: campaign seed; episode ``i`` is determined by ``(seed, i)``.
         skin: skin TOML file (default: the paper's 49 sensors); sensor: ``"whap"`` | ``"ideal"``
-            (see :func:`make_simulation`).
+            (see :func:`make_simulation`); calibration: ``"on_axis"`` | ``"coverage"``.
         progress: called with a status line now and then (None: silent).
     """
     if isinstance(episodes, bool) or not isinstance(episodes, (int, np.integer)) or episodes <= 0:
@@ -605,9 +618,10 @@ def run_stress(episodes: int, out_dir, workers: int | None = None, strategies=("
     t0 = time.perf_counter()
     every = max(1, int(episodes) // 20)
     skin = None if skin is None else str(skin)
-    probe = make_simulation(skin=skin, sensor=sensor)
+    probe = make_simulation(skin=skin, sensor=sensor, calibration=calibration)
     base = {"seed": int(seed), "episodes": int(episodes), "workers": workers, "episode_steps": EPISODE_STEPS,
             "skin": probe.skin.source, "sensors": probe.skin.count, "sensor_model": sensor,
+            "calibration": calibration,
             "dt": probe.config.dt, "noise_rms": probe.config.noise_rms, "d_min": probe.config.d_min,
             "d_max": probe.config.d_max, "sensed_links": list(probe.skin.links),
             "unsensed_links": [l for l in probe.clearance_model.links if l not in probe.skin.links],
@@ -635,7 +649,7 @@ def run_stress(episodes: int, out_dir, workers: int | None = None, strategies=("
             note(n)
     else:
         ctx = mp.get_context("spawn")
-        with ctx.Pool(workers, initializer=_worker_init, initargs=(skin, sensor)) as pool:
+        with ctx.Pool(workers, initializer=_worker_init, initargs=(skin, sensor, calibration)) as pool:
             chunk = max(1, min(16, int(episodes) // (workers * 8)))
             for n, res in enumerate(pool.imap_unordered(_worker_task, tasks, chunksize=chunk), 1):
                 results += res
@@ -643,7 +657,8 @@ def run_stress(episodes: int, out_dir, workers: int | None = None, strategies=("
     rep = report(int(episodes))
     _write(out_dir, rep)
     for s, v in rep["strategies"].items():
-        say(f"stress: {s}: {v['episodes']} episodes, {v['sensed_contacts']} contacts on sensed links, "
+        say(f"stress: {s}: {v['episodes']} episodes, {v['sensed_face_contacts']} contacts on sensed faces, "
+            f"{v['sensed_contacts']} on sensed links, "
             f"{v['unsensed_contacts']} on unsensed links only, min clearance sensed "
             f"{v['min_clearance_sensed'] * 1000:.1f} mm")
     say(f"stress: wrote {out_dir / 'stress.json'} and {out_dir / 'stress.md'}")
