@@ -30,9 +30,15 @@ def test_cell_radii_of_the_paper_skin_exceed_d_min_and_the_dense_skin_is_inside_
     dense = Simulation(SimConfig(skin=str(DENSE)), obstacles=[])
     r_dense = cell_radii(dense.skin, dense.robot)
     assert np.median(r_dense) < 0.030 < np.median(radii)
-    offsets = coverage_stop_offsets(default_sim.skin, default_sim.robot, 0.030)
+    offsets = coverage_stop_offsets(default_sim.skin, default_sim.robot, 0.030, grid=0.005)
     np.testing.assert_allclose(offsets, radii - 0.030)
     assert np.all(coverage_stop_offsets(dense.skin, dense.robot, 0.5) == 0.0)
+    # over the links' real faces (collision geometry) the cells reach the face ends: the forearm's front and
+    # back faces carry three sensors over 0.51 m, so the one nearest the elbow covers ~180 mm
+    real = cell_radii(default_sim.skin, default_sim.robot, clearance_model=default_sim.clearance_model)
+    assert np.all(real >= radii - 0.006)
+    front = default_sim.skin.names.index("L3_front_c0")
+    assert 0.150 < real[front] < 0.200 and real[front] > radii[front] + 0.08
 
 
 @pytest.mark.parametrize("physics", [SensorPhysics(), IdealRangeSensor()], ids=["fringing_field", "ideal"])

@@ -108,3 +108,31 @@ class ClearanceModel:
                     p_link[row, k] = res.getNearestPoint1()
                     p_obs[row, k] = res.getNearestPoint2()
         return ClearanceResult(self.links, dist, p_link, p_obs)
+
+    def point_distances(self, points_in_world: np.ndarray, q: np.ndarray | None = None) -> np.ndarray:
+        """``(P, L)`` [m]: signed distance from each world point to each link's collision geometry (coal;
+        negative inside, approximate there for curved shapes), columns in the order of :attr:`links`.
+
+        Args:
+            points_in_world: ``(P, 3)`` [m].
+            q: configuration (default: the robot's last updated one).
+        """
+        if q is not None:
+            self.robot.update(q)
+        pin.updateGeometryPlacements(self.robot.model, self.robot.data, self.geom_model, self.geom_data)
+        pts = np.asarray(points_in_world, dtype=float).reshape(-1, 3)
+        out = np.full((pts.shape[0], len(self.links)), np.inf)
+        probe = coal.Sphere(1e-9)
+        res = coal.DistanceResult()
+        eye = np.eye(3)
+        for g, go in enumerate(self.geom_model.geometryObjects):
+            m = self.geom_data.oMg[g]
+            tf = coal.Transform3s(m.rotation, m.translation)
+            col = self._link_row[g]
+            for i, p in enumerate(pts):
+                res.clear()
+                d = coal.distance(go.geometry, tf, probe, coal.Transform3s(eye, p), self._request, res) + 1e-9
+                if d < out[i, col]:
+                    out[i, col] = d
+        return out
+

@@ -60,6 +60,10 @@ DEGENERATE_EXTENT = 0.001  #: [m] a face whose centres span less than this along
 LADDER_STEPS = 8  #: intervals of the gap ladder over [0, d_max] that locates the stop-gap bracket
 BISECTION_STEPS = 10  #: halvings of that bracket in the stop-gap search
 DEFAULT_GRID = 0.005  #: [m] sampling pitch of the face grid
+CALIBRATION_GRID = 0.010  #: [m] sampling pitch for the cell radii of the coverage-aware calibration
+FACE_REACH = 0.25  #: [m] how far beyond its sensors a face's plane is searched for the link's real surface
+SURFACE_TOL = 0.0025  #: [m] a plane point lifted 0.5 mm off the face is on it if within this of the link
+COVERED_BY_OTHER = 0.005  #: [m] a face point this close to another link is covered by it (not exposed)
 CHUNK = 2048  #: points evaluated per vectorised pass (memory ~ CHUNK × m × 3 × 8 B per array)
 
 
@@ -227,20 +231,63 @@ def face_grid(face: Face, grid: float) -> tuple[np.ndarray, tuple[int, int]]:
     return np.column_stack([uu.ravel(), vv.ravel()]), (vs.size, us.size)
 
 
+def face_region(face: Face, grid: float, clearance_model=None) -> tuple[np.ndarray, tuple[int, int], np.ndarray,
+                                                                    str]:
+    """The face's sampled region: ``(uv (P, 2) [m], shape (n_v, n_u), on_face (P,) bool, how)``.
+
+    With ``clearance_model`` (:class:`~whap_console.clearance.ClearanceModel`, robot at the face's pose) the
+    region is the link's real surface in the face's plane: the plane is searched up to :data:`FACE_REACH`
+    beyond the sensors and a point is kept if, lifted 0.5 mm along the normal, it lies within
+    :data:`SURFACE_TOL` of the face's own link and farther than :data:`COVERED_BY_OTHER` from every other
+    link (``how = "link surface"``). Without it, or if no point passes (a skin on geometry that the collision
+    model does not have), the region is the sensors' bounding box grown by half the pitch (``how =
+    "sensor bounding box"``, every point kept).
+    """
+    if clearance_model is None:
+        uv, shape = face_grid(face, grid)
+        return uv, shape, np.ones(uv.shape[0], dtype=bool), "sensor bounding box"
+    u_lo, u_hi, v_lo, v_hi = face.bounds
+    wide = Face(face.name, face.link, face.sensors, face.origin, face.normal, face.u, face.v, face.sensor_uv,
+                face.pitch, (u_lo - FACE_REACH, u_hi + FACE_REACH, v_lo - FACE_REACH, v_hi + FACE_REACH))
+    uv, shape = face_grid(wide, grid)
+    d = clearance_model.point_distances(wide.to_world(uv) + 0.0005 * face.normal)  # (P, L) [m]
+    own = clearance_model.links.index(face.link)
+    others = np.delete(d, own, axis=1)
+    on_face = (d[:, own] <= SURFACE_TOL) & (d[:, own] >= -1e-6)
+    if others.shape[1]:
+        on_face &= others.min(axis=1) > COVERED_BY_OTHER
+    if not on_face.any():
+        uv, shape = face_grid(face, grid)
+        return uv, shape, np.ones(uv.shape[0], dtype=bool), "sensor bounding box"
+    # crop the grid to the rows and columns that hold face points
+    nv, nu = shape
+    mask = on_face.reshape(nv, nu)
+    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+    r0, r1, c0, c1 = rows[0], rows[-1] + 1, cols[0], cols[-1] + 1
+    keep = np.zeros((nv, nu), dtype=bool)
+    keep[r0:r1, c0:c1] = True
+    uv = uv[keep.ravel()]
+    return uv, (int(r1 - r0), int(c1 - c0)), mask[r0:r1, c0:c1].ravel(), "link surface"
+
+
 # --- cells and the coverage-aware calibration ------------------------------------------------------------
-def cell_radii(skin, robot, grid: float = DEFAULT_GRID) -> np.ndarray:
-    """``(m,)`` [m]: each sensor's cell radius — the farthest sampled point of its face (:func:`face_grid`)
-    whose nearest sensor centre on that face is this sensor's.
+def cell_radii(skin, robot, grid: float = DEFAULT_GRID, clearance_model=None) -> np.ndarray:
+    """``(m,)`` [m]: each sensor's cell radius — the farthest sampled point of its face (:func:`face_region`;
+    the link's real surface when ``clearance_model`` is given) whose nearest sensor centre on that face is
+    this sensor's.
 
     A point sensor knows only how far an obstacle is from its centre, so an obstacle touching its cell may be
     this far away; the faces are rigid in their links, so the radii do not depend on the pose (computed at
     ``robot.home``). The skin's covering radius is the maximum.
     """
     robot.update(robot.home)
+    if clearance_model is not None:
+        clearance_model.robot.update(robot.home)
     pos, nrm = skin.world_poses(robot)
     radii = np.zeros(skin.count)
     for face in find_faces(skin, pos, nrm):
-        uv, _ = face_grid(face, grid)
+        uv, _, on_face, _ = face_region(face, grid, clearance_model)
+        uv = uv[on_face]
         d = np.linalg.norm(uv[:, None, :] - face.sensor_uv[None, :, :], axis=-1)  # (P, k) in the face plane
         nearest = d.argmin(axis=1)
         far = np.zeros(face.sensors.size)
@@ -249,7 +296,8 @@ def cell_radii(skin, robot, grid: float = DEFAULT_GRID) -> np.ndarray:
     return radii
 
 
-def coverage_stop_offsets(skin, robot, d_min: float, grid: float = DEFAULT_GRID) -> np.ndarray:
+def coverage_stop_offsets(skin, robot, d_min: float, grid: float = CALIBRATION_GRID,
+                          clearance_model=None) -> np.ndarray:
     """``(m,)`` [m]: ``s_i = max(R_i − d_min, 0)`` with ``R_i`` the cell radius (:func:`cell_radii`).
 
     Given to :func:`whap_console.sensor_physics.calibrate` (the coverage-aware calibration): sensor ``i``'s
@@ -257,7 +305,7 @@ def coverage_stop_offsets(skin, robot, d_min: float, grid: float = DEFAULT_GRID)
     ``d_min + s_i`` away, so an ideal range sensor stops an obstacle anywhere in its cell before contact. The
     price is the paper's behaviour on the axis: the arm stops ``s_i`` farther away there.
     """
-    return np.maximum(cell_radii(skin, robot, grid) - float(d_min), 0.0)
+    return np.maximum(cell_radii(skin, robot, grid, clearance_model) - float(d_min), 0.0)
 
 
 # --- readings and the stop-gap search ------------------------------------------------------------------------
@@ -474,11 +522,13 @@ def coverage_map(sim, pose="home", grid: float = DEFAULT_GRID, kinds=None) -> di
     pooled = {k: [] for k in kinds}
     nearest_all = []
     for f in faces:
-        uv, shape = face_grid(f, float(grid))
+        uv_all, shape, on_face, how = face_region(f, float(grid), sim.clearance_model)
+        uv = uv_all[on_face]
         world = f.to_world(uv)
         nearest = np.linalg.norm(world[:, None, :] - pos[None, :, :], axis=-1).min(axis=1)
         nearest_all.append(nearest)
-        pts = {"uv": uv, "world": world, "shape": shape, "nearest_sensor": nearest}
+        pts = {"uv": uv, "world": world, "shape": shape, "nearest_sensor": nearest, "grid_uv": uv_all,
+               "on_face": on_face}
         stats = {}
         for k in kinds:
             r = evaluate_points(sim, world, f.normal, f.u, f.v, k, evaluator=ev)
@@ -490,7 +540,7 @@ def coverage_map(sim, pose="home", grid: float = DEFAULT_GRID, kinds=None) -> di
             "origin": [round(float(x), 6) for x in f.origin], "normal": [round(float(x), 6) for x in f.normal],
             "u": [round(float(x), 6) for x in f.u], "v": [round(float(x), 6) for x in f.v],
             "sensor_uv_mm": [[_mm(a), _mm(b)] for a, b in f.sensor_uv],
-            "pitch_mm": _mm(f.pitch), "bounds_mm": [_mm(b) for b in f.bounds],
+            "pitch_mm": _mm(f.pitch), "bounds_mm": [_mm(b) for b in f.bounds], "region": how,
             "grid_shape": list(shape), "kinds": stats, "points": pts,
         })
     nearest_cat = np.concatenate(nearest_all) if nearest_all else np.zeros(0)
@@ -593,15 +643,20 @@ def _plot(report: dict, path: Path) -> None:
     for ax, f in zip(axes.ravel(), faces):
         pts = f["points"]
         nv, nu = pts["shape"]
+        on_face = pts["on_face"]
+        grid_uv = pts["grid_uv"] * 1000.0
         uv = pts["uv"] * 1000.0
-        gap = pts[kind]["stop_gap"].reshape(nv, nu) * 1000.0
-        covered = pts[kind]["covered"]
-        u_axis, v_axis = uv[:nu, 0], uv[::nu, 1]
+        gap = np.zeros(on_face.size)
+        gap[on_face] = pts[kind]["stop_gap"] * 1000.0
+        shown = np.zeros(on_face.size, dtype=bool)
+        shown[on_face] = pts[kind]["covered"]
+        u_axis, v_axis = grid_uv[:nu, 0], grid_uv[::nu, 1]
         step = float(report["grid_mm"])
         extent = (u_axis[0] - step / 2, u_axis[-1] + step / 2, v_axis[0] - step / 2, v_axis[-1] + step / 2)
-        image = ax.imshow(np.ma.masked_where(~covered.reshape(nv, nu), gap), origin="lower", extent=extent,
-                          cmap="viridis", vmin=0.0, vmax=vmax, interpolation="nearest", aspect="equal")
-        blind = ~covered
+        image = ax.imshow(np.ma.masked_where(~shown.reshape(nv, nu), gap.reshape(nv, nu)), origin="lower",
+                          extent=extent, cmap="viridis", vmin=0.0, vmax=vmax, interpolation="nearest",
+                          aspect="equal")
+        blind = ~pts[kind]["covered"]
         if blind.any():
             ax.scatter(uv[blind, 0], uv[blind, 1], marker="x", s=8, c="red", linewidths=0.6, label="blind")
         sc = np.array(f["sensor_uv_mm"]).reshape(-1, 2)  # sensor centres in the face frame

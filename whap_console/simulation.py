@@ -150,16 +150,17 @@ class Simulation:
         self.robot = robot or RobotModel(self.config.urdf)
         self.skin = skin or load_skin(self.config.skin)
         self.physics = physics or SensorPhysics(SensorPhysicsParams(noise_rms=self.config.noise_rms))
+        self.clearance_model = ClearanceModel(self.robot)
         offset = None
         if self.config.calibration == "coverage":
             from .coverage import coverage_stop_offsets
 
-            offset = coverage_stop_offsets(self.skin, self.robot, self.config.d_min)
+            offset = coverage_stop_offsets(self.skin, self.robot, self.config.d_min,
+                                           clearance_model=self.clearance_model)
         self.calibration = calibrate(self.physics, self.skin.count, self.config.d_min, self.config.d_max,
                                      stop_offset=offset)
         self.controller = Controller(self.robot, self.skin, self.calibration, self.config.strategy,
                                      self.config.dt, self.config.twist_frame)
-        self.clearance_model = ClearanceModel(self.robot)
         self.fault_injector = None  # set by whap_console.faults (injection for tests and the GUI)
         self.fault_monitor = None  # set by whap_console.faults (detection + fail-safe)
         self.obstacles: list[Obstacle] = []
