@@ -73,11 +73,13 @@ def test_missing_files(tmp_path):
     assert_one_line_error(run_cli("plot", rec, "--out", str(tmp_path / "o")), rec, "file not found")
 
 
-def test_unwritable_output_directory(tmp_path):
+@pytest.mark.parametrize("command", [["stress", "--episodes", "1", "--workers", "1"], ["reproduce", "fig3"],
+                                     ["reproduce", "fig6"], ["compare", "--strategies", "none"],
+                                     ["coverage", "--grid", "0.05"]])
+def test_unwritable_output_directory(tmp_path, command):
     blocker = write(tmp_path / "a_file", "x")
     out = str(blocker / "sub")
-    assert_one_line_error(run_cli("stress", "--episodes", "1", "--workers", "1", "--out", out), out, "--out",
-                          "expected a writable directory")
+    assert_one_line_error(run_cli(*command, "--out", out), out, "--out", "expected a writable directory")
 
 
 # --- scenario files ---------------------------------------------------------------------------------

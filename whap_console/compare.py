@@ -38,7 +38,7 @@ from typing import Callable
 import numpy as np
 
 from .obstacles import Obstacle
-from .paths import PUMA560_RAIL_URDF
+from .paths import PUMA560_RAIL_URDF, output_directory
 from .scenes import FIG6_SENSORS, fig6_pipe, pipe_facing_sensors, waist_rotation_twist
 from .simulation import SimConfig, Simulation
 from .strategies.registry import strategy_names
@@ -212,8 +212,7 @@ def _fmt(v) -> str:
 def run_compare(out_dir: Path, strategies: list[str] | None = None,
                 progress: Callable[[str], None] | None = print) -> list[dict]:
     """Run every scenario × strategy; write ``compare.csv`` and ``compare.md``; return the rows."""
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    out_dir = output_directory(out_dir)
     strategies = strategies or strategy_names()
     for s in strategies:
         if s not in strategy_names():

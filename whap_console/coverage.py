@@ -53,6 +53,7 @@ import numpy as np
 
 from .errors import ConfigError
 from .obstacles import KIND_CODE, ObstacleArrays, rotation_with_z_along
+from .paths import output_directory
 
 FACE_ANGLE_DEG = 8.0  #: [deg] sensors whose normals differ by less than this may share a face
 FACE_PLANE_TOL = 0.003  #: [m] ... and that lie within this distance of each other's plane
@@ -680,12 +681,7 @@ def write_report(report: dict, out_dir) -> list[Path]:
 
     Raises :class:`ConfigError` (``--out``) if the directory cannot be created.
     """
-    out_dir = Path(out_dir)
-    try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise ConfigError(out_dir, "--out", f"cannot create the output directory ({exc.strerror})",
-                          "a writable directory") from None
+    out_dir = output_directory(out_dir)
     paths = [out_dir / "coverage.json", out_dir / "coverage.md", out_dir / "coverage.png"]
     paths[0].write_text(json.dumps(_json_ready(report), indent=2) + "\n")
     paths[1].write_text(_markdown(report))
@@ -698,6 +694,7 @@ def run_coverage(skin=None, pose: str = "home", grid: float = DEFAULT_GRID, out_
     """The ``coverage`` sub-command: build the simulation (default PUMA 560 and skin, or ``skin``), map, write."""
     from .simulation import SimConfig, Simulation
 
+    output_directory(out_dir)  # fail before the work, not after it
     cfg = SimConfig() if skin is None else SimConfig(skin=str(skin))
     sim = Simulation(cfg, obstacles=[])
     report = coverage_map(sim, pose=pose, grid=grid, kinds=kinds)

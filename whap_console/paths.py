@@ -8,6 +8,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from .errors import ConfigError
+
 _PKG = Path(__file__).resolve().parent
 
 
@@ -26,3 +28,14 @@ STATIC_DIR = _pick("_static", "static")
 PUMA560_URDF = URDF_DIR / "puma560.urdf"
 PUMA560_RAIL_URDF = URDF_DIR / "puma560_rail.urdf"
 PUMA560_SKIN = URDF_DIR / "puma560_skin.toml"
+
+
+def output_directory(path, option: str = "--out") -> Path:
+    """``path`` as a created directory; a :class:`ConfigError` naming ``option`` if it cannot be made."""
+    out = Path(path)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(out, option, f"cannot create the output directory ({exc.strerror})",
+                          "a writable directory") from None
+    return out

@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import ConfigError
+from .paths import output_directory
 from .recording import Recording, load_recording
 
 N_ACTIVE = 4
@@ -76,11 +77,7 @@ def plot_recording(path: str | Path, out_dir: str | Path) -> list[Path]:
     rec = load_recording(path)
     if rec.frames == 0:
         raise ConfigError(path, None, "the recording has no frames", "a recording of at least one step")
-    out = Path(out_dir)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise ConfigError(out, None, f"cannot create the output folder ({e.strerror})") from None
+    out = output_directory(out_dir)
     stem = Path(path).name.split(".")[0] or "recording"
     t = rec.elapsed()
     marks = _event_marks(rec)

@@ -20,6 +20,7 @@ from typing import Callable
 
 import numpy as np
 
+from .paths import output_directory
 from .sensor_physics import SensorPhysics, calibrate
 
 DISTANCES_MM = np.arange(5, 401, 5)  #: the Fig. 3 distance grid [mm]
@@ -157,8 +158,7 @@ def run_fig3(out_dir: Path, physics: SensorPhysics | None = None,
     """Write ``fig3.csv``, ``fig3.png`` and ``fig3_summary.json`` into ``out_dir``; return the summary."""
     say = progress if progress is not None else (lambda _msg: None)
     physics = physics if physics is not None else SensorPhysics()
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    out_dir = output_directory(out_dir)
 
     say("fig3: evaluating the bench curves (pipe 0/25/50 mm off centre, plate)")
     curves = fig3_curves(physics)

@@ -22,6 +22,7 @@ from typing import Callable
 
 import numpy as np
 
+from .paths import output_directory
 from .scenes import fig6_pipe, waist_rotation_twist
 from .simulation import SimConfig, Simulation
 
@@ -96,8 +97,7 @@ def _plot(path: Path, by_speed: dict[float, list[dict]], d_min: float, d_max: fl
 
 def run_fig6(out_dir: Path, speeds=SPEEDS_MM_S, progress: Callable[[str], None] | None = print) -> dict:
     """Run the three approaches and write ``fig6.csv``, ``fig6.png`` and ``fig6_summary.json``."""
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    out_dir = output_directory(out_dir)
     by_speed = {}
     summary = {}
     for k, speed in enumerate(speeds):

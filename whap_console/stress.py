@@ -55,6 +55,7 @@ import numpy as np
 
 from .errors import ConfigError
 from .obstacles import Obstacle, rotation_with_z_along
+from .paths import output_directory
 from .simulation import SimConfig, Simulation
 from .strategies.registry import strategy_names
 
@@ -573,7 +574,7 @@ def _markdown(report: dict) -> str:
 
 
 def _write(out_dir: Path, report: dict) -> None:
-    out_dir.mkdir(parents=True, exist_ok=True)
+    out_dir = output_directory(out_dir)
     (out_dir / "stress.json").write_text(json.dumps(report, indent=1, allow_nan=True) + "\n")
     (out_dir / "stress.md").write_text(_markdown(report))
 
@@ -606,12 +607,7 @@ def run_stress(episodes: int, out_dir, workers: int | None = None, strategies=("
                                 or workers <= 0):
         raise ConfigError(None, "--workers", f"got {workers!r}", "a positive integer")
     workers = max(1, min(int(workers or os.cpu_count() or 1), int(episodes)))
-    out_dir = Path(out_dir)
-    try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise ConfigError(out_dir, "--out", f"cannot create the output directory ({exc.strerror})",
-                          "a writable directory") from None
+    out_dir = output_directory(out_dir)
     say = progress or (lambda _msg: None)
     tasks = [(int(seed), i, strategies) for i in range(int(episodes))]
     results: list[dict] = []
