@@ -482,6 +482,20 @@ def _resolve_pose(robot, pose) -> tuple[str, np.ndarray]:
     return "custom", q
 
 
+def _checked_arguments(sim, pose, grid, kinds) -> tuple[str, np.ndarray, list[str]]:
+    """``(pose name, q (n,) [rad], kinds)`` after checking the arguments of :func:`coverage_map`."""
+    if isinstance(grid, bool) or not isinstance(grid, (int, float)) or not math.isfinite(grid) or grid <= 0:
+        raise ConfigError(None, "--grid", f"got {grid!r}", "a positive number [m]")
+    kinds = list(KINDS) if kinds is None else list(kinds)
+    for k in kinds:
+        if k not in KINDS:
+            raise ConfigError(None, "--kinds", f"unknown obstacle kind {k!r}", " | ".join(KINDS))
+    if not kinds:
+        raise ConfigError(None, "--kinds", "empty", " | ".join(KINDS))
+    pose_name, q = _resolve_pose(sim.robot, pose)
+    return pose_name, q, kinds
+
+
 def coverage_map(sim, pose="home", grid: float = DEFAULT_GRID, kinds=None) -> dict:
     """The coverage map of ``sim``'s skin at ``pose``.
 
@@ -504,15 +518,7 @@ def coverage_map(sim, pose="home", grid: float = DEFAULT_GRID, kinds=None) -> di
         ``worst_estimate_at_contact_mm``, ``farthest_from_sensor_mm``.
     """
     t0 = time.perf_counter()
-    if isinstance(grid, bool) or not isinstance(grid, (int, float)) or not math.isfinite(grid) or grid <= 0:
-        raise ConfigError(None, "--grid", f"got {grid!r}", "a positive number [m]")
-    kinds = list(KINDS) if kinds is None else list(kinds)
-    for k in kinds:
-        if k not in KINDS:
-            raise ConfigError(None, "--kinds", f"unknown obstacle kind {k!r}", " | ".join(KINDS))
-    if not kinds:
-        raise ConfigError(None, "--kinds", "empty", " | ".join(KINDS))
-    pose_name, q = _resolve_pose(sim.robot, pose)
+    pose_name, q, kinds = _checked_arguments(sim, pose, grid, kinds)
     sim.skin.check_links(sim.robot)
     sim.robot.update(q)
     pos, nrm = sim.skin.world_poses(sim.robot)
@@ -694,9 +700,10 @@ def run_coverage(skin=None, pose: str = "home", grid: float = DEFAULT_GRID, out_
     """The ``coverage`` sub-command: build the simulation (default PUMA 560 and skin, or ``skin``), map, write."""
     from .simulation import SimConfig, Simulation
 
-    output_directory(out_dir)  # fail before the work, not after it
     cfg = SimConfig() if skin is None else SimConfig(skin=str(skin))
     sim = Simulation(cfg, obstacles=[])
+    _checked_arguments(sim, pose, grid, kinds)
+    output_directory(out_dir)  # fail before the work, not after it
     report = coverage_map(sim, pose=pose, grid=grid, kinds=kinds)
     paths = write_report(report, out_dir)
     if progress:
