@@ -124,7 +124,9 @@ def test_ideal_sensor_and_custom_skin_campaign_is_recorded_and_replays(tmp_path)
     b = run_stress(4, tmp_path / "b", workers=2, seed=2, progress=None, skin=dense, sensor="ideal")
     assert a["strategies"] == b["strategies"]
     assert a["sensor_model"] == "ideal" and a["sensors"] == 190 and a["skin"].endswith("puma560_skin_dense.toml")
-    assert "ideal range sensor" in (tmp_path / "a" / "stress.md").read_text()
+    md = (tmp_path / "a" / "stress.md").read_text()
+    assert "ideal range sensor" in md
+    assert f"replay_episode(SEED, INDEX, 'STRATEGY', skin={str(dense)!r}, sensor='ideal'))" in md
     default = run_stress(4, tmp_path / "c", workers=1, seed=2, progress=None)
     assert default["sensor_model"] == "whap" and default["sensors"] == 49
     assert default["strategies"] != a["strategies"]  # a different campaign: other scenes, other sensing

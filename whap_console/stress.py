@@ -550,9 +550,16 @@ def _markdown(report: dict) -> str:
               "* The wrist (link4–link6) and link1 carry no sensors, as in the paper: contacts there are coverage "
               "holes of the skin, not failures of the filter.",
               "* Every contact below replays bit for bit from its (seed, index) with the same code.", ""]
+    options = ""
+    if report.get("skin") and Path(report["skin"]).name != "puma560_skin.toml":
+        options += f", skin={str(report['skin'])!r}"
+    if report.get("sensor_model", "whap") != "whap":
+        options += f", sensor={report['sensor_model']!r}"
+    if report.get("calibration", "on_axis") != "on_axis":
+        options += f", calibration={report['calibration']!r}"
     lines += ["## Contacts", "",
               "Replay one with `python -c \"from whap_console.stress import replay_episode; "
-              "print(replay_episode(SEED, INDEX, 'STRATEGY'))\"`.", ""]
+              f"print(replay_episode(SEED, INDEX, 'STRATEGY'{options}))\"`.", ""]
     for s, v in report["strategies"].items():
         lines.append(f"### {s}: {len(v['contacts'])} contact(s)")
         lines.append("")
