@@ -66,6 +66,7 @@ class Controller:
         self.twist_frame = twist_frame
         self.sensor_jacobian = SensorJacobian(skin)
         self._J = np.empty((skin.count, robot.n))
+        self._J_tangential = np.empty((skin.count, 2, robot.n))
         self._all_valid = np.ones(skin.count, dtype=bool)
         self._all_valid.flags.writeable = False
         self.set_strategy(strategy)
@@ -94,6 +95,8 @@ class Controller:
                              distance_estimate=self.calibration.distance_estimate(readings),
                              normal_in_world=normals, valid=valid, dt=self.dt, qd_max=robot.qd_max,
                              q_lower=robot.q_lower, q_upper=robot.q_upper)
+        if getattr(self.strategy, "needs_tangential_jacobian", False):
+            ctx.tangential_jacobian = self.sensor_jacobian.compute_tangential(robot, self._J_tangential)
         out: StrategyOutput = self.strategy(ctx)
         qd_f = self._enforce_limits(q, out.qd_filtered)
         return ControlOutput(ik.qd, qd_f, out.gain_pos, out.gain_neg, ik, J, ctx.distance_estimate, normals,

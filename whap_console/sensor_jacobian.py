@@ -37,6 +37,35 @@ class SensorJacobian:
             link: (idx, sensor_rows_in_link(skin.position_in_link[idx], skin.normal_in_link[idx]))
             for link, idx in skin.indices_by_link.items()
         }
+        self._tangent_rows_by_link = None  # built on first use of compute_tangential
+
+    def _tangent_rows(self) -> dict:
+        if self._tangent_rows_by_link is None:
+            n = self.skin.normal_in_link
+            helper = np.where(np.abs(n[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
+            t1 = np.cross(n, helper)
+            t1 /= np.linalg.norm(t1, axis=1, keepdims=True)
+            t2 = np.cross(n, t1)
+            p = self.skin.position_in_link
+            self._tangent_rows_by_link = {
+                link: (idx, sensor_rows_in_link(p[idx], t1[idx]), sensor_rows_in_link(p[idx], t2[idx]))
+                for link, idx in self.skin.indices_by_link.items()
+            }
+        return self._tangent_rows_by_link
+
+    def compute_tangential(self, robot, out: np.ndarray | None = None) -> np.ndarray:
+        """Eq. 15–16 with two unit tangents ``t_1, t_2 ⊥ a_i`` in place of the approach vector: ``(m, 2, n)``
+        [m/s per rad/s], how each joint moves each sensor *along* its face (the motion Eq. 14 leaves free).
+
+        ``robot`` must have been updated at the current configuration.
+        """
+        if out is None:
+            out = np.empty((self.skin.count, 2, robot.n))
+        for link, (idx, rows1, rows2) in self._tangent_rows().items():
+            jql = robot.link_jacobian_local(link)
+            out[idx, 0] = rows1 @ jql
+            out[idx, 1] = rows2 @ jql
+        return out
 
     def compute(self, robot, out: np.ndarray | None = None) -> np.ndarray:
         """Eq. 15: ``ż_cl = J_cl J_ql q̇`` for every link; returns J ``(m, n)`` [m/s per rad/s].

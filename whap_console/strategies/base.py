@@ -40,6 +40,9 @@ class ControlContext:
         dt: control period [s].
         qd_max: ``(n,)`` joint speed limits [rad/s].
         q_lower, q_upper: ``(n,)`` joint position limits [rad].
+        tangential_jacobian: ``(m, 2, n)`` how each joint moves each sensor along two unit tangents of its
+            face [m/s per rad/s] (:meth:`~whap_console.sensor_jacobian.SensorJacobian.compute_tangential`);
+            computed only for a strategy whose ``needs_tangential_jacobian`` is True, else None.
     """
 
     q: np.ndarray
@@ -59,6 +62,7 @@ class ControlContext:
     qd_max: np.ndarray
     q_lower: np.ndarray | None = None
     q_upper: np.ndarray | None = None
+    tangential_jacobian: np.ndarray | None = None
 
 
 @dataclass

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from ..errors import ConfigError
 from .base import Strategy
+from .edge_guard import WhapEdgeGuard
 from .ls_repulsion import LeastSquaresRepulsion
 from .passthrough import Passthrough
 from .qp_damper import QPVelocityDamper
@@ -15,6 +16,8 @@ STRATEGIES: dict[str, tuple[str, object]] = {
     "whap": ("WHAP filter (Eq. 14)", lambda d_min, d_max: WhapEq14()),
     "whap_eq8": ("WHAP conservative (Eq. 8)", lambda d_min, d_max: WhapEq8()),
     "whap_eq17": ("WHAP weighted pseudo-inverse (Eq. 17)", lambda d_min, d_max: WhapEq17()),
+    "whap_edge_guard": ("WHAP + tangential guard inside d_min (beyond the paper)",
+                        lambda d_min, d_max: WhapEdgeGuard()),
     "uniform_slowdown": ("Uniform slowdown, MoveIt Servo θ = 20 mm",
                          lambda d_min, d_max: UniformSlowdown(theta=0.020)),
     "uniform_slowdown_matched": ("Uniform slowdown, θ = d_max",
