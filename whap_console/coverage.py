@@ -46,7 +46,7 @@ import json
 import math
 import os
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -248,8 +248,7 @@ def face_region(face: Face, grid: float, clearance_model=None) -> tuple[np.ndarr
         uv, shape = face_grid(face, grid)
         return uv, shape, np.ones(uv.shape[0], dtype=bool), "sensor bounding box"
     u_lo, u_hi, v_lo, v_hi = face.bounds
-    wide = Face(face.name, face.link, face.sensors, face.origin, face.normal, face.u, face.v, face.sensor_uv,
-                face.pitch, (u_lo - FACE_REACH, u_hi + FACE_REACH, v_lo - FACE_REACH, v_hi + FACE_REACH))
+    wide = replace(face, bounds=(u_lo - FACE_REACH, u_hi + FACE_REACH, v_lo - FACE_REACH, v_hi + FACE_REACH))
     uv, shape = face_grid(wide, grid)
     d = clearance_model.point_distances(wide.to_world(uv) + 0.0005 * face.normal)  # (P, L) [m]
     own = clearance_model.links.index(face.link)

@@ -92,7 +92,7 @@ from .rotations import rotation_from_wxyz, wxyz_from_rotation
 from .errors import ConfigError, ModelError
 from .obstacles import KINDS, Obstacle, rotation_with_z_along
 from .paths import ASSETS_DIR, PUMA560_RAIL_URDF, PUMA560_SKIN, PUMA560_URDF, SCENARIO_DIR
-from .simulation import SimConfig, Simulation
+from .simulation import CALIBRATIONS, SimConfig, Simulation
 
 #: ``builtin:`` names, per path field.
 BUILTIN_URDF = {"builtin:puma560": PUMA560_URDF, "builtin:puma560_rail": PUMA560_RAIL_URDF}
@@ -358,8 +358,6 @@ def parse_scenario(data: dict, source: str | Path | None) -> Scenario:
     if d_max <= d_min:
         raise ConfigError(file, "calibration.d_max", f"d_max = {d_max!r} is not above d_min = {d_min!r}",
                           "d_min < d_max [m]")
-    from .simulation import CALIBRATIONS
-
     calibration_mode = c.string("mode", SimConfig.calibration, list(CALIBRATIONS))
     sn = sec["sensors"]
     noise_rms = sn.number("noise_rms", SimConfig.noise_rms, lo=0.0, hi=1.0, unit="V")

@@ -323,10 +323,6 @@ def make_simulation(strategy: str = "whap", skin: str | Path | None = None, sens
     """
     if sensor not in SENSORS:
         raise ConfigError(None, "--sensor", f"unknown sensor model '{sensor}'", " | ".join(SENSORS))
-    from .simulation import CALIBRATIONS
-
-    if calibration not in CALIBRATIONS:
-        raise ConfigError(None, "--calibration", f"unknown calibration '{calibration}'", " | ".join(CALIBRATIONS))
     config = SimConfig(strategy=strategy, calibration=calibration)
     if skin is not None:
         config.skin = str(skin)

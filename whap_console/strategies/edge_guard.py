@@ -23,14 +23,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..whap_filter import whap_filter_eq14
 from .base import ControlContext, StrategyOutput
-from .whap import _output
+from .whap import WhapEq14
 
 TANGENTIAL_TIME = 0.1  #: [s] τ: inside d_min a sensor may slide along its face at d̂ / τ at most
 
 
-class WhapEdgeGuard:
+class WhapEdgeGuard(WhapEq14):
     """Eq. 14, then the tangential guard of the module docstring (per joint, like Eq. 14)."""
 
     name = "whap_edge_guard"
@@ -41,10 +40,7 @@ class WhapEdgeGuard:
         self.tangential_time = float(tangential_time)
 
     def __call__(self, ctx: ControlContext) -> StrategyOutput:
-        all_valid = bool(ctx.valid.all())
-        r = whap_filter_eq14(ctx.sensor_jacobian, ctx.readings, ctx.c_max, ctx.c_min, ctx.qd_ref,
-                             None if all_valid else ctx.valid, check=False)
-        out = _output(r)
+        out = super().__call__(ctx)
         inside = ctx.valid & (ctx.distance_estimate < ctx.d_min)
         if not inside.any() or ctx.tangential_jacobian is None:
             return out
