@@ -20,14 +20,14 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from whap_console.clearance import ClearanceModel  # noqa: E402
-from whap_console.obstacles import Obstacle  # noqa: E402
-from whap_console.paths import SCENARIO_DIR  # noqa: E402
-from whap_console.robot_model import RobotModel  # noqa: E402
-from whap_console.scenario import Scenario, load_scenario, same_scene, scenario_to_toml  # noqa: E402
-from whap_console.scenes import FIG6_SENSORS, default_obstacles  # noqa: E402
-from whap_console.sensor_skin import load_skin  # noqa: E402
-from whap_console.simulation import SimConfig  # noqa: E402
+from whap_console.core.clearance import ClearanceModel  # noqa: E402
+from whap_console.core.obstacles import Obstacle  # noqa: E402
+from whap_console.core.paths import SCENARIO_DIR  # noqa: E402
+from whap_console.core.robot_model import RobotModel  # noqa: E402
+from whap_console.io.scenario import Scenario, load_scenario, same_scene, scenario_to_toml  # noqa: E402
+from whap_console.sim.scenes import FIG6_SENSORS, default_obstacles  # noqa: E402
+from whap_console.core.sensor_skin import load_skin  # noqa: E402
+from whap_console.sim.simulation import SimConfig  # noqa: E402
 
 S45 = math.sqrt(0.5)
 
@@ -44,7 +44,7 @@ def fig6_pipe() -> tuple[Scenario, str]:
                      "from d_max = 100 mm and stops it at d_min = 30 mm."),
         config=SimConfig(noise_rms=0.003, seed=0, strategy="whap", d_min=0.030, d_max=0.100, twist_frame="tool"),
         obstacles=[pipe], start_pose=robot.home, start_pose_name="home")
-    notes = ("Same pipe as whap_console.scenes.default_obstacles(gap=0.2) and `whap-console reproduce fig6`\n"
+    notes = ("Same pipe as whap_console.sim.scenes.default_obstacles(gap=0.2) and `whap-console reproduce fig6`\n"
              "(scenes.fig6_pipe; position and axis computed from the robot model by scripts/generate_scenarios.py).")
     return sc, notes
 
@@ -111,7 +111,7 @@ _ORIENT = {
 
 
 def _text(sc: Scenario, notes: str) -> str:
-    from whap_console.scenario import _orientation_matrix, _remember
+    from whap_console.io.scenario import _orientation_matrix, _remember
 
     for o in sc.obstacles:
         if o.name in _ORIENT:
@@ -144,7 +144,7 @@ def main(argv: list[str]) -> int:
         print(f"{path.name}: start clearance per obstacle [mm]: "
               + ", ".join(f"{k} {v * 1000:.0f}" for k, v in clear.items()))
         if min(clear.values()) <= 0.0:
-            print(f"  error: an obstacle touches the arm at the start pose")
+            print("  error: an obstacle touches the arm at the start pose")
             ok = False
         if check_only:
             if not path.is_file() or path.read_text(encoding="utf-8") != text:

@@ -208,7 +208,7 @@ def test_mapping_axis_used_twice(tmp_path):
 
 def test_a_good_scenario_validates(tmp_path):
     """The control case: the same commands succeed on a shipped scenario."""
-    from whap_console.paths import SCENARIO_DIR
+    from whap_console.core.paths import SCENARIO_DIR
 
     r = run_cli("validate", str(SCENARIO_DIR / "fig6_pipe.toml"))
     assert r.returncode == 0, r.stderr

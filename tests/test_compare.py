@@ -4,7 +4,7 @@ import csv
 
 import pytest
 
-from whap_console.compare import run_compare
+from whap_console.tools.compare import run_compare
 
 
 @pytest.fixture(scope="module")

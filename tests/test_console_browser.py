@@ -35,7 +35,7 @@ def _set_checkbox(box, server_state, want: bool) -> None:
 def project(camera, point, box) -> tuple[float, float]:
     """Page coordinates of world ``point`` for viser's reported camera (OpenCV convention, +z forward,
     vertical fov) drawn into the canvas ``box``."""
-    from whap_console.rotations import rotation_from_wxyz
+    from whap_console.core.rotations import rotation_from_wxyz
 
     rot = rotation_from_wxyz(np.asarray(camera.wxyz, float))
     p = rot.T @ (np.asarray(point, float) - np.asarray(camera.position, float))
@@ -67,7 +67,7 @@ def test_console_in_chromium():
     chromium = chromium_path()
     from playwright.sync_api import sync_playwright
 
-    from whap_console.ui.console import Console
+    from whap_console.console.app import Console
 
     ARTIFACTS.mkdir(exist_ok=True)
     c = Console(port=0).start()

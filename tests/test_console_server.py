@@ -18,9 +18,9 @@ import viser
 import zstandard
 from websockets.sync.client import connect
 
-from whap_console.scenes import waist_rotation_twist
-from whap_console.ui.console import Console
-from whap_console.rotations import rotation_from_wxyz, wxyz_from_rotation
+from whap_console.sim.scenes import waist_rotation_twist
+from whap_console.console.app import Console
+from whap_console.core.rotations import rotation_from_wxyz, wxyz_from_rotation
 
 
 class ViserWire:
@@ -306,7 +306,7 @@ def test_gui_edits_obstacles_strategy_and_pose():
             w.set_value(action, "inject")  # default kind: dead
             wait_for(lambda: any(int(f[0]) == 5 for f in c.loop.latest().faults), 5, "the injected fault")
             assert "sensor fault" in c.status_text(c.loop.latest())
-            from whap_console.ui import colors
+            from whap_console.console import colors
 
             wait_for(lambda: c.scene._last_rgb is not None and tuple(c.scene._last_rgb[5]) == colors.FAULT, 5,
                      "the fault colour on the disk")
@@ -340,7 +340,7 @@ def test_transforms_round_trip():
         np.testing.assert_allclose(rotation_from_wxyz(wxyz_from_rotation(rot)), rot, atol=1e-12)
     import pinocchio as pin
 
-    from whap_console.rotations import wxyz_from_se3, xyzw_from_wxyz
+    from whap_console.core.rotations import wxyz_from_se3, xyzw_from_wxyz
 
     m = pin.SE3(r[0], np.zeros(3))
     np.testing.assert_allclose(wxyz_from_se3(m), q[0], atol=1e-12)
@@ -351,7 +351,7 @@ def test_record_button_and_replay(tmp_path):
     c = Console(port=0).start()
     try:
         if not c.recording_available:
-            pytest.skip("whap_console.recording is not available")
+            pytest.skip("whap_console.io.recording is not available")
         w = ViserWire(c.url)
         wait_for(lambda: c.arbiter.driver == "viser-0", 10, "driver")
         path = tmp_path / "run.whaprec"
@@ -428,7 +428,7 @@ def test_run_console_exits_cleanly_on_sigint():
 
 
 def test_console_opens_a_shipped_scenario():
-    from whap_console.scenario import load_scenario, shipped_scenarios
+    from whap_console.io.scenario import load_scenario, shipped_scenarios
 
     files = shipped_scenarios()
     assert files

@@ -1,4 +1,4 @@
-"""The static coverage map of a sensor skin (whap_console.coverage, ``whap-console coverage``)."""
+"""The static coverage map of a sensor skin (whap_console.tools.coverage, ``whap-console coverage``)."""
 
 from __future__ import annotations
 
@@ -7,10 +7,11 @@ import json
 import numpy as np
 import pytest
 
-from whap_console import coverage as cov
+from whap_console.core import skin_faces
+from whap_console.tools import coverage as cov
 from whap_console.cli import main
-from whap_console.sensor_skin import SensorSkin, load_skin
-from whap_console.simulation import SimConfig, Simulation
+from whap_console.core.sensor_skin import SensorSkin, load_skin
+from whap_console.sim.simulation import SimConfig, Simulation
 
 COARSE = 0.020  # [m] test grid: fast, still several points per sensor cell
 
@@ -28,7 +29,7 @@ def default_map(sim):
 def _faces_at_home(sim):
     sim.robot.update(sim.robot.home)
     pos, nrm = sim.skin.world_poses(sim.robot)
-    return pos, nrm, {f.name: f for f in cov.find_faces(sim.skin, pos, nrm)}
+    return pos, nrm, {f.name: f for f in skin_faces.find_faces(sim.skin, pos, nrm)}
 
 
 def test_default_skin_faces(sim):
@@ -124,7 +125,7 @@ def test_vectorised_readings_match_noiseless_readings(sim):
     """The vectorised evaluation equals one SensorPhysics.noiseless_readings call per obstacle."""
     pos, nrm, faces = _faces_at_home(sim)
     f = faces["L2"]
-    uv, _ = cov.face_grid(f, 0.05)
+    uv, _ = skin_faces.face_grid(f, 0.05)
     pts = f.to_world(uv[::7])
     gap = np.linspace(0.0, 0.08, pts.shape[0])
     for kind in ("pipe60", "sphere10"):

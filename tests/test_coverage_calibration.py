@@ -5,15 +5,15 @@ obstacle touching the face anywhere in the cell — not only on the axis — is 
 import numpy as np
 import pytest
 
-from whap_console.coverage import cell_radii, coverage_stop_offsets
-from whap_console.errors import ConfigError
-from whap_console.ideal_sensor import IdealRangeSensor
-from whap_console.obstacles import Obstacle
-from whap_console.paths import URDF_DIR
-from whap_console.scenario import load_scenario, scenario_to_toml
-from whap_console.sensor_physics import SensorPhysics, SensorPhysicsParams, calibrate
-from whap_console.simulation import SimConfig, Simulation
-from whap_console.stress import Aim, Operator, Segment
+from whap_console.core.skin_faces import cell_radii, coverage_stop_offsets
+from whap_console.core.errors import ConfigError
+from whap_console.core.ideal_sensor import IdealRangeSensor
+from whap_console.core.obstacles import Obstacle
+from whap_console.core.paths import URDF_DIR
+from whap_console.io.scenario import load_scenario, scenario_to_toml
+from whap_console.core.sensor_physics import SensorPhysics, SensorPhysicsParams, calibrate
+from whap_console.sim.simulation import SimConfig, Simulation
+from whap_console.tools.stress import Aim, Operator, Segment
 
 DENSE = URDF_DIR / "puma560_skin_dense.toml"
 
@@ -89,9 +89,9 @@ def test_the_coverage_calibration_keeps_more_clearance_between_sensors():
 
 
 def test_with_ideal_sensors_the_coverage_calibration_covers_every_face_point():
-    """Static map (whap_console.coverage): a 20 mm ball touching any sampled point of any sensed face is read at
+    """Static map (whap_console.tools.coverage): a 20 mm ball touching any sampled point of any sensed face is read at
     d_min or closer by some sensor with the coverage-aware calibration; with the paper's, points are blind."""
-    from whap_console.coverage import coverage_map
+    from whap_console.tools.coverage import coverage_map
 
     covered = {}
     for mode in ("on_axis", "coverage"):
@@ -106,7 +106,7 @@ def test_with_ideal_sensors_the_coverage_calibration_covers_every_face_point():
 def test_scenario_files_carry_the_mode_and_reject_an_unknown_one(tmp_path, default_sim):
     sim = Simulation(SimConfig(calibration="coverage"), obstacles=[])
     assert np.all(sim.calibration.c_min > default_sim.calibration.c_min[0])  # the stop reading of a farther pipe
-    from whap_console.scenario import Scenario
+    from whap_console.io.scenario import Scenario
 
     text = scenario_to_toml(Scenario(name="cov", config=SimConfig(calibration="coverage")))
     f = tmp_path / "cov.toml"

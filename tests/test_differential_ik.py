@@ -7,14 +7,14 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from whap_console.differential_ik import (
+from whap_console.core.differential_ik import (
     IkInputError,
     IkResult,
     damping_from_sigma,
     reference_joint_velocity,
     weighted_pseudo_inverse_velocity,
 )
-from whap_console.errors import WhapError
+from whap_console.core.errors import WhapError
 
 SETTINGS = settings(max_examples=120, deadline=None)
 seeds = st.integers(0, 2**32 - 1)

@@ -5,10 +5,10 @@ edge-sweep contacts the stress campaign finds with ideal sensing."""
 import numpy as np
 import pytest
 
-from whap_console.strategies.edge_guard import TANGENTIAL_TIME, WhapEdgeGuard
-from whap_console.strategies.whap import WhapEq14
-from whap_console.stress import replay_episode
-from whap_console.simulation import SimConfig, Simulation
+from whap_console.core.strategies.edge_guard import TANGENTIAL_TIME, WhapEdgeGuard
+from whap_console.core.strategies.whap import WhapEq14
+from whap_console.tools.stress import replay_episode
+from whap_console.sim.simulation import SimConfig, Simulation
 
 from test_strategies_baselines import D_MIN, make_ctx
 
@@ -73,7 +73,7 @@ def test_the_controller_hands_the_tangential_jacobian_only_to_a_strategy_that_as
     normal = sim.controller.sensor_jacobian.compute(sim.robot)
     speed = np.random.default_rng(0).normal(size=sim.robot.n)
     v_n, v_t = normal @ speed, t @ speed  # (m,), (m, 2)
-    from whap_console.stress import _point_jacobian_world
+    from whap_console.tools.stress import _point_jacobian_world
 
     for i in (0, 30, 48):
         link = sim.skin.link_names[i]

@@ -4,10 +4,10 @@ calibration of Eq. 9 is the exact distance from each sensor centre to the neares
 import numpy as np
 import pytest
 
-from whap_console.errors import ConfigError
-from whap_console.ideal_sensor import IdealRangeSensor
-from whap_console.obstacles import Obstacle, ObstacleArrays, signed_distance_and_closest_point
-from whap_console.sensor_physics import SensorPhysics, calibrate
+from whap_console.core.errors import ConfigError
+from whap_console.core.ideal_sensor import IdealRangeSensor
+from whap_console.core.obstacles import Obstacle, ObstacleArrays, signed_distance_and_closest_point
+from whap_console.core.sensor_physics import SensorPhysics, calibrate
 
 RNG = np.random.default_rng(11)
 

@@ -9,9 +9,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from whap_console.input.arbiter import InputArbiter
-from whap_console.input.mapping import TwistCommand
-from whap_console.input.watchdog import InputWatchdog
+from whap_console.console.input.arbiter import InputArbiter
+from whap_console.io.mapping import TwistCommand
+from whap_console.console.input.watchdog import InputWatchdog
 
 
 class FakeClock:

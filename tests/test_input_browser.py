@@ -19,8 +19,8 @@ import time
 import numpy as np
 import pytest
 
-from whap_console.input.arbiter import InputArbiter
-from whap_console.input.input_server import InputServer
+from whap_console.console.input.arbiter import InputArbiter
+from whap_console.console.input.input_server import InputServer
 
 import functools
 

@@ -20,8 +20,8 @@ import support
 from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.sync.client import connect
 
-from whap_console.input.arbiter import InputArbiter
-from whap_console.input.input_server import InputServer
+from whap_console.console.input.arbiter import InputArbiter
+from whap_console.console.input.input_server import InputServer
 
 RELEASED = [0.0] * 17
 PRESSED = [0.0] * 4 + [1.0] + [0.0] * 12     # button 4 = deadman (default mapping)

@@ -11,9 +11,9 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-import whap_console.input.spacemouse as sm_mod
-from whap_console.input.arbiter import InputArbiter
-from whap_console.input.spacemouse import SpaceMouseSource
+import whap_console.console.input.spacemouse as sm_mod
+from whap_console.console.input.arbiter import InputArbiter
+from whap_console.console.input.spacemouse import SpaceMouseSource
 
 
 def test_library_absent_is_clean(monkeypatch):

@@ -20,12 +20,12 @@ import zlib
 import numpy as np
 import pytest
 
-from whap_console.control_step import Controller
-from whap_console.differential_ik import reference_joint_velocity
-from whap_console.robot_model import RobotModel
-from whap_console.sensor_physics import SensorPhysics, calibrate
-from whap_console.sensor_skin import load_skin
-from whap_console.strategies.registry import strategy_names
+from whap_console.core.control_step import Controller
+from whap_console.core.differential_ik import reference_joint_velocity
+from whap_console.core.robot_model import RobotModel
+from whap_console.core.sensor_physics import SensorPhysics, calibrate
+from whap_console.core.sensor_skin import load_skin
+from whap_console.core.strategies.registry import strategy_names
 
 N_CONFIGS = 10_000
 DT = 0.01

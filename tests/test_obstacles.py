@@ -7,8 +7,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from whap_console.errors import ConfigError
-from whap_console.obstacles import (
+from whap_console.core.errors import ConfigError
+from whap_console.core.obstacles import (
     Obstacle,
     ObstacleArrays,
     distance_details,

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import yourdfpy
 
-from whap_console.paths import PUMA560_RAIL_URDF, PUMA560_URDF
-from whap_console.robot_model import RobotModel, puma560_dh_fk
+from whap_console.core.paths import PUMA560_RAIL_URDF, PUMA560_URDF
+from whap_console.core.robot_model import RobotModel, puma560_dh_fk
 
 
 @pytest.fixture(scope="module")
@@ -72,7 +72,7 @@ def test_home_pose_is_far_from_singularities(robot):
 
 
 def test_bad_urdf_is_a_config_error(tmp_path):
-    from whap_console.errors import ConfigError
+    from whap_console.core.errors import ConfigError
 
     bad = tmp_path / "bad.urdf"
     bad.write_text("<robot name='x'><link name='a'></robot")

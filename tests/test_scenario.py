@@ -10,16 +10,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from whap_console import scenario as scenario_mod
-from whap_console.errors import ConfigError
-from whap_console.obstacles import Obstacle
-from whap_console.paths import PUMA560_SKIN, SCENARIO_DIR
-from whap_console.scenario import (
+from whap_console.io import scenario as scenario_mod
+from whap_console.core.errors import ConfigError
+from whap_console.core.obstacles import Obstacle
+from whap_console.core.paths import PUMA560_SKIN, SCENARIO_DIR
+from whap_console.io.scenario import (
     Scenario, build_simulation, load_scenario, loads_scenario, orientation_toml, parse_scenario, rpy_to_matrix,
     same_scene, save_scenario, scenario_from_simulation, scenario_to_toml, shipped_scenarios,
     quaternion_wxyz_to_matrix)
-from whap_console.scenes import default_obstacles
-from whap_console.simulation import SimConfig
+from whap_console.sim.scenes import default_obstacles
+from whap_console.sim.simulation import SimConfig
 
 ROOT = Path(__file__).resolve().parent.parent
 SHIPPED = ["both_sides_forearm.toml", "fig6_pipe.toml", "hazardous_waste_cell.toml"]

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from whap_console.robot_model import RobotModel
-from whap_console.sensor_jacobian import SensorJacobian, sensor_rows_in_link
-from whap_console.sensor_skin import load_skin
+from whap_console.core.robot_model import RobotModel
+from whap_console.core.sensor_jacobian import SensorJacobian, sensor_rows_in_link
+from whap_console.core.sensor_skin import load_skin
 
 
 @pytest.mark.parametrize("rail", [False, True])

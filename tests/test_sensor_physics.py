@@ -13,10 +13,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from whap_console.errors import ConfigError
-from whap_console.obstacles import Obstacle, ObstacleArrays
-from whap_console.reproduce_fig3 import knee_distance, linear_fit_r2, run_fig3
-from whap_console.sensor_physics import (
+from whap_console.core.errors import ConfigError
+from whap_console.core.obstacles import Obstacle, ObstacleArrays
+from whap_console.tools.reproduce_fig3 import knee_distance, linear_fit_r2, run_fig3
+from whap_console.core.sensor_physics import (
     Calibration,
     SensorPhysics,
     SensorPhysicsParams,
@@ -229,7 +229,7 @@ def obstacles(draw):
     if kind == "cylinder":
         return Obstacle.cylinder("c", pos, axis, draw(_size) * 0.5, draw(_size) * 3)
     if kind == "box":
-        from whap_console.obstacles import rotation_with_z_along
+        from whap_console.core.obstacles import rotation_with_z_along
         return Obstacle.box("b", pos, [draw(_size) for _ in range(3)], rotation_with_z_along(axis))
     return Obstacle.plate("p", pos, axis, draw(_size) * 3, draw(_size) * 3, 0.005)
 
@@ -433,6 +433,6 @@ def test_median_cost_us_runs():
 
 
 def test_core_modules_do_not_import_viser():
-    code = ("import sys, whap_console.sensor_physics, whap_console.reproduce_fig3; "
+    code = ("import sys, whap_console.core.sensor_physics, whap_console.tools.reproduce_fig3; "
             "assert 'viser' not in sys.modules")
     subprocess.run([sys.executable, "-c", code], check=True, cwd=Path(__file__).resolve().parents[1])

@@ -4,11 +4,11 @@ import coal
 import numpy as np
 import pytest
 
-from whap_console.clearance import ClearanceModel
-from whap_console.errors import ConfigError
-from whap_console.paths import PUMA560_SKIN, URDF_DIR
-from whap_console.robot_model import RobotModel
-from whap_console.sensor_skin import load_skin
+from whap_console.core.clearance import ClearanceModel
+from whap_console.core.errors import ConfigError
+from whap_console.core.paths import PUMA560_SKIN, URDF_DIR
+from whap_console.core.robot_model import RobotModel
+from whap_console.core.sensor_skin import load_skin
 
 
 @pytest.fixture(scope="module")

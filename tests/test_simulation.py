@@ -2,8 +2,8 @@
 
 import numpy as np
 
-from whap_console.obstacles import Obstacle
-from whap_console.simulation import SimConfig, Simulation
+from whap_console.core.obstacles import Obstacle
+from whap_console.sim.simulation import SimConfig, Simulation
 
 TWIST = np.array([0.0, 0.15, 0.05, 0.0, 0.0, 0.1])
 
@@ -31,7 +31,7 @@ def test_zero_command_zero_motion_next_to_obstacle():
     sim = Simulation.default()
     q0 = sim.q.copy()
     # put the pipe inside d_min of the forearm
-    from whap_console.scenes import fig6_pipe
+    from whap_console.sim.scenes import fig6_pipe
 
     sim.set_obstacles([fig6_pipe(sim.robot, sim.skin, gap=0.02, rest_gap=0.02)])
     for _ in range(100):

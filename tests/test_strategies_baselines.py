@@ -11,11 +11,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from whap_console.strategies.base import ControlContext
-from whap_console.strategies.ls_repulsion import LeastSquaresRepulsion, null_space_basis
-from whap_console.strategies.passthrough import Passthrough, limit_joint_speed, ratio_gains
-from whap_console.strategies.qp_damper import QPVelocityDamper
-from whap_console.strategies.uniform_slowdown import UniformSlowdown
+from whap_console.core.strategies.base import ControlContext
+from whap_console.core.strategies.ls_repulsion import LeastSquaresRepulsion, null_space_basis
+from whap_console.core.strategies.passthrough import Passthrough, limit_joint_speed, ratio_gains
+from whap_console.core.strategies.qp_damper import QPVelocityDamper
+from whap_console.core.strategies.uniform_slowdown import UniformSlowdown
 
 D_MIN, D_MAX, D_FAR = 0.030, 0.100, 1.0  # [m]
 

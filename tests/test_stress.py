@@ -8,8 +8,8 @@ import sys
 import numpy as np
 import pytest
 
-from whap_console.obstacles import ObstacleArrays, signed_distance_and_closest_point
-from whap_console.stress import (EPISODE_STEPS, SCENARIOS, START_CLEARANCE, generate_episode, make_simulation,
+from whap_console.core.obstacles import ObstacleArrays, signed_distance_and_closest_point
+from whap_console.tools.stress import (EPISODE_STEPS, SCENARIOS, START_CLEARANCE, generate_episode, make_simulation,
                                  replay_episode, run_stress)
 
 
@@ -117,7 +117,7 @@ def test_soak_smoke():
 def test_ideal_sensor_and_custom_skin_campaign_is_recorded_and_replays(tmp_path):
     """``--sensor ideal --skin FILE``: the workers build the same simulation as the parent (serial = parallel),
     the report says which skin and sensor model it measured, and contacts replay with the same options."""
-    from whap_console.paths import URDF_DIR
+    from whap_console.core.paths import URDF_DIR
 
     dense = URDF_DIR / "puma560_skin_dense.toml"
     a = run_stress(4, tmp_path / "a", workers=1, seed=2, progress=None, skin=dense, sensor="ideal")

@@ -8,8 +8,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from whap_console.errors import WhapError
-from whap_console.whap_filter import (
+from whap_console.core.errors import WhapError
+from whap_console.core.whap_filter import (
     WhapFilterInputError,
     filter_gain,
     whap_filter_eq8,

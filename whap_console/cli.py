@@ -11,7 +11,7 @@ import json
 import sys
 from pathlib import Path
 
-from .errors import WhapError
+from whap_console.core.errors import WhapError
 
 
 class _Parser(argparse.ArgumentParser):
@@ -107,7 +107,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _info(args) -> int:
-    from .info import describe
+    from whap_console.tools.info import describe
 
     info = describe(args.scenario)
     if args.json:
@@ -125,7 +125,7 @@ def _info(args) -> int:
 def _dispatch(args) -> int:
     cmd = args.command or "console"
     if cmd == "console":
-        from .ui.console import run_console
+        from whap_console.console.app import run_console
 
         return run_console(host=args.host, port=args.port, input_port=args.input_port, token=args.token,
                            scenario=args.scenario, record=args.record, rate=args.rate)
@@ -133,48 +133,48 @@ def _dispatch(args) -> int:
         return _info(args)
     if cmd == "reproduce":
         if args.figure == "fig3":
-            from .reproduce_fig3 import run_fig3
+            from whap_console.tools.reproduce_fig3 import run_fig3
 
             run_fig3(args.out)
         else:
-            from .reproduce_fig6 import run_fig6
+            from whap_console.tools.reproduce_fig6 import run_fig6
 
             run_fig6(args.out)
         return 0
     if cmd == "bench":
-        from .bench import run_bench
+        from whap_console.tools.bench import run_bench
 
         return run_bench(as_json=args.json, quick=args.quick)
     if cmd == "compare":
-        from .compare import run_compare
+        from whap_console.tools.compare import run_compare
 
         strategies = args.strategies.split(",") if args.strategies else None
         run_compare(args.out, strategies=strategies)
         return 0
     if cmd == "stress":
-        from .stress import run_stress
+        from whap_console.tools.stress import run_stress
 
         run_stress(args.episodes, args.out, workers=args.workers, strategies=args.strategies.split(","),
                    seed=args.seed, skin=args.skin, sensor=args.sensor, calibration=args.calibration)
         return 0
     if cmd == "validate":
-        from .scenario import load_scenario
+        from whap_console.io.scenario import load_scenario
 
         sc = load_scenario(args.file)
         print(f"{args.file}: ok ({len(sc.obstacles)} obstacles, strategy {sc.config.strategy})")
         return 0
     if cmd == "plot":
-        from .plot_recording import plot_recording
+        from whap_console.tools.plot_recording import plot_recording
 
         for f in plot_recording(args.file, args.out):
             print(f)
         return 0
     if cmd == "soak":
-        from .soak import run_soak
+        from whap_console.tools.soak import run_soak
 
         return run_soak(args.seconds, args.rate, as_json=args.json)
     if cmd == "coverage":
-        from .coverage import run_coverage
+        from whap_console.tools.coverage import run_coverage
 
         run_coverage(args.skin, pose=args.pose, grid=args.grid, out_dir=args.out,
                      kinds=args.kinds.split(",") if args.kinds else None)

@@ -1,0 +1,771 @@
+"""The browser console: control loop + viser server + input server, and ``run_console`` for the CLI.
+
+Threads (all stopped and joined by :meth:`Console.stop`):
+
+* ``whap-control-loop`` (:class:`~whap_console.sim.loop.ControlLoop`) — owns the simulation, steps it at the
+  control rate (100 Hz default). Its snapshot subscriber here is cheap: it copies the plotted signals into ring
+  buffers (:class:`~.plots.PlotHistory`), keeps the scene events, feeds the recorder and keeps the
+  simulation's twist frame equal to the arbiter's (a gamepad button may toggle it).
+* ``whap-console-ui`` — the UI thread: at ``scene_hz`` (40 Hz) it reads ``loop.latest()`` and updates the 3-D
+  scene inside ``server.atomic()`` (link poses from pinocchio, 49 sensor colours; ~0.25 ms), applies scene
+  events (obstacles), and at ``plot_hz`` (10 Hz) refreshes the plots and the status text of every browser.
+  Keeping the viser work off the loop thread keeps the control period free of websocket jitter.
+* viser's server thread (+ its callback thread pool) and the input server's thread
+  (:class:`~whap_console.console.input.InputServer`, the gamepad/keyboard page).
+
+GUI callbacks (viser's thread pool) only post commands to the loop (or to the thread-safe input arbiter).
+
+Who drives: one :class:`~whap_console.console.input.InputArbiter` decides. Each browser is an arbiter client
+(``viser-<id>``, its embedded input page shares the identity through a link key). Without ``--token`` the first
+browser to connect drives; with a token nobody drives until someone presses *Take control* with it. Others are
+viewers; a driver's disconnect zeroes the twist (the arbiter reports "no driver").
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import signal
+import sys
+import threading
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from whap_console.console.input import InputArbiter, InputServer, SpaceMouseSource
+from whap_console.sim.loop import Call, ControlLoop, SetEnabled, SetFrame, UpdateObstacle
+from whap_console.core.obstacles import Obstacle
+from whap_console.core.robot_model import RobotModel
+from whap_console.sim.simulation import Simulation
+from whap_console.console.panel import ClientPanel
+from whap_console.console.plots import PlotHistory
+from whap_console.console.scene import SceneView
+from whap_console.core.rotations import rotation_from_wxyz
+
+_WILDCARD = ("", "0.0.0.0", "::", "[::]")
+
+
+def is_loopback(host: str) -> bool:
+    if host in ("localhost",):
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False
+
+
+def lan_address() -> str:
+    """This machine's address on its default route (no packet is sent), for pages served on a wildcard bind;
+    127.0.0.1 when there is none."""
+    import socket
+
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        sock.connect(("10.255.255.255", 1))
+        return sock.getsockname()[0]
+    except OSError:
+        return "127.0.0.1"
+    finally:
+        sock.close()
+
+
+def _optional(module: str):
+    import importlib
+
+    try:
+        return importlib.import_module(module)
+    except ImportError:
+        return None
+
+
+class Console:
+    """The whole console, startable and stoppable from tests without blocking.
+
+    Args:
+        host, port: viser bind address (default loopback; ``port=0`` = any free port, see :attr:`port`).
+        input_port: port of the gamepad/keyboard input page (0 = free).
+        token: secret needed to take control (recommended when binding beyond loopback).
+        scenario: scenario TOML file (:mod:`whap_console.io.scenario`), else the built-in PUMA + pipe scene.
+        record: record the session to this file (:mod:`whap_console.io.recording`, when available).
+        rate: control rate [Hz] (default: the scenario's, else 100 Hz).
+        sim: an already built :class:`Simulation` (tests); overrides ``scenario``.
+        scene_hz, plot_hz: UI refresh rates [Hz].
+    """
+
+    def __init__(self, host: str = "127.0.0.1", port: int = 8080, input_port: int = 0, token: str | None = None,
+                 scenario: str | Path | None = None, record: str | Path | None = None, rate: float | None = None,
+                 sim: Simulation | None = None, scene_hz: float = 40.0, plot_hz: float = 10.0,
+                 verbose: bool = False):
+        self.host = host
+        self.requested_port = int(port)
+        self.input_port = int(input_port)
+        self.token = token or None
+        self.scenario_path = Path(scenario) if scenario else None
+        self.record_path = Path(record) if record else None
+        self.rate = rate
+        self.scene_hz = float(scene_hz)
+        self.plot_hz = float(plot_hz)
+        self.verbose = verbose
+        self.scenario_module = _optional("whap_console.io.scenario")
+        self.faults_module = _optional("whap_console.core.faults")
+        self.recording_module = _optional("whap_console.io.recording")
+        self.start_q = None
+        self.sim = sim if sim is not None else self._build_sim()
+        self.calibration = self.sim.calibration
+        self.v_far = float(self.sim.physics.v_far)
+        self.injector = self.monitor = None
+        if self.faults_module is not None and self.sim.fault_monitor is None:
+            self.injector, self.monitor = self.faults_module.install_faults(self.sim)
+        elif self.sim.fault_monitor is not None:
+            self.injector, self.monitor = self.sim.fault_injector, self.sim.fault_monitor
+        self.arbiter = InputArbiter(token=self.token, auto_driver=self.token is None)
+        self.arbiter.set_frame(self.sim.config.twist_frame)
+        self.loop = ControlLoop(self.sim, rate_hz=1.0 / self.sim.config.dt, input_source=self.arbiter)
+        self.history = PlotHistory(self.sim.robot.n, self.sim.skin.count)
+        self.obstacles: list[Obstacle] = [o.copy() for o in self.sim.obstacles]
+        self.server = None
+        self.input_server = None
+        self.spacemouse = None
+        self.scene: SceneView | None = None
+        self.panels: dict[int, ClientPanel] = {}
+        self._panels_lock = threading.RLock()
+        self._events: list = []
+        self._events_lock = threading.Lock()
+        self._moves: dict[str, tuple] = {}
+        self._moves_lock = threading.Lock()
+        self._moves_posted = False
+        self._ui_thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._obstacle_counter = 0
+        self._driver_lock = threading.Lock()
+        self._last_driver = None
+        self.ui_stats: dict = {"scene_hz": 0.0, "scene_update_ms": 0.0}
+        self.errors: list[str] = []
+        self.recorder = None
+        self.replay = None
+        self._started = False
+
+    # --- construction ---------------------------------------------------------------------------------------
+    def _build_sim(self) -> Simulation:
+        if self.scenario_path is not None:
+            if self.scenario_module is None:
+                from whap_console.core.errors import ConfigError
+
+                raise ConfigError(self.scenario_path, None, "scenario files need whap_console.io.scenario")
+            sc = self.scenario_module.load_scenario(self.scenario_path)
+            if self.rate:
+                sc.config = replace(sc.config, dt=1.0 / float(self.rate))
+            self.start_q = None if sc.start_pose is None else tuple(float(v) for v in sc.start_pose)
+            self.scenario = sc
+            return self.scenario_module.build_simulation(sc)
+        self.scenario = None
+        changes = {"dt": 1.0 / float(self.rate)} if self.rate else {}
+        return Simulation.default(**changes)
+
+    @staticmethod
+    def arbiter_key(client_id: int) -> str:
+        return f"viser-{client_id}"
+
+    @property
+    def port(self) -> int:
+        return self.server.get_port()
+
+    @property
+    def url_host(self) -> str:
+        if self.host in _WILDCARD:
+            return "127.0.0.1"
+        return f"[{self.host}]" if ":" in self.host and not self.host.startswith("[") else self.host
+
+    @property
+    def url(self) -> str:
+        return f"http://{self.url_host}:{self.port}"
+
+    @property
+    def public_host(self) -> str:
+        """The host name browsers use for the embedded input page: the bind address, or on a wildcard bind
+        this machine's LAN address (so that remote browsers reach it too)."""
+        if self.host in _WILDCARD:
+            if not hasattr(self, "_lan"):
+                self._lan = lan_address()
+            return self._lan
+        return self.url_host
+
+    def input_iframe_html(self, link: str) -> str:
+        """The ``<iframe>`` of the gamepad/keyboard page, acting as the browser's arbiter identity (link key;
+        the token is never put in the URL: the page asks for it when taking control)."""
+        if self.input_server is None:
+            return "<small>input page unavailable</small>"
+        return self.input_server.iframe_html(link=link, host=self.public_host, height_px=330)
+
+    # --- lifecycle ------------------------------------------------------------------------------------------
+    def start(self) -> "Console":
+        if self._started:
+            return self
+        import viser
+
+        self._stop.clear()
+        try:
+            self.server = viser.ViserServer(host=self.host, port=self.requested_port, verbose=self.verbose)
+            port = self.server.get_port()
+            origins = {f"http://127.0.0.1:{port}", f"http://localhost:{port}"}
+            origins.add(f"http://{self.public_host}:{port}")
+            self.input_server = InputServer(self.arbiter, host=self.host, port=self.input_port,
+                                            allowed_origins=sorted(origins)).start()
+            self.spacemouse = SpaceMouseSource(self.arbiter)
+            if not self.spacemouse.start():  # no pyspacemouse / no device: the source stays silent
+                self.spacemouse = None
+            self._build_scene()
+            self.loop.subscribe(self._on_snapshot)
+            if self.record_path is not None:
+                self.start_recording(self.record_path)
+            self.server.on_client_connect(self._on_connect)
+            self.server.on_client_disconnect(self._on_disconnect)
+            self._ui_thread = threading.Thread(target=self._ui_run, name="whap-console-ui", daemon=True)
+            self._ui_thread.start()
+            self.loop.start()
+        except BaseException:
+            self.stop()
+            raise
+        self._started = True
+        return self
+
+    def _build_scene(self) -> None:
+        s = self.server
+        s.gui.configure_theme(dark_mode=False, show_share_button=False, brand_color=(40, 90, 160),
+                              control_width="medium")
+        try:
+            s.gui.set_panel_label("whap-console")
+        except Exception:
+            pass
+        # from the side the forearm's sensed inner face and the default pipe are seen from
+        s.initial_camera.position = (-0.45, 1.25, 1.45)
+        s.initial_camera.look_at = (0.30, -0.10, 0.80)
+        try:  # controls docked left, plots docked right (ClientPanel), the 3-D view in between
+            s.gui.main_panel.dock_left()
+            s.gui.main_panel.set_width(330)
+        except Exception:
+            pass
+        robot_ui = RobotModel(self.sim.robot.urdf_path, tool_frame=self.sim.robot.tool_frame)
+        self.scene = SceneView(s, robot_ui, self.sim.skin, self.calibration, self.v_far,
+                               sim_joint_names=self.sim.robot.joint_names)
+        self.scene.build()
+        self.scene.on_drag = self._on_drag
+        self.scene.set_obstacles(self.obstacles)
+        self.scene.update(self.sim.q, None)
+
+    def stop(self) -> None:
+        """Stop everything (idempotent): UI thread, control loop, recorder, input server, viser server."""
+        self._stop.set()
+        if self._ui_thread is not None:
+            self._ui_thread.join(3.0)
+            self._ui_thread = None
+        self.loop.stop()
+        self.stop_recording()
+        if self.spacemouse is not None:
+            self.spacemouse.stop()
+            self.spacemouse = None
+        if self.input_server is not None:
+            self.input_server.stop()
+            self.input_server = None
+        if self.server is not None:
+            try:
+                self.server.stop()
+            finally:
+                pass
+        self._started = False
+
+    def __enter__(self) -> "Console":
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+    # --- clients --------------------------------------------------------------------------------------------
+    def _on_connect(self, client) -> None:
+        if self._stop.is_set():
+            return
+        try:
+            client.camera.up_direction = (0.0, 0.0, 1.0)
+        except Exception:
+            pass
+        panel = ClientPanel(self, client)
+        with self._panels_lock:
+            self.panels[client.client_id] = panel
+        self.sync_panels()
+
+    def _on_disconnect(self, client) -> None:
+        with self._panels_lock:
+            panel = self.panels.pop(client.client_id, None)
+        if panel is not None:
+            panel.close()  # the arbiter zeroes the twist if it was the driver
+        else:
+            self.arbiter.disconnect(self.arbiter_key(client.client_id))
+        if not self._stop.is_set():
+            self.sync_panels()
+
+    def _panel_list(self) -> list[ClientPanel]:
+        with self._panels_lock:
+            return [p for p in self.panels.values() if p.ready and not p.removed]
+
+    def _check_driver_change(self) -> None:
+        """A new driver (or none) starts with motion off: Enable motion is a deliberate act of the driver."""
+        with self._driver_lock:
+            driver = self.arbiter.driver
+            if driver != self._last_driver:
+                if self._last_driver is not None:
+                    self.loop.post(SetEnabled(False))
+                self._last_driver = driver
+
+    def sync_panels(self) -> None:
+        self._check_driver_change()
+        for p in self._panel_list():
+            try:
+                p.sync()
+            except Exception as exc:  # a browser that just left
+                self._error(f"panel sync: {exc}")
+
+    def current_frame(self) -> str:
+        return self.arbiter.frame
+
+    def current_strategy(self) -> str:
+        snap = self.loop.latest()
+        return snap.strategy if snap is not None else self.sim.config.strategy
+
+    def may_drive(self, client_id: int | None) -> bool:
+        return client_id is not None and self.arbiter.is_driver(self.arbiter_key(client_id)) and self.replay is None
+
+    # --- obstacles ------------------------------------------------------------------------------------------
+    def _on_drag(self, name: str, client_id, phase: str, wxyz: np.ndarray, position: np.ndarray) -> bool:
+        """A gizmo moved (viser event loop). Accepted from the driver only; coalesced into one loop command."""
+        if not self.may_drive(client_id):
+            return False
+        with self._moves_lock:
+            self._moves[name] = (tuple(float(v) for v in position), rotation_from_wxyz(wxyz))
+            post = not self._moves_posted
+            self._moves_posted = True
+        if post:
+            self.loop.post(Call(self._apply_moves, "obstacle drag"))
+        return True
+
+    def _apply_moves(self, loop: ControlLoop) -> None:
+        """Loop thread: apply the latest pose of every dragged obstacle."""
+        with self._moves_lock:
+            moves, self._moves = self._moves, {}
+            self._moves_posted = False
+        for name, (pos, rot) in moves.items():
+            if any(o.name == name for o in loop.sim.obstacles):
+                kind = next(o.kind for o in loop.sim.obstacles if o.name == name)
+                UpdateObstacle(name, position_in_world=pos,
+                               rotation_obstacle_to_world=None if kind == "sphere" else rot).apply(loop)
+
+    def new_obstacle(self, label: str) -> Obstacle:
+        """A new obstacle of GUI kind ``label`` (pipe, sphere, box, plate) with a unique name, in front of the arm."""
+        names = {o.name for o in self.obstacles}
+        while True:
+            self._obstacle_counter += 1
+            name = f"{label}{self._obstacle_counter}"
+            if name not in names:
+                break
+        if label == "pipe":
+            return Obstacle.cylinder(name, (0.65, 0.35, 0.55), (0.0, 1.0, 0.0), 0.03, 0.6)
+        if label == "sphere":
+            return Obstacle.sphere(name, (0.55, -0.45, 0.95), 0.06)
+        if label == "box":
+            return Obstacle.box(name, (0.7, -0.35, 0.25), (0.25, 0.25, 0.25))
+        return Obstacle.plate(name, (0.95, 0.0, 0.8), (-1.0, 0.0, 0.0), 0.8, 0.8, 0.01)
+
+    def download_scenario(self, client) -> None:
+        mod = self.scenario_module
+        if mod is None:
+            return
+
+        def fn(loop: ControlLoop) -> None:
+            sc = mod.scenario_from_simulation(loop.sim, name="saved", description="saved from whap-console")
+            text = mod.scenario_to_toml(sc)
+            client.send_file_download("whap_scene.toml", text.encode("utf-8"))
+
+        self.loop.post(Call(fn, "download scenario"))
+
+    # --- faults ---------------------------------------------------------------------------------------------
+    @property
+    def faults_available(self) -> bool:
+        return self.injector is not None and self.monitor is not None
+
+    def post_fault_action(self, action: str, index: int, kind: str, value: float) -> None:
+        inj, mon = self.injector, self.monitor
+        if inj is None or mon is None:
+            return
+
+        def fn(loop: ControlLoop) -> None:
+            if action == "inject":
+                inj.inject(index, kind, value if kind == "offset" else None)
+            elif action == "clear":
+                inj.clear(index)
+                mon.clear(index)
+            elif action == "bypass":
+                mon.bypass(index)
+            elif action == "unbypass":
+                mon.unbypass(index)
+
+        self.loop.post(Call(fn, f"fault {action}"))
+
+    # --- recording / replay (optional module) ----------------------------------------------------------------
+    @property
+    def recording_available(self) -> bool:
+        return self.recording_module is not None and hasattr(self.recording_module, "Recorder")
+
+    @property
+    def recording(self) -> bool:
+        return self.recorder is not None
+
+    def start_recording(self, path) -> None:
+        """Start recording to ``path`` (the Recorder is created in the loop thread, where the simulation lives;
+        :meth:`_on_snapshot` appends every step)."""
+        if not self.recording_available:
+            sys.stderr.write("whap-console: warning: recording is not available in this build; not recording\n")
+            return
+        mod = self.recording_module
+        path = Path(path)
+        done = threading.Event()
+        err: list = []
+
+        def fn(loop: ControlLoop) -> None:
+            try:
+                self.recorder = mod.Recorder(path, loop.sim, getattr(self, "scenario", None))
+            except Exception as exc:  # e.g. the folder does not exist
+                err.append(exc)
+            finally:
+                done.set()
+
+        if self.loop._thread is None:  # not running yet (--record at start-up): create it here
+            fn(self.loop)
+        else:
+            self.loop.post(Call(fn, "start recording"))
+            done.wait(2.0)
+        if err:
+            raise err[0]
+
+    def stop_recording(self) -> Path | None:
+        rec, self.recorder = self.recorder, None
+        if rec is None:
+            return None
+        try:
+            return rec.close()
+        except Exception as exc:
+            self._error(f"recorder: {exc}")
+            return None
+
+    def toggle_recording(self, panel) -> None:
+        if self.recording:
+            path = self.stop_recording()
+            if path is not None:
+                panel.notify("Recording saved", str(path), "green")
+                try:
+                    panel.client.send_file_download(Path(path).name, Path(path).read_bytes())
+                except Exception as exc:
+                    self._error(f"download: {exc}")
+        else:
+            text = panel.replay_path.value.strip()
+            path = Path(text) if text else Path.cwd() / time.strftime("whap-%Y%m%d-%H%M%S.whaprec")
+            try:
+                self.start_recording(path)
+                panel.notify("Recording", f"to {path}", "blue")
+            except Exception as exc:
+                panel.notify("Cannot record", str(exc), "red")
+        self.sync_panels()
+
+    def open_replay(self, path: str, panel) -> None:
+        """Replay a recording: the loop pauses, the scene and plots follow the recording."""
+        if not self.recording_available:
+            return
+        try:
+            rec = self.recording_module.load_recording(path.strip())
+        except Exception as exc:
+            panel.notify("Cannot open recording", str(exc), "red")
+            return
+        if rec.frames == 0:
+            panel.notify("Empty recording", path, "yellow")
+            return
+        self.loop.post(SetEnabled(False))  # leaving replay must not start the arm moving
+        self.loop.pause(True)
+        self.replay = Replay(self.recording_module.ReplayCursor(rec), rec, self.sim.skin.count)
+        self.sync_panels()
+
+    def replay_play(self, playing: bool) -> None:
+        r = self.replay
+        if r is not None:
+            r.cursor.play() if playing else r.cursor.pause()
+
+    def replay_seek(self, t: float) -> None:
+        r = self.replay
+        if r is not None:
+            r.cursor.seek_time(t)
+
+    def close_replay(self) -> None:
+        if self.replay is None:
+            return
+        self.replay = None
+        self.scene.set_obstacles(self.obstacles)
+        self.history.clear()
+        self.loop.pause(False)
+        self.sync_panels()
+
+    # --- loop thread ----------------------------------------------------------------------------------------
+    def _on_snapshot(self, snap) -> None:
+        """Control-loop subscriber: cheap book-keeping only (the UI thread does the viser work)."""
+        self.ui_stats["loop_thread_cpu_s"] = time.thread_time()
+        self.history.push(snap)
+        if snap.events:
+            with self._events_lock:
+                self._events.extend(snap.events)
+        frame = self.arbiter.frame
+        if frame != self.sim.config.twist_frame:
+            self.loop.post(SetFrame(frame))
+        rec = self.recorder
+        if rec is not None:
+            try:
+                rec.append(snap)
+            except Exception as exc:
+                self.recorder = None
+                self._error(f"recorder stopped: {exc}")
+
+    # --- UI thread ------------------------------------------------------------------------------------------
+    def _error(self, text: str) -> None:
+        if len(self.errors) < 200:
+            self.errors.append(text)
+
+    def _ui_run(self) -> None:
+        period = 1.0 / self.scene_hz
+        plot_period = 1.0 / self.plot_hz
+        next_t = time.perf_counter()
+        last_plot = last_sync = 0.0
+        last_snap = None
+        window_start, window_n = time.perf_counter(), 0
+        while not self._stop.is_set():
+            now = time.perf_counter()
+            try:
+                self._process_events()
+                replay = self.replay
+                if replay is not None:
+                    replay.advance(now, self.scene)
+                snap = self.current_snapshot()
+                if snap is not None and snap is not last_snap:
+                    t0 = time.perf_counter()
+                    self._update_scene(snap)
+                    self.ui_stats["scene_update_ms"] = (time.perf_counter() - t0) * 1000
+                    last_snap = snap
+                    window_n += 1
+                if now - last_plot >= plot_period:
+                    last_plot = now
+                    self._update_panels(snap)
+                if now - last_sync >= 0.25:
+                    last_sync = now
+                    self.sync_panels()
+            except Exception as exc:  # never let the UI thread die
+                self._error(f"ui: {type(exc).__name__}: {exc}")
+            self.ui_stats["ui_thread_cpu_s"] = time.thread_time()
+            if now - window_start >= 1.0:
+                self.ui_stats["scene_hz"] = window_n / (now - window_start)
+                window_start, window_n = now, 0
+            next_t += period
+            delay = next_t - time.perf_counter()
+            if delay < -period:
+                next_t = time.perf_counter()
+                delay = 0.0
+            self._stop.wait(max(delay, 0.0))
+
+    def current_snapshot(self):
+        if self.replay is not None:
+            return self.replay.current()
+        return self.loop.latest()
+
+    def _process_events(self) -> None:
+        with self._events_lock:
+            events, self._events = self._events, []
+        obstacles = None
+        for ev in events:
+            if ev and ev[0] == "obstacles":
+                obstacles = ev[1]
+        if obstacles is not None:
+            self.obstacles = [o.copy() for o in obstacles]
+            self.scene.set_obstacles(self.obstacles)
+            for p in self._panel_list():
+                p.refresh_obstacles()
+
+    @staticmethod
+    def _fault_masks(snap, m: int) -> tuple[np.ndarray, np.ndarray]:
+        faulted = np.zeros(m, bool)
+        bypassed = np.zeros(m, bool)
+        for f in snap.faults or ():
+            i = int(f[0])
+            if 0 <= i < m:
+                if len(f) >= 3 and f[2]:
+                    bypassed[i] = True
+                else:
+                    faulted[i] = True
+        return faulted, bypassed
+
+    def _update_scene(self, snap) -> None:
+        faulted, bypassed = self._fault_masks(snap, self.sim.skin.count)
+        self.scene.update(snap.q, snap.readings, faulted, bypassed, snap.closest_points)
+
+    def status_text(self, snap) -> str:
+        st = self.loop.stats
+        lines = []
+        if self.replay is not None:
+            lines.append(f"**REPLAY** {self.replay.describe()}")
+        lines.append(f"**Control** {st.rate_hz:.0f} Hz · step {st.step_time_median_ms:.2f} ms "
+                     f"(max {st.step_time_max_ms:.1f}) · overruns {st.overruns}")
+        if snap is None:
+            lines.append("waiting for the first step…")
+            return "  \n".join(lines)
+        clr = snap.clearance
+        clr_txt = f"{clr * 1000:.1f} mm" if np.isfinite(clr) else "—"
+        if len(snap.distance_estimate):
+            i = int(np.argmin(snap.distance_estimate))
+            near = f"**{self.sim.skin.names[i]}** ≈ {snap.distance_estimate[i] * 1000:.0f} mm"
+        else:
+            near = "—"
+        lines.append(f"**Clearance** {clr_txt} · nearest sensor {near}")
+        op = self.loop.operator
+        status = op.input_status
+        speed = float(np.linalg.norm(snap.qd_applied))
+        lines.append(f"**Motion** {'ENABLED' if op.enabled else 'off'} · input {self.arbiter.active_source}: "
+                     f"{status} · frame {self.arbiter.frame} · {snap.strategy} · |q̇| {speed:.2f} rad/s · "
+                     f"t {snap.t:.1f} s")
+        warn = []
+        if snap.near_singular:
+            warn.append("near singularity")
+        if np.any(snap.at_limit):
+            names = [self.sim.robot.joint_names[j] for j in np.flatnonzero(snap.at_limit)]
+            warn.append("joint limit " + ", ".join(names))
+        if snap.faults:
+            items = []
+            for f in snap.faults:
+                name = self.sim.skin.names[int(f[0])] if 0 <= int(f[0]) < self.sim.skin.count else str(f[0])
+                kind = f[1] if len(f) > 1 else "fault"
+                items.append(f"{name} ({kind}{', BYPASSED' if len(f) > 2 and f[2] else ''})")
+            warn.append("sensor fault " + ", ".join(items))
+        if status in ("input lost", "rearm deadman"):
+            warn.append(f"input: {status}")
+        if np.isfinite(clr) and clr <= self.calibration.d_min:
+            warn.append(f"clearance below d_min ({self.calibration.d_min * 1000:.0f} mm)")
+        if self.loop.errors:
+            warn.append(f"loop error: {self.loop.errors[-1]}")
+        if warn:
+            lines.append("⚠ " + " · ".join(warn))
+        else:
+            lines.append("no warnings")
+        return "  \n".join(lines)
+
+    def _fault_text(self, snap) -> str:
+        if snap is None or not snap.faults:
+            injected = self.injector.active if self.injector is not None else {}
+            if injected:
+                return "Injected: " + ", ".join(f"{self.sim.skin.names[i]} {k}" for i, (k, _) in injected.items())
+            return "No faults."
+        rows = []
+        for f in snap.faults:
+            i = int(f[0])
+            rows.append(f"- {self.sim.skin.names[i]}: {f[1] if len(f) > 1 else 'fault'}"
+                        f"{' — **bypassed** (ignored!)' if len(f) > 2 and f[2] else ' — fail-safe (d_min)'}")
+        return "\n".join(rows)
+
+    def _update_panels(self, snap) -> None:
+        text = self.status_text(snap)
+        fault_text = self._fault_text(snap) if self.faults_available else None
+        replay = self.replay
+        arrays = replay.plot_arrays(self.calibration) if replay is not None else self.history.arrays()
+        version = None if replay is not None else self.history.version
+        for p in self._panel_list():
+            try:
+                p.update_status(text, fault_text)
+                p.update_plots(arrays, version)
+            except Exception as exc:
+                self._error(f"panel update: {exc}")
+
+
+class Replay:
+    """Console-side replay state: a :class:`whap_console.io.recording.ReplayCursor` advanced by the UI thread."""
+
+    def __init__(self, cursor, recording, m: int):
+        self.cursor = cursor
+        self.recording = recording
+        self.m = m
+        self._last_wall: float | None = None
+
+    def advance(self, now: float, scene) -> None:
+        if self._last_wall is not None:
+            self.cursor.advance(now - self._last_wall)
+        self._last_wall = now
+        if self.cursor.obstacles_changed():
+            scene.set_obstacles(self.cursor.obstacles())
+
+    def current(self):
+        return self.cursor.snapshot()
+
+    @property
+    def time(self) -> float:
+        return self.cursor.time
+
+    def describe(self) -> str:
+        c = self.cursor
+        name = self.recording.path.name if self.recording.path is not None else "recording"
+        return (f"{name}: {c.time:.2f} / {self.recording.duration:.2f} s, "
+                f"{'playing' if c.playing else 'paused'}")
+
+    def plot_arrays(self, calibration, window_s: float = 8.0, rate_hz: float = 25.0) -> dict:
+        rec, i = self.recording, self.cursor.index
+        a = rec.arrays
+        step = max(1, int(round(1.0 / (rate_hz * rec.dt))))
+        lo = max(0, i - int(window_s / rec.dt))
+        idx = np.arange(lo, i + 1)[::-1][::step][::-1]
+        readings = a["readings"][idx]
+        cal = rec.calibration()
+        return dict(t=rec.elapsed()[idx], readings=readings, gain=a["gain"][idx], qd_ref=a["qd_ref"][idx],
+                    qd_f=a["qd_filtered"][idx], clearance=a["clearance"][idx] * 1000.0,
+                    nearest=np.min(cal.distance_estimate(readings), axis=1) * 1000.0)
+
+
+# --- CLI entry ------------------------------------------------------------------------------------------------
+def run_console(host: str = "127.0.0.1", port: int = 8080, input_port: int = 0, token: str | None = None,
+                scenario=None, record=None, rate: float | None = None) -> int:
+    """Start the console, print its address, block until Ctrl-C (or SIGTERM), stop cleanly, return 0."""
+    if not is_loopback(host):
+        sys.stderr.write(f"whap-console: warning: binding {host!r} exposes the console beyond this machine"
+                         + ("" if token else "; anyone who can reach it may drive the arm — use --token") + "\n")
+    console = Console(host=host, port=port, input_port=input_port, token=token, scenario=scenario, record=record,
+                      rate=rate)
+    stop = threading.Event()
+
+    def on_signal(signum, frame) -> None:
+        stop.set()
+
+    old = {}
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        try:
+            old[sig] = signal.signal(sig, on_signal)
+        except (ValueError, OSError):  # not the main thread
+            pass
+    try:
+        console.start()
+        if port and console.port != port:
+            sys.stderr.write(f"whap-console: port {port} is busy, using {console.port}\n")
+        print(f"whap-console: open {console.url}  (input page on port {console.input_server.port}; Ctrl-C stops)",
+              flush=True)
+        if host in _WILDCARD:
+            print(f"whap-console: from other machines: http://{console.public_host}:{console.port}", flush=True)
+        while not stop.wait(0.5):
+            pass
+    except KeyboardInterrupt:
+        pass
+    finally:
+        recording = console.recorder.path if console.recorder is not None else None
+        console.stop()
+        for sig, h in old.items():
+            signal.signal(sig, h)
+    if recording is not None and Path(recording).exists():
+        print(f"whap-console: recording saved to {recording}", flush=True)
+    print("whap-console: stopped", flush=True)
+    return 0

@@ -1,0 +1,553 @@
+"""One browser's control panel (viser GUI), built when the browser connects.
+
+Every browser gets its own panel (``client.gui``) so that exactly one of them can drive while the others see a
+read-only mirror (their inputs are disabled and, should a message arrive anyway, refused here):
+
+* **Status** — role, control rate, loop time, clearance, nearest sensor, warnings; the sensor-colour legend.
+* **Control** — *Take control* (with the token when the console has one) / *Release*, the input source
+  (sliders / gamepad / keyboard / spacemouse) and the embedded gamepad/keyboard page (an ``<iframe>`` of the
+  :class:`~whap_console.console.input.InputServer`, linked to this browser's arbiter identity).
+* **Motion** — **Enable motion** (off at start), **STOP** (anyone may stop), world/tool frame, speed scale and
+  the maximum speeds, six twist sliders (fractions of the maximum speed).
+* **Pose & strategy** — named poses (qz qr qs qn home), reset, the avoidance strategy.
+* **Obstacles** — select, add (pipe, sphere, box, plate), remove, position and size; drag in the 3-D view with
+  the gizmo; show the clearance line; download the scene as a scenario file.
+* **Faults** (when :mod:`whap_console.core.faults` is installed) — inject dead/stuck/noisy/offset, clear, bypass.
+* **Record / replay** (when :mod:`whap_console.io.recording` is available).
+* A second, dockable **Plots** panel with the live uPlots (:mod:`.plots`).
+
+Rule: callbacks only *post* commands to the control loop (:mod:`whap_console.sim.loop`) or to the thread-safe
+input arbiter; they never touch the simulation. Programmatic value changes (``client_id is None``, e.g. the
+UI thread mirroring the loop state) are ignored by the callbacks.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from whap_console.sim.loop import (AddObstacle, RemoveObstacle, ResetSim, SetEnabled, SetFrame, SetPose, SetSliderTwist,
+                    SetSpeed, SetStrategy, Stop, UpdateObstacle)
+from whap_console.core.strategies.registry import STRATEGIES, strategy_names
+from whap_console.console import colors
+from whap_console.console.plots import PlotPanel
+
+if TYPE_CHECKING:  # pragma: no cover
+    from whap_console.console.app import Console
+
+AXES = ("vx", "vy", "vz", "wx", "wy", "wz")
+AXIS_LABELS = ("vx", "vy", "vz", "ωx", "ωy", "ωz")
+POSES = ("qz", "qr", "qs", "qn", "home")
+OBSTACLE_KINDS = {"pipe": "cylinder", "sphere": "sphere", "box": "box", "plate": "plate"}
+FAULT_KINDS = ("dead", "stuck", "noisy", "offset")
+ROLE_DRIVER = "driver"
+ROLE_VIEWER = "viewer"
+EDIT_GRACE_S = 1.5  # [s] a control the user just changed is not overwritten by the mirrored state
+
+
+class ClientPanel:
+    """The GUI of one connected browser. Created by :class:`~whap_console.console.app.Console` on connect."""
+
+    def __init__(self, app: "Console", client):
+        self.app = app
+        self.client = client
+        self.client_id = client.client_id
+        self.key = app.arbiter_key(client.client_id)
+        self.link = app.arbiter.connect(self.key)
+        self.ready = False
+        self.removed = False
+        self._lock = threading.RLock()
+        self._role = None
+        self._selected: str | None = None
+        self._obstacle_names: tuple = ()
+        self._driver_inputs: list = []
+        self._last_fault_text = None
+        self._touched: dict[int, float] = {}
+        try:
+            self.build()
+        except BaseException:
+            app.arbiter.disconnect(self.key)
+            raise
+        self.ready = True
+        self.sync(force=True)
+
+    # --- identity / permission ---------------------------------------------------------------------------
+    @property
+    def is_driver(self) -> bool:
+        return self.app.arbiter.is_driver(self.key)
+
+    def _from_user(self, event) -> bool:
+        """True for a real browser event (programmatic value changes carry no client id)."""
+        return event is not None and event.client_id is not None
+
+    def _touch(self, handle) -> None:
+        """Remember a user edit: :meth:`sync` leaves that control alone for ``EDIT_GRACE_S`` so the loop can
+        apply the command first (otherwise a slow cycle would briefly flip the control back)."""
+        self._touched[id(handle)] = time.monotonic()
+
+    def _recently_edited(self, handle) -> bool:
+        t = self._touched.get(id(handle))
+        return t is not None and time.monotonic() - t < EDIT_GRACE_S
+
+    def _driver_only(self, event) -> bool:
+        if not self._from_user(event):
+            return False
+        if self.is_driver:
+            self._touch(event.target)
+            return True
+        self.notify("View only", "Another browser is driving. Press “Take control” first.", "yellow")
+        self.sync(force=True)  # put the mirrored values back
+        return False
+
+    def notify(self, title: str, body: str, color: str = "blue") -> None:
+        try:
+            self.client.add_notification(title, body, auto_close_seconds=4.0, color=color)
+        except Exception:  # the browser may have gone
+            pass
+
+    # --- building ----------------------------------------------------------------------------------------
+    def build(self) -> None:
+        app, gui = self.app, self.client.gui
+        op = app.loop.operator
+        with gui.add_folder("Status", order=1):
+            self.status_md = gui.add_markdown("starting…")
+            gui.add_html(colors.legend_html(app.calibration.d_min, app.calibration.d_max))
+
+        with gui.add_folder("Control", order=2):
+            self.role_md = gui.add_markdown("")
+            self.token_text = gui.add_text("Token", "", visible=app.arbiter.token_required,
+                                           hint="The console was started with --token: enter it to drive.")
+            self.take_btn = gui.add_button("Take control", color="blue", icon=None,
+                                           hint="Become the one browser that drives (others become viewers).")
+            self.release_btn = gui.add_button("Release control", hint="Stop driving; nobody drives then.")
+            self.source_dd = gui.add_dropdown("Input source", ("sliders", "gamepad", "keyboard", "spacemouse"),
+                                              initial_value=app.arbiter.active_source)
+            with gui.add_folder("Gamepad / keyboard page", expand_by_default=False):
+                self.input_html = gui.add_html(app.input_iframe_html(self.link))
+
+        with gui.add_folder("Motion", order=3):
+            self.enable_cb = gui.add_checkbox("Enable motion", op.enabled,
+                                              hint="Off: the arm never moves, whatever the input says.")
+            self.stop_btn = gui.add_button("STOP", color="red", hint="Zero the twist now (anyone may stop).")
+            self.frame_dd = gui.add_dropdown("Twist frame", ("world", "tool"),
+                                             initial_value=app.sim.config.twist_frame)
+            self.speed_sl = gui.add_slider("Speed scale", 0.0, 1.0, 0.05, op.speed_scale)
+            self.vmax_num = gui.add_number("Max linear [m/s]", op.v_max, min=0.01, max=2.0, step=0.01)
+            self.wmax_num = gui.add_number("Max angular [rad/s]", op.w_max, min=0.01, max=5.0, step=0.01)
+            self.sliders = [gui.add_slider(lbl, -1.0, 1.0, 0.01, 0.0) for lbl in AXIS_LABELS]
+            self.zero_btn = gui.add_button("Zero sliders")
+
+        with gui.add_folder("Pose & strategy", order=4):
+            poses = [p for p in POSES if p in app.sim.robot.named_poses] or list(app.sim.robot.named_poses)
+            self.pose_bg = gui.add_button_group("Pose", poses)
+            self.reset_btn = gui.add_button("Reset simulation", hint="Back to the start pose, sliders zero.")
+            self.strategy_dd = gui.add_dropdown("Strategy", tuple(strategy_names()),
+                                                initial_value=app.sim.config.strategy)
+            self.strategy_md = gui.add_markdown(self._strategy_label(app.sim.config.strategy))
+
+        with gui.add_folder("Obstacles", order=5):
+            names = tuple(o.name for o in app.obstacles) or ("(none)",)
+            self.obstacle_dd = gui.add_dropdown("Obstacle", names, initial_value=names[0])
+            self._obstacle_names = names
+            self.add_bg = gui.add_button_group("Add", tuple(OBSTACLE_KINDS))
+            self.remove_btn = gui.add_button("Remove selected")
+            self.pos_vec = gui.add_vector3("Position [m]", (0.0, 0.0, 0.0), step=0.005)
+            self.radius_num = gui.add_number("Radius [m]", 0.03, min=0.002, max=1.0, step=0.001)
+            self.length_num = gui.add_number("Length [m]", 0.6, min=0.005, max=5.0, step=0.01)
+            self.extents_vec = gui.add_vector3("Extents [m]", (0.2, 0.2, 0.2), min=(0.001,) * 3, step=0.005)
+            self.clearance_cb = gui.add_checkbox("Show clearance line", app.scene.show_clearance,
+                                                 hint="Ground truth: the closest link and obstacle points.")
+            self.save_btn = gui.add_button("Download scene as scenario",
+                                           visible=app.scenario_module is not None)
+
+        self.fault_controls = None
+        if app.faults_available:
+            with gui.add_folder("Faults", order=6, expand_by_default=False):
+                self.fault_sensor_dd = gui.add_dropdown("Sensor", tuple(app.sim.skin.names))
+                self.fault_kind_dd = gui.add_dropdown("Kind", FAULT_KINDS)
+                self.fault_value = gui.add_number("Offset [V]", 0.3, step=0.01,
+                                                  hint="Only for the offset kind.")
+                self.fault_bg = gui.add_button_group("Action", ("inject", "clear", "bypass", "unbypass"))
+                self.fault_md = gui.add_markdown("No faults.")
+                self.fault_controls = (self.fault_sensor_dd, self.fault_kind_dd, self.fault_value, self.fault_bg)
+
+        self.record_controls = None
+        if app.recording_available:
+            with gui.add_folder("Record / replay", order=7, expand_by_default=False):
+                self.record_btn = gui.add_button("Record")
+                self.record_md = gui.add_markdown("Not recording.")
+                self.replay_path = gui.add_text("Recording file", "")
+                self.replay_load_btn = gui.add_button("Open for replay")
+                self.replay_play_cb = gui.add_checkbox("Play", False)
+                self.replay_slider = gui.add_slider("Timeline [s]", 0.0, 1.0, 0.01, 0.0, disabled=True)
+                self.replay_exit_btn = gui.add_button("Back to live")
+                self.record_controls = (self.record_btn, self.replay_load_btn, self.replay_play_cb,
+                                        self.replay_slider, self.replay_exit_btn)
+
+        self.plot_panel_handle = None
+        try:
+            panel = gui.add_panel()
+            with panel.add_tab("Live plots"):
+                self.plots = self._make_plots(gui)
+            panel.dock_right()
+            panel.set_width(400)
+            self.plot_panel_handle = panel
+        except Exception:  # older viser without standalone panels: plots in the main panel
+            with gui.add_folder("Plots", order=8):
+                self.plots = self._make_plots(gui)
+
+        self._driver_inputs = [self.enable_cb, self.frame_dd, self.speed_sl, self.vmax_num, self.wmax_num,
+                               *self.sliders, self.zero_btn, self.pose_bg, self.reset_btn, self.strategy_dd,
+                               self.add_bg, self.remove_btn, self.pos_vec, self.radius_num, self.length_num,
+                               self.extents_vec, self.clearance_cb, self.source_dd, self.release_btn]
+        self._button_groups = [self.pose_bg, self.add_bg]
+        if self.fault_controls:
+            self._driver_inputs += list(self.fault_controls)
+            self._button_groups.append(self.fault_bg)
+        if self.record_controls:
+            self._driver_inputs += list(self.record_controls)
+        self._bind()
+        self._select(self.obstacle_dd.value if self.obstacle_dd.value != "(none)" else None)
+
+    def _make_plots(self, gui) -> PlotPanel:
+        app = self.app
+        return PlotPanel(gui, app.sim.robot.joint_names, app.sim.skin.names, app.calibration.c_max,
+                         app.calibration.c_min, app.v_far, app.calibration.d_min, app.calibration.d_max)
+
+    @staticmethod
+    def _strategy_label(name: str) -> str:
+        label = STRATEGIES.get(name, (name,))[0]
+        return f"<small>{label}</small>"
+
+    # --- callbacks ---------------------------------------------------------------------------------------
+    def _bind(self) -> None:
+        app, loop, arb = self.app, self.app.loop, self.app.arbiter
+
+        @self.take_btn.on_click
+        def _(event) -> None:
+            if not self._from_user(event):
+                return
+            ok = arb.take_control(self.key, self.token_text.value or None)
+            if ok:
+                self.notify("Driving", "You drive now. Switch “Enable motion” on to move.", "green")
+            else:
+                self.notify("Refused", "Wrong or missing token." if arb.token_required else "Not connected.",
+                            "red")
+            app.sync_panels()
+
+        @self.release_btn.on_click
+        def _(event) -> None:
+            if self._driver_only(event):
+                arb.release_control(self.key)
+                app.sync_panels()
+
+        @self.source_dd.on_update
+        def _(event) -> None:
+            if self._driver_only(event):
+                if not arb.set_active_source(self.source_dd.value, self.key):
+                    self.sync(force=True)
+                self._zero_sliders()
+
+        @self.enable_cb.on_update
+        def _(event) -> None:
+            if self._driver_only(event):
+                loop.post(SetEnabled(bool(self.enable_cb.value)))
+
+        @self.stop_btn.on_click
+        def _(event) -> None:
+            if not self._from_user(event):
+                return
+            loop.post(Stop())  # also latches the arbiter's stop
+            arb.stop(self.key)
+            self._zero_sliders()
+
+        @self.frame_dd.on_update
+        def _(event) -> None:
+            if self._driver_only(event):
+                arb.set_frame(self.frame_dd.value, self.key)
+                loop.post(SetFrame(self.frame_dd.value))
+
+        @self.speed_sl.on_update
+        def _(event) -> None:
+            if self._driver_only(event):
+                loop.post(SetSpeed(speed_scale=float(self.speed_sl.value)))
+
+        @self.vmax_num.on_update
+        def _(event) -> None:
+            if self._driver_only(event):
+                loop.post(SetSpeed(v_max=float(self.vmax_num.value)))
+
+        @self.wmax_num.on_update
+        def _(event) -> None:
+            if self._driver_only(event):
+                loop.post(SetSpeed(w_max=float(self.wmax_num.value)))
+
+        def on_slider(event) -> None:
+            if self._driver_only(event):
+                f = tuple(float(s.value) for s in self.sliders)
+                arb.post_sliders(self.key, f)
+                loop.post(SetSliderTwist(f))
+
+        for s in self.sliders:
+            s.on_update(on_slider)
+
+        @self.zero_btn.on_click
+        def _(event) -> None:
+            if self._driver_only(event):
+                self._zero_sliders()
+                arb.post_sliders(self.key, (0.0,) * 6)
+                loop.post(SetSliderTwist((0.0,) * 6))
+
+        @self.pose_bg.on_click
+        def _(event) -> None:
+            if self._driver_only(event):
+                q = app.sim.robot.named_poses.get(self.pose_bg.value)
+                if q is not None:
+                    loop.post(SetPose(tuple(float(v) for v in q)))
+
+        @self.reset_btn.on_click
+        def _(event) -> None:
+            if self._driver_only(event):
+                loop.post(ResetSim(app.start_q))
+                arb.post_sliders(self.key, (0.0,) * 6)
+                self._zero_sliders()
+
+        @self.strategy_dd.on_update
+        def _(event) -> None:
+            if self._driver_only(event):
+                loop.post(SetStrategy(self.strategy_dd.value))
+                self.strategy_md.content = self._strategy_label(self.strategy_dd.value)
+
+        # obstacles
+        @self.obstacle_dd.on_update
+        def _(event) -> None:
+            if self._from_user(event):
+                v = self.obstacle_dd.value
+                self._select(None if v == "(none)" else v)
+
+        @self.add_bg.on_click
+        def _(event) -> None:
+            if self._driver_only(event):
+                o = app.new_obstacle(self.add_bg.value)
+                loop.post(AddObstacle(o))
+                self._selected = o.name  # selected once it exists (see refresh_obstacles)
+
+        @self.remove_btn.on_click
+        def _(event) -> None:
+            if self._driver_only(event) and self._selected:
+                loop.post(RemoveObstacle(self._selected))
+
+        @self.pos_vec.on_update
+        def _(event) -> None:
+            if self._driver_only(event) and self._selected:
+                loop.post(UpdateObstacle(self._selected, position_in_world=tuple(self.pos_vec.value)))
+
+        @self.radius_num.on_update
+        def _(event) -> None:
+            if self._driver_only(event) and self._selected:
+                loop.post(UpdateObstacle(self._selected, radius=float(self.radius_num.value)))
+
+        @self.length_num.on_update
+        def _(event) -> None:
+            if self._driver_only(event) and self._selected:
+                loop.post(UpdateObstacle(self._selected, length=float(self.length_num.value)))
+
+        @self.extents_vec.on_update
+        def _(event) -> None:
+            if self._driver_only(event) and self._selected:
+                loop.post(UpdateObstacle(self._selected, extents=tuple(self.extents_vec.value)))
+
+        @self.clearance_cb.on_update
+        def _(event) -> None:
+            if self._driver_only(event):
+                app.scene.show_clearance = bool(self.clearance_cb.value)
+                app.sync_panels()
+
+        @self.save_btn.on_click
+        def _(event) -> None:
+            if self._from_user(event):
+                app.download_scenario(self.client)
+
+        if self.fault_controls:
+            @self.fault_bg.on_click
+            def _(event) -> None:
+                if self._driver_only(event):
+                    idx = app.sim.skin.names.index(self.fault_sensor_dd.value)
+                    app.post_fault_action(self.fault_bg.value, idx, self.fault_kind_dd.value,
+                                          float(self.fault_value.value))
+
+        if self.record_controls:
+            @self.record_btn.on_click
+            def _(event) -> None:
+                if self._driver_only(event):
+                    app.toggle_recording(self)
+
+            @self.replay_load_btn.on_click
+            def _(event) -> None:
+                if self._driver_only(event):
+                    app.open_replay(self.replay_path.value, self)
+
+            @self.replay_play_cb.on_update
+            def _(event) -> None:
+                if self._driver_only(event):
+                    app.replay_play(bool(self.replay_play_cb.value))
+
+            @self.replay_slider.on_update
+            def _(event) -> None:
+                if self._driver_only(event):
+                    app.replay_seek(float(self.replay_slider.value))
+
+            @self.replay_exit_btn.on_click
+            def _(event) -> None:
+                if self._driver_only(event):
+                    app.close_replay()
+
+    def _zero_sliders(self) -> None:
+        for s in self.sliders:
+            if s.value != 0.0:
+                s.value = 0.0
+
+    def _select(self, name: str | None) -> None:
+        with self._lock:
+            self._selected = name
+            if self.is_driver or self.app.arbiter.driver is None:
+                self.app.scene.select(name)
+            self._fill_obstacle_fields()
+
+    def _fill_obstacle_fields(self) -> None:
+        o = next((x for x in self.app.obstacles if x.name == self._selected), None)
+        for h in (self.pos_vec, self.radius_num, self.length_num, self.extents_vec, self.remove_btn):
+            h.visible = o is not None
+        if o is None:
+            return
+        self.radius_num.visible = o.kind in ("sphere", "cylinder")
+        self.length_num.visible = o.kind == "cylinder"
+        self.extents_vec.visible = o.kind in ("box", "plate")
+        for h, v in ((self.pos_vec, tuple(round(float(x), 4) for x in o.position_in_world)),
+                     (self.radius_num, round(float(o.radius), 4)), (self.length_num, round(float(o.length), 4)),
+                     (self.extents_vec, tuple(round(float(x), 4) for x in o.extents))):
+            if not self._recently_edited(h):  # the user may still be typing
+                h.value = v
+
+    # --- mirroring the shared state (UI thread) ----------------------------------------------------------------
+    def refresh_obstacles(self) -> None:
+        """The obstacle list changed: update the dropdown and the fields of the selected obstacle."""
+        with self._lock:
+            names = tuple(o.name for o in self.app.obstacles) or ("(none)",)
+            if names != self._obstacle_names:
+                self.obstacle_dd.options = names
+                self._obstacle_names = names
+            sel = self._selected if self._selected in names else (names[0] if names[0] != "(none)" else None)
+            if self.obstacle_dd.value != (sel or "(none)"):
+                self.obstacle_dd.value = sel or "(none)"
+            if sel != self._selected:
+                self._select(sel)
+            else:
+                self._fill_obstacle_fields()
+
+    def sync(self, force: bool = False) -> None:
+        """Mirror the loop/arbiter state into this panel (role, switches, speeds, sliders)."""
+        if not self.ready or self.removed:
+            return
+        app, arb = self.app, self.app.arbiter
+        op = app.loop.operator
+        with self._lock:
+            role = ROLE_DRIVER if self.is_driver else ROLE_VIEWER
+            if force or role != self._role:
+                self._role = role
+                for h in self._driver_inputs:
+                    if h in self._button_groups:
+                        continue  # viser cannot disable button groups; their callbacks refuse viewers
+                    h.disabled = role != ROLE_DRIVER
+                self.take_btn.disabled = role == ROLE_DRIVER
+            driver = arb.driver
+            if role == ROLE_DRIVER:
+                text = "**You are driving.**"
+            elif driver is None:
+                text = "**Nobody is driving.** Press *Take control* to drive."
+            else:
+                text = "**View only** — another browser is driving. *Take control* to drive."
+            if arb.token_required and role != ROLE_DRIVER:
+                text += " (token required)"
+            if self.role_md.content != text:
+                self.role_md.content = text
+            def mirror(handle, value, differs) -> None:
+                if differs and not self._recently_edited(handle):
+                    handle.value = value
+
+            mirror(self.enable_cb, op.enabled, self.enable_cb.value != op.enabled)
+            mirror(self.speed_sl, op.speed_scale, abs(self.speed_sl.value - op.speed_scale) > 1e-9)
+            mirror(self.vmax_num, op.v_max, abs(self.vmax_num.value - op.v_max) > 1e-9)
+            mirror(self.wmax_num, op.w_max, abs(self.wmax_num.value - op.w_max) > 1e-9)
+            frame = app.current_frame()
+            mirror(self.frame_dd, frame, self.frame_dd.value != frame)
+            strategy = app.current_strategy()
+            if self.strategy_dd.value != strategy and not self._recently_edited(self.strategy_dd):
+                self.strategy_dd.value = strategy
+                self.strategy_md.content = self._strategy_label(strategy)
+            mirror(self.source_dd, arb.active_source, self.source_dd.value != arb.active_source)
+            mirror(self.clearance_cb, app.scene.show_clearance, self.clearance_cb.value != app.scene.show_clearance)
+            if self.record_controls:
+                self._sync_record(role)
+            out = arb.current()
+            if role == ROLE_DRIVER:
+                # the arbiter zeroes the sliders on stop / source or driver change: show that
+                if out.source == "sliders" and out.status != "driving" and \
+                        not any(self._recently_edited(s) for s in self.sliders):
+                    self._zero_sliders()
+            else:
+                f = out.twist_fraction if out.source == "sliders" else np.zeros(6)
+                for s, v in zip(self.sliders, f):
+                    if abs(s.value - float(v)) > 1e-6:
+                        s.value = round(float(v), 2)
+
+    def _sync_record(self, role: str) -> None:
+        app = self.app
+        rec = app.recorder
+        replay = app.replay
+        label = "Stop recording" if rec is not None else "Record"
+        if self.record_btn.label != label:
+            self.record_btn.label = label
+        if replay is not None:
+            text = f"**Replay** {replay.describe()}"
+        elif rec is not None:
+            text = f"**Recording** {rec.path.name}: {rec.frames} frames"
+        else:
+            text = "Not recording."
+        if self.record_md.content != text:
+            self.record_md.content = text
+        driving = role == ROLE_DRIVER
+        self.replay_slider.disabled = not (driving and replay is not None)
+        self.replay_play_cb.disabled = not (driving and replay is not None)
+        self.replay_exit_btn.disabled = not (driving and replay is not None)
+        self.record_btn.disabled = not driving or replay is not None
+        if replay is not None:
+            dur = round(float(replay.recording.duration), 2)
+            if self.replay_slider.max != dur:
+                self.replay_slider.max = dur
+            t = min(round(float(replay.time), 2), dur)
+            if abs(self.replay_slider.value - t) > 1e-9:
+                self.replay_slider.value = t
+            if self.replay_play_cb.value != replay.cursor.playing:
+                self.replay_play_cb.value = replay.cursor.playing
+
+    def update_status(self, text: str, fault_text: str | None = None) -> None:
+        if not self.ready or self.removed:
+            return
+        if self.status_md.content != text:
+            self.status_md.content = text
+        if self.fault_controls and fault_text is not None and fault_text != self._last_fault_text:
+            self._last_fault_text = fault_text
+            self.fault_md.content = fault_text
+
+    def update_plots(self, arrays, version) -> None:
+        if not self.ready or self.removed:
+            return
+        self.plots.update(arrays, version)
+
+    def close(self) -> None:
+        self.removed = True
+        self.app.arbiter.disconnect(self.key)

@@ -1,0 +1,188 @@
+"""Live plots (viser's uPlot) of the control loop, refreshed at ~10 Hz.
+
+* **Readings** (Fig. 6a): raw readings [V] of the most active sensors (largest drop below the no-obstacle
+  reading over the window), with the calibration lines ``c_max`` (d_max) and ``c_min`` (d_min).
+* **Filter values** (Fig. 6b): per joint, the WHAP filter value in the commanded direction, in [0, 1].
+* **Joint velocities**: commanded ``q̇_r`` (dashed) vs filtered ``q̇_f`` (solid) [rad/s].
+* **Clearance**: true minimum link↔obstacle clearance and the controller's nearest sensor distance [mm], with
+  the ``d_min`` / ``d_max`` lines.
+
+:class:`PlotHistory` is filled by the control loop's snapshot subscriber (cheap: a few array copies into ring
+buffers, decimated to at most ``max_rate_hz``); :class:`PlotPanel` holds one browser's uPlot handles and is
+refreshed from :meth:`PlotHistory.arrays` by the console's UI thread.
+"""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+
+from whap_console.console import colors
+
+N_ACTIVE = 4  # sensors in the readings plot
+
+
+class PlotHistory:
+    """Ring buffers of the last ``window_s`` seconds of snapshots (thread-safe)."""
+
+    def __init__(self, n_joints: int, n_sensors: int, window_s: float = 8.0, max_rate_hz: float = 25.0):
+        self.n, self.m = n_joints, n_sensors
+        self.size = int(round(window_s * max_rate_hz))
+        self.min_dt = 1.0 / max_rate_hz
+        self._lock = threading.Lock()
+        self.t = np.zeros(self.size)
+        self.readings = np.zeros((self.size, n_sensors))
+        self.gain = np.zeros((self.size, n_joints))
+        self.qd_ref = np.zeros((self.size, n_joints))
+        self.qd_f = np.zeros((self.size, n_joints))
+        self.clearance = np.zeros(self.size)
+        self.nearest = np.zeros(self.size)
+        self.count = 0
+        self.pos = 0
+        self._last_t = -np.inf
+        self.version = 0
+
+    def clear(self) -> None:
+        with self._lock:
+            self.count = 0
+            self.pos = 0
+            self._last_t = -np.inf
+            self.version += 1
+
+    def push(self, snap) -> None:
+        """Add one snapshot (called in the loop thread; skips samples closer than ``1/max_rate_hz``)."""
+        t = float(snap.t)
+        if t < self._last_t:  # the simulation was reset: start over
+            self.clear()
+        if t - self._last_t < self.min_dt - 1e-9:
+            return
+        with self._lock:
+            i = self.pos
+            self.t[i] = t
+            self.readings[i] = snap.readings
+            self.gain[i] = snap.gain
+            self.qd_ref[i] = snap.qd_ref
+            self.qd_f[i] = snap.qd_filtered
+            c = snap.clearance
+            self.clearance[i] = c * 1000.0 if np.isfinite(c) else np.nan
+            d = np.min(snap.distance_estimate) if len(snap.distance_estimate) else np.nan
+            self.nearest[i] = d * 1000.0 if np.isfinite(d) else np.nan
+            self.pos = (i + 1) % self.size
+            self.count = min(self.count + 1, self.size)
+            self._last_t = t
+            self.version += 1
+
+    def arrays(self) -> dict[str, np.ndarray] | None:
+        """Chronological copies of the buffers (``None`` when empty)."""
+        with self._lock:
+            if self.count == 0:
+                return None
+            if self.count < self.size:
+                idx = np.arange(self.count)
+            else:
+                idx = (np.arange(self.size) + self.pos) % self.size
+            return dict(t=self.t[idx], readings=self.readings[idx], gain=self.gain[idx], qd_ref=self.qd_ref[idx],
+                        qd_f=self.qd_f[idx], clearance=self.clearance[idx], nearest=self.nearest[idx])
+
+
+def most_active(readings: np.ndarray, v_far: float, previous: list[int] | None, k: int = N_ACTIVE) -> list[int]:
+    """Indices of the ``k`` sensors with the largest drop below ``v_far`` over the window ``(T, m)``.
+
+    Sticky: the previous choice is kept unless a new sensor is clearly (> 10 mV) more active than the least
+    active chosen one, so the plot legend does not flicker."""
+    drop = v_far - np.min(readings, axis=0)
+    order = list(np.argsort(-drop)[:k])
+    if previous and len(previous) == k:
+        worst_kept = min(drop[i] for i in previous)
+        if all(drop[i] <= worst_kept + 0.010 for i in order if i not in previous):
+            return list(previous)
+    return sorted(int(i) for i in order)
+
+
+def _series(label: str, color: str, width: float = 1.5, dash: tuple | None = None, scale: str = "y") -> dict:
+    s = {"label": label, "stroke": color, "width": width, "scale": scale}
+    if dash:
+        s["dash"] = dash
+    return s
+
+
+_X = {"label": "t [s]"}
+_SCALES_X = {"x": {"time": False, "auto": True}}
+
+
+class PlotPanel:
+    """One browser's four live uPlots (create inside the GUI container they belong to)."""
+
+    def __init__(self, gui, joint_names: list[str], sensor_names: list[str], c_max: np.ndarray,
+                 c_min: np.ndarray, v_far: float, d_min: float, d_max: float, height: int = 170):
+        self.joint_names = [j.replace("joint", "q") for j in joint_names]
+        self.sensor_names = sensor_names
+        self.c_max, self.c_min, self.v_far = np.asarray(c_max), np.asarray(c_min), float(v_far)
+        self.d_min, self.d_max = d_min, d_max
+        self.active: list[int] = list(range(min(N_ACTIVE, len(sensor_names))))
+        n = len(joint_names)
+        empty = np.zeros(2)
+        legend = {"show": True, "live": False}
+        # fixed series labels (#1..#4): changing a uPlot's series config on the fly froze the chart in the
+        # browser, so the names of the plotted sensors go in a line of text under it
+        self.readings = gui.add_uplot(
+            data=(empty,) * (len(self.active) + 3),
+            series=self._reading_series(),
+            title="Readings [V] of the most active sensors (Fig. 6a)", scales={**_SCALES_X, "y": {"auto": True}},
+            height=height, legend=legend, cursor={"show": False})
+        self.reading_names = gui.add_markdown(self._names_text())
+        self.gains = gui.add_uplot(
+            data=(empty,) * (n + 1),
+            series=({"label": "t"},) + tuple(_series(self.joint_names[j], colors.SERIES[j % 8]) for j in range(n)),
+            title="WHAP filter value per joint (Fig. 6b)", scales={**_SCALES_X, "y": {"range": (-0.05, 1.05)}},
+            height=height, legend=legend, cursor={"show": False})
+        vel_series = [{"label": "t"}]
+        for j in range(n):
+            vel_series.append(_series(self.joint_names[j] + " cmd", colors.SERIES[j % 8], 1.0, (4, 3)))
+            vel_series.append(_series(self.joint_names[j] + " filt", colors.SERIES[j % 8], 1.8))
+        self.velocities = gui.add_uplot(
+            data=(empty,) * (2 * n + 1), series=tuple(vel_series),
+            title="Joint velocity [rad/s]: commanded (dashed) vs filtered", scales={**_SCALES_X, "y": {"auto": True}},
+            height=height, legend={"show": False}, cursor={"show": False})
+        self.clearance = gui.add_uplot(
+            data=(empty,) * 5,
+            series=({"label": "t"}, _series("clearance", "#d62728", 2.0), _series("nearest sensor est.", "#1f77b4"),
+                    _series("d_max", "#bbbb00", 1.0, (5, 4)), _series("d_min", "#cc0000", 1.0, (5, 4))),
+            title="Minimum clearance [mm]", scales={**_SCALES_X, "y": {"auto": True}}, height=height,
+            legend=legend, cursor={"show": False})
+        self._last_version = -1
+
+    def _names_text(self) -> str:
+        return "<small>" + " · ".join(f"#{k + 1} {self.sensor_names[i]}" for k, i in enumerate(self.active)) + \
+            "</small>"
+
+    def _reading_series(self) -> tuple:
+        out = [{"label": "t"}]
+        for k in range(len(self.active)):
+            out.append(_series(f"#{k + 1}", colors.SERIES[k % 8]))
+        out.append(_series("c_max", "#bbbb00", 1.0, (5, 4)))
+        out.append(_series("c_min", "#cc0000", 1.0, (5, 4)))
+        return tuple(out)
+
+    def update(self, a: dict[str, np.ndarray] | None, version: int | None = None) -> None:
+        if a is None or (version is not None and version == self._last_version):
+            return
+        self._last_version = version if version is not None else self._last_version
+        t = a["t"]
+        active = most_active(a["readings"], self.v_far, self.active, len(self.active))
+        if active != self.active:
+            self.active = active
+            self.reading_names.content = self._names_text()
+        ones = np.ones_like(t)
+        self.readings.data = (t, *[a["readings"][:, i] for i in self.active],
+                              ones * float(np.mean(self.c_max[self.active])),
+                              ones * float(np.mean(self.c_min[self.active])))
+        self.gains.data = (t, *a["gain"].T)
+        vel = []
+        for j in range(a["qd_ref"].shape[1]):
+            vel += [a["qd_ref"][:, j], a["qd_f"][:, j]]
+        self.velocities.data = (t, *vel)
+        self.clearance.data = (t, np.nan_to_num(a["clearance"], nan=0.0, posinf=1000.0),
+                               np.nan_to_num(a["nearest"], nan=0.0, posinf=1000.0),
+                               ones * self.d_max * 1000.0, ones * self.d_min * 1000.0)

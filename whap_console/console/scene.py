@@ -1,0 +1,379 @@
+"""The 3-D scene of the console: robot links, the sensor skin, obstacles with gizmos, the clearance line.
+
+Cost model (measured, see DEVELOPERS.md and :mod:`whap_console.console.bench_scene`):
+
+* Each link's visual mesh is sent **once**, as a child of one frame node per link (``/robot/<link>``). A live
+  update sets only the link frames' ``position`` / ``wxyz`` from pinocchio placements (FK ~5 µs); no
+  ``ViserUrdf.update_cfg`` (~0.8 ms).
+* The sensors of a link are one ``batched_meshes_simple`` node (disc + ring geometry at true size) under the
+  link frame, so they follow the link for free; a live update changes only ``batched_colors`` (~50 µs
+  instead of ~2.5 ms for separate meshes).
+* Unchanged poses and colours are not re-sent.
+* Link poses are written through :func:`set_pose` (viser's own Set{Orientation,Position} messages queued
+  directly: the public setters' per-call ``np.allclose`` cost ~35 µs each, ~0.5 ms for the arm).
+
+Measured here (``python -m whap_console.console.bench_scene``): one full update (7 moving link frames + 49 colours,
+both changing) ≈ 0.23 ms median on the server.
+
+The scene is shared by every browser (viser's server-level scene). Obstacles are dragged with transform gizmos
+(``/obstacles/<id>``, the shape is the gizmo's child so it follows the drag in the browser at once); the
+application decides, per client, whether a drag is accepted (:meth:`SceneView.set_obstacles` ``on_drag``).
+"""
+
+from __future__ import annotations
+
+import threading
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from viser import _messages as _vmsg
+
+from whap_console.core.obstacles import Obstacle
+from whap_console.core.robot_model import RobotModel
+from whap_console.console import colors
+from whap_console.core.rotations import (pose_from_transform, poses_from_se3, rotation_from_wxyz, wxyz_from_rotation,
+                         wxyz_z_along)
+
+DISC_SEGMENTS = 28
+SENSOR_LIFT = 0.0008  # [m] disks drawn this far above the link surface (no z-fighting)
+
+
+# --- fast pose writes ------------------------------------------------------------------------------------------
+def _fast_pose_supported(handle) -> bool:
+    try:
+        impl = handle._impl
+        return (hasattr(_vmsg, "SetOrientationMessage") and hasattr(_vmsg, "SetPositionMessage")
+                and hasattr(impl.api, "_queue_scene_message") and impl.wxyz.shape == (4,)
+                and impl.position.shape == (3,))
+    except Exception:
+        return False
+
+
+def set_pose(handle, wxyz, position, fast: bool) -> None:
+    """Set a scene node's pose.
+
+    ``fast``: write the handle's state and queue viser's ``SetOrientation``/``SetPosition`` messages directly
+    (~4 µs per message), skipping the public setters' per-call ``np.allclose`` + casting (~35 µs each, which
+    alone would cost ~0.5 ms for the arm). Same messages, same owner stamping (through the scene API's
+    ``_queue_scene_message``), checked for at start-up (:func:`_fast_pose_supported`); the public setters are
+    the fallback.
+    """
+    if not fast:
+        handle.wxyz = wxyz
+        handle.position = position
+        return
+    impl = handle._impl
+    wxyz = tuple(map(float, wxyz))
+    position = tuple(map(float, position))
+    cur = impl.wxyz
+    if max(abs(cur[0] - wxyz[0]), abs(cur[1] - wxyz[1]), abs(cur[2] - wxyz[2]), abs(cur[3] - wxyz[3])) > 1e-9:
+        cur[:] = wxyz
+        impl.api._queue_scene_message(_vmsg.SetOrientationMessage(impl.name, wxyz))
+    cur = impl.position
+    if max(abs(cur[0] - position[0]), abs(cur[1] - position[1]), abs(cur[2] - position[2])) > 1e-9:
+        cur[:] = position
+        impl.api._queue_scene_message(_vmsg.SetPositionMessage(impl.name, position))
+
+
+# --- geometry helpers ------------------------------------------------------------------------------------------
+def sensor_geometry(disc_diameter: float, ring_inner_diameter: float, ring_width: float,
+                    segments: int = DISC_SEGMENTS) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices ``(V, 3)`` and faces ``(F, 3)`` of one WHAP sensor: a disc and a concentric ring in the local
+    xy plane (normal +z), true size [m]."""
+    a = np.linspace(0.0, 2 * np.pi, segments, endpoint=False)
+    c, s = np.cos(a), np.sin(a)
+    r_disc = disc_diameter / 2
+    r_in = ring_inner_diameter / 2
+    r_out = r_in + ring_width
+    verts = [np.zeros((1, 3))]
+    verts.append(np.stack([r_disc * c, r_disc * s, np.zeros(segments)], axis=1))
+    verts.append(np.stack([r_in * c, r_in * s, np.zeros(segments)], axis=1))
+    verts.append(np.stack([r_out * c, r_out * s, np.zeros(segments)], axis=1))
+    v = np.concatenate(verts)
+    i = np.arange(segments)
+    j = (i + 1) % segments
+    disc = np.stack([np.zeros(segments, int), 1 + i, 1 + j], axis=1)
+    inner, outer = 1 + segments, 1 + 2 * segments
+    ring = np.concatenate([np.stack([inner + i, outer + i, outer + j], axis=1),
+                           np.stack([inner + i, outer + j, inner + j], axis=1)])
+    return v.astype(np.float32), np.concatenate([disc, ring]).astype(np.uint32)
+
+
+def obstacle_geometry(obstacle: Obstacle) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices and faces of an obstacle in its own frame (cylinder axis = local z, plate normal = local z)."""
+    import trimesh
+
+    if obstacle.kind == "sphere":
+        m = trimesh.creation.icosphere(subdivisions=3, radius=obstacle.radius)
+    elif obstacle.kind == "cylinder":
+        m = trimesh.creation.cylinder(radius=obstacle.radius, height=obstacle.length, sections=40)
+    else:
+        m = trimesh.creation.box(extents=obstacle.extents)
+    return np.asarray(m.vertices, np.float32), np.asarray(m.faces, np.uint32)
+
+
+def _size_key(o: Obstacle) -> tuple:
+    return (o.kind, round(o.radius, 6), round(o.length, 6), tuple(np.round(o.extents, 6)))
+
+
+def load_link_visuals(urdf_path: str | Path) -> dict[str, list[tuple[np.ndarray, np.ndarray, np.ndarray, tuple]]]:
+    """``{link: [(vertices (V,3), faces (F,3), transform_visual_to_link (4,4), rgb)]}`` from the URDF's visuals
+    (yourdfpy parses the URDF; meshes are loaded with trimesh; box/cylinder/sphere primitives are meshed)."""
+    import trimesh
+    import yourdfpy
+
+    urdf_path = Path(urdf_path)
+    u = yourdfpy.URDF.load(str(urdf_path), build_scene_graph=False, load_meshes=False)
+    materials = {m.name: m for m in (u.robot.materials or [])}
+    out: dict[str, list] = {}
+    for link in u.robot.links:
+        for vis in link.visuals:
+            g = vis.geometry
+            if g.mesh is not None:
+                fn = g.mesh.filename
+                for prefix in ("package://", "file://"):
+                    if fn.startswith(prefix):
+                        fn = fn[len(prefix):]
+                path = Path(fn) if Path(fn).is_absolute() else urdf_path.parent / fn
+                mesh = trimesh.load(str(path), force="mesh")
+                if g.mesh.scale is not None:
+                    mesh.apply_scale(np.broadcast_to(np.asarray(g.mesh.scale, float), (3,)))
+            elif g.box is not None:
+                mesh = trimesh.creation.box(extents=g.box.size)
+            elif g.cylinder is not None:
+                mesh = trimesh.creation.cylinder(radius=g.cylinder.radius, height=g.cylinder.length)
+            elif g.sphere is not None:
+                mesh = trimesh.creation.icosphere(radius=g.sphere.radius)
+            else:
+                continue
+            rgb = colors.LINK_COLORS.get(link.name, colors.LINK_DEFAULT)
+            mat = vis.material
+            if mat is not None:
+                color = mat.color if mat.color is not None else getattr(materials.get(mat.name), "color", None)
+                if color is not None:
+                    rgb = tuple(int(round(255 * c)) for c in np.asarray(color.rgba)[:3])
+            origin = np.eye(4) if vis.origin is None else np.asarray(vis.origin, float)
+            out.setdefault(link.name, []).append(
+                (np.asarray(mesh.vertices, np.float32), np.asarray(mesh.faces, np.uint32), origin, rgb))
+    return out
+
+
+# --- the scene -------------------------------------------------------------------------------------------------
+class SceneView:
+    """Builds and updates the shared 3-D scene.
+
+    Args:
+        server: the ``viser.ViserServer``.
+        robot: a :class:`RobotModel` of the simulated robot's URDF **owned by the UI** (the simulation's own
+            instance belongs to the loop thread). Joint values are mapped from the simulation's joint order by
+            name (``sim_joint_names``).
+        skin: the sensor skin; calibration: ``c_min``/``c_max`` per sensor; v_far: reading with nothing near.
+
+    Thread safety: call :meth:`update`, :meth:`set_obstacles` etc. from one thread (the console's UI thread).
+    """
+
+    def __init__(self, server, robot: RobotModel, skin, calibration, v_far: float,
+                 sim_joint_names: list[str] | None = None):
+        self.server = server
+        self.robot = robot
+        self.skin = skin
+        self.c_min = np.asarray(calibration.c_min, float)
+        self.c_max = np.asarray(calibration.c_max, float)
+        self.v_far = float(v_far)
+        names = sim_joint_names or robot.joint_names
+        missing = [j for j in robot.joint_names if j not in names]
+        if missing:
+            raise ValueError(f"the simulation has no joint(s) {missing}")
+        self._q_index = np.array([names.index(j) for j in robot.joint_names])  # by name, never by position
+        self._lock = threading.RLock()
+        self.link_frames: dict[str, object] = {}
+        self._moving_links: list[str] = []
+        self._moving_frame_ids: list[int] = []
+        self._fast = False
+        self.sensor_batches: dict[str, tuple[object, np.ndarray]] = {}
+        self.obstacle_nodes: dict[str, dict] = {}
+        self._obstacle_ids = 0
+        self._last_q: np.ndarray | None = None
+        self._last_rgb: np.ndarray | None = None
+        self.clearance_line = None
+        self.show_clearance = False
+        self.selected: str | None = None
+        self.dragging: dict[str, int] = {}  # obstacle name -> client id dragging it
+        self.on_drag: Callable[[str, int | None, str, np.ndarray, np.ndarray], bool] | None = None
+        self.updates = 0
+
+    # --- building ----------------------------------------------------------------------------------------------
+    def build(self) -> None:
+        sc = self.server.scene
+        sc.set_up_direction("+z")
+        sc.add_grid("/ground", width=3.0, height=3.0, cell_size=0.1, section_size=0.5, plane="xy",
+                    cell_color=(215, 215, 215), section_color=(170, 170, 170))
+        visuals = load_link_visuals(self.robot.urdf_path)
+        links = [l for l in self.robot.link_names if l in visuals or l in self.skin.links
+                 or l == self.robot.tool_frame]
+        for link in links:
+            frame = sc.add_frame(f"/robot/{link}", show_axes=(link == self.robot.tool_frame),
+                                 axes_length=0.07, axes_radius=0.004)
+            self.link_frames[link] = frame
+            for k, (v, f, origin, rgb) in enumerate(visuals.get(link, [])):
+                wxyz, pos = pose_from_transform(origin)
+                sc.add_mesh_simple(f"/robot/{link}/visual{k}", v, f, color=rgb, wxyz=wxyz, position=pos,
+                                   flat_shading=False, cast_shadow=False, receive_shadow=False)
+        sv, sf = sensor_geometry(self.skin.disc_diameter, self.skin.ring_inner_diameter, self.skin.ring_width)
+        for link, idx in self.skin.indices_by_link.items():
+            idx = np.arange(self.skin.count)[idx]  # a slice or an index array -> index array
+            if link not in self.link_frames:
+                self.link_frames[link] = sc.add_frame(f"/robot/{link}", show_axes=False)
+            nrm = self.skin.normal_in_link[idx]
+            pos = self.skin.position_in_link[idx] + SENSOR_LIFT * nrm
+            handle = sc.add_batched_meshes_simple(
+                f"/robot/{link}/sensors", sv, sf, batched_wxyzs=wxyz_z_along(nrm).astype(np.float32),
+                batched_positions=pos.astype(np.float32),
+                batched_colors=np.tile(np.array(colors.RAMP_STOPS[0][1], np.uint8), (idx.size, 1)),
+                side="double", lod="off", cast_shadow=False, receive_shadow=False, material="standard")
+            self.sensor_batches[link] = (handle, idx)
+        # links whose placement depends on q (the others are posed once)
+        lo = np.where(np.isfinite(self.robot.q_lower), self.robot.q_lower, -np.pi)
+        hi = np.where(np.isfinite(self.robot.q_upper), self.robot.q_upper, np.pi)
+        qa, qb = lo * 0.3 + hi * 0.7, lo * 0.6 + hi * 0.4
+        self.robot.update(qa)
+        ta = {n: self.robot.transform_link_to_world(n) for n in self.link_frames}
+        self.robot.update(qb)
+        self._moving_links = [n for n in self.link_frames
+                              if not np.allclose(ta[n], self.robot.transform_link_to_world(n))]
+        for n in self.link_frames:
+            if n not in self._moving_links:
+                wxyz, pos = pose_from_transform(ta[n])
+                set_pose(self.link_frames[n], wxyz, pos, fast=False)
+        self._moving_frame_ids = [self.robot.frame_id(n) for n in self._moving_links]
+        self._fast = all(_fast_pose_supported(self.link_frames[n]) for n in self._moving_links)
+        self.clearance_line = sc.add_line_segments(
+            "/clearance", points=np.zeros((1, 2, 3), np.float32), colors=colors.CLEARANCE_LINE,
+            thickness=0.004, visible=False)
+        self.update(np.zeros(self.robot.n) if self._last_q is None else self._last_q, None)
+
+    # --- live update -------------------------------------------------------------------------------------------
+    def sensor_rgb(self, readings: np.ndarray, faulted: np.ndarray | None = None,
+                   bypassed: np.ndarray | None = None) -> np.ndarray:
+        return colors.sensor_colors(readings, self.c_max, self.c_min, self.v_far, faulted, bypassed)
+
+    def update(self, q_sim: np.ndarray, readings: np.ndarray | None, faulted: np.ndarray | None = None,
+               bypassed: np.ndarray | None = None, closest_points: np.ndarray | None = None) -> None:
+        """Pose the links for ``q_sim`` (the simulation's joint order) and colour the sensors by ``readings``.
+
+        Messages go out grouped in one ``server.atomic()`` block. Unchanged poses/colours are not re-sent.
+        """
+        with self._lock, self.server.atomic():
+            q_sim = np.asarray(q_sim, float)
+            if self._last_q is None or not np.array_equal(q_sim, self._last_q):
+                q = q_sim[self._q_index]
+                self.robot.update(q)
+                omf = self.robot.data.oMf
+                poses = poses_from_se3([omf[i] for i in self._moving_frame_ids])
+                for n, (w, p) in zip(self._moving_links, poses):
+                    set_pose(self.link_frames[n], w, p, self._fast)
+                self._last_q = q_sim.copy()
+            if readings is not None:
+                rgb = self.sensor_rgb(readings, faulted, bypassed)
+                last = self._last_rgb
+                if last is None or np.max(np.abs(rgb.astype(np.int16) - last)) > 1:
+                    for handle, idx in self.sensor_batches.values():
+                        sub = rgb[idx]
+                        if last is None or not np.array_equal(sub, last[idx]):
+                            handle.batched_colors = sub
+                    self._last_rgb = rgb
+            line = self.clearance_line
+            if line is not None:
+                show = self.show_clearance and closest_points is not None
+                if show:
+                    pts = np.asarray(closest_points, np.float32).reshape(1, 2, 3)
+                    if not np.array_equal(pts, line.points):
+                        line.points = pts
+                if line.visible != bool(show):
+                    line.visible = bool(show)
+            self.updates += 1
+
+    # --- obstacles ---------------------------------------------------------------------------------------------
+    def set_obstacles(self, obstacles: list[Obstacle]) -> None:
+        """Make the scene's obstacles match ``obstacles`` (add, remove, move, resize)."""
+        sc = self.server.scene
+        with self._lock:
+            wanted = {o.name: o for o in obstacles}
+            for name in [n for n in self.obstacle_nodes if n not in wanted]:
+                node = self.obstacle_nodes.pop(name)
+                node["gizmo"].remove()
+                self.dragging.pop(name, None)
+            for name, o in wanted.items():
+                node = self.obstacle_nodes.get(name)
+                wxyz = wxyz_from_rotation(o.rotation_obstacle_to_world)
+                if node is None:
+                    self._obstacle_ids += 1
+                    path = f"/obstacles/o{self._obstacle_ids}"
+                    gizmo = sc.add_transform_controls(path, scale=0.22, line_width=2.0, depth_test=False,
+                                                      wxyz=wxyz, position=o.position_in_world,
+                                                      disable_rotations=(o.kind == "sphere"))
+                    node = dict(path=path, gizmo=gizmo, shape=None, size=None, obstacle=o)
+                    self.obstacle_nodes[name] = node
+                    self._bind_gizmo(name, gizmo)
+                node["obstacle"] = o
+                if node["size"] != _size_key(o):
+                    if node["shape"] is not None:
+                        node["shape"].remove()
+                    v, f = obstacle_geometry(o)
+                    node["shape"] = sc.add_mesh_simple(
+                        node["path"] + "/shape", v, f, color=self._obstacle_color(name, o), flat_shading=False,
+                        cast_shadow=False, receive_shadow=False)
+                    node["size"] = _size_key(o)
+                if name not in self.dragging:  # never fight a drag in progress
+                    node["gizmo"].wxyz = wxyz
+                    node["gizmo"].position = o.position_in_world
+            self.select(self.selected if self.selected in wanted else None)
+
+    def _obstacle_color(self, name: str, o: Obstacle):
+        return colors.OBSTACLE_SELECTED if name == self.selected else colors.OBSTACLE_COLORS.get(o.kind, (128,) * 3)
+
+    def select(self, name: str | None) -> None:
+        with self._lock:
+            self.selected = name
+            for n, node in self.obstacle_nodes.items():
+                if node["shape"] is not None:
+                    node["shape"].color = self._obstacle_color(n, node["obstacle"])
+
+    def revert_obstacle(self, name: str) -> None:
+        """Put a gizmo back to the obstacle's simulated pose (e.g. a viewer tried to drag it)."""
+        with self._lock:
+            node = self.obstacle_nodes.get(name)
+            if node is None:
+                return
+            o = node["obstacle"]
+            g = node["gizmo"]
+            # the handle already holds the client's pose; force a re-send by writing the true pose
+            g.wxyz = wxyz_from_rotation(o.rotation_obstacle_to_world)
+            g.position = o.position_in_world
+
+    def _bind_gizmo(self, name: str, gizmo) -> None:
+        # async: runs on viser's event loop in message order (thread-pool callbacks may reorder start/end)
+        @gizmo.on_update
+        async def _(event) -> None:
+            cid = event.client_id
+            phase = event.phase
+            wxyz = np.array(event.target.wxyz, float)
+            pos = np.array(event.target.position, float)
+            ok = self.on_drag(name, cid, phase, wxyz, pos) if self.on_drag is not None else False
+            with self._lock:
+                if phase == "start" and ok:
+                    self.dragging[name] = cid
+                elif phase == "end":
+                    self.dragging.pop(name, None)
+            if not ok:
+                self.revert_obstacle(name)
+
+    def obstacle_pose(self, name: str) -> tuple[np.ndarray, np.ndarray] | None:
+        """``(position (3,), rotation (3,3))`` of the gizmo of obstacle ``name`` as last seen by the server."""
+        node = self.obstacle_nodes.get(name)
+        if node is None:
+            return None
+        g = node["gizmo"]
+        return np.array(g.position, float), rotation_from_wxyz(np.array(g.wxyz, float))

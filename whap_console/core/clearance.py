@@ -1,0 +1,138 @@
+"""Ground-truth clearance: exact minimum distance between the arm's collision geometry and the obstacles.
+
+Used by tests, the console (the clearance line), the reproductions and the safety campaign — never by a
+strategy (a real controller has only its sensors). Distances come from coal (bundled with pinocchio): the
+URDF's collision primitives (boxes, cylinders and the forearm's convex prism) against the obstacles'
+exact shapes. A negative distance is a penetration depth.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import coal
+import numpy as np
+import pinocchio as pin
+
+from whap_console.core.obstacles import Obstacle
+
+
+def obstacle_shape(obstacle: Obstacle):
+    """The coal collision shape of ``obstacle`` (in its own frame)."""
+    if obstacle.kind == "sphere":
+        return coal.Sphere(obstacle.radius)
+    if obstacle.kind == "cylinder":
+        return coal.Cylinder(obstacle.radius, obstacle.length)
+    return coal.Box(*[float(v) for v in obstacle.extents])  # box and plate: full extents
+
+
+@dataclass
+class ClearanceResult:
+    """Distances at one configuration. ``L`` links with collision geometry, ``K`` obstacles.
+
+    Attributes:
+        links: the ``L`` link names.
+        distance: ``(L, K)`` [m] minimum link↔obstacle distance (negative = penetration).
+        point_on_link: ``(L, K, 3)`` closest point on the link [m], world frame.
+        point_on_obstacle: ``(L, K, 3)`` closest point on the obstacle [m], world frame.
+    """
+
+    links: list[str]
+    distance: np.ndarray
+    point_on_link: np.ndarray
+    point_on_obstacle: np.ndarray
+
+    def minimum(self, links: list[str] | None = None) -> float:
+        """Smallest distance [m] over ``links`` (all by default); ``inf`` without obstacles."""
+        if self.distance.size == 0:
+            return float("inf")
+        rows = range(len(self.links)) if links is None else [self.links.index(l) for l in links if l in self.links]
+        if not rows:
+            return float("inf")
+        return float(np.min(self.distance[list(rows)]))
+
+    def nearest_pair(self) -> tuple[int, int] | None:
+        if self.distance.size == 0:
+            return None
+        i, k = np.unravel_index(int(np.argmin(self.distance)), self.distance.shape)
+        return int(i), int(k)
+
+
+class ClearanceModel:
+    """Exact clearance between a :class:`~whap_console.core.robot_model.RobotModel`'s links and obstacles."""
+
+    def __init__(self, robot):
+        self.robot = robot
+        self.geom_model = pin.buildGeomFromUrdf(robot.model, str(robot.urdf_path), pin.COLLISION,
+                                                package_dirs=[str(robot.urdf_path.parent)])
+        for go in self.geom_model.geometryObjects:
+            g = go.geometry
+            if isinstance(g, coal.BVHModelBase):
+                g.buildConvexRepresentation(False)
+                go.geometry = g.convex
+        self.geom_data = pin.GeometryData(self.geom_model)
+        self.geom_link = [robot.model.frames[go.parentFrame].name for go in self.geom_model.geometryObjects]
+        self.links = list(dict.fromkeys(self.geom_link))
+        self._link_row = np.array([self.links.index(l) for l in self.geom_link])
+        self._request = coal.DistanceRequest()
+        self._request.enable_signed_distance = True
+        self._obstacles: list[Obstacle] = []
+        self._shapes: list = []
+        self._placements: list = []
+
+    def set_obstacles(self, obstacles: list[Obstacle]) -> None:
+        self._obstacles = list(obstacles)
+        self._shapes = [obstacle_shape(o) for o in self._obstacles]
+        self._placements = [coal.Transform3s(o.rotation_obstacle_to_world, o.position_in_world)
+                            for o in self._obstacles]
+
+    def compute(self, q: np.ndarray | None = None) -> ClearanceResult:
+        """Distances at ``q`` (or the robot's last updated configuration)."""
+        if q is not None:
+            self.robot.update(q)
+        pin.updateGeometryPlacements(self.robot.model, self.robot.data, self.geom_model, self.geom_data)
+        nl, nk = len(self.links), len(self._obstacles)
+        dist = np.full((nl, nk), np.inf)
+        p_link = np.zeros((nl, nk, 3))
+        p_obs = np.zeros((nl, nk, 3))
+        res = coal.DistanceResult()
+        for g, go in enumerate(self.geom_model.geometryObjects):
+            m = self.geom_data.oMg[g]
+            tf = coal.Transform3s(m.rotation, m.translation)
+            row = self._link_row[g]
+            for k, (shape, place) in enumerate(zip(self._shapes, self._placements)):
+                res.clear()
+                d = coal.distance(go.geometry, tf, shape, place, self._request, res)
+                if d < dist[row, k]:
+                    dist[row, k] = d
+                    p_link[row, k] = res.getNearestPoint1()
+                    p_obs[row, k] = res.getNearestPoint2()
+        return ClearanceResult(self.links, dist, p_link, p_obs)
+
+    def point_distances(self, points_in_world: np.ndarray, q: np.ndarray | None = None) -> np.ndarray:
+        """``(P, L)`` [m]: signed distance from each world point to each link's collision geometry (coal;
+        negative inside, approximate there for curved shapes), columns in the order of :attr:`links`.
+
+        Args:
+            points_in_world: ``(P, 3)`` [m].
+            q: configuration (default: the robot's last updated one).
+        """
+        if q is not None:
+            self.robot.update(q)
+        pin.updateGeometryPlacements(self.robot.model, self.robot.data, self.geom_model, self.geom_data)
+        pts = np.asarray(points_in_world, dtype=float).reshape(-1, 3)
+        out = np.full((pts.shape[0], len(self.links)), np.inf)
+        probe = coal.Sphere(1e-9)
+        res = coal.DistanceResult()
+        eye = np.eye(3)
+        for g, go in enumerate(self.geom_model.geometryObjects):
+            m = self.geom_data.oMg[g]
+            tf = coal.Transform3s(m.rotation, m.translation)
+            col = self._link_row[g]
+            for i, p in enumerate(pts):
+                res.clear()
+                d = coal.distance(go.geometry, tf, probe, coal.Transform3s(eye, p), self._request, res) + 1e-9
+                if d < out[i, col]:
+                    out[i, col] = d
+        return out
+

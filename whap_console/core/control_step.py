@@ -1,0 +1,109 @@
+"""One controller cycle: what a real robot's avoidance controller runs every period (paper §5, Fig. 5).
+
+readings ``c`` + joint positions ``q`` + operator twist ``x_e``
+→ kinematics (pinocchio FK + Jacobians) → ``q̇_r = J_e⁻¹ x_e`` (Eq. 4, damped near singularities)
+→ sensor Jacobian ``J = J_cl J_ql`` (Eq. 15–16) → strategy (WHAP filter Eq. 10–14 by default) → ``q̇_f``.
+
+Nothing here reads ground truth: the controller only knows its joints and its sensors.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from whap_console.core.differential_ik import IkResult, limit_joint_velocity, reference_joint_velocity
+from whap_console.core.sensor_jacobian import SensorJacobian
+from whap_console.core.strategies.base import ControlContext, StrategyOutput
+from whap_console.core.strategies.registry import make_strategy
+
+
+@dataclass
+class ControlOutput:
+    """One cycle's result. ``n`` joints, ``m`` sensors.
+
+    Attributes:
+        qd_ref: ``(n,)`` reference joint velocity q̇_r (Eq. 4) [rad/s].
+        qd_filtered: ``(n,)`` filtered joint velocity q̇_f sent to the robot [rad/s].
+        gain_pos, gain_neg: ``(n,)`` filter values in [0, 1] (Fig. 6b).
+        ik: the differential-IK diagnostics (damping, manipulability, limits).
+        sensor_jacobian: ``(m, n)`` J of Eq. 5.
+        distance_estimate: ``(m,)`` [m] distances inferred from the readings (Eq. 9 inverted).
+        strategy_info: the strategy's diagnostics.
+    """
+
+    qd_ref: np.ndarray
+    qd_filtered: np.ndarray
+    gain_pos: np.ndarray
+    gain_neg: np.ndarray
+    ik: IkResult
+    sensor_jacobian: np.ndarray
+    distance_estimate: np.ndarray
+    normal_in_world: np.ndarray
+    strategy_info: dict = field(default_factory=dict)
+
+
+class Controller:
+    """The avoidance controller for one robot + skin + calibration.
+
+    Args:
+        robot: :class:`~whap_console.core.robot_model.RobotModel`.
+        skin: :class:`~whap_console.core.sensor_skin.SensorSkin` (links checked against the robot).
+        calibration: per-sensor ``c_max``/``c_min`` and ``d_min``/``d_max``
+            (:class:`~whap_console.core.sensor_physics.Calibration`).
+        strategy: a strategy name (see :mod:`whap_console.core.strategies.registry`) or instance.
+        dt: control period [s].
+        twist_frame: ``"world"`` or ``"tool"``.
+    """
+
+    def __init__(self, robot, skin, calibration, strategy="whap", dt: float = 0.01, twist_frame: str = "world"):
+        skin.check_links(robot)
+        self.robot = robot
+        self.skin = skin
+        self.calibration = calibration
+        self.dt = float(dt)
+        self.twist_frame = twist_frame
+        self.sensor_jacobian = SensorJacobian(skin)
+        self._J = np.empty((skin.count, robot.n))
+        self._J_tangential = np.empty((skin.count, 2, robot.n))
+        self._all_valid = np.ones(skin.count, dtype=bool)
+        self._all_valid.flags.writeable = False
+        self.set_strategy(strategy)
+
+    def set_strategy(self, strategy) -> None:
+        if isinstance(strategy, str):
+            strategy = make_strategy(strategy, self.calibration.d_min, self.calibration.d_max)
+        self.strategy = strategy
+
+    def step(self, q: np.ndarray, twist: np.ndarray, readings: np.ndarray, valid: np.ndarray | None = None,
+             ) -> ControlOutput:
+        """One cycle at configuration ``q`` ``(n,)`` with operator twist ``(6,)`` and readings ``(m,)`` [V]."""
+        robot = self.robot
+        robot.update(q)
+        jac_ee = robot.ee_jacobian(self.twist_frame)
+        ik = reference_joint_velocity(jac_ee, twist, q=q, q_lower=robot.q_lower, q_upper=robot.q_upper,
+                                      qd_max=robot.qd_max, dt=self.dt, check=False)
+        J = self.sensor_jacobian.compute(robot, self._J)
+        if valid is None:
+            valid = self._all_valid
+        normals = self.skin.normals_in_world(robot)
+        ctx = ControlContext(q=q, twist=np.asarray(twist, float), qd_ref=ik.qd, jacobian_ee=jac_ee,
+                             sensor_jacobian=J, readings=readings, c_max=self.calibration.c_max,
+                             c_min=self.calibration.c_min, d_min=self.calibration.d_min,
+                             d_max=self.calibration.d_max,
+                             distance_estimate=self.calibration.distance_estimate(readings),
+                             normal_in_world=normals, valid=valid, dt=self.dt, qd_max=robot.qd_max,
+                             q_lower=robot.q_lower, q_upper=robot.q_upper)
+        if getattr(self.strategy, "needs_tangential_jacobian", False):
+            ctx.tangential_jacobian = self.sensor_jacobian.compute_tangential(robot, self._J_tangential)
+        out: StrategyOutput = self.strategy(ctx)
+        qd_f = self._enforce_limits(q, out.qd_filtered)
+        return ControlOutput(ik.qd, qd_f, out.gain_pos, out.gain_neg, ik, J, ctx.distance_estimate, normals,
+                             out.info)
+
+    def _enforce_limits(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+        """Whatever the strategy said: finite, within speed limits (direction kept), no step past a limit."""
+        robot = self.robot
+        qd = np.where(np.isfinite(qd), qd, 0.0)
+        return limit_joint_velocity(qd, q, robot.q_lower, robot.q_upper, robot.qd_max, self.dt)[0]

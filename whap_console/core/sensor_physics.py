@@ -1,0 +1,465 @@
+"""Simulated WHAP sensor readings [V], sensor noise, and the per-sensor calibration of Eq. 9.
+
+The real sensor (paper §2–3) is a 20 mm disc inside a 30 mm i.d., 4 mm wide ring on a PCB over a grounded
+layer. The disc is driven, the ring feeds a charge amplifier; the output ``V_c`` is proportional to the
+mutual capacitance ``C12``. An obstacle entering the fringing field *shields* part of it and lowers
+``C12``, so **the reading decreases as an obstacle approaches**. Measured facts the model reproduces:
+noise 2–5 mV rms; range ≈ 330 mm for a flat metal plate; a 60 mm steel pipe is seen less far; the
+response is nonlinear overall, with the "knee" closer than ``d_min`` = 30 mm and an approximately linear
+region between 30 and 100 mm (Fig. 3, Fig. 6, §5); a pipe midway between two sensors 50 mm apart gives
+both a response like the "25 mm off centre" curve.
+
+Physical model (phenomenological fringing-field shielding)
+-----------------------------------------------------------
+For sensor ``i`` (position ``p``, outward unit normal ``n``) and obstacle ``k`` with exact signed distance
+``d`` and closest surface point ``c`` (:func:`whap_console.core.obstacles.distance_details`), the obstacle
+shields a fraction
+
+    s_ik = A(d) · G(ρ, h) · Φ(c, d)                  ∈ [0, 1]
+
+of the field, where (``d⁺ = max(d, 0)``):
+
+* amplitude ``A(d) = (1 − f) / (1 + (d⁺/d_half)^p) + f·exp(−d⁺/λ_n)`` — how strongly a surface at distance
+  ``d`` intercepts field lines that could reach it. The first term is the far field: flat near the face and
+  falling as a power law far away (fringing fields of a small electrode pair decay like a multipole,
+  ``∝ d^-p``); it makes the 30–100 mm band nearly linear. The second is the near field of the electrode gap
+  (the disc–ring gap is a few mm; its field is shielded only by a surface within about one gap width): it
+  adds a steep rise below ~20 mm — the "knee" of Fig. 3 — up to ``A(0) = 1`` at contact. It matters for
+  safety: the calibrated stop reading ``c_min`` (the on-axis pipe at 30 mm) then uses only about half of the
+  achievable change, so an obstacle seen off-axis (between sensors, at a face's end) still reaches ``c_min``
+  before it touches instead of saturating short of it.
+* directivity ``G = exp(−ρ² / (2 γ² w(d)²) − max(−h, 0)/ℓ_b)`` — the field fans out from the sensor
+  axis: ``ρ`` is the lateral offset of the closest point from the sensor axis and ``h = n·(c − p)`` its
+  height above the sensor plane (``ρ² = d² − h²``); ``w(d)`` is the footprint half-width below. An
+  obstacle whose closest point is behind the sensor plane (the robot side, shielded by the grounded
+  middle layer) fades out with the e-folding depth ``ℓ_b``: 50 mm behind, the response is ~4e-6 of the
+  front one. Because the closest point of an off-centre pipe moves toward the sensor axis as the pipe
+  approaches, the off-centre curves of Fig. 3 stay monotone (closer is never read as farther). At
+  contact ``ρ, h → 0`` and ``G → 1``.
+* coverage ``Φ`` — the fraction of the field's footprint that the obstacle's lateral extent covers. The
+  footprint has a logistic (``sech²``) lateral profile of half-width ``w(d) = sqrt(w0² + (κ d⁺)²)``,
+  which grows with distance; the fraction of it inside ``[−a, b]`` is ``(tanh(a/w) + tanh(b/w))/2``.
+  Centred on the closest point and seen along the view direction ``u = (c − p)/|d|`` (in the obstacle's
+  frame), each straight-edged local axis ``i`` with half-extent ``e_i`` contributes
+  ``u_i² + (1 − u_i²) F_i`` with ``F_i = (tanh((e_i − c_i)/w) + tanh((e_i + c_i)/w))/2``: an axis along
+  the view is depth, not width (factor 1), an axis across it limits the coverage (at a face's edge
+  ``F ≈ 1/2``). Round cross-sections contribute ``T = tanh(r/w)``: a cylinder ``T·(1 − u_z²(1 − T))``
+  (``T`` from the side, ``T²`` end-on, times the factor of its axis), a sphere ``T²`` with
+  ``r → 0.886 r`` (its disc as the square of equal area). A large plate covers the whole footprint
+  (``Φ ≈ 1``), a 60 mm pipe only part of it, increasingly so with distance — which is why the pipe's
+  range is shorter than the plate's. Everything is continuous in the sensor pose (no switching between
+  faces).
+
+Several obstacles shield independently: ``S_i = 1 − Π_k (1 − s_ik)``, so adding an obstacle never raises
+any reading (never makes anything look farther away). The reading is
+
+    V_i = v_bias − full_scale · S_i                  [V]
+
+plus Gaussian noise ``N(0, noise_rms²)`` drawn from a caller-supplied ``numpy.random.Generator``
+(reproducible from a seed). Contact or penetration (``d ≤ 0``) saturates at ``A = G = 1``: readings stay
+finite. Assumptions / limits: obstacles are grounded conductors (the sensor is insensitive to their
+potential, §2); no mutual shadowing between obstacles beyond the product rule; the robot's own links are
+not obstacles; edge, corner and end-on views are approximations (separable per-axis factors, a disc as a
+square); exactly at contact (``|d| < 1 nm``) the view falls back to the nearest face's normal.
+
+Everything is vectorised over sensors × obstacles: a fixed number of numpy operations on ``(K, m)`` /
+``(K, 3, m)`` arrays, no Python loop over sensors or obstacles.
+
+Default parameters (:class:`SensorPhysicsParams`) and what they are tuned to: ``v_bias`` 3.0 V,
+``full_scale`` 2.05 V (far-field share 0.55 × 2.05 V = 1.13 V: the flat plate changes the reading by 3σ = 9 mV
+at ≈ 331 mm), near field ``f`` 0.45 with ``λ_n`` 7 mm (knee below 20 mm), ``d_half`` 100 mm and
+``p`` = 4 (on-axis 60 mm pipe: R² = 0.9986 for a line through 30–100 mm, knee 20 mm, range 225 mm),
+``w0`` 15 mm (the electrodes are 38 mm across), ``κ`` 0.6, ``γ`` 1.0 (the 25/50 mm off-centre curves
+weaker than on-centre at every distance, and monotone), ``ℓ_b`` 4 mm, ``noise_rms`` 3 mV.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, fields
+from typing import Mapping
+
+import numpy as np
+
+from whap_console.core.errors import ConfigError
+from whap_console.core.obstacles import KIND_CODE, Obstacle, ObstacleArrays, distance_details
+
+PIPE60_RADIUS = 0.030  #: [m] the paper's 60 mm diameter steel pipe (Fig. 3, Fig. 6)
+PIPE60_LENGTH = 1.0  #: [m] long compared with the field footprint
+PLATE_SIZE = 1.0  #: [m] side of the square flat metal plate (range test, §3)
+PLATE_THICKNESS = 0.005  #: [m]
+TARGETS = ("pipe60", "plate")
+
+_ONES_ROW = np.ones((1, 3))
+_SPHERE_SQUARE = 0.5 * math.sqrt(math.pi)  # half-side of the square with the area of a unit disc
+_CONTACT = 1e-9  # [m] below this |d| the view direction falls back to the nearest face's normal
+# Coverage tables by kind code (sphere, cylinder, box, plate); see _coverage_constants.
+_AXIS_INDEX = np.array([[0, 0, 0], [0, 0, 1], [0, 1, 2], [0, 1, 2]], dtype=np.intp)  # half_sizes entry
+_AXIS_MASK = np.array([[0, 0, 0], [0, 0, 1], [1, 1, 1], [1, 1, 1]], dtype=float)  # straight-edged axes
+assert KIND_CODE == {"sphere": 0, "cylinder": 1, "box": 2, "plate": 3}
+
+
+def _coverage_constants(obstacles: ObstacleArrays):
+    """Per-obstacle constants of the coverage factor Φ.
+
+    Returns:
+        extent: ``(K, 3, 1)`` half-extent along each local axis that has straight edges [m] (box/plate:
+            all three; cylinder: z, ``L/2``); ``inf`` elsewhere (that axis' factor is then 1).
+        round_radius: ``(K, 1)`` radius of the round cross-section [m] (cylinder ``r``, sphere ``0.886 r``
+            — its disc as the square of equal area; box: ``inf``, i.e. no round factor).
+        round_select: ``(K, 1)``; ``b = 1 − round_select · lat_z`` (``lat = (1 − u²)/2``) is the weight of
+            the second round factor: cylinder ``u_z²`` (1 when seen end-on), sphere 1.
+    """
+    kc = obstacles.kind_code
+    hs = obstacles.half_sizes
+    k = kc.shape[0]
+    is_cyl = kc == KIND_CODE["cylinder"]
+    is_sph = kc == KIND_CODE["sphere"]
+    extent = np.where(_AXIS_MASK[kc] > 0, hs[np.arange(k)[:, None], _AXIS_INDEX[kc]], np.inf)
+    round_radius = np.where(is_cyl, hs[:, 0], np.where(is_sph, _SPHERE_SQUARE * hs[:, 0], np.inf))
+    select = np.where(is_cyl, 2.0, 0.0)[:, None]
+    return extent[:, :, None], round_radius[:, None], select
+
+
+def _power(exponent: float):
+    """``x ** exponent`` for ``x >= 0``, by multiplications for the small integer exponents."""
+    if exponent == 1.0:
+        return lambda x: x
+    if exponent == 2.0:
+        return lambda x: x * x
+    if exponent == 3.0:
+        return lambda x: x * x * x
+    if exponent == 4.0:
+        def pow4(x):
+            x2 = x * x
+            return x2 * x2
+        return pow4
+    return lambda x: np.power(x, exponent)
+
+
+@dataclass(frozen=True)
+class SensorPhysicsParams:
+    """Parameters of the simulated WHAP sensor (all SI; readings in volts). See the module docstring.
+
+    Attributes:
+        v_bias: reading with nothing near, ``v_far`` [V].
+        full_scale: reading drop when the whole field is shielded (``S = 1``) [V]; ``≤ v_bias``.
+        half_shield_distance: ``d_half``, distance where the amplitude ``A`` is 1/2 [m].
+        decay_exponent: ``p``, power of the amplitude's far-field decay [-].
+        near_field_fraction: ``f``, share of the amplitude carried by the near-field term [-] in [0, 1).
+        near_field_length: ``λ_n``, e-folding distance of the near-field term [m].
+        footprint_halfwidth: ``w0``, lateral half-width of the field footprint at the sensor face [m]
+            (the electrode pair is 38 mm across).
+        footprint_growth: ``κ``, growth of the footprint half-width per metre of distance [m/m].
+        directivity_width: ``γ``, width of the lateral directivity in footprint half-widths [-].
+        rear_cutoff_length: ``ℓ_b``, e-folding depth of the response behind the sensor plane [m].
+        noise_rms: standard deviation of the Gaussian reading noise [V] (paper: 2–5 mV rms).
+    """
+
+    v_bias: float = 3.0
+    full_scale: float = 2.05
+    half_shield_distance: float = 0.100
+    decay_exponent: float = 4.0
+    near_field_fraction: float = 0.45
+    near_field_length: float = 0.007
+    footprint_halfwidth: float = 0.015
+    footprint_growth: float = 0.6
+    directivity_width: float = 1.0
+    rear_cutoff_length: float = 0.004
+    noise_rms: float = 0.003
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)) \
+                    or not math.isfinite(float(v)):
+                raise ConfigError(None, f"sensor_physics.{f.name}", f"must be a finite number, got {v!r}")
+            object.__setattr__(self, f.name, float(v))
+        positive = ("v_bias", "full_scale", "half_shield_distance", "decay_exponent", "footprint_halfwidth",
+                    "directivity_width", "rear_cutoff_length")
+        for name in positive:
+            if getattr(self, name) <= 0.0:
+                raise ConfigError(None, f"sensor_physics.{name}", f"must be > 0, got {getattr(self, name)}")
+        if not 0.0 <= self.near_field_fraction < 1.0:
+            raise ConfigError(None, "sensor_physics.near_field_fraction",
+                              f"must be in [0, 1), got {self.near_field_fraction}")
+        if self.near_field_length <= 0.0:
+            raise ConfigError(None, "sensor_physics.near_field_length",
+                              f"must be > 0, got {self.near_field_length}")
+        for name in ("footprint_growth", "noise_rms"):
+            if getattr(self, name) < 0.0:
+                raise ConfigError(None, f"sensor_physics.{name}", f"must be >= 0, got {getattr(self, name)}")
+        if self.full_scale > self.v_bias:
+            raise ConfigError(None, "sensor_physics.full_scale",
+                              f"{self.full_scale} V exceeds v_bias {self.v_bias} V", "full_scale <= v_bias")
+
+    @staticmethod
+    def from_mapping(values: Mapping[str, object], file: str | None = None) -> "SensorPhysicsParams":
+        """Build from a mapping (e.g. a TOML table); unknown keys raise :class:`ConfigError`."""
+        known = {f.name for f in fields(SensorPhysicsParams)}
+        for key in values:
+            if key not in known:
+                raise ConfigError(file, f"sensor_physics.{key}", "unknown parameter", " | ".join(sorted(known)))
+        try:
+            return SensorPhysicsParams(**dict(values))
+        except ConfigError as e:
+            raise ConfigError(file, e.field, e.problem, e.expected) from None
+
+
+class SensorPhysics:
+    """The simulated WHAP sensor: noiseless and noisy readings [V] for sensor poses and obstacles."""
+
+    def __init__(self, params: SensorPhysicsParams = SensorPhysicsParams()):
+        if not isinstance(params, SensorPhysicsParams):
+            raise ConfigError(None, "sensor_physics", f"expected SensorPhysicsParams, got {type(params).__name__}")
+        self.params = params
+        p = params
+        self._inv_d_half_sq = 1.0 / p.half_shield_distance ** 2
+        self._far_share = 1.0 - p.near_field_fraction
+        self._near_share = p.near_field_fraction
+        self._neg_inv_near = -1.0 / p.near_field_length
+        self._w0_sq = p.footprint_halfwidth ** 2
+        self._kappa_sq = p.footprint_growth ** 2
+        self._neg_half_inv_gamma_sq = -0.5 / p.directivity_width ** 2
+        self._neg_inv_rear = -1.0 / p.rear_cutoff_length
+        self._pow_half_p = _power(0.5 * p.decay_exponent)
+
+    @property
+    def v_far(self) -> float:
+        """Reading with no obstacle in range [V] (``v_bias``)."""
+        return self.params.v_bias
+
+    # --- the model -------------------------------------------------------------------------------
+    def shielding(self, position_in_world: np.ndarray, normal_in_world: np.ndarray,
+                  obstacles: ObstacleArrays) -> np.ndarray:
+        """Shielded fraction ``s_ik ∈ [0, 1]`` of sensor ``i``'s field by obstacle ``k``, returned ``(K, m)``.
+
+        Args:
+            position_in_world: ``(m, 3)`` sensor centres [m].
+            normal_in_world: ``(m, 3)`` outward unit normals (approach vectors).
+            obstacles: ``K`` packed obstacles.
+        """
+        det = distance_details(position_in_world, obstacles)  # component-major (K, 3, m)
+        d = det.distance  # (K,m) [m]
+        if d.shape[0] == 0:
+            return d
+        d_sq = det.distance_sq
+        k, m = d.shape
+
+        # directivity G: lateral offset ρ of the closest point from the sensor axis, relative to the
+        # footprint, and the rear fade-out on its height h above the sensor plane (inside: h = ρ = 0)
+        normal_local = (det.rotation_flat_t @ np.asarray(normal_in_world, float).T).reshape(k, 3, m)  # R^T n
+        height = (_ONES_ROW @ (det.offset_in_obstacle * normal_local))[:, 0, :]  # h = n·(c - p) [m]
+        if det.any_inside:  # d⁺² = max(d, 0)²; inside: h = 0
+            dpos_sq = np.where(det.inside, 0.0, d_sq)
+            height = np.where(det.inside, 0.0, height)
+        else:
+            dpos_sq = d_sq
+        lateral_sq = np.maximum(dpos_sq - height * height, 0.0)  # ρ² = |c - p|² - h² [m²]
+        w_sq = dpos_sq * self._kappa_sq + self._w0_sq  # footprint half-width² w(d)² [m²]
+        g = np.exp(lateral_sq * (self._neg_half_inv_gamma_sq / w_sq)
+                   - np.maximum(height * self._neg_inv_rear, 0.0))
+
+        # amplitude A(d) = (1 − f) / (1 + (d/d_half)^p) + f exp(−d/λ_n)
+        amp = self._far_share / (1.0 + self._pow_half_p(dpos_sq * self._inv_d_half_sq)) \
+            + self._near_share * np.exp(np.sqrt(dpos_sq) * self._neg_inv_near)
+
+        # coverage Φ with a footprint of half-width w(d) across the view direction u = (c - p)/|d|
+        extent, round_radius, round_select = obstacles.derived("whap_coverage", _coverage_constants)
+        inv_w = 1.0 / np.sqrt(w_sq)  # (K,m) [1/m]
+        inv_w3 = inv_w[:, None, :]
+        # lat = (1 - u_i²)/2 per local axis, (K,3,m)
+        if det.any_inside and d_sq.min() < _CONTACT * _CONTACT:  # touching: the nearest face's normal is u
+            lat = 0.5 - det.offset_sq * (0.5 / np.maximum(d_sq, _CONTACT * _CONTACT))[:, None, :]
+            touching = (d_sq < _CONTACT * _CONTACT)[:, None, :]
+            face = det.axis_group[:, :, None] == det.face_group[:, None, :]
+            lat = np.where(touching, np.where(face, 0.0, 0.5), lat)
+        else:
+            lat = 0.5 - det.offset_sq * (0.5 / d_sq)[:, None, :]
+        e = extent * inv_w3
+        c = det.closest_in_obstacle * inv_w3
+        # straight edges: u_i² + (1 - u_i²) F_i = 1 - (1 - u_i²)(1 - F_i), 2(1 - F_i) = 2 - tanh - tanh
+        edge = 1.0 - lat * ((2.0 - np.tanh(e - c)) - np.tanh(e + c))
+        t = np.tanh(round_radius * inv_w)  # round factor T
+        b = 1.0 - round_select * lat[:, 2, :]  # weight of the second round factor (cylinder: u_z²)
+        cov = edge[:, 0] * edge[:, 1] * edge[:, 2] * (t * (1.0 - b * (1.0 - t)))  # Φ
+
+        return amp * g * cov
+
+    def noiseless_readings(self, position_in_world: np.ndarray, normal_in_world: np.ndarray,
+                           obstacles: ObstacleArrays) -> np.ndarray:
+        """Noiseless readings ``V_i = v_bias − full_scale · (1 − Π_k (1 − s_ik))`` [V], shape ``(m,)``.
+
+        Args:
+            position_in_world: ``(m, 3)`` sensor centres [m].
+            normal_in_world: ``(m, 3)`` outward unit normals.
+            obstacles: ``K`` packed obstacles (``K = 0`` gives ``v_far`` everywhere).
+        """
+        position_in_world = np.asarray(position_in_world, dtype=float)
+        s = self.shielding(position_in_world, normal_in_world, obstacles)
+        if s.shape[0] == 0:
+            return np.full(position_in_world.shape[0], self.params.v_bias)
+        unshielded = np.multiply.reduce(1.0 - s, axis=0)
+        return (self.params.v_bias - self.params.full_scale) + self.params.full_scale * unshielded
+
+    def readings(self, position_in_world: np.ndarray, normal_in_world: np.ndarray, obstacles: ObstacleArrays,
+                 rng: np.random.Generator | None, noise_rms: float | None = None) -> np.ndarray:
+        """Readings with Gaussian noise ``N(0, noise_rms²)`` [V], shape ``(m,)``.
+
+        Args:
+            rng: the noise source (same seed → identical readings); ``None`` → no noise.
+            noise_rms: [V]; ``None`` → ``params.noise_rms``.
+        """
+        v = self.noiseless_readings(position_in_world, normal_in_world, obstacles)
+        if rng is None:
+            return v
+        sigma = self.params.noise_rms if noise_rms is None else float(noise_rms)
+        if not math.isfinite(sigma) or sigma < 0.0:
+            raise ConfigError(None, "noise_rms", f"must be a finite number >= 0, got {noise_rms!r}")
+        if sigma == 0.0:
+            return v
+        return v + rng.normal(0.0, sigma, size=v.shape)
+
+    # --- the bench setups of Fig. 3 ---------------------------------------------------------------
+    def on_axis_reading(self, target: str, distance: float | np.ndarray, offset: float = 0.0) -> np.ndarray:
+        """Noiseless reading [V] of one sensor facing a bench target (Fig. 3 / §3).
+
+        Args:
+            target: ``"pipe60"`` — the 60 mm diameter steel pipe (1 m long), axis parallel to the sensor
+                plane, displaced by ``offset`` perpendicular to its axis; or ``"plate"`` — a 1 m × 1 m flat
+                plate facing the sensor, displaced by ``offset`` in its plane.
+            distance: gap [m] along the sensor normal from the sensor face to the obstacle's nearest surface
+                (pipe: axis height − radius); scalar or any shape.
+            offset: lateral offset [m] of the pipe axis / plate centre from the sensor axis.
+
+        Returns:
+            readings [V], same shape as ``distance``.
+        """
+        if target not in TARGETS:
+            raise ConfigError(None, "target", f"unknown bench target {target!r}", " | ".join(TARGETS))
+        dist = np.asarray(distance, dtype=float)
+        if not np.all(np.isfinite(dist)) or not math.isfinite(float(offset)):
+            raise ConfigError(None, "distance", "must be finite numbers")
+        flat = dist.reshape(-1)
+        if target == "pipe60":
+            # axis along world y at height R: its surface nearest the sensors is the line x = 0, z = 0
+            obstacle = Obstacle.cylinder("pipe60", [0.0, 0.0, PIPE60_RADIUS], [0.0, 1.0, 0.0], PIPE60_RADIUS,
+                                         PIPE60_LENGTH)
+        else:
+            obstacle = Obstacle.plate("plate", [0.0, 0.0, 0.5 * PLATE_THICKNESS], [0.0, 0.0, 1.0], PLATE_SIZE,
+                                      PLATE_SIZE, PLATE_THICKNESS)
+        positions = np.zeros((flat.shape[0], 3))
+        positions[:, 0] = -float(offset)
+        positions[:, 2] = -flat
+        normals = np.zeros_like(positions)
+        normals[:, 2] = 1.0
+        out = self.noiseless_readings(positions, normals, ObstacleArrays.pack([obstacle]))
+        return out.reshape(dist.shape)
+
+
+# --- calibration (Eq. 9) --------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class Calibration:
+    """Per-sensor breakpoints of the linear sensor model, Eq. 9.
+
+    ``c_i = (c_max,i − c_min,i)/(d_max − d_min) · (d_i − d_min) + c_min,i``
+
+    Attributes:
+        c_min: ``(m,)`` reading at ``d_min`` [V].
+        c_max: ``(m,)`` reading at ``d_max`` [V]; ``c_max > c_min`` (readings drop as obstacles approach).
+        d_min: distance where motion toward an obstacle must stop [m] (paper: 30 mm).
+        d_max: distance where the slowdown begins [m] (paper: 100 mm).
+        d_far: ceiling of :meth:`distance_estimate` [m].
+    """
+
+    c_min: np.ndarray
+    c_max: np.ndarray
+    d_min: float
+    d_max: float
+    d_far: float = 1.0
+
+    def __post_init__(self) -> None:
+        c_min = np.array(self.c_min, dtype=float).reshape(-1)
+        c_max = np.array(self.c_max, dtype=float).reshape(-1)
+        if c_min.shape != c_max.shape:
+            raise ConfigError(None, "calibration.c_min", f"shape {c_min.shape} differs from c_max {c_max.shape}")
+        if not (np.all(np.isfinite(c_min)) and np.all(np.isfinite(c_max))):
+            raise ConfigError(None, "calibration.c_max", "must be finite")
+        if np.any(c_max <= c_min):
+            bad = int(np.flatnonzero(c_max <= c_min)[0])
+            raise ConfigError(None, f"calibration.c_max[{bad}]",
+                              f"{c_max[bad]} V is not above c_min {c_min[bad]} V", "c_max > c_min")
+        d_min, d_max, d_far = float(self.d_min), float(self.d_max), float(self.d_far)
+        if not (math.isfinite(d_min) and d_min >= 0.0):
+            raise ConfigError(None, "calibration.d_min", f"must be >= 0, got {self.d_min}")
+        if not (math.isfinite(d_max) and d_max > d_min):
+            raise ConfigError(None, "calibration.d_max", f"must be > d_min ({d_min}), got {self.d_max}")
+        if not (math.isfinite(d_far) and d_far >= d_max):
+            raise ConfigError(None, "calibration.d_far", f"must be >= d_max ({d_max}), got {self.d_far}")
+        c_min.setflags(write=False)
+        c_max.setflags(write=False)
+        object.__setattr__(self, "c_min", c_min)
+        object.__setattr__(self, "c_max", c_max)
+        object.__setattr__(self, "d_min", d_min)
+        object.__setattr__(self, "d_max", d_max)
+        object.__setattr__(self, "d_far", d_far)
+
+    @property
+    def count(self) -> int:
+        return int(self.c_min.shape[0])
+
+    def distance_estimate(self, readings: np.ndarray) -> np.ndarray:
+        """Distance [m] from readings [V] by inverting Eq. 9, shape ``(m,)``.
+
+        ``d_i = d_min + (c_i − c_min,i) (d_max − d_min) / (c_max,i − c_min,i)``, clipped to ``[0, d_far]``;
+        readings above ``c_max`` map beyond ``d_max`` along the same line.
+        """
+        c = np.asarray(readings, dtype=float)
+        d = self.d_min + (c - self.c_min) * ((self.d_max - self.d_min) / (self.c_max - self.c_min))
+        return np.clip(d, 0.0, self.d_far)
+
+
+def calibrate(physics: SensorPhysics, m: int, d_min: float = 0.030, d_max: float = 0.100,
+              d_far: float = 1.0, stop_offset: np.ndarray | None = None) -> Calibration:
+    """Calibrate ``m`` sensors as in §5 (Eq. 9): ``c_max`` = reading with the 60 mm pipe on the sensor axis at
+    ``d_max``, ``c_min`` the same at ``d_min``. Distances [m].
+
+    ``stop_offset``: optional ``(m,)`` [m] ``s_i ≥ 0`` that moves sensor ``i``'s breakpoints out along its axis
+    (``c_min,i`` at ``d_min + s_i``, ``c_max,i`` at ``d_max + s_i``): the estimate of Eq. 9 then reaches
+    ``d_min`` — and the filter of Eq. 13 zero — with the pipe still ``d_min + s_i`` away on the axis. The
+    coverage-aware calibration (:func:`whap_console.core.skin_faces.coverage_stop_offsets`) sets ``s_i`` so the stop
+    holds over the sensor's whole cell of the face, not only on its axis. ``None``: the paper's calibration.
+    """
+    if isinstance(m, bool) or not isinstance(m, (int, np.integer)) or m < 0:
+        raise ConfigError(None, "calibration.m", f"must be an integer >= 0, got {m!r}")
+    if not (math.isfinite(d_min) and d_min >= 0.0):
+        raise ConfigError(None, "calibration.d_min", f"must be >= 0, got {d_min}")
+    if not (math.isfinite(d_max) and d_max > d_min):
+        raise ConfigError(None, "calibration.d_max", f"must be > d_min ({d_min}), got {d_max}")
+    if stop_offset is None:
+        c_min, c_max = physics.on_axis_reading("pipe60", np.array([d_min, d_max]))
+        return Calibration(np.full(int(m), c_min), np.full(int(m), c_max), d_min, d_max, d_far)
+    offset = np.asarray(stop_offset, dtype=float).reshape(-1)
+    if offset.shape[0] != int(m) or not np.all(np.isfinite(offset)) or np.any(offset < 0.0):
+        raise ConfigError(None, "calibration.stop_offset", f"got shape {offset.shape}",
+                          f"{int(m)} finite distances >= 0 [m]")
+    c_min = physics.on_axis_reading("pipe60", d_min + offset)
+    c_max = physics.on_axis_reading("pipe60", d_max + offset)
+    return Calibration(c_min, c_max, d_min, d_max, d_far)
+
+
+def median_cost_us(physics: SensorPhysics, positions: np.ndarray, normals: np.ndarray,
+                   obstacles: ObstacleArrays, repeats: int = 2000, with_noise: bool = True) -> float:
+    """Median wall time [µs] of one :meth:`SensorPhysics.readings` call (noise from a fixed-seed rng)."""
+    rng = np.random.default_rng(0) if with_noise else None
+    for _ in range(min(50, repeats)):
+        physics.readings(positions, normals, obstacles, rng)
+    times = np.empty(max(1, int(repeats)))
+    for i in range(times.shape[0]):
+        t0 = time.perf_counter()
+        physics.readings(positions, normals, obstacles, rng)
+        times[i] = time.perf_counter() - t0
+    return float(np.median(times) * 1e6)

@@ -1,0 +1,180 @@
+"""The WHAP sensor skin: where each proximity sensor sits on the arm and which way it looks.
+
+The skin is a human-editable TOML file beside the URDF (``assets/urdf/puma560_skin.toml``)::
+
+    [skin]
+    disc_diameter = 0.020        # [m]
+    ring_inner_diameter = 0.030  # [m]
+    ring_width = 0.004           # [m]
+
+    [[sensor]]
+    name = "L2_r0c0"
+    link = "link2"               # a URDF link name
+    position = [x, y, z]         # centre in the link frame [m]
+    normal = [nx, ny, nz]        # outward unit normal (approach vector a_i of Eq. 16), link frame
+
+:func:`load_skin` validates it and names the file, the sensor and the field of any error.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from whap_console.core.errors import ConfigError
+from whap_console.core.paths import PUMA560_SKIN
+
+
+@dataclass
+class SensorSkin:
+    """``m`` sensors grouped by parent link.
+
+    Attributes:
+        names: ``m`` unique sensor names.
+        link_names: ``m`` parent link names.
+        position_in_link: ``(m, 3)`` sensor centres in their link frame [m].
+        normal_in_link: ``(m, 3)`` outward unit normals in their link frame.
+        disc_diameter, ring_inner_diameter, ring_width: electrode geometry [m].
+        source: the file it came from (or ``None``).
+    """
+
+    names: list[str]
+    link_names: list[str]
+    position_in_link: np.ndarray
+    normal_in_link: np.ndarray
+    disc_diameter: float = 0.020
+    ring_inner_diameter: float = 0.030
+    ring_width: float = 0.004
+    source: str | None = None
+    links: list[str] = field(init=False)
+    indices_by_link: dict[str, np.ndarray | slice] = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.position_in_link = np.asarray(self.position_in_link, dtype=float).reshape(-1, 3)
+        self.normal_in_link = np.asarray(self.normal_in_link, dtype=float).reshape(-1, 3)
+        self.links = list(dict.fromkeys(self.link_names))
+        self.indices_by_link = {}
+        for l in self.links:
+            idx = np.array([i for i, n in enumerate(self.link_names) if n == l], dtype=int)
+            # contiguous groups index as slices (views, several times faster on the hot path)
+            contiguous = idx.size and np.array_equal(idx, np.arange(idx[0], idx[-1] + 1))
+            self.indices_by_link[l] = slice(int(idx[0]), int(idx[-1]) + 1) if contiguous else idx
+
+    @property
+    def count(self) -> int:
+        return len(self.names)
+
+    @property
+    def ring_outer_radius(self) -> float:
+        return self.ring_inner_diameter / 2 + self.ring_width
+
+    def world_poses(self, robot) -> tuple[np.ndarray, np.ndarray]:
+        """Sensor centres ``(m, 3)`` [m] and outward normals ``(m, 3)`` in the world frame.
+
+        Uses ``robot``'s placements from its last ``update(q)``.
+        """
+        pos = np.empty((self.count, 3))
+        for link, idx in self.indices_by_link.items():
+            rot, trans = robot.rotation_translation(link)
+            pos[idx] = self.position_in_link[idx] @ rot.T + trans
+        return pos, self.normals_in_world(robot)
+
+    def normals_in_world(self, robot) -> np.ndarray:
+        """Outward unit normals ``(m, 3)`` in the world frame (``robot`` updated at the configuration)."""
+        nrm = np.empty((self.count, 3))
+        for link, idx in self.indices_by_link.items():
+            rot, _ = robot.rotation_translation(link)
+            nrm[idx] = self.normal_in_link[idx] @ rot.T
+        return nrm
+
+    def check_links(self, robot) -> None:
+        """Raise :class:`ConfigError` if a sensor names a link the robot does not have."""
+        for i, link in enumerate(self.link_names):
+            if link not in robot.link_names:
+                raise ConfigError(self.source, f"sensor '{self.names[i]}'.link", f"unknown link '{link}'",
+                                  " | ".join(robot.link_names))
+
+    def to_toml(self) -> str:
+        lines = ["[skin]", f"disc_diameter = {self.disc_diameter}",
+                 f"ring_inner_diameter = {self.ring_inner_diameter}", f"ring_width = {self.ring_width}", ""]
+        for n, l, p, a in zip(self.names, self.link_names, self.position_in_link, self.normal_in_link):
+            lines += ["[[sensor]]", f'name = "{n}"', f'link = "{l}"',
+                      "position = [" + ", ".join(f"{v:.9g}" for v in p) + "]",
+                      "normal = [" + ", ".join(f"{v:.9g}" for v in a) + "]", ""]
+        return "\n".join(lines)
+
+
+def _vec3(file, where: str, value) -> np.ndarray:
+    if not isinstance(value, list) or len(value) != 3 or not all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+        raise ConfigError(file, where, f"got {value!r}", "a list of three numbers")
+    arr = np.array(value, dtype=float)
+    if not np.all(np.isfinite(arr)):
+        raise ConfigError(file, where, f"got {value!r}", "three finite numbers")
+    return arr
+
+
+def parse_skin(data: dict, source: str | None = None) -> SensorSkin:
+    """Build a :class:`SensorSkin` from parsed TOML ``data``; errors name ``source``, the sensor, the field."""
+    skin = data.get("skin", {})
+    if not isinstance(skin, dict):
+        raise ConfigError(source, "skin", "must be a table")
+    geom = {}
+    for key, default in (("disc_diameter", 0.020), ("ring_inner_diameter", 0.030), ("ring_width", 0.004)):
+        v = skin.get(key, default)
+        if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v) or v <= 0:
+            raise ConfigError(source, f"skin.{key}", f"got {v!r}", "a positive number in metres")
+        geom[key] = float(v)
+    sensors = data.get("sensor")
+    if not isinstance(sensors, list) or not sensors:
+        raise ConfigError(source, "sensor", "no [[sensor]] entries", "one [[sensor]] table per sensor")
+    names, links, pos, nrm = [], [], [], []
+    allowed = {"name", "link", "position", "normal"}
+    for k, s in enumerate(sensors):
+        label = f"sensor #{k + 1}"
+        if not isinstance(s, dict):
+            raise ConfigError(source, label, "must be a table")
+        name = s.get("name")
+        if not isinstance(name, str) or not name:
+            raise ConfigError(source, f"{label}.name", f"got {name!r}", "a non-empty string")
+        label = f"sensor '{name}'"
+        if name in names:
+            raise ConfigError(source, f"{label}.name", "duplicate sensor name", "unique names")
+        extra = set(s) - allowed
+        if extra:
+            raise ConfigError(source, f"{label}.{sorted(extra)[0]}", "unknown field", " | ".join(sorted(allowed)))
+        link = s.get("link")
+        if not isinstance(link, str) or not link:
+            raise ConfigError(source, f"{label}.link", f"got {link!r}", "a URDF link name")
+        if "position" not in s:
+            raise ConfigError(source, f"{label}.position", "missing", "[x, y, z] in metres")
+        if "normal" not in s:
+            raise ConfigError(source, f"{label}.normal", "missing", "[nx, ny, nz] unit vector")
+        p = _vec3(source, f"{label}.position", s["position"])
+        a = _vec3(source, f"{label}.normal", s["normal"])
+        norm = float(np.linalg.norm(a))
+        if abs(norm - 1.0) > 1e-3:
+            raise ConfigError(source, f"{label}.normal", f"has length {norm:.4g}", "a unit vector")
+        names.append(name)
+        links.append(link)
+        pos.append(p)
+        nrm.append(a / norm)
+    return SensorSkin(names, links, np.array(pos), np.array(nrm), source=source, **geom)
+
+
+def load_skin(path: str | Path = PUMA560_SKIN) -> SensorSkin:
+    """Load and validate a skin TOML file."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ConfigError(path, None, f"cannot read skin file ({exc.strerror})") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(path, None, f"not valid TOML: {exc}") from None
+    return parse_skin(data, str(path))

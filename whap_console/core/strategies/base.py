@@ -1,0 +1,91 @@
+"""The contract every avoidance strategy implements.
+
+The control step (see ``control_step.py``) computes, each cycle, the operator's reference joint velocity
+``qd_ref = J_e⁻¹ x_e`` (Eq. 4) and everything a strategy may use about the sensors; a strategy returns the
+filtered joint velocity ``qd_f`` that is sent to the robot. A strategy never reads ground truth: only
+what a real controller has (joint positions, Jacobians, sensor readings and their calibration).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+
+@dataclass
+class ControlContext:
+    """What a strategy sees in one control cycle. ``n`` joints, ``m`` sensors.
+
+    Attributes:
+        q: ``(n,)`` joint positions [rad] (a prismatic rail joint in [m]).
+        twist: ``(6,)`` commanded end-effector twist ``x_e`` = (v [m/s], ω [rad/s]) in the frame of
+            ``jacobian_ee``.
+        qd_ref: ``(n,)`` reference joint velocity ``q̇_r`` from the differential IK (Eq. 4) [rad/s].
+        jacobian_ee: ``(6, n)`` manipulator Jacobian ``J_e`` in the twist's frame (Eq. 1).
+        sensor_jacobian: ``(m, n)`` ``J`` of Eq. 5/15: row i maps q̇ to the velocity of sensor i along its
+            outward normal (approach vector) [m/s per rad/s]. Positive = moving toward what the sensor faces.
+        readings: ``(m,)`` sensor readings ``c`` [V] (lower = closer; faulted sensors already replaced by
+            their fail-safe value, see ``valid``).
+        c_max: ``(m,)`` reading at ``d_max`` [V] (Eq. 9).
+        c_min: ``(m,)`` reading at ``d_min`` [V] (Eq. 9).
+        d_min: distance where motion toward an obstacle must stop [m].
+        d_max: distance where the slowdown begins [m].
+        distance_estimate: ``(m,)`` distance [m] from the reading through the linear map of Eq. 9,
+            clipped to ``[0, d_far]``; ``d_far`` (a large number) where the reading is above ``c_max``'s
+            linear extrapolation range.
+        normal_in_world: ``(m, 3)`` each sensor's outward unit normal in the world frame.
+        valid: ``(m,)`` True where the sensor reading is trusted.
+        dt: control period [s].
+        qd_max: ``(n,)`` joint speed limits [rad/s].
+        q_lower, q_upper: ``(n,)`` joint position limits [rad].
+        tangential_jacobian: ``(m, 2, n)`` how each joint moves each sensor along two unit tangents of its
+            face [m/s per rad/s] (:meth:`~whap_console.core.sensor_jacobian.SensorJacobian.compute_tangential`);
+            computed only for a strategy whose ``needs_tangential_jacobian`` is True, else None.
+    """
+
+    q: np.ndarray
+    twist: np.ndarray
+    qd_ref: np.ndarray
+    jacobian_ee: np.ndarray
+    sensor_jacobian: np.ndarray
+    readings: np.ndarray
+    c_max: np.ndarray
+    c_min: np.ndarray
+    d_min: float
+    d_max: float
+    distance_estimate: np.ndarray
+    normal_in_world: np.ndarray
+    valid: np.ndarray
+    dt: float
+    qd_max: np.ndarray
+    q_lower: np.ndarray | None = None
+    q_upper: np.ndarray | None = None
+    tangential_jacobian: np.ndarray | None = None
+
+
+@dataclass
+class StrategyOutput:
+    """A strategy's answer.
+
+    Attributes:
+        qd_filtered: ``(n,)`` filtered joint velocity ``q̇_f`` [rad/s].
+        gain_pos: ``(n,)`` per-joint filter value in [0, 1] for motion in the + direction (Fig. 6b);
+            1 = unrestricted.
+        gain_neg: ``(n,)`` same for the − direction.
+        info: free-form diagnostics (e.g. the active sensor per joint, solver status).
+    """
+
+    qd_filtered: np.ndarray
+    gain_pos: np.ndarray
+    gain_neg: np.ndarray
+    info: dict = field(default_factory=dict)
+
+
+class Strategy(Protocol):
+    """An avoidance strategy. ``name`` is its registry key (e.g. ``"whap"``)."""
+
+    name: str
+
+    def __call__(self, ctx: ControlContext) -> StrategyOutput: ...

@@ -1,0 +1,43 @@
+"""All strategies by name, for the console's selector, the headless API and ``compare``."""
+
+from __future__ import annotations
+
+from whap_console.core.errors import ConfigError
+from whap_console.core.strategies.base import Strategy
+from whap_console.core.strategies.edge_guard import WhapEdgeGuard
+from whap_console.core.strategies.ls_repulsion import LeastSquaresRepulsion
+from whap_console.core.strategies.passthrough import Passthrough
+from whap_console.core.strategies.qp_damper import QPVelocityDamper
+from whap_console.core.strategies.uniform_slowdown import UniformSlowdown
+from whap_console.core.strategies.whap import WhapEq8, WhapEq14, WhapEq17
+
+#: name -> (human label, factory taking (d_min, d_max))
+STRATEGIES: dict[str, tuple[str, object]] = {
+    "whap": ("WHAP filter (Eq. 14)", lambda d_min, d_max: WhapEq14()),
+    "whap_eq8": ("WHAP conservative (Eq. 8)", lambda d_min, d_max: WhapEq8()),
+    "whap_eq17": ("WHAP weighted pseudo-inverse (Eq. 17)", lambda d_min, d_max: WhapEq17()),
+    "whap_edge_guard": ("WHAP + tangential guard inside d_min (beyond the paper)",
+                        lambda d_min, d_max: WhapEdgeGuard()),
+    "uniform_slowdown": ("Uniform slowdown, MoveIt Servo θ = 20 mm",
+                         lambda d_min, d_max: UniformSlowdown(theta=0.020)),
+    "uniform_slowdown_matched": ("Uniform slowdown, θ = d_max",
+                                 lambda d_min, d_max: UniformSlowdown.matched(d_min, d_max)),
+    "qp_damper": ("QP velocity damper (Clarabel)", lambda d_min, d_max: QPVelocityDamper()),
+    "ls_repulsion": ("Least-squares repulsion (Eq. 3)", lambda d_min, d_max: LeastSquaresRepulsion()),
+    "none": ("None (raw command)", lambda d_min, d_max: Passthrough()),
+}
+
+
+def make_strategy(name: str, d_min: float = 0.030, d_max: float = 0.100, source: str | None = None) -> Strategy:
+    """Instantiate strategy ``name``; unknown names raise :class:`ConfigError` listing the valid ones."""
+    try:
+        _, factory = STRATEGIES[name]
+    except KeyError:
+        raise ConfigError(source, "strategy", f"unknown strategy '{name}'", " | ".join(STRATEGIES)) from None
+    s = factory(d_min, d_max)
+    s.name = name
+    return s
+
+
+def strategy_names() -> list[str]:
+    return list(STRATEGIES)

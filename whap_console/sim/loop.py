@@ -1,0 +1,320 @@
+"""The simulation loop: steps a :class:`~whap_console.sim.simulation.Simulation` at a fixed period in its own thread.
+
+Nothing outside this thread touches the simulation. UI callbacks and input devices :meth:`ControlLoop.post`
+commands (small dataclasses with an ``apply(loop)`` method); the loop applies every pending command at the
+start of a cycle, builds the operator twist, steps, and hands the snapshot to its subscribers (the viser scene
+and plots, the recorder). Snapshot subscribers run in the loop thread and must be quick (they throttle
+themselves).
+
+The operator twist: ``twist = fraction ⊙ [v_max·3, ω_max·3] · speed_scale`` where ``fraction`` ``(6,)`` in
+[-1, 1] comes from the active input source (see :mod:`whap_console.console.input`), and motion is zero unless
+**Enable motion** is on.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import numpy as np
+
+from whap_console.core.obstacles import Obstacle
+from whap_console.sim.simulation import Simulation, Snapshot
+
+
+@dataclass
+class OperatorState:
+    """What the operator set in the panel (owned by the loop thread)."""
+
+    enabled: bool = False
+    speed_scale: float = 1.0
+    v_max: float = 0.25  # [m/s] at full deflection
+    w_max: float = 0.5  # [rad/s] at full deflection
+    slider_fraction: np.ndarray = field(default_factory=lambda: np.zeros(6))
+    input_status: str = "sliders"
+
+    def twist(self, fraction: np.ndarray) -> np.ndarray:
+        if not self.enabled:
+            return np.zeros(6)
+        f = np.clip(np.nan_to_num(np.asarray(fraction, float), nan=0.0, posinf=0.0, neginf=0.0), -1.0, 1.0)
+        scale = np.array([self.v_max] * 3 + [self.w_max] * 3) * float(np.clip(self.speed_scale, 0.0, 1.0))
+        return f * scale
+
+
+# --- commands ------------------------------------------------------------------------------------
+@dataclass
+class SetEnabled:
+    enabled: bool
+
+    def apply(self, loop: "ControlLoop") -> None:
+        loop.operator.enabled = bool(self.enabled)
+
+
+@dataclass
+class SetSliderTwist:
+    """The six GUI sliders, as fractions of the maximum speed, ``(6,)`` in [-1, 1]."""
+
+    fraction: tuple
+
+    def apply(self, loop: "ControlLoop") -> None:
+        f = np.asarray(self.fraction, float).reshape(6)
+        loop.operator.slider_fraction = np.clip(np.nan_to_num(f), -1.0, 1.0)
+
+
+@dataclass
+class SetSpeed:
+    speed_scale: float | None = None
+    v_max: float | None = None
+    w_max: float | None = None
+
+    def apply(self, loop: "ControlLoop") -> None:
+        op = loop.operator
+        if self.speed_scale is not None and np.isfinite(self.speed_scale):
+            op.speed_scale = float(np.clip(self.speed_scale, 0.0, 1.0))
+        if self.v_max is not None and np.isfinite(self.v_max) and self.v_max > 0:
+            op.v_max = float(self.v_max)
+        if self.w_max is not None and np.isfinite(self.w_max) and self.w_max > 0:
+            op.w_max = float(self.w_max)
+
+
+@dataclass
+class Stop:
+    """Zero the twist (sliders back to 0; motion stays enabled or not as it was)."""
+
+    def apply(self, loop: "ControlLoop") -> None:
+        loop.operator.slider_fraction = np.zeros(6)
+        if loop.input is not None and hasattr(loop.input, "stop"):
+            loop.input.stop()
+
+
+@dataclass
+class SetFrame:
+    frame: str
+
+    def apply(self, loop: "ControlLoop") -> None:
+        loop.sim.set_twist_frame(self.frame)
+
+
+@dataclass
+class SetStrategy:
+    name: str
+
+    def apply(self, loop: "ControlLoop") -> None:
+        loop.sim.set_strategy(self.name)
+
+
+@dataclass
+class SetPose:
+    q: tuple
+
+    def apply(self, loop: "ControlLoop") -> None:
+        loop.sim.set_q(np.asarray(self.q, float))
+
+
+@dataclass
+class ResetSim:
+    q: tuple | None = None
+
+    def apply(self, loop: "ControlLoop") -> None:
+        loop.sim.reset(None if self.q is None else np.asarray(self.q, float))
+        loop.operator.slider_fraction = np.zeros(6)
+
+
+@dataclass
+class SetObstacles:
+    obstacles: list
+
+    def apply(self, loop: "ControlLoop") -> None:
+        loop.sim.set_obstacles(list(self.obstacles))
+
+
+@dataclass
+class UpdateObstacle:
+    """Move or resize one obstacle by name; ``None`` fields keep their value."""
+
+    name: str
+    position_in_world: tuple | None = None
+    rotation_obstacle_to_world: Any = None
+    radius: float | None = None
+    length: float | None = None
+    extents: tuple | None = None
+
+    def apply(self, loop: "ControlLoop") -> None:
+        obs = []
+        for o in loop.sim.obstacles:
+            if o.name == self.name:
+                changes = {k: v for k, v in dict(position_in_world=self.position_in_world,
+                                                 rotation_obstacle_to_world=self.rotation_obstacle_to_world,
+                                                 radius=self.radius, length=self.length,
+                                                 extents=self.extents).items() if v is not None}
+                o = o.copy(**changes)
+            obs.append(o)
+        loop.sim.set_obstacles(obs)
+
+
+@dataclass
+class AddObstacle:
+    obstacle: Obstacle
+
+    def apply(self, loop: "ControlLoop") -> None:
+        loop.sim.set_obstacles(loop.sim.obstacles + [self.obstacle])
+
+
+@dataclass
+class RemoveObstacle:
+    name: str
+
+    def apply(self, loop: "ControlLoop") -> None:
+        loop.sim.set_obstacles([o for o in loop.sim.obstacles if o.name != self.name])
+
+
+@dataclass
+class Call:
+    """Run ``fn(loop)`` in the loop thread (for extensions: faults, recording)."""
+
+    fn: Callable
+    label: str = "call"
+
+    def apply(self, loop: "ControlLoop") -> None:
+        self.fn(loop)
+
+
+# --- the loop ------------------------------------------------------------------------------------
+@dataclass
+class LoopStats:
+    rate_hz: float = 0.0
+    step_time_median_ms: float = 0.0
+    step_time_max_ms: float = 0.0
+    overruns: int = 0
+    steps: int = 0
+
+
+class ControlLoop:
+    """Fixed-period stepping of ``sim`` in a daemon thread.
+
+    Args:
+        sim: the simulation (owned by the loop from now on).
+        rate_hz: control rate (default ``1/sim.config.dt``); the simulation's ``dt`` is the period.
+        input_source: optional object with ``current_twist_fraction(now: float) -> (fraction (6,), status)``
+            (the input arbiter); when it reports the source ``"sliders"`` the GUI sliders are used.
+    """
+
+    def __init__(self, sim: Simulation, rate_hz: float | None = None, input_source=None):
+        self.sim = sim
+        self.period = 1.0 / rate_hz if rate_hz else sim.config.dt
+        self.operator = OperatorState()
+        self.input = input_source
+        self._commands: queue.SimpleQueue = queue.SimpleQueue()
+        self._subscribers: list[Callable[[Snapshot], None]] = []
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._paused = threading.Event()
+        self._latest: Snapshot | None = None
+        self._lock = threading.Lock()
+        self.stats = LoopStats()
+        self._times: list[float] = []
+        self.errors: list[str] = []
+
+    # --- public, thread-safe ----------------------------------------------------------------------
+    def post(self, command) -> None:
+        """Queue a command; it is applied at the start of the next cycle."""
+        self._commands.put(command)
+
+    def subscribe(self, fn: Callable[[Snapshot], None]) -> None:
+        self._subscribers.append(fn)
+
+    def latest(self) -> Snapshot | None:
+        with self._lock:
+            return self._latest
+
+    def pause(self, paused: bool) -> None:
+        """While paused the loop applies commands but does not step (e.g. during replay)."""
+        if paused:
+            self._paused.set()
+        else:
+            self._paused.clear()
+
+    @property
+    def paused(self) -> bool:
+        return self._paused.is_set()
+
+    def start(self) -> None:
+        if self._thread is not None:
+            return
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name="whap-control-loop", daemon=True)
+        self._thread.start()
+
+    def stop(self, timeout: float = 2.0) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout)
+            self._thread = None
+
+    # --- loop thread ---------------------------------------------------------------------------
+    def operator_twist(self) -> np.ndarray:
+        fraction = self.operator.slider_fraction
+        status = "sliders"
+        if self.input is not None:
+            fraction_in, status = self.input.current_twist_fraction(time.monotonic())
+            if status != "sliders":
+                fraction = fraction_in
+        self.operator.input_status = status
+        return self.operator.twist(fraction)
+
+    def drain_commands(self) -> None:
+        while True:
+            try:
+                cmd = self._commands.get_nowait()
+            except queue.Empty:
+                return
+            try:
+                cmd.apply(self)
+            except Exception as exc:  # a bad command must never kill the loop
+                self.errors.append(f"{type(cmd).__name__}: {exc}")
+
+    def step_once(self) -> Snapshot | None:
+        """Apply pending commands and advance one period (also used by tests, without the thread)."""
+        self.drain_commands()
+        if self._paused.is_set():
+            return None
+        snap = self.sim.step(self.operator_twist())
+        with self._lock:
+            self._latest = snap
+        for fn in list(self._subscribers):
+            try:
+                fn(snap)
+            except Exception as exc:
+                self.errors.append(f"subscriber: {exc}")
+        return snap
+
+    def _run(self) -> None:
+        next_t = time.perf_counter()
+        window_start = next_t
+        window_steps = 0
+        while not self._stop.is_set():
+            t0 = time.perf_counter()
+            self.step_once()
+            t1 = time.perf_counter()
+            self._times.append(t1 - t0)
+            if len(self._times) >= 200:
+                arr = np.array(self._times)
+                self.stats.step_time_median_ms = float(np.median(arr) * 1000)
+                self.stats.step_time_max_ms = float(arr.max() * 1000)
+                self._times.clear()
+            self.stats.steps += 1
+            window_steps += 1
+            if t1 - window_start >= 1.0:
+                self.stats.rate_hz = window_steps / (t1 - window_start)
+                window_start, window_steps = t1, 0
+            next_t += self.period
+            delay = next_t - time.perf_counter()
+            if delay > 0:
+                self._stop.wait(delay)
+            else:
+                self.stats.overruns += 1
+                if delay < -5 * self.period:  # fell far behind: do not try to catch up in a burst
+                    next_t = time.perf_counter()

@@ -1,0 +1,289 @@
+"""The headless simulation: a kinematic arm, simulated WHAP sensors and the avoidance controller.
+
+Each :meth:`Simulation.step` (period ``dt``, 10 ms by default as in the paper's sensor update):
+
+1. the sensor model computes every reading [V] from the current arm pose and the obstacles, plus seeded
+   Gaussian noise; injected faults (if any) corrupt them; the fault monitor flags and replaces bad ones;
+2. the controller (:mod:`whap_console.core.control_step`) turns the operator twist into ``q̇_f``;
+3. ``q̇_f`` reaches the arm after the command-exchange delay (0 by default; the paper's SLAVE link
+   exchanged positions every 28 ms) and the joints integrate ``q ← q + q̇ dt`` within their limits;
+4. ground truth (exact clearance, true sensor distances) is computed for the snapshot — never shown to the
+   controller.
+
+Everything is deterministic given the seed.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from whap_console.core.clearance import ClearanceModel
+from whap_console.core.control_step import Controller
+from whap_console.core.errors import ConfigError
+from whap_console.core.obstacles import Obstacle, ObstacleArrays, signed_distance_and_closest_point
+from whap_console.core.paths import PUMA560_SKIN, PUMA560_URDF
+from whap_console.core.robot_model import RobotModel
+from whap_console.core.sensor_physics import SensorPhysics, SensorPhysicsParams, calibrate
+from whap_console.core.sensor_skin import load_skin
+
+
+CALIBRATIONS = ("on_axis", "coverage")  #: see :attr:`SimConfig.calibration`
+
+
+@dataclass
+class SimConfig:
+    """Simulation settings (all SI).
+
+    Attributes:
+        dt: control and sensor period [s].
+        command_delay: delay between the controller's q̇_f and the arm [s] (rounded to whole periods).
+        noise_rms: sensor noise [V] (the paper measured 2–5 mV rms).
+        seed: noise seed.
+        d_min, d_max: calibration distances [m] (stop at d_min, slowdown from d_max).
+        calibration: ``"on_axis"`` — the paper's (§5): the 60 mm pipe on each sensor's axis stops at d_min;
+            ``"coverage"`` — coverage-aware: each sensor's breakpoints move out by ``max(R_i − d_min, 0)``
+            (``R_i`` its cell radius on the face, :func:`whap_console.core.skin_faces.coverage_stop_offsets`), so an
+            obstacle anywhere in the cell is stopped by an ideal range sensor; on the axis the arm then
+            stops farther away than d_min.
+        strategy: strategy name (see :mod:`whap_console.core.strategies.registry`).
+        twist_frame: ``"world"`` or ``"tool"``.
+        urdf, skin: robot and skin files.
+    """
+
+    dt: float = 0.01
+    command_delay: float = 0.0
+    noise_rms: float = 0.003
+    seed: int = 0
+    d_min: float = 0.030
+    d_max: float = 0.100
+    calibration: str = "on_axis"
+    strategy: str = "whap"
+    twist_frame: str = "world"
+    urdf: str = str(PUMA560_URDF)
+    skin: str = str(PUMA560_SKIN)
+
+    def validate(self, source: str | None = None) -> None:
+        def pos(name, v, lo=0.0):
+            if not isinstance(v, (int, float)) or isinstance(v, bool) or not np.isfinite(v) or v <= lo:
+                raise ConfigError(source, name, f"got {v!r}", f"a number > {lo}")
+
+        pos("dt", self.dt)
+        if not (np.isfinite(self.command_delay) and self.command_delay >= 0):
+            raise ConfigError(source, "command_delay", f"got {self.command_delay!r}", "a number ≥ 0 [s]")
+        if not (np.isfinite(self.noise_rms) and self.noise_rms >= 0):
+            raise ConfigError(source, "noise_rms", f"got {self.noise_rms!r}", "a number ≥ 0 [V]")
+        pos("d_min", self.d_min)
+        pos("d_max", self.d_max)
+        if self.d_max <= self.d_min:
+            raise ConfigError(source, "d_max", f"d_max={self.d_max} ≤ d_min={self.d_min}", "d_max > d_min")
+        if self.calibration not in CALIBRATIONS:
+            raise ConfigError(source, "calibration", f"got {self.calibration!r}", " | ".join(CALIBRATIONS))
+        if self.twist_frame not in ("world", "tool"):
+            raise ConfigError(source, "twist_frame", f"got {self.twist_frame!r}", "world | tool")
+
+
+@dataclass
+class Snapshot:
+    """The state after one step (copies, safe to keep). ``n`` joints, ``m`` sensors, ``L`` links.
+
+    Attributes:
+        t: time [s]; step: step index.
+        q: ``(n,)`` [rad]; qd_ref, qd_filtered, qd_applied: ``(n,)`` [rad/s].
+        twist: ``(6,)`` commanded twist.
+        readings: ``(m,)`` [V] as the controller saw them; valid: ``(m,)`` bool.
+        gain_pos, gain_neg, gain: ``(n,)`` filter values (gain: in the commanded direction).
+        sensor_distance: ``(m,)`` [m] true distance from each sensor centre to the nearest obstacle.
+        distance_estimate: ``(m,)`` [m] the controller's distance from the reading.
+        clearance: [m] true minimum link↔obstacle distance; clearance_by_link: ``(L,)``.
+        closest_points: ``(2, 3)`` [m] the nearest link and obstacle points (or None).
+        manipulability, damping: differential-IK diagnostics; near_singular, at_limit: warnings.
+        faults: list of (sensor index, kind) currently flagged; events: scene changes applied before this step
+            (tuples: ("reset", q, seed), ("obstacles", [Obstacle]), ("strategy", name), ("frame", f),
+            ("set_q", q), fault events, ...) and warnings ("near_singular", None).
+    """
+
+    t: float
+    step: int
+    q: np.ndarray
+    qd_ref: np.ndarray
+    qd_filtered: np.ndarray
+    qd_applied: np.ndarray
+    twist: np.ndarray
+    readings: np.ndarray
+    valid: np.ndarray
+    gain_pos: np.ndarray
+    gain_neg: np.ndarray
+    gain: np.ndarray
+    sensor_distance: np.ndarray
+    distance_estimate: np.ndarray
+    clearance: float
+    clearance_by_link: np.ndarray
+    closest_points: np.ndarray | None
+    manipulability: float
+    damping: float
+    near_singular: bool
+    at_limit: np.ndarray
+    strategy: str
+    faults: list = field(default_factory=list)
+    events: list = field(default_factory=list)
+
+
+class Simulation:
+    """A seeded, fixed-period simulation of the teleoperated arm with WHAP avoidance.
+
+    Example::
+
+        sim = Simulation.default()            # PUMA 560, its skin, the paper's pipe
+        for _ in range(100):
+            snap = sim.step([0, 0.2, 0, 0, 0, 0])
+        print(snap.q, snap.clearance)
+    """
+
+    def __init__(self, config: SimConfig | None = None, obstacles: list[Obstacle] | None = None,
+                 q0: np.ndarray | None = None, robot: RobotModel | None = None, skin=None,
+                 physics: SensorPhysics | None = None):
+        self.config = config or SimConfig()
+        self.config.validate()
+        self.robot = robot or RobotModel(self.config.urdf)
+        self.skin = skin or load_skin(self.config.skin)
+        self.physics = physics or SensorPhysics(SensorPhysicsParams(noise_rms=self.config.noise_rms))
+        self.clearance_model = ClearanceModel(self.robot)
+        offset = None
+        if self.config.calibration == "coverage":
+            from whap_console.core.skin_faces import coverage_stop_offsets
+
+            offset = coverage_stop_offsets(self.skin, self.robot, self.config.d_min,
+                                           clearance_model=self.clearance_model)
+        self.calibration = calibrate(self.physics, self.skin.count, self.config.d_min, self.config.d_max,
+                                     stop_offset=offset)
+        self.controller = Controller(self.robot, self.skin, self.calibration, self.config.strategy,
+                                     self.config.dt, self.config.twist_frame)
+        self.fault_injector = None  # set by whap_console.core.faults (injection for tests and the GUI)
+        self.fault_monitor = None  # set by whap_console.core.faults (detection + fail-safe)
+        self.obstacles: list[Obstacle] = []
+        self._scene_events: list = []
+        self.set_obstacles(obstacles or [])
+        self.reset(q0)
+        self._scene_events.clear()
+
+    # --- construction helpers -------------------------------------------------------------------
+    @classmethod
+    def default(cls, **config_changes) -> "Simulation":
+        """The built-in scene: PUMA 560 at home with the paper's 60 mm pipe near the forearm."""
+        from whap_console.sim.scenes import default_obstacles
+
+        cfg = replace(SimConfig(), **config_changes)
+        return cls(cfg, default_obstacles())
+
+    # --- commands (called by the loop owner only) -----------------------------------------------
+    def reset(self, q0: np.ndarray | None = None, seed: int | None = None) -> None:
+        if seed is not None:
+            self.config.seed = int(seed)
+        self.rng = np.random.default_rng(self.config.seed)
+        q = self.robot.home if q0 is None else np.asarray(q0, dtype=float).copy()
+        if q.shape != (self.robot.n,):
+            raise ConfigError(None, "start_pose", f"has {q.size} values", f"{self.robot.n} joint values")
+        self.q = np.clip(q, self.robot.q_lower, self.robot.q_upper)
+        self.t = 0.0
+        self.step_index = 0
+        delay_steps = int(round(self.config.command_delay / self.config.dt))
+        self._pipeline: deque = deque([np.zeros(self.robot.n)] * delay_steps, maxlen=delay_steps + 1)
+        self.last: Snapshot | None = None
+        if self.fault_monitor is not None:
+            self.fault_monitor.reset()
+        self._scene_events.append(("reset", [float(v) for v in self.q], int(self.config.seed)))
+
+    def set_obstacles(self, obstacles: list[Obstacle]) -> None:
+        names = [o.name for o in obstacles]
+        if len(set(names)) != len(names):
+            raise ConfigError(None, "obstacles", "obstacle names must be unique")
+        self.obstacles = [o.copy() for o in obstacles]
+        self._obstacle_arrays = ObstacleArrays.pack(self.obstacles)
+        self.clearance_model.set_obstacles(self.obstacles)
+        self._scene_events.append(("obstacles", [o.copy() for o in self.obstacles]))
+
+    def set_strategy(self, name: str) -> None:
+        self.controller.set_strategy(name)
+        self.config.strategy = name
+        self._scene_events.append(("strategy", name))
+
+    def set_twist_frame(self, frame: str) -> None:
+        if frame not in ("world", "tool"):
+            raise ConfigError(None, "twist_frame", f"got {frame!r}", "world | tool")
+        self.controller.twist_frame = frame
+        self.config.twist_frame = frame
+        self._scene_events.append(("frame", frame))
+
+    def set_q(self, q: np.ndarray) -> None:
+        self.q = np.clip(np.asarray(q, float), self.robot.q_lower, self.robot.q_upper)
+        self._scene_events.append(("set_q", [float(v) for v in self.q]))
+
+    def add_event(self, kind: str, *payload) -> None:
+        """Log a scene change (e.g. a fault injection) so it appears in the next snapshot's ``events``."""
+        self._scene_events.append((kind, *payload))
+
+    # --- the step --------------------------------------------------------------------------------
+    def sense(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Readings at the current pose: (noisy [V] (m,), sensor positions (m,3), normals (m,3),
+        true sensor distances [m] (m,))."""
+        self.robot.update(self.q)
+        pos, nrm = self.skin.world_poses(self.robot)
+        readings = self.physics.readings(pos, nrm, self._obstacle_arrays, self.rng, self.config.noise_rms)
+        if self._obstacle_arrays.count:
+            d, _ = signed_distance_and_closest_point(pos, self._obstacle_arrays)
+            true_d = d.min(axis=1)
+        else:
+            true_d = np.full(self.skin.count, np.inf)
+        return readings, pos, nrm, true_d
+
+    def step(self, twist) -> Snapshot:
+        twist = np.asarray(twist, dtype=float).reshape(6)
+        if not np.all(np.isfinite(twist)):
+            twist = np.zeros(6)
+        dt = self.config.dt
+        readings, _, _, true_d = self.sense()
+        events: list = self._scene_events
+        self._scene_events = []
+        valid = np.ones(self.skin.count, dtype=bool)
+        faults: list = []
+        if self.fault_injector is not None:
+            readings = self.fault_injector.apply(readings, self.t, self.rng)
+        if self.fault_monitor is not None:
+            readings, valid, faults, ev = self.fault_monitor.update(readings, self.q, self.t, self.calibration)
+            events += ev
+        out = self.controller.step(self.q, twist, readings, valid)
+        self._pipeline.append(out.qd_filtered.copy())
+        qd_applied = self._pipeline.popleft()
+        robot = self.robot
+        q_next = np.clip(self.q + qd_applied * dt, robot.q_lower, robot.q_upper)
+        qd_applied = (q_next - self.q) / dt
+        self.q = q_next
+        self.t = round((self.step_index + 1) * dt, 12)
+        self.step_index += 1
+        clr = self.clearance_model.compute(self.q)
+        pair = clr.nearest_pair()
+        closest = None
+        if pair is not None:
+            closest = np.stack([clr.point_on_link[pair], clr.point_on_obstacle[pair]])
+        at_limit = (self.q <= robot.q_lower + 1e-9) | (self.q >= robot.q_upper - 1e-9)
+        gain = np.where(out.qd_ref >= 0, out.gain_pos, out.gain_neg)
+        if out.ik.near_singular:
+            events.append(("near_singular", None))
+        snap = Snapshot(
+            t=self.t, step=self.step_index, q=self.q.copy(), qd_ref=out.qd_ref.copy(),
+            qd_filtered=out.qd_filtered.copy(), qd_applied=qd_applied, twist=twist.copy(),
+            readings=np.array(readings, dtype=float), valid=valid.copy(), gain_pos=np.array(out.gain_pos),
+            gain_neg=np.array(out.gain_neg), gain=gain, sensor_distance=true_d,
+            distance_estimate=np.array(out.distance_estimate), clearance=clr.minimum(),
+            clearance_by_link=clr.distance.min(axis=1) if clr.distance.size else np.full(len(clr.links), np.inf),
+            closest_points=closest, manipulability=out.ik.manipulability, damping=out.ik.damping,
+            near_singular=bool(out.ik.near_singular), at_limit=at_limit, strategy=self.config.strategy,
+            faults=faults, events=events)
+        self.last = snap
+        return snap
+
+    def run(self, twist, steps: int) -> list[Snapshot]:
+        return [self.step(twist) for _ in range(steps)]

@@ -1,0 +1,127 @@
+"""Figure 6 of the paper, headless: the forearm driven at a constant commanded Cartesian speed straight toward
+the 60 mm pipe, for 50, 200 and 500 mm/s, with 3 mV rms sensor noise.
+
+Set-up: the PUMA at its home pose (forearm vertical); the pipe stands vertical beside the forearm, parallel to
+its inner face, about 200 mm away, on the path of one row of five sensors (:func:`scenes.fig6_pipe`). The
+operator commands a constant tool-frame twist — the tool moving at the commanded speed by a waist rotation
+(joint 1), which swings the forearm's inner face straight at the pipe — and never lets go; the WHAP filter
+(Eq. 14) slows the arm from ``d_max`` = 100 mm and stops it at ``d_min`` = 30 mm.
+
+Outputs (``DIR``): ``fig6.csv`` (``speed_mm_s,time_s,distance_mm,clearance_mm,reading_v,filter``),
+``fig6.png`` (panels a: raw reading, b: WHAP filter, as in the paper) and ``fig6_summary.json`` with, per speed,
+``onset_mm`` (distance where the filter first drops below 0.99), ``zero_mm`` (first ≤ 0.01),
+``rest_clearance_mm`` and ``min_clearance_mm``.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from whap_console.core.paths import output_directory
+from whap_console.sim.scenes import fig6_pipe, waist_rotation_twist
+from whap_console.sim.simulation import SimConfig, Simulation
+
+SPEEDS_MM_S = (50.0, 200.0, 500.0)
+START_GAP = 0.20  # [m]
+
+
+def fig6_scene(gap: float = START_GAP, **config):
+    """A fresh :class:`Simulation` (tool-frame twists) at home with the pipe about ``gap`` [m] from the
+    Fig. 6 sensors."""
+    cfg = SimConfig(noise_rms=0.003, twist_frame="tool", **config)
+    sim = Simulation(cfg)
+    sim.set_obstacles([fig6_pipe(sim.robot, sim.skin, gap, sim.config.d_min)])
+    return sim
+
+
+def run_speed(speed_mm_s: float, seed: int = 0, duration: float | None = None, **config) -> list[dict]:
+    """One approach at ``speed_mm_s``; returns one row per control step."""
+    sim = fig6_scene(seed=seed, **config)
+    v = speed_mm_s / 1000.0
+    twist = waist_rotation_twist(sim.robot, v)
+    if duration is None:
+        duration = 0.9 / v + 1.0  # approach plus about five time constants of the linear slowdown
+    rows = []
+    for _ in range(int(round(duration / sim.config.dt))):
+        snap = sim.step(twist)
+        i = int(np.argmin(snap.sensor_distance))
+        J_i = sim.controller.sensor_jacobian.compute(sim.robot)[i]
+        # joints whose commanded motion drives the nearest sensor toward the pipe
+        toward = (J_i * snap.qd_ref) > 1e-9
+        filt = float(np.min(snap.gain[toward])) if np.any(toward) else 1.0
+        rows.append(dict(speed_mm_s=speed_mm_s, time_s=snap.t, distance_mm=snap.sensor_distance[i] * 1000,
+                         clearance_mm=snap.clearance * 1000, reading_v=float(snap.readings[i]), filter=filt))
+    return rows
+
+
+def summarise(rows: list[dict]) -> dict:
+    onset = next((r["distance_mm"] for r in rows if r["filter"] < 0.99), None)
+    zero = next((r["distance_mm"] for r in rows if r["filter"] <= 0.01), None)
+    return dict(onset_mm=onset, zero_mm=zero, rest_clearance_mm=rows[-1]["clearance_mm"],
+                min_clearance_mm=min(r["clearance_mm"] for r in rows),
+                duration_s=rows[-1]["time_s"])
+
+
+def _plot(path: Path, by_speed: dict[float, list[dict]], d_min: float, d_max: float) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax_a, ax_b) = plt.subplots(2, 1, figsize=(7.5, 7.5), sharex=True)
+    for speed, rows in by_speed.items():
+        d = [r["distance_mm"] for r in rows]
+        ax_a.plot(d, [r["reading_v"] for r in rows], lw=1.2, label=f"{speed:.0f} mm/s")
+        ax_b.plot(d, [r["filter"] for r in rows], lw=1.2, label=f"{speed:.0f} mm/s")
+    for ax in (ax_a, ax_b):
+        for x in (d_min * 1000, d_max * 1000):
+            ax.axvline(x, color="0.5", ls="--", lw=0.8)
+        ax.grid(alpha=0.3)
+        ax.legend(loc="best")
+    ax_a.set_ylabel("raw WHAP reading [V]")
+    ax_a.set_title("(a) Raw WHAP sensor reading of the nearest sensor")
+    ax_b.set_ylabel("WHAP filter value")
+    ax_b.set_title("(b) WHAP filter (smallest over joints moving toward the pipe)")
+    ax_b.set_xlabel("distance from the nearest sensor to the 60 mm pipe [mm]")
+    ax_b.set_xlim(max(max(r["distance_mm"] for r in rs) for rs in by_speed.values()) + 5, 0)
+    ax_b.set_ylim(-0.05, 1.05)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def run_fig6(out_dir: Path, speeds=SPEEDS_MM_S, progress: Callable[[str], None] | None = print) -> dict:
+    """Run the three approaches and write ``fig6.csv``, ``fig6.png`` and ``fig6_summary.json``."""
+    out_dir = output_directory(out_dir)
+    by_speed = {}
+    summary = {}
+    for k, speed in enumerate(speeds):
+        if progress:
+            progress(f"[{k + 1}/{len(speeds)}] approaching the 60 mm pipe at {speed:.0f} mm/s ...")
+        rows = run_speed(speed, seed=k)
+        by_speed[speed] = rows
+        summary[f"{speed:.0f}"] = summarise(rows)
+        if progress:
+            s = summary[f"{speed:.0f}"]
+            progress(f"      onset {s['onset_mm']:.1f} mm, zero {s['zero_mm'] if s['zero_mm'] is None else round(s['zero_mm'], 1)} mm, "
+                     f"rest clearance {s['rest_clearance_mm']:.1f} mm, min {s['min_clearance_mm']:.1f} mm")
+    with open(out_dir / "fig6.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=["speed_mm_s", "time_s", "distance_mm", "clearance_mm", "reading_v",
+                                          "filter"])
+        w.writeheader()
+        for rows in by_speed.values():
+            for r in rows:
+                w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()})
+    sim = fig6_scene()
+    _plot(out_dir / "fig6.png", by_speed, sim.config.d_min, sim.config.d_max)
+    result = {"speeds_mm_s": list(speeds), "d_min_mm": sim.config.d_min * 1000, "d_max_mm": sim.config.d_max * 1000,
+              "noise_rms_v": sim.config.noise_rms, "per_speed": summary}
+    (out_dir / "fig6_summary.json").write_text(json.dumps(result, indent=2))
+    if progress:
+        progress(f"wrote {out_dir / 'fig6.csv'}, {out_dir / 'fig6.png'}, {out_dir / 'fig6_summary.json'}")
+    return result
