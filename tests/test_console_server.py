@@ -6,21 +6,21 @@ obstacle gizmo. No browser needed."""
 from __future__ import annotations
 
 import socket
-from pathlib import Path
 import threading
 import time
+from pathlib import Path
 
 import msgspec
 import numpy as np
 import pytest
-from support import wait_for
 import viser
 import zstandard
+from support import wait_for
 from websockets.sync.client import connect
 
-from whap_console.sim.scenes import waist_rotation_twist
 from whap_console.console.app import Console
 from whap_console.core.rotations import rotation_from_wxyz, wxyz_from_rotation
+from whap_console.sim.scenes import waist_rotation_twist
 
 
 class ViserWire:

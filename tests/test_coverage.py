@@ -7,11 +7,11 @@ import json
 import numpy as np
 import pytest
 
-from whap_console.core import skin_faces
-from whap_console.tools import coverage as cov
 from whap_console.cli import main
+from whap_console.core import skin_faces
 from whap_console.core.sensor_skin import SensorSkin, load_skin
 from whap_console.sim.simulation import SimConfig, Simulation
+from whap_console.tools import coverage as cov
 
 COARSE = 0.020  # [m] test grid: fast, still several points per sensor cell
 

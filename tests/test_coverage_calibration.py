@@ -5,13 +5,13 @@ obstacle touching the face anywhere in the cell — not only on the axis — is 
 import numpy as np
 import pytest
 
-from whap_console.core.skin_faces import cell_radii, coverage_stop_offsets
 from whap_console.core.errors import ConfigError
 from whap_console.core.ideal_sensor import IdealRangeSensor
 from whap_console.core.obstacles import Obstacle
 from whap_console.core.paths import URDF_DIR
-from whap_console.io.scenario import load_scenario, scenario_to_toml
 from whap_console.core.sensor_physics import SensorPhysics, SensorPhysicsParams, calibrate
+from whap_console.core.skin_faces import cell_radii, coverage_stop_offsets
+from whap_console.io.scenario import load_scenario, scenario_to_toml
 from whap_console.sim.simulation import SimConfig, Simulation
 from whap_console.tools.stress import Aim, Operator, Segment
 

@@ -4,13 +4,12 @@ edge-sweep contacts the stress campaign finds with ideal sensing."""
 
 import numpy as np
 import pytest
+from test_strategies_baselines import D_MIN, make_ctx
 
 from whap_console.core.strategies.edge_guard import TANGENTIAL_TIME, WhapEdgeGuard
 from whap_console.core.strategies.whap import WhapEq14
-from whap_console.tools.stress import replay_episode
 from whap_console.sim.simulation import SimConfig, Simulation
-
-from test_strategies_baselines import D_MIN, make_ctx
+from whap_console.tools.stress import replay_episode
 
 
 def _with_tangential(ctx, rng, scale=0.3):

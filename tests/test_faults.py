@@ -10,8 +10,8 @@ import pytest
 from whap_console.core.errors import ConfigError
 from whap_console.core.faults import FaultInjector, FaultMonitor, install_faults
 from whap_console.core.sensor_physics import Calibration
-from whap_console.sim.simulation import SimConfig, Simulation
 from whap_console.core.strategies.registry import strategy_names
+from whap_console.sim.simulation import SimConfig, Simulation
 
 SENSOR = "L3_in_r1c1"  # forearm inner face, faces the default pipe
 FREE_SENSOR = "L2_r1c4"  # upper arm outer face, nothing in front of it in the default scene

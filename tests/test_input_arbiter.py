@@ -10,8 +10,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from whap_console.console.input.arbiter import InputArbiter
-from whap_console.io.mapping import TwistCommand
 from whap_console.console.input.watchdog import InputWatchdog
+from whap_console.io.mapping import TwistCommand
 
 
 class FakeClock:

@@ -13,19 +13,17 @@ server), and never before ``last + 0.1 s``.
 
 from __future__ import annotations
 
+import functools
 import os
 import time
 
 import numpy as np
 import pytest
+import support
+from support import ARTIFACTS, CHROMIUM_ARGS, chromium_path
 
 from whap_console.console.input.arbiter import InputArbiter
 from whap_console.console.input.input_server import InputServer
-
-import functools
-
-import support
-from support import ARTIFACTS, CHROMIUM_ARGS, chromium_path
 
 wait_for = functools.partial(support.wait_for, timeout=3.0, step=0.002)  # fine polling: 100 ms watchdog
 

@@ -10,10 +10,24 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from whap_console.core.errors import ConfigError
-from whap_console.io.mapping import (COMPONENTS, DEFAULT_MAPPING_PATH, AxisBinding, GamepadMapping, HalfInput,
-                                        KeyBinding, KeyboardMapping, default_keyboard_mapping, default_mapping,
-                                        load_keyboard_mapping, load_mapping, load_mappings, loads_keyboard_mapping,
-                                        loads_mapping, mappings_to_toml, shape_value)
+from whap_console.io.mapping import (
+    COMPONENTS,
+    DEFAULT_MAPPING_PATH,
+    AxisBinding,
+    GamepadMapping,
+    HalfInput,
+    KeyBinding,
+    KeyboardMapping,
+    default_keyboard_mapping,
+    default_mapping,
+    load_keyboard_mapping,
+    load_mapping,
+    load_mappings,
+    loads_keyboard_mapping,
+    loads_mapping,
+    mappings_to_toml,
+    shape_value,
+)
 
 IDX = {c: i for i, c in enumerate(COMPONENTS)}
 

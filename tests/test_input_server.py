@@ -3,6 +3,7 @@ static files, driver disconnect, clean stop."""
 
 from __future__ import annotations
 
+import functools
 import json
 import random
 import socket
@@ -12,10 +13,7 @@ import urllib.error
 import urllib.request
 
 import numpy as np
-import functools
-
 import pytest
-
 import support
 from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.sync.client import connect
@@ -185,9 +183,8 @@ def test_transport_oversize_closes_connection_only(server):
 def test_bad_origin_refused(server, origin):
     if origin is not None:
         origin = origin.format(port=server.port)
-    with pytest.raises(InvalidStatus) as ei:
-        with ws_connect(server, origin=origin):
-            pass
+    with pytest.raises(InvalidStatus) as ei, ws_connect(server, origin=origin):
+        pass
     assert ei.value.response.status_code == 403
     assert sum(server.stats()["refused_handshakes"].values()) == 1
 

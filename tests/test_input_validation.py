@@ -10,10 +10,23 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from whap_console.console.input.validation import (
+    MAX_AXES,
+    MAX_BUTTONS,
+    MAX_FRAME_BYTES,
+    MAX_KEYS,
+    REASONS,
+    SOURCES,
+    FrameValidator,
+    GamepadFrame,
+    HelloFrame,
+    InputRejected,
+    KeyboardFrame,
+    SelectSourceFrame,
+    TakeControlFrame,
+    parse_frame,
+)
 from whap_console.core.errors import WhapError
-from whap_console.console.input.validation import (MAX_AXES, MAX_BUTTONS, MAX_FRAME_BYTES, MAX_KEYS, REASONS, SOURCES,
-                                           FrameValidator, GamepadFrame, HelloFrame, InputRejected, KeyboardFrame,
-                                           SelectSourceFrame, TakeControlFrame, parse_frame)
 
 
 def gp(**over):

@@ -10,18 +10,26 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from whap_console.io import recording as recording_mod
 from whap_console.core.errors import ConfigError
 from whap_console.core.faults import install_faults
-from whap_console.sim.loop import Call, ControlLoop, SetEnabled, SetObstacles, SetSliderTwist, SetStrategy
 from whap_console.core.obstacles import Obstacle
 from whap_console.core.paths import SCENARIO_DIR
-from whap_console.tools.plot_recording import plot_recording
+from whap_console.io import recording as recording_mod
 from whap_console.io.recording import (
-    FORMAT_VERSION, Recorder, Recording, ReplayCursor, compare_resimulation, decode_array, encode_array,
-    load_recording, resimulate)
+    FORMAT_VERSION,
+    Recorder,
+    Recording,
+    ReplayCursor,
+    compare_resimulation,
+    decode_array,
+    encode_array,
+    load_recording,
+    resimulate,
+)
 from whap_console.io.scenario import build_simulation, load_scenario
+from whap_console.sim.loop import Call, ControlLoop, SetEnabled, SetObstacles, SetSliderTwist, SetStrategy
 from whap_console.sim.scenes import waist_rotation_twist
+from whap_console.tools.plot_recording import plot_recording
 
 ROOT = Path(__file__).resolve().parent.parent
 FIG6 = Path(SCENARIO_DIR) / "fig6_pipe.toml"

@@ -10,14 +10,25 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from whap_console.io import scenario as scenario_mod
 from whap_console.core.errors import ConfigError
 from whap_console.core.obstacles import Obstacle
 from whap_console.core.paths import PUMA560_SKIN, SCENARIO_DIR
+from whap_console.io import scenario as scenario_mod
 from whap_console.io.scenario import (
-    Scenario, build_simulation, load_scenario, loads_scenario, orientation_toml, parse_scenario, rpy_to_matrix,
-    same_scene, save_scenario, scenario_from_simulation, scenario_to_toml, shipped_scenarios,
-    quaternion_wxyz_to_matrix)
+    Scenario,
+    build_simulation,
+    load_scenario,
+    loads_scenario,
+    orientation_toml,
+    parse_scenario,
+    quaternion_wxyz_to_matrix,
+    rpy_to_matrix,
+    same_scene,
+    save_scenario,
+    scenario_from_simulation,
+    scenario_to_toml,
+    shipped_scenarios,
+)
 from whap_console.sim.scenes import default_obstacles
 from whap_console.sim.simulation import SimConfig
 

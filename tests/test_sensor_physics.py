@@ -15,7 +15,6 @@ from hypothesis import strategies as st
 
 from whap_console.core.errors import ConfigError
 from whap_console.core.obstacles import Obstacle, ObstacleArrays
-from whap_console.tools.reproduce_fig3 import knee_distance, linear_fit_r2, run_fig3
 from whap_console.core.sensor_physics import (
     Calibration,
     SensorPhysics,
@@ -23,6 +22,7 @@ from whap_console.core.sensor_physics import (
     calibrate,
     median_cost_us,
 )
+from whap_console.tools.reproduce_fig3 import knee_distance, linear_fit_r2, run_fig3
 
 SIGMA = 0.003  # [V] the paper's 2–5 mV rms, default 3 mV
 THREE_SIGMA = 3 * SIGMA

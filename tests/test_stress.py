@@ -9,8 +9,15 @@ import numpy as np
 import pytest
 
 from whap_console.core.obstacles import ObstacleArrays, signed_distance_and_closest_point
-from whap_console.tools.stress import (EPISODE_STEPS, SCENARIOS, START_CLEARANCE, generate_episode, make_simulation,
-                                 replay_episode, run_stress)
+from whap_console.tools.stress import (
+    EPISODE_STEPS,
+    SCENARIOS,
+    START_CLEARANCE,
+    generate_episode,
+    make_simulation,
+    replay_episode,
+    run_stress,
+)
 
 
 @pytest.fixture(scope="module")

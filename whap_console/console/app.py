@@ -34,14 +34,14 @@ from pathlib import Path
 import numpy as np
 
 from whap_console.console.input import InputArbiter, InputServer, SpaceMouseSource
-from whap_console.sim.loop import Call, ControlLoop, SetEnabled, SetFrame, UpdateObstacle
-from whap_console.core.obstacles import Obstacle
-from whap_console.core.robot_model import RobotModel
-from whap_console.sim.simulation import Simulation
 from whap_console.console.panel import ClientPanel
 from whap_console.console.plots import PlotHistory
 from whap_console.console.scene import SceneView
+from whap_console.core.obstacles import Obstacle
+from whap_console.core.robot_model import RobotModel
 from whap_console.core.rotations import rotation_from_wxyz
+from whap_console.sim.loop import Call, ControlLoop, SetEnabled, SetFrame, UpdateObstacle
+from whap_console.sim.simulation import Simulation
 
 _WILDCARD = ("", "0.0.0.0", "::", "[::]")
 
@@ -199,7 +199,7 @@ class Console:
         return self.input_server.iframe_html(link=link, host=self.public_host, height_px=330)
 
     # --- lifecycle ------------------------------------------------------------------------------------------
-    def start(self) -> "Console":
+    def start(self) -> Console:
         if self._started:
             return self
         import viser
@@ -275,7 +275,7 @@ class Console:
                 pass
         self._started = False
 
-    def __enter__(self) -> "Console":
+    def __enter__(self) -> Console:
         return self.start()
 
     def __exit__(self, *exc) -> None:

@@ -19,10 +19,10 @@ def median_scene_update_us(repeats: int = 2000) -> dict:
     """Median / p90 wall time [µs] of one full scene update (link poses + 49 colours) on a live server."""
     import viser
 
+    from whap_console.console.scene import SceneView
     from whap_console.core.robot_model import RobotModel
     from whap_console.core.sensor_physics import SensorPhysics, SensorPhysicsParams, calibrate
     from whap_console.core.sensor_skin import load_skin
-    from whap_console.console.scene import SceneView
 
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
     try:

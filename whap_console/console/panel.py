@@ -29,11 +29,22 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from whap_console.sim.loop import (AddObstacle, RemoveObstacle, ResetSim, SetEnabled, SetFrame, SetPose, SetSliderTwist,
-                    SetSpeed, SetStrategy, Stop, UpdateObstacle)
-from whap_console.core.strategies.registry import STRATEGIES, strategy_names
 from whap_console.console import colors
 from whap_console.console.plots import PlotPanel
+from whap_console.core.strategies.registry import STRATEGIES, strategy_names
+from whap_console.sim.loop import (
+    AddObstacle,
+    RemoveObstacle,
+    ResetSim,
+    SetEnabled,
+    SetFrame,
+    SetPose,
+    SetSliderTwist,
+    SetSpeed,
+    SetStrategy,
+    Stop,
+    UpdateObstacle,
+)
 
 if TYPE_CHECKING:  # pragma: no cover
     from whap_console.console.app import Console
@@ -51,7 +62,7 @@ EDIT_GRACE_S = 1.5  # [s] a control the user just changed is not overwritten by 
 class ClientPanel:
     """The GUI of one connected browser. Created by :class:`~whap_console.console.app.Console` on connect."""
 
-    def __init__(self, app: "Console", client):
+    def __init__(self, app: Console, client):
         self.app = app
         self.client = client
         self.client_id = client.client_id

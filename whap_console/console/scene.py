@@ -23,18 +23,22 @@ application decides, per client, whether a drag is accepted (:meth:`SceneView.se
 from __future__ import annotations
 
 import threading
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
-
 from viser import _messages as _vmsg
 
+from whap_console.console import colors
 from whap_console.core.obstacles import Obstacle
 from whap_console.core.robot_model import RobotModel
-from whap_console.console import colors
-from whap_console.core.rotations import (pose_from_transform, poses_from_se3, rotation_from_wxyz, wxyz_from_rotation,
-                         wxyz_z_along)
+from whap_console.core.rotations import (
+    pose_from_transform,
+    poses_from_se3,
+    rotation_from_wxyz,
+    wxyz_from_rotation,
+    wxyz_z_along,
+)
 
 DISC_SEGMENTS = 28
 SENSOR_LIFT = 0.0008  # [m] disks drawn this far above the link surface (no z-fighting)

@@ -24,7 +24,6 @@ from scipy.linalg.lapack import dgesdd as _dgesdd
 
 from whap_console.core.errors import WhapError
 
-
 _EPS = float(np.finfo(float).eps)
 
 

@@ -70,7 +70,7 @@ with :class:`whap_console.sim.loop.Call`).
 from __future__ import annotations
 
 import math
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 

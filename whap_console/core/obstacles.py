@@ -70,28 +70,28 @@ class Obstacle:
 
     # --- constructors -------------------------------------------------------------------------
     @staticmethod
-    def sphere(name: str, position, radius: float) -> "Obstacle":
+    def sphere(name: str, position, radius: float) -> Obstacle:
         return Obstacle("sphere", name, np.asarray(position, float), np.eye(3), radius=radius)
 
     @staticmethod
-    def cylinder(name: str, position, axis_in_world, radius: float, length: float) -> "Obstacle":
+    def cylinder(name: str, position, axis_in_world, radius: float, length: float) -> Obstacle:
         """A finite cylinder (pipe) whose axis points along ``axis_in_world``."""
         return Obstacle("cylinder", name, np.asarray(position, float), rotation_with_z_along(axis_in_world),
                         radius=radius, length=length)
 
     @staticmethod
-    def box(name: str, position, extents, rotation=None) -> "Obstacle":
+    def box(name: str, position, extents, rotation=None) -> Obstacle:
         return Obstacle("box", name, np.asarray(position, float),
                         np.eye(3) if rotation is None else rotation, extents=np.asarray(extents, float))
 
     @staticmethod
     def plate(name: str, position, normal_in_world, width: float = 1.0, height: float = 1.0,
-              thickness: float = 0.005) -> "Obstacle":
+              thickness: float = 0.005) -> Obstacle:
         """A flat plate whose face normal is ``normal_in_world``."""
         return Obstacle("plate", name, np.asarray(position, float), rotation_with_z_along(normal_in_world),
                         extents=np.array([width, height, thickness]))
 
-    def copy(self, **changes) -> "Obstacle":
+    def copy(self, **changes) -> Obstacle:
         out = replace(self, **changes)
         out.position_in_world = np.array(out.position_in_world, dtype=float)
         out.rotation_obstacle_to_world = np.array(out.rotation_obstacle_to_world, dtype=float)
@@ -166,7 +166,7 @@ class ObstacleArrays:
             return value
 
     @staticmethod
-    def pack(obstacles: list[Obstacle]) -> "ObstacleArrays":
+    def pack(obstacles: list[Obstacle]) -> ObstacleArrays:
         k = len(obstacles)
         if k == 0:
             return ObstacleArrays(np.zeros(0, int), np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros((0, 3)))

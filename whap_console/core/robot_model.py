@@ -86,11 +86,11 @@ class RobotModel:
 
     # --- constructors -------------------------------------------------------------------------
     @classmethod
-    def puma560(cls) -> "RobotModel":
+    def puma560(cls) -> RobotModel:
         return cls(PUMA560_URDF)
 
     @classmethod
-    def puma560_rail(cls) -> "RobotModel":
+    def puma560_rail(cls) -> RobotModel:
         return cls(PUMA560_RAIL_URDF)
 
     def _build_named_poses(self) -> dict[str, np.ndarray]:

@@ -77,8 +77,8 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, fields
-from typing import Mapping
 
 import numpy as np
 
@@ -195,7 +195,7 @@ class SensorPhysicsParams:
                               f"{self.full_scale} V exceeds v_bias {self.v_bias} V", "full_scale <= v_bias")
 
     @staticmethod
-    def from_mapping(values: Mapping[str, object], file: str | None = None) -> "SensorPhysicsParams":
+    def from_mapping(values: Mapping[str, object], file: str | None = None) -> SensorPhysicsParams:
         """Build from a mapping (e.g. a TOML table); unknown keys raise :class:`ConfigError`."""
         known = {f.name for f in fields(SensorPhysicsParams)}
         for key in values:

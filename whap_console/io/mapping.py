@@ -21,9 +21,10 @@ from __future__ import annotations
 
 import math
 import tomllib
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -58,7 +59,7 @@ class TwistCommand:
     stop: bool = False
 
     @staticmethod
-    def zero() -> "TwistCommand":
+    def zero() -> TwistCommand:
         """A command with zero twist and nothing held."""
         return TwistCommand(np.zeros(6))
 

@@ -68,9 +68,10 @@ import threading
 import weakref
 import zipfile
 from collections import deque
+from collections.abc import Callable
 from dataclasses import fields
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -291,7 +292,7 @@ class Recorder:
             "format": FORMAT_NAME,
             "format_version": FORMAT_VERSION,
             "package_version": package_version(),
-            "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+            "created_utc": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
             "scenario_toml": scenario_to_toml(start_sc),
             "source_scenario": None if scenario is None else {"source": scenario.source,
                                                                "toml": scenario_to_toml(scenario)},
@@ -425,7 +426,7 @@ class Recorder:
             _remove_quietly(None, Path(tmp))
             raise
 
-    def __enter__(self) -> "Recorder":
+    def __enter__(self) -> Recorder:
         return self
 
     def __exit__(self, exc_type, exc, tb) -> None:
@@ -709,8 +710,8 @@ def resimulate(rec: Recording, handlers: dict[str, Callable] | None = None) -> l
     recording with gaps, with hooks whose state could not be recorded, or when the robot files no longer
     match. :func:`compare_resimulation` reports any difference.
     """
-    from whap_console.io.scenario import build_simulation
     from whap_console.core.sensor_physics import SensorPhysics, SensorPhysicsParams
+    from whap_console.io.scenario import build_simulation
 
     file = None if rec.path is None else str(rec.path)
     meta = rec.metadata

@@ -76,22 +76,21 @@ matrix bit for bit, so a saved scene reloads identically.
 from __future__ import annotations
 
 import json
-from collections import OrderedDict
 import math
 import os
 import tempfile
 import tomllib
+from collections import OrderedDict
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from whap_console.core.rotations import rotation_from_wxyz, wxyz_from_rotation
-
 from whap_console.core.errors import ConfigError, ModelError
 from whap_console.core.obstacles import KINDS, Obstacle, rotation_with_z_along
 from whap_console.core.paths import ASSETS_DIR, PUMA560_RAIL_URDF, PUMA560_SKIN, PUMA560_URDF, SCENARIO_DIR
+from whap_console.core.rotations import rotation_from_wxyz, wxyz_from_rotation
 from whap_console.sim.simulation import CALIBRATIONS, SimConfig, Simulation
 
 #: ``builtin:`` names, per path field.
@@ -117,7 +116,7 @@ PLATE_THICKNESS_DEFAULT = 0.005
 # Orientation forms read from files, by the bytes of the rotation they produced: lets scenario_to_toml write
 # back the form the user wrote (rpy, a quaternion, an unnormalised axis) instead of a rotation matrix, when
 # the rotation is unchanged. Verified before use, bounded, per process.
-_ORIENTATION_MEMO: "OrderedDict[bytes, tuple[str, tuple[float, ...]]]" = OrderedDict()
+_ORIENTATION_MEMO: OrderedDict[bytes, tuple[str, tuple[float, ...]]] = OrderedDict()
 _MEMO_SIZE = 4096
 
 

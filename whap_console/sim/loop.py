@@ -16,8 +16,9 @@ from __future__ import annotations
 import queue
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -49,7 +50,7 @@ class OperatorState:
 class SetEnabled:
     enabled: bool
 
-    def apply(self, loop: "ControlLoop") -> None:
+    def apply(self, loop: ControlLoop) -> None:
         loop.operator.enabled = bool(self.enabled)
 
 
@@ -59,7 +60,7 @@ class SetSliderTwist:
 
     fraction: tuple
 
-    def apply(self, loop: "ControlLoop") -> None:
+    def apply(self, loop: ControlLoop) -> None:
         f = np.asarray(self.fraction, float).reshape(6)
         loop.operator.slider_fraction = np.clip(np.nan_to_num(f), -1.0, 1.0)
 
@@ -70,7 +71,7 @@ class SetSpeed:
     v_max: float | None = None
     w_max: float | None = None
 
-    def apply(self, loop: "ControlLoop") -> None:
+    def apply(self, loop: ControlLoop) -> None:
         op = loop.operator
         if self.speed_scale is not None and np.isfinite(self.speed_scale):
             op.speed_scale = float(np.clip(self.speed_scale, 0.0, 1.0))
@@ -84,7 +85,7 @@ class SetSpeed:
 class Stop:
     """Zero the twist (sliders back to 0; motion stays enabled or not as it was)."""
 
-    def apply(self, loop: "ControlLoop") -> None:
+    def apply(self, loop: ControlLoop) -> None:
         loop.operator.slider_fraction = np.zeros(6)
         if loop.input is not None and hasattr(loop.input, "stop"):
             loop.input.stop()
@@ -94,7 +95,7 @@ class Stop:
 class SetFrame:
     frame: str
 
-    def apply(self, loop: "ControlLoop") -> None:
+    def apply(self, loop: ControlLoop) -> None:
         loop.sim.set_twist_frame(self.frame)
 
 
@@ -102,7 +103,7 @@ class SetFrame:
 class SetStrategy:
     name: str
 
-    def apply(self, loop: "ControlLoop") -> None:
+    def apply(self, loop: ControlLoop) -> None:
         loop.sim.set_strategy(self.name)
 
 
@@ -110,7 +111,7 @@ class SetStrategy:
 class SetPose:
     q: tuple
 
-    def apply(self, loop: "ControlLoop") -> None:
+    def apply(self, loop: ControlLoop) -> None:
         loop.sim.set_q(np.asarray(self.q, float))
 
 
@@ -118,7 +119,7 @@ class SetPose:
 class ResetSim:
     q: tuple | None = None
 
-    def apply(self, loop: "ControlLoop") -> None:
+    def apply(self, loop: ControlLoop) -> None:
         loop.sim.reset(None if self.q is None else np.asarray(self.q, float))
         loop.operator.slider_fraction = np.zeros(6)
 
@@ -127,7 +128,7 @@ class ResetSim:
 class SetObstacles:
     obstacles: list
 
-    def apply(self, loop: "ControlLoop") -> None:
+    def apply(self, loop: ControlLoop) -> None:
         loop.sim.set_obstacles(list(self.obstacles))
 
 
@@ -142,7 +143,7 @@ class UpdateObstacle:
     length: float | None = None
     extents: tuple | None = None
 
-    def apply(self, loop: "ControlLoop") -> None:
+    def apply(self, loop: ControlLoop) -> None:
         obs = []
         for o in loop.sim.obstacles:
             if o.name == self.name:
@@ -159,7 +160,7 @@ class UpdateObstacle:
 class AddObstacle:
     obstacle: Obstacle
 
-    def apply(self, loop: "ControlLoop") -> None:
+    def apply(self, loop: ControlLoop) -> None:
         loop.sim.set_obstacles(loop.sim.obstacles + [self.obstacle])
 
 
@@ -167,7 +168,7 @@ class AddObstacle:
 class RemoveObstacle:
     name: str
 
-    def apply(self, loop: "ControlLoop") -> None:
+    def apply(self, loop: ControlLoop) -> None:
         loop.sim.set_obstacles([o for o in loop.sim.obstacles if o.name != self.name])
 
 
@@ -178,7 +179,7 @@ class Call:
     fn: Callable
     label: str = "call"
 
-    def apply(self, loop: "ControlLoop") -> None:
+    def apply(self, loop: ControlLoop) -> None:
         self.fn(loop)
 
 

@@ -29,7 +29,6 @@ from whap_console.core.robot_model import RobotModel
 from whap_console.core.sensor_physics import SensorPhysics, SensorPhysicsParams, calibrate
 from whap_console.core.sensor_skin import load_skin
 
-
 CALIBRATIONS = ("on_axis", "coverage")  #: see :attr:`SimConfig.calibration`
 
 
@@ -171,7 +170,7 @@ class Simulation:
 
     # --- construction helpers -------------------------------------------------------------------
     @classmethod
-    def default(cls, **config_changes) -> "Simulation":
+    def default(cls, **config_changes) -> Simulation:
         """The built-in scene: PUMA 560 at home with the paper's 60 mm pipe near the forearm."""
         from whap_console.sim.scenes import default_obstacles
 

@@ -26,11 +26,11 @@ from whap_console.core.control_step import Controller
 from whap_console.core.differential_ik import reference_joint_velocity
 from whap_console.core.obstacles import Obstacle, ObstacleArrays
 from whap_console.core.robot_model import RobotModel
-from whap_console.sim.scenes import FIG6_SENSORS, pipe_facing_sensors
 from whap_console.core.sensor_jacobian import SensorJacobian
 from whap_console.core.sensor_physics import SensorPhysics, calibrate
 from whap_console.core.sensor_skin import SensorSkin, load_skin
 from whap_console.core.whap_filter import whap_filter_eq14
+from whap_console.sim.scenes import FIG6_SENSORS, pipe_facing_sensors
 
 
 def _median_us(fn, repeats: int) -> float:

@@ -31,17 +31,17 @@ from __future__ import annotations
 import csv
 import json
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
 from whap_console.core.obstacles import Obstacle
 from whap_console.core.paths import PUMA560_RAIL_URDF, output_directory
+from whap_console.core.strategies.registry import strategy_names
 from whap_console.sim.scenes import FIG6_SENSORS, fig6_pipe, pipe_facing_sensors, waist_rotation_twist
 from whap_console.sim.simulation import SimConfig, Simulation
-from whap_console.core.strategies.registry import strategy_names
 
 SPEED = 0.5  # [m/s]
 METRICS = ["rest_clearance_mm", "min_clearance_mm", "contact", "peak_decel_m_s2", "peak_jerk_m_s3",

@@ -53,7 +53,7 @@ import numpy as np
 from whap_console.core.errors import ConfigError
 from whap_console.core.obstacles import KIND_CODE, ObstacleArrays, rotation_with_z_along
 from whap_console.core.paths import output_directory
-from whap_console.core.skin_faces import DEFAULT_GRID, find_faces, face_region
+from whap_console.core.skin_faces import DEFAULT_GRID, face_region, find_faces
 
 LADDER_STEPS = 8  #: intervals of the gap ladder over [0, d_max] that locates the stop-gap bracket
 BISECTION_STEPS = 10  #: halvings of that bracket in the stop-gap search

@@ -47,17 +47,17 @@ import math
 import multiprocessing as mp
 import os
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
 from whap_console.core.errors import ConfigError
 from whap_console.core.obstacles import Obstacle, rotation_with_z_along
 from whap_console.core.paths import output_directory
-from whap_console.sim.simulation import SimConfig, Simulation
 from whap_console.core.strategies.registry import strategy_names
+from whap_console.sim.simulation import SimConfig, Simulation
 
 SCENARIOS = ("pipe60", "straight", "grazing", "between", "thin_rod", "random")
 SCENARIO_WEIGHTS = (0.1, 0.25, 0.15, 0.15, 0.15, 0.2)

@@ -12,13 +12,21 @@ Typical wiring::
     twist = out.twist_fraction * max_speeds              # (6,), zero unless out.status == "driving"
 """
 
-from whap_console.console.input.arbiter import ArbiterOutput, InputArbiter, SOURCES
+from whap_console.console.input.arbiter import SOURCES, ArbiterOutput, InputArbiter
 from whap_console.console.input.input_server import InputServer
-from whap_console.io.mapping import (GamepadMapping, KeyboardMapping, TwistCommand, default_keyboard_mapping, default_mapping,
-                      load_keyboard_mapping, load_mapping, load_mappings)
 from whap_console.console.input.spacemouse import SpaceMouseSource
 from whap_console.console.input.validation import FrameValidator, InputRejected, parse_frame
 from whap_console.console.input.watchdog import InputWatchdog
+from whap_console.io.mapping import (
+                      GamepadMapping,
+                      KeyboardMapping,
+                      TwistCommand,
+                      default_keyboard_mapping,
+                      default_mapping,
+                      load_keyboard_mapping,
+                      load_mapping,
+                      load_mappings,
+)
 
 __all__ = [
     "ArbiterOutput", "InputArbiter", "SOURCES", "InputServer", "GamepadMapping", "KeyboardMapping", "TwistCommand",

@@ -36,13 +36,13 @@ import secrets
 import threading
 import time
 from collections import Counter
+from collections.abc import Callable, Hashable
 from dataclasses import dataclass
-from typing import Callable, Hashable
 
 import numpy as np
 
-from whap_console.io.mapping import TwistCommand
 from whap_console.console.input.watchdog import OK, InputWatchdog
+from whap_console.io.mapping import TwistCommand
 
 SOURCES = ("sliders", "gamepad", "keyboard", "spacemouse")
 STREAM_SOURCES = ("gamepad", "keyboard", "spacemouse")

@@ -34,9 +34,10 @@ import json
 import logging
 import threading
 from collections import Counter, deque
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any
 from urllib.parse import parse_qs, quote, urlsplit
 
 from websockets.asyncio.server import ServerConnection, serve
@@ -44,12 +45,22 @@ from websockets.datastructures import Headers
 from websockets.exceptions import ConnectionClosed
 from websockets.http11 import Request, Response
 
+from whap_console.console.input.arbiter import InputArbiter
+from whap_console.console.input.validation import (
+    MAX_FRAME_BYTES,
+    FrameValidator,
+    GamepadFrame,
+    HelloFrame,
+    InputRejected,
+    KeyboardFrame,
+    ReleaseControlFrame,
+    SelectSourceFrame,
+    StopFrame,
+    TakeControlFrame,
+)
 from whap_console.core import paths
 from whap_console.core.errors import WhapError
-from whap_console.console.input.arbiter import InputArbiter
 from whap_console.io.mapping import GamepadMapping, KeyboardMapping, default_keyboard_mapping, default_mapping
-from whap_console.console.input.validation import (MAX_FRAME_BYTES, FrameValidator, GamepadFrame, HelloFrame, InputRejected, KeyboardFrame,
-                         ReleaseControlFrame, SelectSourceFrame, StopFrame, TakeControlFrame)
 
 log = logging.getLogger("whap_console.console.input.server")
 
@@ -63,7 +74,7 @@ class _ServerLog(logging.LoggerAdapter):
     """websockets' logger: malformed HTTP (port scanners, junk) is counted and logged at DEBUG, not as an ERROR
     traceback; everything else passes through."""
 
-    def __init__(self, server: "InputServer"):
+    def __init__(self, server: InputServer):
         super().__init__(log, {})
         self.server = server
 
@@ -157,7 +168,7 @@ class InputServer:
 
     # ----------------------------------------------------------------------------------------- lifecycle
 
-    def start(self, timeout_s: float = 5.0) -> "InputServer":
+    def start(self, timeout_s: float = 5.0) -> InputServer:
         """Bind and serve in a background thread; returns once listening. Raises WhapError if binding fails."""
         if self._thread is not None:
             return self
@@ -190,7 +201,7 @@ class InputServer:
         self._thread = None
         self._loop = None
 
-    def __enter__(self) -> "InputServer":
+    def __enter__(self) -> InputServer:
         return self.start()
 
     def __exit__(self, *exc) -> None:

@@ -20,8 +20,9 @@ import importlib
 import logging
 import threading
 import time
+from collections.abc import Sequence
 from types import ModuleType
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 

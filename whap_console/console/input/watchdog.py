@@ -29,7 +29,7 @@ States (:meth:`InputWatchdog.state`): ``"no input"`` (never fed), ``"input lost"
 from __future__ import annotations
 
 import time
-from typing import Callable
+from collections.abc import Callable
 
 NO_INPUT = "no input"
 INPUT_LOST = "input lost"

@@ -50,7 +50,7 @@ class UniformSlowdown:
             self.name = name
 
     @classmethod
-    def matched(cls, d_min: float, d_max: float, **kwargs) -> "UniformSlowdown":
+    def matched(cls, d_min: float, d_max: float, **kwargs) -> UniformSlowdown:
         """The variant with θ matched to our band: θ = ``d_max`` (slowing starts where WHAP's does).
 
         ``d_min`` is accepted for symmetry and validation only: the MoveIt law has a single parameter, so the

@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 
 from whap_console.core.differential_ik import reference_joint_velocity
-from whap_console.core.whap_filter import filter_gain, whap_filter_eq8, whap_filter_eq14
 from whap_console.core.strategies.base import ControlContext, StrategyOutput
+from whap_console.core.whap_filter import filter_gain, whap_filter_eq8, whap_filter_eq14
 
 
 def _output(result, extra: dict | None = None) -> StrategyOutput:
