@@ -49,11 +49,11 @@ def fig6_pipe() -> tuple[Scenario, str]:
     return sc, notes
 
 
-def _pipe_across(robot, skin, sensors, gap, name, radius=0.030, length=0.40):
+def _pipe_across(kin, skin, sensors, gap, name, radius=0.030, length=0.40):
     """A horizontal pipe across the forearm (world x projected into the face plane), ``gap`` [m] from the
     face of ``sensors``, on their axis (high on the forearm, clear of the upper arm)."""
     idx = [skin.names.index(s) for s in sensors]
-    pos, nrm = skin.world_poses(robot)
+    pos, nrm = skin.world_poses(kin)
     centre, normal = pos[idx].mean(axis=0), nrm[idx].mean(axis=0)
     normal /= np.linalg.norm(normal)
     across = np.array([1.0, 0.0, 0.0]) - normal * normal[0]
@@ -62,9 +62,9 @@ def _pipe_across(robot, skin, sensors, gap, name, radius=0.030, length=0.40):
 
 def both_sides_forearm() -> tuple[Scenario, str]:
     robot, skin = RobotModel.puma560(), load_skin()
-    robot.update(robot.home)
-    inner = _pipe_across(robot, skin, ["L3_in_r0c3", "L3_in_r1c3"], 0.12, "pipe_inner")
-    outer = _pipe_across(robot, skin, ["L3_out_r0c2", "L3_out_r1c2"], 0.12, "pipe_outer")
+    kin = robot.kinematics(robot.home)
+    inner = _pipe_across(kin, skin, ["L3_in_r0c3", "L3_in_r1c3"], 0.12, "pipe_inner")
+    outer = _pipe_across(kin, skin, ["L3_out_r0c2", "L3_out_r1c2"], 0.12, "pipe_outer")
     sc = Scenario(
         name="both_sides_forearm",
         description=("Two horizontal 60 mm pipes across the top of the forearm, one 120 mm from its inner "

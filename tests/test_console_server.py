@@ -143,9 +143,8 @@ def test_drive_drag_slow_stop_and_clean_shutdown():
 
         # --- drag the pipe 40 mm closer to the forearm, the way the browser's gizmo does ----------------------
         pipe = c.sim.obstacles[0]
-        robot = c.scene.robot
-        robot.update(c.sim.robot.home)
-        sensors, _ = c.sim.skin.world_poses(robot)
+        assert c.scene.robot is c.sim.robot  # the scene uses the simulation's model (read-only), not a second one
+        sensors, _ = c.sim.skin.world_poses(c.sim.robot.kinematics(c.sim.robot.home))
         near = sensors[np.argmin(np.linalg.norm(sensors - pipe.position_in_world, axis=1))]
         toward = near - pipe.position_in_world
         toward[2] = 0.0

@@ -27,8 +27,7 @@ def default_map(sim):
 
 
 def _faces_at_home(sim):
-    sim.robot.update(sim.robot.home)
-    pos, nrm = sim.skin.world_poses(sim.robot)
+    pos, nrm = sim.skin.world_poses(sim.robot.kinematics(sim.robot.home))
     return pos, nrm, {f.name: f for f in skin_faces.find_faces(sim.skin, pos, nrm)}
 
 

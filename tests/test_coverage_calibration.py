@@ -64,19 +64,19 @@ def _approach_between(calibration: str) -> float:
     sim = Simulation(SimConfig(calibration=calibration, noise_rms=0.0), obstacles=[],
                      physics=IdealRangeSensor(SensorPhysicsParams(noise_rms=0.0)))
     robot, skin = sim.robot, sim.skin
-    robot.update(robot.home)
-    pos, nrm = skin.world_poses(robot)
+    kin = robot.kinematics(robot.home)
+    pos, nrm = skin.world_poses(kin)
     four = [skin.names.index(n) for n in ("L2_r0c4", "L2_r1c4", "L2_r0c5", "L2_r1c5")]
     a = four[0]
     mid = pos[four].mean(axis=0)
     sim.set_obstacles([Obstacle.sphere("ball", mid + nrm[a] * (0.12 + 0.005), 0.005)])
     sim.reset(robot.home)
-    rot, trans = robot.rotation_translation("link2")
+    rot, trans = kin.rotation_translation("link2")
     point_in_link = rot.T @ (mid - trans)
-    operator = Operator(robot, [Segment(0, aim=Aim("link2", point_in_link, nrm[a], 0.3, False))])
+    operator = Operator([Segment(0, aim=Aim("link2", point_in_link, nrm[a], 0.3, False))])
     lowest = np.inf
     for k in range(400):
-        snap = sim.step(operator.twist(k, sim.q))
+        snap = sim.step(operator.twist(k, sim.kinematics()))
         lowest = min(lowest, snap.clearance)
     return lowest
 

@@ -68,15 +68,15 @@ def test_the_controller_hands_the_tangential_jacobian_only_to_a_strategy_that_as
     t = seen["tangential"]
     assert t.shape == (sim.skin.count, 2, sim.robot.n)
     # the tangents are orthogonal to the normal rows: J_normal and J_tangential come from orthonormal frames
-    sim.robot.update(sim.q)
-    normal = sim.controller.sensor_jacobian.compute(sim.robot)
+    kin = sim.robot.kinematics(sim.q)
+    normal = sim.controller.sensor_jacobian.compute(kin)
     speed = np.random.default_rng(0).normal(size=sim.robot.n)
     v_n, v_t = normal @ speed, t @ speed  # (m,), (m, 2)
     from whap_console.tools.stress import _point_jacobian_world
 
     for i in (0, 30, 48):
         link = sim.skin.link_names[i]
-        v = _point_jacobian_world(sim.robot, link, sim.skin.position_in_link[i]) @ speed
+        v = _point_jacobian_world(kin, link, sim.skin.position_in_link[i]) @ speed
         assert np.linalg.norm(v) ** 2 == pytest.approx(v_n[i] ** 2 + np.sum(v_t[i] ** 2), rel=1e-9)
     sim.set_strategy("whap")
     seen.clear()

@@ -95,16 +95,14 @@ def test_offset_within_range_is_not_detectable(sim):
 
 def _toward_twist(sim, index, speed=0.1):
     """World twist whose reference joint velocity moves sensor ``index`` along its normal at ``speed``."""
-    robot = sim.robot
-    robot.update(sim.q)
-    J = sim.controller.sensor_jacobian.compute(robot, np.empty((sim.skin.count, robot.n)))
+    kin = sim.robot.kinematics(sim.q)
+    J = sim.controller.sensor_jacobian.compute(kin)
     qd = J[index] / (J[index] @ J[index]) * speed
-    return robot.ee_jacobian("world") @ qd
+    return kin.ee_jacobian("world") @ qd
 
 
 def _approach_speed(sim, index, qd):
-    sim.robot.update(sim.q)
-    J = sim.controller.sensor_jacobian.compute(sim.robot, np.empty((sim.skin.count, sim.robot.n)))
+    J = sim.controller.sensor_jacobian.compute(sim.robot.kinematics(sim.q))
     return float(J[index] @ qd)
 
 
@@ -189,9 +187,9 @@ def test_nan_never_reaches_the_controller(sim):
     seen = []
     step = sim.controller.step
 
-    def spy(q, twist, readings, valid=None):
+    def spy(q, twist, readings, valid=None, kin=None):
         seen.append(np.array(readings))
-        return step(q, twist, readings, valid)
+        return step(q, twist, readings, valid, kin)
 
     sim.controller.step = spy
     injector.inject(0, "nan")

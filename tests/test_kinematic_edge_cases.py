@@ -37,8 +37,7 @@ LO, HI, QD_MAX = ROBOT.q_lower, ROBOT.q_upper, ROBOT.qd_max
 
 
 def jacobian(q: np.ndarray, frame: str = "world") -> np.ndarray:
-    ROBOT.update(np.asarray(q, float))
-    return ROBOT.ee_jacobian(frame)
+    return ROBOT.kinematics(np.asarray(q, float)).ee_jacobian(frame)
 
 
 def sigma_min(q: np.ndarray) -> float:
@@ -85,11 +84,11 @@ def elbow_term(q3: float) -> float:
     in one plane (the 2×2 planar Jacobian of the wrist centre by q2, q3 is singular). Independent of q2."""
     q = _GENERIC.copy()
     q[2] = q3
-    ROBOT.update(q)
-    o2 = ROBOT.data.oMf[ROBOT.frame_id("link2")]
-    o3 = ROBOT.data.oMf[ROBOT.frame_id("link3")].translation
-    p = ROBOT.data.oMf[ROBOT.frame_id("link5")].translation  # joints 4, 5, 6 intersect here
-    return float(o2.rotation[:, 2] @ np.cross(p - o2.translation, p - o3))
+    kin = ROBOT.kinematics(q)
+    r2, o2 = kin.rotation_translation("link2")
+    _, o3 = kin.rotation_translation("link3")
+    _, p = kin.rotation_translation("link5")  # joints 4, 5, 6 intersect here
+    return float(r2[:, 2] @ np.cross(p - o2, p - o3))
 
 
 def _elbow_roots() -> list[float]:
@@ -113,8 +112,7 @@ def test_the_singularities_found_are_the_puma_ones():
     # exactly the shoulder offset d3 = 0.15005 m from the joint-1 axis (with the offset it can never be on it)
     q = _GENERIC.copy()
     q[1] = roots_along(q, 1)[0]
-    ROBOT.update(q)
-    wc = ROBOT.data.oMf[ROBOT.frame_id("link5")].translation
+    _, wc = ROBOT.kinematics(q).rotation_translation("link5")
     assert math.hypot(wc[0], wc[1]) == pytest.approx(0.15005, abs=1e-9)
     assert sigma_min(q) < 1e-9
 

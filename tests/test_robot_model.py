@@ -29,8 +29,7 @@ def test_forward_kinematics_matches_dh_formula(robot):
     worst = 0.0
     for _ in range(300):
         q = rng.uniform(robot.q_lower, robot.q_upper)
-        robot.update(q)
-        err = np.abs(robot.transform_link_to_world("flange") - puma560_dh_fk(q))
+        err = np.abs(robot.kinematics(q).transform_link_to_world("flange") - puma560_dh_fk(q))
         worst = max(worst, float(err[:3, 3].max()))
         assert err[:3, :3].max() < 1e-9
     assert worst < 1e-9
@@ -39,9 +38,8 @@ def test_forward_kinematics_matches_dh_formula(robot):
 def test_yourdfpy_fk_agrees_by_joint_name(robot):
     u = yourdfpy.URDF.load(str(PUMA560_URDF))
     q = np.deg2rad([10, 20, -30, 40, 50, 60])
-    robot.update(q)
     u.update_cfg({name: q[i] for i, name in enumerate(robot.joint_names)})
-    assert np.allclose(u.get_transform("tool0", "world"), robot.tool_pose(), atol=1e-9)
+    assert np.allclose(u.get_transform("tool0", "world"), robot.kinematics(q).tool_pose(), atol=1e-9)
 
 
 def test_limits_and_speeds(robot):
@@ -59,16 +57,16 @@ def test_named_poses_within_limits(robot):
 
 def test_home_pose_is_far_from_singularities(robot):
     q = robot.home
-    robot.update(q)
-    sv = np.linalg.svd(robot.ee_jacobian("tool"), compute_uv=False)
+    kin = robot.kinematics(q)
+    sv = np.linalg.svd(kin.ee_jacobian("tool"), compute_uv=False)
     assert sv.min() > 0.1
     assert abs(math.sin(q[4])) > 0.5  # wrist: q5 far from 0
     assert abs(math.cos(q[2] + math.pi / 2)) < 0.9  # elbow not stretched (q3 far from -90°)
-    wrist = robot.transform_link_to_world("link5")[:3, 3]
+    wrist = kin.transform_link_to_world("link5")[:3, 3]
     assert np.hypot(wrist[0], wrist[1]) > 0.3  # wrist far from the joint-1 axis
     for singular in ("qz", "qr", "qs"):
-        robot.update(robot.named_poses[singular])
-        assert np.linalg.svd(robot.ee_jacobian("tool"), compute_uv=False).min() < 1e-6
+        jac = robot.kinematics(robot.named_poses[singular]).ee_jacobian("tool")
+        assert np.linalg.svd(jac, compute_uv=False).min() < 1e-6
 
 
 def test_bad_urdf_is_a_config_error(tmp_path):

@@ -96,8 +96,7 @@ def test_hazardous_waste_cell_has_drums_pipes_wall_and_table():
 def test_both_sides_scenario_has_pipes_on_opposite_faces():
     sc = load_scenario(Path(SCENARIO_DIR) / "both_sides_forearm.toml")
     sim = build_simulation(sc)
-    sim.robot.update(sim.q)
-    pos, nrm = sim.skin.world_poses(sim.robot)
+    pos, nrm = sim.skin.world_poses(sim.robot.kinematics(sim.q))
     sides = []
     for o in sc.obstacles:
         k = int(np.argmin(np.linalg.norm(pos - o.position_in_world, axis=1)))

@@ -17,18 +17,16 @@ def test_matches_finite_differences(rail):
     eps = 1e-7
     for _ in range(20):
         q = rng.uniform(robot.q_lower, robot.q_upper)
-        robot.update(q)
-        J = sj.compute(robot)
+        kin = robot.kinematics(q)
+        J = sj.compute(kin)
         assert J.shape == (49, robot.n)
-        p0, n0 = skin.world_poses(robot)
+        p0, n0 = skin.world_poses(kin)
         for j in range(robot.n):
             dq = np.zeros(robot.n)
             dq[j] = eps
-            robot.update(q + dq)
-            p1, _ = skin.world_poses(robot)
+            p1, _ = skin.world_poses(robot.kinematics(q + dq))
             fd = np.einsum("ij,ij->i", (p1 - p0) / eps, n0)
             np.testing.assert_allclose(J[:, j], fd, atol=2e-6)
-            robot.update(q)
 
 
 def test_rows_are_eq16():
@@ -42,8 +40,7 @@ def test_triangular_structure():
     """Sensors on link l are not moved by joints after l (§4: J is triangular)."""
     robot = RobotModel.puma560()
     skin = load_skin()
-    robot.update(robot.home)
-    J = SensorJacobian(skin).compute(robot)
+    J = SensorJacobian(skin).compute(robot.kinematics(robot.home))
     for i, link in enumerate(skin.link_names):
         last = int(link[-1])
         assert np.all(J[i, last:] == 0.0), skin.names[i]

@@ -16,8 +16,15 @@ def setup():
     robot = RobotModel.puma560()
     skin = load_skin()
     skin.check_links(robot)
-    robot.update(robot.home)
-    return robot, skin, ClearanceModel(robot)
+    return _placed_at_home(robot, skin)
+
+
+def _placed_at_home(robot, skin):
+    """``(kinematic state at home, skin, clearance model with its geometry placed at home)``."""
+    kin = robot.kinematics(robot.home)
+    cm = ClearanceModel(robot)
+    kin.update_geometry_placements(cm.geom_model, cm.geom_data)
+    return kin, skin, cm
 
 
 @pytest.fixture(scope="module", params=["puma560_skin.toml", "puma560_skin_dense.toml"])
@@ -26,8 +33,7 @@ def any_skin(request):
     robot = RobotModel.puma560()
     skin = load_skin(URDF_DIR / request.param)
     skin.check_links(robot)
-    robot.update(robot.home)
-    return robot, skin, ClearanceModel(robot)
+    return _placed_at_home(robot, skin)
 
 
 def test_dense_skin_is_a_40_mm_grid_on_the_same_links(any_skin):
@@ -45,10 +51,7 @@ def test_dense_skin_is_a_40_mm_grid_on_the_same_links(any_skin):
 
 
 def _distance_to_link(cm, link, point):
-    """Signed distance [m] from a world point to ``link``'s collision geometry."""
-    import pinocchio as pin
-
-    pin.updateGeometryPlacements(cm.robot.model, cm.robot.data, cm.geom_model, cm.geom_data)
+    """Signed distance [m] from a world point to ``link``'s collision geometry (placed by the fixture)."""
     probe = coal.Sphere(1e-6)
     tf_p = coal.Transform3s(np.eye(3), np.asarray(point, float))
     req = coal.DistanceRequest()
@@ -76,8 +79,8 @@ def test_counts_and_geometry(setup):
 
 
 def test_centres_on_surface_and_normals_point_out(any_skin):
-    robot, skin, cm = any_skin
-    pos, nrm = skin.world_poses(robot)
+    kin, skin, cm = any_skin
+    pos, nrm = skin.world_poses(kin)
     for i, name in enumerate(skin.names):
         link = skin.link_names[i]
         # coal's penetration depth is approximate for cylinders: probe from just outside the surface
@@ -87,8 +90,8 @@ def test_centres_on_surface_and_normals_point_out(any_skin):
 
 
 def test_whole_ring_lies_on_the_face(any_skin):
-    robot, skin, cm = any_skin
-    pos, nrm = skin.world_poses(robot)
+    kin, skin, cm = any_skin
+    pos, nrm = skin.world_poses(kin)
     r = skin.ring_outer_radius
     for i, name in enumerate(skin.names):
         n = nrm[i]

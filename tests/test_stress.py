@@ -82,8 +82,7 @@ def test_scenes_are_in_front_of_sensed_faces_and_start_clear():
         assert sim.clearance_model.compute(ep.q0).minimum() >= START_CLEARANCE
         assert sim.skin.link_names[sim.skin.names.index(ep.target_sensor)] in ("link2", "link3")
         if ep.scenario in ("pipe60", "straight", "grazing") or "between" not in ep.details:
-            sim.robot.update(ep.q0)
-            pos, nrm = sim.skin.world_poses(sim.robot)
+            pos, nrm = sim.skin.world_poses(sim.robot.kinematics(ep.q0))
             k = sim.skin.names.index(ep.target_sensor)
             d, _ = signed_distance_and_closest_point(pos[k:k + 1], ObstacleArrays.pack(ep.obstacles[:1]))
             end_on = ep.obstacles[0].kind == "cylinder" and abs(

@@ -38,7 +38,6 @@ from whap_console.console.panel import ClientPanel
 from whap_console.console.plots import PlotHistory
 from whap_console.console.scene import SceneView
 from whap_console.core.obstacles import Obstacle
-from whap_console.core.robot_model import RobotModel
 from whap_console.core.rotations import rotation_from_wxyz
 from whap_console.sim.loop import Call, ControlLoop, SetEnabled, SetFrame, UpdateObstacle
 from whap_console.sim.simulation import Simulation
@@ -246,8 +245,7 @@ class Console:
             s.gui.main_panel.set_width(330)
         except Exception:
             pass
-        robot_ui = RobotModel(self.sim.robot.urdf_path, tool_frame=self.sim.robot.tool_frame)
-        self.scene = SceneView(s, robot_ui, self.sim.skin, self.calibration, self.v_far,
+        self.scene = SceneView(s, self.sim.robot, self.sim.skin, self.calibration, self.v_far,
                                sim_joint_names=self.sim.robot.joint_names)
         self.scene.build()
         self.scene.on_drag = self._on_drag

@@ -170,9 +170,10 @@ class SceneView:
 
     Args:
         server: the ``viser.ViserServer``.
-        robot: a :class:`RobotModel` of the simulated robot's URDF **owned by the UI** (the simulation's own
-            instance belongs to the loop thread). Joint values are mapped from the simulation's joint order by
-            name (``sim_joint_names``).
+        robot: the simulation's :class:`RobotModel`, used read-only (it holds no configuration: the scene
+            computes its own :class:`~whap_console.core.kinematics.KinematicState` per update, so it never
+            touches the loop thread's). Joint values are mapped from the simulation's joint order by name
+            (``sim_joint_names``).
         skin: the sensor skin; calibration: ``c_min``/``c_max`` per sensor; v_far: reading with nothing near.
 
     Thread safety: call :meth:`update`, :meth:`set_obstacles` etc. from one thread (the console's UI thread).
@@ -242,11 +243,10 @@ class SceneView:
         lo = np.where(np.isfinite(self.robot.q_lower), self.robot.q_lower, -np.pi)
         hi = np.where(np.isfinite(self.robot.q_upper), self.robot.q_upper, np.pi)
         qa, qb = lo * 0.3 + hi * 0.7, lo * 0.6 + hi * 0.4
-        self.robot.update(qa)
-        ta = {n: self.robot.transform_link_to_world(n) for n in self.link_frames}
-        self.robot.update(qb)
+        ka, kb = self.robot.kinematics(qa), self.robot.kinematics(qb)
+        ta = {n: ka.transform_link_to_world(n) for n in self.link_frames}
         self._moving_links = [n for n in self.link_frames
-                              if not np.allclose(ta[n], self.robot.transform_link_to_world(n))]
+                              if not np.allclose(ta[n], kb.transform_link_to_world(n))]
         for n in self.link_frames:
             if n not in self._moving_links:
                 wxyz, pos = pose_from_transform(ta[n])
@@ -273,9 +273,7 @@ class SceneView:
             q_sim = np.asarray(q_sim, float)
             if self._last_q is None or not np.array_equal(q_sim, self._last_q):
                 q = q_sim[self._q_index]
-                self.robot.update(q)
-                omf = self.robot.data.oMf
-                poses = poses_from_se3([omf[i] for i in self._moving_frame_ids])
+                poses = poses_from_se3(self.robot.kinematics(q).frame_placements(self._moving_frame_ids))
                 for n, (w, p) in zip(self._moving_links, poses):
                     set_pose(self.link_frames[n], w, p, self._fast)
                 self._last_q = q_sim.copy()

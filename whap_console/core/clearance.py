@@ -14,6 +14,7 @@ import coal
 import numpy as np
 import pinocchio as pin
 
+from whap_console.core.kinematics import KinematicState
 from whap_console.core.obstacles import Obstacle
 
 
@@ -59,7 +60,10 @@ class ClearanceResult:
 
 
 class ClearanceModel:
-    """Exact clearance between a :class:`~whap_console.core.robot_model.RobotModel`'s links and obstacles."""
+    """Exact clearance between a :class:`~whap_console.core.robot_model.RobotModel`'s links and obstacles.
+
+    Owns its geometry data (placements are written there per call); the robot model is only read.
+    """
 
     def __init__(self, robot):
         self.robot = robot
@@ -86,11 +90,18 @@ class ClearanceModel:
         self._placements = [coal.Transform3s(o.rotation_obstacle_to_world, o.position_in_world)
                             for o in self._obstacles]
 
-    def compute(self, q: np.ndarray | None = None) -> ClearanceResult:
-        """Distances at ``q`` (or the robot's last updated configuration)."""
-        if q is not None:
-            self.robot.update(q)
-        pin.updateGeometryPlacements(self.robot.model, self.robot.data, self.geom_model, self.geom_data)
+    def _place(self, kin) -> None:
+        """The collision geometry at ``kin`` (a :class:`~whap_console.core.kinematics.KinematicState` or a
+        configuration ``(n,)``, whose state is computed here) into this model's own geometry data."""
+        if kin is None:
+            raise TypeError("a KinematicState or a configuration q is required (the robot model has no pose)")
+        if not isinstance(kin, KinematicState):
+            kin = self.robot.kinematics(kin)
+        kin.update_geometry_placements(self.geom_model, self.geom_data)
+
+    def compute(self, kin) -> ClearanceResult:
+        """Distances at the kinematic state ``kin`` (or at a configuration ``q`` ``(n,)``)."""
+        self._place(kin)
         nl, nk = len(self.links), len(self._obstacles)
         dist = np.full((nl, nk), np.inf)
         p_link = np.zeros((nl, nk, 3))
@@ -109,17 +120,15 @@ class ClearanceModel:
                     p_obs[row, k] = res.getNearestPoint2()
         return ClearanceResult(self.links, dist, p_link, p_obs)
 
-    def point_distances(self, points_in_world: np.ndarray, q: np.ndarray | None = None) -> np.ndarray:
+    def point_distances(self, points_in_world: np.ndarray, kin) -> np.ndarray:
         """``(P, L)`` [m]: signed distance from each world point to each link's collision geometry (coal;
         negative inside, approximate there for curved shapes), columns in the order of :attr:`links`.
 
         Args:
             points_in_world: ``(P, 3)`` [m].
-            q: configuration (default: the robot's last updated one).
+            kin: the kinematic state (or a configuration ``(n,)``).
         """
-        if q is not None:
-            self.robot.update(q)
-        pin.updateGeometryPlacements(self.robot.model, self.robot.data, self.geom_model, self.geom_data)
+        self._place(kin)
         pts = np.asarray(points_in_world, dtype=float).reshape(-1, 3)
         out = np.full((pts.shape[0], len(self.links)), np.inf)
         probe = coal.Sphere(1e-9)

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from whap_console.core.differential_ik import IkResult, limit_joint_velocity, reference_joint_velocity
+from whap_console.core.kinematics import KinematicState
 from whap_console.core.sensor_jacobian import SensorJacobian
 from whap_console.core.strategies.base import ControlContext, StrategyOutput
 from whap_console.core.strategies.registry import make_strategy
@@ -77,17 +78,22 @@ class Controller:
         self.strategy = strategy
 
     def step(self, q: np.ndarray, twist: np.ndarray, readings: np.ndarray, valid: np.ndarray | None = None,
-             ) -> ControlOutput:
-        """One cycle at configuration ``q`` ``(n,)`` with operator twist ``(6,)`` and readings ``(m,)`` [V]."""
+             kin: KinematicState | None = None) -> ControlOutput:
+        """One cycle at configuration ``q`` ``(n,)`` with operator twist ``(6,)`` and readings ``(m,)`` [V].
+
+        ``kin``: the :class:`~whap_console.core.kinematics.KinematicState` at ``q`` if the caller has it
+        already (the simulation computed it for the sensors); otherwise it is computed here, once.
+        """
         robot = self.robot
-        robot.update(q)
-        jac_ee = robot.ee_jacobian(self.twist_frame)
+        if kin is None:
+            kin = robot.kinematics(q)
+        jac_ee = kin.ee_jacobian(self.twist_frame)
         ik = reference_joint_velocity(jac_ee, twist, q=q, q_lower=robot.q_lower, q_upper=robot.q_upper,
                                       qd_max=robot.qd_max, dt=self.dt, check=False)
-        J = self.sensor_jacobian.compute(robot, self._J)
+        J = self.sensor_jacobian.compute(kin, self._J)
         if valid is None:
             valid = self._all_valid
-        normals = self.skin.normals_in_world(robot)
+        normals = self.skin.normals_in_world(kin)
         ctx = ControlContext(q=q, twist=np.asarray(twist, float), qd_ref=ik.qd, jacobian_ee=jac_ee,
                              sensor_jacobian=J, readings=readings, c_max=self.calibration.c_max,
                              c_min=self.calibration.c_min, d_min=self.calibration.d_min,
@@ -96,7 +102,7 @@ class Controller:
                              normal_in_world=normals, valid=valid, dt=self.dt, qd_max=robot.qd_max,
                              q_lower=robot.q_lower, q_upper=robot.q_upper)
         if getattr(self.strategy, "needs_tangential_jacobian", False):
-            ctx.tangential_jacobian = self.sensor_jacobian.compute_tangential(robot, self._J_tangential)
+            ctx.tangential_jacobian = self.sensor_jacobian.compute_tangential(kin, self._J_tangential)
         out: StrategyOutput = self.strategy(ctx)
         qd_f = self._enforce_limits(q, out.qd_filtered)
         return ControlOutput(ik.qd, qd_f, out.gain_pos, out.gain_neg, ik, J, ctx.distance_estimate, normals,

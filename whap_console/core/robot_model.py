@@ -1,8 +1,9 @@
 """The robot: kinematics and Jacobians from a URDF, through pinocchio.
 
-:class:`RobotModel` wraps a pinocchio model of a serial arm (the PUMA 560, optionally on a linear rail) and
-caches one forward-kinematics pass per configuration: link placements ``transform_link_to_world`` and the
-joint Jacobians. Joints are identified by their URDF names.
+:class:`RobotModel` wraps a pinocchio model of a serial arm (the PUMA 560, optionally on a linear rail):
+joint names, limits, frames, named poses. It holds no configuration and is never mutated after construction;
+:meth:`RobotModel.kinematics` computes a :class:`~whap_console.core.kinematics.KinematicState` at ``q``
+(link placements, joint Jacobians) that is then queried. Joints are identified by their URDF names.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import numpy as np
 import pinocchio as pin
 
 from whap_console.core.errors import ConfigError, ModelError
+from whap_console.core.kinematics import KinematicState, compute_state
 from whap_console.core.paths import PUMA560_RAIL_URDF, PUMA560_URDF
 
 _DEG = math.pi / 180.0
@@ -58,7 +60,7 @@ class RobotModel:
         except _NativeError as exc:  # pinocchio raises plain RuntimeError/ValueError; urdfdom prints to fd 2
             raise ConfigError(self.urdf_path, None, f"not a valid URDF: {exc}",
                               "a URDF robot with links and joints (parent, child, limits)") from None
-        self.data = self.model.createData()
+        self._spare_data: list = []  # pinocchio Data buffers recycled by dropped KinematicStates
         if self.model.nq != self.model.nv:
             raise ModelError(f"{self.urdf_path}: only revolute/prismatic joints are supported (nq != nv)")
         self.n = self.model.nv
@@ -79,9 +81,9 @@ class RobotModel:
                               ", ".join(self.link_names))
         self.tool_frame = tool_frame
         self.tool_frame_id = self.model.getFrameId(tool_frame)
-        self._frame_ids: dict[str, int] = {}
-        self._q_cached: np.ndarray | None = None
-        self.q = np.zeros(self.n)
+        self._frame_ids: dict[str, int] = {}  # filled here once: the model stays read-only afterwards
+        for f in self.model.frames:
+            self._frame_ids.setdefault(f.name, self.model.getFrameId(f.name))
         self.named_poses = self._build_named_poses()
 
     # --- constructors -------------------------------------------------------------------------
@@ -113,52 +115,17 @@ class RobotModel:
     def frame_id(self, name: str) -> int:
         fid = self._frame_ids.get(name)
         if fid is None:
-            if not self.model.existFrame(name):
-                raise ModelError(f"{self.urdf_path}: no link or frame named '{name}' "
-                                 f"(links: {', '.join(self.link_names)})")
-            fid = self.model.getFrameId(name)
-            self._frame_ids[name] = fid
+            raise ModelError(f"{self.urdf_path}: no link or frame named '{name}' "
+                             f"(links: {', '.join(self.link_names)})")
         return fid
 
-    def update(self, q: np.ndarray) -> None:
-        """Forward kinematics and joint Jacobians at ``q`` ``(n,)``; cached per configuration."""
-        q = np.asarray(q, dtype=float)
-        if q.shape != (self.n,):
-            raise ModelError(f"configuration has shape {q.shape}, the robot has {self.n} joints")
-        if self._q_cached is not None and np.array_equal(q, self._q_cached):
-            return
-        pin.computeJointJacobians(self.model, self.data, q)  # also runs forwardKinematics
-        pin.updateFramePlacements(self.model, self.data)
-        self._q_cached = q.copy()
-        self.q = self._q_cached
+    def kinematics(self, q: np.ndarray) -> KinematicState:
+        """The :class:`~whap_console.core.kinematics.KinematicState` at ``q`` ``(n,)``: forward kinematics,
+        all joint Jacobians and the frame placements, computed once; query it for placements and Jacobians.
 
-    def transform_link_to_world(self, link: str) -> np.ndarray:
-        """``(4, 4)`` homogeneous placement of ``link`` at the last :meth:`update`."""
-        return self.data.oMf[self.frame_id(link)].homogeneous.copy()
-
-    def rotation_translation(self, link: str) -> tuple[np.ndarray, np.ndarray]:
-        """``(3, 3)`` rotation and ``(3,)`` translation of ``link`` in the world frame."""
-        placement = self.data.oMf[self.frame_id(link)]
-        return placement.rotation, placement.translation
-
-    def link_jacobian_local(self, link: str) -> np.ndarray:
-        """``(6, n)`` J_ql of Eq. 15: the link's twist (v [m/s], ω [rad/s]) in its own frame per unit q̇."""
-        return pin.getFrameJacobian(self.model, self.data, self.frame_id(link), pin.LOCAL)
-
-    def ee_jacobian(self, frame: str = "world") -> np.ndarray:
-        """``(6, n)`` J_e of Eq. 1 for the tool frame.
-
-        ``frame="world"``: velocity of the tool point and angular velocity, both in world axes;
-        ``frame="tool"``: both in the tool frame's own axes.
+        The model is not changed (it holds no configuration): states of one model coexist, in any thread.
         """
-        ref = pin.LOCAL_WORLD_ALIGNED if frame == "world" else pin.LOCAL
-        if frame not in ("world", "tool"):
-            raise ConfigError(None, "frame", f"unknown twist frame '{frame}'", "world | tool")
-        return pin.getFrameJacobian(self.model, self.data, self.tool_frame_id, ref)
-
-    def tool_pose(self) -> np.ndarray:
-        """``(4, 4)`` tool frame placement in the world at the last :meth:`update`."""
-        return self.data.oMf[self.tool_frame_id].homogeneous.copy()
+        return compute_state(self, q)
 
     def joint_info(self) -> list[dict]:
         return [dict(name=n, lower=float(lo), upper=float(hi), velocity=float(v),

@@ -53,27 +53,29 @@ class SensorJacobian:
             }
         return self._tangent_rows_by_link
 
-    def compute_tangential(self, robot, out: np.ndarray | None = None) -> np.ndarray:
+    def compute_tangential(self, kin, out: np.ndarray | None = None) -> np.ndarray:
         """Eq. 15–16 with two unit tangents ``t_1, t_2 ⊥ a_i`` in place of the approach vector: ``(m, 2, n)``
         [m/s per rad/s], how each joint moves each sensor *along* its face (the motion Eq. 14 leaves free).
+        Beyond the paper (used by the ``whap_edge_guard`` strategy).
 
-        ``robot`` must have been updated at the current configuration.
+        ``kin``: the :class:`~whap_console.core.kinematics.KinematicState` at the current configuration.
         """
         if out is None:
-            out = np.empty((self.skin.count, 2, robot.n))
+            out = np.empty((self.skin.count, 2, kin.robot.n))
         for link, (idx, rows1, rows2) in self._tangent_rows().items():
-            jql = robot.link_jacobian_local(link)
+            jql = kin.link_jacobian_local(link)
             out[idx, 0] = rows1 @ jql
             out[idx, 1] = rows2 @ jql
         return out
 
-    def compute(self, robot, out: np.ndarray | None = None) -> np.ndarray:
+    def compute(self, kin, out: np.ndarray | None = None) -> np.ndarray:
         """Eq. 15: ``ż_cl = J_cl J_ql q̇`` for every link; returns J ``(m, n)`` [m/s per rad/s].
 
-        ``robot`` must have been updated at the current configuration.
+        ``kin``: the :class:`~whap_console.core.kinematics.KinematicState` at the current configuration
+        (its link Jacobians ``J_ql``, frame ``LOCAL``).
         """
         if out is None:
-            out = np.empty((self.skin.count, robot.n))
+            out = np.empty((self.skin.count, kin.robot.n))
         for link, (idx, jcl) in self.rows_by_link.items():
-            out[idx] = jcl @ robot.link_jacobian_local(link)
+            out[idx] = jcl @ kin.link_jacobian_local(link)
         return out

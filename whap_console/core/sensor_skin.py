@@ -72,22 +72,21 @@ class SensorSkin:
     def ring_outer_radius(self) -> float:
         return self.ring_inner_diameter / 2 + self.ring_width
 
-    def world_poses(self, robot) -> tuple[np.ndarray, np.ndarray]:
-        """Sensor centres ``(m, 3)`` [m] and outward normals ``(m, 3)`` in the world frame.
-
-        Uses ``robot``'s placements from its last ``update(q)``.
+    def world_poses(self, kin) -> tuple[np.ndarray, np.ndarray]:
+        """Sensor centres ``(m, 3)`` [m] and outward normals ``(m, 3)`` in the world frame at the kinematic
+        state ``kin`` (:meth:`RobotModel.kinematics(q) <whap_console.core.robot_model.RobotModel.kinematics>`).
         """
         pos = np.empty((self.count, 3))
         for link, idx in self.indices_by_link.items():
-            rot, trans = robot.rotation_translation(link)
+            rot, trans = kin.rotation_translation(link)
             pos[idx] = self.position_in_link[idx] @ rot.T + trans
-        return pos, self.normals_in_world(robot)
+        return pos, self.normals_in_world(kin)
 
-    def normals_in_world(self, robot) -> np.ndarray:
-        """Outward unit normals ``(m, 3)`` in the world frame (``robot`` updated at the configuration)."""
+    def normals_in_world(self, kin) -> np.ndarray:
+        """Outward unit normals ``(m, 3)`` in the world frame at the kinematic state ``kin``."""
         nrm = np.empty((self.count, 3))
         for link, idx in self.indices_by_link.items():
-            rot, _ = robot.rotation_translation(link)
+            rot, _ = kin.rotation_translation(link)
             nrm[idx] = self.normal_in_link[idx] @ rot.T
         return nrm
 

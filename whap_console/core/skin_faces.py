@@ -165,13 +165,13 @@ def face_grid(face: Face, grid: float) -> tuple[np.ndarray, tuple[int, int]]:
     return np.column_stack([uu.ravel(), vv.ravel()]), (vs.size, us.size)
 
 
-def face_region(face: Face, grid: float, clearance_model=None) -> tuple[np.ndarray, tuple[int, int], np.ndarray,
-                                                                    str]:
+def face_region(face: Face, grid: float, clearance_model=None, kin=None) -> tuple[np.ndarray, tuple[int, int],
+                                                                              np.ndarray, str]:
     """The face's sampled region: ``(uv (P, 2) [m], shape (n_v, n_u), on_face (P,) bool, how)``.
 
-    With ``clearance_model`` (:class:`~whap_console.core.clearance.ClearanceModel`, robot at the face's pose) the
-    region is the link's real surface in the face's plane: the plane is searched up to :data:`FACE_REACH`
-    beyond the sensors and a point is kept if, lifted 0.5 mm along the normal, it lies within
+    With ``clearance_model`` (:class:`~whap_console.core.clearance.ClearanceModel`) and ``kin`` (the kinematic
+    state of the face's pose) the region is the link's real surface in the face's plane: the plane is searched
+    up to :data:`FACE_REACH` beyond the sensors and a point is kept if, lifted 0.5 mm along the normal, it lies within
     :data:`SURFACE_TOL` of the face's own link and farther than :data:`COVERED_BY_OTHER` from every other
     link (``how = "link surface"``). Without it, or if no point passes (a skin on geometry that the collision
     model does not have), the region is the sensors' bounding box grown by half the pitch (``how =
@@ -183,7 +183,7 @@ def face_region(face: Face, grid: float, clearance_model=None) -> tuple[np.ndarr
     u_lo, u_hi, v_lo, v_hi = face.bounds
     wide = replace(face, bounds=(u_lo - FACE_REACH, u_hi + FACE_REACH, v_lo - FACE_REACH, v_hi + FACE_REACH))
     uv, shape = face_grid(wide, grid)
-    d = clearance_model.point_distances(wide.to_world(uv) + 0.0005 * face.normal)  # (P, L) [m]
+    d = clearance_model.point_distances(wide.to_world(uv) + 0.0005 * face.normal, kin)  # (P, L) [m]
     own = clearance_model.links.index(face.link)
     others = np.delete(d, own, axis=1)
     on_face = (d[:, own] <= SURFACE_TOL) & (d[:, own] >= -1e-6)
@@ -213,13 +213,11 @@ def cell_radii(skin, robot, grid: float = DEFAULT_GRID, clearance_model=None) ->
     this far away; the faces are rigid in their links, so the radii do not depend on the pose (computed at
     ``robot.home``). The skin's covering radius is the maximum.
     """
-    robot.update(robot.home)
-    if clearance_model is not None:
-        clearance_model.robot.update(robot.home)
-    pos, nrm = skin.world_poses(robot)
+    kin = robot.kinematics(robot.home)
+    pos, nrm = skin.world_poses(kin)
     radii = np.zeros(skin.count)
     for face in find_faces(skin, pos, nrm):
-        uv, _, on_face, _ = face_region(face, grid, clearance_model)
+        uv, _, on_face, _ = face_region(face, grid, clearance_model, kin)
         uv = uv[on_face]
         d = np.linalg.norm(uv[:, None, :] - face.sensor_uv[None, :, :], axis=-1)  # (P, k) in the face plane
         nearest = d.argmin(axis=1)

@@ -13,23 +13,23 @@ PIPE_RADIUS = 0.030  # the paper's 60 mm diameter steel pipe [m]
 PIPE_LENGTH = 0.60
 
 
-def pipe_facing_sensors(robot: RobotModel, skin, sensor_names: list[str], gap: float,
+def pipe_facing_sensors(kin, skin, sensor_names: list[str], gap: float,
                         radius: float = PIPE_RADIUS, length: float = PIPE_LENGTH, name: str = "pipe",
                         along: str = "y"):
     """A pipe whose axis lies parallel to the sensors' face plane, ``gap`` [m] from the face.
 
     The pipe passes over the mean centre of ``sensor_names`` (all on one link, one face) along the link
     frame's ``along`` axis (``"x"`` or ``"y"``; for the forearm, y is its length) projected into the face
-    plane, i.e. the sensors see it on their axis. Uses the robot's current placement (call
-    ``robot.update(q)`` first).
+    plane, i.e. the sensors see it on their axis. ``kin``: the kinematic state of the pose
+    (:meth:`RobotModel.kinematics`).
     """
     idx = [skin.names.index(s) for s in sensor_names]
-    pos, nrm = skin.world_poses(robot)
+    pos, nrm = skin.world_poses(kin)
     centre = pos[idx].mean(axis=0)
     normal = nrm[idx].mean(axis=0)
     normal /= np.linalg.norm(normal)
     link = skin.link_names[idx[0]]
-    rot, _ = robot.rotation_translation(link)
+    rot, _ = kin.rotation_translation(link)
     axis = rot[:, {'x': 0, 'y': 1}[along]]
     across = axis - normal * (axis @ normal)
     across /= np.linalg.norm(across)
@@ -49,15 +49,11 @@ def fig6_pipe(robot: RobotModel, skin, gap: float = 0.20, rest_gap: float = 0.03
     axis (the arc's sagitta), and about ``gap`` [m] from the face at home.
     """
     q = robot.home.copy()
-    robot.update(q)
-    pos, _ = skin.world_poses(robot)
+    pos, _ = skin.world_poses(robot.kinematics(q))
     centre = pos[[skin.names.index(n) for n in FIG6_SENSORS]].mean(axis=0)
     radius = float(np.hypot(centre[0], centre[1]))
     q[robot.joint_names.index("joint1")] += (gap - rest_gap) / radius
-    robot.update(q)
-    pipe = pipe_facing_sensors(robot, skin, FIG6_SENSORS, rest_gap)
-    robot.update(robot.home)
-    return pipe
+    return pipe_facing_sensors(robot.kinematics(q), skin, FIG6_SENSORS, rest_gap)
 
 
 def waist_rotation_twist(robot: RobotModel, speed: float) -> np.ndarray:
@@ -65,8 +61,7 @@ def waist_rotation_twist(robot: RobotModel, speed: float) -> np.ndarray:
 
     Constant in the tool frame while only joint 1 moves (the tool keeps its pose relative to the base axis).
     """
-    robot.update(robot.home)
-    col = robot.ee_jacobian("tool")[:, robot.joint_names.index("joint1")]
+    col = robot.kinematics(robot.home).ee_jacobian("tool")[:, robot.joint_names.index("joint1")]
     return col * (speed / np.linalg.norm(col[:3]))
 
 

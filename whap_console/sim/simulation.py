@@ -225,11 +225,19 @@ class Simulation:
         self._scene_events.append((kind, *payload))
 
     # --- the step --------------------------------------------------------------------------------
+    def kinematics(self):
+        """The :class:`~whap_console.core.kinematics.KinematicState` at the current ``q``: computed once per
+        step (after the joints move, for the clearance) and reused by the next step's sensors and controller.
+        Recomputed whenever ``q`` has changed since (``reset``, ``set_q``, a restored state)."""
+        kin = getattr(self, "_kin", None)
+        if kin is None or not np.array_equal(kin.q, self.q):
+            kin = self._kin = self.robot.kinematics(self.q)
+        return kin
+
     def sense(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Readings at the current pose: (noisy [V] (m,), sensor positions (m,3), normals (m,3),
         true sensor distances [m] (m,))."""
-        self.robot.update(self.q)
-        pos, nrm = self.skin.world_poses(self.robot)
+        pos, nrm = self.skin.world_poses(self.kinematics())
         readings = self.physics.readings(pos, nrm, self._obstacle_arrays, self.rng, self.config.noise_rms)
         if self._obstacle_arrays.count:
             d, _ = signed_distance_and_closest_point(pos, self._obstacle_arrays)
@@ -253,7 +261,7 @@ class Simulation:
         if self.fault_monitor is not None:
             readings, valid, faults, ev = self.fault_monitor.update(readings, self.q, self.t, self.calibration)
             events += ev
-        out = self.controller.step(self.q, twist, readings, valid)
+        out = self.controller.step(self.q, twist, readings, valid, kin=self.kinematics())
         self._pipeline.append(out.qd_filtered.copy())
         qd_applied = self._pipeline.popleft()
         robot = self.robot
@@ -262,7 +270,7 @@ class Simulation:
         self.q = q_next
         self.t = round((self.step_index + 1) * dt, 12)
         self.step_index += 1
-        clr = self.clearance_model.compute(self.q)
+        clr = self.clearance_model.compute(self.kinematics())
         pair = clr.nearest_pair()
         closest = None
         if pair is not None:

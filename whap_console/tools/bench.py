@@ -65,8 +65,7 @@ def synthetic_skin(base: SensorSkin, factor: int, seed: int = 0) -> SensorSkin:
 
 
 def _obstacles(robot, skin, count: int) -> list[Obstacle]:
-    robot.update(robot.home)
-    obs = [pipe_facing_sensors(robot, skin, FIG6_SENSORS, 0.06, name="pipe0")]
+    obs = [pipe_facing_sensors(robot.kinematics(robot.home), skin, FIG6_SENSORS, 0.06, name="pipe0")]
     rng = np.random.default_rng(1)
     kinds = ["sphere", "box", "cylinder", "plate"]
     for k in range(1, count):
@@ -97,39 +96,40 @@ def bench_cases(quick: bool = False) -> list[dict]:
         cal = calibrate(physics, m)
         obs_arr = ObstacleArrays.pack(_obstacles(robot, base, n_obs))
         q = robot.home.copy()
-        robot.update(q)
-        pos, nrm = skin.world_poses(robot)
+        state = robot.kinematics(q)
+        pos, nrm = skin.world_poses(state)
         readings = physics.noiseless_readings(pos, nrm, obs_arr)
         ctrl = Controller(robot, skin, cal, "whap")
         sj = SensorJacobian(skin)
         twist = np.array([0.0, 0.2, 0.0, 0.0, 0.0, 0.0])
         rng = np.random.default_rng(0)
-        jac = sj.compute(robot)
-        jac_ee = robot.ee_jacobian("world")
+        jac = sj.compute(state)
+        jac_ee = state.ee_jacobian("world")
         qd_ref = reference_joint_velocity(jac_ee, twist, q=q, q_lower=robot.q_lower, q_upper=robot.q_upper,
                                           qd_max=robot.qd_max, dt=0.01).qd
-        q_alt = [q, q + 1e-7]  # defeat the FK cache: a real controller sees a new q every cycle
+        q_alt = [q, q + 1e-7]  # a real controller sees a new q every cycle
         k = [0]
 
         def kin():
             k[0] ^= 1
-            robot.update(q_alt[k[0]])
+            robot.kinematics(q_alt[k[0]])
 
         def control_step():
             k[0] ^= 1
             ctrl.step(q_alt[k[0]], twist, readings)
 
-        def sim_step():
+        def sim_step():  # one kinematic state per step, shared by the sensors and the controller
             k[0] ^= 1
-            robot.update(q_alt[k[0]])
-            p, n = skin.world_poses(robot)
+            s = robot.kinematics(q_alt[k[0]])
+            p, n = skin.world_poses(s)
             r = physics.readings(p, n, obs_arr, rng, 0.003)
-            ctrl.step(q_alt[k[0]], twist, r)
+            ctrl.step(q_alt[k[0]], twist, r, kin=s)
 
         stages = {
             "sensor_model": lambda: physics.readings(pos, nrm, obs_arr, rng, 0.003),
             "kinematics": kin,
-            "sensor_jacobian": lambda: sj.compute(robot, jac),
+            # the link Jacobians J_ql are memoised per state: forget them so each call extracts them again
+            "sensor_jacobian": lambda: (state._local_jacobians.clear(), sj.compute(state, jac)),
             "inverse_kinematics": lambda: reference_joint_velocity(
                 jac_ee, twist, q=q, q_lower=robot.q_lower, q_upper=robot.q_upper, qd_max=robot.qd_max, dt=0.01,
                 check=False),

@@ -64,8 +64,7 @@ def _sim(strategy: str, urdf=None, seed: int = 0) -> Simulation:
 
 
 def _tool_twist_world_to_tool(sim: Simulation, twist_world: np.ndarray) -> np.ndarray:
-    sim.robot.update(sim.q)
-    rot = sim.robot.tool_pose()[:3, :3]
+    rot = sim.robot.kinematics(sim.q).tool_pose()[:3, :3]
     return np.concatenate([rot.T @ twist_world[:3], rot.T @ twist_world[3:]])
 
 
@@ -75,9 +74,8 @@ def scenario_setups() -> dict[str, Callable[[str], ScenarioRun]]:
             sim = _sim(strategy)
             pipe = fig6_pipe(sim.robot, sim.skin, 0.20, sim.config.d_min)
             if obstacle_kind == "plate":
-                sim.robot.update(sim.q)
                 axis = pipe.rotation_obstacle_to_world[:, 2]
-                _, nrm = sim.skin.world_poses(sim.robot)
+                _, nrm = sim.skin.world_poses(sim.robot.kinematics(sim.q))
                 n = nrm[[sim.skin.names.index(s) for s in FIG6_SENSORS]].mean(axis=0)
                 n /= np.linalg.norm(n)
                 centre = pipe.position_in_world - n * pipe.radius  # the plate's face where the pipe's was
@@ -104,8 +102,7 @@ def scenario_setups() -> dict[str, Callable[[str], ScenarioRun]]:
 
     def opposite(strategy):
         sim = pipe_at(0.060, strategy)
-        sim.robot.update(sim.q)
-        outer = pipe_facing_sensors(sim.robot, sim.skin, ["L3_out_r1c1", "L3_out_r1c2"], 0.060,
+        outer = pipe_facing_sensors(sim.robot.kinematics(sim.q), sim.skin, ["L3_out_r1c1", "L3_out_r1c2"], 0.060,
                                     length=0.16, name="pipe_outer")  # short: clear of the upper-arm plate
         sim.set_obstacles(sim.obstacles + [outer])
         return ScenarioRun(sim, waist_rotation_twist(sim.robot, SPEED), 150, "approach")
@@ -116,8 +113,7 @@ def scenario_setups() -> dict[str, Callable[[str], ScenarioRun]]:
 
     def two(strategy):
         sim = pipe_at(0.150, strategy)
-        sim.robot.update(sim.q)
-        pos, nrm = sim.skin.world_poses(sim.robot)
+        pos, nrm = sim.skin.world_poses(sim.robot.kinematics(sim.q))
         i = sim.skin.names.index("L3_front_c2")
         sphere = Obstacle.sphere("sphere", pos[i] + nrm[i] * (0.150 + 0.05), 0.05)
         sim.set_obstacles(sim.obstacles + [sphere])
@@ -159,17 +155,16 @@ def run_scenario(make: Callable[[str], ScenarioRun], strategy: str) -> dict:
 
     ctrl.step = timed
     dt = sim.config.dt
-    sim.robot.update(sim.q)
-    tool = [sim.robot.tool_pose()[:3, 3].copy()]
+    tool = [sim.robot.kinematics(sim.q).tool_pose()[:3, 3]]
     clear, track = [], []
     cmd_speed = float(np.linalg.norm(run.twist[:3]))
     for _ in range(run.steps):
         snap = sim.step(run.twist)
         clear.append(snap.clearance)
-        sim.robot.update(snap.q)
-        tool.append(sim.robot.tool_pose()[:3, 3].copy())
+        kin = sim.robot.kinematics(snap.q)  # the tool's own state: the simulation's is left alone
+        tool.append(kin.tool_pose()[:3, 3])
         if run.kind == "redundant":
-            achieved = sim.robot.ee_jacobian("tool") @ snap.qd_applied
+            achieved = kin.ee_jacobian("tool") @ snap.qd_applied
             track.append(np.linalg.norm(achieved - run.twist) / np.linalg.norm(run.twist))
     ctrl.step = inner
     tool = np.array(tool)

@@ -113,10 +113,10 @@ class _Evaluator:
     ``noiseless_readings`` and falls back to one ``noiseless_readings`` call per obstacle if it does not hold.
     """
 
-    def __init__(self, sim):
+    def __init__(self, sim, kin=None):
         self.physics = sim.physics
         self.calibration = sim.calibration
-        self.pos, self.nrm = sim.skin.world_poses(sim.robot)
+        self.pos, self.nrm = sim.skin.world_poses(kin if kin is not None else sim.kinematics())
         from whap_console.core.sensor_physics import SensorPhysics
 
         # a model that overrides noiseless_readings (e.g. the ideal range sensor) is evaluated one by one
@@ -194,8 +194,9 @@ def _search(ev: _Evaluator, kind: Kind, points: np.ndarray, normal: np.ndarray, 
 
 
 def evaluate_points(sim, points: np.ndarray, normal: np.ndarray, u: np.ndarray, v: np.ndarray,
-                    kind: str, evaluator: _Evaluator | None = None) -> dict:
-    """Coverage of world points of one face for one obstacle kind (``sim.robot`` updated at the pose).
+                    kind: str, evaluator: _Evaluator | None = None, kin=None) -> dict:
+    """Coverage of world points of one face for one obstacle kind, with the sensors at the kinematic state
+    ``kin`` (default: the simulation's current pose, :meth:`Simulation.kinematics`).
 
     Args:
         sim: a :class:`~whap_console.sim.simulation.Simulation` (its skin, physics and Eq. 9 calibration).
@@ -213,7 +214,7 @@ def evaluate_points(sim, points: np.ndarray, normal: np.ndarray, u: np.ndarray, 
     if kind not in KINDS:
         raise ConfigError(None, "kind", f"unknown obstacle kind {kind!r}", " | ".join(KINDS))
     spec = KINDS[kind]
-    ev = evaluator or _Evaluator(sim)
+    ev = evaluator or _Evaluator(sim, kin)
     points = np.asarray(points, dtype=float).reshape(-1, 3)
     normal = np.asarray(normal, dtype=float)
     axes = [{"u": u, "v": v}[a] for a in spec.axes] or [None]
@@ -300,16 +301,16 @@ def coverage_map(sim, pose="home", grid: float = DEFAULT_GRID, kinds=None) -> di
     t0 = time.perf_counter()
     pose_name, q, kinds = _checked_arguments(sim, pose, grid, kinds)
     sim.skin.check_links(sim.robot)
-    sim.robot.update(q)
-    pos, nrm = sim.skin.world_poses(sim.robot)
+    kin = sim.robot.kinematics(q)  # the tool's own state at the pose: the simulation is left alone
+    pos, nrm = sim.skin.world_poses(kin)
     faces = find_faces(sim.skin, pos, nrm)
-    ev = _Evaluator(sim)
+    ev = _Evaluator(sim, kin)
 
     face_reports = []
     pooled = {k: [] for k in kinds}
     nearest_all = []
     for f in faces:
-        uv_all, shape, on_face, how = face_region(f, float(grid), sim.clearance_model)
+        uv_all, shape, on_face, how = face_region(f, float(grid), sim.clearance_model, kin)
         uv = uv_all[on_face]
         world = f.to_world(uv)
         nearest = np.linalg.norm(world[:, None, :] - pos[None, :, :], axis=-1).min(axis=1)

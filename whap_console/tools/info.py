@@ -19,8 +19,7 @@ def describe(scenario: Path | None = None) -> dict:
         robot, skin, q0 = RobotModel.puma560(), load_skin(), None
     skin.check_links(robot)
     q = robot.home if q0 is None else q0
-    robot.update(q)
-    pos, nrm = skin.world_poses(robot)
+    pos, nrm = skin.world_poses(robot.kinematics(q))
     return {
         "robot": {"urdf": str(robot.urdf_path), "tool_frame": robot.tool_frame, "dof": robot.n},
         "pose": {"name": "home" if q0 is None else "start", "q": [round(float(v), 9) for v in q]},

@@ -50,7 +50,7 @@ def run_speed(speed_mm_s: float, seed: int = 0, duration: float | None = None, *
     for _ in range(int(round(duration / sim.config.dt))):
         snap = sim.step(twist)
         i = int(np.argmin(snap.sensor_distance))
-        J_i = sim.controller.sensor_jacobian.compute(sim.robot)[i]
+        J_i = sim.controller.sensor_jacobian.compute(sim.kinematics())[i]
         # joints whose commanded motion drives the nearest sensor toward the pipe
         toward = (J_i * snap.qd_ref) > 1e-9
         filt = float(np.min(snap.gain[toward])) if np.any(toward) else 1.0

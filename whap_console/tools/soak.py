@@ -65,19 +65,19 @@ class LissajousOperator:
     GAIN = 2.0  # [1/s]
     V_MAX, W_MAX = 0.25, 0.5  # the console's full-deflection speeds [m/s], [rad/s]
 
-    def __init__(self, robot, q0):
-        robot.update(q0)
-        pose = robot.tool_pose()
+    def __init__(self, kin):
+        pose = kin.tool_pose()
         self.p0 = pose[:3, 3].copy()
         self.r0 = pose[:3, :3].copy()
 
-    def twist(self, robot, t: float) -> np.ndarray:
+    def twist(self, kin, t: float) -> np.ndarray:
+        """The twist at time ``t`` [s] for the arm's kinematic state ``kin`` (read only)."""
         w = 2.0 * math.pi / self.PERIOD
         p_ref = self.p0 + self.AMPLITUDE * np.sin(w * t + self.PHASE)
         v_ref = self.AMPLITUDE * w * np.cos(w * t + self.PHASE)
         ww = 2.0 * math.pi / self.W_PERIOD
         ang = self.W_AMPLITUDE * np.sin(ww * t)
-        pose = robot.tool_pose()
+        pose = kin.tool_pose()
         v = v_ref + self.GAIN * (p_ref - pose[:3, 3])
         # orientation: track r0 rotated by the small angles `ang` (world axes)
         r_ref = _rot(ang) @ self.r0
@@ -111,7 +111,7 @@ def soak(seconds: float = 600.0, rate: float = 1000.0, trace_memory: bool = Fals
     period = 1.0 / float(rate)
     sim = Simulation.default(dt=period)
     _, monitor = install_faults(sim)
-    operator = LissajousOperator(sim.robot, sim.q)
+    operator = LissajousOperator(sim.kinematics())
     pipe = sim.obstacles[0]
     max_steps = int(math.ceil(seconds * rate)) + 16
     # measurement buffers, filled now so that their pages are resident before the start RSS is taken (an
@@ -128,7 +128,7 @@ def soak(seconds: float = 600.0, rate: float = 1000.0, trace_memory: bool = Fals
 
     def one_step() -> None:
         nonlocal min_clearance, finite
-        snap = sim.step(operator.twist(sim.robot, sim.t))
+        snap = sim.step(operator.twist(sim.kinematics(), sim.t))
         if snap.faults:
             faults_seen.update((i, k) for i, k, _ in snap.faults)
         if snap.clearance < min_clearance:

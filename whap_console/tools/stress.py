@@ -160,8 +160,8 @@ def _neighbour(rng, skin, pos, nrm, i: int) -> int | None:
     return int(close[rng.integers(len(close))])
 
 
-def _point_in_link(robot, link: str, point_in_world: np.ndarray) -> np.ndarray:
-    rot, trans = robot.rotation_translation(link)
+def _point_in_link(kin, link: str, point_in_world: np.ndarray) -> np.ndarray:
+    rot, trans = kin.rotation_translation(link)
     return rot.T @ (point_in_world - trans)
 
 
@@ -169,8 +169,8 @@ def _draw(rng: np.random.Generator, robot, skin, scenario: str) -> tuple:
     """One attempt: (q0, obstacles, kinds, segments, target sensor, gap, details)."""
     spread = START_SPREAD if robot.n == START_SPREAD.size else np.full(robot.n, 0.2)
     q0 = np.clip(robot.home + rng.normal(0.0, 1.0, size=robot.n) * spread, robot.q_lower, robot.q_upper)
-    robot.update(q0)
-    pos, nrm = skin.world_poses(robot)
+    kin = robot.kinematics(q0)
+    pos, nrm = skin.world_poses(kin)
     i = int(rng.integers(skin.count))
     link = skin.link_names[i]
     gap = float(rng.uniform(*GAP_RANGE))
@@ -195,7 +195,7 @@ def _draw(rng: np.random.Generator, robot, skin, scenario: str) -> tuple:
             hold = False
             details["angle_deg"] = round(math.degrees(alpha), 2)
         details["hold"] = hold
-        segments.append(Segment(0, aim=Aim(link, _point_in_link(robot, link, p), direction, FULL_SPEED, hold)))
+        segments.append(Segment(0, aim=Aim(link, _point_in_link(kin, link, p), direction, FULL_SPEED, hold)))
     elif scenario in ("between", "thin_rod"):
         j = _neighbour(rng, skin, pos, nrm, i)
         between = scenario == "between" or (j is not None and rng.random() < 0.5)
@@ -214,7 +214,7 @@ def _draw(rng: np.random.Generator, robot, skin, scenario: str) -> tuple:
         kind = "rod" if scenario == "thin_rod" else str(rng.choice(["sphere", "pipe", "rod", "box"]))
         obstacles.append(_place(rng, kind, "obstacle0", p, n, gap, across=across))
         kinds.append(kind)
-        segments.append(Segment(0, aim=Aim(link, _point_in_link(robot, link, p), n, FULL_SPEED, False)))
+        segments.append(Segment(0, aim=Aim(link, _point_in_link(kin, link, p), n, FULL_SPEED, False)))
     else:  # random
         count = int(rng.integers(1, 4))
         anchors = []
@@ -262,32 +262,32 @@ def generate_episode(seed: int, index: int, robot, skin, clearance_model) -> Epi
 
 
 # --- the operator ------------------------------------------------------------------------------------
-def _point_jacobian_world(robot, link: str, point_in_link: np.ndarray) -> np.ndarray:
-    """``(3, n)``: world velocity of a point fixed on ``link`` per unit q̇ (robot updated)."""
-    jac = robot.link_jacobian_local(link)
+def _point_jacobian_world(kin, link: str, point_in_link: np.ndarray) -> np.ndarray:
+    """``(3, n)``: world velocity of a point fixed on ``link`` per unit q̇ at the kinematic state ``kin``."""
+    jac = kin.link_jacobian_local(link)
     p = point_in_link
     skew = np.array([[0.0, -p[2], p[1]], [p[2], 0.0, -p[0]], [-p[1], p[0], 0.0]])
-    rot, _ = robot.rotation_translation(link)
+    rot, _ = kin.rotation_translation(link)
     return rot @ (jac[:3] - skew @ jac[3:])
 
 
-def _aim_twist(robot, aim: Aim) -> np.ndarray:
+def _aim_twist(kin, aim: Aim) -> np.ndarray:
     """The world twist whose joint motion (Eq. 4) moves the aimed point along its direction at its speed."""
-    jp = _point_jacobian_world(robot, aim.link, aim.point_in_link)
+    jp = _point_jacobian_world(kin, aim.link, aim.point_in_link)
     qd = np.linalg.pinv(jp, rcond=1e-6) @ (aim.direction_in_world * aim.speed)
-    return robot.ee_jacobian("world") @ qd
+    return kin.ee_jacobian("world") @ qd
 
 
 class Operator:
-    """Plays an episode's segments: ``twist(step, q)`` (world frame)."""
+    """Plays an episode's segments: ``twist(step, kin)`` (world frame) at the arm's kinematic state ``kin``
+    (read only: the simulation's own :meth:`Simulation.kinematics`)."""
 
-    def __init__(self, robot, segments: list[Segment]):
-        self.robot = robot
+    def __init__(self, segments: list[Segment]):
         self.segments = segments
         self._current = -1
         self._held: np.ndarray | None = None
 
-    def twist(self, step: int, q: np.ndarray) -> np.ndarray:
+    def twist(self, step: int, kin) -> np.ndarray:
         k = self._current
         while k + 1 < len(self.segments) and self.segments[k + 1].start <= step:
             k += 1
@@ -299,8 +299,7 @@ class Operator:
             return seg.twist
         if seg.aim.hold and self._held is not None:
             return self._held
-        self.robot.update(q)
-        tw = _aim_twist(self.robot, seg.aim)
+        tw = _aim_twist(kin, seg.aim)
         if seg.aim.hold:
             self._held = tw
         return tw
@@ -347,12 +346,12 @@ def run_episode(sim: Simulation, episode: Episode, strategy: str, steps: int = E
     links = sim.clearance_model.links
     sensed_links = set(sim.skin.links)
     sensed = np.array([l in sensed_links for l in links])
-    operator = Operator(sim.robot, episode.segments)
+    operator = Operator(episode.segments)
     min_by_link = np.full(len(links), np.inf)
     contact = None
     k = 0
     for k in range(steps):
-        snap = sim.step(operator.twist(k, sim.q))
+        snap = sim.step(operator.twist(k, sim.kinematics()))
         clr = snap.clearance_by_link
         np.minimum(min_by_link, clr, out=min_by_link)
         if clr.min() <= 0.0:
@@ -378,8 +377,7 @@ def _contact_location(sim: Simulation, snap) -> dict:
     if snap.closest_points is None:
         return {}
     point = snap.closest_points[0]
-    sim.robot.update(snap.q)
-    pos, nrm = sim.skin.world_poses(sim.robot)
+    pos, nrm = sim.skin.world_poses(sim.robot.kinematics(snap.q))
     rel = point - pos
     along = np.einsum("ij,ij->i", rel, nrm)
     lateral = np.linalg.norm(rel - along[:, None] * nrm, axis=1)
