@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from whap_console.core.constants import SENSOR_PERIOD
 from whap_console.core.differential_ik import IkResult, limit_joint_velocity, reference_joint_velocity
 from whap_console.core.kinematics import KinematicState
 from whap_console.core.sensor_jacobian import SensorJacobian
@@ -58,7 +59,8 @@ class Controller:
         twist_frame: ``"world"`` or ``"tool"``.
     """
 
-    def __init__(self, robot, skin, calibration, strategy="whap", dt: float = 0.01, twist_frame: str = "world"):
+    def __init__(self, robot, skin, calibration, strategy="whap", dt: float = SENSOR_PERIOD,
+                 twist_frame: str = "world"):
         skin.check_links(robot)
         self.robot = robot
         self.skin = skin

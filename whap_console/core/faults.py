@@ -74,6 +74,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from whap_console.core.constants import DEFAULT_NOISE_RMS
 from whap_console.core.errors import ConfigError
 
 #: kinds the injector knows (``nan`` is for tests, the GUI offers the first four)
@@ -105,7 +106,7 @@ class FaultInjector:
             ``("fault_injected", index, kind, value)`` and ``("fault_removed", index)``.
     """
 
-    def __init__(self, sensor_count: int, noise_rms: float = 0.003, seed: int = 0,
+    def __init__(self, sensor_count: int, noise_rms: float = DEFAULT_NOISE_RMS, seed: int = 0,
                  on_event: Callable | None = None):
         if isinstance(sensor_count, bool) or not isinstance(sensor_count, (int, np.integer)) or sensor_count < 0:
             raise ConfigError(None, "sensor_count", f"got {sensor_count!r}", "an integer ≥ 0")
@@ -209,7 +210,7 @@ class FaultMonitor:
     """
 
     def __init__(self, sensor_count: int, stuck_time: float = 0.5, *, reading_range=(0.0, 2.0),
-                 margin: float | None = None, dead_threshold: float = 0.05, noise_rms: float = 0.003,
+                 margin: float | None = None, dead_threshold: float = 0.05, noise_rms: float = DEFAULT_NOISE_RMS,
                  motion_threshold: float = 1e-3, stuck_tolerance: float = 0.0, noise_window: int = 50,
                  noise_factor: float = 5.0, checks=FAULT_KINDS):
         if isinstance(sensor_count, bool) or not isinstance(sensor_count, (int, np.integer)) or sensor_count < 0:

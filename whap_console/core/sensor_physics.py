@@ -82,10 +82,11 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
+from whap_console.core.constants import D_MAX, D_MIN, DEFAULT_NOISE_RMS, PIPE_RADIUS
 from whap_console.core.errors import ConfigError
 from whap_console.core.obstacles import KIND_CODE, Obstacle, ObstacleArrays, distance_details
 
-PIPE60_RADIUS = 0.030  #: [m] the paper's 60 mm diameter steel pipe (Fig. 3, Fig. 6)
+PIPE60_RADIUS = PIPE_RADIUS  #: [m] the paper's 60 mm diameter steel pipe (Fig. 3, Fig. 6)
 PIPE60_LENGTH = 1.0  #: [m] long compared with the field footprint
 PLATE_SIZE = 1.0  #: [m] side of the square flat metal plate (range test, §3)
 PLATE_THICKNESS = 0.005  #: [m]
@@ -167,7 +168,7 @@ class SensorPhysicsParams:
     footprint_growth: float = 0.6
     directivity_width: float = 1.0
     rear_cutoff_length: float = 0.004
-    noise_rms: float = 0.003
+    noise_rms: float = DEFAULT_NOISE_RMS
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -422,7 +423,7 @@ class Calibration:
         return np.clip(d, 0.0, self.d_far)
 
 
-def calibrate(physics: SensorPhysics, m: int, d_min: float = 0.030, d_max: float = 0.100,
+def calibrate(physics: SensorPhysics, m: int, d_min: float = D_MIN, d_max: float = D_MAX,
               d_far: float = 1.0, stop_offset: np.ndarray | None = None) -> Calibration:
     """Calibrate ``m`` sensors as in §5 (Eq. 9): ``c_max`` = reading with the 60 mm pipe on the sensor axis at
     ``d_max``, ``c_min`` the same at ``d_min``. Distances [m].

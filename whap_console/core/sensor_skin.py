@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from whap_console.core.constants import DISC_DIAMETER, RING_INNER_DIAMETER, RING_WIDTH
 from whap_console.core.errors import ConfigError
 from whap_console.core.paths import PUMA560_SKIN
 
@@ -46,9 +47,9 @@ class SensorSkin:
     link_names: list[str]
     position_in_link: np.ndarray
     normal_in_link: np.ndarray
-    disc_diameter: float = 0.020
-    ring_inner_diameter: float = 0.030
-    ring_width: float = 0.004
+    disc_diameter: float = DISC_DIAMETER
+    ring_inner_diameter: float = RING_INNER_DIAMETER
+    ring_width: float = RING_WIDTH
     source: str | None = None
     links: list[str] = field(init=False)
     indices_by_link: dict[str, np.ndarray | slice] = field(init=False)
@@ -123,7 +124,8 @@ def parse_skin(data: dict, source: str | None = None) -> SensorSkin:
     if not isinstance(skin, dict):
         raise ConfigError(source, "skin", "must be a table")
     geom = {}
-    for key, default in (("disc_diameter", 0.020), ("ring_inner_diameter", 0.030), ("ring_width", 0.004)):
+    for key, default in (("disc_diameter", DISC_DIAMETER), ("ring_inner_diameter", RING_INNER_DIAMETER),
+                         ("ring_width", RING_WIDTH)):
         v = skin.get(key, default)
         if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v) or v <= 0:
             raise ConfigError(source, f"skin.{key}", f"got {v!r}", "a positive number in metres")

@@ -5,11 +5,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from whap_console.core.constants import D_MIN, PIPE_RADIUS  # the paper's 60 mm pipe (re-exported here)
 from whap_console.core.obstacles import Obstacle
 from whap_console.core.robot_model import RobotModel
 from whap_console.core.sensor_skin import load_skin
 
-PIPE_RADIUS = 0.030  # the paper's 60 mm diameter steel pipe [m]
 PIPE_LENGTH = 0.60
 
 
@@ -40,7 +40,7 @@ def pipe_facing_sensors(kin, skin, sensor_names: list[str], gap: float,
 FIG6_SENSORS = ["L3_in_r1c0", "L3_in_r1c1", "L3_in_r1c2", "L3_in_r1c3", "L3_in_r1c4"]
 
 
-def fig6_pipe(robot: RobotModel, skin, gap: float = 0.20, rest_gap: float = 0.030) -> Obstacle:
+def fig6_pipe(robot: RobotModel, skin, gap: float = 0.20, rest_gap: float = D_MIN) -> Obstacle:
     """The Fig. 6 pipe for an approach by a waist rotation (joint 1) from ``robot.home``.
 
     The forearm's inner-face sensors then move on a circle about the base axis. The pipe is placed where they

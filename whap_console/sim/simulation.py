@@ -21,6 +21,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from whap_console.core.clearance import ClearanceModel
+from whap_console.core.constants import D_MAX, D_MIN, DEFAULT_NOISE_RMS, SENSOR_PERIOD
 from whap_console.core.control_step import Controller
 from whap_console.core.errors import ConfigError
 from whap_console.core.obstacles import Obstacle, ObstacleArrays, signed_distance_and_closest_point
@@ -52,12 +53,12 @@ class SimConfig:
         urdf, skin: robot and skin files.
     """
 
-    dt: float = 0.01
+    dt: float = SENSOR_PERIOD
     command_delay: float = 0.0
-    noise_rms: float = 0.003
+    noise_rms: float = DEFAULT_NOISE_RMS
     seed: int = 0
-    d_min: float = 0.030
-    d_max: float = 0.100
+    d_min: float = D_MIN
+    d_max: float = D_MAX
     calibration: str = "on_axis"
     strategy: str = "whap"
     twist_frame: str = "world"

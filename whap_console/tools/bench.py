@@ -22,6 +22,7 @@ import time
 
 import numpy as np
 
+from whap_console.core.constants import DEFAULT_NOISE_RMS
 from whap_console.core.control_step import Controller
 from whap_console.core.differential_ik import reference_joint_velocity
 from whap_console.core.obstacles import Obstacle, ObstacleArrays
@@ -122,11 +123,11 @@ def bench_cases(quick: bool = False) -> list[dict]:
             k[0] ^= 1
             s = robot.kinematics(q_alt[k[0]])
             p, n = skin.world_poses(s)
-            r = physics.readings(p, n, obs_arr, rng, 0.003)
+            r = physics.readings(p, n, obs_arr, rng, DEFAULT_NOISE_RMS)
             ctrl.step(q_alt[k[0]], twist, r, kin=s)
 
         stages = {
-            "sensor_model": lambda: physics.readings(pos, nrm, obs_arr, rng, 0.003),
+            "sensor_model": lambda: physics.readings(pos, nrm, obs_arr, rng, DEFAULT_NOISE_RMS),
             "kinematics": kin,
             # the link Jacobians J_ql are memoised per state: forget them so each call extracts them again
             "sensor_jacobian": lambda: (state._local_jacobians.clear(), sj.compute(state, jac)),

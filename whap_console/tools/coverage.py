@@ -50,6 +50,7 @@ from pathlib import Path
 
 import numpy as np
 
+from whap_console.core.constants import PIPE_RADIUS
 from whap_console.core.errors import ConfigError
 from whap_console.core.obstacles import KIND_CODE, ObstacleArrays, rotation_with_z_along
 from whap_console.core.paths import output_directory
@@ -81,7 +82,7 @@ class Kind:
 
 #: The obstacle kinds of the map (the one table: names, sizes, orientations).
 KINDS: dict[str, Kind] = {
-    "pipe60": Kind("cylinder", 0.030, 0.6, ("u", "v"), "the paper's 60 mm steel pipe, 0.6 m, in the face plane"),
+    "pipe60": Kind("cylinder", PIPE_RADIUS, 0.6, ("u", "v"), "the paper's 60 mm steel pipe, 0.6 m, in the face plane"),
     "rod": Kind("cylinder", 0.005, 0.6, ("u", "v"), "a 10 mm rod, 0.6 m, in the face plane"),
     "sphere10": Kind("sphere", 0.010, note="a 20 mm ball (a finger-sized object)"),
     "sphere50": Kind("sphere", 0.050, note="a 100 mm ball (a head-sized object)"),

@@ -20,13 +20,12 @@ from pathlib import Path
 
 import numpy as np
 
+from whap_console.core.constants import D_MAX, D_MIN, PIPE_OFFSETS
 from whap_console.core.paths import output_directory
 from whap_console.core.sensor_physics import SensorPhysics, calibrate
 
 DISTANCES_MM = np.arange(5, 401, 5)  #: the Fig. 3 distance grid [mm]
-PIPE_OFFSETS_MM = (0, 25, 50)
-D_MIN = 0.030  #: [m] §5 breakpoint: motion toward the obstacle stops
-D_MAX = 0.100  #: [m] §5 breakpoint: the slowdown begins
+PIPE_OFFSETS_MM = tuple(int(round(1000 * o)) for o in PIPE_OFFSETS)  #: (0, 25, 50) [mm], Fig. 3
 KNEE_TOLERANCE = 0.05  #: fraction of the Eq. 9 span (c_max − c_min) used by :func:`knee_distance`
 KNEE_DEFINITION = (
     "largest distance <= d_max at which the on-axis 60 mm pipe reading departs from its 30-100 mm "

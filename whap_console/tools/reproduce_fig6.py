@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from whap_console.core.constants import DEFAULT_NOISE_RMS
 from whap_console.core.paths import output_directory
 from whap_console.sim.scenes import fig6_pipe, waist_rotation_twist
 from whap_console.sim.simulation import SimConfig, Simulation
@@ -33,7 +34,7 @@ START_GAP = 0.20  # [m]
 def fig6_scene(gap: float = START_GAP, **config):
     """A fresh :class:`Simulation` (tool-frame twists) at home with the pipe about ``gap`` [m] from the
     Fig. 6 sensors."""
-    cfg = SimConfig(noise_rms=0.003, twist_frame="tool", **config)
+    cfg = SimConfig(noise_rms=DEFAULT_NOISE_RMS, twist_frame="tool", **config)
     sim = Simulation(cfg)
     sim.set_obstacles([fig6_pipe(sim.robot, sim.skin, gap, sim.config.d_min)])
     return sim

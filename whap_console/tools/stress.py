@@ -53,6 +53,7 @@ from pathlib import Path
 
 import numpy as np
 
+from whap_console.core.constants import PIPE_RADIUS
 from whap_console.core.errors import ConfigError
 from whap_console.core.obstacles import Obstacle, rotation_with_z_along
 from whap_console.core.paths import output_directory
@@ -129,7 +130,7 @@ def _place(rng: np.random.Generator, kind: str, name: str, p: np.ndarray, n: np.
         r = rng.uniform(0.010, 0.100)
         return Obstacle.sphere(name, p + n * (gap + r), r)
     if kind == "pipe60":
-        return Obstacle.cylinder(name, p + n * (gap + 0.030), in_plane, 0.030, 0.6)
+        return Obstacle.cylinder(name, p + n * (gap + PIPE_RADIUS), in_plane, PIPE_RADIUS, 0.6)
     if kind in ("pipe", "rod"):
         if kind == "pipe":
             r, length = rng.uniform(0.010, 0.060), rng.uniform(0.2, 1.0)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from whap_console.core.constants import D_MAX, D_MIN
 from whap_console.core.errors import ConfigError
 from whap_console.core.strategies.base import Strategy
 from whap_console.core.strategies.edge_guard import WhapEdgeGuard
@@ -28,7 +29,7 @@ STRATEGIES: dict[str, tuple[str, object]] = {
 }
 
 
-def make_strategy(name: str, d_min: float = 0.030, d_max: float = 0.100, source: str | None = None) -> Strategy:
+def make_strategy(name: str, d_min: float = D_MIN, d_max: float = D_MAX, source: str | None = None) -> Strategy:
     """Instantiate strategy ``name``; unknown names raise :class:`ConfigError` listing the valid ones."""
     try:
         _, factory = STRATEGIES[name]
