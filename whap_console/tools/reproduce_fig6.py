@@ -8,7 +8,8 @@ operator commands a constant tool-frame twist — the tool moving at the command
 (Eq. 14) slows the arm from ``d_max`` = 100 mm and stops it at ``d_min`` = 30 mm.
 
 Outputs (``DIR``): ``fig6.csv`` (``speed_mm_s,time_s,distance_mm,clearance_mm,reading_v,filter``),
-``fig6.png`` (panels a: raw reading, b: WHAP filter, as in the paper) and ``fig6_summary.json`` with, per speed,
+``fig6.png`` (panels a: raw reading, b: WHAP filter against distance, as in the paper; c–e: reading, filter
+and true clearance against time, where the speeds separate) and ``fig6_summary.json`` with, per speed,
 ``onset_mm`` (distance where the filter first drops below 0.99), ``zero_mm`` (first ≤ 0.01),
 ``rest_clearance_mm`` and ``min_clearance_mm``.
 """
@@ -69,28 +70,59 @@ def summarise(rows: list[dict]) -> dict:
 
 
 def _plot(path: Path, by_speed: dict[float, list[dict]], d_min: float, d_max: float) -> None:
+    """Left column as the paper's Fig. 6, against distance: (a) raw reading, (b) WHAP filter — the speeds overlap
+    there, which is the point (the filter depends on distance, not speed). Right column against time: (c) raw
+    reading, (d) filter, (e) true clearance, so the three speeds can be told apart. ``d_min``/``d_max`` labelled."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, (ax_a, ax_b) = plt.subplots(2, 1, figsize=(7.5, 7.5), sharex=True)
+    fig, axes = plt.subplots(3, 2, figsize=(12.5, 9.5))
+    (ax_a, ax_c), (ax_b, ax_d), (ax_dist, ax_e) = axes
     for speed, rows in by_speed.items():
+        label = f"{speed:.0f} mm/s"
         d = [r["distance_mm"] for r in rows]
-        ax_a.plot(d, [r["reading_v"] for r in rows], lw=1.2, label=f"{speed:.0f} mm/s")
-        ax_b.plot(d, [r["filter"] for r in rows], lw=1.2, label=f"{speed:.0f} mm/s")
+        t = [r["time_s"] for r in rows]
+        ax_a.plot(d, [r["reading_v"] for r in rows], lw=1.2, label=label)
+        ax_b.plot(d, [r["filter"] for r in rows], lw=1.2, label=label)
+        ax_dist.plot(t, d, lw=1.2, label=label)
+        ax_c.plot(t, [r["reading_v"] for r in rows], lw=1.2, label=label)
+        ax_d.plot(t, [r["filter"] for r in rows], lw=1.2, label=label)
+        ax_e.plot(t, [r["clearance_mm"] for r in rows], lw=1.2, label=label)
+    d_max_plot = max(max(r["distance_mm"] for r in rs) for rs in by_speed.values()) + 5
     for ax in (ax_a, ax_b):
-        for x in (d_min * 1000, d_max * 1000):
+        for x, name in ((d_min * 1000, "d_min"), (d_max * 1000, "d_max")):
             ax.axvline(x, color="0.5", ls="--", lw=0.8)
+            ax.annotate(f"{name} = {x:.0f} mm", (x, 1.0), xycoords=("data", "axes fraction"), xytext=(3, -12),
+                        textcoords="offset points", fontsize=8, color="0.3")
+        ax.set_xlim(d_max_plot, 0)
+    for ax in (ax_dist, ax_e):
+        for y, name in ((d_min * 1000, "d_min"), (d_max * 1000, "d_max")):
+            ax.axhline(y, color="0.5", ls="--", lw=0.8)
+            ax.annotate(f"{name} = {y:.0f} mm", (1.0, y), xycoords=("axes fraction", "data"), xytext=(-70, 3),
+                        textcoords="offset points", fontsize=8, color="0.3")
+    for ax in axes.ravel():
         ax.grid(alpha=0.3)
-        ax.legend(loc="best")
+        ax.legend(loc="best", fontsize=8)
     ax_a.set_ylabel("raw WHAP reading [V]")
-    ax_a.set_title("(a) Raw WHAP sensor reading of the nearest sensor")
+    ax_a.set_title("(a) raw reading of the nearest sensor vs distance", fontsize=10)
     ax_b.set_ylabel("WHAP filter value")
-    ax_b.set_title("(b) WHAP filter (smallest over joints moving toward the pipe)")
-    ax_b.set_xlabel("distance from the nearest sensor to the 60 mm pipe [mm]")
-    ax_b.set_xlim(max(max(r["distance_mm"] for r in rs) for rs in by_speed.values()) + 5, 0)
+    ax_b.set_title("(b) WHAP filter vs distance (smallest over joints moving toward the pipe)", fontsize=10)
+    ax_b.set_xlabel("distance estimate of the nearest sensor to the 60 mm pipe [mm]")
     ax_b.set_ylim(-0.05, 1.05)
+    ax_dist.set_ylabel("distance estimate [mm]")
+    ax_dist.set_xlabel("time [s]")
+    ax_dist.set_title("nearest sensor's distance estimate vs time", fontsize=10)
+    ax_c.set_ylabel("raw WHAP reading [V]")
+    ax_c.set_title("(c) raw reading vs time", fontsize=10)
+    ax_d.set_ylabel("WHAP filter value")
+    ax_d.set_ylim(-0.05, 1.05)
+    ax_d.set_title("(d) WHAP filter vs time", fontsize=10)
+    ax_e.set_ylabel("true clearance [mm]")
+    ax_e.set_xlabel("time [s]")
+    ax_e.set_title("(e) ground-truth clearance arm ↔ pipe vs time", fontsize=10)
+    fig.suptitle("Fig. 6 — approach to the 60 mm pipe at three commanded speeds", fontsize=12)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
