@@ -40,16 +40,16 @@ def test_states_coexist_and_do_not_change(robot):
     np.testing.assert_allclose(flange_a, puma560_dh_fk(q_a), atol=1e-9)
 
 
-def test_state_owns_a_copy_of_q_and_memoised_arrays_are_read_only(robot):
+def test_state_owns_a_copy_of_q_and_memoises_its_queries(robot):
     q = robot.home.copy()
     kin = robot.kinematics(q)
     q[0] += 1.0
     assert kin.q[0] == robot.home[0]
     rot, trans = kin.rotation_translation("link2")
     assert kin.rotation_translation("link2")[0] is rot  # computed once, then queried
-    for arr in (kin.q, rot, trans, kin.link_jacobian_local("link2")):
-        with pytest.raises(ValueError):
-            arr[0] = 0.0
+    assert kin.link_jacobian_local("link2") is kin.link_jacobian_local("link2")
+    np.testing.assert_allclose(kin.transform_link_to_world("link2")[:3, :3], rot)
+    np.testing.assert_allclose(kin.transform_link_to_world("link2")[:3, 3], trans)
 
 
 def test_dropped_states_recycle_their_buffer(robot):

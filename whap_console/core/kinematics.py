@@ -28,21 +28,23 @@ _SPARE_LIMIT = 8
 class KinematicState:
     """Kinematics of ``robot`` at ``q``: computed at construction, read-only afterwards.
 
-    Do not construct directly: use :meth:`RobotModel.kinematics`. Queries return fresh arrays or read-only
-    memoised ones (a link's placement and local Jacobian are computed on first use and then reused by the
-    skin, the sensor Jacobian and the tangential Jacobian of the same step).
+    Do not construct directly: use :meth:`RobotModel.kinematics`. Queries return fresh arrays or memoised
+    ones (a link's placement and local Jacobian are computed on first use and then reused by the skin, the
+    sensor Jacobian and the tangential Jacobian of the same step): treat every returned array as read-only.
+    (They are not flagged read-only: on this hot path the flag costs as much as the query.)
 
     Attributes:
         robot: the :class:`~whap_console.core.robot_model.RobotModel` (read-only: names, limits, frame ids).
-        q: ``(n,)`` the configuration [rad] ([m] for a prismatic joint), a read-only copy.
+        q: ``(n,)`` the configuration [rad] ([m] for a prismatic joint), the state's own copy.
     """
 
-    __slots__ = ("robot", "q", "_data", "_placements", "_local_jacobians")
+    __slots__ = ("robot", "q", "_data", "_omf", "_placements", "_local_jacobians")
 
     def __init__(self, robot, q: np.ndarray, data):
         self.robot = robot
         self.q = q
         self._data = data
+        self._omf = data.oMf  # pinocchio builds this wrapper anew on every attribute access
         self._placements: dict[str, tuple[np.ndarray, np.ndarray]] = {}
         self._local_jacobians: dict[str, np.ndarray] = {}
 
@@ -56,38 +58,34 @@ class KinematicState:
 
     # --- placements ---------------------------------------------------------------------------------------
     def rotation_translation(self, link: str) -> tuple[np.ndarray, np.ndarray]:
-        """``(3, 3)`` rotation and ``(3,)`` translation [m] of ``link`` in the world frame (read-only arrays)."""
+        """``(3, 3)`` rotation and ``(3,)`` translation [m] of ``link`` in the world frame (memoised)."""
         rt = self._placements.get(link)
         if rt is None:
-            m = self._data.oMf[self.robot.frame_id(link)]
-            rot, trans = m.rotation, m.translation
-            rot.flags.writeable = False
-            trans.flags.writeable = False
-            rt = self._placements[link] = (rot, trans)
+            m = self._omf[self.robot.frame_id(link)]  # pinocchio's indexing returns a copy
+            rt = self._placements[link] = (m.rotation, m.translation)
         return rt
 
     def transform_link_to_world(self, link: str) -> np.ndarray:
         """``(4, 4)`` homogeneous placement of ``link`` in the world frame."""
-        return self._data.oMf[self.robot.frame_id(link)].homogeneous.copy()
+        return self._omf[self.robot.frame_id(link)].homogeneous
 
     def frame_placements(self, frame_ids) -> list:
         """``pin.SE3`` world placements of the frames ``frame_ids`` (copies; the viser scene's fast path)."""
-        omf = self._data.oMf
+        omf = self._omf
         return [omf[i] for i in frame_ids]  # pinocchio's indexing returns a copy
 
     def tool_pose(self) -> np.ndarray:
         """``(4, 4)`` placement of the tool frame in the world."""
-        return self._data.oMf[self.robot.tool_frame_id].homogeneous.copy()
+        return self._omf[self.robot.tool_frame_id].homogeneous
 
     # --- Jacobians ----------------------------------------------------------------------------------------
     def link_jacobian_local(self, link: str) -> np.ndarray:
         """``(6, n)`` J_ql of Eq. 15: the link's twist (v [m/s], ω [rad/s]) in its own frame per unit q̇
-        (read-only)."""
+        (memoised)."""
         jac = self._local_jacobians.get(link)
         if jac is None:
-            jac = pin.getFrameJacobian(self.robot.model, self._data, self.robot.frame_id(link), pin.LOCAL)
-            jac.flags.writeable = False
-            self._local_jacobians[link] = jac
+            jac = self._local_jacobians[link] = pin.getFrameJacobian(self.robot.model, self._data,
+                                                                     self.robot.frame_id(link), pin.LOCAL)
         return jac
 
     def ee_jacobian(self, frame: str = "world") -> np.ndarray:
@@ -120,7 +118,6 @@ def compute_state(robot, q) -> KinematicState:
     q = np.array(q, dtype=float)  # a copy: the caller may go on mutating its array
     if q.shape != (robot.n,):
         raise ModelError(f"configuration has shape {q.shape}, the robot has {robot.n} joints")
-    q.flags.writeable = False
     try:
         data = robot._spare_data.pop()
     except IndexError:
