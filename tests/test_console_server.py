@@ -12,7 +12,6 @@ from pathlib import Path
 
 import msgspec
 import numpy as np
-import pytest
 import viser
 import zstandard
 from support import wait_for
@@ -349,13 +348,11 @@ def test_transforms_round_trip():
 def test_record_button_and_replay(tmp_path):
     c = Console(port=0).start()
     try:
-        if not c.recording_available:
-            pytest.skip("whap_console.io.recording is not available")
         w = ViserWire(c.url)
         wait_for(lambda: c.arbiter.driver == "viser-0", 10, "driver")
         path = tmp_path / "run.whaprec"
         w.set_value(w.find_gui("Recording file", "GuiTextMessage"), str(path))
-        wait_for(lambda: c.panels[0].replay_path.value == str(path), 5, "the file name")
+        wait_for(lambda: 0 in c.panels and c.panels[0].replay_path.value == str(path), 5, "the file name")
         record = w.find_gui("Record", "GuiButtonMessage")
         w.click(record)
         wait_for(lambda: c.recorder is not None, 5, "recording")

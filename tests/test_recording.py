@@ -27,7 +27,7 @@ from whap_console.io.recording import (
     resimulate,
 )
 from whap_console.io.scenario import build_simulation, load_scenario
-from whap_console.sim.loop import Call, ControlLoop, SetEnabled, SetObstacles, SetSliderTwist, SetStrategy
+from whap_console.sim.loop import Call, ControlLoop, SetEnabled, SetSliderTwist, SetStrategy
 from whap_console.sim.scenes import waist_rotation_twist
 from whap_console.tools.plot_recording import plot_recording
 
@@ -216,7 +216,8 @@ def test_recording_through_the_control_loop(tmp_path):
     for i in range(80):
         if i == 30:
             loop.post(SetStrategy("whap_eq8"))
-            loop.post(SetObstacles(sim.obstacles + [Obstacle.sphere("ball", [0.6, 0.0, 1.2], 0.05)]))
+            ball = Obstacle.sphere("ball", [0.6, 0.0, 1.2], 0.05)
+            loop.post(Call(lambda lp, ball=ball: lp.sim.set_obstacles(lp.sim.obstacles + [ball]), "add a ball"))
         snaps.append(loop.step_once())
     path = holder["rec"].close()
     loop.step_once()  # append after close: ignored

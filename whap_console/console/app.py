@@ -37,8 +37,11 @@ from whap_console.console.input import InputArbiter, InputServer, SpaceMouseSour
 from whap_console.console.panel import ClientPanel
 from whap_console.console.plots import PlotHistory
 from whap_console.console.scene import SceneView
+from whap_console.core import faults as faults_core
 from whap_console.core.obstacles import Obstacle
 from whap_console.core.rotations import rotation_from_wxyz
+from whap_console.io import recording as recording_io
+from whap_console.io import scenario as scenario_io
 from whap_console.sim.loop import Call, ControlLoop, SetEnabled, SetFrame, UpdateObstacle
 from whap_console.sim.simulation import Simulation
 
@@ -69,15 +72,6 @@ def lan_address() -> str:
         sock.close()
 
 
-def _optional(module: str):
-    import importlib
-
-    try:
-        return importlib.import_module(module)
-    except ImportError:
-        return None
-
-
 class Console:
     """The whole console, startable and stoppable from tests without blocking.
 
@@ -106,15 +100,15 @@ class Console:
         self.scene_hz = float(scene_hz)
         self.plot_hz = float(plot_hz)
         self.verbose = verbose
-        self.scenario_module = _optional("whap_console.io.scenario")
-        self.faults_module = _optional("whap_console.core.faults")
-        self.recording_module = _optional("whap_console.io.recording")
+        self.scenario_module = scenario_io
+        self.faults_module = faults_core
+        self.recording_module = recording_io
         self.start_q = None
         self.sim = sim if sim is not None else self._build_sim()
         self.calibration = self.sim.calibration
         self.v_far = float(self.sim.physics.v_far)
         self.injector = self.monitor = None
-        if self.faults_module is not None and self.sim.fault_monitor is None:
+        if self.sim.fault_monitor is None:
             self.injector, self.monitor = self.faults_module.install_faults(self.sim)
         elif self.sim.fault_monitor is not None:
             self.injector, self.monitor = self.sim.fault_injector, self.sim.fault_monitor
@@ -148,10 +142,6 @@ class Console:
     # --- construction ---------------------------------------------------------------------------------------
     def _build_sim(self) -> Simulation:
         if self.scenario_path is not None:
-            if self.scenario_module is None:
-                from whap_console.core.errors import ConfigError
-
-                raise ConfigError(self.scenario_path, None, "scenario files need whap_console.io.scenario")
             sc = self.scenario_module.load_scenario(self.scenario_path)
             if self.rate:
                 sc.config = replace(sc.config, dt=1.0 / float(self.rate))
@@ -267,10 +257,7 @@ class Console:
             self.input_server.stop()
             self.input_server = None
         if self.server is not None:
-            try:
-                self.server.stop()
-            finally:
-                pass
+            self.server.stop()
         self._started = False
 
     def __enter__(self) -> Console:
@@ -375,8 +362,6 @@ class Console:
 
     def download_scenario(self, client) -> None:
         mod = self.scenario_module
-        if mod is None:
-            return
 
         def fn(loop: ControlLoop) -> None:
             sc = mod.scenario_from_simulation(loop.sim, name="saved", description="saved from whap-console")
@@ -408,11 +393,7 @@ class Console:
 
         self.loop.post(Call(fn, f"fault {action}"))
 
-    # --- recording / replay (optional module) ----------------------------------------------------------------
-    @property
-    def recording_available(self) -> bool:
-        return self.recording_module is not None and hasattr(self.recording_module, "Recorder")
-
+    # --- recording / replay -----------------------------------------------------------------------------------
     @property
     def recording(self) -> bool:
         return self.recorder is not None
@@ -420,9 +401,6 @@ class Console:
     def start_recording(self, path) -> None:
         """Start recording to ``path`` (the Recorder is created in the loop thread, where the simulation lives;
         :meth:`_on_snapshot` appends every step)."""
-        if not self.recording_available:
-            sys.stderr.write("whap-console: warning: recording is not available in this build; not recording\n")
-            return
         mod = self.recording_module
         path = Path(path)
         done = threading.Event()
@@ -475,8 +453,6 @@ class Console:
 
     def open_replay(self, path: str, panel) -> None:
         """Replay a recording: the loop pauses, the scene and plots follow the recording."""
-        if not self.recording_available:
-            return
         try:
             rec = self.recording_module.load_recording(path.strip())
         except Exception as exc:

@@ -49,7 +49,6 @@ from whap_console.sim.loop import (
 if TYPE_CHECKING:  # pragma: no cover
     from whap_console.console.app import Console
 
-AXES = ("vx", "vy", "vz", "wx", "wy", "wz")
 AXIS_LABELS = ("vx", "vy", "vz", "ωx", "ωy", "ωz")
 POSES = ("qz", "qr", "qs", "qn", "home")
 OBSTACLE_KINDS = {"pipe": "cylinder", "sphere": "sphere", "box": "box", "plate": "plate"}
@@ -171,8 +170,7 @@ class ClientPanel:
             self.extents_vec = gui.add_vector3("Extents [m]", (0.2, 0.2, 0.2), min=(0.001,) * 3, step=0.005)
             self.clearance_cb = gui.add_checkbox("Show clearance line", app.scene.show_clearance,
                                                  hint="Ground truth: the closest link and obstacle points.")
-            self.save_btn = gui.add_button("Download scene as scenario",
-                                           visible=app.scenario_module is not None)
+            self.save_btn = gui.add_button("Download scene as scenario")
 
         self.fault_controls = None
         if app.faults_available:
@@ -186,17 +184,16 @@ class ClientPanel:
                 self.fault_controls = (self.fault_sensor_dd, self.fault_kind_dd, self.fault_value, self.fault_bg)
 
         self.record_controls = None
-        if app.recording_available:
-            with gui.add_folder("Record / replay", order=7, expand_by_default=False):
-                self.record_btn = gui.add_button("Record")
-                self.record_md = gui.add_markdown("Not recording.")
-                self.replay_path = gui.add_text("Recording file", "")
-                self.replay_load_btn = gui.add_button("Open for replay")
-                self.replay_play_cb = gui.add_checkbox("Play", False)
-                self.replay_slider = gui.add_slider("Timeline [s]", 0.0, 1.0, 0.01, 0.0, disabled=True)
-                self.replay_exit_btn = gui.add_button("Back to live")
-                self.record_controls = (self.record_btn, self.replay_load_btn, self.replay_play_cb,
-                                        self.replay_slider, self.replay_exit_btn)
+        with gui.add_folder("Record / replay", order=7, expand_by_default=False):
+            self.record_btn = gui.add_button("Record")
+            self.record_md = gui.add_markdown("Not recording.")
+            self.replay_path = gui.add_text("Recording file", "")
+            self.replay_load_btn = gui.add_button("Open for replay")
+            self.replay_play_cb = gui.add_checkbox("Play", False)
+            self.replay_slider = gui.add_slider("Timeline [s]", 0.0, 1.0, 0.01, 0.0, disabled=True)
+            self.replay_exit_btn = gui.add_button("Back to live")
+            self.record_controls = (self.record_btn, self.replay_load_btn, self.replay_play_cb,
+                                    self.replay_slider, self.replay_exit_btn)
 
         self.plot_panel_handle = None
         try:

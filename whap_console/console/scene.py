@@ -35,7 +35,6 @@ from whap_console.core.robot_model import RobotModel
 from whap_console.core.rotations import (
     pose_from_transform,
     poses_from_se3,
-    rotation_from_wxyz,
     wxyz_from_rotation,
     wxyz_z_along,
 )
@@ -371,11 +370,3 @@ class SceneView:
                     self.dragging.pop(name, None)
             if not ok:
                 self.revert_obstacle(name)
-
-    def obstacle_pose(self, name: str) -> tuple[np.ndarray, np.ndarray] | None:
-        """``(position (3,), rotation (3,3))`` of the gizmo of obstacle ``name`` as last seen by the server."""
-        node = self.obstacle_nodes.get(name)
-        if node is None:
-            return None
-        g = node["gizmo"]
-        return np.array(g.position, float), rotation_from_wxyz(np.array(g.wxyz, float))

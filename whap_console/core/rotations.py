@@ -109,14 +109,6 @@ def pose_from_transform(transform: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return wxyz_from_rotation(t[..., :3, :3]), t[..., :3, 3].copy()
 
 
-def transform_from_pose(wxyz: np.ndarray, position: np.ndarray) -> np.ndarray:
-    """Homogeneous transform ``(4, 4)`` from viser ``wxyz`` and ``position``."""
-    out = np.eye(4)
-    out[:3, :3] = rotation_from_wxyz(wxyz)
-    out[:3, 3] = np.asarray(position, dtype=float).reshape(3)
-    return out
-
-
 def wxyz_z_along(direction: np.ndarray) -> np.ndarray:
     """``wxyz`` ``(..., 4)`` of the shortest rotation taking local +z onto unit ``direction`` ``(..., 3)``.
 

@@ -125,14 +125,6 @@ class ResetSim:
 
 
 @dataclass
-class SetObstacles:
-    obstacles: list
-
-    def apply(self, loop: ControlLoop) -> None:
-        loop.sim.set_obstacles(list(self.obstacles))
-
-
-@dataclass
 class UpdateObstacle:
     """Move or resize one obstacle by name; ``None`` fields keep their value."""
 

@@ -205,10 +205,6 @@ class InputArbiter:
         with self._lock:
             return self._links.get(key)
 
-    def link_key(self, client_id: ClientId) -> str | None:
-        with self._lock:
-            return self._link_of.get(client_id)
-
     def clients(self) -> list[ClientId]:
         with self._lock:
             return list(self._clients)
@@ -398,10 +394,6 @@ class InputArbiter:
     def watchdog(self, source: str) -> InputWatchdog:
         """The watchdog of a streaming source (read-only use: display, tests)."""
         return self._streams[source].watchdog
-
-    def stream_info(self, source: str) -> dict:
-        with self._lock:
-            return dict(self._streams[source].info)
 
     def current(self, now: float | None = None) -> ArbiterOutput:
         """The twist the control loop may use at ``now`` (server clock [s], same clock as ``self.clock``)."""
