@@ -42,3 +42,16 @@ def make_strategy(name: str, d_min: float = D_MIN, d_max: float = D_MAX, source:
 
 def strategy_names() -> list[str]:
     return list(STRATEGIES)
+
+
+def register_strategy(name: str, label: str, factory) -> None:
+    """Add a user strategy under ``name`` (the :class:`~whap_console.core.strategies.base.Strategy` contract:
+    ``factory(d_min, d_max)`` returns a callable ``ControlContext -> StrategyOutput``). It is then selectable
+    everywhere a built-in is: ``SimConfig(strategy=name)``, ``Simulation.set_strategy``, scenario files,
+    ``compare``. Raises :class:`ConfigError` if ``name`` is taken or ``factory`` is not callable."""
+    if not isinstance(name, str) or not name or name in STRATEGIES:
+        raise ConfigError(None, "strategy", f"cannot register {name!r}",
+                          "a new, non-empty name (taken: " + ", ".join(STRATEGIES) + ")")
+    if not callable(factory):
+        raise ConfigError(None, f"strategy '{name}'", "the factory is not callable", "factory(d_min, d_max)")
+    STRATEGIES[name] = (str(label), factory)
