@@ -15,6 +15,17 @@ ROOT = Path(__file__).resolve().parent.parent
 PUMA_URDF = ROOT / "assets" / "urdf" / "puma560.urdf"
 
 
+def _first_fast(cases, every: int = 0, wrap: bool = False):
+    """Parametrize cases: the first (and every ``every``-th) runs in the fast lane, the rest are ``slow`` (each
+    case is a subprocess: the full suite runs them all)."""
+    out = []
+    for i, c in enumerate(cases):
+        fast = i == 0 or (every and i % every == 0)
+        values = (c,) if wrap or not isinstance(c, tuple) else c
+        out.append(pytest.param(*values) if fast else pytest.param(*values, marks=pytest.mark.slow))
+    return out
+
+
 def run_cli(*args: str, cwd: Path | None = None, timeout: float = 120) -> subprocess.CompletedProcess:
     env = dict(os.environ)
     env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
@@ -41,7 +52,7 @@ def write(path: Path, text: str) -> Path:
 
 
 # --- command-line values ------------------------------------------------------------------------------
-@pytest.mark.parametrize("args, expect", [
+@pytest.mark.parametrize("args, expect", _first_fast([
     (["--port", "abc"], ["--port", "expected a port number", "'abc'"]),
     (["console", "--port", "99999"], ["--port", "expected a port number", "99999"]),
     (["--input-port", "-1"], ["--input-port", "expected a port number"]),
@@ -60,11 +71,12 @@ def write(path: Path, text: str) -> Path:
     (["frobnicate"], ["invalid choice: 'frobnicate'", "choose from", "stress"]),
     (["reproduce", "fig9", "--out", "x"], ["invalid choice: 'fig9'", "fig6"]),
     (["info", "--bogus-flag"], ["unrecognized arguments", "--bogus-flag"]),
-])
+], every=4))
 def test_bad_command_line_values(args, expect, tmp_path):
     assert_one_line_error(run_cli(*args, cwd=tmp_path), *expect)
 
 
+@pytest.mark.slow  # subprocesses; the fast lane keeps one case of each kind
 def test_missing_files(tmp_path):
     missing = str(tmp_path / "nope.toml")
     for args in (["validate", missing], ["info", "--scenario", missing], ["--scenario", missing]):
@@ -73,9 +85,10 @@ def test_missing_files(tmp_path):
     assert_one_line_error(run_cli("plot", rec, "--out", str(tmp_path / "o")), rec, "file not found")
 
 
-@pytest.mark.parametrize("command", [["stress", "--episodes", "1", "--workers", "1"], ["reproduce", "fig3"],
-                                     ["reproduce", "fig6"], ["compare", "--strategies", "none"],
-                                     ["coverage", "--grid", "0.05"]])
+@pytest.mark.parametrize("command", _first_fast([["stress", "--episodes", "1", "--workers", "1"],
+                                                 ["reproduce", "fig3"], ["reproduce", "fig6"],
+                                                 ["compare", "--strategies", "none"], ["coverage", "--grid", "0.05"]],
+                                                wrap=True))
 def test_unwritable_output_directory(tmp_path, command):
     blocker = write(tmp_path / "a_file", "x")
     out = str(blocker / "sub")
@@ -103,7 +116,7 @@ SCENARIOS = {
 }
 
 
-@pytest.mark.parametrize("case", sorted(SCENARIOS))
+@pytest.mark.parametrize("case", _first_fast(sorted(SCENARIOS)))
 def test_malformed_scenario(case, tmp_path):
     text, expect = SCENARIOS[case]
     f = write(tmp_path / f"{case}.toml", text)
@@ -132,7 +145,7 @@ URDFS = {
 }
 
 
-@pytest.mark.parametrize("case", sorted(URDFS))
+@pytest.mark.parametrize("case", _first_fast(sorted(URDFS)))
 def test_malformed_urdf(case, tmp_path):
     text, expect = URDFS[case]
     urdf = write(tmp_path / f"{case}.urdf", text)
@@ -174,7 +187,7 @@ SKINS = {
 }
 
 
-@pytest.mark.parametrize("case", sorted(SKINS))
+@pytest.mark.parametrize("case", _first_fast(sorted(SKINS)))
 def test_malformed_skin(case, tmp_path):
     text, expect = SKINS[case]
     skin = write(tmp_path / "skin.toml", text)
@@ -191,7 +204,7 @@ MAPPINGS = {
 }
 
 
-@pytest.mark.parametrize("case", sorted(MAPPINGS))
+@pytest.mark.parametrize("case", _first_fast(sorted(MAPPINGS)))
 def test_malformed_mapping(case, tmp_path):
     text, expect = MAPPINGS[case]
     pad = write(tmp_path / "pad.toml", text)

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import msgspec
 import numpy as np
+import pytest
 import viser
 import zstandard
 from support import wait_for
@@ -125,6 +126,7 @@ def port_free(port: int) -> bool:
         s.close()
 
 
+@pytest.mark.slow  # end-to-end console run; the fast lane keeps the token, scenario and record tests
 def test_drive_drag_slow_stop_and_clean_shutdown():
     threads_before = {t.ident for t in threading.enumerate()}
     c = Console(port=0).start()
@@ -387,6 +389,7 @@ def test_record_button_and_replay(tmp_path):
         c.stop()
 
 
+@pytest.mark.slow  # end-to-end console run; the fast lane keeps the token, scenario and record tests
 def test_run_console_exits_cleanly_on_sigint():
     """``whap-console`` in a subprocess: prints the URL, Ctrl-C (SIGINT) -> exit 0, port released."""
     import os

@@ -23,6 +23,7 @@ def default_sim():
     return Simulation(SimConfig(), obstacles=[])
 
 
+@pytest.mark.slow  # dense face sampling; the fast lane keeps the clearance and scenario tests
 def test_cell_radii_of_the_paper_skin_exceed_d_min_and_the_dense_skin_is_inside_it(default_sim):
     radii = cell_radii(default_sim.skin, default_sim.robot)
     assert radii.shape == (49,)
@@ -88,6 +89,7 @@ def test_the_coverage_calibration_keeps_more_clearance_between_sensors():
     assert paper < 0.025 and coverage > paper + 0.015
 
 
+@pytest.mark.slow  # dense face sampling; the fast lane keeps the clearance and scenario tests
 def test_with_ideal_sensors_the_coverage_calibration_covers_every_face_point():
     """Static map (whap_console.tools.coverage): a 20 mm ball touching any sampled point of any sensed face is read at
     d_min or closer by some sensor with the coverage-aware calibration; with the paper's, points are blind."""

@@ -84,6 +84,7 @@ def test_the_controller_hands_the_tangential_jacobian_only_to_a_strategy_that_as
     assert sim.controller.strategy.name == "whap"
 
 
+@pytest.mark.slow  # replays a campaign episode
 def test_it_removes_an_edge_sweep_contact_of_the_campaign():
     """Episode (0, 502) with ideal range sensors and the coverage-aware calibration: Eq. 14 blocks the waist,
     but q2 moves the upper arm's face in its own plane and sweeps its edge into the ball; the guard stops it."""

@@ -52,6 +52,7 @@ def test_02_reproduce_fig6():
         assert 29.5 < float(rest) < 31.0
 
 
+@pytest.mark.slow  # two approaches in a fresh interpreter
 def test_03_custom_skin():
     out = run_example("03_custom_skin.py")
     assert 'one entry: name = "L2_r0c0"; link = "link2"' in out

@@ -205,6 +205,7 @@ def test_nan_never_reaches_the_controller(sim):
     assert np.isfinite(sim.last.q).all()
 
 
+@pytest.mark.slow  # long noisy runs
 @pytest.mark.parametrize("dt", [0.01, 0.001])
 def test_no_false_positive_over_a_long_noisy_run(dt):
     """3,000 steps of normal motion near the pipe, including full stops by the filter, standstill, noise and

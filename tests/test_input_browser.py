@@ -184,6 +184,7 @@ def test_gamepad_deadman_signs_and_watchdog(setup):
     page.screenshot(path=str(ARTIFACTS / "input_page_input_lost.png"), full_page=True)
 
 
+@pytest.mark.slow  # browser; the fast lane keeps the gamepad test
 @pytest.mark.browser
 def test_stream_rate_at_least_50hz(setup):
     """Gamepad frames counted at receipt by the server over 0.5 s of its own clock (sent even when unchanged)."""
@@ -199,6 +200,7 @@ def test_stream_rate_at_least_50hz(setup):
     assert max(c["rate_hz"] for c in srv.connections()) >= 50
 
 
+@pytest.mark.slow  # browser; the fast lane keeps the gamepad test
 @pytest.mark.browser
 def test_keyboard_jog_and_take_control_button(setup):
     arb, srv, page = setup
@@ -227,6 +229,7 @@ def test_keyboard_jog_and_take_control_button(setup):
     assert wait_for(lambda: arb.current().status == "stopped")
 
 
+@pytest.mark.slow  # browser; the fast lane keeps the gamepad test
 @pytest.mark.browser
 def test_page_works_inside_an_iframe_from_another_local_port(browser):
     """Like the viser panel: a parent page on another port embeds the input page with allow="gamepad"."""

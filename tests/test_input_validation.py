@@ -173,6 +173,7 @@ def _check(data) -> None:
     assert_frame_sane(f)
 
 
+@pytest.mark.slow  # long fuzz; the fast lane keeps the bytes and mutation fuzzers
 @settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.text(max_size=300))
 def test_fuzz_random_text(s):
@@ -199,6 +200,7 @@ FIELD_NAMES = st.sampled_from(["seq", "id", "axes", "buttons", "mapping", "keys"
        fields=st.dictionaries(FIELD_NAMES, JSON_VALUES, max_size=6),
        axes=st.lists(st.floats(allow_nan=True, allow_infinity=True) | st.integers(-3, 3) | st.booleans(), max_size=20),
        buttons=st.lists(st.floats(allow_nan=True, allow_infinity=True) | st.integers(-3, 3), max_size=40))
+@pytest.mark.slow  # long fuzz; the fast lane keeps the bytes and mutation fuzzers
 def test_fuzz_structured_near_valid(t, fields, axes, buttons):
     d = {"type": t, "seq": 3, "id": "pad", "axes": axes, "buttons": buttons, "keys": ["KeyW"]}
     d.update(fields)

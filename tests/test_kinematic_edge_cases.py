@@ -156,6 +156,7 @@ def _random_readings(rng, count):
     return np.where(mask, rng.uniform(CAL.c_min - 0.1, V_FAR, size=(count, SKIN.count)), c)
 
 
+@pytest.mark.slow  # sweeps; the fast lane keeps the singularity and limit tests
 def test_10000_configurations_no_nan_speeds_within_limits_no_step_past_a_limit():
     rng = np.random.default_rng(20240607)
     q, kinds = _random_configs(rng, N_CONFIGS)
@@ -233,6 +234,7 @@ def _escape_twists(q: np.ndarray, rng: np.random.Generator):
         yield tw * np.r_[0.2, 0.2, 0.2, 0.5, 0.5, 0.5] / np.linalg.norm(tw)
 
 
+@pytest.mark.slow  # sweeps; the fast lane keeps the singularity and limit tests
 def test_from_every_singular_configuration_some_twist_drives_the_arm_out():
     """σ_min of ``J_e`` rises from round-off (≤ 1e-8) to ≥ 1e-4 within 10 periods (0.1 s) — or within 40 for
     the few configurations where the folded elbow (a higher-order singularity: a2 = d4 also puts the wrist

@@ -399,6 +399,7 @@ def test_plot_recording_writes_png_figures(fig6_recording, tmp_path):
         assert _is_rich_png(p), p
 
 
+@pytest.mark.slow  # subprocess; the fast lane keeps test_plot_recording_writes_png_figures
 def test_cli_plot(fig6_recording, tmp_path):
     _, path = fig6_recording
     out = _cli("plot", str(path), "--out", str(tmp_path / "cli"))

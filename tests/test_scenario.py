@@ -341,6 +341,7 @@ def test_errors_in_referenced_files_name_those_files(tmp_path):
 # --- the CLI --------------------------------------------------------------------------------------------------
 
 
+@pytest.mark.slow  # subprocesses; the fast lane keeps test_a_good_scenario_validates
 def test_cli_validate_ok_and_bad(tmp_path):
     for name in SHIPPED:
         out = _cli("validate", str(Path(SCENARIO_DIR) / name))

@@ -27,6 +27,7 @@ def campaign(tmp_path_factory):
     return out, report
 
 
+@pytest.mark.slow  # campaign run; the fast lane keeps test_cli_stress and the scene checks
 def test_small_campaign_writes_the_report(campaign):
     out, report = campaign
     data = json.loads((out / "stress.json").read_text())
@@ -46,6 +47,7 @@ def test_small_campaign_writes_the_report(campaign):
     assert data["strategies"] == report["strategies"]
 
 
+@pytest.mark.slow  # campaign run; the fast lane keeps test_cli_stress and the scene checks
 def test_replay_gives_the_identical_result(campaign):
     out, _ = campaign
     data = json.loads((out / "stress.json").read_text())
@@ -66,6 +68,7 @@ def test_replay_gives_the_identical_result(campaign):
         assert r["min_clearance_sensed"] <= 0 or r["min_clearance_unsensed"] <= 0
 
 
+@pytest.mark.slow  # campaign run; the fast lane keeps test_cli_stress and the scene checks
 def test_parallel_report_equals_serial(tmp_path):
     a = run_stress(4, tmp_path / "a", workers=1, strategies=("whap",), seed=11, progress=None)
     b = run_stress(4, tmp_path / "b", workers=2, strategies=("whap",), seed=11, progress=None)
@@ -120,6 +123,7 @@ def test_soak_smoke():
     assert {"worst_overrun_ms", "overruns", "achieved_rate_hz", "python_objects"} <= set(data)
 
 
+@pytest.mark.slow  # campaign run; the fast lane keeps test_cli_stress and the scene checks
 def test_ideal_sensor_and_custom_skin_campaign_is_recorded_and_replays(tmp_path):
     """``--sensor ideal --skin FILE``: the workers build the same simulation as the parent (serial = parallel),
     the report says which skin and sensor model it measured, and contacts replay with the same options."""
