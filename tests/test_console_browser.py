@@ -63,6 +63,7 @@ def drag(page, start, end, steps: int = 12) -> None:
     page.mouse.up()
 
 
+@pytest.mark.slow  # Chromium + SwiftShader rendering of the whole console: the longest test by far
 def test_console_in_chromium():
     chromium = chromium_path()
     from playwright.sync_api import sync_playwright
