@@ -8,7 +8,7 @@ Kinematics — Corke's standard DH table for the PUMA 560 (Robotics Toolbox ``Pu
     ======  ========  =======  ======
     joint   d [m]     a [m]    α [°]
     ======  ========  =======  ======
-    1       0.672     0        +90
+    1       0.67183   0        +90
     2       0         0.4318   0
     3       0.15005   0.0203   −90
     4       0.4318    0        +90
@@ -51,10 +51,14 @@ ROOT = Path(__file__).resolve().parent.parent
 URDF_DIR = ROOT / "assets" / "urdf"
 MESH_DIR = URDF_DIR / "meshes"
 
-DH_D = (0.672, 0.0, 0.15005, 0.4318, 0.0, 0.0)
+DH_D = (0.67183, 0.0, 0.15005, 0.4318, 0.0, 0.0)
 DH_A = (0.0, 0.4318, 0.0203, 0.0, 0.0, 0.0)
 DH_ALPHA = (math.pi / 2, 0.0, -math.pi / 2, math.pi / 2, -math.pi / 2, 0.0)
-JOINT_LIMITS_DEG = (160.0, 110.0, 135.0, 266.0, 100.0, 266.0)
+# Joint limits [°] (lower, upper): roboticstoolbox-python 1.5.0 ``models.DH.Puma560`` (``qlim``) for q1, q2, q3, q5 and
+# q6; q4 keeps Unimation's 532° wrist rotation (±266°, the same range as q6) — the toolbox gives q4 = [−110°, 170°],
+# which this project does not adopt (see tests/test_puma_reference.py, where that one difference is asserted).
+JOINT_LIMITS_DEG = ((-160.0, 160.0), (-45.0, 225.0), (-225.0, 45.0), (-266.0, 266.0), (-100.0, 100.0),
+                    (-266.0, 266.0))
 # approx. published PUMA 560 maximum joint speeds (82, 74, 122, 228, 241, 228 °/s)
 JOINT_SPEED_RAD_S = (1.43, 1.29, 2.13, 3.98, 4.21, 3.98)
 JOINT_EFFORT = (97.6, 186.4, 89.4, 24.2, 20.1, 21.3)
@@ -238,10 +242,10 @@ def build_urdf(rail: bool) -> str:
             xyz, rpy = (0, 0, 0), (0, 0, 0)
         else:
             xyz, rpy = (DH_A[i - 1], 0, DH_D[i - 1]), (DH_ALPHA[i - 1], 0, 0)
-        lim = math.radians(JOINT_LIMITS_DEG[i])
+        lo, hi = (math.radians(v) for v in JOINT_LIMITS_DEG[i])
         parts.append(f'  <joint name="joint{i + 1}" type="revolute">\n    <parent link="{parent}"/>'
                      f'<child link="{link}"/>\n    <origin xyz="{_fmt(xyz)}" rpy="{_fmt(rpy)}"/><axis xyz="0 0 1"/>\n'
-                     f'    <limit lower="{-lim!r}" upper="{lim!r}" velocity="{JOINT_SPEED_RAD_S[i]}" '
+                     f'    <limit lower="{lo!r}" upper="{hi!r}" velocity="{JOINT_SPEED_RAD_S[i]}" '
                      f'effort="{JOINT_EFFORT[i]}"/>\n  </joint>')
         parent = link
     parts.append('  <link name="flange"/>')

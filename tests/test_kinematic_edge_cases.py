@@ -98,16 +98,18 @@ def _elbow_roots() -> list[float]:
     return [bisect_root(elbow_term, xs[k], xs[k + 1]) for k in np.flatnonzero(np.sign(es[:-1]) * np.sign(es[1:]) < 0)]
 
 
-#: elbow singularities of this model: stretched (≈ −87.3°) and folded (≈ +92.7°; as a2 = d4 the folded arm
-#: also puts the wrist centre on joint 2's axis, so ``det J_e`` touches zero there without a sign change)
+#: elbow singularities of this model within the real arm's q3 range [−225°, 45°]: stretched (≈ −87.3°) only — the
+#: folded one (≈ +92.7°, or −267.3°) lies outside it (as a2 = d4 the folded arm would also put the wrist centre on
+#: joint 2's axis)
 ELBOW_Q3 = _elbow_roots()
 
 
 def test_the_singularities_found_are_the_puma_ones():
     a3, d4 = 0.0203, 0.4318
     # elbow stretched and folded: the wrist centre on the line through joints 2 and 3
-    assert len(ELBOW_Q3) == 2
-    expected = sorted([-math.pi / 2 + math.atan2(a3, d4), math.pi / 2 + math.atan2(a3, d4)])
+    roots = [s * math.pi / 2 + math.atan2(a3, d4) + k * 2 * math.pi for s in (-1, 1) for k in (-1, 0, 1)]
+    expected = sorted(r for r in roots if LO[2] <= r <= HI[2])
+    assert len(ELBOW_Q3) == len(expected) == 1  # stretched only: folded is beyond q3's real range
     assert np.allclose(sorted(ELBOW_Q3), expected, atol=1e-9)
     # shoulder: in-plane reach of the wrist centre from the joint-1 axis is zero, i.e. the wrist centre is at
     # exactly the shoulder offset d3 = 0.15005 m from the joint-1 axis (with the offset it can never be on it)

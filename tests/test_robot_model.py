@@ -45,9 +45,9 @@ def test_yourdfpy_fk_agrees_by_joint_name(robot):
 
 
 def test_limits_and_speeds(robot):
-    deg = np.rad2deg(robot.q_upper)
-    assert np.allclose(deg, [160, 110, 135, 266, 100, 266])
-    assert np.allclose(robot.q_lower, -robot.q_upper)
+    # the real arm's ranges (roboticstoolbox-python's Puma560; q4 ±266°), see tests/test_puma_reference.py
+    assert np.allclose(np.rad2deg(robot.q_lower), [-160, -45, -225, -266, -100, -266])
+    assert np.allclose(np.rad2deg(robot.q_upper), [160, 225, 45, 266, 100, 266])
     assert np.all(robot.qd_max > 0.5) and np.all(robot.qd_max < 6)
 
 

@@ -25,11 +25,11 @@
       <material name="cream"/>
     </visual>
     <collision>
-      <origin xyz="0.0 0.0 0.6460000000000001" rpy="0.0 0.0 0.0"/>
-      <geometry><cylinder radius="0.095" length="0.212"/></geometry>
+      <origin xyz="0.0 0.0 0.645915" rpy="0.0 0.0 0.0"/>
+      <geometry><cylinder radius="0.095" length="0.21183"/></geometry>
     </collision>
     <collision>
-      <origin xyz="0.0 -0.05500000000000001 0.672" rpy="1.5707963267948966 0.0 0.0"/>
+      <origin xyz="0.0 -0.05500000000000001 0.67183" rpy="1.5707963267948966 0.0 0.0"/>
       <geometry><cylinder radius="0.1" length="0.29"/></geometry>
     </collision>
     <inertial><mass value="1.0"/><inertia ixx="0.01" ixy="0" ixz="0" iyy="0.01" iyz="0" izz="0.01"/></inertial>
@@ -61,8 +61,8 @@
   </link>
   <joint name="joint2" type="revolute">
     <parent link="link1"/><child link="link2"/>
-    <origin xyz="0.0 0.0 0.672" rpy="1.5707963267948966 0.0 0.0"/><axis xyz="0 0 1"/>
-    <limit lower="-1.9198621771937625" upper="1.9198621771937625" velocity="1.29" effort="186.4"/>
+    <origin xyz="0.0 0.0 0.67183" rpy="1.5707963267948966 0.0 0.0"/><axis xyz="0 0 1"/>
+    <limit lower="-0.7853981633974483" upper="3.9269908169872414" velocity="1.29" effort="186.4"/>
   </joint>
   <link name="link3">
     <visual>
@@ -83,7 +83,7 @@
   <joint name="joint3" type="revolute">
     <parent link="link2"/><child link="link3"/>
     <origin xyz="0.4318 0.0 0.0" rpy="0.0 0.0 0.0"/><axis xyz="0 0 1"/>
-    <limit lower="-2.356194490192345" upper="2.356194490192345" velocity="2.13" effort="89.4"/>
+    <limit lower="-3.9269908169872414" upper="0.7853981633974483" velocity="2.13" effort="89.4"/>
   </joint>
   <link name="link4">
     <visual>

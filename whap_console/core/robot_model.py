@@ -18,19 +18,20 @@ from whap_console.core.paths import PUMA560_RAIL_URDF, PUMA560_URDF
 
 _DEG = math.pi / 180.0
 
-# Named poses of the 6-DOF PUMA 560 (Corke, Robotics Toolbox), [rad].
+# Named poses of the 6-DOF PUMA 560, [rad]: qz, qr, qs, qn are roboticstoolbox-python 1.5.0's
+# ``models.DH.Puma560`` values (the URDF's joint angles are the DH angles θ_i, no offsets; checked by
+# tests/test_puma_reference.py).
 #   qz: zero angles (upper arm horizontal, forearm up) — wrist singular (q5 = 0)
 #   qr: "ready", arm straight up — singular
 #   qs: "stretch", arm stretched horizontally — singular
-#   qn: "nominal", non-singular. Corke's qn has q3 = 180°, outside this model's ±135° joint-3 limit; here
-#       q3 is clamped to the limit (documented deviation).
+#   qn: "nominal", non-singular (q3 = −180°, within the real arm's joint-3 range [−225°, 45°])
 #   home: this project's default start pose, well away from every singularity (elbow 70° from stretched,
 #       q5 = −45°, wrist 0.43 m from the joint-1 axis), forearm vertical beside the default pipe.
 NAMED_POSES_6DOF: dict[str, np.ndarray] = {
     "qz": np.zeros(6),
     "qr": np.array([0.0, math.pi / 2, -math.pi / 2, 0.0, 0.0, 0.0]),
     "qs": np.array([0.0, 0.0, -math.pi / 2, 0.0, 0.0, 0.0]),
-    "qn": np.array([0.0, math.pi / 4, 135.0 * _DEG, 0.0, math.pi / 4, 0.0]),
+    "qn": np.array([0.0, math.pi / 4, -math.pi, 0.0, math.pi / 4, 0.0]),
     "home": np.array([0.0, 20.0 * _DEG, -20.0 * _DEG, 0.0, -45.0 * _DEG, 0.0]),
 }
 
@@ -235,12 +236,13 @@ def dh_standard_transform(theta: float, d: float, a: float, alpha: float) -> np.
                      [0.0, 0.0, 0.0, 1.0]])
 
 
-PUMA560_DH = dict(d=(0.672, 0.0, 0.15005, 0.4318, 0.0, 0.0), a=(0.0, 0.4318, 0.0203, 0.0, 0.0, 0.0),
+PUMA560_DH = dict(d=(0.67183, 0.0, 0.15005, 0.4318, 0.0, 0.0), a=(0.0, 0.4318, 0.0203, 0.0, 0.0, 0.0),
                   alpha=(math.pi / 2, 0.0, -math.pi / 2, math.pi / 2, -math.pi / 2, 0.0))
 
 
 def puma560_dh_fk(q: np.ndarray) -> np.ndarray:
-    """``(4, 4)`` T_0^6 of Corke's standard DH PUMA 560 at ``q`` ``(6,)`` [rad]."""
+    """``(4, 4)`` T_0^6 of Corke's standard DH PUMA 560 at ``q`` ``(6,)`` [rad] (roboticstoolbox-python 1.5.0
+    ``models.DH.Puma560``'s table: d1 = 0.67183 m, d3 = 0.15005 m, a2 = d4 = 0.4318 m, a3 = 0.0203 m)."""
     t = np.eye(4)
     for i in range(6):
         t = t @ dh_standard_transform(q[i], PUMA560_DH["d"][i], PUMA560_DH["a"][i], PUMA560_DH["alpha"][i])
