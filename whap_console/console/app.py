@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from whap_console.console.input import InputArbiter, InputServer, SpaceMouseSource
-from whap_console.console.panel import ClientPanel
+from whap_console.console.panel import ClientPanel, clearance_status_lines
 from whap_console.console.plots import PlotHistory
 from whap_console.console.scene import SceneView
 from whap_console.core.obstacles import Obstacle
@@ -609,6 +609,7 @@ class Console:
     def _update_scene(self, snap) -> None:
         faulted, bypassed = self._fault_masks(snap, self.sim.skin.count)
         self.scene.update(snap.q, snap.readings, faulted, bypassed, snap.closest_points)
+        self.scene.set_contact(getattr(snap, "contact", None))
 
     def status_text(self, snap) -> str:
         st = self.loop.stats
@@ -621,13 +622,7 @@ class Console:
             lines.append("waiting for the first step…")
             return "  \n".join(lines)
         clr = snap.clearance
-        clr_txt = f"{clr * 1000:.1f} mm" if np.isfinite(clr) else "—"
-        if len(snap.distance_estimate):
-            i = int(np.argmin(snap.distance_estimate))
-            near = f"**{self.sim.skin.names[i]}** ≈ {snap.distance_estimate[i] * 1000:.0f} mm"
-        else:
-            near = "—"
-        lines.append(f"**Clearance** {clr_txt} · nearest sensor {near}")
+        lines += clearance_status_lines(snap, self.sim.skin.names, self.calibration.d_min, self.calibration.d_max)
         op = self.loop.operator
         status = op.input_status
         speed = float(np.linalg.norm(snap.qd_applied))
@@ -650,7 +645,7 @@ class Console:
         if status in ("input lost", "rearm deadman"):
             warn.append(f"input: {status}")
         if np.isfinite(clr) and clr <= self.calibration.d_min:
-            warn.append(f"clearance below d_min ({self.calibration.d_min * 1000:.0f} mm)")
+            warn.append(f"true clearance below d_min ({self.calibration.d_min * 1000:.0f} mm)")
         if self.loop.errors:
             warn.append(f"loop error: {self.loop.errors[-1]}")
         if warn:
@@ -680,7 +675,7 @@ class Console:
         version = None if replay is not None else self.history.version
         for p in self._panel_list():
             try:
-                p.update_status(text, fault_text)
+                p.update_status(text, fault_text, getattr(snap, "contact", None))
                 p.update_plots(arrays, version)
             except Exception as exc:
                 self._error(f"panel update: {exc}")

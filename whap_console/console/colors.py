@@ -35,6 +35,7 @@ OBSTACLE_COLORS = {"cylinder": (112, 118, 128), "sphere": (135, 112, 98), "box":
                    "plate": (110, 120, 132)}
 OBSTACLE_SELECTED = (178, 186, 200)  # lighter steel (blue is taken by "far" sensors)
 CLEARANCE_LINE = (255, 40, 40)
+CONTACT = (255, 0, 110)  # link and obstacle in contact (the protective stop); distinct from the sensor ramp's reds
 SERIES = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#17becf")
 
 _S = np.array([s for s, _ in RAMP_STOPS])

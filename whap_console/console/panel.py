@@ -3,7 +3,8 @@
 Every browser gets its own panel (``client.gui``) so that exactly one of them can drive while the others see a
 read-only mirror (their inputs are disabled and, should a message arrive anyway, refused here):
 
-* **Status** — role, control rate, loop time, clearance, nearest sensor, warnings; the sensor-colour legend.
+* **Status** — role, control rate, loop time, the true clearance (ground truth) and the sensor estimate (what the
+  controller knows), warnings, CONTACT and **Acknowledge contact** (the protective stop); the sensor-colour legend.
 * **Control** — *Take control* (with the token when the console has one) / *Release*, the input source
   (sliders / gamepad / keyboard / spacemouse) and the embedded gamepad/keyboard page (an ``<iframe>`` of the
   :class:`~whap_console.console.input.InputServer`, linked to this browser's arbiter identity).
@@ -33,6 +34,7 @@ from whap_console.console import colors
 from whap_console.console.plots import PlotPanel
 from whap_console.core.strategies.registry import STRATEGIES, strategy_names
 from whap_console.sim.loop import (
+    AcknowledgeContact,
     AddObstacle,
     RemoveObstacle,
     ResetSim,
@@ -125,6 +127,9 @@ class ClientPanel:
         op = app.loop.operator
         with gui.add_folder("Status", order=1):
             self.status_md = gui.add_markdown("starting…")
+            self.ack_btn = gui.add_button("Acknowledge contact", color="red", visible=False,
+                                          hint="Contact is a protective stop: the arm backs off one control period "
+                                               "along the reverse of its last motion and motion resumes.")
             gui.add_html(colors.legend_html(app.calibration.d_min, app.calibration.d_max))
 
         with gui.add_folder("Control", order=2):
@@ -236,6 +241,11 @@ class ClientPanel:
     # --- callbacks ---------------------------------------------------------------------------------------
     def _bind(self) -> None:
         app, loop, arb = self.app, self.app.loop, self.app.arbiter
+
+        @self.ack_btn.on_click
+        def _(event) -> None:
+            if self._driver_only(event):
+                loop.post(AcknowledgeContact())
 
         @self.take_btn.on_click
         def _(event) -> None:
@@ -545,11 +555,15 @@ class ClientPanel:
             if self.replay_play_cb.value != replay.cursor.playing:
                 self.replay_play_cb.value = replay.cursor.playing
 
-    def update_status(self, text: str, fault_text: str | None = None) -> None:
+    def update_status(self, text: str, fault_text: str | None = None, contact=None) -> None:
+        """Status text; ``contact`` (a latched :class:`~whap_console.sim.simulation.Contact` or None) shows the
+        **Acknowledge contact** button."""
         if not self.ready or self.removed:
             return
         if self.status_md.content != text:
             self.status_md.content = text
+        if self.ack_btn.visible != (contact is not None):
+            self.ack_btn.visible = contact is not None
         if self.fault_controls and fault_text is not None and fault_text != self._last_fault_text:
             self._last_fault_text = fault_text
             self.fault_md.content = fault_text
@@ -562,3 +576,32 @@ class ClientPanel:
     def close(self) -> None:
         self.removed = True
         self.app.arbiter.disconnect(self.key)
+
+
+def clearance_status_lines(snap, sensor_names: list[str], d_min: float, d_max: float) -> list[str]:
+    """The status lines about contact and distance, for one snapshot (markdown).
+
+    * ``CONTACT`` with link and obstacle names while the protective stop is latched;
+    * **True clearance** — ground truth (coal), for the simulation user, never seen by the controller;
+    * **Sensor estimate** — what the controller knows: the nearest estimate (Eq. 9 inverted) and its sensor, or
+      "nothing within d_max" when no sensor sees anything (no nearest sensor is named then).
+    """
+    lines = []
+    contact = getattr(snap, "contact", None)
+    if contact is not None:
+        lines.append(f"**CONTACT** {contact.link} ↔ {contact.obstacle} ({contact.clearance * 1000:.1f} mm at "
+                     f"t {contact.t:.2f} s) — protective stop, motion halted: press *Acknowledge contact*")
+    clr = snap.clearance
+    clr_txt = f"{clr * 1000:.1f} mm" if np.isfinite(clr) else "— (no obstacles)"
+    est = np.asarray(snap.distance_estimate, float)
+    valid = np.asarray(getattr(snap, "valid", np.ones(est.size, bool)), bool)
+    seen = np.flatnonzero(valid & (est <= d_max))
+    if seen.size:
+        i = int(seen[np.argmin(est[seen])])
+        est_txt = f"{est[i] * 1000:.0f} mm at **{sensor_names[i]}**"
+        if est[i] <= d_min:
+            est_txt += f" (at or inside d_min {d_min * 1000:.0f} mm)"
+    else:
+        est_txt = f"nothing sensed within d_max ({d_max * 1000:.0f} mm)"
+    lines.append(f"**True clearance** (ground truth) {clr_txt} · **Sensor estimate** (controller) {est_txt}")
+    return lines

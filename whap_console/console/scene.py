@@ -204,6 +204,8 @@ class SceneView:
         self.clearance_line = None
         self.show_clearance = False
         self.selected: str | None = None
+        self.link_meshes: dict[str, list[tuple[object, tuple]]] = {}  # link -> [(mesh handle, its own colour)]
+        self.contact: tuple[str, str] | None = None  # (link, obstacle) shown in the contact colour
         self.dragging: dict[str, int] = {}  # obstacle name -> client id dragging it
         self.on_drag: Callable[[str, int | None, str, np.ndarray, np.ndarray], bool] | None = None
         self.updates = 0
@@ -223,8 +225,9 @@ class SceneView:
             self.link_frames[link] = frame
             for k, (v, f, origin, rgb) in enumerate(visuals.get(link, [])):
                 wxyz, pos = pose_from_transform(origin)
-                sc.add_mesh_simple(f"/robot/{link}/visual{k}", v, f, color=rgb, wxyz=wxyz, position=pos,
-                                   flat_shading=False, cast_shadow=False, receive_shadow=False)
+                h = sc.add_mesh_simple(f"/robot/{link}/visual{k}", v, f, color=rgb, wxyz=wxyz, position=pos,
+                                       flat_shading=False, cast_shadow=False, receive_shadow=False)
+                self.link_meshes.setdefault(link, []).append((h, rgb))
         sv, sf = sensor_geometry(self.skin.disc_diameter, self.skin.ring_inner_diameter, self.skin.ring_width)
         for link, idx in self.skin.indices_by_link.items():
             idx = np.arange(self.skin.count)[idx]  # a slice or an index array -> index array
@@ -336,7 +339,25 @@ class SceneView:
             self.select(self.selected if self.selected in wanted else None)
 
     def _obstacle_color(self, name: str, o: Obstacle):
+        if self.contact is not None and name == self.contact[1]:
+            return colors.CONTACT
         return colors.OBSTACLE_SELECTED if name == self.selected else colors.OBSTACLE_COLORS.get(o.kind, (128,) * 3)
+
+    def set_contact(self, contact) -> None:
+        """Show a latched contact (a :class:`~whap_console.sim.simulation.Contact` or None): the link and the
+        obstacle in :data:`~whap_console.console.colors.CONTACT`, back to their own colours when it clears."""
+        key = None if contact is None else (contact.link, contact.obstacle)
+        if key == self.contact:
+            return
+        with self._lock, self.server.atomic():
+            old, self.contact = self.contact, key
+            for link in {k[0] for k in (old, key) if k is not None}:
+                for handle, rgb in self.link_meshes.get(link, ()):
+                    handle.color = colors.CONTACT if key is not None and link == key[0] else rgb
+            for name in {k[1] for k in (old, key) if k is not None}:
+                node = self.obstacle_nodes.get(name)
+                if node is not None and node["shape"] is not None:
+                    node["shape"].color = self._obstacle_color(name, node["obstacle"])
 
     def select(self, name: str | None) -> None:
         with self._lock:

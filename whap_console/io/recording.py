@@ -652,6 +652,7 @@ EVENT_HANDLERS: dict[str, Callable] = {
     "strategy": lambda sim, name: sim.set_strategy(name),
     "frame": lambda sim, frame: sim.set_twist_frame(frame),
     "set_q": lambda sim, q: sim.set_q(np.asarray(q, dtype=float)),
+    "contact_ack": lambda sim, link=None, obstacle=None: sim.acknowledge_contact(),  # the protective stop's release
     # fault injection and operator actions on the fault monitor (whap_console.core.faults)
     "fault_injected": lambda sim, i, kind, value: sim.fault_injector.inject(i, kind, value),
     "fault_removed": lambda sim, i: sim.fault_injector.clear(i),

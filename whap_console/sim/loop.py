@@ -125,6 +125,15 @@ class ResetSim:
 
 
 @dataclass
+class AcknowledgeContact:
+    """The operator acknowledges the protective stop (:meth:`Simulation.acknowledge_contact`): the arm backs off
+    one period along the reverse of its last motion and the latch is released."""
+
+    def apply(self, loop: ControlLoop) -> None:
+        loop.sim.acknowledge_contact()
+
+
+@dataclass
 class SetObstacles:
     obstacles: list
 

@@ -8,7 +8,11 @@ Each :meth:`Simulation.step` (period ``dt``, 10 ms by default as in the paper's 
 3. ``q̇_f`` reaches the arm after the command-exchange delay (0 by default; the paper's SLAVE link
    exchanged positions every 28 ms) and the joints integrate ``q ← q + q̇ dt`` within their limits;
 4. ground truth (exact clearance, true sensor distances) is computed for the snapshot — never shown to the
-   controller.
+   controller;
+5. the protective stop: a ground-truth clearance ≤ 0 between any link and any obstacle is a **contact**
+   (:class:`Contact`). Motion stops at once (from the next period on the arm does not move and the command
+   pipeline is emptied), the state is latched (``Snapshot.contact``, a ``("contact", …)`` event) and motion
+   resumes only after :meth:`Simulation.acknowledge_contact` — as a real robot's collision detection would.
 
 Everything is deterministic given the seed.
 """
@@ -28,6 +32,7 @@ from whap_console.core.paths import PUMA560_SKIN, PUMA560_URDF
 from whap_console.core.robot_model import RobotModel
 from whap_console.core.sensor_physics import SensorPhysics, SensorPhysicsParams, calibrate
 from whap_console.core.sensor_skin import load_skin
+from whap_console.core.strategies.registry import DEFAULT_STRATEGY
 
 CALIBRATIONS = ("on_axis", "coverage")  #: see :attr:`SimConfig.calibration`
 
@@ -47,7 +52,9 @@ class SimConfig:
             (``R_i`` its cell radius on the face, :func:`whap_console.core.skin_faces.coverage_stop_offsets`), so an
             obstacle anywhere in the cell is stopped by an ideal range sensor; on the axis the arm then
             stops farther away than d_min.
-        strategy: strategy name (see :mod:`whap_console.core.strategies.registry`).
+        strategy: strategy name (see :mod:`whap_console.core.strategies.registry`); default ``whap_hold``
+            (Eq. 14 with the held command tracked within its bounds, :mod:`whap_console.core.strategies.hold`);
+            ``whap`` is the paper's literal Eq. 14.
         twist_frame: ``"world"`` or ``"tool"``.
         urdf, skin: robot and skin files.
     """
@@ -59,7 +66,7 @@ class SimConfig:
     d_min: float = 0.030
     d_max: float = 0.100
     calibration: str = "on_axis"
-    strategy: str = "whap"
+    strategy: str = DEFAULT_STRATEGY
     twist_frame: str = "world"
     urdf: str = str(PUMA560_URDF)
     skin: str = str(PUMA560_SKIN)
@@ -84,6 +91,28 @@ class SimConfig:
             raise ConfigError(source, "twist_frame", f"got {self.twist_frame!r}", "world | tool")
 
 
+@dataclass(frozen=True)
+class Contact:
+    """A latched contact (the protective stop): what touched what, when.
+
+    Attributes:
+        link: the robot link (URDF name); obstacle: the obstacle's name.
+        clearance: [m] the ground-truth distance when detected (≤ 0: a penetration depth).
+        t: [s] simulated time of the step that detected it; step: that step's index.
+        point: ``(3,)`` [m] the link's point nearest the obstacle, world frame.
+    """
+
+    link: str
+    obstacle: str
+    clearance: float
+    t: float
+    step: int
+    point: tuple = (0.0, 0.0, 0.0)
+
+    def describe(self) -> str:
+        return f"{self.link} ↔ {self.obstacle} ({self.clearance * 1000:.1f} mm at t {self.t:.2f} s)"
+
+
 @dataclass
 class Snapshot:
     """The state after one step (copies, safe to keep). ``n`` joints, ``m`` sensors, ``L`` links.
@@ -101,7 +130,9 @@ class Snapshot:
         manipulability, damping: differential-IK diagnostics; near_singular, at_limit: warnings.
         faults: list of (sensor index, kind) currently flagged; events: scene changes applied before this step
             (tuples: ("reset", q, seed), ("obstacles", [Obstacle]), ("strategy", name), ("frame", f),
-            ("set_q", q), fault events, ...) and warnings ("near_singular", None).
+            ("set_q", q), fault events, ("contact_ack", link, obstacle), ...), warnings ("near_singular", None)
+            and outputs of this step (("contact", link, obstacle, clearance [m], t [s]) when a contact latched).
+        contact: the latched :class:`Contact` (protective stop) or None; while set the arm does not move.
     """
 
     t: float
@@ -128,6 +159,7 @@ class Snapshot:
     strategy: str
     faults: list = field(default_factory=list)
     events: list = field(default_factory=list)
+    contact: Contact | None = None
 
 
 class Simulation:
@@ -191,6 +223,7 @@ class Simulation:
         delay_steps = int(round(self.config.command_delay / self.config.dt))
         self._pipeline: deque = deque([np.zeros(self.robot.n)] * delay_steps, maxlen=delay_steps + 1)
         self.last: Snapshot | None = None
+        self._reset_contact()
         if self.fault_monitor is not None:
             self.fault_monitor.reset()
         self._scene_events.append(("reset", [float(v) for v in self.q], int(self.config.seed)))
@@ -256,6 +289,9 @@ class Simulation:
         out = self.controller.step(self.q, twist, readings, valid)
         self._pipeline.append(out.qd_filtered.copy())
         qd_applied = self._pipeline.popleft()
+        if self.contact is not None:  # protective stop latched: the arm does not move
+            qd_applied = np.zeros_like(qd_applied)
+        q_before = self.q
         robot = self.robot
         q_next = np.clip(self.q + qd_applied * dt, robot.q_lower, robot.q_upper)
         qd_applied = (q_next - self.q) / dt
@@ -271,6 +307,7 @@ class Simulation:
         gain = np.where(out.qd_ref >= 0, out.gain_pos, out.gain_neg)
         if out.ik.near_singular:
             events.append(("near_singular", None))
+        self._check_contact(clr, q_before, events)
         snap = Snapshot(
             t=self.t, step=self.step_index, q=self.q.copy(), qd_ref=out.qd_ref.copy(),
             qd_filtered=out.qd_filtered.copy(), qd_applied=qd_applied, twist=twist.copy(),
@@ -280,9 +317,64 @@ class Simulation:
             clearance_by_link=clr.distance.min(axis=1) if clr.distance.size else np.full(len(clr.links), np.inf),
             closest_points=closest, manipulability=out.ik.manipulability, damping=out.ik.damping,
             near_singular=bool(out.ik.near_singular), at_limit=at_limit, strategy=self.config.strategy,
-            faults=faults, events=events)
+            faults=faults, events=events, contact=self.contact)
         self.last = snap
         return snap
 
     def run(self, twist, steps: int) -> list[Snapshot]:
         return [self.step(twist) for _ in range(steps)]
+
+    # --- the protective stop (contact latch) ------------------------------------------------------
+    def _reset_contact(self) -> None:
+        self.contact: Contact | None = None
+        self._q_backoff: np.ndarray | None = None  # the configuration one period before the contact
+        self._tolerated: dict[tuple[int, int], float] = {}  # acknowledged touching pairs -> clearance [m]
+
+    def _check_contact(self, clr, q_before: np.ndarray, events: list) -> None:
+        """After a step: latch a contact when the ground-truth clearance ``clr`` (a
+        :class:`~whap_console.core.clearance.ClearanceResult`, ``(L, K)``) is ≤ 0 for any link × obstacle pair,
+        except a pair the operator acknowledged while it touched, as long as it gets no deeper (driving away
+        from it stays possible). ``q_before`` is the configuration before this step's motion."""
+        if self.contact is not None or clr.distance.size == 0:
+            return
+        d = clr.distance
+        touching = d <= 0.0
+        for pair in list(self._tolerated):
+            if pair[0] >= d.shape[0] or pair[1] >= d.shape[1] or d[pair] > 0.0:
+                del self._tolerated[pair]
+            elif d[pair] >= self._tolerated[pair] - 1e-9:  # not deeper than acknowledged: allowed
+                touching[pair] = False
+                self._tolerated[pair] = max(self._tolerated[pair], float(d[pair]))
+        if not touching.any():
+            return
+        i, k = np.unravel_index(int(np.argmin(np.where(touching, d, np.inf))), d.shape)
+        self.contact = Contact(link=clr.links[i], obstacle=self.obstacles[k].name, clearance=float(d[i, k]),
+                               t=self.t, step=self.step_index,
+                               point=tuple(float(v) for v in clr.point_on_link[i, k]))
+        moved = not np.array_equal(q_before, self.q)
+        self._q_backoff = np.asarray(q_before, float).copy() if moved else None
+        self._pipeline = deque([np.zeros(self.robot.n)] * (self._pipeline.maxlen - 1),
+                               maxlen=self._pipeline.maxlen)  # nothing in flight runs after the stop
+        events.append(("contact", self.contact.link, self.contact.obstacle, self.contact.clearance, self.contact.t))
+
+    def acknowledge_contact(self) -> bool:
+        """The operator acknowledges the protective stop (the console's **Acknowledge contact** button).
+
+        If the arm's own motion made the contact, it backs off along the reverse of that motion: to the
+        configuration one control period before the contact. The latch is then released; a link × obstacle pair
+        that still touches (an obstacle moved onto the arm) is tolerated as long as it gets no deeper, so the
+        operator can drive away; any new or deeper contact latches again. Returns False if nothing was latched.
+        Logged as a ``("contact_ack", link, obstacle)`` event (replayed from a recording).
+        """
+        if self.contact is None:
+            return False
+        c = self.contact
+        if self._q_backoff is not None:
+            self.q = self._q_backoff
+        self._q_backoff = None
+        clr = self.clearance_model.compute(self.q)
+        self._tolerated = {(int(i), int(k)): float(clr.distance[i, k])
+                           for i, k in zip(*np.nonzero(clr.distance <= 0.0))}
+        self.contact = None
+        self._scene_events.append(("contact_ack", c.link, c.obstacle))
+        return True
