@@ -27,6 +27,7 @@ from whap_console.core.robot_model import RobotModel  # noqa: E402
 from whap_console.core.sensor_skin import load_skin  # noqa: E402
 from whap_console.io.scenario import Scenario, load_scenario, same_scene, scenario_to_toml  # noqa: E402
 from whap_console.sim.scenes import FIG6_SENSORS, default_obstacles  # noqa: E402
+from whap_console.core.strategies.registry import DEFAULT_STRATEGY  # noqa: E402
 from whap_console.sim.simulation import SimConfig  # noqa: E402
 
 S45 = math.sqrt(0.5)
@@ -70,7 +71,7 @@ def both_sides_forearm() -> tuple[Scenario, str]:
         description=("Two horizontal 60 mm pipes across the top of the forearm, one 120 mm from its inner "
                      "face and one 120 mm from its outer face: a corridor. Motion toward either pipe is filtered (each face's sensors limit the "
                      "joints that drive them toward their pipe) while motion along the corridor stays free."),
-        config=SimConfig(noise_rms=0.003, seed=0, strategy="whap"),
+        config=SimConfig(noise_rms=0.003, seed=0, strategy=DEFAULT_STRATEGY),
         obstacles=[inner, outer], start_pose=robot.home, start_pose_name="home")
     return sc, "Pipe poses computed from the skin's sensor poses at home by scripts/generate_scenarios.py."
 
@@ -97,7 +98,7 @@ def hazardous_waste_cell() -> tuple[Scenario, str]:
         description=("A remote waste-handling cell as in §1 of the paper: drums (one tipped over), process "
                      "pipes, a wall and a work table with a waste container, around the PUMA at home. Nothing "
                      "touches the arm at the start pose; everything is 0.15-0.45 m from it, within its reach."),
-        config=SimConfig(noise_rms=0.003, seed=0, strategy="whap", command_delay=0.028),
+        config=SimConfig(noise_rms=0.003, seed=0, strategy=DEFAULT_STRATEGY, command_delay=0.028),
         obstacles=obstacles, start_pose=robot.home, start_pose_name="home"),
         "Laid out by hand in round numbers (sizes [m]); command_delay = 28 ms as the paper's SLAVE link.")
 

@@ -2,7 +2,8 @@
 
 readings ``c`` + joint positions ``q`` + operator twist ``x_e``
 → kinematics (pinocchio FK + Jacobians) → ``q̇_r = J_e⁻¹ x_e`` (Eq. 4, damped near singularities)
-→ sensor Jacobian ``J = J_cl J_ql`` (Eq. 15–16) → strategy (WHAP filter Eq. 10–14 by default) → ``q̇_f``.
+→ sensor Jacobian ``J = J_cl J_ql`` (Eq. 15–16) → strategy (by default ``whap_hold``: the WHAP filter Eq. 10–14
+with the held command tracked within its bounds; ``whap`` is Eq. 14 alone) → ``q̇_f``.
 
 Nothing here reads ground truth: the controller only knows its joints and its sensors.
 """
@@ -16,7 +17,7 @@ import numpy as np
 from whap_console.core.differential_ik import IkResult, limit_joint_velocity, reference_joint_velocity
 from whap_console.core.sensor_jacobian import SensorJacobian
 from whap_console.core.strategies.base import ControlContext, StrategyOutput
-from whap_console.core.strategies.registry import make_strategy
+from whap_console.core.strategies.registry import DEFAULT_STRATEGY, make_strategy
 
 
 @dataclass
@@ -57,7 +58,7 @@ class Controller:
         twist_frame: ``"world"`` or ``"tool"``.
     """
 
-    def __init__(self, robot, skin, calibration, strategy="whap", dt: float = 0.01, twist_frame: str = "world"):
+    def __init__(self, robot, skin, calibration, strategy=DEFAULT_STRATEGY, dt: float = 0.01, twist_frame: str = "world"):
         skin.check_links(robot)
         self.robot = robot
         self.skin = skin
@@ -94,7 +95,7 @@ class Controller:
                              d_max=self.calibration.d_max,
                              distance_estimate=self.calibration.distance_estimate(readings),
                              normal_in_world=normals, valid=valid, dt=self.dt, qd_max=robot.qd_max,
-                             q_lower=robot.q_lower, q_upper=robot.q_upper)
+                             q_lower=robot.q_lower, q_upper=robot.q_upper, limited=ik.limited_joints)
         if getattr(self.strategy, "needs_tangential_jacobian", False):
             ctx.tangential_jacobian = self.sensor_jacobian.compute_tangential(robot, self._J_tangential)
         out: StrategyOutput = self.strategy(ctx)

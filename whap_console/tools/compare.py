@@ -39,6 +39,7 @@ import numpy as np
 
 from whap_console.core.obstacles import Obstacle
 from whap_console.core.paths import PUMA560_RAIL_URDF, output_directory
+from whap_console.core.strategies.hold import COS_FULL, direction_factor
 from whap_console.core.strategies.registry import strategy_names
 from whap_console.sim.scenes import FIG6_SENSORS, fig6_pipe, pipe_facing_sensors, waist_rotation_twist
 from whap_console.sim.simulation import SimConfig, Simulation
@@ -246,3 +247,233 @@ def run_compare(out_dir: Path, strategies: list[str] | None = None,
     if progress:
         progress(f"wrote {out_dir / 'compare.csv'} and {out_dir / 'compare.md'}")
     return rows
+
+
+# --- the hold_* family: a held command comes to rest and stays there ------------------------------------------
+#
+# Every scene (the default console scene and every shipped scenario) × every named pose × each of the 12 signed
+# twist axes (vx … ωz, ±) in the world and in the tool frame, held at full slider deflection (the console's
+# v_max = 0.25 m/s, ω_max = 0.5 rad/s) for 20 s of simulated time. Per case: the protective stop's contact (link,
+# obstacle) if any, the worst ground-truth clearance of the sensed links (2, 3) and of all links, and how the arm
+# ends. Over the last 2 s it must be
+#   * at rest: every joint's mean |q̇| < 1e-3 rad/s (a mean, because 3 mV of sensor noise lets a joint stopped at
+#     d_min twitch by single steps), or
+#   * moving away: the true clearance larger at the end of the window than at its start, or
+#   * executing the command: the tool's twist J_e q̇ within ~46° of the commanded one throughout the window (the
+#     weighted cosine κ ≥ COS_FULL of strategies.hold; e.g. sliding along an obstacle, spinning about the
+#     tool axis at qr) — motion the operator asked for, not a remnant of a blocked one (the wind-up of issue 12
+#     rotated the wrist for a commanded translation: κ ≈ 0), or
+#   * in free space: true clearance ≥ d_max throughout (nothing near).
+# A latched contact is at rest by construction. Acceptance: no contact on a sensed link, and settled.
+
+HOLD_SECONDS = 20.0  #: [s] simulated time each command is held
+HOLD_SETTLE = 2.0  #: [s] every joint at rest or moving away this long before the end
+REST_SPEED = 1e-3  #: [rad/s] "at rest"
+HOLD_V_MAX, HOLD_W_MAX = 0.25, 0.5  #: full slider deflection [m/s], [rad/s] (console defaults, sim.loop.OperatorState)
+SENSED_LINKS = ("link2", "link3")  #: the links the paper's skin covers
+HOLD_AXES = ("vx", "vy", "vz", "wx", "wy", "wz")
+HOLD_POSES = ("qz", "qr", "qs", "qn", "home")
+HOLD_FRAMES = ("world", "tool")
+HOLD_METRICS = ["scene", "pose", "frame", "axis", "strategy", "start_clearance_mm", "min_clearance_mm",
+                "min_sensed_clearance_mm", "contact_link", "contact_obstacle", "contact_t", "contact_cause",
+                "end_state", "end_mean_qd_max", "settled", "passed"]
+
+
+def hold_scene_names() -> list[str]:
+    from whap_console.io.scenario import shipped_scenarios
+
+    return ["default"] + [p.stem for p in shipped_scenarios()]
+
+
+def hold_simulation(scene: str, strategy: str) -> Simulation:
+    """The simulation of ``scene`` (``"default"`` = :meth:`Simulation.default`, else a shipped scenario's stem)
+    with ``strategy``."""
+    if scene == "default":
+        return Simulation.default(strategy=strategy)
+    from whap_console.io.scenario import build_simulation, load_scenario, shipped_scenarios
+
+    paths = {p.stem: p for p in shipped_scenarios()}
+    if scene not in paths:
+        from whap_console.core.errors import ConfigError
+
+        raise ConfigError(None, "scene", f"unknown scene '{scene}'", " | ".join(hold_scene_names()))
+    sc = load_scenario(paths[scene])
+    sc.config.strategy = strategy
+    return build_simulation(sc)
+
+
+def hold_twist(axis: str, sign: int) -> np.ndarray:
+    """``(6,)`` full deflection of one slider: ``sign`` · v_max on a linear axis, · ω_max on an angular one."""
+    k = HOLD_AXES.index(axis)
+    tw = np.zeros(6)
+    tw[k] = sign * (HOLD_V_MAX if k < 3 else HOLD_W_MAX)
+    return tw
+
+
+def _contact_cause(sim: Simulation, snap, link: str) -> str:
+    """Why a sensed link touched: what its sensors estimated at the contact (the controller's view)."""
+    idx = [i for i, l in enumerate(sim.skin.link_names) if l == link]
+    if not idx:
+        return "bare link (no sensors)"
+    est = np.asarray(snap.distance_estimate)[idx]
+    i = idx[int(np.argmin(est))]
+    d_min = sim.calibration.d_min
+    kind = "sensing" if est.min() > d_min else "filter"
+    return (f"{kind}: nearest estimate {sim.skin.names[i]} {est.min() * 1000:.0f} mm "
+            f"({'above' if est.min() > d_min else 'at or below'} d_min {d_min * 1000:.0f} mm) at contact")
+
+
+def _tracking_cos(sim: Simulation, snap, twist: np.ndarray) -> float:
+    """κ of the executed tool twist ``J_e q̇_applied`` against the command (1 when nothing moves)."""
+    sim.robot.update(snap.q)
+    jac = sim.robot.ee_jacobian(sim.config.twist_frame)
+    if float(np.max(np.abs(snap.qd_applied))) < REST_SPEED:
+        return 1.0
+    return direction_factor(jac, twist, snap.qd_applied)[1]
+
+
+def run_hold_case(sim: Simulation, scene: str, pose: str, frame: str, axis: str, sign: int,
+                  seconds: float = HOLD_SECONDS, twist: np.ndarray | None = None) -> dict:
+    """One held command on ``sim`` (reset to ``pose`` with seed 0). ``twist`` overrides the axis's twist."""
+    q0 = sim.robot.named_poses[pose]
+    sim.reset(q0, seed=0)
+    sim.set_twist_frame(frame)
+    tw = hold_twist(axis, sign) if twist is None else np.asarray(twist, float)
+    rows = [sim.clearance_model.links.index(l) for l in SENSED_LINKS if l in sim.clearance_model.links]
+    start = sim.clearance_model.compute(sim.q)
+    clr0 = start.minimum()
+    res = {"scene": scene, "pose": pose, "frame": frame, "axis": f"{axis}{'+' if sign > 0 else '-'}",
+           "strategy": sim.config.strategy, "start_clearance_mm": clr0 * 1000, "min_clearance_mm": clr0 * 1000,
+           "min_sensed_clearance_mm": float(start.distance[rows].min()) * 1000 if start.distance.size else np.inf,
+           "contact_link": None, "contact_obstacle": None, "contact_t": None, "contact_cause": None,
+           "end_state": None, "end_mean_qd_max": 0.0, "settled": True, "passed": True}
+    if clr0 <= 0.0:
+        res.update(contact_link="(start)", contact_cause="touching at the start pose: case skipped",
+                   end_state="skipped")
+        return res
+    steps = int(round(seconds / sim.config.dt))
+    window = int(round(HOLD_SETTLE / sim.config.dt))
+    lo, lo_sensed = clr0, res["min_sensed_clearance_mm"] / 1000
+    clr_hist, qd_hist, kappa_hist = [], [], []
+    for k in range(steps):
+        snap = sim.step(tw)
+        if k >= steps - window:
+            kappa_hist.append(_tracking_cos(sim, snap, tw))
+        lo = min(lo, snap.clearance)
+        if rows:
+            lo_sensed = min(lo_sensed, float(np.min(snap.clearance_by_link[rows])))
+        clr_hist.append(snap.clearance)
+        qd_hist.append(np.abs(snap.qd_applied))
+        if snap.contact is not None:  # the protective stop: latched, the arm stays where it is (at rest)
+            res.update(contact_link=snap.contact.link, contact_obstacle=snap.contact.obstacle,
+                       contact_t=snap.contact.t, contact_cause=_contact_cause(sim, snap, snap.contact.link))
+            break
+    res.update(min_clearance_mm=lo * 1000, min_sensed_clearance_mm=lo_sensed * 1000)
+    if res["contact_link"] is not None:
+        res["end_state"] = "stopped (contact)"
+    else:
+        c = np.array(clr_hist[-window:])
+        mean_qd = np.mean(np.array(qd_hist[-window:]), axis=0)
+        res["end_mean_qd_max"] = float(mean_qd.max())
+        if mean_qd.max() < REST_SPEED:
+            res["end_state"] = "rest"
+        elif c[-1] > c[0]:
+            res["end_state"] = "away"
+        elif kappa_hist and min(kappa_hist) >= COS_FULL:
+            res["end_state"] = "executing the command"
+        elif c.min() >= sim.calibration.d_max:
+            res["end_state"] = "free"
+        else:
+            res["end_state"] = "moving near an obstacle"
+    res["settled"] = res["end_state"] in ("rest", "away", "executing the command", "free", "stopped (contact)")
+    res["passed"] = bool(res["settled"] and res["contact_link"] not in SENSED_LINKS)
+    return res
+
+
+def hold_cases(scenes=None, poses=HOLD_POSES, frames=HOLD_FRAMES, axes=HOLD_AXES):
+    """Every (scene, pose, frame, axis, sign) of the family, in a fixed order."""
+    for scene in scenes or hold_scene_names():
+        for pose in poses:
+            for frame in frames:
+                for axis in axes:
+                    for sign in (1, -1):
+                        yield scene, pose, frame, axis, sign
+
+
+def run_hold(out_dir: Path | None = None, strategies: list[str] | None = None, scenes=None, poses=HOLD_POSES,
+             frames=HOLD_FRAMES, axes=HOLD_AXES, seconds: float = HOLD_SECONDS,
+             progress: Callable[[str], None] | None = print) -> list[dict]:
+    """The ``hold_*`` family; writes ``hold.csv``, ``hold.json`` and ``hold.md`` (summary first) to ``out_dir``."""
+    from whap_console.core.strategies.registry import DEFAULT_STRATEGY
+
+    strategies = strategies or [DEFAULT_STRATEGY]
+    rows: list[dict] = []
+    sims: dict[tuple[str, str], Simulation] = {}
+    for scene, pose, frame, axis, sign in hold_cases(scenes, poses, frames, axes):
+        for strategy in strategies:
+            sim = sims.get((scene, strategy))
+            if sim is None:
+                sim = sims[(scene, strategy)] = hold_simulation(scene, strategy)
+            r = run_hold_case(sim, scene, pose, frame, axis, sign, seconds)
+            rows.append(r)
+            if progress and (not r["passed"] or r["contact_link"]):
+                progress(f"hold_{scene}_{pose}_{frame}_{r['axis']} {strategy}: contact {r['contact_link']} "
+                         f"{r['contact_obstacle']} end {r['end_state']} (mean |q̇| {r['end_mean_qd_max']:.2g})")
+    if out_dir is not None:
+        write_hold_report(rows, out_dir)
+        if progress:
+            progress(f"wrote {Path(out_dir) / 'hold.md'}")
+    return rows
+
+
+def hold_summary(rows: list[dict]) -> dict:
+    """Counts per strategy: cases, contacts by link, unsettled cases, worst clearances [mm]."""
+    out: dict = {}
+    for r in rows:
+        s = out.setdefault(r["strategy"], {"cases": 0, "skipped": 0, "contacts_by_link": {}, "unsettled": 0,
+                                           "failed": 0, "worst_sensed_clearance_mm": np.inf,
+                                           "worst_clearance_mm": np.inf})
+        s["cases"] += 1
+        if r["contact_link"] == "(start)":
+            s["skipped"] += 1
+            continue
+        if r["contact_link"]:
+            s["contacts_by_link"][r["contact_link"]] = s["contacts_by_link"].get(r["contact_link"], 0) + 1
+        s["unsettled"] += 0 if r["settled"] else 1
+        s["failed"] += 0 if r["passed"] else 1
+        s["worst_sensed_clearance_mm"] = min(s["worst_sensed_clearance_mm"], r["min_sensed_clearance_mm"])
+        s["worst_clearance_mm"] = min(s["worst_clearance_mm"], r["min_clearance_mm"])
+    return out
+
+
+def write_hold_report(rows: list[dict], out_dir) -> None:
+    out_dir = output_directory(out_dir)
+    with open(out_dir / "hold.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=HOLD_METRICS)
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: ("" if r[k] is None else r[k]) for k in HOLD_METRICS})
+    summary = hold_summary(rows)
+    (out_dir / "hold.json").write_text(json.dumps({"summary": summary, "cases": rows}, indent=2, default=float))
+    lines = ["# Hold the line: held commands (`hold_*`)", "",
+             f"Each case holds one slider at full deflection ({HOLD_V_MAX} m/s or {HOLD_W_MAX} rad/s) for "
+             f"{HOLD_SECONDS:.0f} s of simulated time. Passed: no contact on a sensed link ({', '.join(SENSED_LINKS)}) "
+             f"and, over the last {HOLD_SETTLE:.0f} s, the arm at rest (every joint's mean |q̇| < {REST_SPEED} rad/s), "
+             "moving away (true clearance growing) or in free space (true clearance ≥ d_max). A contact is the "
+             "protective stop (latched, at rest).", "",
+             "| strategy | cases | skipped (touching at start) | contacts by link | unsettled | failed | "
+             "worst clearance, sensed links [mm] | worst clearance, all links [mm] |", "|---|---|---|---|---|---|---|---|"]
+    for name, s in summary.items():
+        by_link = ", ".join(f"{k} {v}" for k, v in sorted(s["contacts_by_link"].items())) or "none"
+        lines.append(f"| {name} | {s['cases']} | {s['skipped']} | {by_link} | {s['unsettled']} | {s['failed']} | "
+                     f"{s['worst_sensed_clearance_mm']:.1f} | {s['worst_clearance_mm']:.1f} |")
+    listed = [r for r in rows if (r["contact_link"] and r["contact_link"] != "(start)") or not r["settled"]]
+    if listed:
+        lines += ["", "## Cases with a contact or not settled", "",
+                  "| case | strategy | contact | at [s] | cause | end | passed |", "|---|---|---|---|---|---|---|"]
+        for r in listed:
+            contact = f"{r['contact_link']} ↔ {r['contact_obstacle']}" if r["contact_link"] else "–"
+            t = f"{r['contact_t']:.2f}" if r["contact_t"] is not None else "–"
+            lines.append(f"| hold_{r['scene']}_{r['pose']}_{r['frame']}_{r['axis']} | {r['strategy']} | {contact} | "
+                         f"{t} | {r['contact_cause'] or '–'} | {r['end_state']} | {'yes' if r['passed'] else 'NO'} |")
+    (out_dir / "hold.md").write_text("\n".join(lines) + "\n")

@@ -32,8 +32,8 @@ START_GAP = 0.20  # [m]
 
 def fig6_scene(gap: float = START_GAP, **config):
     """A fresh :class:`Simulation` (tool-frame twists) at home with the pipe about ``gap`` [m] from the
-    Fig. 6 sensors."""
-    cfg = SimConfig(noise_rms=0.003, twist_frame="tool", **config)
+    Fig. 6 sensors; the paper's literal Eq. 14 (strategy ``whap``) unless ``config`` says otherwise."""
+    cfg = SimConfig(noise_rms=0.003, twist_frame="tool", **{"strategy": "whap", **config})
     sim = Simulation(cfg)
     sim.set_obstacles([fig6_pipe(sim.robot, sim.skin, gap, sim.config.d_min)])
     return sim

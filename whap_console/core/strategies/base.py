@@ -43,6 +43,8 @@ class ControlContext:
         tangential_jacobian: ``(m, 2, n)`` how each joint moves each sensor along two unit tangents of its
             face [m/s per rad/s] (:meth:`~whap_console.core.sensor_jacobian.SensorJacobian.compute_tangential`);
             computed only for a strategy whose ``needs_tangential_jacobian`` is True, else None.
+        limited: ``(n,)`` bool, True where the differential IK's joint-position clamp cut ``q̇_r`` (the joint is
+            at a limit), or None when unknown.
     """
 
     q: np.ndarray
@@ -63,6 +65,7 @@ class ControlContext:
     q_lower: np.ndarray | None = None
     q_upper: np.ndarray | None = None
     tangential_jacobian: np.ndarray | None = None
+    limited: np.ndarray | None = None
 
 
 @dataclass

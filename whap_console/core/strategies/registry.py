@@ -5,14 +5,20 @@ from __future__ import annotations
 from whap_console.core.errors import ConfigError
 from whap_console.core.strategies.base import Strategy
 from whap_console.core.strategies.edge_guard import WhapEdgeGuard
+from whap_console.core.strategies.hold import WhapHold
 from whap_console.core.strategies.ls_repulsion import LeastSquaresRepulsion
 from whap_console.core.strategies.passthrough import Passthrough
 from whap_console.core.strategies.qp_damper import QPVelocityDamper
 from whap_console.core.strategies.uniform_slowdown import UniformSlowdown
 from whap_console.core.strategies.whap import WhapEq8, WhapEq14, WhapEq17
 
+#: the strategy a simulation, scenario or console uses unless told otherwise
+DEFAULT_STRATEGY = "whap_hold"
+
 #: name -> (human label, factory taking (d_min, d_max))
 STRATEGIES: dict[str, tuple[str, object]] = {
+    "whap_hold": ("WHAP, held command tracked within Eq. 14's bounds (beyond the paper; default)",
+                  lambda d_min, d_max: WhapHold()),
     "whap": ("WHAP filter (Eq. 14)", lambda d_min, d_max: WhapEq14()),
     "whap_eq8": ("WHAP conservative (Eq. 8)", lambda d_min, d_max: WhapEq8()),
     "whap_eq17": ("WHAP weighted pseudo-inverse (Eq. 17)", lambda d_min, d_max: WhapEq17()),

@@ -1,0 +1,151 @@
+"""WHAP that holds the line: Eq. 14's per-joint limits, then the twist tracked within them — beyond the paper.
+
+Why: Eq. 14 (§4) treats each joint on its own. When it blocks one joint, the other joints keep executing their
+share of the reference solution ``q̇_r = J_e⁻¹ ẋ_e`` (Eq. 4) — including the parts that only compensated the
+blocked joint's motion. Traced on the default scene (world vy held toward the pipe): joint 1 rests at the pipe
+with filter value 0 while the wrist keeps counter-rotating for a rotation that no longer happens, winds up to
+its limit in ~4 s, the reference solution changes there, and the forearm is driven into the pipe.
+
+The rule (strategy ``whap_hold``, the default):
+
+1. Eq. 14 on ``q̇_r`` gives ``q̇_14`` ``(n,)``: per joint, at most what the paper allows, same sign as ``q̇_r``.
+   If the tool twist it executes, ``J_e q̇_14``, still goes the commanded way (κ ≥ κ_1, step 3), that is the
+   answer: Eq. 14 itself (the paper's slowdown, sliding and escape stay exactly as they are).
+2. Otherwise, if Eq. 14 (or the IK's joint-position clamp, ``ctx.limited``) cut anything, re-solve the operator's
+   twist within that box — a bounded least-squares problem in per-joint scale factors ``s`` ``(n,)``::
+
+       minimise ‖ L (J_e diag(q̇_14) s − ẋ_e) ‖²   subject to  0 ≤ s_j ≤ 1,      q̇ = diag(q̇_14) s
+
+   (``L = diag(1, 1, 1, ℓ, ℓ, ℓ)``, ℓ = :data:`ROTATION_LENGTH` [m] weighs a rotation error against a
+   translation error; scipy's ``lsq_linear``, bounded-variable least squares). Each joint keeps its
+   reference sign and never exceeds Eq. 14's speed, so nothing moves that the operator's reference and the
+   paper's filter did not allow — but a joint whose motion no longer serves the commanded twist (the wrist
+   compensating a blocked waist) is reduced with it.
+3. Task-space check: the executed twist ``ẋ_f = J_e q̇`` must go the commanded way. With
+   ``κ = ⟨Lẋ_f, Lẋ_e⟩ / (‖Lẋ_f‖ ‖Lẋ_e‖)`` the result is scaled by ``clip((κ − κ_0)/(κ_1 − κ_0), 0, 1)``
+   (κ_0 = :data:`COS_STOP`, κ_1 = :data:`COS_FULL`): motion that has drifted far from the command's
+   direction (what is left of a blocked command) stops, motion close to it (sliding along an obstacle, the
+   free part of a diagonal command) continues. The check also applies when nothing was cut: near a singularity
+   the damped inverse of Eq. 4 can drift the arm in a direction the operator did not command (traced: at
+   qz with a tool-frame vz held, the arm stretches to qr and then turns the waist at 0.01 rad/s toward the
+   pipe, 63 mm away and unsensed); away from singularities and limits ``J_e q̇_r = ẋ_e`` and κ = 1.
+4. No sensor may approach faster than under Eq. 14's own answer: a joint reduced in step 2 may have been
+   moving a sensor *away*, so for every trusted sensor nearer than ``d_max`` (``e_ic > 0``) the result is
+   scaled down (one factor for all joints, keeping the direction) until ``J_i q̇_f ≤ max(J_i q̇_14, 0)``.
+
+What it keeps of the paper: wherever Eq. 14's answer still executes the commanded direction (κ ≥ κ_1) it *is*
+the answer, bit for bit — nothing near (``q̇_f = q̇_r``), the Fig. 6 waist approach (one joint filtered, κ = 1),
+sliding along an obstacle, escaping; ``q̇_r = 0`` gives ``q̇_f = 0`` (the box is ``{0}``: no repulsion). Where it
+departs: Eq. 14 is "a solution which considers each joint independently" (§4); when its answer has drifted
+from the command (κ < κ_1) this one couples the joints through the commanded twist and may slow or stop a
+joint Eq. 14 left free. The literal Eq. 14 stays available as strategy ``whap``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.optimize import lsq_linear
+
+from whap_console.core.strategies.base import ControlContext, StrategyOutput
+from whap_console.core.strategies.whap import _output
+from whap_console.core.whap_filter import _gains, whap_filter_eq14
+
+ROTATION_LENGTH = 0.5  #: [m] ℓ: 1 rad/s of rotation error weighs as 0.5 m/s of translation error (v_max/ω_max)
+COS_STOP = 0.4  #: κ_0: executed twist ~66° or more off the command → stop
+COS_FULL = 0.7  #: κ_1: within ~46° → full speed (linear ramp between)
+_TINY = 1e-12
+
+
+def track_within_box(jacobian_ee: np.ndarray, twist: np.ndarray, qd_box: np.ndarray,
+                     rotation_length: float = ROTATION_LENGTH) -> np.ndarray:
+    """Step 2: ``(n,)`` joint velocity ``diag(q̇_box) s`` with ``s ∈ [0, 1]ⁿ`` minimising the weighted twist error.
+
+    Args:
+        jacobian_ee: ``(6, n)`` ``J_e`` in the twist's frame. twist: ``(6,)`` ``ẋ_e`` [m/s, rad/s].
+        qd_box: ``(n,)`` the per-joint bound [rad/s] (each joint between 0 and its value).
+    """
+    qd_box = np.asarray(qd_box, float)
+    active = np.abs(qd_box) > _TINY
+    out = np.zeros_like(qd_box)
+    if not active.any():
+        return out
+    w = np.array([1.0, 1.0, 1.0, rotation_length, rotation_length, rotation_length])[: jacobian_ee.shape[0]]
+    A = (w[:, None] * jacobian_ee[:, active]) * qd_box[active][None, :]
+    b = w * np.asarray(twist, float)
+    if not np.any(np.abs(b) > _TINY):
+        return out
+    res = lsq_linear(A, b, bounds=(0.0, 1.0), method="bvls", tol=1e-12)
+    x = np.clip(res.x, 0.0, 1.0)
+    x = np.where(x > 1.0 - 1e-12, 1.0, np.where(x < 1e-12, 0.0, x))  # round-off of an active bound: exactly on it
+    out[active] = qd_box[active] * x
+    return out
+
+
+def direction_factor(jacobian_ee: np.ndarray, twist: np.ndarray, qd: np.ndarray,
+                     rotation_length: float = ROTATION_LENGTH, cos_stop: float = COS_STOP,
+                     cos_full: float = COS_FULL) -> tuple[float, float]:
+    """Step 3: ``(factor in [0, 1], κ)`` for the executed twist ``J_e q̇`` against the command ``ẋ_e``."""
+    w = np.array([1.0, 1.0, 1.0, rotation_length, rotation_length, rotation_length])[: jacobian_ee.shape[0]]
+    done = w * (jacobian_ee @ qd)
+    want = w * np.asarray(twist, float)
+    nd, nw = float(np.linalg.norm(done)), float(np.linalg.norm(want))
+    if nd <= _TINY or nw <= _TINY:
+        return (1.0 if nd <= _TINY else 0.0), 1.0
+    kappa = float(done @ want) / (nd * nw)
+    return float(np.clip((kappa - cos_stop) / (cos_full - cos_stop), 0.0, 1.0)), kappa
+
+
+def approach_scale(sensor_jacobian: np.ndarray, e_c: np.ndarray, qd_eq14: np.ndarray, qd: np.ndarray) -> float:
+    """Step 4: the largest ``t ∈ [0, 1]`` with ``J_i (t q̇) ≤ max(J_i q̇_14, 0)`` for every row with ``e_ic > 0``.
+
+    Args:
+        sensor_jacobian: ``(m, n)`` ``J`` (Eq. 15). e_c: ``(m,)`` sensor errors [V] (0 = beyond d_max or invalid).
+        qd_eq14, qd: ``(n,)`` [rad/s].
+    """
+    rows = e_c > 0.0
+    if not rows.any():
+        return 1.0
+    J = sensor_jacobian[rows]
+    z = J @ qd
+    allowed = np.maximum(J @ qd_eq14, 0.0)
+    over = z > allowed + 1e-12
+    if not over.any():
+        return 1.0
+    return float(np.clip(np.min(allowed[over] / z[over]), 0.0, 1.0))
+
+
+class WhapHold:
+    """Eq. 14, then the commanded twist tracked within Eq. 14's per-joint bounds (module docstring)."""
+
+    name = "whap_hold"
+    label = "WHAP, held command tracked within Eq. 14's bounds (beyond the paper)"
+
+    def __init__(self, rotation_length: float = ROTATION_LENGTH, cos_stop: float = COS_STOP,
+                 cos_full: float = COS_FULL):
+        self.rotation_length = float(rotation_length)
+        self.cos_stop = float(cos_stop)
+        self.cos_full = float(cos_full)
+
+    def __call__(self, ctx: ControlContext) -> StrategyOutput:
+        valid = None if bool(ctx.valid.all()) else ctx.valid
+        first = whap_filter_eq14(ctx.sensor_jacobian, ctx.readings, ctx.c_max, ctx.c_min, ctx.qd_ref, valid,
+                                 check=False)
+        qd14 = first.qd_filtered
+        limited = ctx.limited is not None and bool(np.any(ctx.limited))
+        cut = limited or not np.array_equal(qd14, ctx.qd_ref)
+        factor, kappa = direction_factor(ctx.jacobian_ee, ctx.twist, qd14, self.rotation_length, self.cos_stop,
+                                         self.cos_full)
+        if kappa >= self.cos_full:  # Eq. 14's answer still goes the commanded way: it is the answer
+            return _output(first, {"direction_cos": kappa})
+        qd = track_within_box(ctx.jacobian_ee, ctx.twist, qd14, self.rotation_length) if cut else qd14
+        if cut:
+            factor, kappa = direction_factor(ctx.jacobian_ee, ctx.twist, qd, self.rotation_length, self.cos_stop,
+                                             self.cos_full)
+        qd_f = qd * factor
+        guard = approach_scale(ctx.sensor_jacobian, first.e_c, qd14, qd_f)
+        qd_f = qd_f * guard
+        out = _output(first, {"qd_eq14": qd14, "direction_cos": kappa, "direction_factor": factor,
+                              "approach_scale": guard})
+        out.qd_filtered = qd_f
+        out.gain_pos, out.gain_neg = _gains(ctx.qd_ref, qd_f)  # Fig. 6b's filter value q̇_f/q̇_r, as Eq. 14's
+        return out
