@@ -72,6 +72,10 @@ def build_parser() -> argparse.ArgumentParser:
     cmp_ = sub.add_parser("compare", help="compare avoidance strategies on scripted scenarios")
     cmp_.add_argument("--out", type=Path, required=True)
     cmp_.add_argument("--strategies", default=None, help="comma-separated subset")
+    cmp_.add_argument("--family", choices=("scripted", "hold"), default="scripted",
+                      help="scripted scenarios (default), or hold_*: every scene x named pose x twist axis held 20 s")
+    cmp_.add_argument("--scenes", default=None, help="hold family: comma-separated scenes (default: all)")
+    cmp_.add_argument("--poses", default=None, help="hold family: comma-separated named poses (default: all)")
 
     s = sub.add_parser("stress", help="randomised safety campaign")
     s.add_argument("--episodes", type=_positive_int, required=True)
@@ -149,6 +153,12 @@ def _dispatch(args) -> int:
         from whap_console.tools.compare import run_compare
 
         strategies = args.strategies.split(",") if args.strategies else None
+        if args.family == "hold":
+            from whap_console.tools.compare import HOLD_POSES, run_hold
+
+            run_hold(args.out, strategies=strategies, scenes=args.scenes.split(",") if args.scenes else None,
+                     poses=tuple(args.poses.split(",")) if args.poses else HOLD_POSES)
+            return 0
         run_compare(args.out, strategies=strategies)
         return 0
     if cmd == "stress":

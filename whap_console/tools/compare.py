@@ -22,8 +22,12 @@ Metrics per scenario and strategy: ``rest_clearance_mm`` and ``min_clearance_mm`
 ``contact`` (min clearance ≤ 0), ``peak_decel_m_s2`` and ``peak_jerk_m_s3`` of the tool speed,
 ``escape_speed_ratio`` (achieved / commanded tool speed while escaping), ``tangential_speed_ratio``
 (achieved / commanded tool speed while sliding), ``drift_mm`` (tool displacement under zero command),
-``twist_tracking_error`` (mean ‖J_e q̇ − x_e‖/‖x_e‖ over the run, redundant scenario) and
-``step_median_us`` (the controller's step, measured inside the same run).
+``twist_tracking_error`` (mean ‖J_e q̇ − x_e‖/‖x_e‖ over the run, redundant scenario),
+``step_median_us`` (the controller's step, measured inside the same run) and ``stopped_by`` (the protective
+stop's contact, link ↔ obstacle: the simulation latches a contact and the arm does not move after it).
+
+The ``hold_*`` family (:func:`run_hold`, ``whap-console compare --family hold``): every scene × named pose × signed
+twist axis × frame held at full slider deflection for 20 s; see the section below.
 """
 
 from __future__ import annotations
@@ -46,7 +50,8 @@ from whap_console.sim.simulation import SimConfig, Simulation
 
 SPEED = 0.5  # [m/s]
 METRICS = ["rest_clearance_mm", "min_clearance_mm", "contact", "peak_decel_m_s2", "peak_jerk_m_s3",
-           "escape_speed_ratio", "tangential_speed_ratio", "drift_mm", "twist_tracking_error", "step_median_us"]
+           "escape_speed_ratio", "tangential_speed_ratio", "drift_mm", "twist_tracking_error", "step_median_us",
+           "stopped_by"]
 
 
 @dataclass
@@ -163,10 +168,13 @@ def run_scenario(make: Callable[[str], ScenarioRun], strategy: str) -> dict:
     sim.robot.update(sim.q)
     tool = [sim.robot.tool_pose()[:3, 3].copy()]
     clear, track = [], []
+    stop = None
     cmd_speed = float(np.linalg.norm(run.twist[:3]))
     for _ in range(run.steps):
         snap = sim.step(run.twist)
         clear.append(snap.clearance)
+        if stop is None and snap.contact is not None:
+            stop = f"{snap.contact.link} ↔ {snap.contact.obstacle}"
         sim.robot.update(snap.q)
         tool.append(sim.robot.tool_pose()[:3, 3].copy())
         if run.kind == "redundant":
@@ -188,6 +196,7 @@ def run_scenario(make: Callable[[str], ScenarioRun], strategy: str) -> dict:
         "escape_speed_ratio": None, "tangential_speed_ratio": None, "drift_mm": None,
         "twist_tracking_error": None,
         "step_median_us": float(np.median(step_times) / 1000.0),
+        "stopped_by": stop,  # the protective stop's contact (link ↔ obstacle), None if there was none
     }
     if run.kind == "escape":
         res["escape_speed_ratio"] = float(np.mean(speed) / cmd_speed)
@@ -335,6 +344,10 @@ def _tracking_cos(sim: Simulation, snap, twist: np.ndarray) -> float:
 def run_hold_case(sim: Simulation, scene: str, pose: str, frame: str, axis: str, sign: int,
                   seconds: float = HOLD_SECONDS, twist: np.ndarray | None = None) -> dict:
     """One held command on ``sim`` (reset to ``pose`` with seed 0). ``twist`` overrides the axis's twist."""
+    if pose not in sim.robot.named_poses:
+        from whap_console.core.errors import ConfigError
+
+        raise ConfigError(None, "--poses", f"unknown pose '{pose}'", " | ".join(sim.robot.named_poses))
     q0 = sim.robot.named_poses[pose]
     sim.reset(q0, seed=0)
     sim.set_twist_frame(frame)

@@ -360,6 +360,8 @@ def run_episode(sim: Simulation, episode: Episode, strategy: str, steps: int = E
             contact = {"step": snap.step, "links": hit, "sensed": bool(any(l in sensed_links for l in hit)),
                        "unsensed": bool(any(l not in sensed_links for l in hit))}
             contact.update(_contact_location(sim, snap))
+            if snap.contact is not None:  # the simulation's protective stop (latched link and obstacle)
+                contact["stop"] = {"link": snap.contact.link, "obstacle": snap.contact.obstacle}
             break
     return {
         "seed": episode.seed, "index": episode.index, "strategy": strategy, "scenario": episode.scenario,

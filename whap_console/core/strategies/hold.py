@@ -23,7 +23,8 @@ The rule (strategy ``whap_hold``, the default):
    compensating a blocked waist) is reduced with it.
 3. Task-space check: the executed twist ``ẋ_f = J_e q̇`` must go the commanded way. With
    ``κ = ⟨Lẋ_f, Lẋ_e⟩ / (‖Lẋ_f‖ ‖Lẋ_e‖)`` the result is scaled by ``clip((κ − κ_0)/(κ_1 − κ_0), 0, 1)``
-   (κ_0 = :data:`COS_STOP`, κ_1 = :data:`COS_FULL`): motion that has drifted far from the command's
+   (κ_0 = :data:`COS_STOP`, κ_1 = :data:`COS_FULL`; below :data:`MIN_FACTOR` it is 0, so the arm stops in finite
+   time instead of creeping toward κ_0): motion that has drifted far from the command's
    direction (what is left of a blocked command) stops, motion close to it (sliding along an obstacle, the
    free part of a diagonal command) continues. The check also applies when nothing was cut: near a singularity
    the damped inverse of Eq. 4 can drift the arm in a direction the operator did not command (traced: at
@@ -53,6 +54,7 @@ from whap_console.core.whap_filter import _gains, whap_filter_eq14
 ROTATION_LENGTH = 0.5  #: [m] ℓ: 1 rad/s of rotation error weighs as 0.5 m/s of translation error (v_max/ω_max)
 COS_STOP = 0.4  #: κ_0: executed twist ~66° or more off the command → stop
 COS_FULL = 0.7  #: κ_1: within ~46° → full speed (linear ramp between)
+MIN_FACTOR = 0.1  #: a direction factor below this is 0: the ramp would otherwise creep toward κ_0 for ever
 _TINY = 1e-12
 
 
@@ -92,7 +94,8 @@ def direction_factor(jacobian_ee: np.ndarray, twist: np.ndarray, qd: np.ndarray,
     if nd <= _TINY or nw <= _TINY:
         return (1.0 if nd <= _TINY else 0.0), 1.0
     kappa = float(done @ want) / (nd * nw)
-    return float(np.clip((kappa - cos_stop) / (cos_full - cos_stop), 0.0, 1.0)), kappa
+    f = float(np.clip((kappa - cos_stop) / (cos_full - cos_stop), 0.0, 1.0))
+    return (f if f >= MIN_FACTOR else 0.0), kappa
 
 
 def approach_scale(sensor_jacobian: np.ndarray, e_c: np.ndarray, qd_eq14: np.ndarray, qd: np.ndarray) -> float:
