@@ -48,3 +48,14 @@ def test_the_full_hold_matrix(tmp_path):
     assert all(r["contact_cause"].startswith("sensing") for r in sensed), [r for r in sensed
                                                                             if not r["contact_cause"].startswith("sensing")]
     assert (tmp_path / "hold.md").is_file()
+
+
+def test_cli_hold_family_user_errors_are_one_line(tmp_path, capsys):
+    from whap_console.cli import main
+
+    assert main(["compare", "--family", "hold", "--scenes", "nowhere", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "unknown scene 'nowhere'" in err[0] and "default" in err[0]
+    assert main(["compare", "--family", "hold", "--scenes", "default", "--poses", "qx", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "unknown pose 'qx'" in err[0]
