@@ -49,6 +49,17 @@ def _add_console_args(p: argparse.ArgumentParser) -> None:
                    help="control rate [Hz] (default from scenario: 100)")
 
 
+def _add_backend_args(p: argparse.ArgumentParser, workers: bool = True) -> None:
+    """``--backend local|ray``, ``--ray-address`` and (for campaigns) ``--workers``."""
+    p.add_argument("--backend", choices=("local", "ray"), default="local",
+                   help="local process pool (default) or Ray (the optional extra whap-console[cluster])")
+    p.add_argument("--ray-address", default=None,
+                   help="Ray cluster to join ('auto': the running one; default: start a local Ray instance)")
+    if workers:
+        p.add_argument("--workers", type=_positive_int, default=None,
+                       help="worker processes / Ray actors (default: every core / every CPU of the cluster)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="whap-console", description=__doc__.splitlines()[0])
     _add_console_args(p)
@@ -72,10 +83,10 @@ def build_parser() -> argparse.ArgumentParser:
     cmp_ = sub.add_parser("compare", help="compare avoidance strategies on scripted scenarios")
     cmp_.add_argument("--out", type=Path, required=True)
     cmp_.add_argument("--strategies", default=None, help="comma-separated subset")
+    _add_backend_args(cmp_)
 
     s = sub.add_parser("stress", help="randomised safety campaign")
     s.add_argument("--episodes", type=_positive_int, required=True)
-    s.add_argument("--workers", type=_positive_int, default=None)
     s.add_argument("--out", type=Path, required=True)
     s.add_argument("--strategies", default="whap")
     s.add_argument("--seed", type=int, default=0)
@@ -84,6 +95,21 @@ def build_parser() -> argparse.ArgumentParser:
                    help="sensor model: the fringing-field model, or the ideal range sensor (an oracle)")
     s.add_argument("--calibration", choices=("on_axis", "coverage"), default="on_axis",
                    help="the paper's on-axis calibration, or the coverage-aware one (stop over each sensor's cell)")
+    _add_backend_args(s)
+    s.add_argument("--resume", action="store_true",
+                   help="continue an interrupted campaign in --out (same arguments): compute only missing batches")
+    s.add_argument("--batch-size", type=_positive_int, default=None, help="episodes per work unit (default 10)")
+
+    sw = sub.add_parser("sweep", help="one stress campaign per point of a TOML parameter grid, one combined table")
+    sw.add_argument("--grid", type=Path, required=True, help="grid TOML file (see assets/sweeps/)")
+    sw.add_argument("--out", type=Path, required=True, help="output directory")
+    sw.add_argument("--episodes", type=_positive_int, default=None, help="episodes per point (overrides the file)")
+    _add_backend_args(sw)
+    sw.add_argument("--resume", action="store_true", help="continue an interrupted sweep in --out")
+
+    ex = sub.add_parser("export", help="convert a recording for other tools (MCAP: Foxglove, PlotJuggler)")
+    ex.add_argument("file", type=Path, help="recording (.whaprec)")
+    ex.add_argument("--mcap", type=Path, required=True, help="output MCAP file")
 
     v = sub.add_parser("validate", help="check a scenario file")
     v.add_argument("file", type=Path)
@@ -103,6 +129,7 @@ def build_parser() -> argparse.ArgumentParser:
     cv.add_argument("--grid", type=_positive_float, default=0.005, help="sampling pitch on each face [m] (0.005)")
     cv.add_argument("--kinds", default=None, help="comma-separated obstacle kinds (default: all)")
     cv.add_argument("--out", type=Path, required=True, help="output directory")
+    _add_backend_args(cv)
     return p
 
 
@@ -149,13 +176,29 @@ def _dispatch(args) -> int:
         from whap_console.tools.compare import run_compare
 
         strategies = args.strategies.split(",") if args.strategies else None
-        run_compare(args.out, strategies=strategies)
+        run_compare(args.out, strategies=strategies, backend=args.backend,
+                    workers=args.workers or (1 if args.backend == "local" else None),
+                    ray_address=args.ray_address)
         return 0
     if cmd == "stress":
         from whap_console.tools.stress import run_stress
 
         run_stress(args.episodes, args.out, workers=args.workers, strategies=args.strategies.split(","),
-                   seed=args.seed, skin=args.skin, sensor=args.sensor, calibration=args.calibration)
+                   seed=args.seed, skin=args.skin, sensor=args.sensor, calibration=args.calibration,
+                   backend=args.backend, ray_address=args.ray_address, resume=args.resume,
+                   batch_size=args.batch_size)
+        return 0
+    if cmd == "sweep":
+        from whap_console.tools.sweep import run_sweep
+
+        run_sweep(args.grid, args.out, episodes=args.episodes, backend=args.backend, workers=args.workers,
+                  ray_address=args.ray_address, resume=args.resume)
+        return 0
+    if cmd == "export":
+        from whap_console.tools.export_mcap import export_mcap
+
+        path = export_mcap(args.file, args.mcap)
+        print(path)
         return 0
     if cmd == "validate":
         from whap_console.io.scenario import load_scenario
@@ -177,7 +220,8 @@ def _dispatch(args) -> int:
         from whap_console.tools.coverage import run_coverage
 
         run_coverage(args.skin, pose=args.pose, grid=args.grid, out_dir=args.out,
-                     kinds=args.kinds.split(",") if args.kinds else None)
+                     kinds=args.kinds.split(",") if args.kinds else None, backend=args.backend,
+                     workers=args.workers, ray_address=args.ray_address)
         return 0
     raise AssertionError(cmd)
 

@@ -209,9 +209,30 @@ def _fmt(v) -> str:
     return str(v)
 
 
+@dataclass
+class CompareJob:
+    """The comparison as a :mod:`~whap_console.tools.campaign` job: a unit is ``(scenario, strategy)``."""
+
+    def setup(self) -> None:
+        pass
+
+    def run(self, unit: tuple[str, str]) -> list[dict]:
+        name, strategy = unit
+        return [{"scenario": name, "strategy": strategy, **run_scenario(scenario_setups()[name], strategy)}]
+
+
 def run_compare(out_dir: Path, strategies: list[str] | None = None,
-                progress: Callable[[str], None] | None = print) -> list[dict]:
-    """Run every scenario × strategy; write ``compare.csv`` and ``compare.md``; return the rows."""
+                progress: Callable[[str], None] | None = print, backend: str = "local", workers: int | None = 1,
+                ray_address: str | None = None) -> list[dict]:
+    """Run every scenario × strategy; write ``compare.csv`` and ``compare.md``; return the rows.
+
+    ``backend`` / ``workers`` / ``ray_address``: where the (scenario, strategy) runs go
+    (:class:`~whap_console.tools.campaign.Backend`; default: one after the other in this process). Every
+    metric but ``step_median_us`` (a wall-clock measurement) is the same on every backend.
+    """
+    from whap_console.tools.campaign import Backend, run_units
+
+    where = Backend(backend, workers, ray_address).check()
     out_dir = output_directory(out_dir)
     strategies = strategies or strategy_names()
     for s in strategies:
@@ -219,14 +240,10 @@ def run_compare(out_dir: Path, strategies: list[str] | None = None,
             from whap_console.core.errors import ConfigError
 
             raise ConfigError(None, "--strategies", f"unknown strategy '{s}'", " | ".join(strategy_names()))
-    rows = []
     setups = scenario_setups()
-    for name, make in setups.items():
-        for strategy in strategies:
-            if progress:
-                progress(f"{name:20s} {strategy}")
-            res = run_scenario(make, strategy)
-            rows.append({"scenario": name, "strategy": strategy, **res})
+    units = [(name, strategy) for name in setups for strategy in strategies]
+    groups, _ = run_units(CompareJob(), units, where, label="compare", progress=progress is not None)
+    rows = [r for g in groups for r in g]
     with open(out_dir / "compare.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=["scenario", "strategy"] + METRICS)
         w.writeheader()

@@ -276,7 +276,43 @@ def _checked_arguments(sim, pose, grid, kinds) -> tuple[str, np.ndarray, list[st
     return pose_name, q, kinds
 
 
-def coverage_map(sim, pose="home", grid: float = DEFAULT_GRID, kinds=None) -> dict:
+@dataclass
+class CoverageJob:
+    """The map's evaluations as a :mod:`~whap_console.tools.campaign` job: a unit is ``(face index, kind)``;
+    the worker rebuilds the simulation from ``config`` (a :class:`~whap_console.sim.simulation.SimConfig`, the
+    default sensor physics), puts the robot at ``q`` and evaluates that face's points (:func:`evaluate_points`).
+    Arrays travel as JSON lists (floats exact)."""
+
+    config: object
+    q: list
+    grid: float
+    _state: tuple | None = None
+
+    def __getstate__(self):
+        return {k: v for k, v in self.__dict__.items() if k != "_state"} | {"_state": None}
+
+    def setup(self) -> None:
+        from whap_console.sim.simulation import Simulation
+
+        sim = Simulation(self.config, obstacles=[])
+        sim.robot.update(np.asarray(self.q, dtype=float))
+        pos, nrm = sim.skin.world_poses(sim.robot)
+        self._state = (sim, find_faces(sim.skin, pos, nrm), _Evaluator(sim), {})
+
+    def run(self, unit: tuple[int, str]) -> list[dict]:
+        if self._state is None:
+            self.setup()
+        sim, faces, ev, worlds = self._state
+        fi, kind = unit
+        f = faces[fi]
+        if fi not in worlds:
+            uv_all, _, on_face, _ = face_region(f, float(self.grid), sim.clearance_model)
+            worlds[fi] = f.to_world(uv_all[on_face])
+        r = evaluate_points(sim, worlds[fi], f.normal, f.u, f.v, kind, evaluator=ev)
+        return [{"face": fi, "kind": kind, "vectorised": ev.vectorised, **{k: v.tolist() for k, v in r.items()}}]
+
+
+def coverage_map(sim, pose="home", grid: float = DEFAULT_GRID, kinds=None, backend=None) -> dict:
     """The coverage map of ``sim``'s skin at ``pose``.
 
     Args:
@@ -296,6 +332,10 @@ def coverage_map(sim, pose="home", grid: float = DEFAULT_GRID, kinds=None) -> di
         the JSON. Stats: ``points``, ``covered_fraction`` (area fraction: the grid cells are equal),
         ``blind_points``, ``min_stop_gap_mm`` / ``median_stop_gap_mm`` (over covered points),
         ``worst_estimate_at_contact_mm``, ``farthest_from_sensor_mm``.
+
+    ``backend``: a :class:`~whap_console.tools.campaign.Backend` to spread the (face, kind) evaluations over
+    workers (the simulation is rebuilt there from ``sim.config`` with the default sensor physics); None: in
+    this process. The map is the same either way, to the last bit.
     """
     t0 = time.perf_counter()
     pose_name, q, kinds = _checked_arguments(sim, pose, grid, kinds)
@@ -304,11 +344,26 @@ def coverage_map(sim, pose="home", grid: float = DEFAULT_GRID, kinds=None) -> di
     pos, nrm = sim.skin.world_poses(sim.robot)
     faces = find_faces(sim.skin, pos, nrm)
     ev = _Evaluator(sim)
+    remote: dict = {}
+    if backend is not None:
+        from whap_console.tools.campaign import run_units
+
+        units = [(fi, k) for fi in range(len(faces)) for k in kinds]
+        job = CoverageJob(sim.config, [float(x) for x in q], float(grid))
+        groups, _ = run_units(job, units, backend, label="coverage", progress=False)
+        for (unit, g) in zip(units, groups):
+            r = g[0]
+            remote[unit] = {"estimate_at_contact": np.array(r["estimate_at_contact"], dtype=float),
+                            "stop_gap": np.array(r["stop_gap"], dtype=float),
+                            "covered": np.array(r["covered"], dtype=bool),
+                            "monotone": np.array(r["monotone"], dtype=bool)}
+            if r["vectorised"] is not None:
+                ev.vectorised = bool(ev.vectorised is not False and r["vectorised"])
 
     face_reports = []
     pooled = {k: [] for k in kinds}
     nearest_all = []
-    for f in faces:
+    for fi, f in enumerate(faces):
         uv_all, shape, on_face, how = face_region(f, float(grid), sim.clearance_model)
         uv = uv_all[on_face]
         world = f.to_world(uv)
@@ -318,7 +373,7 @@ def coverage_map(sim, pose="home", grid: float = DEFAULT_GRID, kinds=None) -> di
                "on_face": on_face}
         stats = {}
         for k in kinds:
-            r = evaluate_points(sim, world, f.normal, f.u, f.v, k, evaluator=ev)
+            r = remote[(fi, k)] if remote else evaluate_points(sim, world, f.normal, f.u, f.v, k, evaluator=ev)
             pts[k] = r
             pooled[k].append(r)
             stats[k] = _stats(r["estimate_at_contact"], r["stop_gap"], r["covered"], nearest, r["monotone"])
@@ -476,15 +531,25 @@ def write_report(report: dict, out_dir) -> list[Path]:
 
 
 def run_coverage(skin=None, pose: str = "home", grid: float = DEFAULT_GRID, out_dir=".", kinds=None,
-                 progress=print) -> dict:
-    """The ``coverage`` sub-command: build the simulation (default PUMA 560 and skin, or ``skin``), map, write."""
+                 progress=print, backend: str | None = None, workers: int | None = None,
+                 ray_address: str | None = None) -> dict:
+    """The ``coverage`` sub-command: build the simulation (default PUMA 560 and skin, or ``skin``), map, write.
+
+    ``backend`` (``"local"`` | ``"ray"``), ``workers``, ``ray_address``: spread the (face, kind) evaluations
+    (:class:`~whap_console.tools.campaign.Backend`); ``backend=None``: in this process.
+    """
     from whap_console.sim.simulation import SimConfig, Simulation
 
+    where = None
+    if backend is not None:
+        from whap_console.tools.campaign import Backend
+
+        where = Backend(backend, workers, ray_address).check()
     cfg = SimConfig() if skin is None else SimConfig(skin=str(skin))
     sim = Simulation(cfg, obstacles=[])
     _checked_arguments(sim, pose, grid, kinds)
     output_directory(out_dir)  # fail before the work, not after it
-    report = coverage_map(sim, pose=pose, grid=grid, kinds=kinds)
+    report = coverage_map(sim, pose=pose, grid=grid, kinds=kinds, backend=where)
     paths = write_report(report, out_dir)
     if progress:
         progress(summary_table(report))

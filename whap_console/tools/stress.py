@@ -31,22 +31,26 @@ Operators (:data:`SCENARIOS`):
 
 Every episode is fully determined by ``(seed, index)`` (scene, start pose, operator and sensor-noise seed all
 come from ``numpy.random.default_rng([seed, index])``), so any reported contact can be replayed with
-:func:`replay_episode`. Episodes run in parallel over local cores (``multiprocessing``, spawn start method,
-one :class:`Simulation` per worker process reused across episodes) and the report does not depend on the
-number of workers.
+:func:`replay_episode`. Episodes run in batches of :data:`DEFAULT_BATCH` on the campaign engine
+(:mod:`whap_console.tools.campaign`): a local process pool (one :class:`Simulation` per worker, reused across
+episodes) or Ray (``backend="ray"``); each batch is written to ``DIR/parts`` as it completes, so a killed
+campaign restarted with ``resume=True`` (``--resume``) computes only the missing batches. The report depends
+on neither the backend, the number of workers nor a resume.
 
 Output: ``DIR/stress.json`` and ``DIR/stress.md`` — per strategy the episode count, contacts on sensed links
 and, separately, on unsensed ones (the wrist and link 1 carry no sensors in the paper: coverage holes), the
-minimum clearance, a breakdown by scenario and obstacle kind, and every contact's ``(seed, index)``.
+minimum clearance, a breakdown by scenario and obstacle kind, and every contact's ``(seed, index)``;
+``DIR/episodes.parquet`` — one row per episode and strategy (the :func:`run_episode` result, nested fields
+flattened to ``contact.step`` …; readable by pyarrow or pandas alone); ``DIR/run.json`` — how it ran
+(backend, workers, wall and compute time, overhead). The per-episode result is a dict: fields added to it
+later (e.g. by a new outcome measure) flow into the Parquet table as new columns without changes here.
 """
 
 from __future__ import annotations
 
 import json
 import math
-import multiprocessing as mp
 import os
-import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -242,14 +246,20 @@ def _draw(rng: np.random.Generator, robot, skin, scenario: str) -> tuple:
     return q0, obstacles, kinds, segments, skin.names[i], gap, details
 
 
-def generate_episode(seed: int, index: int, robot, skin, clearance_model) -> Episode:
+def generate_episode(seed: int, index: int, robot, skin, clearance_model,
+                     scenarios: tuple[str, ...] | None = None) -> Episode:
     """The scene, start pose and operator of episode ``(seed, index)`` (deterministic).
 
     Uses ``robot`` for the start pose placements and ``clearance_model`` (obstacles are set on it) to reject
-    scenes that start within :data:`START_CLEARANCE` of any link.
+    scenes that start within :data:`START_CLEARANCE` of any link. ``scenarios``: draw the operator from this
+    subset of :data:`SCENARIOS` only (their weights renormalised); None = all, with :data:`SCENARIO_WEIGHTS`.
     """
     rng = np.random.default_rng([int(seed), int(index)])
-    scenario = str(rng.choice(SCENARIOS, p=SCENARIO_WEIGHTS))
+    if scenarios is None:
+        scenario = str(rng.choice(SCENARIOS, p=SCENARIO_WEIGHTS))
+    else:
+        w = np.array([SCENARIO_WEIGHTS[SCENARIOS.index(x)] for x in scenarios])
+        scenario = str(rng.choice(list(scenarios), p=w / w.sum()))
     sim_seed = int(rng.integers(2**31))
     for attempt in range(50):
         q0, obstacles, kinds, segments, target, gap, details = _draw(rng, robot, skin, scenario)
@@ -310,8 +320,33 @@ class Operator:
 SENSORS = ("whap", "ideal")  #: the fringing-field model, or the ideal range sensor (the oracle)
 
 
+#: SimConfig fields a campaign (or a sweep's grid) may set: name -> what it is
+CONFIG_FIELDS = {"d_min": "stop distance [m]", "d_max": "slowdown start distance [m]",
+                 "noise_rms": "sensor noise [V]", "dt": "control and sensor period [s]",
+                 "command_delay": "command delay [s]"}
+
+
+def check_overrides(overrides: dict | None, source=None) -> dict:
+    """``overrides`` (SimConfig fields of :data:`CONFIG_FIELDS` -> numbers) checked, as a plain dict of floats."""
+    out = {}
+    for k, v in (overrides or {}).items():
+        if k not in CONFIG_FIELDS:
+            raise ConfigError(source, k, "not a campaign parameter", " | ".join(CONFIG_FIELDS))
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise ConfigError(source, k, f"got {v!r}", f"a number: {CONFIG_FIELDS[k]}")
+        out[k] = float(v)
+    cfg = SimConfig(**out)
+    cfg.validate(source)
+    return out
+
+
+def episode_steps(dt: float) -> int:
+    """Periods of one episode: :data:`EPISODE_STEPS` at the default 10 ms, the same 3 s at another ``dt`` [s]."""
+    return max(1, int(round(EPISODE_STEPS * 0.01 / dt)))
+
+
 def make_simulation(strategy: str = "whap", skin: str | Path | None = None, sensor: str = "whap",
-                    calibration: str = "on_axis") -> Simulation:
+                    calibration: str = "on_axis", overrides: dict | None = None) -> Simulation:
     """The campaign's simulation: the default PUMA 560, 10 ms period, 3 mV sensor noise.
 
     Args:
@@ -320,10 +355,12 @@ def make_simulation(strategy: str = "whap", skin: str | Path | None = None, sens
             exact per-sensor distance (:mod:`whap_console.core.ideal_sensor`), which leaves only the filter and the
             skin's layout to fail.
         calibration: ``"on_axis"`` (the paper's) or ``"coverage"`` (see :class:`SimConfig`).
+        overrides: other :class:`SimConfig` fields (:data:`CONFIG_FIELDS`: ``d_min``, ``d_max``, ``noise_rms``,
+            ``dt``, ``command_delay``), e.g. a sweep's grid point.
     """
     if sensor not in SENSORS:
         raise ConfigError(None, "--sensor", f"unknown sensor model '{sensor}'", " | ".join(SENSORS))
-    config = SimConfig(strategy=strategy, calibration=calibration)
+    config = SimConfig(strategy=strategy, calibration=calibration, **check_overrides(overrides))
     if skin is not None:
         config.skin = str(skin)
     physics = None
@@ -389,31 +426,58 @@ def _contact_location(sim: Simulation, snap) -> dict:
             "lateral_to_sensor": _r(float(lateral[j])), "normal_offset": _r(float(along[j]))}
 
 
-def _run_all(sim: Simulation, seed: int, index: int, strategies: tuple[str, ...]) -> list[dict]:
-    episode = generate_episode(seed, index, sim.robot, sim.skin, sim.clearance_model)
-    return [run_episode(sim, episode, s) for s in strategies]
+def _run_all(sim: Simulation, seed: int, index: int, strategies: tuple[str, ...],
+             scenarios: tuple[str, ...] | None = None) -> list[dict]:
+    episode = generate_episode(seed, index, sim.robot, sim.skin, sim.clearance_model, scenarios)
+    steps = episode_steps(sim.config.dt)
+    return [run_episode(sim, episode, s, steps) for s in strategies]
 
 
-_WORKER_SIM: Simulation | None = None
+@dataclass
+class StressJob:
+    """One stress campaign as a :mod:`~whap_console.tools.campaign` job: a unit is an episode range
+    ``(start, stop)``; its records are :func:`run_episode` results (one per episode and strategy, in order).
+    The simulation is built in the worker (:meth:`setup`) and never pickled."""
 
+    seed: int
+    strategies: tuple[str, ...]
+    skin: str | None = None
+    sensor: str = "whap"
+    calibration: str = "on_axis"
+    overrides: dict = field(default_factory=dict)
+    scenarios: tuple[str, ...] | None = None
+    sim: Simulation | None = field(default=None, repr=False, compare=False)
 
-def _worker_init(skin: str | None = None, sensor: str = "whap", calibration: str = "on_axis") -> None:
-    global _WORKER_SIM
-    _WORKER_SIM = make_simulation(skin=skin, sensor=sensor, calibration=calibration)
+    def __getstate__(self):
+        return {k: v for k, v in self.__dict__.items() if k != "sim"} | {"sim": None}
 
+    def setup(self) -> None:
+        self.sim = make_simulation(skin=self.skin, sensor=self.sensor, calibration=self.calibration,
+                                   overrides=self.overrides)
 
-def _worker_task(task: tuple) -> list[dict]:
-    seed, index, strategies = task
-    return _run_all(_WORKER_SIM, seed, index, strategies)
+    def run(self, unit: tuple[int, int]) -> list[dict]:
+        if self.sim is None:
+            self.setup()
+        out: list[dict] = []
+        for index in range(*unit):
+            out += _run_all(self.sim, self.seed, index, self.strategies, self.scenarios)
+        return out
+
+    def identity(self) -> dict:
+        """What defines the campaign's results (a resume must match it)."""
+        return {"seed": self.seed, "strategies": list(self.strategies), "skin": self.skin, "sensor": self.sensor,
+                "calibration": self.calibration, "overrides": dict(sorted(self.overrides.items())),
+                "scenarios": None if self.scenarios is None else list(self.scenarios)}
 
 
 def replay_episode(seed: int, index: int, strategy: str = "whap", sim: Simulation | None = None,
-                   skin: str | Path | None = None, sensor: str = "whap", calibration: str = "on_axis") -> dict:
+                   skin: str | Path | None = None, sensor: str = "whap", calibration: str = "on_axis",
+                   overrides: dict | None = None, scenarios: tuple[str, ...] | None = None) -> dict:
     """Re-run episode ``(seed, index)`` with ``strategy``: the same result as in the campaign, bit for bit
-    (pass the campaign's ``skin``, ``sensor`` and ``calibration``)."""
-    sim = sim or make_simulation(strategy, skin=skin, sensor=sensor, calibration=calibration)
-    episode = generate_episode(seed, index, sim.robot, sim.skin, sim.clearance_model)
-    return run_episode(sim, episode, strategy)
+    (pass the campaign's ``skin``, ``sensor``, ``calibration``, ``overrides`` and ``scenarios``)."""
+    sim = sim or make_simulation(strategy, skin=skin, sensor=sensor, calibration=calibration, overrides=overrides)
+    episode = generate_episode(seed, index, sim.robot, sim.skin, sim.clearance_model, scenarios)
+    return run_episode(sim, episode, strategy, episode_steps(sim.config.dt))
 
 
 # --- the report -------------------------------------------------------------------------------------------
@@ -490,8 +554,8 @@ def summarise(results: list[dict], strategies: tuple[str, ...]) -> dict:
 
 def _markdown(report: dict) -> str:
     lines = ["# WHAP stress campaign", "",
-             f"{report['episodes']} episodes × {len(report['strategies'])} strategies, seed {report['seed']}, "
-             f"{report['workers']} worker(s), {report['elapsed_s']:.0f} s. Episode: ≤ {report['episode_steps']} "
+             f"{report['episodes']} episodes × {len(report['strategies'])} strategies, seed {report['seed']}. "
+             f"Episode: ≤ {report['episode_steps']} "
              f"periods of {report['dt'] * 1000:.0f} ms, sensor noise {report['noise_rms'] * 1000:.0f} mV rms, "
              f"d_min = {report['d_min'] * 1000:.0f} mm, d_max = {report['d_max'] * 1000:.0f} mm. "
              "A contact is a ground-truth clearance ≤ 0 (coal, collision geometry); the episode ends there.",
@@ -576,29 +640,29 @@ def _markdown(report: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+DEFAULT_BATCH = 10  #: episodes per work unit (≈ 1–2 s of compute: the overhead per unit is a few ms)
+
+
 def _write(out_dir: Path, report: dict) -> None:
     out_dir = output_directory(out_dir)
-    (out_dir / "stress.json").write_text(json.dumps(report, indent=1, allow_nan=True) + "\n")
-    (out_dir / "stress.md").write_text(_markdown(report))
+    for name, text in (("stress.json", json.dumps(report, indent=1, allow_nan=True) + "\n"),
+                       ("stress.md", _markdown(report))):
+        tmp = out_dir / (name + ".tmp")
+        tmp.write_text(text)
+        os.replace(tmp, out_dir / name)
 
 
-def run_stress(episodes: int, out_dir, workers: int | None = None, strategies=("whap",), seed: int = 0,
-               progress: Callable[[str], None] | None = print, skin: str | Path | None = None,
-               sensor: str = "whap", calibration: str = "on_axis") -> dict:
-    """Run the campaign and write ``out_dir/stress.json`` and ``out_dir/stress.md``; returns the report.
+def check_arguments(episodes, strategies, workers=None, batch_size=None, scenarios=None) -> tuple:
+    """``(strategies, scenarios)`` cleaned; :class:`ConfigError` naming the option for a bad value."""
+    def positive(name, v):
+        if v is not None and (isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v <= 0):
+            raise ConfigError(None, name, f"got {v!r}", "a positive integer")
 
-    Args:
-        episodes: number of episodes (each run once per strategy).
-        out_dir: output directory (created).
-        workers: processes (default ``os.cpu_count()``; 1 runs in this process).
-        strategies: registry names.
-        seed: campaign seed; episode ``i`` is determined by ``(seed, i)``.
-        skin: skin TOML file (default: the paper's 49 sensors); sensor: ``"whap"`` | ``"ideal"``
-            (see :func:`make_simulation`); calibration: ``"on_axis"`` | ``"coverage"``.
-        progress: called with a status line now and then (None: silent).
-    """
-    if isinstance(episodes, bool) or not isinstance(episodes, (int, np.integer)) or episodes <= 0:
-        raise ConfigError(None, "--episodes", f"got {episodes!r}", "a positive integer")
+    if episodes is None:
+        raise ConfigError(None, "--episodes", "missing", "a positive integer")
+    positive("--episodes", episodes)
+    positive("--workers", workers)
+    positive("--batch-size", batch_size)
     strategies = tuple(s.strip() for s in strategies if s.strip())
     known = strategy_names()
     for s in strategies:
@@ -606,59 +670,89 @@ def run_stress(episodes: int, out_dir, workers: int | None = None, strategies=("
             raise ConfigError(None, "--strategies", f"unknown strategy '{s}'", " | ".join(known))
     if not strategies:
         raise ConfigError(None, "--strategies", "empty", " | ".join(known))
-    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, (int, np.integer))
-                                or workers <= 0):
-        raise ConfigError(None, "--workers", f"got {workers!r}", "a positive integer")
-    workers = max(1, min(int(workers or os.cpu_count() or 1), int(episodes)))
-    out_dir = output_directory(out_dir)
-    say = progress or (lambda _msg: None)
-    tasks = [(int(seed), i, strategies) for i in range(int(episodes))]
-    results: list[dict] = []
-    t0 = time.perf_counter()
-    every = max(1, int(episodes) // 20)
-    skin = None if skin is None else str(skin)
-    probe = make_simulation(skin=skin, sensor=sensor, calibration=calibration)
-    base = {"seed": int(seed), "episodes": int(episodes), "workers": workers, "episode_steps": EPISODE_STEPS,
-            "skin": probe.skin.source, "sensors": probe.skin.count, "sensor_model": sensor,
-            "calibration": calibration,
-            "dt": probe.config.dt, "noise_rms": probe.config.noise_rms, "d_min": probe.config.d_min,
+    if scenarios is not None:
+        scenarios = tuple(x.strip() for x in scenarios if x.strip())
+        for x in scenarios:
+            if x not in SCENARIOS:
+                raise ConfigError(None, "scenario", f"unknown stress scenario '{x}'", " | ".join(SCENARIOS))
+        if not scenarios:
+            raise ConfigError(None, "scenario", "empty", " | ".join(SCENARIOS))
+    return strategies, scenarios
+
+
+def campaign_base(job: StressJob, episodes: int, batch_size: int, probe: Simulation) -> dict:
+    """The report's header: what was measured (nothing about how or where it ran)."""
+    return {"seed": int(job.seed), "episodes": int(episodes), "batch_size": int(batch_size),
+            "episode_steps": episode_steps(probe.config.dt),
+            "skin": probe.skin.source, "sensors": probe.skin.count, "sensor_model": job.sensor,
+            "calibration": job.calibration,
+            "dt": probe.config.dt, "command_delay": probe.config.command_delay,
+            "noise_rms": probe.config.noise_rms, "d_min": probe.config.d_min,
             "d_max": probe.config.d_max, "sensed_links": list(probe.skin.links),
             "unsensed_links": [l for l in probe.clearance_model.links if l not in probe.skin.links],
-            "scenarios": dict(zip(SCENARIOS, SCENARIO_WEIGHTS))}
+            "scenarios": ({x: SCENARIO_WEIGHTS[SCENARIOS.index(x)] for x in job.scenarios} if job.scenarios
+                          else dict(zip(SCENARIOS, SCENARIO_WEIGHTS)))}
 
-    def report(done: int) -> dict:
-        rep = dict(base, elapsed_s=round(time.perf_counter() - t0, 1), completed=done,
-                   strategies=summarise(results, strategies))
-        return rep
 
-    def note(done: int) -> None:
-        if done % every == 0 or done == episodes:
-            el = time.perf_counter() - t0
-            sensed = {s: sum(1 for r in results if r["strategy"] == s and r["contact"] and r["contact"]["sensed"])
-                      for s in strategies}
-            say(f"stress: {done}/{episodes} episodes, {el:.0f} s, ETA {el / done * (episodes - done):.0f} s, "
-                f"sensed contacts {sensed}")
-            if done % (every * 4) == 0 and done < episodes:
-                _write(out_dir, report(done))  # checkpoint
+def run_stress(episodes: int, out_dir, workers: int | None = None, strategies=("whap",), seed: int = 0,
+               progress: Callable[[str], None] | None = print, skin: str | Path | None = None,
+               sensor: str = "whap", calibration: str = "on_axis", backend: str = "local",
+               ray_address: str | None = None, resume: bool = False, batch_size: int | None = None,
+               overrides: dict | None = None, scenarios: tuple[str, ...] | None = None) -> dict:
+    """Run the campaign and write ``out_dir/stress.json``, ``stress.md``, ``episodes.parquet`` and ``run.json``;
+    returns the report.
 
-    if workers == 1:
-        sim = probe
-        for n, task in enumerate(tasks, 1):
-            results += _run_all(sim, *task)
-            note(n)
-    else:
-        ctx = mp.get_context("spawn")
-        with ctx.Pool(workers, initializer=_worker_init, initargs=(skin, sensor, calibration)) as pool:
-            chunk = max(1, min(16, int(episodes) // (workers * 8)))
-            for n, res in enumerate(pool.imap_unordered(_worker_task, tasks, chunksize=chunk), 1):
-                results += res
-                note(n)
-    rep = report(int(episodes))
+    Args:
+        episodes: number of episodes (each run once per strategy).
+        out_dir: output directory (created).
+        workers: processes or Ray actors (default: every local core / every CPU of the Ray cluster; 1 with the
+            local backend runs in this process).
+        strategies: registry names.
+        seed: campaign seed; episode ``i`` is determined by ``(seed, i)``.
+        skin: skin TOML file (default: the paper's 49 sensors); sensor: ``"whap"`` | ``"ideal"``
+            (see :func:`make_simulation`); calibration: ``"on_axis"`` | ``"coverage"``.
+        backend: ``"local"`` | ``"ray"``; ray_address: see :class:`~whap_console.tools.campaign.Backend`.
+        resume: keep the episode batches already in ``out_dir/parts`` from an interrupted run with the same
+            arguments and compute only the others.
+        batch_size: episodes per work unit (default :data:`DEFAULT_BATCH`).
+        overrides: SimConfig fields (:data:`CONFIG_FIELDS`); scenarios: a subset of :data:`SCENARIOS`.
+        progress: called with the summary lines; not None also shows the progress bar (None: silent).
+
+    ``stress.json`` / ``stress.md`` / ``episodes.parquet`` depend only on the arguments that define the
+    campaign, never on the backend, the workers or a resume; how it ran (backend, workers, times, overhead)
+    is in ``run.json``.
+    """
+    from whap_console.tools.campaign import Backend, BatchStore, batches, run_units, write_parquet
+
+    strategies, scenarios = check_arguments(episodes, strategies, workers, batch_size, scenarios)
+    where = Backend(backend, None if workers is None else int(workers), ray_address).check()
+    batch_size = int(batch_size or DEFAULT_BATCH)
+    out_dir = output_directory(out_dir)
+    say = progress or (lambda _msg: None)
+    skin = None if skin is None else str(skin)
+    job = StressJob(int(seed), strategies, skin, sensor, calibration, check_overrides(overrides), scenarios)
+    probe = make_simulation(skin=skin, sensor=sensor, calibration=calibration, overrides=job.overrides)
+    base = campaign_base(job, int(episodes), batch_size, probe)
+    units = batches(int(episodes), batch_size)
+    store = BatchStore(out_dir / "parts", dict(job.identity(), episodes=int(episodes), batch_size=batch_size),
+                       resume=resume)
+    groups, stats = run_units(job, units, where, store, sizes=[b - a for a, b in units], label="stress",
+                              progress=progress is not None)
+    results = [r for g in groups for r in g]
+    rep = dict(base, strategies=summarise(results, strategies))
     _write(out_dir, rep)
+    write_parquet(groups, out_dir / "episodes.parquet")
+    run = stats.as_dict()
+    run["resumed"] = bool(resume)
+    (out_dir / "run.json").write_text(json.dumps(run, indent=1) + "\n")
     for s, v in rep["strategies"].items():
         say(f"stress: {s}: {v['episodes']} episodes, {v['sensed_face_contacts']} contacts on sensed faces, "
             f"{v['sensed_contacts']} on sensed links, "
             f"{v['unsensed_contacts']} on unsensed links only, min clearance sensed "
             f"{v['min_clearance_sensed'] * 1000:.1f} mm")
-    say(f"stress: wrote {out_dir / 'stress.json'} and {out_dir / 'stress.md'}")
+    oh = stats.overhead_fraction
+    say(f"stress: {stats.units_computed} batch(es) computed, {stats.units_resumed} resumed; {stats.backend} ×"
+        f"{stats.workers}, {stats.wall_s:.1f} s wall, {stats.compute_s:.1f} s compute"
+        + (f", overhead {oh * 100:.1f} %" if oh is not None else ""))
+    say(f"stress: wrote {out_dir / 'stress.json'}, {out_dir / 'stress.md'}, {out_dir / 'episodes.parquet'}")
     return rep
