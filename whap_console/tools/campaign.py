@@ -203,7 +203,12 @@ def _timed_unit(job, ready: bool, i: int, unit) -> tuple[int, str, float, float]
         setup_s = time.perf_counter() - t
     t = time.perf_counter()
     text = _dumps(job.run(unit))
-    return i, text, time.perf_counter() - t, setup_s
+    compute_s = time.perf_counter() - t
+    lazy = getattr(job, "pop_setup_s", None)  # a job that builds state inside run() (a sweep's points)
+    if callable(lazy):
+        s = float(lazy())
+        compute_s, setup_s = compute_s - s, setup_s + s
+    return i, text, compute_s, setup_s
 
 
 def _local_unit(i: int, unit) -> tuple[int, str, float, float]:
