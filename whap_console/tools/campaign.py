@@ -32,7 +32,10 @@ Cost accounting (:class:`RunStats`): ``compute_s`` is the time spent inside ``jo
 computed (measured in the workers), ``setup_s`` the workers' ``job.setup`` time, ``wall_s`` the driver's wall
 time of :func:`run_units` (backend start-up included). ``overhead_fraction`` =
 ``(workers × wall_s − setup_s − compute_s) / compute_s``: everything a worker slot spends not computing — pool
-or Ray start-up, dispatch, serialisation, writing, waiting at the end for the last units.
+or Ray start-up, dispatch, serialisation, writing, waiting at the end for the last units. Split out:
+``startup_s`` (the workers' first units: process or actor start, imports, transport) and the steady state,
+``steady_overhead_per_unit_s`` (median, over the other units, of dispatch-to-written latency minus compute)
+and ``steady_overhead_fraction`` (that over the mean unit compute) — the number the unit size is chosen by.
 """
 
 from __future__ import annotations
@@ -102,7 +105,12 @@ class RunStats:
     wall_s: float = 0.0
     compute_s: float = 0.0
     setup_s: float = 0.0
+    backend_start_s: float = 0.0  #: starting or joining Ray (``ray.init``) [s]
     computed_units: list[int] = field(default_factory=list)
+    #: per computed unit, in completion order: driver-side latency (dispatch -> result written) minus the
+    #: unit's compute and set-up time [s] — start-up for a worker's first unit, transport and bookkeeping after
+    unit_overheads_s: list[float] = field(default_factory=list)
+    first_unit: list[bool] = field(default_factory=list)
 
     @property
     def overhead_fraction(self) -> float | None:
@@ -110,10 +118,27 @@ class RunStats:
             return None
         return (self.workers * self.wall_s - self.setup_s - self.compute_s) / self.compute_s
 
+    def steady(self) -> tuple[float | None, float | None]:
+        """``(median per-unit overhead [s], median per-unit compute [s])`` over units that were not a worker's
+        first (start-up excluded); None when there are none."""
+        import statistics
+
+        later = [o for o, f in zip(self.unit_overheads_s, self.first_unit) if not f]
+        if not later or not self.units_computed:
+            return None, None
+        return statistics.median(later), self.compute_s / self.units_computed
+
     def as_dict(self) -> dict:
         d = asdict(self)
+        per_unit, compute = self.steady()
+        d.pop("unit_overheads_s")
+        d.pop("first_unit")
+        d["startup_s"] = round(sum(o for o, f in zip(self.unit_overheads_s, self.first_unit) if f), 3)
+        d["steady_overhead_per_unit_s"] = None if per_unit is None else round(per_unit, 5)
+        d["steady_overhead_fraction"] = None if per_unit is None else round(per_unit / compute, 5)
         d["overhead_fraction"] = None if self.overhead_fraction is None else round(self.overhead_fraction, 4)
-        d["wall_s"], d["compute_s"], d["setup_s"] = (round(d[k], 3) for k in ("wall_s", "compute_s", "setup_s"))
+        for k in ("wall_s", "compute_s", "setup_s", "backend_start_s"):
+            d[k] = round(d[k], 3)
         if self.episodes_computed and self.compute_s > 0:
             d["episodes_per_core_second"] = round(self.episodes_computed / self.compute_s, 3)
         return d
@@ -254,8 +279,11 @@ def run_units(job, units: Sequence, backend: Backend = Backend(), store: BatchSt
     for i in sorted(resumed):
         texts[i] = store.load(i)
     todo = [i for i in range(len(units)) if i not in texts]
+    t_backend = time.perf_counter()
+    ray_started = bool(todo) and backend.kind == "ray" and _ray_connect(backend)
     workers = _worker_count(backend, len(todo))
-    stats = RunStats(backend.kind, workers, len(units), units_resumed=len(resumed))
+    stats = RunStats(backend.kind, workers, len(units), units_resumed=len(resumed),
+                     backend_start_s=time.perf_counter() - t_backend if backend.kind == "ray" and todo else 0.0)
 
     from tqdm import tqdm
 
@@ -263,9 +291,13 @@ def run_units(job, units: Sequence, backend: Backend = Backend(), store: BatchSt
                desc=f"{label} [{backend.kind} ×{workers}]", disable=not progress, mininterval=0.5, smoothing=0.05,
                dynamic_ncols=True)
 
+    sent: dict[int, float] = {}
+
     def accept(i: int, text: str, compute_s: float, setup_s: float) -> None:
         if store is not None:
             store.save(i, text)
+        stats.unit_overheads_s.append(max(0.0, time.perf_counter() - sent.pop(i) - compute_s - setup_s))
+        stats.first_unit.append(setup_s > 0)  # a worker's first unit (or a sweep's new point): set-up ran
         texts[i] = text
         stats.units_computed += 1
         stats.episodes_computed += sizes[i]
@@ -283,6 +315,7 @@ def run_units(job, units: Sequence, backend: Backend = Backend(), store: BatchSt
     def dispatch(i: int) -> None:
         if store is not None:
             store.note_dispatch(i)
+        sent[i] = time.perf_counter()
 
     try:
         if not todo:
@@ -296,21 +329,43 @@ def run_units(job, units: Sequence, backend: Backend = Backend(), store: BatchSt
         elif backend.kind == "local":
             _run_pool(job, units, todo, workers, dispatch, accept)
         else:
-            _run_ray(job, units, todo, backend, workers, dispatch, accept)
+            _run_ray(job, units, todo, workers, dispatch, accept)
     finally:
         bar.close()
+        if ray_started:
+            require_ray().shutdown()
     stats.wall_s = time.perf_counter() - t0
     return [_loads(texts[i]) for i in range(len(units))], stats
 
 
 def _worker_count(backend: Backend, todo: int) -> int:
     if backend.kind == "ray":
-        if backend.workers is not None:
-            return max(1, min(backend.workers, max(todo, 1)))
         ray = require_ray()
-        cpus = int(ray.cluster_resources().get("CPU", 1)) if ray.is_initialized() else (os.cpu_count() or 1)
+        cpus = backend.workers or int(ray.cluster_resources().get("CPU", 1))
         return max(1, min(cpus, max(todo, 1)))
     return max(1, min(backend.workers or os.cpu_count() or 1, max(todo, 1)))
+
+
+def _ray_connect(backend: Backend) -> bool:
+    """Start or join Ray unless it is initialised already; True if this call initialised it (and so shuts it
+    down at the end)."""
+    ray = require_ray()
+    if ray.is_initialized():
+        return False
+    import logging
+
+    kwargs: dict = {"include_dashboard": False, "logging_level": logging.WARNING}
+    if backend.ray_address is None:
+        kwargs["num_cpus"] = backend.workers or os.cpu_count() or 1
+    else:
+        kwargs["address"] = backend.ray_address
+    try:
+        ray.init(**kwargs)
+    except (ConnectionError, ValueError, RuntimeError) as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise ConfigError(None, "--ray-address", f"cannot start or join Ray ({first})",
+                          "a running cluster's address, 'auto', or none (start a local instance)") from None
+    return True
 
 
 def _run_pool(job, units, todo, workers, dispatch, accept) -> None:
@@ -337,23 +392,8 @@ def _run_pool(job, units, todo, workers, dispatch, accept) -> None:
                     submit()
 
 
-def _run_ray(job, units, todo, backend: Backend, workers: int, dispatch, accept) -> None:
+def _run_ray(job, units, todo, workers: int, dispatch, accept) -> None:
     ray = require_ray()
-    started = False
-    if not ray.is_initialized():
-        import logging
-
-        kwargs: dict = {"include_dashboard": False, "logging_level": logging.WARNING, "log_to_driver": True}
-        if backend.ray_address is None:
-            kwargs["num_cpus"] = workers
-        else:
-            kwargs["address"] = backend.ray_address
-        try:
-            ray.init(**kwargs)
-        except (ConnectionError, ValueError, RuntimeError) as exc:
-            raise ConfigError(None, "--ray-address", f"cannot start or join Ray ({exc})",
-                              "a running cluster's address, 'auto', or none (start a local instance)") from None
-        started = True
     actor_cls = ray.remote(num_cpus=1)(_RayWorker)
     actors = [actor_cls.remote(job) for _ in range(workers)]
     queue = list(reversed(todo))
@@ -377,8 +417,6 @@ def _run_ray(job, units, todo, backend: Backend, workers: int, dispatch, accept)
     finally:
         for a in actors:
             ray.kill(a)
-        if started:
-            ray.shutdown()
 
 
 def batches(count: int, size: int) -> list[tuple[int, int]]:
@@ -416,16 +454,20 @@ def write_parquet(groups: Sequence[list[dict]], path: str | Path, extra: Callabl
     import pyarrow.parquet as pq
 
     path = Path(path)
-    rows = [[dict(flatten(r), **(extra(i) if extra else {})) for r in g] for i, g in enumerate(groups)]
+
+    def rows(i: int) -> list[dict]:  # built per unit, twice, so that only one unit's rows are in memory
+        more = extra(i) if extra else {}
+        return [dict(flatten(r), **more) for r in groups[i]]
+
     names: dict[str, None] = {}
-    for g in rows:
-        for r in g:
+    for i in range(len(groups)):
+        for r in rows(i):
             names.update(dict.fromkeys(r))
 
     def table(g: list[dict]):
         return pa.table({n: pa.array([r.get(n) for r in g]) for n in names})
 
-    schemas = [table(g).schema for g in rows if g]
+    schemas = [table(rows(i)).schema for i in range(len(groups)) if groups[i]]
     if schemas:
         unified = pa.unify_schemas(schemas, promote_options="permissive")
         schema = pa.schema([f.with_type(pa.string()) if pa.types.is_null(f.type) else f for f in unified])
@@ -433,8 +475,8 @@ def write_parquet(groups: Sequence[list[dict]], path: str | Path, extra: Callabl
         schema = pa.schema([])
     tmp = path.with_name(path.name + ".tmp")
     with pq.ParquetWriter(tmp, schema, compression="zstd") as writer:
-        for g in rows:
-            if g:
-                writer.write_table(table(g).cast(schema))
+        for i in range(len(groups)):
+            if groups[i]:
+                writer.write_table(table(rows(i)).cast(schema))
     os.replace(tmp, path)
     return path
