@@ -53,6 +53,7 @@ from typing import Any, Protocol
 from whap_console.core.errors import ConfigError
 
 BACKENDS = ("local", "ray")
+ROW_GROUP = 65536  #: rows per Parquet row group (units are gathered up to it: small row groups compress badly)
 CLUSTER_EXTRA = "whap-console[cluster]"
 
 
@@ -475,8 +476,12 @@ def write_parquet(groups: Sequence[list[dict]], path: str | Path, extra: Callabl
         schema = pa.schema([])
     tmp = path.with_name(path.name + ".tmp")
     with pq.ParquetWriter(tmp, schema, compression="zstd") as writer:
+        pending: list = []
         for i in range(len(groups)):
             if groups[i]:
-                writer.write_table(table(rows(i)).cast(schema))
+                pending.append(table(rows(i)).cast(schema))
+            if pending and (sum(t.num_rows for t in pending) >= ROW_GROUP or i == len(groups) - 1):
+                writer.write_table(pa.concat_tables(pending), row_group_size=ROW_GROUP)
+                pending = []
     os.replace(tmp, path)
     return path
