@@ -65,7 +65,8 @@ def test_each_point_is_the_stand_alone_campaign_and_the_table_has_every_point(sw
         assert rows[point]["sensed_face_contacts"] == s["sensed_face_contacts"]
         assert rows[point]["sensed_face_contact_rate"] == round(s["sensed_face_contacts"] / 3, 6)
     table = list(csv.DictReader((d / "sweep.csv").open()))
-    assert len(table) == 4 and {"point", "d_min", "sensor", "skin", "noise", "sensed_face_contact_rate"} <= set(table[0])
+    assert len(table) == 4
+    assert {"point", "d_min", "sensor", "skin", "noise", "sensed_face_contact_rate"} <= set(table[0])
     md = (d / "sweep.md").read_text()
     assert md.count("\n| ") == 5 and "d_min ∈ {0.02, 0.04}" in md
     png = (d / "sweep.png").read_bytes()

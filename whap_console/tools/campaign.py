@@ -172,7 +172,8 @@ class BatchStore:
             try:
                 old = json.loads(manifest.read_text())
             except (OSError, ValueError) as exc:
-                raise ConfigError(manifest, "--resume", f"unreadable manifest ({exc})", "a campaign's directory") from None
+                raise ConfigError(manifest, "--resume", f"unreadable manifest ({exc})",
+                                  "a campaign's directory") from None
             if old != self.identity:
                 diff = sorted(k for k in set(old) | set(self.identity) if old.get(k) != self.identity.get(k))
                 raise ConfigError(self.directory.parent, "--resume",
