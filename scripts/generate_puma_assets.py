@@ -42,6 +42,7 @@ Run ``python scripts/generate_puma_assets.py`` from the repository root; it rewr
 from __future__ import annotations
 
 import math
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -377,6 +378,12 @@ def main() -> None:
     (URDF_DIR / "puma560_skin_dense.toml").write_text(skin_toml(
         dense, f"A dense what-if skin for the PUMA 560 ({len(dense)} sensors on a 40 mm grid; not the paper's 49)."))
     print(f"wrote {URDF_DIR} ({len(sensors)} sensors; dense what-if skin {len(dense)} sensors)")
+    # the optimised layout (not the default skin): the same faces and counts, the smallest covering radius found
+    sys.path.insert(0, str(ROOT))
+    from whap_console.core.skin_design import generate_optimised_puma_skin
+    from whap_console.sim.scenes import FIG6_SENSORS
+
+    generate_optimised_puma_skin(URDF_DIR / "puma560_skin_optimised.toml", FIG6_SENSORS)
 
 
 if __name__ == "__main__":

@@ -85,7 +85,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--calibration", choices=("on_axis", "coverage"), default="on_axis",
                    help="the paper's on-axis calibration, or the coverage-aware one (stop over each sensor's cell)")
 
-    v = sub.add_parser("validate", help="check a scenario file")
+    v = sub.add_parser("validate", help="check a scenario or skin file (and the skin's layout rules)")
     v.add_argument("file", type=Path)
 
     pl = sub.add_parser("plot", help="PNG figures of a recording")
@@ -96,6 +96,17 @@ def build_parser() -> argparse.ArgumentParser:
     sk.add_argument("--seconds", type=_positive_float, default=600.0)
     sk.add_argument("--rate", type=_positive_float, default=1000.0)
     sk.add_argument("--json", action="store_true")
+
+    ds = sub.add_parser("design-skin", help="a sensor layout by optimisation (smallest covering radius per face)")
+    ds.add_argument("--urdf", type=Path, default=None, help="robot URDF (default: the PUMA 560)")
+    ds.add_argument("--link", action="append", default=[], metavar="LINK=COUNT", help="sensor budget of a link")
+    ds.add_argument("--spacing", default="0.05,0.12", help="centre-to-centre MIN,MAX [m] (default 0.05,0.12)")
+    ds.add_argument("--template", type=Path, default=None,
+                    help="skin marking the faces to sense (default: the packaged PUMA 560 skin)")
+    ds.add_argument("--seed", type=int, default=0)
+    ds.add_argument("--grid", type=_positive_float, default=0.005, help="face sampling pitch [m] (0.005)")
+    ds.add_argument("--report", type=Path, default=None, help="coverage report directory (default: beside --out)")
+    ds.add_argument("--out", type=Path, required=True, help="the skin TOML file to write")
 
     cv = sub.add_parser("coverage", help="static coverage map of a sensor skin (blind spots, stop gaps)")
     cv.add_argument("--skin", type=Path, default=None, help="skin TOML file (default: the paper's 49 sensors)")
@@ -158,10 +169,9 @@ def _dispatch(args) -> int:
                    seed=args.seed, skin=args.skin, sensor=args.sensor, calibration=args.calibration)
         return 0
     if cmd == "validate":
-        from whap_console.io.scenario import load_scenario
+        from whap_console.tools.design_skin import validate_file  # a scenario or a skin; layout rules too
 
-        sc = load_scenario(args.file)
-        print(f"{args.file}: ok ({len(sc.obstacles)} obstacles, strategy {sc.config.strategy})")
+        print(validate_file(args.file))
         return 0
     if cmd == "plot":
         from whap_console.tools.plot_recording import plot_recording
@@ -173,6 +183,12 @@ def _dispatch(args) -> int:
         from whap_console.tools.soak import run_soak
 
         return run_soak(args.seconds, args.rate, as_json=args.json)
+    if cmd == "design-skin":
+        from whap_console.tools.design_skin import parse_budgets, parse_spacing, run_design_skin
+
+        run_design_skin(args.urdf, parse_budgets(args.link), args.out, parse_spacing(args.spacing), args.template,
+                        args.seed, args.grid, args.report)
+        return 0
     if cmd == "coverage":
         from whap_console.tools.coverage import run_coverage
 

@@ -1,0 +1,203 @@
+"""The optimised sensor layout (core/skin_design.py), its generated skin file, the layout rules and the
+``design-skin`` / ``validate`` commands."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from whap_console.cli import main
+from whap_console.core import skin_design as sd
+from whap_console.core.clearance import ClearanceModel
+from whap_console.core.errors import ConfigError
+from whap_console.core.paths import PUMA560_SKIN
+from whap_console.core.robot_model import RobotModel
+from whap_console.core.sensor_skin import SensorSkin, load_skin
+
+OPTIMISED = PUMA560_SKIN.with_name("puma560_skin_optimised.toml")
+
+
+@pytest.fixture(scope="module")
+def robot():
+    return RobotModel.puma560()
+
+
+@pytest.fixture(scope="module")
+def cm(robot):
+    return ClearanceModel(robot)
+
+
+@pytest.fixture(scope="module")
+def faces(robot, cm):
+    return sd.reference_faces(robot, cm)
+
+
+def test_optimised_skin_covers_every_face_within_75_mm(faces):
+    """Every sensed face: no point farther than 75 mm from its nearest sensor; the paper's layout leaves the
+    forearm's front and back faces at ~185 mm (so the measure can fail)."""
+    opt, paper = load_skin(OPTIMISED), load_skin()
+    r_opt = sd.face_covering_radii(opt, faces)
+    r_paper = sd.face_covering_radii(paper, faces)
+    print({k: round(v * 1000, 1) for k, v in r_opt.items()}, {k: round(v * 1000, 1) for k, v in r_paper.items()})
+    assert set(r_opt) == {"L2", "L3_in", "L3_out", "L3_front", "L3_back"}
+    assert all(r <= 0.075 for r in r_opt.values()), r_opt
+    assert r_paper["L3_front"] > 0.15 and r_paper["L3_back"] > 0.15
+    assert max(r_opt.values()) < max(r_paper.values())
+
+
+def test_optimised_skin_keeps_the_papers_counts_and_spacing(robot, cm):
+    skin = load_skin(OPTIMISED)
+    assert skin.count == 49
+    assert sum(link == "link2" for link in skin.link_names) == 27
+    assert sum(link == "link3" for link in skin.link_names) == 22
+    sd.check_layout(skin, robot, cm, spacing_min=0.050)  # every pair of a link ≥ 50 mm; on the surface
+    nn = sd._nearest_same_link(skin)
+    assert nn.min() >= 0.050 and nn.max() <= 0.120, (nn.min(), nn.max())
+
+
+def test_default_skin_is_still_the_papers():
+    """The optimised skin is an extra file: the default stays the paper's layout."""
+    from whap_console.sim.simulation import SimConfig
+
+    assert SimConfig().skin == str(PUMA560_SKIN)
+    assert "L3_in_r1c0" in load_skin().names
+
+
+def _rectangle_face(width=0.200, height=0.100, grid=0.005, ring=0.019) -> sd.DesignFace:
+    us = np.arange(-width / 2 + grid / 2, width / 2, grid)
+    vs = np.arange(-height / 2 + grid / 2, height / 2, grid)
+    uu, vv = np.meshgrid(us, vs)
+    pts = np.column_stack([uu.ravel(), vv.ravel()])
+    inside = (np.abs(pts[:, 0]) <= width / 2 - ring) & (np.abs(pts[:, 1]) <= height / 2 - ring)
+    return sd.DesignFace("rect", "link", np.zeros(3), np.array([0, 0, 1.0]), np.array([1.0, 0, 0]),
+                         np.array([0, 1.0, 0]), pts, pts[inside], width * height)
+
+
+def test_design_face_finds_the_known_optimum_and_is_deterministic():
+    """Two sensors on a 200 × 100 mm face: the optimum splits it into two squares, R = 50·√2 = 70.7 mm."""
+    face = _rectangle_face()
+    a = sd.design_face(face, 2, seed=3)
+    b = sd.design_face(face, 2, seed=3)
+    assert np.array_equal(a.uv, b.uv)
+    assert a.radius <= 0.0707 + 0.004  # the grid's half diagonal
+    assert np.linalg.norm(a.uv[0] - a.uv[1]) >= 0.050
+    # the minimum spacing is a constraint: 4 sensors 120 mm apart do not fit on this face
+    with pytest.raises(ConfigError, match="do not fit"):
+        sd.design_face(face, 4, spacing_min=0.120)
+
+
+def _skin_with(skin: SensorSkin, i: int, position=None, normal=None) -> SensorSkin:
+    pos, nrm = skin.position_in_link.copy(), skin.normal_in_link.copy()
+    if position is not None:
+        pos[i] = position
+    if normal is not None:
+        nrm[i] = normal
+    out = SensorSkin(list(skin.names), list(skin.link_names), pos, nrm)
+    out.normal_in_link = nrm  # keep a non-unit normal as given
+    return out
+
+
+@pytest.mark.parametrize("case, match", [
+    ("overlap", "L3_in_r0c1'.position: its ring overlaps sensor 'L3_in_r1c1'"),
+    ("off_surface", "L3_in_r1c1'.position: is 10.0 mm off link 'link3'"),
+    ("inside", "L3_in_r1c1'.position: is [0-9.]+ mm inside"),
+    ("not_unit", "L3_in_r1c1'.normal: has length 1.2"),
+    ("inward", "L3_in_r1c1'.normal: does not point out"),
+])
+def test_check_layout_names_the_sensor(robot, cm, case, match):
+    skin = load_skin()
+    i = skin.names.index("L3_in_r1c1")
+    p, n = skin.position_in_link[i], skin.normal_in_link[i]
+    bad = {
+        "overlap": _skin_with(skin, skin.names.index("L3_in_r0c1"), position=p + np.array([-0.030, 0.0, 0.0])),
+        "off_surface": _skin_with(skin, i, position=p + 0.010 * n),
+        "inside": _skin_with(skin, i, position=p - 0.008 * n),
+        "not_unit": _skin_with(skin, i, normal=1.2 * n),
+        "inward": _skin_with(skin, i, normal=-n),
+    }[case]
+    with pytest.raises(ConfigError, match=match):
+        sd.check_layout(bad, robot, cm)
+
+
+def _write_bad_skin(tmp_path):
+    text = PUMA560_SKIN.read_text()
+    # move L3_in_r0c1 onto L3_in_r1c1's ring: x 0.0523 - 0.064 + 0.030
+    old = 'name = "L3_in_r0c1"\nlink = "link3"\nposition = [-0.011700, 0.040000, 0.105050]'
+    assert old in text
+    path = tmp_path / "bad_skin.toml"
+    path.write_text(text.replace(old, 'name = "L3_in_r0c1"\nlink = "link3"\nposition = [0.030000, 0.040000, 0.105050]'))
+    return path
+
+
+def test_validate_rejects_a_bad_skin_in_one_line(tmp_path):
+    bad = _write_bad_skin(tmp_path)
+    proc = subprocess.run([sys.executable, "-m", "whap_console.cli", "validate", str(bad)], capture_output=True,
+                          text=True, timeout=120)
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in proc.stderr
+    assert "sensor 'L3_in_r0c1'.position: its ring overlaps sensor 'L3_in_r1c1'" in lines[0]
+    ok = subprocess.run([sys.executable, "-m", "whap_console.cli", "validate", str(OPTIMISED)], capture_output=True,
+                        text=True, timeout=120)
+    assert ok.returncode == 0 and "layout rules hold" in ok.stdout
+
+
+def test_validate_rejects_a_non_unit_normal(tmp_path, capsys):
+    text = PUMA560_SKIN.read_text()
+    old = ('name = "L2_r1c1"\nlink = "link2"\nposition = [-0.016600, 0.000000, 0.335000]\n'
+           'normal = [0.000000, 0.000000, 1.000000]')
+    assert old in text
+    path = tmp_path / "skin.toml"
+    path.write_text(text.replace(old, old.replace("normal = [0.000000, 0.000000, 1.000000]", "normal = [0, 0, 2]")))
+    assert main(["validate", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert "sensor 'L2_r1c1'.normal: has length 2" in err and len(err.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("argv, match", [
+    (["--link", "link2"], "--link: got 'link2'"),
+    (["--link", "link2=0"], "--link: got 'link2=0'"),
+    (["--link", "link9=5"], "--link link9: unknown link"),
+    (["--link", "link2=27", "--spacing", "0.12,0.05"], "--spacing"),
+    (["--link", "link2=27", "--spacing", "0.02,0.12"], "rings of 38 mm overlap"),
+])
+def test_design_skin_bad_arguments_are_one_line(tmp_path, capsys, argv, match):
+    assert main(["design-skin", *argv, "--out", str(tmp_path / "s.toml")]) == 2
+    err = capsys.readouterr().err
+    assert match in err and len(err.strip().splitlines()) == 1
+
+
+def test_design_skin_rejects_a_bad_template(tmp_path, capsys):
+    bad = _write_bad_skin(tmp_path)
+    assert main(["design-skin", "--template", str(bad), "--link", "link3=22", "--out", str(tmp_path / "s.toml")]) == 2
+    err = capsys.readouterr().err
+    assert "sensor 'L3_in_r0c1'.position: its ring overlaps" in err and len(err.strip().splitlines()) == 1
+
+
+@pytest.mark.slow
+def test_design_skin_command_writes_a_skin_and_its_coverage_report(tmp_path, faces):
+    """The command end to end on the forearm's budget: progress on the terminal, the skin, the coverage map."""
+    out = tmp_path / "forearm.toml"
+    proc = subprocess.run([sys.executable, "-m", "whap_console.cli", "design-skin", "--link", "link3=22",
+                           "--out", str(out)], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    assert "allocation" in proc.stdout and "covering radius" in proc.stdout and "pipe60" in proc.stdout
+    skin = load_skin(out)
+    assert skin.count == 22 and set(skin.link_names) == {"link3"}
+    radii = sd.face_covering_radii(skin, [f for f in faces if f.link == "link3"])
+    assert all(r <= 0.075 for r in radii.values()), radii
+    report = tmp_path / "forearm_coverage"
+    assert (report / "coverage.json").is_file() and (report / "coverage.png").stat().st_size > 10_000
+
+
+@pytest.mark.slow
+def test_generation_is_deterministic(tmp_path):
+    """The committed optimised skin is what the generator writes (seed 0)."""
+    from whap_console.sim.scenes import FIG6_SENSORS
+
+    path = tmp_path / "opt.toml"
+    sd.generate_optimised_puma_skin(path, FIG6_SENSORS, progress=None)
+    assert path.read_text() == OPTIMISED.read_text()
