@@ -69,6 +69,7 @@ class Controller:
         self._J_tangential = np.empty((skin.count, 2, robot.n))
         self._all_valid = np.ones(skin.count, dtype=bool)
         self._all_valid.flags.writeable = False
+        self.fusion = None  # a NeighbourFusion (core/fusion.py, beyond the paper): corrects the readings first
         self.set_strategy(strategy)
 
     def set_strategy(self, strategy) -> None:
@@ -80,6 +81,8 @@ class Controller:
              ) -> ControlOutput:
         """One cycle at configuration ``q`` ``(n,)`` with operator twist ``(6,)`` and readings ``(m,)`` [V]."""
         robot = self.robot
+        if self.fusion is not None:  # SimConfig.estimate = "fusion": the neighbour-fusion distance estimate
+            readings = self.fusion.readings(readings)
         robot.update(q)
         jac_ee = robot.ee_jacobian(self.twist_frame)
         ik = reference_joint_velocity(jac_ee, twist, q=q, q_lower=robot.q_lower, q_upper=robot.q_upper,

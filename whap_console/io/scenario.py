@@ -40,6 +40,7 @@ TOML layout (every section and key is optional; defaults are :class:`SimConfig`'
 
     [control]
     strategy = "whap"                   # see whap_console.core.strategies.registry.strategy_names()
+    estimate = "single"                 # "single" (the paper's Eq. 9 per sensor) | "fusion" (core/fusion.py)
     rate_hz = 100.0                     # control/sensor rate [Hz]  (or dt = 0.01 [s], not both)
     command_delay = 0.0                 # [s] q̇_f -> arm delay, rounded to whole periods (paper: 0.028)
     twist_frame = "world"               # "world" | "tool"
@@ -104,7 +105,7 @@ _SECTION_KEYS: dict[str, tuple[str, ...]] = {
     "robot": ("urdf", "skin", "start_pose"),
     "calibration": ("d_min", "d_max", "mode"),
     "sensors": ("noise_rms", "seed"),
-    "control": ("strategy", "rate_hz", "dt", "command_delay", "twist_frame"),
+    "control": ("strategy", "estimate", "rate_hz", "dt", "command_delay", "twist_frame"),
     "input": ("mapping",),
 }
 _ORIENTATION_KEYS = ("axis", "rpy", "quaternion_wxyz", "rotation")
@@ -365,6 +366,9 @@ def parse_scenario(data: dict, source: str | Path | None) -> Scenario:
     from whap_console.core.strategies.registry import strategy_names
 
     strategy = ct.string("strategy", SimConfig.strategy, strategy_names())
+    from whap_console.core.fusion import ESTIMATES
+
+    estimate = ct.string("estimate", SimConfig.estimate, list(ESTIMATES))
     if ct.has("rate_hz") and ct.has("dt"):
         raise ConfigError(file, "control.dt", "both rate_hz and dt are given", "one of them")
     if ct.has("dt"):
@@ -387,7 +391,7 @@ def parse_scenario(data: dict, source: str | Path | None) -> Scenario:
 
     obstacles = _parse_obstacles(file, data.get("obstacle", []))
     config = SimConfig(dt=dt, command_delay=command_delay, noise_rms=noise_rms, seed=seed, d_min=d_min,
-                       d_max=d_max, calibration=calibration_mode, strategy=strategy, twist_frame=twist_frame, urdf=str(urdf), skin=str(skin_path))
+                       d_max=d_max, calibration=calibration_mode, estimate=estimate, strategy=strategy, twist_frame=twist_frame, urdf=str(urdf), skin=str(skin_path))
     config.validate(file)
     return Scenario(name=name, description=description, config=config, obstacles=obstacles, start_pose=start_pose,
                     start_pose_name=start_pose_name, input_mapping=mapping, source=file)
@@ -607,6 +611,8 @@ def scenario_to_toml(sc: Scenario, relative_to: str | Path | None = None, header
             f"mode = {_s(cfg.calibration)}", ""]
     out += ["[sensors]", f"noise_rms = {_f(cfg.noise_rms)}", f"seed = {int(cfg.seed)}", ""]
     out += ["[control]", f"strategy = {_s(cfg.strategy)}"]
+    if cfg.estimate != "single":
+        out.append(f"estimate = {_s(cfg.estimate)}")
     dt = float(cfg.dt)
     rate = 1.0 / dt
     out.append(f"rate_hz = {_f(rate)}" if 1.0 / rate == dt else f"dt = {_f(dt)}")

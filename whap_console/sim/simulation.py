@@ -23,6 +23,7 @@ import numpy as np
 from whap_console.core.clearance import ClearanceModel
 from whap_console.core.control_step import Controller
 from whap_console.core.errors import ConfigError
+from whap_console.core.fusion import ESTIMATES, NeighbourFusion
 from whap_console.core.obstacles import Obstacle, ObstacleArrays, signed_distance_and_closest_point
 from whap_console.core.paths import PUMA560_SKIN, PUMA560_URDF
 from whap_console.core.robot_model import RobotModel
@@ -47,6 +48,9 @@ class SimConfig:
             (``R_i`` its cell radius on the face, :func:`whap_console.core.skin_faces.coverage_stop_offsets`), so an
             obstacle anywhere in the cell is stopped by an ideal range sensor; on the axis the arm then
             stops farther away than d_min.
+        estimate: ``"single"`` — the paper's: each sensor's own Eq. 9 estimate; ``"fusion"`` — beyond the
+            paper, the neighbour-fusion estimate of the obstacle's gap to the face
+            (:mod:`whap_console.core.fusion`), never farther than ``"single"``.
         strategy: strategy name (see :mod:`whap_console.core.strategies.registry`).
         twist_frame: ``"world"`` or ``"tool"``.
         urdf, skin: robot and skin files.
@@ -59,6 +63,7 @@ class SimConfig:
     d_min: float = 0.030
     d_max: float = 0.100
     calibration: str = "on_axis"
+    estimate: str = "single"
     strategy: str = "whap"
     twist_frame: str = "world"
     urdf: str = str(PUMA560_URDF)
@@ -80,6 +85,8 @@ class SimConfig:
             raise ConfigError(source, "d_max", f"d_max={self.d_max} ≤ d_min={self.d_min}", "d_max > d_min")
         if self.calibration not in CALIBRATIONS:
             raise ConfigError(source, "calibration", f"got {self.calibration!r}", " | ".join(CALIBRATIONS))
+        if self.estimate not in ESTIMATES:
+            raise ConfigError(source, "estimate", f"got {self.estimate!r}", " | ".join(ESTIMATES))
         if self.twist_frame not in ("world", "tool"):
             raise ConfigError(source, "twist_frame", f"got {self.twist_frame!r}", "world | tool")
 
@@ -160,6 +167,8 @@ class Simulation:
                                      stop_offset=offset)
         self.controller = Controller(self.robot, self.skin, self.calibration, self.config.strategy,
                                      self.config.dt, self.config.twist_frame)
+        if self.config.estimate == "fusion":
+            self.controller.fusion = NeighbourFusion(self.skin, self.physics, self.calibration)
         self.fault_injector = None  # set by whap_console.core.faults (injection for tests and the GUI)
         self.fault_monitor = None  # set by whap_console.core.faults (detection + fail-safe)
         self.obstacles: list[Obstacle] = []

@@ -7,6 +7,8 @@ Stages (all per cycle, median µs over many single calls, ``time.perf_counter_ns
 * ``sensor_jacobian`` — Eq. 15–16, J (m, n);
 * ``inverse_kinematics`` — Eq. 4 with damping and limits;
 * ``filter`` — the WHAP filter, Eq. 10–14;
+* ``fusion`` — the neighbour-fusion estimate (beyond the paper, :mod:`whap_console.core.fusion`): readings →
+  corrected readings, run before the filter when ``SimConfig.estimate = "fusion"``;
 * ``control_step`` — what a real controller runs each cycle, from readings to q̇_f (kinematics, sensor
   Jacobians, filter, inverse Jacobian), i.e. :meth:`Controller.step`;
 * ``sim_step`` — control step plus the sensor model (no ground-truth clearance).
@@ -24,6 +26,7 @@ import numpy as np
 
 from whap_console.core.control_step import Controller
 from whap_console.core.differential_ik import reference_joint_velocity
+from whap_console.core.fusion import NeighbourFusion
 from whap_console.core.obstacles import Obstacle, ObstacleArrays
 from whap_console.core.robot_model import RobotModel
 from whap_console.core.sensor_jacobian import SensorJacobian
@@ -101,6 +104,7 @@ def bench_cases(quick: bool = False) -> list[dict]:
         pos, nrm = skin.world_poses(robot)
         readings = physics.noiseless_readings(pos, nrm, obs_arr)
         ctrl = Controller(robot, skin, cal, "whap")
+        fusion = NeighbourFusion(skin, physics, cal)
         sj = SensorJacobian(skin)
         twist = np.array([0.0, 0.2, 0.0, 0.0, 0.0, 0.0])
         rng = np.random.default_rng(0)
@@ -134,6 +138,7 @@ def bench_cases(quick: bool = False) -> list[dict]:
                 jac_ee, twist, q=q, q_lower=robot.q_lower, q_upper=robot.q_upper, qd_max=robot.qd_max, dt=0.01,
                 check=False),
             "filter": lambda: whap_filter_eq14(jac, readings, cal.c_max, cal.c_min, qd_ref),
+            "fusion": lambda: fusion.readings(readings),
             "control_step": control_step,
             "sim_step": sim_step,
         }
