@@ -84,6 +84,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="sensor model: the fringing-field model, or the ideal range sensor (an oracle)")
     s.add_argument("--calibration", choices=("on_axis", "coverage"), default="on_axis",
                    help="the paper's on-axis calibration, or the coverage-aware one (stop over each sensor's cell)")
+    s.add_argument("--estimate", choices=("single", "fusion"), default="single",
+                   help="the paper's per-sensor Eq. 9 distance, or the neighbour-fusion estimate (core/fusion.py)")
 
     v = sub.add_parser("validate", help="check a scenario or skin file (and the skin's layout rules)")
     v.add_argument("file", type=Path)
@@ -166,7 +168,8 @@ def _dispatch(args) -> int:
         from whap_console.tools.stress import run_stress
 
         run_stress(args.episodes, args.out, workers=args.workers, strategies=args.strategies.split(","),
-                   seed=args.seed, skin=args.skin, sensor=args.sensor, calibration=args.calibration)
+                   seed=args.seed, skin=args.skin, sensor=args.sensor, calibration=args.calibration,
+                   estimate=args.estimate)
         return 0
     if cmd == "validate":
         from whap_console.tools.design_skin import validate_file  # a scenario or a skin; layout rules too

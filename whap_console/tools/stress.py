@@ -311,7 +311,7 @@ SENSORS = ("whap", "ideal")  #: the fringing-field model, or the ideal range sen
 
 
 def make_simulation(strategy: str = "whap", skin: str | Path | None = None, sensor: str = "whap",
-                    calibration: str = "on_axis") -> Simulation:
+                    calibration: str = "on_axis", estimate: str = "single") -> Simulation:
     """The campaign's simulation: the default PUMA 560, 10 ms period, 3 mV sensor noise.
 
     Args:
@@ -320,10 +320,11 @@ def make_simulation(strategy: str = "whap", skin: str | Path | None = None, sens
             exact per-sensor distance (:mod:`whap_console.core.ideal_sensor`), which leaves only the filter and the
             skin's layout to fail.
         calibration: ``"on_axis"`` (the paper's) or ``"coverage"`` (see :class:`SimConfig`).
+        estimate: ``"single"`` (the paper's) or ``"fusion"`` (see :class:`SimConfig`).
     """
     if sensor not in SENSORS:
         raise ConfigError(None, "--sensor", f"unknown sensor model '{sensor}'", " | ".join(SENSORS))
-    config = SimConfig(strategy=strategy, calibration=calibration)
+    config = SimConfig(strategy=strategy, calibration=calibration, estimate=estimate)
     if skin is not None:
         config.skin = str(skin)
     physics = None
@@ -397,9 +398,10 @@ def _run_all(sim: Simulation, seed: int, index: int, strategies: tuple[str, ...]
 _WORKER_SIM: Simulation | None = None
 
 
-def _worker_init(skin: str | None = None, sensor: str = "whap", calibration: str = "on_axis") -> None:
+def _worker_init(skin: str | None = None, sensor: str = "whap", calibration: str = "on_axis",
+                 estimate: str = "single") -> None:
     global _WORKER_SIM
-    _WORKER_SIM = make_simulation(skin=skin, sensor=sensor, calibration=calibration)
+    _WORKER_SIM = make_simulation(skin=skin, sensor=sensor, calibration=calibration, estimate=estimate)
 
 
 def _worker_task(task: tuple) -> list[dict]:
@@ -408,10 +410,11 @@ def _worker_task(task: tuple) -> list[dict]:
 
 
 def replay_episode(seed: int, index: int, strategy: str = "whap", sim: Simulation | None = None,
-                   skin: str | Path | None = None, sensor: str = "whap", calibration: str = "on_axis") -> dict:
+                   skin: str | Path | None = None, sensor: str = "whap", calibration: str = "on_axis",
+                   estimate: str = "single") -> dict:
     """Re-run episode ``(seed, index)`` with ``strategy``: the same result as in the campaign, bit for bit
-    (pass the campaign's ``skin``, ``sensor`` and ``calibration``)."""
-    sim = sim or make_simulation(strategy, skin=skin, sensor=sensor, calibration=calibration)
+    (pass the campaign's ``skin``, ``sensor``, ``calibration`` and ``estimate``)."""
+    sim = sim or make_simulation(strategy, skin=skin, sensor=sensor, calibration=calibration, estimate=estimate)
     episode = generate_episode(seed, index, sim.robot, sim.skin, sim.clearance_model)
     return run_episode(sim, episode, strategy)
 
@@ -553,6 +556,8 @@ def _markdown(report: dict) -> str:
         options += f", sensor={report['sensor_model']!r}"
     if report.get("calibration", "on_axis") != "on_axis":
         options += f", calibration={report['calibration']!r}"
+    if report.get("estimate", "single") != "single":
+        options += f", estimate={report['estimate']!r}"
     lines += ["## Contacts", "",
               "Replay one with `python -c \"from whap_console.tools.stress import replay_episode; "
               f"print(replay_episode(SEED, INDEX, 'STRATEGY'{options}))\"`.", ""]
@@ -584,7 +589,7 @@ def _write(out_dir: Path, report: dict) -> None:
 
 def run_stress(episodes: int, out_dir, workers: int | None = None, strategies=("whap",), seed: int = 0,
                progress: Callable[[str], None] | None = print, skin: str | Path | None = None,
-               sensor: str = "whap", calibration: str = "on_axis") -> dict:
+               sensor: str = "whap", calibration: str = "on_axis", estimate: str = "single") -> dict:
     """Run the campaign and write ``out_dir/stress.json`` and ``out_dir/stress.md``; returns the report.
 
     Args:
@@ -594,7 +599,8 @@ def run_stress(episodes: int, out_dir, workers: int | None = None, strategies=("
         strategies: registry names.
         seed: campaign seed; episode ``i`` is determined by ``(seed, i)``.
         skin: skin TOML file (default: the paper's 49 sensors); sensor: ``"whap"`` | ``"ideal"``
-            (see :func:`make_simulation`); calibration: ``"on_axis"`` | ``"coverage"``.
+            (see :func:`make_simulation`); calibration: ``"on_axis"`` | ``"coverage"``; estimate: ``"single"`` |
+            ``"fusion"``.
         progress: called with a status line now and then (None: silent).
     """
     if isinstance(episodes, bool) or not isinstance(episodes, (int, np.integer)) or episodes <= 0:
@@ -617,10 +623,10 @@ def run_stress(episodes: int, out_dir, workers: int | None = None, strategies=("
     t0 = time.perf_counter()
     every = max(1, int(episodes) // 20)
     skin = None if skin is None else str(skin)
-    probe = make_simulation(skin=skin, sensor=sensor, calibration=calibration)
+    probe = make_simulation(skin=skin, sensor=sensor, calibration=calibration, estimate=estimate)
     base = {"seed": int(seed), "episodes": int(episodes), "workers": workers, "episode_steps": EPISODE_STEPS,
             "skin": probe.skin.source, "sensors": probe.skin.count, "sensor_model": sensor,
-            "calibration": calibration,
+            "calibration": calibration, "estimate": estimate,
             "dt": probe.config.dt, "noise_rms": probe.config.noise_rms, "d_min": probe.config.d_min,
             "d_max": probe.config.d_max, "sensed_links": list(probe.skin.links),
             "unsensed_links": [l for l in probe.clearance_model.links if l not in probe.skin.links],
@@ -648,7 +654,7 @@ def run_stress(episodes: int, out_dir, workers: int | None = None, strategies=("
             note(n)
     else:
         ctx = mp.get_context("spawn")
-        with ctx.Pool(workers, initializer=_worker_init, initargs=(skin, sensor, calibration)) as pool:
+        with ctx.Pool(workers, initializer=_worker_init, initargs=(skin, sensor, calibration, estimate)) as pool:
             chunk = max(1, min(16, int(episodes) // (workers * 8)))
             for n, res in enumerate(pool.imap_unordered(_worker_task, tasks, chunksize=chunk), 1):
                 results += res
