@@ -37,9 +37,10 @@ def _estimates(sim, fusion, obstacles):
 
 
 def test_neighbourhoods_are_linear_in_sensors(fusion, sim):
-    """Precomputed pairs: at most NEIGHBOURS per sensor (no all-pairs), each sensor in a handful of them."""
+    """Precomputed pairs: a bounded number per sensor (no all-pairs), each sensor in a handful of them."""
     assert 0 < fusion.pair_count <= sim.skin.count * NEIGHBOURS
-    assert fusion._of_sensor.shape[0] == sim.skin.count and fusion._of_sensor.shape[1] <= NEIGHBOURS
+    assert fusion.edge_pair_count > 0
+    assert fusion._of_sensor.shape[0] == sim.skin.count and fusion._of_sensor.shape[1] <= 2 * NEIGHBOURS
 
 
 def test_never_farther_than_the_single_sensor_estimate(sim, fusion):
@@ -66,6 +67,34 @@ def test_a_pipe_between_sensors_is_seen_near(sim, fusion, gap):
     print(f"gap {gap * 1000:.0f} mm: single {single.min() * 1000:.1f} mm, fusion {fused.min() * 1000:.1f} mm")
     assert single.min() >= 0.070
     assert gap - 0.008 <= fused.min() <= gap + 1e-9
+
+
+@pytest.mark.parametrize("off", [0.024, 0.048, 0.072])
+@pytest.mark.parametrize("clearance", [0.015, 0.030, 0.055])
+def test_a_pipe_at_the_forearm_edge_is_seen_near(sim, fusion, off, clearance):
+    """The stress campaign's contacts: the pipe along the forearm beyond the inner face's outer row, 24–72 mm
+    off its axis, toward the front face. Alone, the nearest sensor reads it 33–95 mm away at a true clearance of
+    15–55 mm; the edge pairs (inner face × front face) read the true clearance within −6 … +1.5 mm."""
+    sim.robot.update(sim.robot.home)
+    pos, nrm = sim.skin.world_poses(sim.robot)
+    rot, _ = sim.robot.rotation_translation("link3")
+    row = [sim.skin.names.index(f"L3_in_r1c{c}") for c in range(5)]
+    n = nrm[row[0]]
+    base = pos[row].mean(axis=0) + rot[:, 0] * off
+    # place the pipe at the wanted clearance to the link (its real geometry), searching its height
+    heights = np.linspace(0.0, 0.10, 401)
+    pipes = [Obstacle.cylinder("p", base + n * (h + 0.03), rot[:, 1], 0.03, 0.6) for h in heights]
+    clr = []
+    for p in pipes:
+        sim.clearance_model.set_obstacles([p])
+        clr.append(sim.clearance_model.compute(sim.robot.home).minimum())
+    k = int(np.argmin(np.abs(np.array(clr) - clearance)))
+    true = clr[k]
+    single, fused = _estimates(sim, fusion, [pipes[k]])
+    print(f"off {off * 1000:.0f} mm, clearance {true * 1000:.1f} mm: single {single.min() * 1000:.1f} mm, "
+          f"fusion {fused.min() * 1000:.1f} mm")
+    assert single.min() >= true + 0.006
+    assert true - 0.006 <= fused.min() <= true + 0.0015  # the corner as a wedge of the two face planes
 
 
 @pytest.mark.parametrize("gap", [0.030, 0.060, 0.100, 0.120])

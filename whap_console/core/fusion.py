@@ -7,13 +7,21 @@ near obstacle off its axis from a far one on it: the 60 mm pipe touching the fac
 reads like the pipe 70 mm away on it (Fig. 3's offset curves, :meth:`SensorPhysics.on_axis_reading`). Its
 neighbours can.
 
-**Model.** The calibration object of Eq. 9 — the 60 mm pipe, parallel to the face — lies across the segment
-between two neighbouring sensors ``i`` and ``j`` (centres ``s`` apart on one face), perpendicular to it, at
-position ``x ∈ [−w, s + w]`` along it (``w`` = :data:`BEYOND`) and gap ``g`` from the face. Its readings are
-``V_i = V(g, |x|)``, ``V_j = V(g, |s − x|)`` with ``V(g, ρ)`` the sensor model's response to the pipe ``ρ`` off
-its axis. A table over quantised ``(s, V_i, V_j)`` holds the **smallest** gap consistent with the two readings
-(min over the samples of ``(g, x)`` that fall in the cell, then over the neighbouring cells: quantisation and
-noise never make it larger). Where no sample falls the pair says nothing.
+**Model (pairs on one face).** The calibration object of Eq. 9 — the 60 mm pipe, parallel to the face — lies
+across the segment between two neighbouring sensors ``i`` and ``j`` (centres ``s`` apart on one face),
+perpendicular to it, at position ``x ∈ [−w, s + w]`` along it (``w`` = :data:`BEYOND`) and gap ``g`` from the
+face. Its readings are ``V_i = V(g, |x|)``, ``V_j = V(g, |s − x|)`` with ``V(g, ρ)`` the sensor model's response
+to the pipe ``ρ`` off its axis. A table over quantised ``(s, V_i, V_j)`` holds the **smallest** gap consistent
+with the two readings (min over the samples of ``(g, x)`` that fall in the cell, then over the neighbouring
+cells: quantisation and noise never make it larger). Where no sample falls the pair says nothing.
+
+**Edge pairs.** Two sensors on the two faces of a convex edge of their link (e.g. the forearm's inner and
+front faces): the pipe lies parallel to the edge, in front of both faces (the corner), its axis anywhere on the
+corner's cross-section; its gap is its distance to the wedge of the two face planes. One table layer per pair
+(its geometry is its own), from the sensor model's readings of both sensors for sampled axis positions
+(2.5 mm apart; a true axis between samples may be half their diagonal nearer, so that much is taken off). This
+is the stress campaign's forearm-edge case: the pipe 24–72 mm off the nearest sensor's axis, beyond the last
+row, read 33–95 mm away at a true 15–55 mm; the edge pairs read it within −6 … +1.5 mm of the true clearance.
 
 **The along-the-row veto.** The same pair readings also fit a pipe lying *along* the pair's line, on both axes
 (Fig. 6's set-up: the pipe over a row of sensors), at a larger gap. A *witness* — a sensor beside ``i`` (or
@@ -29,7 +37,8 @@ construction: never farther than the single-sensor estimate.
 
 **Cost.** Pairs, witnesses and the table are precomputed (:class:`NeighbourFusion`); each period is a fixed
 number of vectorised numpy operations on arrays of ``m`` readings and ``P`` pairs, ``P ≤ m · max_pairs``:
-linear in sensors, no Python loop over sensors.
+linear in sensors, no Python loop over sensors. About 14–20 µs at 49 sensors (``whap-console bench``,
+stage ``fusion``).
 
 **Assumptions and where it fails.** (1) One obstacle per neighbourhood: two obstacles in front of two
 neighbours read as one pipe between them, nearer than either (a false near: the arm stops early, never late).
@@ -48,11 +57,13 @@ import math
 
 import numpy as np
 
+from whap_console.core.obstacles import KIND_CODE, ObstacleArrays, rotation_with_z_along
 from whap_console.core.sensor_physics import SensorPhysics
 
 PAIR_RADIUS = 0.130  #: [m] neighbours: sensors of one face with centres at most this far apart
 SPACING_BINS = np.round(np.arange(0.040, PAIR_RADIUS + 0.0051, 0.010), 3)  #: [m] pair spacings of the table
-BEYOND = 0.0  #: [m] the pipe may lie this far beyond either sensor of the pair (0: between them only)
+BEYOND = 0.0  #: [m] the pipe may lie this far beyond either sensor of the pair (0: between them only;
+#: beyond the last sensor its far neighbour says nothing, and the near one alone cannot tell gap from offset)
 GAP_MAX = 0.200  #: [m] gaps sampled in the table
 GAP_STEP = 0.001  #: [m]
 OFFSET_STEP = 0.001  #: [m] sampling of the offset along the pair
@@ -63,6 +74,11 @@ FACE_PLANE = 0.003  #: [m] ... and centres within 3 mm of each other's plane
 WITNESS_ALONG = 0.025  #: [m] a witness lies within this of the perpendicular through its pair member
 WITNESS_ACROSS = (0.030, 0.110)  #: [m] ... at this distance from the pair's line
 NEIGHBOURS = 8  #: each sensor's nearest same-link sensors considered for its pairs and witnesses
+EDGE_RADIUS = 0.120  #: [m] edge pairs: sensors on two faces of a convex edge at most this far apart
+EDGE_ANGLE_DEG = 30.0  #: [deg] ... whose normals differ by more than this
+EDGE_REACH = 0.15  #: [m] the corner's cross-section is sampled this far around the pair's midpoint
+EDGE_STEP = 0.0025  #: [m] ... at this pitch
+PIPE_RADIUS = 0.030  #: [m] the calibration pipe (the paper's 60 mm steel pipe)
 
 
 @functools.lru_cache(maxsize=8)
@@ -159,6 +175,91 @@ def _pairs(skin, radius: float, k_nearest: int = NEIGHBOURS):
     return tuple(np.concatenate([o[c] for o in out]) for c in range(5))
 
 
+def _edge_pairs(skin, radius: float = EDGE_RADIUS):
+    """``(I, J)``: pairs of sensors of one link on two faces meeting at a convex edge (normals between
+    :data:`EDGE_ANGLE_DEG` and 180° − it apart — not opposite faces —, each sensor behind the other's plane),
+    centres at most ``radius`` [m] apart."""
+    from scipy.spatial import cKDTree
+
+    pos, nrm = skin.position_in_link, skin.normal_in_link
+    cos_edge = math.cos(math.radians(EDGE_ANGLE_DEG))
+    out_i, out_j = [], []
+    for idx in skin.indices_by_link.values():
+        idx = np.arange(skin.count)[idx]
+        if idx.size < 2:
+            continue
+        pairs = np.array(sorted(cKDTree(pos[idx]).query_pairs(radius)), dtype=int).reshape(-1, 2)
+        if pairs.size == 0:
+            continue
+        i, j = idx[pairs[:, 0]], idx[pairs[:, 1]]
+        d = pos[j] - pos[i]
+        cos_ij = np.einsum("ij,ij->i", nrm[i], nrm[j])
+        ok = ((np.abs(cos_ij) < cos_edge) & (np.einsum("ij,ij->i", nrm[i], d) < -FACE_PLANE)
+              & (np.einsum("ij,ij->i", nrm[j], -d) < -FACE_PLANE))
+        out_i.append(i[ok])
+        out_j.append(j[ok])
+    if not out_i:
+        return np.zeros(0, int), np.zeros(0, int)
+    return np.concatenate(out_i), np.concatenate(out_j)
+
+
+@functools.lru_cache(maxsize=256)
+def _edge_layer_cached(physics_key, physics, p_i: tuple, n_i: tuple, p_j: tuple, n_j: tuple, v_lo: float,
+                       bins: int) -> np.ndarray:
+    """:func:`_edge_layer` (float32, read-only), cached by the sensor model and the pair's link-frame geometry."""
+    layer = _edge_layer(physics, *(np.array(x) for x in (p_i, n_i, p_j, n_j)), v_lo, bins).astype(np.float32)
+    layer.setflags(write=False)
+    return layer
+
+
+def _edge_layer(physics: SensorPhysics, p_i, n_i, p_j, n_j, v_lo: float, bins: int) -> np.ndarray:
+    """``(bins, bins)`` [m]: for readings ``(V_i, V_j)`` of two sensors on the two faces of a convex edge, the
+    smallest gap between the link and the calibration pipe lying parallel to the edge, in front of both faces
+    (the corner), consistent with them (``inf``: none). The link near the edge is the wedge of the two face
+    planes; the pipe's axis is sampled over the corner's cross-section through the pair's midpoint."""
+    t = np.cross(n_i, n_j)
+    t /= np.linalg.norm(t)
+    mid = 0.5 * (p_i + p_j)
+    a = n_i - t * (n_i @ t)
+    a /= np.linalg.norm(a)
+    b = np.cross(t, a)
+    r = PIPE_RADIUS
+    span = np.arange(-EDGE_REACH, EDGE_REACH + 1e-9, EDGE_STEP)
+    uu, vv = np.meshgrid(span, span)
+    centres = mid + uu.reshape(-1, 1) * a + vv.reshape(-1, 1) * b  # (K, 3) pipe axis points
+    h_i = (centres - p_i) @ n_i  # heights above each face plane
+    h_j = (centres - p_j) @ n_j
+    # distance from the axis to the wedge {h_i ≤ 0} ∩ {h_j ≤ 0}: a face's plane where the foot is on the other's
+    # inner side, else the edge line
+    foot_i = centres - h_i[:, None] * n_i
+    foot_j = centres - h_j[:, None] * n_j
+    ok_i = (foot_i - p_j) @ n_j <= 0
+    ok_j = (foot_j - p_i) @ n_i <= 0
+    n_mat = np.vstack([n_i, n_j])  # the edge line: both plane equations
+    rhs = np.array([n_i @ p_i, n_j @ p_j])
+    edge_point = np.linalg.lstsq(n_mat, rhs, rcond=None)[0]
+    rel = centres - edge_point
+    to_edge = np.linalg.norm(rel - np.outer(rel @ t, t), axis=1)
+    dist = np.where(ok_i, h_i, np.where(ok_j, h_j, to_edge))
+    corner = (h_i > 0) & (h_j > 0) & (dist >= r) & (dist <= r + GAP_MAX)
+    centres, gap = centres[corner], dist[corner] - r
+    layer = np.full((bins, bins), np.inf)
+    if gap.size == 0:
+        return layer
+    k = centres.shape[0]
+    obstacles = ObstacleArrays(np.full(k, KIND_CODE["cylinder"]), centres,
+                               np.broadcast_to(rotation_with_z_along(t), (k, 3, 3)).copy(),
+                               np.tile([r, 0.3, 0.0], (k, 1)))
+    s = physics.shielding(np.vstack([p_i, p_j]), np.vstack([n_i, n_j]), obstacles)  # (K, 2)
+    v = physics.params.v_bias - physics.params.full_scale * s
+    q = np.clip(np.rint((v - v_lo) / READING_STEP).astype(int), 0, bins - 1)
+    # a true axis between two samples: up to half their diagonal nearer than the nearest sample's gap
+    np.minimum.at(layer, (q[:, 0], q[:, 1]), np.maximum(gap - EDGE_STEP / math.sqrt(2.0), 0.0))
+    from scipy.ndimage import minimum_filter
+
+    return minimum_filter(layer, size=3, mode="nearest")
+
+
 class NeighbourFusion:
     """The neighbour-fusion estimate for one skin, sensor model and calibration (see the module docstring).
 
@@ -169,20 +270,36 @@ class NeighbourFusion:
         calibration: the Eq. 9 :class:`~whap_console.core.sensor_physics.Calibration` (``c_min``, ``c_max``,
             ``d_min``, ``d_max``) that turns a gap back into a reading.
         pair_radius: [m] neighbourhood radius.
+        edges: also pair sensors across a convex edge of their link (the pipe in the corner).
     """
 
-    def __init__(self, skin, physics: SensorPhysics, calibration, pair_radius: float = PAIR_RADIUS):
+    def __init__(self, skin, physics: SensorPhysics, calibration, pair_radius: float = PAIR_RADIUS,
+                 edges: bool = True):
         table, self.v_lo, self.bins = _table((type(physics).__name__, physics.params), physics)
         I, J, WI, WJ, s = _pairs(skin, pair_radius)
-        self.pairs = (I, J, WI, WJ, s)
-        self.pair_count = n = int(I.size)
         m = skin.count
         s_idx = np.clip(np.rint((s - SPACING_BINS[0]) / 0.010).astype(int), 0, SPACING_BINS.size - 1)
         layer = self.bins * self.bins
+        # edge pairs: their own layer each (the corner's geometry is the pair's), no witness
+        EI, EJ = _edge_pairs(skin) if edges else (np.zeros(0, int), np.zeros(0, int))
+        pos, nrm = skin.position_in_link, skin.normal_in_link
+        key = (type(physics).__name__, physics.params)
+        edge_layers = [_edge_layer_cached(key, physics, *(tuple(map(float, x)) for x in (pos[i], nrm[i], pos[j],
+                                                                                         nrm[j])),
+                                          self.v_lo, self.bins).ravel() for i, j in zip(EI, EJ, strict=True)]
+        self.edge_pair_count = int(EI.size)
+        e_idx = table.shape[0] + np.arange(EI.size)
+        I, J = np.concatenate([I, EI]), np.concatenate([J, EJ])
+        WI, WJ = np.concatenate([WI, EI]), np.concatenate([WJ, EJ])
+        s = np.concatenate([s, np.linalg.norm(pos[EJ] - pos[EI], axis=1)])
+        s_idx = np.concatenate([s_idx, e_idx])
+        self.pairs = (I, J, WI, WJ, s)
+        self.pair_count = n = int(I.size)
         # the flat table plus one layer of inf: a dummy pair (index n) looks it up, pads every sensor's pair list
-        self._table = np.concatenate([table.ravel(), np.full(layer, np.inf)])
-        self._base = np.append(s_idx * layer, table.shape[0] * layer).astype(np.intp)  # (P + 1,)
-        self._sentinel = np.intp(table.shape[0] * layer)
+        inf_layer = table.shape[0] + EI.size
+        self._table = np.concatenate([table.ravel(), *edge_layers, np.full(layer, np.inf)]).astype(np.float32)
+        self._base = np.append(s_idx * layer, inf_layer * layer).astype(np.intp)  # (P + 1,)
+        self._sentinel = np.intp(inf_layer * layer)
         # one gather of the quantised readings: [I, dummy, J, dummy, WI, dummy, WJ, dummy]
         zero = np.zeros(1, dtype=np.intp)
         self._gather = np.concatenate([I, zero, J, zero, WI, zero, WJ, zero]).astype(np.intp)
@@ -198,6 +315,7 @@ class NeighbourFusion:
         self._of_sensor = np.full((m, width), n, dtype=np.intp)  # padded with the dummy pair
         for i, x in enumerate(lists):
             self._of_sensor[i, :len(x)] = x
+        self._of_sensor_t = np.ascontiguousarray(self._of_sensor.T)
         cal = calibration
         slope = (np.asarray(cal.c_max, float) - np.asarray(cal.c_min, float)) / (cal.d_max - cal.d_min)  # [V/m]
         self._slope = slope
@@ -209,13 +327,16 @@ class NeighbourFusion:
         ``readings`` ``(..., m)`` [V]; leading dimensions are batches (e.g. the coverage map's points).
         """
         q = (np.asarray(readings, dtype=float) * self._inv_step + self._offset).astype(np.intp)
-        np.clip(q, 0, self.bins - 1, out=q)
+        np.minimum(np.maximum(q, 0, out=q), self.bins - 1, out=q)  # (two ufuncs: cheaper than np.clip here)
         g = q[..., self._gather]
         n1 = self._n1
         qi, qj, wi, wj = g[..., :n1], g[..., n1:2 * n1], g[..., 2 * n1:3 * n1], g[..., 3 * n1:]
         veto = ((wi - qi) > self._veto_bins) | ((wj - qj) > self._veto_bins)
         flat = np.where(veto, self._sentinel, qi * self.bins + qj + self._base)
-        return self._table[flat][..., self._of_sensor].min(axis=-1)
+        g = self._table[flat]
+        if g.ndim == 1:  # the control step: (width, m), reduced along its first axis (contiguous)
+            return np.minimum.reduce(g[self._of_sensor_t], axis=0)
+        return g[..., self._of_sensor].min(axis=-1)
 
     def readings(self, readings: np.ndarray) -> np.ndarray:
         """``(..., m)`` [V]: the readings the filter is fed, ``min(c_i, Eq. 9 reading of the fused gap)``."""
