@@ -79,6 +79,8 @@ EDGE_ANGLE_DEG = 30.0  #: [deg] ... whose normals differ by more than this
 EDGE_REACH = 0.15  #: [m] the corner's cross-section is sampled this far around the pair's midpoint
 EDGE_STEP = 0.0025  #: [m] ... at this pitch
 PIPE_RADIUS = 0.030  #: [m] the calibration pipe (the paper's 60 mm steel pipe)
+EDGE_PER_SENSOR = 2  #: each sensor's nearest edge partners kept (edge pairs ≤ 2 m)
+EDGE_KEY_STEP = 0.001  #: [m] sensors' distances to the edge are rounded to this for the shared layers
 
 
 @functools.lru_cache(maxsize=8)
@@ -196,18 +198,55 @@ def _edge_pairs(skin, radius: float = EDGE_RADIUS):
         cos_ij = np.einsum("ij,ij->i", nrm[i], nrm[j])
         ok = ((np.abs(cos_ij) < cos_edge) & (np.einsum("ij,ij->i", nrm[i], d) < -FACE_PLANE)
               & (np.einsum("ij,ij->i", nrm[j], -d) < -FACE_PLANE))
-        out_i.append(i[ok])
-        out_j.append(j[ok])
+        i, j, dist = i[ok], j[ok], np.linalg.norm(d[ok], axis=1)
+        # each sensor keeps its EDGE_PER_SENSOR nearest partners; a pair stays if one of its sensors keeps it
+        keep = np.zeros(i.size, dtype=bool)
+        for a in (i, j):
+            order = np.lexsort((dist, a))
+            first = np.r_[0, np.flatnonzero(np.diff(a[order])) + 1]
+            rank = np.arange(order.size) - np.repeat(first, np.diff(np.r_[first, order.size]))
+            keep[order[rank < EDGE_PER_SENSOR]] = True
+        out_i.append(i[keep])
+        out_j.append(j[keep])
     if not out_i:
         return np.zeros(0, int), np.zeros(0, int)
     return np.concatenate(out_i), np.concatenate(out_j)
 
 
-@functools.lru_cache(maxsize=256)
-def _edge_layer_cached(physics_key, physics, p_i: tuple, n_i: tuple, p_j: tuple, n_j: tuple, v_lo: float,
-                       bins: int) -> np.ndarray:
-    """:func:`_edge_layer` (float32, read-only), cached by the sensor model and the pair's link-frame geometry."""
-    layer = _edge_layer(physics, *(np.array(x) for x in (p_i, n_i, p_j, n_j)), v_lo, bins).astype(np.float32)
+def _edge_key(p_i, n_i, p_j, n_j) -> tuple:
+    """The pair's geometry relative to its edge, quantised (the layer depends on nothing else): each sensor's
+    distance to the edge line (:data:`EDGE_KEY_STEP`), the angle between the normals (1°), the offset along
+    the edge (10 mm, unsigned)."""
+    t = np.cross(n_i, n_j)
+    t /= np.linalg.norm(t)
+    n_mat = np.vstack([n_i, n_j])
+    edge_point = np.linalg.lstsq(n_mat, np.array([n_i @ p_i, n_j @ p_j]), rcond=None)[0]
+
+    def to_edge(p):
+        r = p - edge_point
+        return float(np.linalg.norm(r - (r @ t) * t))
+
+    phi = math.degrees(math.acos(float(np.clip(n_i @ n_j, -1.0, 1.0))))
+    q = EDGE_KEY_STEP
+    return (round(to_edge(p_i) / q), round(to_edge(p_j) / q), round(phi), round(abs(float(t @ (p_j - p_i))) / 0.010))
+
+
+def _canonical(key: tuple):
+    """``(p_i, n_i, p_j, n_j)`` of :func:`_edge_key`'s geometry: the edge along z through the origin, face ``i``
+    the half-plane ``y = 0, x < 0`` (normal +y), face ``j`` turned by the angle between the normals."""
+    d_i, d_j, phi, delta = key[0] * EDGE_KEY_STEP, key[1] * EDGE_KEY_STEP, math.radians(key[2]), key[3] * 0.010
+    n_i = np.array([0.0, 1.0, 0.0])
+    n_j = np.array([math.sin(phi), math.cos(phi), 0.0])
+    p_i = np.array([-d_i, 0.0, 0.0])
+    p_j = np.array([d_j * math.cos(phi), -d_j * math.sin(phi), delta])
+    return p_i, n_i, p_j, n_j
+
+
+@functools.lru_cache(maxsize=1024)
+def _edge_layer_cached(physics_key, physics, key: tuple, v_lo: float, bins: int) -> np.ndarray:
+    """:func:`_edge_layer` of the canonical geometry of ``key`` (:func:`_edge_key`; float32, read-only), cached
+    by the sensor model and the key: pairs alike share one layer."""
+    layer = _edge_layer(physics, *_canonical(key), v_lo, bins).astype(np.float32)
     layer.setflags(write=False)
     return layer
 
@@ -284,11 +323,11 @@ class NeighbourFusion:
         EI, EJ = _edge_pairs(skin) if edges else (np.zeros(0, int), np.zeros(0, int))
         pos, nrm = skin.position_in_link, skin.normal_in_link
         key = (type(physics).__name__, physics.params)
-        edge_layers = [_edge_layer_cached(key, physics, *(tuple(map(float, x)) for x in (pos[i], nrm[i], pos[j],
-                                                                                         nrm[j])),
-                                          self.v_lo, self.bins).ravel() for i, j in zip(EI, EJ, strict=True)]
+        keys = [_edge_key(pos[i], nrm[i], pos[j], nrm[j]) for i, j in zip(EI, EJ, strict=True)]
+        distinct = list(dict.fromkeys(keys))
+        edge_layers = [_edge_layer_cached(key, physics, k, self.v_lo, self.bins).ravel() for k in distinct]
         self.edge_pair_count = int(EI.size)
-        e_idx = table.shape[0] + np.arange(EI.size)
+        e_idx = table.shape[0] + np.array([distinct.index(k) for k in keys], dtype=int)
         I, J = np.concatenate([I, EI]), np.concatenate([J, EJ])
         WI, WJ = np.concatenate([WI, EI]), np.concatenate([WJ, EJ])
         s = np.concatenate([s, np.linalg.norm(pos[EJ] - pos[EI], axis=1)])
@@ -296,7 +335,7 @@ class NeighbourFusion:
         self.pairs = (I, J, WI, WJ, s)
         self.pair_count = n = int(I.size)
         # the flat table plus one layer of inf: a dummy pair (index n) looks it up, pads every sensor's pair list
-        inf_layer = table.shape[0] + EI.size
+        inf_layer = table.shape[0] + len(distinct)
         self._table = np.concatenate([table.ravel(), *edge_layers, np.full(layer, np.inf)]).astype(np.float32)
         self._base = np.append(s_idx * layer, inf_layer * layer).astype(np.intp)  # (P + 1,)
         self._sentinel = np.intp(inf_layer * layer)

@@ -8,7 +8,8 @@ Stages (all per cycle, median µs over many single calls, ``time.perf_counter_ns
 * ``inverse_kinematics`` — Eq. 4 with damping and limits;
 * ``filter`` — the WHAP filter, Eq. 10–14;
 * ``fusion`` — the neighbour-fusion estimate (beyond the paper, :mod:`whap_console.core.fusion`): readings →
-  corrected readings, run before the filter when ``SimConfig.estimate = "fusion"``;
+  corrected readings, run before the filter when ``SimConfig.estimate = "fusion"`` (the synthetic skins: face
+  pairs only, see the comment in :func:`bench_cases`);
 * ``control_step`` — what a real controller runs each cycle, from readings to q̇_f (kinematics, sensor
   Jacobians, filter, inverse Jacobian), i.e. :meth:`Controller.step`;
 * ``sim_step`` — control step plus the sensor model (no ground-truth clearance).
@@ -104,7 +105,9 @@ def bench_cases(quick: bool = False) -> list[dict]:
         pos, nrm = skin.world_poses(robot)
         readings = physics.noiseless_readings(pos, nrm, obs_arr)
         ctrl = Controller(robot, skin, cal, "whap")
-        fusion = NeighbourFusion(skin, physics, cal)
+        # the synthetic skins' random offsets give every edge pair its own layer (a build cost, not a per-cycle
+        # one: the cycle looks an edge pair up like any other pair), so there the face pairs only
+        fusion = NeighbourFusion(skin, physics, cal, edges=factor == 1)
         sj = SensorJacobian(skin)
         twist = np.array([0.0, 0.2, 0.0, 0.0, 0.0, 0.0])
         rng = np.random.default_rng(0)
