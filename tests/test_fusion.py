@@ -180,3 +180,13 @@ def test_scenario_key(tmp_path):
     path.write_text(text.replace("fusion", "both"))
     with pytest.raises(ConfigError, match="control.estimate"):
         load_scenario(path)
+
+
+def test_edge_pairs_only_for_the_fringing_field_model(sim):
+    """The ideal range sensor overrides the readings: its edge layers would not match it, so none."""
+    from whap_console.core.ideal_sensor import IdealRangeSensor
+    from whap_console.core.sensor_physics import calibrate
+
+    ideal = IdealRangeSensor()
+    f = NeighbourFusion(sim.skin, ideal, calibrate(ideal, sim.skin.count))
+    assert f.edge_pair_count == 0 and f.pair_count > 0

@@ -309,7 +309,8 @@ class NeighbourFusion:
         calibration: the Eq. 9 :class:`~whap_console.core.sensor_physics.Calibration` (``c_min``, ``c_max``,
             ``d_min``, ``d_max``) that turns a gap back into a reading.
         pair_radius: [m] neighbourhood radius.
-        edges: also pair sensors across a convex edge of their link (the pipe in the corner).
+        edges: also pair sensors across a convex edge of their link (the pipe in the corner); only for the
+            fringing-field model (:class:`SensorPhysics` readings), not for a model overriding its readings.
     """
 
     def __init__(self, skin, physics: SensorPhysics, calibration, pair_radius: float = PAIR_RADIUS,
@@ -320,7 +321,10 @@ class NeighbourFusion:
         s_idx = np.clip(np.rint((s - SPACING_BINS[0]) / 0.010).astype(int), 0, SPACING_BINS.size - 1)
         layer = self.bins * self.bins
         # edge pairs: their own layer each (the corner's geometry is the pair's), no witness
-        EI, EJ = _edge_pairs(skin) if edges else (np.zeros(0, int), np.zeros(0, int))
+        # (their layers use the model's shielding, so only for a model whose readings are that shielding: not the
+        # ideal range sensor, which overrides noiseless_readings)
+        standard = type(physics).noiseless_readings is SensorPhysics.noiseless_readings
+        EI, EJ = _edge_pairs(skin) if edges and standard else (np.zeros(0, int), np.zeros(0, int))
         pos, nrm = skin.position_in_link, skin.normal_in_link
         key = (type(physics).__name__, physics.params)
         keys = [_edge_key(pos[i], nrm[i], pos[j], nrm[j]) for i, j in zip(EI, EJ, strict=True)]
