@@ -73,6 +73,7 @@ class Controller:
         self._J_tangential = np.empty((skin.count, 2, robot.n))
         self._all_valid = np.ones(skin.count, dtype=bool)
         self._all_valid.flags.writeable = False
+        self.fusion = None  # a NeighbourFusion (core/fusion.py, beyond the paper): corrects the readings first
         self.set_strategy(strategy)
 
     def set_strategy(self, strategy) -> None:
@@ -88,6 +89,8 @@ class Controller:
         already (the simulation computed it for the sensors); otherwise it is computed here, once.
         """
         robot = self.robot
+        if self.fusion is not None:  # SimConfig.estimate = "fusion": the neighbour-fusion distance estimate
+            readings = self.fusion.readings(readings)
         if kin is None:
             kin = robot.kinematics(q)
         jac_ee = kin.ee_jacobian(self.twist_frame)

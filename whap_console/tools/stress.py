@@ -346,7 +346,8 @@ def episode_steps(dt: float) -> int:
 
 
 def make_simulation(strategy: str = "whap", skin: str | Path | None = None, sensor: str = "whap",
-                    calibration: str = "on_axis", overrides: dict | None = None) -> Simulation:
+                    calibration: str = "on_axis", overrides: dict | None = None,
+                    estimate: str = "single") -> Simulation:
     """The campaign's simulation: the default PUMA 560, 10 ms period, 3 mV sensor noise.
 
     Args:
@@ -357,10 +358,11 @@ def make_simulation(strategy: str = "whap", skin: str | Path | None = None, sens
         calibration: ``"on_axis"`` (the paper's) or ``"coverage"`` (see :class:`SimConfig`).
         overrides: other :class:`SimConfig` fields (:data:`CONFIG_FIELDS`: ``d_min``, ``d_max``, ``noise_rms``,
             ``dt``, ``command_delay``), e.g. a sweep's grid point.
+        estimate: ``"single"`` (the paper's) or ``"fusion"`` (see :class:`SimConfig`).
     """
     if sensor not in SENSORS:
         raise ConfigError(None, "--sensor", f"unknown sensor model '{sensor}'", " | ".join(SENSORS))
-    config = SimConfig(strategy=strategy, calibration=calibration, **check_overrides(overrides))
+    config = SimConfig(strategy=strategy, calibration=calibration, estimate=estimate, **check_overrides(overrides))
     if skin is not None:
         config.skin = str(skin)
     physics = None
@@ -447,6 +449,7 @@ class StressJob:
     calibration: str = "on_axis"
     overrides: dict = field(default_factory=dict)
     scenarios: tuple[str, ...] | None = None
+    estimate: str = "single"
     sim: Simulation | None = field(default=None, repr=False, compare=False)
 
     def __getstate__(self):
@@ -454,7 +457,7 @@ class StressJob:
 
     def setup(self) -> None:
         self.sim = make_simulation(skin=self.skin, sensor=self.sensor, calibration=self.calibration,
-                                   overrides=self.overrides)
+                                   overrides=self.overrides, estimate=self.estimate)
 
     def run(self, unit: tuple[int, int]) -> list[dict]:
         if self.sim is None:
@@ -468,15 +471,17 @@ class StressJob:
         """What defines the campaign's results (a resume must match it)."""
         return {"seed": self.seed, "strategies": list(self.strategies), "skin": self.skin, "sensor": self.sensor,
                 "calibration": self.calibration, "overrides": dict(sorted(self.overrides.items())),
-                "scenarios": None if self.scenarios is None else list(self.scenarios)}
+                "scenarios": None if self.scenarios is None else list(self.scenarios), "estimate": self.estimate}
 
 
 def replay_episode(seed: int, index: int, strategy: str = "whap", sim: Simulation | None = None,
                    skin: str | Path | None = None, sensor: str = "whap", calibration: str = "on_axis",
-                   overrides: dict | None = None, scenarios: tuple[str, ...] | None = None) -> dict:
+                   overrides: dict | None = None, scenarios: tuple[str, ...] | None = None,
+                   estimate: str = "single") -> dict:
     """Re-run episode ``(seed, index)`` with ``strategy``: the same result as in the campaign, bit for bit
     (pass the campaign's ``skin``, ``sensor``, ``calibration``, ``overrides`` and ``scenarios``)."""
-    sim = sim or make_simulation(strategy, skin=skin, sensor=sensor, calibration=calibration, overrides=overrides)
+    sim = sim or make_simulation(strategy, skin=skin, sensor=sensor, calibration=calibration, overrides=overrides,
+                                 estimate=estimate)
     episode = generate_episode(seed, index, sim.robot, sim.skin, sim.clearance_model, scenarios)
     return run_episode(sim, episode, strategy, episode_steps(sim.config.dt))
 
@@ -618,6 +623,8 @@ def _markdown(report: dict) -> str:
         options += f", sensor={report['sensor_model']!r}"
     if report.get("calibration", "on_axis") != "on_axis":
         options += f", calibration={report['calibration']!r}"
+    if report.get("estimate", "single") != "single":
+        options += f", estimate={report['estimate']!r}"
     lines += ["## Contacts", "",
               "Replay one with `python -c \"from whap_console.tools.stress import replay_episode; "
               f"print(replay_episode(SEED, INDEX, 'STRATEGY'{options}))\"`.", ""]
@@ -686,7 +693,7 @@ def campaign_base(job: StressJob, episodes: int, batch_size: int, probe: Simulat
     return {"seed": int(job.seed), "episodes": int(episodes), "batch_size": int(batch_size),
             "episode_steps": episode_steps(probe.config.dt),
             "skin": probe.skin.source, "sensors": probe.skin.count, "sensor_model": job.sensor,
-            "calibration": job.calibration,
+            "calibration": job.calibration, "estimate": job.estimate,
             "dt": probe.config.dt, "command_delay": probe.config.command_delay,
             "noise_rms": probe.config.noise_rms, "d_min": probe.config.d_min,
             "d_max": probe.config.d_max, "sensed_links": list(probe.skin.links),
@@ -699,7 +706,8 @@ def run_stress(episodes: int, out_dir, workers: int | None = None, strategies=("
                progress: Callable[[str], None] | None = print, skin: str | Path | None = None,
                sensor: str = "whap", calibration: str = "on_axis", backend: str = "local",
                ray_address: str | None = None, resume: bool = False, batch_size: int | None = None,
-               overrides: dict | None = None, scenarios: tuple[str, ...] | None = None) -> dict:
+               overrides: dict | None = None, scenarios: tuple[str, ...] | None = None,
+               estimate: str = "single") -> dict:
     """Run the campaign and write ``out_dir/stress.json``, ``stress.md``, ``episodes.parquet`` and ``run.json``;
     returns the report.
 
@@ -731,8 +739,10 @@ def run_stress(episodes: int, out_dir, workers: int | None = None, strategies=("
     out_dir = output_directory(out_dir)
     say = progress or (lambda _msg: None)
     skin = None if skin is None else str(skin)
-    job = StressJob(int(seed), strategies, skin, sensor, calibration, check_overrides(overrides), scenarios)
-    probe = make_simulation(skin=skin, sensor=sensor, calibration=calibration, overrides=job.overrides)
+    job = StressJob(int(seed), strategies, skin, sensor, calibration, check_overrides(overrides), scenarios,
+                    estimate)
+    probe = make_simulation(skin=skin, sensor=sensor, calibration=calibration, overrides=job.overrides,
+                            estimate=estimate)
     base = campaign_base(job, int(episodes), batch_size, probe)
     units = batches(int(episodes), batch_size)
     store = BatchStore(out_dir / "parts", dict(job.identity(), episodes=int(episodes), batch_size=batch_size),
