@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from whap_console.core.constants import SENSOR_PERIOD
-from whap_console.core.differential_ik import IkResult, limit_joint_velocity, reference_joint_velocity
+from whap_console.core.differential_ik import IkResult, limit_joint_velocity_fast, reference_joint_velocity
 from whap_console.core.kinematics import KinematicState
 from whap_console.core.sensor_jacobian import SensorJacobian
 from whap_console.core.strategies.base import ControlContext, StrategyOutput
@@ -113,5 +113,4 @@ class Controller:
     def _enforce_limits(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
         """Whatever the strategy said: finite, within speed limits (direction kept), no step past a limit."""
         robot = self.robot
-        qd = np.where(np.isfinite(qd), qd, 0.0)
-        return limit_joint_velocity(qd, q, robot.q_lower, robot.q_upper, robot.qd_max, self.dt)[0]
+        return limit_joint_velocity_fast(qd, q, robot.q_lower, robot.q_upper, robot.qd_max, self.dt, True)[0]

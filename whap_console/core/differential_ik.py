@@ -134,6 +134,31 @@ def limit_joint_velocity(qd: np.ndarray, q: np.ndarray, q_lower: np.ndarray, q_u
     return qd, limited, scale
 
 
+_kernels = None  # whap_console.core.fast_kernels, imported on first use
+
+
+def _fast_kernels():
+    global _kernels
+    if _kernels is None:
+        from whap_console.core import fast_kernels
+
+        _kernels = fast_kernels
+    return _kernels
+
+
+def limit_joint_velocity_fast(qd, q, q_lower, q_upper, qd_max, dt: float, zero_non_finite: bool = False):
+    """:func:`limit_joint_velocity` (after replacing non-finite entries of ``q̇`` by 0 when
+    ``zero_non_finite``), through the compiled kernel when numba is there and every argument is a float64
+    ``(n,)`` array — the same result bit for bit (``tests/test_fast_kernels.py``)."""
+    kernels = _fast_kernels()
+    if kernels.AVAILABLE and all(type(v) is np.ndarray and v.dtype == np.float64 and v.ndim == 1
+                                 for v in (qd, q, q_lower, q_upper, qd_max)):
+        return kernels.limit_velocity(qd, q, q_lower, q_upper, qd_max, float(dt), zero_non_finite)
+    if zero_non_finite:
+        qd = np.where(np.isfinite(qd), qd, 0.0)
+    return limit_joint_velocity(qd, q, q_lower, q_upper, qd_max, dt)
+
+
 def damping_from_sigma(sigma_min: float, sigma_threshold: float, lambda_max: float) -> float:
     """The variable damping ``λ²`` of the damped least-squares inverse (Nakamura / Maciejewski).
 
@@ -250,7 +275,7 @@ def reference_joint_velocity(
         lam2 = damping_from_sigma(sigma_min, sigma_threshold, lambda_max)
         qd = w * _damped_solve(A, x, s, U, Vt, lam2)
 
-    qd, limited, scale = limit_joint_velocity(qd, q, lo_q, hi_q, vmax, dt)
+    qd, limited, scale = limit_joint_velocity_fast(qd, q, lo_q, hi_q, vmax, dt)
     return IkResult(
         qd=qd,
         damping=lam2,

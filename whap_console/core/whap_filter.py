@@ -187,6 +187,68 @@ def _gains(qd_ref: np.ndarray, qd_f: np.ndarray) -> tuple[np.ndarray, np.ndarray
     return gain_pos, gain_neg
 
 
+_kernels = None  # whap_console.core.fast_kernels, imported on first use (numba takes ~1 s to import)
+_dc_cache: tuple | None = None  # (c_max, c_min, c_max − c_min) for read-only calibration arrays
+
+
+def _fast_kernels():
+    global _kernels
+    if _kernels is None:
+        from whap_console.core import fast_kernels
+
+        _kernels = fast_kernels
+    return _kernels
+
+
+def _calibration_span(cmax: np.ndarray, cmin: np.ndarray) -> np.ndarray | None:
+    """``c_max − c_min`` ``(m,)`` [V] if every entry is > 0, else None; memoised for read-only arrays (a
+    :class:`~whap_console.core.sensor_physics.Calibration`'s, which never change)."""
+    global _dc_cache
+    cached = _dc_cache
+    if cached is not None and cached[0] is cmax and cached[1] is cmin:
+        return cached[2]
+    dc = cmax - cmin
+    if not (dc > 0.0).all():
+        return None
+    if not (cmax.flags.writeable or cmin.flags.writeable):
+        dc.flags.writeable = False
+        _dc_cache = (cmax, cmin, dc)
+    return dc
+
+
+def _eq14_compiled(J, c, cmax, cmin, qd, valid, eps: float, check: bool) -> WhapFilterResult | None:
+    """Eq. 10–14 through the compiled kernels (:mod:`whap_console.core.fast_kernels`) in the common case —
+    numba installed, float64 arrays of the right shapes, every sensor valid, finite readings, ``q̇_r`` (and,
+    when ``check``, ``J``) finite, ``c_max > c_min``; None otherwise (the numpy path then handles it,
+    including every error). Bit for bit the numpy path's result: ``J q̇_r`` stays a numpy product."""
+    if valid is not None and not (type(valid) is np.ndarray and valid.dtype == bool and valid.all()):
+        return None
+    kernels = _fast_kernels()
+    if not kernels.AVAILABLE:
+        return None
+    for v in (J, c, cmax, cmin, qd):
+        if type(v) is not np.ndarray or v.dtype != np.float64:
+            return None
+    if J.ndim != 2:
+        return None
+    m, n = J.shape
+    if c.shape != (m,) or cmax.shape != (m,) or cmin.shape != (m,) or qd.shape != (n,) or m == 0 \
+            or (valid is not None and valid.shape != (m,)):
+        return None
+    dc = _calibration_span(cmax, cmin)
+    if dc is None:
+        return None
+    Js = np.empty((m, n))
+    if not kernels.eq14_prepare(J, c, qd, float(eps), bool(check), Js):
+        return None
+    zd_ref = Js @ qd  # Eq. 5, numpy's product (see fast_kernels)
+    qd_f, gp, gn, e_pos, e_neg, act_pos, act_neg, e_c, k_diag, zd_f = kernels.eq14_core(
+        Js, zd_ref, c, cmax, dc, qd, _SNAP)
+    return WhapFilterResult(qd_filtered=qd_f, gain_pos=gp, gain_neg=gn, e_q_pos=e_pos, e_q_neg=e_neg,
+                            active_sensor_pos=act_pos, active_sensor_neg=act_neg, e_c=e_c, k_diag=k_diag,
+                            zd_ref=zd_ref, zd_filtered=zd_f)
+
+
 def whap_filter_eq14(
     sensor_jacobian,
     readings,
@@ -229,6 +291,9 @@ def whap_filter_eq14(
         WhapFilterInputError: shape mismatch, ``c_max ≤ c_min`` or non-finite ``J``/calibration in a valid
             row, non-finite ``q̇_r``.
     """
+    fast = _eq14_compiled(sensor_jacobian, readings, c_max, c_min, qd_ref, valid, eps, check)
+    if fast is not None:
+        return fast
     p = None
     if not check and valid is None:
         p = _prepare_fast(sensor_jacobian, readings, c_max, c_min, qd_ref, eps)
