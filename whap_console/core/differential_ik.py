@@ -146,13 +146,20 @@ def _fast_kernels():
     return _kernels
 
 
+def _float_vectors(*arrays) -> bool:
+    f64 = np.float64
+    for v in arrays:
+        if type(v) is not np.ndarray or v.dtype != f64 or v.ndim != 1:
+            return False
+    return True
+
+
 def limit_joint_velocity_fast(qd, q, q_lower, q_upper, qd_max, dt: float, zero_non_finite: bool = False):
     """:func:`limit_joint_velocity` (after replacing non-finite entries of ``q̇`` by 0 when
     ``zero_non_finite``), through the compiled kernel when numba is there and every argument is a float64
     ``(n,)`` array — the same result bit for bit (``tests/test_fast_kernels.py``)."""
-    kernels = _fast_kernels()
-    if kernels.AVAILABLE and all(type(v) is np.ndarray and v.dtype == np.float64 and v.ndim == 1
-                                 for v in (qd, q, q_lower, q_upper, qd_max)):
+    kernels = _kernels or _fast_kernels()
+    if kernels.AVAILABLE and _float_vectors(qd, q, q_lower, q_upper, qd_max):
         return kernels.limit_velocity(qd, q, q_lower, q_upper, qd_max, float(dt), zero_non_finite)
     if zero_non_finite:
         qd = np.where(np.isfinite(qd), qd, 0.0)

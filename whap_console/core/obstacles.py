@@ -279,8 +279,23 @@ def distance_details(points_in_world: np.ndarray, obstacles: ObstacleArrays) -> 
         :class:`DistanceDetails`, component-major ``(K, 3, m)``.
 
     Fully vectorised: a fixed number of numpy operations, whatever the kinds (no Python loop).
+
+    The last result is memoised on ``obstacles``: a second call with bit-identical points and obstacle poses
+    (the simulation's sensor model, then its ground truth, in one step) returns the same object. Treat the
+    result's arrays as read-only.
     """
     points_in_world = np.asarray(points_in_world, dtype=float)
+    key = (points_in_world.shape, points_in_world.tobytes(), obstacles.position_in_world.tobytes(),
+           obstacles.rotation_obstacle_to_world.tobytes(), id(obstacles.kind_code), id(obstacles.half_sizes))
+    memo = obstacles.__dict__.get("_last_details")
+    if memo is not None and memo[0] == key:
+        return memo[1]
+    det = _distance_details(points_in_world, obstacles)
+    obstacles.__dict__["_last_details"] = (key, det, obstacles.kind_code, obstacles.half_sizes)
+    return det
+
+
+def _distance_details(points_in_world: np.ndarray, obstacles: ObstacleArrays) -> DistanceDetails:
     m = points_in_world.shape[0]
     k = obstacles.count
     if k == 0:

@@ -407,6 +407,9 @@ class Calibration:
         object.__setattr__(self, "d_min", d_min)
         object.__setattr__(self, "d_max", d_max)
         object.__setattr__(self, "d_far", d_far)
+        slope = (d_max - d_min) / (c_max - c_min)  # Eq. 9 inverted: [m/V] per sensor, computed once
+        slope.setflags(write=False)
+        object.__setattr__(self, "_slope", slope)
 
     @property
     def count(self) -> int:
@@ -419,8 +422,8 @@ class Calibration:
         readings above ``c_max`` map beyond ``d_max`` along the same line.
         """
         c = np.asarray(readings, dtype=float)
-        d = self.d_min + (c - self.c_min) * ((self.d_max - self.d_min) / (self.c_max - self.c_min))
-        return np.clip(d, 0.0, self.d_far)
+        d = self.d_min + (c - self.c_min) * self._slope
+        return np.minimum(np.maximum(d, 0.0), self.d_far)  # np.clip's values, fewer Python layers
 
 
 def calibrate(physics: SensorPhysics, m: int, d_min: float = D_MIN, d_max: float = D_MAX,

@@ -223,11 +223,12 @@ def _eq14_compiled(J, c, cmax, cmin, qd, valid, eps: float, check: bool) -> Whap
     including every error). Bit for bit the numpy path's result: ``J q̇_r`` stays a numpy product."""
     if valid is not None and not (type(valid) is np.ndarray and valid.dtype == bool and valid.all()):
         return None
-    kernels = _fast_kernels()
+    kernels = _kernels or _fast_kernels()
     if not kernels.AVAILABLE:
         return None
+    f64 = np.float64
     for v in (J, c, cmax, cmin, qd):
-        if type(v) is not np.ndarray or v.dtype != np.float64:
+        if type(v) is not np.ndarray or v.dtype != f64:
             return None
     if J.ndim != 2:
         return None

@@ -186,11 +186,41 @@ class Call:
 # --- the loop ------------------------------------------------------------------------------------
 @dataclass
 class LoopStats:
+    """The control loop's own statistics (its clock: ``time.perf_counter``).
+
+    Attributes:
+        rate_hz: steps per second over the last window (about 1 s).
+        step_time_median_ms, step_time_max_ms: over the last 200 steps [ms].
+        overruns: periods whose step ended after the next deadline, since the start (a running total).
+        overruns_per_s: overruns per second over the last window (what a status line should show).
+        steps: steps since the start.
+    """
+
     rate_hz: float = 0.0
     step_time_median_ms: float = 0.0
     step_time_max_ms: float = 0.0
     overruns: int = 0
+    overruns_per_s: float = 0.0
     steps: int = 0
+    _window_start: float | None = None
+    _window_steps: int = 0
+    _window_overruns: int = 0
+
+    def tick(self, now: float, overrun: bool, window: float = 1.0) -> None:
+        """Count one step that ended at ``now`` [s] (``overrun``: after its deadline); when the current
+        window has lasted ``window`` seconds, publish its ``rate_hz`` and ``overruns_per_s`` and start anew."""
+        if self._window_start is None:
+            self._window_start = now
+        self.steps += 1
+        self._window_steps += 1
+        if overrun:
+            self.overruns += 1
+            self._window_overruns += 1
+        span = now - self._window_start
+        if span >= window:
+            self.rate_hz = self._window_steps / span
+            self.overruns_per_s = self._window_overruns / span
+            self._window_start, self._window_steps, self._window_overruns = now, 0, 0
 
 
 class ControlLoop:
@@ -294,8 +324,6 @@ class ControlLoop:
 
     def _run(self) -> None:
         next_t = time.perf_counter()
-        window_start = next_t
-        window_steps = 0
         while not self._stop.is_set():
             t0 = time.perf_counter()
             self.step_once()
@@ -306,16 +334,10 @@ class ControlLoop:
                 self.stats.step_time_median_ms = float(np.median(arr) * 1000)
                 self.stats.step_time_max_ms = float(arr.max() * 1000)
                 self._times.clear()
-            self.stats.steps += 1
-            window_steps += 1
-            if t1 - window_start >= 1.0:
-                self.stats.rate_hz = window_steps / (t1 - window_start)
-                window_start, window_steps = t1, 0
             next_t += self.period
             delay = next_t - time.perf_counter()
+            self.stats.tick(t1, overrun=delay <= 0)
             if delay > 0:
                 self._stop.wait(delay)
-            else:
-                self.stats.overruns += 1
-                if delay < -5 * self.period:  # fell far behind: do not try to catch up in a burst
-                    next_t = time.perf_counter()
+            elif delay < -5 * self.period:  # fell far behind: do not try to catch up in a burst
+                next_t = time.perf_counter()

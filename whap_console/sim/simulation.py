@@ -24,7 +24,7 @@ from whap_console.core.clearance import ClearanceModel
 from whap_console.core.constants import D_MAX, D_MIN, DEFAULT_NOISE_RMS, SENSOR_PERIOD
 from whap_console.core.control_step import Controller
 from whap_console.core.errors import ConfigError
-from whap_console.core.obstacles import Obstacle, ObstacleArrays, signed_distance_and_closest_point
+from whap_console.core.obstacles import Obstacle, ObstacleArrays, distance_details
 from whap_console.core.paths import PUMA560_SKIN, PUMA560_URDF
 from whap_console.core.robot_model import RobotModel
 from whap_console.core.sensor_physics import SensorPhysics, SensorPhysicsParams, calibrate
@@ -240,9 +240,8 @@ class Simulation:
         true sensor distances [m] (m,))."""
         pos, nrm = self.skin.world_poses(self.kinematics())
         readings = self.physics.readings(pos, nrm, self._obstacle_arrays, self.rng, self.config.noise_rms)
-        if self._obstacle_arrays.count:
-            d, _ = signed_distance_and_closest_point(pos, self._obstacle_arrays)
-            true_d = d.min(axis=1)
+        if self._obstacle_arrays.count:  # the sensor model's own distance pass (memoised), not a second one
+            true_d = distance_details(pos, self._obstacle_arrays).distance.min(axis=0)
         else:
             true_d = np.full(self.skin.count, np.inf)
         return readings, pos, nrm, true_d

@@ -1,23 +1,35 @@
 """``whap-console bench``: median cost of each stage of the control step and of the simulated step.
 
-Stages (all per cycle, median µs over many single calls, ``time.perf_counter_ns``):
+Stages (all per cycle, µs):
 
 * ``sensor_model`` — the simulated WHAP readings for every sensor × obstacle (the world, not the controller);
-* ``kinematics`` — pinocchio FK + all joint Jacobians;
+* ``kinematics`` — pinocchio FK + all joint Jacobians (:meth:`RobotModel.kinematics`);
 * ``sensor_jacobian`` — Eq. 15–16, J (m, n);
 * ``inverse_kinematics`` — Eq. 4 with damping and limits;
 * ``filter`` — the WHAP filter, Eq. 10–14;
-* ``control_step`` — what a real controller runs each cycle, from readings to q̇_f (kinematics, sensor
-  Jacobians, filter, inverse Jacobian), i.e. :meth:`Controller.step`;
-* ``sim_step`` — control step plus the sensor model (no ground-truth clearance).
+* ``control_step`` — what a real controller runs each cycle, from readings to q̇_f (kinematics at a new q,
+  sensor Jacobians, filter, inverse Jacobian), i.e. :meth:`Controller.step`;
+* ``sim_step`` — control step plus the sensor model (no ground-truth clearance);
+* ``control_step_qp_damper`` (49 sensors only) — the same control step with the QP velocity damper, on readings
+  taken with the arm moved 35 mm toward the pipe so that its damper rows bind and Clarabel runs
+  (``qp_damper_status`` in the JSON says what it did).
 
-Cases: the 49-sensor PUMA skin with 1, 4 and 16 obstacles, and synthetic skins of 490 and 4,900 sensors
+Timing: the machine is shared, so every figure is *thread CPU time* (``time.thread_time_ns``: time spent
+waiting for a core is not counted), measured over blocks of calls; the stages of a case are interleaved
+round by round so that a change of load hits them alike, and each figure is the median over the blocks.
+The targets of issue 16 are ratios within one run, which the bench computes itself (``ratios``), with the
+control step's cost per sensor from 490 sensors up (a least-squares line through the 490…4,900 cases:
+``control_step_slope``) and the first-call cost of the compiled kernels (``kernels_first_call_s``: compile
+on a cold cache, load from ``__pycache__`` after).
+
+Cases: the 49-sensor PUMA skin with 1, 4 and 16 obstacles, and synthetic skins of 490, 2,450 and 4,900 sensors
 (the PUMA skin replicated with small offsets on the same faces) with 4 obstacles.
 """
 
 from __future__ import annotations
 
 import json
+import os
 import time
 
 import numpy as np
@@ -32,17 +44,6 @@ from whap_console.core.sensor_physics import SensorPhysics, calibrate
 from whap_console.core.sensor_skin import SensorSkin, load_skin
 from whap_console.core.whap_filter import whap_filter_eq14
 from whap_console.sim.scenes import FIG6_SENSORS, pipe_facing_sensors
-
-
-def _median_us(fn, repeats: int) -> float:
-    for _ in range(min(50, repeats)):
-        fn()
-    times = np.empty(repeats)
-    for k in range(repeats):
-        t0 = time.perf_counter_ns()
-        fn()
-        times[k] = time.perf_counter_ns() - t0
-    return float(np.median(times) / 1000.0)
 
 
 def synthetic_skin(base: SensorSkin, factor: int, seed: int = 0) -> SensorSkin:
@@ -83,17 +84,51 @@ def _obstacles(robot, skin, count: int) -> list[Obstacle]:
     return obs
 
 
+#: ratio targets of issue 16 (within one run): (numerator stage, denominator stage, bound, sense)
+TARGETS = {
+    "control_step_per_kinematics": ("control_step", "kinematics", 10.0, "<="),
+    "sim_step_per_kinematics": ("sim_step", "kinematics", 25.0, "<="),
+    "qp_damper_per_whap_control_step": ("control_step_qp_damper", "control_step", 4.0, ">="),
+}
+CONTROL_STEP_4900_TARGET_US = 1000.0
+CASES = [(1, 1), (1, 4), (1, 16), (10, 4), (50, 4), (100, 4)]  # (skin factor, obstacles)
+
+
+def _time_blocks(stages: dict, rounds: int, block_us: float = 2000.0) -> dict:
+    """Median thread-CPU µs per call of each stage; stages interleaved round by round, each round one block of
+    calls per stage sized to about ``block_us`` (at least one call)."""
+    clock = time.thread_time_ns
+    sizes = {}
+    for name, fn in stages.items():  # warm up and size the blocks
+        for _ in range(3):
+            fn()
+        t0 = clock()
+        fn()
+        fn()
+        one = max((clock() - t0) / 2000.0, 0.05)
+        sizes[name] = max(1, int(block_us / one))
+    samples: dict[str, list[float]] = {name: [] for name in stages}
+    for _ in range(rounds):
+        for name, fn in stages.items():
+            k = sizes[name]
+            t0 = clock()
+            for _ in range(k):
+                fn()
+            samples[name].append((clock() - t0) / 1000.0 / k)
+    return {name: float(np.median(v)) for name, v in samples.items()}
+
+
 def bench_cases(quick: bool = False) -> list[dict]:
-    repeats = 300 if quick else 3000
+    """One row per (sensors, obstacles, stage): ``median_us`` (thread CPU time, see the module docstring)."""
     robot = RobotModel.puma560()
     base = load_skin()
     physics = SensorPhysics()
     out = []
-    cases = [(1, 1), (1, 4), (1, 16), (10, 4), (100, 4)]
-    for factor, n_obs in cases:
+    for factor, n_obs in CASES:
         skin = synthetic_skin(base, factor)
         m = skin.count
-        reps = max(30, repeats // max(1, factor // 3)) if factor > 1 else repeats
+        rounds = (5 if quick else 41) if factor <= 10 else (3 if quick else 15)
+        block = 300.0 if quick else 2000.0
         cal = calibrate(physics, m)
         obs_arr = ObstacleArrays.pack(_obstacles(robot, base, n_obs))
         q = robot.home.copy()
@@ -115,22 +150,26 @@ def bench_cases(quick: bool = False) -> list[dict]:
             k[0] ^= 1
             robot.kinematics(q_alt[k[0]])
 
-        def control_step():
+        def control_step(ctrl=ctrl, readings=readings):
             k[0] ^= 1
             ctrl.step(q_alt[k[0]], twist, readings)
 
-        def sim_step():  # one kinematic state per step, shared by the sensors and the controller
+        def sim_step(ctrl=ctrl, skin=skin, obs_arr=obs_arr, rng=rng):  # one kinematic state per step
             k[0] ^= 1
             s = robot.kinematics(q_alt[k[0]])
             p, n = skin.world_poses(s)
             r = physics.readings(p, n, obs_arr, rng, DEFAULT_NOISE_RMS)
             ctrl.step(q_alt[k[0]], twist, r, kin=s)
 
+        def sensor_jacobian(state=state, sj=sj, jac=jac):
+            # the link Jacobians J_ql are memoised per state: forget them so each call extracts them again
+            state._local_jacobians.clear()
+            sj.compute(state, jac)
+
         stages = {
             "sensor_model": lambda: physics.readings(pos, nrm, obs_arr, rng, DEFAULT_NOISE_RMS),
             "kinematics": kin,
-            # the link Jacobians J_ql are memoised per state: forget them so each call extracts them again
-            "sensor_jacobian": lambda: (state._local_jacobians.clear(), sj.compute(state, jac)),
+            "sensor_jacobian": sensor_jacobian,
             "inverse_kinematics": lambda: reference_joint_velocity(
                 jac_ee, twist, q=q, q_lower=robot.q_lower, q_upper=robot.q_upper, qd_max=robot.qd_max, dt=0.01,
                 check=False),
@@ -138,21 +177,106 @@ def bench_cases(quick: bool = False) -> list[dict]:
             "control_step": control_step,
             "sim_step": sim_step,
         }
-        for stage, fn in stages.items():
-            out.append(dict(sensors=m, obstacles=n_obs, stage=stage, median_us=round(_median_us(fn, reps), 2)))
+        extra = {}
+        if factor == 1:
+            qp, qp_readings, status = _qp_case(robot, skin, cal, physics, obs_arr, twist)
+            stages["control_step_qp_damper"] = lambda: control_step(qp, qp_readings)
+            extra["qp_damper_status"] = status
+        for stage, us in _time_blocks(stages, rounds, block).items():
+            out.append(dict(sensors=m, obstacles=n_obs, stage=stage, median_us=round(us, 2), **extra))
     return out
 
 
-def run_bench(as_json: bool = False, quick: bool = False) -> int:
+def _qp_case(robot, skin, cal, physics, obs_arr, twist):
+    """The QP damper's controller and readings with the arm 35 mm nearer the pipe (inside its band, so the
+    damper rows bind and Clarabel runs), and what the solver did there."""
+    from whap_console.core.differential_ik import reference_joint_velocity as ik
+
+    q = robot.home.copy()
+    state = robot.kinematics(q)
+    for _ in range(7):  # 7 × 5 mm toward the pipe along the commanded twist
+        step = ik(state.ee_jacobian("world"), twist * (0.005 / 0.2), q=q, q_lower=robot.q_lower,
+                  q_upper=robot.q_upper, qd_max=robot.qd_max * 100, dt=1.0).qd
+        q = q + step
+        state = robot.kinematics(q)
+    pos, nrm = skin.world_poses(state)
+    readings = physics.noiseless_readings(pos, nrm, obs_arr)
+    ctrl = Controller(robot, skin, cal, "qp_damper")
+    out = ctrl.step(robot.home, twist, readings)
+    return ctrl, readings, str(out.strategy_info.get("status", ""))
+
+
+def _fit_slope(rows: list[dict]) -> dict:
+    """Least-squares line ``µs = a + b · sensors`` through the control step's cases from 490 sensors up (4
+    obstacles); ``max_relative_residual`` says how straight it is."""
+    pts = sorted((r["sensors"], r["median_us"]) for r in rows
+                 if r["stage"] == "control_step" and r["obstacles"] == 4 and r["sensors"] >= 490)
+    x = np.array([p[0] for p in pts], float)
+    y = np.array([p[1] for p in pts], float)
+    b, a = np.polyfit(x, y, 1)
+    resid = np.abs(y - (a + b * x)) / y
+    return {"sensors": [int(v) for v in x], "median_us": [float(v) for v in y], "us_per_sensor": round(float(b), 5),
+            "intercept_us": round(float(a), 2), "max_relative_residual": round(float(resid.max()), 4)}
+
+
+def bench_report(quick: bool = False) -> dict:
+    """The whole bench as one JSON-ready dict: ``cases`` (see :func:`bench_cases`), ``ratios`` against the
+    targets of issue 16 (49 sensors × 4 obstacles), ``control_step_4900_us``, ``control_step_slope``, the
+    kernels' first-call cost and the machine load."""
+    from whap_console.core import fast_kernels
+
+    load_before = os.getloadavg()
+    first_call = fast_kernels.warm_up() if fast_kernels.AVAILABLE else None
     cases = bench_cases(quick)
+    at = {r["stage"]: r["median_us"] for r in cases if r["sensors"] == 49 and r["obstacles"] == 4}
+    ratios = {}
+    for name, (num, den, bound, sense) in TARGETS.items():
+        value = at[num] / at[den]
+        ratios[name] = {"value": round(value, 2), "numerator": num, "denominator": den, "target": f"{sense} {bound:g}",
+                        "met": bool(value <= bound if sense == "<=" else value >= bound)}
+    cs4900 = next(r["median_us"] for r in cases if r["sensors"] == 4900 and r["stage"] == "control_step")
+    qp_status = next(r["qp_damper_status"] for r in cases if "qp_damper_status" in r and r["obstacles"] == 4)
+    return {
+        "timer": "thread CPU time, median over interleaved blocks [µs]",
+        "quick": bool(quick),
+        "cases": cases,
+        "ratios": ratios,
+        "control_step_4900_us": {"value": cs4900, "target": f"<= {CONTROL_STEP_4900_TARGET_US:g}",
+                                 "met": bool(cs4900 <= CONTROL_STEP_4900_TARGET_US)},
+        "control_step_slope": _fit_slope(cases),
+        "qp_damper_status": qp_status,
+        "kernels": "numba" if fast_kernels.AVAILABLE else "numpy (numba not installed)",
+        "kernels_first_call_s": None if first_call is None else round(first_call, 3),
+        "load_average": {"before": [round(v, 2) for v in load_before],
+                         "after": [round(v, 2) for v in os.getloadavg()]},
+        "cpu_count": os.cpu_count(),
+    }
+
+
+def run_bench(as_json: bool = False, quick: bool = False) -> int:
+    rep = bench_report(quick)
     if as_json:
-        print(json.dumps(cases, indent=2))
+        print(json.dumps(rep, indent=2))
         return 0
+    cases = rep["cases"]
     stages = list(dict.fromkeys(c["stage"] for c in cases))
     keys = list(dict.fromkeys((c["sensors"], c["obstacles"]) for c in cases))
-    print("median µs per call (single calls, perf_counter_ns)")
+    print(f"median µs per call ({rep['timer']}); load average {rep['load_average']['before']} -> "
+          f"{rep['load_average']['after']} on {rep['cpu_count']} cores; kernels: {rep['kernels']}, first call "
+          f"{rep['kernels_first_call_s']} s")
     print(f"{'sensors':>8} {'obst':>5} " + " ".join(f"{s:>18}" for s in stages))
     for key in keys:
         row = {c["stage"]: c["median_us"] for c in cases if (c["sensors"], c["obstacles"]) == key}
-        print(f"{key[0]:>8} {key[1]:>5} " + " ".join(f"{row[s]:>18.1f}" for s in stages))
+        print(f"{key[0]:>8} {key[1]:>5} " + " ".join(f"{row[s]:>18.1f}" if s in row else f"{'':>18}"
+                                                      for s in stages))
+    print("at 49 sensors x 4 obstacles:")
+    for name, r in rep["ratios"].items():
+        print(f"  {name:34s} {r['value']:8.2f}  (target {r['target']}: {'met' if r['met'] else 'NOT met'})")
+    c = rep["control_step_4900_us"]
+    print(f"  control_step at 4,900 sensors       {c['value']:8.1f} µs (target {c['target']}: "
+          f"{'met' if c['met'] else 'NOT met'})")
+    sl = rep["control_step_slope"]
+    print(f"  control_step slope from 490 up      {sl['us_per_sensor'] * 1000:8.2f} ns/sensor, intercept "
+          f"{sl['intercept_us']} µs, max relative residual {sl['max_relative_residual']}")
+    print(f"  qp_damper at the bench pose: {rep['qp_damper_status']}")
     return 0

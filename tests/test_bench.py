@@ -1,0 +1,83 @@
+"""``whap-console bench``: the structure of its JSON (never its timings: the machine is shared) and the control
+loop's per-second overrun statistics."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from whap_console.sim.loop import LoopStats
+from whap_console.tools import bench
+
+STAGES = {"sensor_model", "kinematics", "sensor_jacobian", "inverse_kinematics", "filter", "control_step",
+          "sim_step"}
+
+
+def _check_report(rep: dict) -> None:
+    assert rep["timer"].startswith("thread CPU time")
+    cases = rep["cases"]
+    keys = {(c["sensors"], c["obstacles"]) for c in cases}
+    assert keys == {(49, 1), (49, 4), (49, 16), (490, 4), (2450, 4), (4900, 4)}
+    for key in keys:
+        stages = {c["stage"] for c in cases if (c["sensors"], c["obstacles"]) == key}
+        assert stages == (STAGES | {"control_step_qp_damper"} if key[0] == 49 else STAGES)
+    for c in cases:
+        assert isinstance(c["median_us"], float) and c["median_us"] > 0.0
+    at = {c["stage"]: c["median_us"] for c in cases if (c["sensors"], c["obstacles"]) == (49, 4)}
+    assert set(rep["ratios"]) == set(bench.TARGETS)
+    for name, r in rep["ratios"].items():
+        num, den, bound, sense = bench.TARGETS[name]
+        assert (r["numerator"], r["denominator"]) == (num, den)
+        assert r["value"] == pytest.approx(at[num] / at[den], abs=0.006)
+        assert r["met"] == (r["value"] <= bound if sense == "<=" else r["value"] >= bound)
+    cs = rep["control_step_4900_us"]
+    assert cs["value"] == next(c["median_us"] for c in cases if c["sensors"] == 4900 and c["stage"] == "control_step")
+    assert cs["met"] == (cs["value"] <= bench.CONTROL_STEP_4900_TARGET_US)
+    slope = rep["control_step_slope"]
+    assert slope["sensors"] == [490, 2450, 4900] and len(slope["median_us"]) == 3
+    assert isinstance(slope["us_per_sensor"], float) and slope["max_relative_residual"] >= 0.0
+    # the QP damper must really solve at the bench pose, or its ratio would measure a shortcut
+    assert rep["qp_damper_status"] == "Solved"
+    assert rep["kernels"] in ("numba", "numpy (numba not installed)")
+    assert len(rep["load_average"]["before"]) == 3 and rep["cpu_count"] >= 1
+    json.dumps(rep)  # JSON-ready
+
+
+@pytest.mark.slow
+def test_bench_report_structure():
+    _check_report(bench.bench_report(quick=True))
+
+
+@pytest.mark.slow
+def test_bench_cli_json_is_the_report():
+    out = subprocess.run([sys.executable, "-m", "whap_console.cli", "bench", "--json", "--quick"],
+                         capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr
+    _check_report(json.loads(out.stdout))
+
+
+def test_fit_slope_is_a_least_squares_line():
+    rows = [dict(sensors=m, obstacles=4, stage="control_step", median_us=10.0 + 0.1 * m) for m in (490, 2450, 4900)]
+    rows.append(dict(sensors=49, obstacles=4, stage="control_step", median_us=1.0))  # below 490: not in the fit
+    fit = bench._fit_slope(rows)
+    assert fit["sensors"] == [490, 2450, 4900]
+    assert fit["us_per_sensor"] == pytest.approx(0.1) and fit["intercept_us"] == pytest.approx(10.0)
+    assert fit["max_relative_residual"] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_loop_stats_overruns_are_per_second_over_the_last_window():
+    st = LoopStats()
+    t = 100.0
+    for k in range(200):  # 2 s at 100 Hz, every other step late
+        st.tick(t + 0.01 * k, overrun=k % 2 == 1, window=2.0)
+    st.tick(t + 2.0, overrun=False, window=2.0)  # closes the window
+    assert st.rate_hz == pytest.approx(201 / 2.0)
+    assert st.overruns_per_s == pytest.approx(100 / 2.0)
+    assert st.overruns == 100 and st.steps == 201
+    for k in range(1, 201):  # the next 2 s: nothing late
+        st.tick(t + 2.0 + 0.01 * k, overrun=False, window=2.0)
+    assert st.overruns_per_s == 0.0  # a rate over the window, not the running total
+    assert st.overruns == 100
