@@ -106,3 +106,32 @@ def test_limit_kernel_equals_numpy_on_random_inputs(numpy_reference):
         ref = numpy_reference(limit_joint_velocity, np.where(np.isfinite(bad), bad, 0.0), q, lo, hi, vmax, dt)
         fast = fast_kernels.limit_velocity(bad, q, lo, hi, vmax, dt, True)
         assert np.array_equal(ref[0], fast[0]) and ref[2] == fast[2]
+
+
+def _approach(steps: int = 120):
+    from whap_console.sim.simulation import Simulation
+
+    sim = Simulation.default()
+    return [sim.step([0.0, 0.3, 0.0, 0.0, 0.0, 0.0]) for _ in range(steps)]
+
+
+def test_a_simulated_approach_is_bit_for_bit_the_numpy_one(numpy_reference):
+    fast = _approach()
+    ref = numpy_reference(_approach)
+    assert min(s.gain.min() for s in fast) < 1.0  # the filter did act
+    for a, b in zip(fast, ref):
+        for f in ("q", "qd_ref", "qd_filtered", "gain_pos", "gain_neg", "readings", "distance_estimate",
+                  "sensor_distance"):
+            assert np.array_equal(getattr(a, f), getattr(b, f)), (a.step, f)
+        assert a.clearance == b.clearance and a.manipulability == b.manipulability
+
+
+@pytest.mark.slow
+def test_stress_episodes_replay_bit_for_bit_with_the_numpy_reference(numpy_reference):
+    from whap_console.tools.stress import make_simulation, replay_episode
+
+    sim = make_simulation()
+    for index in range(6):
+        fast = replay_episode(0, index, sim=sim)
+        ref = numpy_reference(replay_episode, 0, index, sim=sim)
+        assert fast == ref, index
