@@ -96,8 +96,9 @@ def _damped_solve(A: np.ndarray, x: np.ndarray, s: np.ndarray, U: np.ndarray, Vt
     """``V diag(σ/(σ² + λ²)) Uᵀ x``; singular values at round-off level are dropped (pseudo-inverse)."""
     if s.size == 0:
         return np.zeros(A.shape[1])
-    tol = max(A.shape) * _EPS * (s[0] if s[0] > 0.0 else 1.0)
-    if s[-1] > tol:
+    s0 = float(s[0])
+    tol = max(A.shape) * _EPS * (s0 if s0 > 0.0 else 1.0)
+    if float(s[-1]) > tol:
         f = s / (s * s + lam2)
     else:
         keep = s > tol
