@@ -4,6 +4,14 @@ The control step (see ``control_step.py``) computes, each cycle, the operator's 
 ``qd_ref = J_e⁻¹ x_e`` (Eq. 4) and everything a strategy may use about the sensors; a strategy returns the
 filtered joint velocity ``qd_f`` that is sent to the robot. A strategy never reads ground truth: only
 what a real controller has (joint positions, Jacobians, sensor readings and their calibration).
+
+Staying fast (the WHAP control step costs a few tens of µs, so a strategy's own overhead shows): read the
+context's arrays, never copy them (they are fresh per cycle or read-only); vectorise over sensors, never loop
+over them in Python; do the expensive work (a QP, ``scipy.optimize.lsq_linear``) only when something binds —
+first reduce to the rows that can (``e_c > 0``: nearer than ``d_max``, and approaching), and return ``q̇_r``
+itself when there are none; call :func:`~whap_console.core.whap_filter.whap_filter_eq14` with
+``check=False`` and ``valid=None`` when every sensor is valid (its compiled path); return fresh arrays in
+:class:`StrategyOutput` (the snapshot keeps them).
 """
 
 from __future__ import annotations
