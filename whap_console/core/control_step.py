@@ -73,6 +73,9 @@ class Controller:
         self._all_valid = np.ones(skin.count, dtype=bool)
         self._all_valid.flags.writeable = False
         self.set_strategy(strategy)
+        from whap_console.core import fast_kernels
+
+        fast_kernels.ensure_warm()  # load (or, on a cold cache, compile) the kernels now, not in the first step
 
     def set_strategy(self, strategy) -> None:
         if isinstance(strategy, str):

@@ -209,3 +209,15 @@ def warm_up() -> float:
     eq14_core(out, out @ v, v * 0.5, v, v, v, 1e-12)
     limit_velocity(v, v * 0.0, -v, v, v, 0.01, True)
     return time.perf_counter() - t0
+
+
+_warm = False
+
+
+def ensure_warm() -> None:
+    """:func:`warm_up` once per process (the controller calls it when it is built, so that its first step —
+    e.g. a console's first period — does not pay for loading the kernels)."""
+    global _warm
+    if AVAILABLE and not _warm:
+        warm_up()
+        _warm = True
