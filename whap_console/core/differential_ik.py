@@ -96,8 +96,9 @@ def _damped_solve(A: np.ndarray, x: np.ndarray, s: np.ndarray, U: np.ndarray, Vt
     """``V diag(σ/(σ² + λ²)) Uᵀ x``; singular values at round-off level are dropped (pseudo-inverse)."""
     if s.size == 0:
         return np.zeros(A.shape[1])
-    tol = max(A.shape) * _EPS * (s[0] if s[0] > 0.0 else 1.0)
-    if s[-1] > tol:
+    s0 = float(s[0])
+    tol = max(A.shape) * _EPS * (s0 if s0 > 0.0 else 1.0)
+    if float(s[-1]) > tol:
         f = s / (s * s + lam2)
     else:
         keep = s > tol
@@ -132,6 +133,38 @@ def limit_joint_velocity(qd: np.ndarray, q: np.ndarray, q_lower: np.ndarray, q_u
         scale = 1.0
     qd = np.minimum(np.maximum(qd, -qd_max), qd_max)  # round-off guard only
     return qd, limited, scale
+
+
+_kernels = None  # whap_console.core.fast_kernels, imported on first use
+
+
+def _fast_kernels():
+    global _kernels
+    if _kernels is None:
+        from whap_console.core import fast_kernels
+
+        _kernels = fast_kernels
+    return _kernels
+
+
+def _float_vectors(*arrays) -> bool:
+    f64 = np.float64
+    for v in arrays:
+        if type(v) is not np.ndarray or v.dtype != f64 or v.ndim != 1:
+            return False
+    return True
+
+
+def limit_joint_velocity_fast(qd, q, q_lower, q_upper, qd_max, dt: float, zero_non_finite: bool = False):
+    """:func:`limit_joint_velocity` (after replacing non-finite entries of ``q̇`` by 0 when
+    ``zero_non_finite``), through the compiled kernel when numba is there and every argument is a float64
+    ``(n,)`` array — the same result bit for bit (``tests/test_fast_kernels.py``)."""
+    kernels = _kernels or _fast_kernels()
+    if kernels.AVAILABLE and _float_vectors(qd, q, q_lower, q_upper, qd_max):
+        return kernels.limit_velocity(qd, q, q_lower, q_upper, qd_max, float(dt), zero_non_finite)
+    if zero_non_finite:
+        qd = np.where(np.isfinite(qd), qd, 0.0)
+    return limit_joint_velocity(qd, q, q_lower, q_upper, qd_max, dt)
 
 
 def damping_from_sigma(sigma_min: float, sigma_threshold: float, lambda_max: float) -> float:
@@ -250,7 +283,7 @@ def reference_joint_velocity(
         lam2 = damping_from_sigma(sigma_min, sigma_threshold, lambda_max)
         qd = w * _damped_solve(A, x, s, U, Vt, lam2)
 
-    qd, limited, scale = limit_joint_velocity(qd, q, lo_q, hi_q, vmax, dt)
+    qd, limited, scale = limit_joint_velocity_fast(qd, q, lo_q, hi_q, vmax, dt)
     return IkResult(
         qd=qd,
         damping=lam2,
