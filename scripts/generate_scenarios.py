@@ -25,9 +25,9 @@ from whap_console.core.obstacles import Obstacle  # noqa: E402
 from whap_console.core.paths import SCENARIO_DIR  # noqa: E402
 from whap_console.core.robot_model import RobotModel  # noqa: E402
 from whap_console.core.sensor_skin import load_skin  # noqa: E402
+from whap_console.core.strategies.registry import DEFAULT_STRATEGY  # noqa: E402
 from whap_console.io.scenario import Scenario, load_scenario, same_scene, scenario_to_toml  # noqa: E402
 from whap_console.sim.scenes import FIG6_SENSORS, default_obstacles  # noqa: E402
-from whap_console.core.strategies.registry import DEFAULT_STRATEGY  # noqa: E402
 from whap_console.sim.simulation import SimConfig  # noqa: E402
 
 S45 = math.sqrt(0.5)

@@ -45,8 +45,8 @@ def test_the_full_hold_matrix(tmp_path):
     assert not unsettled, unsettled[:5]
     sensed = [r for r in rows if r["contact_link"] in SENSED_LINKS]
     # every remaining contact on a sensed link is a sensing case (listed with its cause), none is the filter's
-    assert all(r["contact_cause"].startswith("sensing") for r in sensed), [r for r in sensed
-                                                                            if not r["contact_cause"].startswith("sensing")]
+    not_sensing = [r for r in sensed if not r["contact_cause"].startswith("sensing")]
+    assert not not_sensing, not_sensing
     assert (tmp_path / "hold.md").is_file()
 
 

@@ -101,8 +101,9 @@ def test_fig6_numbers_are_identical_to_eq14():
         paper = run_speed(speed, seed=1, duration=2.5)
         held = run_speed(speed, seed=1, duration=2.5, strategy="whap_hold")
         assert len(paper) == len(held)
-        for a, b in zip(paper, held):  # the same numbers to 12 digits (whap_hold drops round-off joint speeds
-            for k in a:                # of ~1e-17 rad/s that Eq. 14 passes on)
+        # the same numbers to 12 digits (whap_hold drops round-off joint speeds of ~1e-17 rad/s that Eq. 14 passes on)
+        for a, b in zip(paper, held, strict=True):
+            for k in a:
                 assert a[k] == pytest.approx(b[k], rel=1e-12, abs=1e-12), k
         s = summarise(paper)
         assert 90 <= s["onset_mm"] <= 105 and 25 <= s["zero_mm"] <= 35 and 25 <= s["rest_clearance_mm"] <= 40

@@ -374,7 +374,7 @@ class Simulation:
         self._q_backoff = None
         clr = self.clearance_model.compute(self.q)
         self._tolerated = {(int(i), int(k)): float(clr.distance[i, k])
-                           for i, k in zip(*np.nonzero(clr.distance <= 0.0))}
+                           for i, k in zip(*np.nonzero(clr.distance <= 0.0), strict=True)}
         self.contact = None
         self._scene_events.append(("contact_ack", c.link, c.obstacle))
         return True

@@ -475,7 +475,8 @@ def write_hold_report(rows: list[dict], out_dir) -> None:
              "moving away (true clearance growing) or in free space (true clearance ≥ d_max). A contact is the "
              "protective stop (latched, at rest).", "",
              "| strategy | cases | skipped (touching at start) | contacts by link | unsettled | failed | "
-             "worst clearance, sensed links [mm] | worst clearance, all links [mm] |", "|---|---|---|---|---|---|---|---|"]
+             "worst clearance, sensed links [mm] | worst clearance, all links [mm] |",
+             "|---|---|---|---|---|---|---|---|"]
     for name, s in summary.items():
         by_link = ", ".join(f"{k} {v}" for k, v in sorted(s["contacts_by_link"].items())) or "none"
         lines.append(f"| {name} | {s['cases']} | {s['skipped']} | {by_link} | {s['unsettled']} | {s['failed']} | "
