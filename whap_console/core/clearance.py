@@ -136,3 +136,39 @@ class ClearanceModel:
                     out[i, col] = d
         return out
 
+
+    def surface_distances(self, points_in_world: np.ndarray, normals_in_world: np.ndarray, links: list[str],
+                          q: np.ndarray | None = None, probe: float = 0.005) -> np.ndarray:
+        """``(P,)`` [m]: how far point ``i`` lies from the surface of link ``links[i]``'s collision geometry, seen
+        along its outward normal: ``min over the link's shapes of |d(p_i + probe·n_i) − probe|`` (coal's
+        distance is exact outside a shape but only approximate inside curved ones, so the point is probed
+        ``probe`` [m] outward). A point on a face with its normal pointing out reads ~0; a point off the
+        surface, or deeper inside than ``probe``, or with its normal pointing into the link reads more.
+        NaN for a link without collision geometry. Used to check that a skin's sensors lie on their links
+        (:meth:`whap_console.core.sensor_skin.SensorSkin.check_on_surface`).
+
+        Args:
+            points_in_world: ``(P, 3)`` [m]; normals_in_world: ``(P, 3)`` unit vectors.
+            links: ``P`` link names.
+            q: configuration (default: the robot's last updated one).
+        """
+        if q is not None:
+            self.robot.update(q)
+        pin.updateGeometryPlacements(self.robot.model, self.robot.data, self.geom_model, self.geom_data)
+        pts = np.asarray(points_in_world, dtype=float).reshape(-1, 3) + \
+            probe * np.asarray(normals_in_world, dtype=float).reshape(-1, 3)
+        out = np.full(pts.shape[0], np.nan)
+        probe_shape = coal.Sphere(1e-9)
+        res = coal.DistanceResult()
+        eye = np.eye(3)
+        links = np.asarray(links)
+        for g, go in enumerate(self.geom_model.geometryObjects):
+            m = self.geom_data.oMg[g]
+            tf = coal.Transform3s(m.rotation, m.translation)
+            for i in np.flatnonzero(links == self.geom_link[g]):
+                res.clear()
+                d = coal.distance(go.geometry, tf, probe_shape, coal.Transform3s(eye, pts[i]), self._request, res)
+                d = abs(d + 1e-9 - probe)
+                if not d >= out[i]:  # NaN (first shape) or smaller
+                    out[i] = d
+        return out

@@ -71,10 +71,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from typing import NamedTuple
 
 import numpy as np
 
 from whap_console.core.errors import ConfigError
+from whap_console.core.events import SceneEvent
 
 #: kinds the injector knows (``nan`` is for tests, the GUI offers the first four)
 INJECT_KINDS = ("dead", "stuck", "noisy", "offset", "nan")
@@ -83,6 +85,14 @@ INJECT_KINDS = ("dead", "stuck", "noisy", "offset", "nan")
 FAULT_KINDS = ("non_finite", "dead", "out_of_range", "stuck", "noisy")
 _CODE = {k: i + 1 for i, k in enumerate(FAULT_KINDS)}
 _MANUAL = "manual"  # a sensor bypassed by the operator without a detected fault
+
+
+class FaultStatus(NamedTuple):
+    """One flagged sensor in ``Snapshot.faults`` (a tuple: equal to ``(sensor, kind, bypassed)``)."""
+
+    sensor: int  #: sensor index
+    kind: str  #: one of FAULT_KINDS, or "manual" (bypassed by the operator without a detected fault)
+    bypassed: bool  #: the operator ignores it (its reading is treated as "nothing near")
 
 #: median of |x| for x ~ N(0, 1)
 _MEDIAN_ABS_NORMAL = 0.6744897501960817
@@ -261,21 +271,21 @@ class FaultMonitor:
         i = _check_index(sensor_index, self.count)
         if not self.bypassed[i]:
             self.bypassed[i] = True
-            self._pending_events.append(("fault_bypassed", i, self._kind_name(i)))
+            self._pending_events.append(SceneEvent("fault_bypassed", i, self._kind_name(i)))
 
     def unbypass(self, sensor_index: int) -> None:
         """Withdraw a bypass: a still-latched fault is treated fail-safe again."""
         i = _check_index(sensor_index, self.count)
         if self.bypassed[i]:
             self.bypassed[i] = False
-            self._pending_events.append(("fault_unbypassed", i))
+            self._pending_events.append(SceneEvent("fault_unbypassed", i))
 
     def acknowledge(self, sensor_index: int) -> None:
         """Release the latch (and any bypass) of ``sensor_index``. A condition still present is flagged again
         on the next cycle (a still-stuck sensor at once: its stuck timer is not reset)."""
         i = _check_index(sensor_index, self.count)
         if self.latched[i] or self.bypassed[i]:
-            self._pending_events.append(("fault_acknowledged", i, self._kind_name(i)))
+            self._pending_events.append(SceneEvent("fault_acknowledged", i, self._kind_name(i)))
         self.latched[i] = 0
         self.bypassed[i] = False
 
@@ -285,7 +295,7 @@ class FaultMonitor:
         idx = range(self.count) if sensor_index is None else [_check_index(sensor_index, self.count)]
         for i in idx:
             if self.latched[i] or self.bypassed[i]:
-                self._pending_events.append(("fault_cleared", i))
+                self._pending_events.append(SceneEvent("fault_cleared", i))
             self.latched[i] = 0
             self.bypassed[i] = False
             self._unchanged_time[i] = 0.0
@@ -322,10 +332,10 @@ class FaultMonitor:
         """``(m,)`` bool: latched faults."""
         return self.latched > 0
 
-    def faults(self) -> list[tuple[int, str, bool]]:
-        """``[(sensor index, kind, bypassed)]`` of every latched or bypassed sensor."""
+    def faults(self) -> list[FaultStatus]:
+        """``[FaultStatus(sensor, kind, bypassed)]`` of every latched or bypassed sensor."""
         idx = np.flatnonzero((self.latched > 0) | self.bypassed)
-        return [(int(i), self._kind_name(int(i)), bool(self.bypassed[i])) for i in idx]
+        return [FaultStatus(int(i), self._kind_name(int(i)), bool(self.bypassed[i])) for i in idx]
 
     # --- the cycle -------------------------------------------------------------------------------
     def detect(self, readings: np.ndarray, moving_time: float) -> np.ndarray | None:
@@ -440,7 +450,7 @@ class FaultMonitor:
         if code is not None:
             for i in np.flatnonzero((code > 0) & (self.latched == 0)):
                 self.latched[i] = code[i]
-                events.append(("fault", int(i), FAULT_KINDS[code[i] - 1], t))
+                events.append(SceneEvent("fault", int(i), FAULT_KINDS[code[i] - 1], t))
         flagged = self.latched > 0
         if not (flagged.any() or self.bypassed.any()):
             return (c.copy() if code is None else np.where(np.isfinite(c), c, calibration.c_min),

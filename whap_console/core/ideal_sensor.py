@@ -18,7 +18,8 @@ still reads above ``d_min`` — the filter (Eq. 13) never reaches zero there. Th
 a face is the skin's *covering radius*; a skin protects its faces only if it is below ``d_min``. Running the
 stress campaign with this sensor therefore measures the filter and the layout, not the sensor physics.
 
-Use it with ``whap-console stress --sensor ideal`` or ``Simulation(physics=IdealRangeSensor(...))``.
+Use it with ``whap-console stress --sensor ideal``, ``SimConfig(sensor="ideal")``, ``[sensors] model = "ideal"`` in
+a scenario, or ``Simulation(physics=IdealRangeSensor(...))``.
 """
 
 from __future__ import annotations
@@ -39,7 +40,10 @@ class IdealRangeSensor(SensorPhysics):
 
     ``params`` supplies ``v_bias``, ``full_scale`` and ``noise_rms`` (the fault monitor and the recorder read
     them as for the physical model); the shape parameters of the fringing-field model are unused.
+    A :class:`~whap_console.core.sensor_physics.SensorModel` called ``"ideal"`` (``SimConfig.sensor = "ideal"``).
     """
+
+    name = "ideal"
 
     def __init__(self, params: SensorPhysicsParams = SensorPhysicsParams(), range_m: float = DEFAULT_RANGE):
         super().__init__(params)
@@ -47,6 +51,10 @@ class IdealRangeSensor(SensorPhysics):
                 or range_m <= 0.0:
             raise ConfigError(None, "ideal_sensor.range", f"got {range_m!r}", "a number > 0 [m]")
         self.range = float(range_m)
+
+    def describe(self) -> dict:
+        """The base description plus ``range_m`` [m]."""
+        return {**super().describe(), "range_m": self.range}
 
     def distances(self, position_in_world: np.ndarray, normal_in_world: np.ndarray,
                   obstacles: ObstacleArrays) -> np.ndarray:

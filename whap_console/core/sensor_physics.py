@@ -79,6 +79,7 @@ import math
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -207,8 +208,71 @@ class SensorPhysicsParams:
             raise ConfigError(file, e.field, e.problem, e.expected) from None
 
 
+SENSOR_MODELS = ("whap", "ideal")  #: the names :func:`make_sensor_model` knows (``SimConfig.sensor``)
+
+
+@runtime_checkable
+class SensorModel(Protocol):
+    """What the simulation needs from a sensor model: readings [V] ``(m,)`` from sensor poses and obstacles.
+
+    Two implementations: :class:`SensorPhysics` (``"whap"``, the paper's capacitive sensor, a fringing-field
+    model) and :class:`~whap_console.core.ideal_sensor.IdealRangeSensor` (``"ideal"``, an exact range sensor —
+    beyond the paper, an oracle that separates the filter from the sensing). Selected by ``SimConfig.sensor``
+    and the scenario's ``[sensors] model``; :meth:`describe` is what a recording stores to rebuild it.
+    """
+
+    name: str
+    params: SensorPhysicsParams
+
+    @property
+    def v_far(self) -> float: ...
+
+    def noiseless_readings(self, position_in_world: np.ndarray, normal_in_world: np.ndarray,
+                           obstacles: ObstacleArrays) -> np.ndarray: ...
+
+    def readings(self, position_in_world: np.ndarray, normal_in_world: np.ndarray, obstacles: ObstacleArrays,
+                 rng: np.random.Generator | None, noise_rms: float | None = None) -> np.ndarray: ...
+
+    def on_axis_reading(self, target: str, distance: float | np.ndarray, offset: float = 0.0) -> np.ndarray: ...
+
+    def describe(self) -> dict[str, Any]: ...
+
+
+def make_sensor_model(name: str = "whap", params: SensorPhysicsParams | None = None,
+                      **options) -> SensorModel:
+    """The sensor model called ``name`` (:data:`SENSOR_MODELS`) with ``params``; ``options``: model-specific
+    (``range_m`` [m] for ``"ideal"``)."""
+    params = SensorPhysicsParams() if params is None else params
+    if name == "whap":
+        if options:
+            raise ConfigError(None, "sensor", f"options {sorted(options)} do not apply to the 'whap' model")
+        return SensorPhysics(params)
+    if name == "ideal":
+        from whap_console.core.ideal_sensor import IdealRangeSensor
+
+        return IdealRangeSensor(params, **options)
+    raise ConfigError(None, "sensor", f"unknown sensor model {name!r}", " | ".join(SENSOR_MODELS))
+
+
+def sensor_model_from_description(d: Mapping[str, Any], file: str | None = None) -> SensorModel:
+    """Rebuild a sensor model from :meth:`SensorModel.describe` output (as stored in recordings)."""
+    if not isinstance(d, Mapping) or not isinstance(d.get("model"), str):
+        raise ConfigError(file, "sensor_model", f"got {d!r}", "{model = whap | ideal, params = {...}}")
+    options = {k: v for k, v in d.items() if k not in ("model", "params")}
+    try:
+        return make_sensor_model(d["model"], SensorPhysicsParams.from_mapping(d.get("params", {}), file), **options)
+    except ConfigError as e:
+        raise ConfigError(file, f"sensor_model.{e.field}" if e.field else "sensor_model", e.problem,
+                          e.expected) from None
+    except TypeError as e:
+        raise ConfigError(file, "sensor_model", str(e), "the options of the model") from None
+
+
 class SensorPhysics:
-    """The simulated WHAP sensor: noiseless and noisy readings [V] for sensor poses and obstacles."""
+    """The simulated WHAP sensor: noiseless and noisy readings [V] for sensor poses and obstacles
+    (the ``"whap"`` :class:`SensorModel`)."""
+
+    name = "whap"
 
     def __init__(self, params: SensorPhysicsParams = SensorPhysicsParams()):
         if not isinstance(params, SensorPhysicsParams):
@@ -229,6 +293,10 @@ class SensorPhysics:
     def v_far(self) -> float:
         """Reading with no obstacle in range [V] (``v_bias``)."""
         return self.params.v_bias
+
+    def describe(self) -> dict[str, Any]:
+        """``{"model": name, "params": {...}}``: enough to rebuild it (:func:`sensor_model_from_description`)."""
+        return {"model": self.name, "params": {f.name: float(getattr(self.params, f.name)) for f in fields(self.params)}}
 
     # --- the model -------------------------------------------------------------------------------
     def shielding(self, position_in_world: np.ndarray, normal_in_world: np.ndarray,

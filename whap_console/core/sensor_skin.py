@@ -19,7 +19,6 @@ The skin is a human-editable TOML file beside the URDF (``assets/urdf/puma560_sk
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -27,6 +26,11 @@ import numpy as np
 
 from whap_console.core.errors import ConfigError
 from whap_console.core.paths import PUMA560_SKIN
+from whap_console.core.toml_reader import read_toml
+
+
+MAX_COORDINATE = 20.0  #: [m] bound on a sensor's link-frame coordinates (the file is in metres)
+SURFACE_TOLERANCE = 0.005  #: [m] how far a sensor centre may lie from its link's collision surface
 
 
 @dataclass
@@ -98,6 +102,37 @@ class SensorSkin:
                 raise ConfigError(self.source, f"sensor '{self.names[i]}'.link", f"unknown link '{link}'",
                                   " | ".join(robot.link_names))
 
+    def check_on_surface(self, robot, clearance_model=None, tolerance: float = SURFACE_TOLERANCE) -> np.ndarray:
+        """Raise :class:`ConfigError` if a sensor centre lies more than ``tolerance`` [m] from its link's surface.
+
+        Beyond the paper (its sensors are glued to the arm): a sensor 5 m from its link would read "nothing
+        near" forever without any fault, so a skin must put every sensor on the collision geometry of its
+        link, facing out (coal, via :meth:`whap_console.core.clearance.ClearanceModel.surface_distances`). The
+        distance does not depend on the configuration (the sensor is fixed in its link frame); links without
+        collision geometry are not checked. Returns the distances ``(m,)`` [m] (NaN: unchecked).
+        """
+        self.check_links(robot)
+        if clearance_model is None:
+            from whap_console.core.clearance import ClearanceModel
+
+            clearance_model = ClearanceModel(robot)
+        far = np.flatnonzero(~np.all(np.abs(self.position_in_link) <= MAX_COORDINATE, axis=1))
+        if far.size:
+            i = int(far[0])
+            raise ConfigError(self.source, f"sensor '{self.names[i]}'.position",
+                              f"{self.position_in_link[i].tolist()} is not on link '{self.link_names[i]}'",
+                              f"a point on the link's surface (within {tolerance * 1000:g} mm)")
+        robot.update(robot.home)
+        pos, nrm = self.world_poses(robot)
+        d = clearance_model.surface_distances(pos, nrm, self.link_names, probe=tolerance)
+        bad = np.flatnonzero(d > tolerance)
+        if bad.size:
+            i = int(bad[np.argmax(d[bad])])
+            raise ConfigError(self.source, f"sensor '{self.names[i]}'.position",
+                              f"lies {d[i] * 1000:.4g} mm from the surface of link '{self.link_names[i]}'",
+                              f"a point on the link's collision surface (within {tolerance * 1000:g} mm)")
+        return d
+
     def to_toml(self) -> str:
         lines = ["[skin]", f"disc_diameter = {self.disc_diameter}",
                  f"ring_inner_diameter = {self.ring_inner_diameter}", f"ring_width = {self.ring_width}", ""]
@@ -115,6 +150,9 @@ def _vec3(file, where: str, value) -> np.ndarray:
     arr = np.array(value, dtype=float)
     if not np.all(np.isfinite(arr)):
         raise ConfigError(file, where, f"got {value!r}", "three finite numbers")
+    if np.any(np.abs(arr) > MAX_COORDINATE):
+        raise ConfigError(file, where, f"implausibly large {value!r}",
+                          f"values within ±{MAX_COORDINATE} m of the link frame (metres, not millimetres)")
     return arr
 
 
@@ -167,14 +205,12 @@ def parse_skin(data: dict, source: str | None = None) -> SensorSkin:
 
 
 def load_skin(path: str | Path = PUMA560_SKIN) -> SensorSkin:
-    """Load and validate a skin TOML file."""
-    path = Path(path)
+    """Load and validate a skin TOML file (:func:`whap_console.core.toml_reader.read_toml`: a missing, unreadable,
+    malformed or absurdly nested file is one :class:`ConfigError`)."""
     try:
-        text = path.read_text()
-    except OSError as exc:
-        raise ConfigError(path, None, f"cannot read skin file ({exc.strerror})") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(path, None, f"not valid TOML: {exc}") from None
+        data = read_toml(path, "a sensor skin TOML file")
+    except ConfigError as e:
+        if e.field is None and not Path(path).is_file():
+            raise ConfigError(path, None, f"cannot read skin file ({e.problem})", e.expected) from None
+        raise
     return parse_skin(data, str(path))

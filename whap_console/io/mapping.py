@@ -20,7 +20,6 @@ Shaping of one component (``x`` raw value in ``[-1, 1]``)::
 from __future__ import annotations
 
 import math
-import tomllib
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -30,6 +29,8 @@ import numpy as np
 
 from whap_console.core.errors import ConfigError
 from whap_console.core.paths import ASSETS_DIR
+from whap_console.core.toml_reader import TomlTable, read_toml, type_name
+from whap_console.core.toml_reader import loads_toml as _loads_toml
 
 #: Names of the six twist components, in the order of ``TwistCommand.twist_fraction``.
 COMPONENTS: tuple[str, ...] = ("vx", "vy", "vz", "wx", "wy", "wz")
@@ -296,23 +297,13 @@ def _toml_float(x: float) -> str:
 # --------------------------------------------------------------------------------------------- loading
 
 
-class _Reader:
-    """Typed access to one TOML table with :class:`ConfigError`\\ s naming file and dotted field."""
+class _Reader(TomlTable):
+    """Typed access to one mapping table (the package's TOML reader, :class:`TomlTable`, plus the mapping's
+    own forms: optional ``false``, ±1 signs, key codes) with :class:`ConfigError`\\ s naming file and field."""
 
     def __init__(self, file: str, prefix: str, table: Any):
-        self.file, self.prefix = file, prefix
-        if not isinstance(table, dict):
-            raise ConfigError(file, prefix, f"must be a table, got {_type(table)}", "a TOML table")
-        self.table = table
-
-    def f(self, key: str) -> str:
-        return f"{self.prefix}.{key}" if self.prefix else key
-
-    def check_keys(self, allowed: Iterable[str]) -> None:
-        allowed = list(allowed)
-        for k in self.table:
-            if k not in allowed:
-                raise ConfigError(self.file, self.f(k), "unknown key", "one of " + ", ".join(allowed))
+        super().__init__(file, prefix, table)
+        self.table = self.t
 
     def int(self, key: str, lo: int, hi: int, default: Any = ..., optional: bool = False) -> int | None:
         if key not in self.table:
@@ -367,9 +358,7 @@ def _valid_code(s: str) -> bool:
     return 1 <= len(s) <= 24 and s.isascii() and s.isalnum()
 
 
-def _type(v: Any) -> str:
-    return {dict: "a table", list: "an array", str: "a string", bool: "a boolean", int: "an integer",
-            float: "a float"}.get(type(v), type(v).__name__)
+_type = type_name
 
 
 _HALF_KINDS = ("button", "axis", "trigger_axis")
@@ -491,26 +480,12 @@ def _parse_keyboard(file: str, table: Any) -> KeyboardMapping:
 
 
 def _read_toml(path: str | Path) -> tuple[str, dict]:
-    file = str(path)
-    try:
-        text = Path(path).read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ConfigError(file, None, "file not found", "an existing TOML mapping file") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise ConfigError(file, None, f"cannot read: {e}", "a readable UTF-8 TOML file") from None
-    return file, loads_toml(text, file)
+    return str(path), read_toml(path, "a TOML mapping file")
 
 
 def loads_toml(text: str, file: str = "<string>") -> dict:
-    """Parse TOML text, turning syntax errors into :class:`ConfigError` with the line number."""
-    try:
-        return tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        msg = str(e)
-        line = None
-        if "(at line " in msg:
-            line = "line " + msg.split("(at line ", 1)[1].split(",", 1)[0].rstrip(")")
-        raise ConfigError(file, line, f"TOML syntax error: {msg}", "valid TOML") from None
+    """Parse TOML text, turning syntax errors (and too deep nesting) into :class:`ConfigError` with the line."""
+    return _loads_toml(text, file)
 
 
 def loads_mapping(text: str, file: str = "<string>") -> GamepadMapping:

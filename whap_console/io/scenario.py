@@ -35,6 +35,7 @@ TOML layout (every section and key is optional; defaults are :class:`SimConfig`'
     mode = "on_axis"                    # "on_axis" (the paper's, §5) or "coverage" (stop over each sensor's cell)
 
     [sensors]
+    model = "whap"                      # "whap" (the paper's capacitive sensor) | "ideal" (an exact range sensor)
     noise_rms = 0.003                   # [V] Gaussian reading noise (paper: 2-5 mV rms)
     seed = 0                            # noise seed (integer >= 0)
 
@@ -79,7 +80,6 @@ import json
 import math
 import os
 import tempfile
-import tomllib
 from collections import OrderedDict
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -91,6 +91,8 @@ from whap_console.core.errors import ConfigError, ModelError
 from whap_console.core.obstacles import KINDS, Obstacle, rotation_with_z_along
 from whap_console.core.paths import ASSETS_DIR, PUMA560_RAIL_URDF, PUMA560_SKIN, PUMA560_URDF, SCENARIO_DIR
 from whap_console.core.rotations import rotation_from_wxyz, wxyz_from_rotation
+from whap_console.core.sensor_physics import SENSOR_MODELS
+from whap_console.core.toml_reader import TomlTable, is_number, loads_toml, read_toml, type_name
 from whap_console.sim.simulation import CALIBRATIONS, SimConfig, Simulation
 
 #: ``builtin:`` names, per path field.
@@ -103,7 +105,7 @@ _SECTION_KEYS: dict[str, tuple[str, ...]] = {
     "scenario": ("name", "description"),
     "robot": ("urdf", "skin", "start_pose"),
     "calibration": ("d_min", "d_max", "mode"),
-    "sensors": ("noise_rms", "seed"),
+    "sensors": ("model", "noise_rms", "seed"),
     "control": ("strategy", "rate_hz", "dt", "command_delay", "twist_frame"),
     "input": ("mapping",),
 }
@@ -186,97 +188,13 @@ def matrix_to_quaternion_wxyz(rot: np.ndarray) -> np.ndarray:
 # --------------------------------------------------------------------------------------------- reading
 
 
-def _type(v: Any) -> str:
-    return {dict: "a table", list: "an array", str: "a string", bool: "a boolean", int: "an integer",
-            float: "a float"}.get(type(v), type(v).__name__)
-
-
-def _is_num(v: Any) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool)
-
-
-class _Table:
-    """Typed access to one TOML table; every error names the file and the dotted field."""
-
-    def __init__(self, file: str | None, prefix: str, table: Any, allowed: tuple[str, ...]):
-        self.file, self.prefix = file, prefix
-        if not isinstance(table, dict):
-            raise ConfigError(file, prefix, f"must be a table, got {_type(table)}", f"a [{prefix}] table")
-        self.t = table
-        for k in table:
-            if k not in allowed:
-                raise ConfigError(file, self.f(k), "unknown key", "one of " + ", ".join(allowed))
-
-    def f(self, key: str) -> str:
-        return f"{self.prefix}.{key}"
-
-    def has(self, key: str) -> bool:
-        return key in self.t
-
-    def number(self, key: str, default: Any = ..., *, lo: float | None = None, lo_open: bool = False,
-               hi: float | None = None, unit: str = "") -> float:
-        lo_s = "" if lo is None else (f"> {lo}" if lo_open else f">= {lo}")
-        hi_s = "" if hi is None else f"<= {hi}"
-        expected = "a finite number" + (" " + " and ".join(s for s in (lo_s, hi_s) if s) if lo_s or hi_s else "")
-        expected += f" [{unit}]" if unit else ""
-        if key not in self.t:
-            if default is ...:
-                raise ConfigError(self.file, self.f(key), "missing", expected)
-            return default
-        v = self.t[key]
-        if not _is_num(v):
-            raise ConfigError(self.file, self.f(key), f"must be a number, got {_type(v)} {v!r}", expected)
-        v = float(v)
-        if not math.isfinite(v) or (lo is not None and (v < lo or (lo_open and v == lo))) \
-                or (hi is not None and v > hi):
-            raise ConfigError(self.file, self.f(key), f"invalid value {v!r}", expected)
-        return v
-
-    def integer(self, key: str, default: int, lo: int, hi: int) -> int:
-        if key not in self.t:
-            return default
-        v = self.t[key]
-        if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
-            raise ConfigError(self.file, self.f(key), f"invalid value {v!r}", f"an integer in [{lo}, {hi}]")
-        return v
-
-    def string(self, key: str, default: Any = ..., choices: list[str] | None = None) -> str:
-        expected = " | ".join(choices) if choices else "a string"
-        if key not in self.t:
-            if default is ...:
-                raise ConfigError(self.file, self.f(key), "missing", expected)
-            return default
-        v = self.t[key]
-        if not isinstance(v, str):
-            raise ConfigError(self.file, self.f(key), f"must be a string, got {_type(v)} {v!r}", expected)
-        if choices is not None and v not in choices:
-            raise ConfigError(self.file, self.f(key), f"unknown value '{v}'", expected)
-        return v
-
-    def vector(self, key: str, n: int, unit: str = "", bound: float | None = None) -> np.ndarray:
-        expected = f"a list of {n} finite numbers" + (f" [{unit}]" if unit else "")
-        v = self.t[key]
-        if not isinstance(v, list) or len(v) != n or not all(_is_num(x) for x in v):
-            raise ConfigError(self.file, self.f(key), f"got {v!r}", expected)
-        arr = np.array([float(x) for x in v])
-        if not np.all(np.isfinite(arr)):
-            raise ConfigError(self.file, self.f(key), f"got {v!r}", expected)
-        if bound is not None and np.any(np.abs(arr) > bound):
-            raise ConfigError(self.file, self.f(key), f"implausibly large {v!r}",
-                              f"values within ±{bound} m (coordinates are in metres, not millimetres)")
-        return arr
+_type = type_name
+_is_num = is_number
+_Table = TomlTable  # the package's one typed TOML reader (whap_console.core.toml_reader)
 
 
 def _loads_toml(text: str, file: str | None) -> dict:
-    try:
-        return tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        msg = str(e)
-        if "(at line " in msg:
-            line = "line " + msg.split("(at line ", 1)[1].split(",", 1)[0].rstrip(")")
-        else:  # "(at end of document)"
-            line = f"line {text.count(chr(10)) + 1}"
-        raise ConfigError(file, line, f"TOML syntax error: {msg}", "valid TOML") from None
+    return loads_toml(text, file)
 
 
 def _resolve_path(file: str | None, fld: str, value: str, builtins: dict[str, Path], what: str) -> Path:
@@ -299,16 +217,7 @@ def _resolve_path(file: str | None, fld: str, value: str, builtins: dict[str, Pa
 
 def load_scenario(path: str | Path) -> Scenario:
     """Read and validate a scenario file (see the module docstring). Raises :class:`ConfigError`."""
-    file = str(path)
-    try:
-        text = Path(path).read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ConfigError(file, None, "file not found", "an existing scenario TOML file") from None
-    except IsADirectoryError:
-        raise ConfigError(file, None, "is a directory", "a scenario TOML file") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise ConfigError(file, None, f"cannot read: {e}", "a readable UTF-8 TOML file") from None
-    return parse_scenario(_loads_toml(text, file), file)
+    return parse_scenario(read_toml(path, "a scenario TOML file"), str(path))
 
 
 def loads_scenario(text: str, source: str | None = None) -> Scenario:
@@ -344,6 +253,7 @@ def parse_scenario(data: dict, source: str | Path | None) -> Scenario:
         robot = RobotModel(urdf)
         skin = load_skin(skin_path)
         skin.check_links(robot)
+        skin.check_on_surface(robot)  # every sensor on its link's surface (its errors name the skin file)
     except ModelError as e:
         raise ConfigError(file, "robot.urdf", str(e)) from None
     start_pose, start_pose_name = None, None
@@ -359,6 +269,7 @@ def parse_scenario(data: dict, source: str | Path | None) -> Scenario:
                           "d_min < d_max [m]")
     calibration_mode = c.string("mode", SimConfig.calibration, list(CALIBRATIONS))
     sn = sec["sensors"]
+    sensor_model = sn.string("model", SimConfig.sensor, list(SENSOR_MODELS))
     noise_rms = sn.number("noise_rms", SimConfig.noise_rms, lo=0.0, hi=1.0, unit="V")
     seed = sn.integer("seed", SimConfig.seed, 0, 2 ** 63 - 1)
     ct = sec["control"]
@@ -387,7 +298,8 @@ def parse_scenario(data: dict, source: str | Path | None) -> Scenario:
 
     obstacles = _parse_obstacles(file, data.get("obstacle", []))
     config = SimConfig(dt=dt, command_delay=command_delay, noise_rms=noise_rms, seed=seed, d_min=d_min,
-                       d_max=d_max, calibration=calibration_mode, strategy=strategy, twist_frame=twist_frame, urdf=str(urdf), skin=str(skin_path))
+                       d_max=d_max, calibration=calibration_mode, strategy=strategy, twist_frame=twist_frame, urdf=str(urdf),
+                       skin=str(skin_path), sensor=sensor_model)
     config.validate(file)
     return Scenario(name=name, description=description, config=config, obstacles=obstacles, start_pose=start_pose,
                     start_pose_name=start_pose_name, input_mapping=mapping, source=file)
@@ -605,7 +517,8 @@ def scenario_to_toml(sc: Scenario, relative_to: str | Path | None = None, header
         out.append(f"start_pose = {pose}")
     out += ["", "[calibration]", f"d_min = {_f(cfg.d_min)}", f"d_max = {_f(cfg.d_max)}",
             f"mode = {_s(cfg.calibration)}", ""]
-    out += ["[sensors]", f"noise_rms = {_f(cfg.noise_rms)}", f"seed = {int(cfg.seed)}", ""]
+    out += ["[sensors]"] + ([f"model = {_s(cfg.sensor)}"] if cfg.sensor != SimConfig.sensor else [])
+    out += [f"noise_rms = {_f(cfg.noise_rms)}", f"seed = {int(cfg.seed)}", ""]
     out += ["[control]", f"strategy = {_s(cfg.strategy)}"]
     dt = float(cfg.dt)
     rate = 1.0 / dt

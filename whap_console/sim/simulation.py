@@ -23,13 +23,24 @@ import numpy as np
 from whap_console.core.clearance import ClearanceModel
 from whap_console.core.control_step import Controller
 from whap_console.core.errors import ConfigError
+from whap_console.core.events import SceneEvent
 from whap_console.core.obstacles import Obstacle, ObstacleArrays, signed_distance_and_closest_point
 from whap_console.core.paths import PUMA560_SKIN, PUMA560_URDF
 from whap_console.core.robot_model import RobotModel
-from whap_console.core.sensor_physics import SensorPhysics, SensorPhysicsParams, calibrate
+from whap_console.core.sensor_physics import (
+    SENSOR_MODELS,
+    SensorModel,
+    SensorPhysicsParams,
+    calibrate,
+    make_sensor_model,
+)
 from whap_console.core.sensor_skin import load_skin
 
 CALIBRATIONS = ("on_axis", "coverage")  #: see :attr:`SimConfig.calibration`
+DT_RANGE = (1e-5, 1.0)  #: [s] accepted control periods (100 kHz … 1 Hz), as in scenario files
+MAX_COMMAND_DELAY = 10.0  #: [s]
+MAX_LINEAR_SPEED = 2.0  #: [m/s] highest operator ``v_max`` the loop accepts (the console's maximum)
+MAX_ANGULAR_SPEED = 5.0  #: [rad/s] highest operator ``ω_max`` the loop accepts (the console's maximum)
 
 
 @dataclass
@@ -50,6 +61,9 @@ class SimConfig:
         strategy: strategy name (see :mod:`whap_console.core.strategies.registry`).
         twist_frame: ``"world"`` or ``"tool"``.
         urdf, skin: robot and skin files.
+        sensor: the sensor model (:data:`~whap_console.core.sensor_physics.SENSOR_MODELS`): ``"whap"`` — the
+            paper's capacitive sensor (:class:`~whap_console.core.sensor_physics.SensorPhysics`); ``"ideal"`` —
+            beyond the paper, an exact range sensor (:class:`~whap_console.core.ideal_sensor.IdealRangeSensor`).
     """
 
     dt: float = 0.01
@@ -63,6 +77,7 @@ class SimConfig:
     twist_frame: str = "world"
     urdf: str = str(PUMA560_URDF)
     skin: str = str(PUMA560_SKIN)
+    sensor: str = "whap"
 
     def validate(self, source: str | None = None) -> None:
         def pos(name, v, lo=0.0):
@@ -70,8 +85,14 @@ class SimConfig:
                 raise ConfigError(source, name, f"got {v!r}", f"a number > {lo}")
 
         pos("dt", self.dt)
-        if not (np.isfinite(self.command_delay) and self.command_delay >= 0):
-            raise ConfigError(source, "command_delay", f"got {self.command_delay!r}", "a number ≥ 0 [s]")
+        if not DT_RANGE[0] <= self.dt <= DT_RANGE[1]:
+            raise ConfigError(source, "dt", f"got {self.dt!r} s",
+                              f"a period in [{DT_RANGE[0]:g}, {DT_RANGE[1]:g}] s (a rate of 1 Hz to 100 kHz)")
+        if not (np.isfinite(self.command_delay) and 0 <= self.command_delay <= MAX_COMMAND_DELAY):
+            raise ConfigError(source, "command_delay", f"got {self.command_delay!r}",
+                              f"a number in [0, {MAX_COMMAND_DELAY:g}] [s]")
+        if self.sensor not in SENSOR_MODELS:
+            raise ConfigError(source, "sensor", f"got {self.sensor!r}", " | ".join(SENSOR_MODELS))
         if not (np.isfinite(self.noise_rms) and self.noise_rms >= 0):
             raise ConfigError(source, "noise_rms", f"got {self.noise_rms!r}", "a number ≥ 0 [V]")
         pos("d_min", self.d_min)
@@ -99,9 +120,10 @@ class Snapshot:
         clearance: [m] true minimum link↔obstacle distance; clearance_by_link: ``(L,)``.
         closest_points: ``(2, 3)`` [m] the nearest link and obstacle points (or None).
         manipulability, damping: differential-IK diagnostics; near_singular, at_limit: warnings.
-        faults: list of (sensor index, kind) currently flagged; events: scene changes applied before this step
-            (tuples: ("reset", q, seed), ("obstacles", [Obstacle]), ("strategy", name), ("frame", f),
-            ("set_q", q), fault events, ...) and warnings ("near_singular", None).
+        faults: :class:`~whap_console.core.faults.FaultStatus` ``(sensor, kind, bypassed)`` of the flagged
+            sensors; events: :class:`~whap_console.core.events.SceneEvent` values, the scene changes applied
+            before this step (``("reset", q, seed)``, ``("obstacles", [Obstacle])``, ``("strategy", name)``,
+            ``("frame", f)``, ``("set_q", q)``, fault events, ...) and warnings ``("near_singular", None)``.
     """
 
     t: float
@@ -143,13 +165,14 @@ class Simulation:
 
     def __init__(self, config: SimConfig | None = None, obstacles: list[Obstacle] | None = None,
                  q0: np.ndarray | None = None, robot: RobotModel | None = None, skin=None,
-                 physics: SensorPhysics | None = None):
+                 physics: SensorModel | None = None):
         self.config = config or SimConfig()
         self.config.validate()
         self.robot = robot or RobotModel(self.config.urdf)
         self.skin = skin or load_skin(self.config.skin)
-        self.physics = physics or SensorPhysics(SensorPhysicsParams(noise_rms=self.config.noise_rms))
+        self.physics = self._sensor_model(physics)
         self.clearance_model = ClearanceModel(self.robot)
+        self.skin.check_on_surface(self.robot, self.clearance_model)
         offset = None
         if self.config.calibration == "coverage":
             from whap_console.core.skin_faces import coverage_stop_offsets
@@ -177,6 +200,59 @@ class Simulation:
         cfg = replace(SimConfig(), **config_changes)
         return cls(cfg, default_obstacles())
 
+    def _sensor_model(self, physics: SensorModel | None) -> SensorModel:
+        """``physics`` if given (``config.sensor`` then names it), else ``config.sensor``'s model with the
+        configured noise."""
+        if physics is None:
+            return make_sensor_model(self.config.sensor, SensorPhysicsParams(noise_rms=self.config.noise_rms))
+        name = getattr(physics, "name", None)
+        if name in SENSOR_MODELS:
+            self.config.sensor = name
+        return physics
+
+    # --- explicit state (recording, replay, stress workers) ---------------------------------------
+    def state(self) -> SimState:
+        """Everything that changes while the simulation runs — pose, time, step, noise generator, the
+        command-delay pipeline, obstacles, strategy, twist frame and the scene events not yet reported — as
+        a :class:`SimState` (copies). Together with the configuration and the models (robot, skin, sensor
+        model, calibration; fault hooks keep their own state) it determines every later step bit for bit."""
+        return SimState(q=self.q.copy(), t=float(self.t), step=int(self.step_index), seed=int(self.config.seed),
+                        rng_state=_copy_state(self.rng.bit_generator.state),
+                        pipeline=tuple(np.array(a, dtype=float) for a in self._pipeline),
+                        obstacles=tuple(o.copy() for o in self.obstacles), strategy=self.config.strategy,
+                        twist_frame=self.config.twist_frame,
+                        pending_events=tuple(SceneEvent.of(e) for e in self._scene_events))
+
+    def restore(self, state: SimState) -> None:
+        """Put the simulation in ``state`` (from :meth:`state`, possibly of another simulation built from the
+        same configuration). The next :meth:`step` then gives what it gave after ``state()`` was taken."""
+        delay_steps = int(round(self.config.command_delay / self.config.dt))
+        q = np.asarray(state.q, dtype=float)
+        if q.shape != (self.robot.n,):
+            raise ConfigError(None, "state.q", f"has {q.size} values", f"{self.robot.n} joint values")
+        if len(state.pipeline) != delay_steps:
+            raise ConfigError(None, "state.pipeline", f"holds {len(state.pipeline)} commands",
+                              f"{delay_steps} (command_delay / dt)")
+        name = state.rng_state.get("bit_generator", "PCG64")
+        bit_generator = getattr(np.random, name, None)
+        if not (isinstance(bit_generator, type) and issubclass(bit_generator, np.random.BitGenerator)):
+            raise ConfigError(None, "state.rng_state", f"unknown bit generator {name!r}", "PCG64")
+        rng = np.random.Generator(bit_generator())
+        rng.bit_generator.state = _copy_state(state.rng_state)
+        if state.strategy != self.config.strategy:
+            self.set_strategy(state.strategy)
+        if state.twist_frame != self.config.twist_frame:
+            self.set_twist_frame(state.twist_frame)
+        self.set_obstacles(list(state.obstacles))
+        self.config.seed = int(state.seed)
+        self.rng = rng
+        self.q = q.copy()
+        self.t = float(state.t)
+        self.step_index = int(state.step)
+        self._pipeline = deque([np.array(a, dtype=float) for a in state.pipeline], maxlen=delay_steps + 1)
+        self._scene_events = [SceneEvent.of(e) for e in state.pending_events]
+        self.last = None
+
     # --- commands (called by the loop owner only) -----------------------------------------------
     def reset(self, q0: np.ndarray | None = None, seed: int | None = None) -> None:
         if seed is not None:
@@ -193,7 +269,7 @@ class Simulation:
         self.last: Snapshot | None = None
         if self.fault_monitor is not None:
             self.fault_monitor.reset()
-        self._scene_events.append(("reset", [float(v) for v in self.q], int(self.config.seed)))
+        self._scene_events.append(SceneEvent("reset", [float(v) for v in self.q], int(self.config.seed)))
 
     def set_obstacles(self, obstacles: list[Obstacle]) -> None:
         names = [o.name for o in obstacles]
@@ -202,27 +278,27 @@ class Simulation:
         self.obstacles = [o.copy() for o in obstacles]
         self._obstacle_arrays = ObstacleArrays.pack(self.obstacles)
         self.clearance_model.set_obstacles(self.obstacles)
-        self._scene_events.append(("obstacles", [o.copy() for o in self.obstacles]))
+        self._scene_events.append(SceneEvent("obstacles", [o.copy() for o in self.obstacles]))
 
     def set_strategy(self, name: str) -> None:
         self.controller.set_strategy(name)
         self.config.strategy = name
-        self._scene_events.append(("strategy", name))
+        self._scene_events.append(SceneEvent("strategy", name))
 
     def set_twist_frame(self, frame: str) -> None:
         if frame not in ("world", "tool"):
             raise ConfigError(None, "twist_frame", f"got {frame!r}", "world | tool")
         self.controller.twist_frame = frame
         self.config.twist_frame = frame
-        self._scene_events.append(("frame", frame))
+        self._scene_events.append(SceneEvent("frame", frame))
 
     def set_q(self, q: np.ndarray) -> None:
         self.q = np.clip(np.asarray(q, float), self.robot.q_lower, self.robot.q_upper)
-        self._scene_events.append(("set_q", [float(v) for v in self.q]))
+        self._scene_events.append(SceneEvent("set_q", [float(v) for v in self.q]))
 
     def add_event(self, kind: str, *payload) -> None:
         """Log a scene change (e.g. a fault injection) so it appears in the next snapshot's ``events``."""
-        self._scene_events.append((kind, *payload))
+        self._scene_events.append(SceneEvent(kind, *payload))
 
     # --- the step --------------------------------------------------------------------------------
     def sense(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -270,7 +346,7 @@ class Simulation:
         at_limit = (self.q <= robot.q_lower + 1e-9) | (self.q >= robot.q_upper - 1e-9)
         gain = np.where(out.qd_ref >= 0, out.gain_pos, out.gain_neg)
         if out.ik.near_singular:
-            events.append(("near_singular", None))
+            events.append(SceneEvent("near_singular", None))
         snap = Snapshot(
             t=self.t, step=self.step_index, q=self.q.copy(), qd_ref=out.qd_ref.copy(),
             qd_filtered=out.qd_filtered.copy(), qd_applied=qd_applied, twist=twist.copy(),
@@ -286,3 +362,34 @@ class Simulation:
 
     def run(self, twist, steps: int) -> list[Snapshot]:
         return [self.step(twist) for _ in range(steps)]
+
+
+def _copy_state(d):
+    """A deep copy of a bit generator's state dict (ints, strings, nested dicts)."""
+    return {k: _copy_state(v) if isinstance(v, dict) else v for k, v in d.items()}
+
+
+@dataclass(frozen=True)
+class SimState:
+    """The evolving state of a :class:`Simulation` (:meth:`Simulation.state` / :meth:`Simulation.restore`).
+
+    Attributes:
+        q: ``(n,)`` [rad]; t: time [s]; step: step index.
+        seed: the noise seed (as given to the last reset); rng_state: the noise generator's
+            ``bit_generator.state`` (a dict).
+        pipeline: the command-delay queue, ``round(command_delay / dt)`` arrays ``(n,)`` [rad/s].
+        obstacles: the scene's obstacles (copies).
+        strategy, twist_frame: the controller's current strategy name and twist frame.
+        pending_events: scene events logged since the last step (they go into the next snapshot).
+    """
+
+    q: np.ndarray
+    t: float
+    step: int
+    seed: int
+    rng_state: dict
+    pipeline: tuple
+    obstacles: tuple
+    strategy: str
+    twist_frame: str
+    pending_events: tuple = ()
