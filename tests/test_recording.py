@@ -99,8 +99,10 @@ def test_recording_holds_exact_states_and_metadata(fig6_recording):
     assert m["source_scenario"]["source"] == str(FIG6)
     assert "[[obstacle]]" in m["scenario_toml"] and m["gaps"] == []
     assert rec.scenario().name == "fig6_pipe"
-    with zipfile.ZipFile(path) as zf:  # one file, inspectable metadata
-        assert json.loads(zf.read("metadata.json"))["frames"] == 300
+    raw = Path(path).read_bytes()  # one file; its metadata is plain JSON right after the magic
+    assert raw.startswith(recording_mod.codec.MAGIC + b"M")
+    assert json.loads(raw[17:17 + int.from_bytes(raw[9:13], "little")])["dt"] == 0.01
+    assert m["complete"] is True and m["frames"] == 300
     # the run is meaningful: the filter acted
     assert rec.arrays["gain"].min() < 0.5
 
@@ -226,7 +228,7 @@ def test_recording_through_the_control_loop(tmp_path):
 
 
 def test_long_recording_spills_to_disk_and_cleans_up(tmp_path, monkeypatch):
-    monkeypatch.setattr(recording_mod, "CHUNK_FRAMES", 16)
+    monkeypatch.setattr(recording_mod.recorder, "CHUNK_FRAMES", 16)
     snaps, path = _fig6_run(tmp_path / "long.whaprec", steps=100)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["long.whaprec"]  # no temp or partial files left
     r = load_recording(path)
@@ -284,34 +286,42 @@ def test_size_per_recorded_second(fig6_recording):
 # --- corrupt files --------------------------------------------------------------------------------------------
 
 
+def _records(good: bytes):
+    """[(kind, payload)] of a version-2 file."""
+    codec = recording_mod.codec
+    pos, out = len(codec.MAGIC), []
+    while pos < len(good):
+        kind, length, _ = codec._HEADER.unpack_from(good, pos)
+        out.append((kind, good[pos + codec._HEADER.size:pos + codec._HEADER.size + length]))
+        pos += codec._HEADER.size + length
+    return out
+
+
+def _rebuild(records) -> bytes:
+    return recording_mod.codec.MAGIC + b"".join(recording_mod.codec.record_bytes(k, p) for k, p in records)
+
+
 def _corruptions(good: bytes, tmp_path: Path):
+    codec = recording_mod.codec
+    recs = _records(good)
+    meta = json.loads(recs[0][1])
     yield "missing", None
     yield "empty", b""
     yield "text", b"hello, not a recording\n"
-    yield "truncated", good[: len(good) // 2]
+    yield "magic_only", codec.MAGIC
     flipped = bytearray(good)
     for k in range(len(good) // 3, len(good) // 3 + 64):
         flipped[k] ^= 0x5A
     yield "flipped", bytes(flipped)
-    for label, mutate in (("no_metadata", lambda meta, arrays: (None, arrays)),
-                          ("newer", lambda meta, arrays: ({**meta, "format_version": FORMAT_VERSION + 1}, arrays)),
-                          ("foreign", lambda meta, arrays: ({**meta, "format": "something else"}, arrays)),
-                          ("short_array", lambda meta, arrays: (meta, {**arrays, "arrays/q.bin": b"\x00" * 10})),
-                          ("missing_array", lambda meta, arrays: (meta, {k: v for k, v in arrays.items()
-                                                                         if k != "arrays/readings.bin"}))):
-        src = tmp_path / "_src.zip"
-        src.write_bytes(good)
-        with zipfile.ZipFile(src) as zf:
-            meta = json.loads(zf.read("metadata.json"))
-            arrays = {n: zf.read(n) for n in zf.namelist() if n != "metadata.json"}
-        meta, arrays = mutate(meta, arrays)
-        out = tmp_path / "_out.zip"
-        with zipfile.ZipFile(out, "w") as zf:
-            if meta is not None:
-                zf.writestr("metadata.json", json.dumps(meta))
-            for n, b in arrays.items():
-                zf.writestr(n, b)
-        yield label, out.read_bytes()
+    yield "chunk_first", _rebuild(recs[1:])
+    for label, m in (("newer", {**meta, "format_version": FORMAT_VERSION + 1}),
+                     ("foreign", {**meta, "format": "something else"}),
+                     ("missing_array", {**meta, "record_fields": {k: v for k, v in meta["record_fields"].items()
+                                                                  if k != "readings"}}),
+                     ("no_calibration", {k: v for k, v in meta.items() if k != "calibration"}),
+                     ("short_names", {**meta, "sensor_names": meta["sensor_names"][:-3]}),
+                     ("dt_zero", {**meta, "dt": 0.0}), ("dt_nan", {**meta, "dt": float("nan")})):
+        yield label, _rebuild([(b"M", json.dumps(m).encode())] + recs[1:])
 
 
 def test_corrupt_recordings_raise_config_error_naming_the_file(fig6_recording, tmp_path):
@@ -326,7 +336,7 @@ def test_corrupt_recordings_raise_config_error_naming_the_file(fig6_recording, t
             load_recording(p)
         assert str(p) in str(info.value), (label, str(info.value))
         seen.append(label)
-    assert len(seen) == 10
+    assert len(seen) == 13
     out = _cli("plot", str(tmp_path / "text.whaprec"), "--out", str(tmp_path / "figs"))
     assert out.returncode == 2 and len(out.stderr.strip().splitlines()) == 1 and "Traceback" not in out.stderr
 

@@ -8,7 +8,10 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
+import socket
 import sys
+import threading
 from pathlib import Path
 
 from whap_console.core.errors import WhapError
@@ -25,9 +28,9 @@ def _number(kind, ok, expected: str):
     def parse(text: str):
         try:
             v = kind(text)
-        except ValueError:
+        except (ValueError, OverflowError):
             v = None
-        if v is None or not ok(v):
+        if v is None or (isinstance(v, float) and not math.isfinite(v)) or not ok(v):
             raise argparse.ArgumentTypeError(f"expected {expected}, got {text!r}")
         return v
     return parse
@@ -36,6 +39,58 @@ def _number(kind, ok, expected: str):
 _positive_int = _number(int, lambda v: v > 0, "a positive integer")
 _positive_float = _number(float, lambda v: 0 < v < float("inf"), "a positive number")
 _port = _number(int, lambda v: 0 <= v <= 65535, "a port number 0-65535")
+_seed = _number(int, lambda v: 0 <= v < 2 ** 63, "an integer seed 0 … 2**63-1")
+_workers = _number(int, lambda v: 1 <= v <= 256, "a worker count 1 … 256")
+_rate = _number(float, lambda v: 1.0 <= v <= 100000.0, "a rate in [1, 100000] Hz")
+_soak_seconds = _number(float, lambda v: 0 < v <= 7 * 86400, "a duration in (0, 604800] s")
+_grid = _number(float, lambda v: 0.001 <= v <= 0.1, "a pitch in [0.001, 0.1] m (finer has millions of points)")
+
+HOST_CHECK_TIMEOUT_S = 3.0  #: [s] name resolution of --host before the console starts
+
+
+def check_host(host: str, timeout: float = HOST_CHECK_TIMEOUT_S) -> None:
+    """Raise :class:`~whap_console.core.errors.ConfigError` unless ``host`` resolves (within ``timeout``) to an
+    address this machine can bind — before any server starts, so a foreign address (``8.8.8.8``) or an
+    unresolvable name is one line instead of a hang. The lookup runs in a daemon thread: a stuck resolver
+    cannot block Ctrl-C."""
+    from whap_console.core.errors import ConfigError
+
+    expected = "an address of this machine (127.0.0.1, 0.0.0.0, a local interface) or a name resolving to one"
+    if not host or len(host) > 253:
+        raise ConfigError(None, "--host", f"got {host!r}", expected)
+    found: list = []
+
+    def resolve() -> None:
+        try:
+            found.append(socket.getaddrinfo(host, None, type=socket.SOCK_STREAM))
+        except (OSError, UnicodeError) as e:
+            found.append(e)
+
+    t = threading.Thread(target=resolve, name="whap-resolve", daemon=True)
+    t.start()
+    t.join(timeout)
+    if not found:
+        raise ConfigError(None, "--host", f"{host!r} did not resolve within {timeout:g} s", expected)
+    if isinstance(found[0], Exception):
+        raise ConfigError(None, "--host", f"cannot resolve {host!r} ({found[0]})", expected)
+    problem = None
+    for family, kind, proto, _, addr in found[0]:
+        try:
+            with socket.socket(family, kind, proto) as s:
+                s.bind((addr[0], 0, *addr[2:]))
+            return
+        except OSError as e:
+            problem = e.strerror or str(e)
+    raise ConfigError(None, "--host", f"cannot bind {host!r} ({problem})", expected)
+
+
+def _check_console_args(args) -> None:
+    """Up-front checks of the console's arguments (one line, exit 2, before anything starts)."""
+    check_host(args.host)
+    if args.record is not None:
+        from whap_console.io.recording import check_destination
+
+        check_destination(args.record, probe=True)
 
 
 def _add_console_args(p: argparse.ArgumentParser) -> None:
@@ -45,8 +100,8 @@ def _add_console_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--token", default=None, help="token required to drive (recommended beyond loopback)")
     p.add_argument("--scenario", type=Path, default=None, help="scenario TOML file to open")
     p.add_argument("--record", type=Path, default=None, help="record the session to this file")
-    p.add_argument("--rate", type=_positive_float, default=None,
-                   help="control rate [Hz] (default from scenario: 100)")
+    p.add_argument("--rate", type=_rate, default=None,
+                   help="control rate [Hz], 1 … 100000 (default from scenario: 100)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -75,10 +130,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("stress", help="randomised safety campaign")
     s.add_argument("--episodes", type=_positive_int, required=True)
-    s.add_argument("--workers", type=_positive_int, default=None)
+    s.add_argument("--workers", type=_workers, default=None)
     s.add_argument("--out", type=Path, required=True)
     s.add_argument("--strategies", default="whap")
-    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--seed", type=_seed, default=0)
     s.add_argument("--skin", type=Path, default=None, help="skin TOML file (default: the paper's 49 sensors)")
     s.add_argument("--sensor", choices=("whap", "ideal"), default="whap",
                    help="sensor model: the fringing-field model, or the ideal range sensor (an oracle)")
@@ -93,14 +148,14 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--out", type=Path, required=True)
 
     sk = sub.add_parser("soak", help="long headless run at a high rate (benchmark)")
-    sk.add_argument("--seconds", type=_positive_float, default=600.0)
-    sk.add_argument("--rate", type=_positive_float, default=1000.0)
+    sk.add_argument("--seconds", type=_soak_seconds, default=600.0)
+    sk.add_argument("--rate", type=_rate, default=1000.0, help="[Hz], 1 … 100000")
     sk.add_argument("--json", action="store_true")
 
     cv = sub.add_parser("coverage", help="static coverage map of a sensor skin (blind spots, stop gaps)")
     cv.add_argument("--skin", type=Path, default=None, help="skin TOML file (default: the paper's 49 sensors)")
     cv.add_argument("--pose", default="home", help="named robot pose (default home)")
-    cv.add_argument("--grid", type=_positive_float, default=0.005, help="sampling pitch on each face [m] (0.005)")
+    cv.add_argument("--grid", type=_grid, default=0.005, help="sampling pitch on each face [m], 0.001 … 0.1 (0.005)")
     cv.add_argument("--kinds", default=None, help="comma-separated obstacle kinds (default: all)")
     cv.add_argument("--out", type=Path, required=True, help="output directory")
     return p
@@ -125,6 +180,7 @@ def _info(args) -> int:
 def _dispatch(args) -> int:
     cmd = args.command or "console"
     if cmd == "console":
+        _check_console_args(args)
         from whap_console.console.app import run_console
 
         return run_console(host=args.host, port=args.port, input_port=args.input_port, token=args.token,

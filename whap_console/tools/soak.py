@@ -32,6 +32,8 @@ import numpy as np
 from whap_console.core.errors import ConfigError
 
 WARMUP_S = 1.0
+MIN_RATE, MAX_RATE = 1.0, 100000.0  #: [Hz] accepted rates (the simulation's period range)
+MAX_STEPS = 20_000_000  #: seconds × rate bound (the per-step measurement buffers are 16 bytes a step)
 
 
 def _rss_bytes() -> int:
@@ -108,6 +110,11 @@ def soak(seconds: float = 600.0, rate: float = 1000.0, trace_memory: bool = Fals
     for name, v in (("--seconds", seconds), ("--rate", rate)):
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
             raise ConfigError(None, name, f"got {v!r}", "a positive number")
+    if not MIN_RATE <= rate <= MAX_RATE:
+        raise ConfigError(None, "--rate", f"got {rate!r} Hz", f"a rate in [{MIN_RATE:g}, {MAX_RATE:g}] Hz")
+    if seconds * rate > MAX_STEPS:
+        raise ConfigError(None, "--seconds", f"{seconds!r} s at {rate!r} Hz is {seconds * rate:.3g} steps",
+                          f"at most {MAX_STEPS:.0e} steps (seconds × rate)")
     period = 1.0 / float(rate)
     sim = Simulation.default(dt=period)
     _, monitor = install_faults(sim)
