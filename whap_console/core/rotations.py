@@ -14,6 +14,45 @@ from __future__ import annotations
 
 import numpy as np
 
+from whap_console.core.errors import ConfigError
+
+UNIT_TOLERANCE = 1e-3  #: |‖q‖ − 1| above this is not a unit quaternion (viser sends them normalised to ~1e-7)
+MAX_POSITION = 20.0  #: [m] bound on a pose's coordinates handed to the loop (as for scenario files)
+
+
+# --- validation where a pose enters the loop (the console's gizmo drags) ---------------------------------------
+def validated_wxyz(wxyz, field: str = "wxyz", tolerance: float = UNIT_TOLERANCE) -> np.ndarray:
+    """The unit quaternion ``wxyz`` ``(4,)``, renormalised, or :class:`ConfigError` if it has not 4 finite values
+    or its norm is off 1 by more than ``tolerance`` (a NaN or a zero quaternion from a client is refused, never
+    turned into a rotation)."""
+    try:
+        q = np.asarray(wxyz, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        raise ConfigError(None, field, f"got {wxyz!r}", "4 finite numbers (w, x, y, z)") from None
+    if q.shape != (4,) or not np.all(np.isfinite(q)):
+        raise ConfigError(None, field, f"got {q.tolist()!r}", "4 finite numbers (w, x, y, z)")
+    n = float(np.linalg.norm(q))
+    if not abs(n - 1.0) <= tolerance:
+        raise ConfigError(None, field, f"norm {n:.6g}", f"a unit quaternion (norm 1 ± {tolerance:g})")
+    return q / n
+
+
+def validated_position(position, field: str = "position", bound: float = MAX_POSITION) -> np.ndarray:
+    """``(3,)`` finite coordinates within ``±bound`` [m], or :class:`ConfigError`."""
+    try:
+        p = np.asarray(position, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        raise ConfigError(None, field, f"got {position!r}", "3 finite numbers [m]") from None
+    if p.shape != (3,) or not np.all(np.isfinite(p)) or not np.all(np.abs(p) <= bound):
+        raise ConfigError(None, field, f"got {p.tolist()!r}", f"3 finite numbers within ±{bound:g} m")
+    return p
+
+
+def validated_pose(wxyz, position) -> tuple[np.ndarray, np.ndarray]:
+    """``(wxyz (4,), position (3,) [m])`` checked by :func:`validated_wxyz` and :func:`validated_position` —
+    call it where a client's pose is handed to the control loop (a drag) and drop the pose on ConfigError."""
+    return validated_wxyz(wxyz), validated_position(position)
+
 
 # --- rotation matrix <-> viser wxyz ----------------------------------------------------------------------------
 def wxyz_from_rotation(rotation: np.ndarray) -> np.ndarray:

@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from whap_console.core.obstacles import Obstacle
-from whap_console.sim.simulation import Simulation, Snapshot
+from whap_console.sim.simulation import MAX_ANGULAR_SPEED, MAX_LINEAR_SPEED, Simulation, Snapshot
 
 
 @dataclass
@@ -72,12 +72,13 @@ class SetSpeed:
     w_max: float | None = None
 
     def apply(self, loop: ControlLoop) -> None:
+        """Values outside (0, MAX_LINEAR_SPEED] / (0, MAX_ANGULAR_SPEED] (the console's maxima) are refused."""
         op = loop.operator
         if self.speed_scale is not None and np.isfinite(self.speed_scale):
             op.speed_scale = float(np.clip(self.speed_scale, 0.0, 1.0))
-        if self.v_max is not None and np.isfinite(self.v_max) and self.v_max > 0:
+        if self.v_max is not None and np.isfinite(self.v_max) and 0 < self.v_max <= MAX_LINEAR_SPEED:
             op.v_max = float(self.v_max)
-        if self.w_max is not None and np.isfinite(self.w_max) and self.w_max > 0:
+        if self.w_max is not None and np.isfinite(self.w_max) and 0 < self.w_max <= MAX_ANGULAR_SPEED:
             op.w_max = float(self.w_max)
 
 
