@@ -30,10 +30,16 @@ def chromium_path() -> str:
     return path
 
 
+#: [s] every wait lasts at least this long before it gives up: a deadline, not a timing assertion — a condition
+#: that comes true returns at once, and on a loaded machine (scripts/check_under_load.sh) servers, browsers and
+#: SwiftShader may take many times longer than on an idle one. Timing targets are asserted on the server's clock.
+MIN_TIMEOUT_S = 60.0
+
+
 def wait_for(cond, timeout: float = 2.0, what: str | None = None, step: float = 0.01):
-    """Poll ``cond`` until it returns something truthy and return that; on timeout raise if ``what`` names what
-    was awaited, else return the last (falsy) value."""
-    t_end = time.monotonic() + timeout
+    """Poll ``cond`` until it returns something truthy and return that; on timeout (at least
+    :data:`MIN_TIMEOUT_S`) raise if ``what`` names what was awaited, else return the last (falsy) value."""
+    t_end = time.monotonic() + max(timeout, MIN_TIMEOUT_S)
     while time.monotonic() < t_end:
         v = cond()
         if v:
@@ -43,3 +49,14 @@ def wait_for(cond, timeout: float = 2.0, what: str | None = None, step: float = 
     if not v and what is not None:
         raise AssertionError(f"timed out waiting for {what}")
     return v
+
+
+def poll(cond, seconds: float, step: float = 0.02) -> bool:
+    """One attempt inside a retry loop (no :data:`MIN_TIMEOUT_S` floor): True as soon as ``cond()`` holds, False
+    after ``seconds``. The retry loop around it is a :func:`wait_for` with a generous deadline."""
+    t_end = time.monotonic() + seconds
+    while time.monotonic() < t_end:
+        if cond():
+            return True
+        time.sleep(step)
+    return bool(cond())

@@ -18,6 +18,7 @@ import pytest
 pytestmark = pytest.mark.browser
 
 from support import ARTIFACTS, WEBGL_ARGS, chromium_path, wait_for
+from support import poll as _poll
 
 
 def _set_checkbox(box, server_state, want: bool) -> None:
@@ -53,6 +54,16 @@ def labelled(page, label: str):
     return page.locator(f'[id="{target}"]')
 
 
+def _settled(get, polls: int = 5):
+    """A condition that holds once ``get()`` returned the same value ``polls`` times in a row."""
+    seen: list = []
+
+    def cond() -> bool:
+        seen.append(get())
+        return len(seen) >= polls and all(np.array_equal(v, seen[-1]) for v in seen[-polls:])
+    return cond
+
+
 def drag(page, start, end, steps: int = 12) -> None:
     page.mouse.move(*start)
     time.sleep(0.2)
@@ -82,7 +93,7 @@ def test_console_in_chromium():
                 wait_for(lambda: c.arbiter.driver is not None, 20, "the browser to drive")
                 wait_for(lambda: len(c.server.get_clients()) == 1, 10, "the viser client")
                 client = next(iter(c.server.get_clients().values()))
-                time.sleep(2.0)  # first frames (SwiftShader is slow)
+                wait_for(lambda: client.camera.image_width > 0 and c.scene.updates > 0, 60, "the first frames")
 
                 # --- drag the obstacle's gizmo with the mouse: up its z arrow (the one the default camera sees
                 #     best), 50 mm -----------------------------------------------------------------------------
@@ -94,10 +105,15 @@ def test_console_in_chromium():
                 cam = client.camera
                 grab = project(cam, centre + 0.75 * scale * axis, box)
                 to = project(cam, centre + (0.75 * scale + 0.05) * axis, box)
-                drag(page, grab, to)
-                wait_for(lambda: np.linalg.norm(c.sim.obstacles[0].position_in_world - centre) > 0.02, 10,
-                         "the pipe to follow the mouse drag")
-                time.sleep(0.5)
+                # SwiftShader may not have drawn the gizmo yet on a loaded machine: drag again until the pipe follows
+                # (the pipe is only moved by a drag that grabbed the arrow, so a missed one leaves it in place)
+                def dragged() -> bool:
+                    drag(page, grab, to)
+                    return _poll(lambda: np.linalg.norm(c.sim.obstacles[0].position_in_world - centre) > 0.02, 5)
+
+                wait_for(dragged, 180, "the pipe to follow the mouse drag", step=0.1)
+                wait_for(_settled(lambda: c.sim.obstacles[0].position_in_world.copy()), 30, "the drag to settle",
+                         step=0.1)
                 moved = c.sim.obstacles[0].position_in_world - centre
                 assert moved @ axis > 0.02, moved  # along the dragged arrow
                 assert np.linalg.norm(moved - (moved @ axis) * axis) < 0.005, moved

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 import viser
 import zstandard
+from support import poll as _poll
 from support import wait_for
 from websockets.sync.client import connect
 
@@ -64,7 +65,7 @@ class ViserWire:
         self._thread.join(2.0)
 
     # --- finding things ---------------------------------------------------------------------------------
-    def find_gui(self, label: str, type_: str | None = None, timeout: float = 10.0) -> str:
+    def find_gui(self, label: str, type_: str | None = None, timeout: float = 60.0) -> str:
         """uuid of the (last created) GUI element labelled ``label``."""
         t_end = time.monotonic() + timeout
         while time.monotonic() < t_end:
@@ -82,7 +83,7 @@ class ViserWire:
             return [m["updates"]["value"] for m in self.messages
                     if m.get("type") == "GuiUpdateMessage" and m.get("uuid") == uuid and "value" in m["updates"]]
 
-    def find_gizmos(self, timeout: float = 10.0) -> list[str]:
+    def find_gizmos(self, timeout: float = 60.0) -> list[str]:
         t_end = time.monotonic() + timeout
         while time.monotonic() < t_end:
             with self._lock:
@@ -263,8 +264,15 @@ def test_token_protects_driving():
         w.set_value(token, "s3cret")
         w.click(take)
         wait_for(lambda: c.arbiter.driver == "viser-0", 5, "control with the token")
-        w.set_value(enable, True)
-        wait_for(lambda: c.loop.operator.enabled, 5, "motion enabled by the driver")
+        # the viewer's refused True may still be the checkbox's server-side value (the mirror back to False runs
+        # in the UI thread, late on a loaded machine), and a takeover switches motion off when the console
+        # notices it: toggle (a change viser reports for sure) until the driver's switch holds
+        def enabled_by_driver() -> bool:
+            w.set_value(enable, False)
+            w.set_value(enable, True)
+            return _poll(lambda: c.loop.operator.enabled, 3.0)  # one attempt; wait_for retries for 60 s
+
+        wait_for(enabled_by_driver, 60, "motion enabled by the driver", step=0.05)
         w.close()
     finally:
         c.stop()
@@ -281,13 +289,15 @@ def test_gui_edits_obstacles_strategy_and_pose():
         wait_for(lambda: len(w.find_gizmos()) == 2, 5, "a gizmo for the sphere")
         name = next(o.name for o in c.sim.obstacles if o.kind == "sphere")
         dd = w.find_gui("Obstacle", "GuiDropdownMessage")
-        wait_for(lambda: name in c.panels[0].obstacle_dd.options, 5, "the dropdown to list it")
+        wait_for(lambda: 0 in c.panels and name in c.panels[0].obstacle_dd.options, 5, "the dropdown to list it")
         w.set_value(dd, name)
-        radius = w.find_gui("Radius [m]", "GuiNumberMessage")
         wait_for(lambda: c.panels[0]._selected == name, 5, "selection")
-        w.set_value(radius, 0.08)
-        wait_for(lambda: any(o.name == name and abs(o.radius - 0.08) < 1e-12 for o in c.sim.obstacles), 5,
-                 "the resize")
+
+        def resized() -> bool:  # the editor's fields are rebuilt on selection: use the latest "Radius [m]"
+            w.set_value(w.find_gui("Radius [m]", "GuiNumberMessage"), 0.08)
+            return _poll(lambda: any(o.name == name and abs(o.radius - 0.08) < 1e-12 for o in c.sim.obstacles), 3)
+
+        wait_for(resized, 60, "the resize", step=0.05)
         w.click(w.find_gui("Remove selected", "GuiButtonMessage"))
         wait_for(lambda: not any(o.name == name for o in c.sim.obstacles), 5, "the removal")
         strategy = w.find_gui("Strategy", "GuiDropdownMessage")
@@ -356,7 +366,7 @@ def test_record_button_and_replay(tmp_path):
         wait_for(lambda: c.arbiter.driver == "viser-0", 10, "driver")
         path = tmp_path / "run.whaprec"
         w.set_value(w.find_gui("Recording file", "GuiTextMessage"), str(path))
-        wait_for(lambda: c.panels[0].replay_path.value == str(path), 5, "the file name")
+        wait_for(lambda: 0 in c.panels and c.panels[0].replay_path.value == str(path), 5, "the file name")
         record = w.find_gui("Record", "GuiButtonMessage")
         w.click(record)
         wait_for(lambda: c.recorder is not None, 5, "recording")
@@ -365,7 +375,15 @@ def test_record_button_and_replay(tmp_path):
         wait_for(lambda: c.recorder is not None and c.recorder.frames > 100, 10, "frames")
         w.set_value(w.find_gui("Enable motion", "GuiCheckboxMessage"), False)
         w.click(record)  # same button, now "Stop recording"
-        wait_for(lambda: c.recorder is None and path.exists(), 10, "the saved file")
+        def saved() -> bool:  # the file exists from the start (crash-safe): wait for the recorder's end record
+            from whap_console.io.recording import load_recording
+
+            try:
+                return c.recorder is None and load_recording(path).complete
+            except Exception:
+                return False
+
+        wait_for(saved, 10, "the saved file")
 
         w.click(w.find_gui("Open for replay", "GuiButtonMessage"))
         wait_for(lambda: c.replay is not None, 10, "replay mode")

@@ -4,11 +4,11 @@ Asserts, on the arbiter (what the control loop reads): motion only while the dea
 mapping's signs, keyboard jogging, and that after the page stops sending the twist is zero within 100 ms of the
 last frame *by the server's clock*.
 
-Timing tolerance: the arbiter evaluates the watchdog lazily at the time it is asked, so the exact boundary is
-checked deterministically with explicit server times (``current(now=last + 0.0999)`` moves,
-``current(now=last + 0.1001)`` does not); the live poll loop (every ~1 ms from the test thread) only has to see
-zero no later than ``last + 0.1 s + POLL_TOLERANCE_S`` (20 ms for thread scheduling of the poller, not of the
-server), and never before ``last + 0.1 s``.
+Timing: the arbiter evaluates the watchdog lazily at the time it is asked, so the exact boundary is checked
+deterministically with explicit server times (``current(now=last + 0.0999)`` moves, ``current(now=last +
+0.1001)`` does not). Nothing is asserted on the test's own wall clock: on a loaded machine the browser may
+deliver frames late or the poller may run late, so every wait is on a condition (generous deadlines), and the
+live poll only checks that zero is never seen before ``last + 0.1 s`` of the server's clock.
 """
 
 from __future__ import annotations
@@ -25,9 +25,9 @@ from support import ARTIFACTS, CHROMIUM_ARGS, chromium_path
 from whap_console.console.input.arbiter import InputArbiter
 from whap_console.console.input.input_server import InputServer
 
-wait_for = functools.partial(support.wait_for, timeout=3.0, step=0.002)  # fine polling: 100 ms watchdog
+wait_for = functools.partial(support.wait_for, timeout=20.0, step=0.002)  # fine polling; generous under load
 
-POLL_TOLERANCE_S = 0.02
+SILENCE_S = 0.3  #: [s, server clock] the page counts as silent after this long without a frame
 
 FAKE_PAD = r"""
 (() => {
@@ -132,10 +132,10 @@ def test_gamepad_deadman_signs_and_watchdog(setup):
     pad(page, buttons={6: 0})
     pad(page, axes={1: -1.0})
 
-    # releasing the deadman stops at once (next frame); pressing again resumes
+    # releasing the deadman stops on the next frame (its status, not the watchdog's); pressing again resumes
     pad(page, buttons={DEADMAN: 0})
-    assert wait_for(lambda: not arb.current().moving, timeout=0.5)
-    assert arb.current().status == "deadman released"
+    assert wait_for(lambda: arb.current().status == "deadman released")
+    assert not arb.current().moving
     pad(page, buttons={DEADMAN: 1})
     assert wait_for(lambda: arb.current().moving)
 
@@ -144,23 +144,39 @@ def test_gamepad_deadman_signs_and_watchdog(setup):
     page.screenshot(path=str(ARTIFACTS / "input_page_driving.png"), full_page=True)
 
     # the page goes silent (streaming loop stopped, socket still open): watchdog
-    page.evaluate("window.__whapInput.stop()")
-    t_zero = None
-    end = time.monotonic() + 1.0
-    while time.monotonic() < end:
-        now = arb.clock()
-        if not arb.current(now).moving:
-            t_zero = now
-            break
-        time.sleep(0.001)
-    assert t_zero is not None, "twist never went to zero after the page stopped"
     wd = arb.watchdog("gamepad")
+    early = []  # a zero seen before 0.1 s of silence (server clock) would be a watchdog bug
+
+    def silent():
+        last_seen = wd.last_receipt_s  # read first: a frame arriving meanwhile can only make `out` move
+        now = arb.clock()
+        out = arb.current(now)
+        if not out.moving and out.status == "input lost" and now - last_seen <= 0.1:
+            early.append(now - last_seen)
+        return not out.moving and now - last_seen > SILENCE_S
+
+    def drive_again() -> None:
+        """Moving again; a frame late by > 100 ms (a loaded machine, a screenshot) disarms: re-press the deadman."""
+        page.evaluate("window.__whapInput.start()")
+        if not support.poll(lambda: arb.current().moving, 2.0):
+            pad(page, buttons={DEADMAN: 0})
+            assert wait_for(lambda: arb.current().status == "deadman released")
+            pad(page, buttons={DEADMAN: 1})
+            assert wait_for(lambda: arb.current().moving)
+
+    for _attempt in range(10):  # until the last frame before the silence was one that allowed motion
+        drive_again()
+        page.evaluate("window.__whapInput.stop()")
+        assert wait_for(silent, what="the page to fall silent and the watchdog to stop the arm")
+        if wd.armed and wd.deadman:
+            break
+    else:
+        raise AssertionError("the stream kept being disarmed by late frames before it went silent")
+    assert not early, early
     last = wd.last_receipt_s
-    out = arb.current(t_zero)
+    out = arb.current()
     assert out.status == "input lost" and np.all(out.twist_fraction == 0)
-    assert t_zero - last > 0.1                                   # not earlier than the timeout ...
-    assert t_zero - last <= 0.1 + POLL_TOLERANCE_S, t_zero - last  # ... and within 100 ms (+ poll tolerance)
-    # the exact boundary, on the server's clock
+    # the exact boundary, on the server's clock: moving until 100 ms after the last frame, stopped after
     assert arb.current(last + 0.0999).moving and not arb.current(last + 0.1001).moving
     # nothing arrives later that would restart it
     time.sleep(0.2)
@@ -169,8 +185,8 @@ def test_gamepad_deadman_signs_and_watchdog(setup):
     # fresh frames with the deadman still held: stays stopped until a release + re-press
     page.evaluate("window.__whapInput.start()")
     assert wait_for(lambda: arb.watchdog("gamepad").last_receipt_s > last)
-    time.sleep(0.1)
-    assert arb.current().status == "rearm deadman" and not arb.current().moving
+    assert wait_for(lambda: arb.current().status == "rearm deadman")
+    assert not arb.current().moving
     pad(page, buttons={DEADMAN: 0})
     assert wait_for(lambda: arb.current().status == "deadman released")
     pad(page, buttons={DEADMAN: 1})
@@ -178,7 +194,7 @@ def test_gamepad_deadman_signs_and_watchdog(setup):
 
     # the pad disconnects: the page stops sending gamepad frames, the watchdog stops the arm
     page.evaluate("window.__pad.present = false")
-    assert wait_for(lambda: arb.current().status == "input lost", timeout=1.0)
+    assert wait_for(lambda: arb.current().status == "input lost")
     st = srv.stats()
     assert st["rejected"] == {}
     page.screenshot(path=str(ARTIFACTS / "input_page_input_lost.png"), full_page=True)
@@ -215,7 +231,7 @@ def test_keyboard_jog_and_take_control_button(setup):
     tw = arb.current().twist_fraction
     assert tw[0] == pytest.approx(0.5) and np.all(tw[1:] == 0)
     page.keyboard.up("Shift")
-    assert wait_for(lambda: not arb.current().moving, timeout=0.5)
+    assert wait_for(lambda: not arb.current().moving)
     page.keyboard.up("w")
     page.keyboard.down("Space")
     page.keyboard.down("a")

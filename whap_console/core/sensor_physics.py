@@ -296,7 +296,8 @@ class SensorPhysics:
 
     def describe(self) -> dict[str, Any]:
         """``{"model": name, "params": {...}}``: enough to rebuild it (:func:`sensor_model_from_description`)."""
-        return {"model": self.name, "params": {f.name: float(getattr(self.params, f.name)) for f in fields(self.params)}}
+        params = {f.name: float(getattr(self.params, f.name)) for f in fields(self.params)}
+        return {"model": self.name, "params": params}
 
     # --- the model -------------------------------------------------------------------------------
     def shielding(self, position_in_world: np.ndarray, normal_in_world: np.ndarray,

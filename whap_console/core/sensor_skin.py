@@ -28,7 +28,6 @@ from whap_console.core.errors import ConfigError
 from whap_console.core.paths import PUMA560_SKIN
 from whap_console.core.toml_reader import read_toml
 
-
 MAX_COORDINATE = 20.0  #: [m] bound on a sensor's link-frame coordinates (the file is in metres)
 SURFACE_TOLERANCE = 0.005  #: [m] how far a sensor centre may lie from its link's collision surface
 

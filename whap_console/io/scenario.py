@@ -298,8 +298,8 @@ def parse_scenario(data: dict, source: str | Path | None) -> Scenario:
 
     obstacles = _parse_obstacles(file, data.get("obstacle", []))
     config = SimConfig(dt=dt, command_delay=command_delay, noise_rms=noise_rms, seed=seed, d_min=d_min,
-                       d_max=d_max, calibration=calibration_mode, strategy=strategy, twist_frame=twist_frame, urdf=str(urdf),
-                       skin=str(skin_path), sensor=sensor_model)
+                       d_max=d_max, calibration=calibration_mode, strategy=strategy, twist_frame=twist_frame,
+                       urdf=str(urdf), skin=str(skin_path), sensor=sensor_model)
     config.validate(file)
     return Scenario(name=name, description=description, config=config, obstacles=obstacles, start_pose=start_pose,
                     start_pose_name=start_pose_name, input_mapping=mapping, source=file)

@@ -48,8 +48,8 @@ from whap_console.io.recording.resimulate import (
     REPRODUCED_FIELDS,
     compare_resimulation,
     recorded_sensor_model,
-    restore_start,
     resimulate,
+    restore_start,
 )
 
 __all__ = ["CHUNK_FRAMES", "EVENT_HANDLERS", "FLUSH_INTERVAL_S", "FORMAT_NAME", "FORMAT_VERSION", "REPRODUCED_FIELDS",

@@ -220,10 +220,7 @@ class Recorder:
         self._stop.set()
         with self._io_lock:
             self._finalizer()
-        try:
-            self.path.unlink()
-        except OSError:
-            pass
+        self.path.unlink(missing_ok=True)
 
     def close(self) -> Path:
         """Write the last frames and the end record, sync the file and return its path. Idempotent."""

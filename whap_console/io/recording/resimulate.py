@@ -25,7 +25,6 @@ from whap_console.io.recording.codec import restore_state
 from whap_console.io.recording.replay import Recording
 from whap_console.sim.simulation import Simulation, Snapshot
 
-
 #: how an input event is re-applied to a simulation: kind -> fn(sim, *payload)
 EVENT_HANDLERS: dict[str, Callable] = {
     "reset": lambda sim, q, seed: sim.reset(np.asarray(q, dtype=float), seed),
@@ -41,7 +40,8 @@ EVENT_HANDLERS: dict[str, Callable] = {
     "fault_acknowledged": lambda sim, i, kind=None: sim.fault_monitor.acknowledge(i),
     "fault_cleared": lambda sim, i: sim.fault_monitor.clear(i),
 }
-_HOOK_CLASSES = {"injector": "whap_console.core.faults.FaultInjector", "monitor": "whap_console.core.faults.FaultMonitor"}
+_HOOK_CLASSES = {"injector": "whap_console.core.faults.FaultInjector",
+                 "monitor": "whap_console.core.faults.FaultMonitor"}
 
 
 def _restore_hooks(file, sim: Simulation, hooks: dict) -> None:
