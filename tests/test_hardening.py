@@ -112,7 +112,7 @@ def test_shipped_skins_lie_on_their_links():
     (["--rate", "1e-300"], ["--rate", "expected a rate in [1, 100000] Hz"]),
     (["--rate", "1e308"], ["--rate", "expected a rate"]),
     (["console", "--rate", "inf"], ["--rate", "expected a rate"]),
-    (["coverage", "--grid", "1e-9", "--out", "x"], ["--grid", "expected a pitch in [0.001, 0.1] m"]),
+    (["coverage", "--grid", "1e-9", "--out", "x"], ["--grid", "expected a positive number in [0.001, 0.1] m"]),
     (["stress", "--workers", "100000", "--episodes", "1", "--out", "x"], ["--workers", "expected a worker count"]),
 ])
 def test_out_of_range_numbers(args, expect):
@@ -176,3 +176,22 @@ def test_shipped_scenarios_still_validate():
     for f in sorted(Path(SCENARIO_DIR).glob("*.toml")):
         r = run_cli("validate", str(f))
         assert r.returncode == 0, r.stderr
+
+
+def test_a_nan_drag_never_becomes_the_scene():
+    """Defence in depth behind the console's quaternion check: the loop command with a NaN rotation (what a
+    NaN quaternion gave) is refused by the simulation, the loop keeps running with the old pose."""
+    from whap_console.core.rotations import rotation_from_wxyz
+    from whap_console.sim.loop import UpdateObstacle
+
+    loop = ControlLoop(Simulation.default())
+    pipe = loop.sim.obstacles[0]
+    for rot in (rotation_from_wxyz([math.nan, 0, 0, 0]), np.diag([1.0, 1.0, 2.0])):
+        loop.post(UpdateObstacle(pipe.name, rotation_obstacle_to_world=rot))
+        snap = loop.step_once()
+        assert np.array_equal(loop.sim.obstacles[0].rotation_obstacle_to_world, pipe.rotation_obstacle_to_world)
+        assert np.all(np.isfinite(snap.readings))
+    loop.post(UpdateObstacle(pipe.name, position_in_world=(math.nan, 0.0, 1.0)))
+    loop.step_once()
+    assert np.array_equal(loop.sim.obstacles[0].position_in_world, pipe.position_in_world)
+    assert len(loop.errors) == 3 and all("obstacle" in e for e in loop.errors)

@@ -43,7 +43,8 @@ _seed = _number(int, lambda v: 0 <= v < 2 ** 63, "an integer seed 0 … 2**63-1"
 _workers = _number(int, lambda v: 1 <= v <= 256, "a worker count 1 … 256")
 _rate = _number(float, lambda v: 1.0 <= v <= 100000.0, "a rate in [1, 100000] Hz")
 _soak_seconds = _number(float, lambda v: 0 < v <= 7 * 86400, "a duration in (0, 604800] s")
-_grid = _number(float, lambda v: 0.001 <= v <= 0.1, "a pitch in [0.001, 0.1] m (finer has millions of points)")
+_grid = _number(float, lambda v: 0.001 <= v <= 0.1,
+                "a positive number in [0.001, 0.1] m (a finer grid has millions of points)")
 
 HOST_CHECK_TIMEOUT_S = 3.0  #: [s] name resolution of --host before the console starts
 

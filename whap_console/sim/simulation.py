@@ -275,6 +275,7 @@ class Simulation:
         names = [o.name for o in obstacles]
         if len(set(names)) != len(names):
             raise ConfigError(None, "obstacles", "obstacle names must be unique")
+        _check_poses(obstacles)
         self.obstacles = [o.copy() for o in obstacles]
         self._obstacle_arrays = ObstacleArrays.pack(self.obstacles)
         self.clearance_model.set_obstacles(self.obstacles)
@@ -362,6 +363,18 @@ class Simulation:
 
     def run(self, twist, steps: int) -> list[Snapshot]:
         return [self.step(twist) for _ in range(steps)]
+
+
+def _check_poses(obstacles: list[Obstacle]) -> None:
+    """Refuse an obstacle whose pose is not finite or whose rotation is not a rotation (|RᵀR − I| > 1e-6,
+    det R ≠ 1): a NaN from a client's drag must never become the scene (the sensors would read NaN)."""
+    for o in obstacles:
+        r, p = o.rotation_obstacle_to_world, o.position_in_world
+        if not (np.all(np.isfinite(p)) and np.all(np.isfinite(r))):
+            raise ConfigError(None, f"obstacle '{o.name}'", "non-finite pose", "finite position and rotation")
+        if np.abs(r.T @ r - np.eye(3)).max() > 1e-6 or abs(np.linalg.det(r) - 1.0) > 1e-6:
+            raise ConfigError(None, f"obstacle '{o.name}'.rotation", "not a rotation matrix",
+                              "an orthonormal matrix with determinant 1")
 
 
 def _copy_state(d):

@@ -82,6 +82,8 @@ def plot_recording(path: str | Path, out_dir: str | Path) -> list[Path]:
     t = rec.elapsed()
     marks = _event_marks(rec)
     title = f"{Path(path).name} — {rec.metadata.get('strategy', '?')}, {rec.frames} frames, {rec.duration:.2f} s"
+    if not rec.complete:  # the recorder was killed: the frames written until then (crash-safe format)
+        title += " (incomplete: the recorder did not close it)"
     written = [_plot_readings(rec, t, marks, out / f"{stem}_readings_filter.png", title),
                _plot_joint_velocities(rec, t, marks, out / f"{stem}_joint_velocities.png", title),
                _plot_clearance(rec, t, marks, out / f"{stem}_clearance.png", title)]
