@@ -43,6 +43,7 @@ def test_deep_toml_is_one_config_error(make):
     assert nesting_depth(loads_toml("a = [[1], {b = [2]}]\n")) == 4 <= MAX_DEPTH  # document, a, {b}, [2]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("where", ["scenario", "skin", "mapping"])
 def test_deep_scenario_skin_and_mapping_files_on_the_command_line(tmp_path, where):
     deep = tmp_path / f"deep_{where}.toml"
@@ -77,6 +78,7 @@ def _skin_with_first_sensor_at(tmp_path: Path, position) -> Path:
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("position, expect", [((5.0, 0.0, 0.0), "mm from the surface of link"),
                                               ((1e308, 0.0, 0.0), "implausibly large"),
                                               ((0.0, 0.0, 1.5), "mm from the surface of link")])
@@ -86,9 +88,15 @@ def test_skin_sensor_off_its_link_is_refused(tmp_path, position, expect):
     sc = tmp_path / "scene.toml"
     sc.write_text(f'[robot]\nskin = "{skin.name}"\n')
     assert_one_line_error(run_cli("validate", str(sc)), str(skin), f"sensor '{name}'.position", expect)
-    if expect.startswith("mm") and position[2] == 1.5:
-        with pytest.raises(ConfigError, match="from the surface"):
-            Simulation(SimConfig(skin=str(skin)))
+
+
+@pytest.mark.parametrize("position, expect", [((5.0, 0.0, 0.0), "from the surface"),
+                                              ((1e308, 0.0, 0.0), "implausibly large"),
+                                              ((0.0, 0.0, 1.5), "from the surface"),
+                                              ((-0.0941, 0.0, 0.32), "from the surface")])  # 15 mm inside
+def test_simulation_refuses_a_skin_off_its_links(tmp_path, position, expect):
+    with pytest.raises(ConfigError, match=expect):
+        Simulation(SimConfig(skin=str(_skin_with_first_sensor_at(tmp_path, position))))
 
 
 def test_shipped_skins_lie_on_their_links():
@@ -115,16 +123,38 @@ def test_shipped_skins_lie_on_their_links():
     (["coverage", "--grid", "1e-9", "--out", "x"], ["--grid", "expected a positive number in [0.001, 0.1] m"]),
     (["stress", "--workers", "100000", "--episodes", "1", "--out", "x"], ["--workers", "expected a worker count"]),
 ])
-def test_out_of_range_numbers(args, expect):
-    assert_one_line_error(run_cli(*args), *expect)
+def test_out_of_range_numbers(args, expect, capsys):
+    from whap_console.cli import main
+
+    with pytest.raises(SystemExit) as exc:  # argparse: in-process (the subprocess path is test_cli_errors')
+        main(args)
+    err = capsys.readouterr().err
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert exc.value.code == 2 and len(lines) == 1 and "Traceback" not in err, err
+    assert all(s in lines[0] for s in expect), lines[0]
+
+
+@pytest.mark.slow
+def test_out_of_range_rate_from_a_shell():
+    assert_one_line_error(run_cli("--rate", "1e-300"), "--rate", "expected a rate")
 
 
 @pytest.mark.parametrize("host, expect", [("8.8.8.8", "cannot bind '8.8.8.8'"),
                                           ("no-such-host.invalid", "no-such-host.invalid"),
                                           ("", "--host")])
 def test_foreign_or_unresolvable_host_is_refused_before_starting(host, expect):
-    r = run_cli("--host", host, "--port", "0", timeout=60)  # a hang would hit the timeout
-    assert_one_line_error(r, "--host", expect)
+    from whap_console.cli import check_host
+
+    with pytest.raises(ConfigError, match="--host") as e:
+        check_host(host)
+    assert expect in str(e.value)
+    check_host("127.0.0.1")  # loopback binds
+
+
+@pytest.mark.slow
+def test_foreign_host_from_a_shell_is_one_line_not_a_hang():
+    r = run_cli("--host", "8.8.8.8", "--port", "0", timeout=60)  # a hang would hit the timeout
+    assert_one_line_error(r, "--host", "cannot bind '8.8.8.8'")
 
 
 def test_soak_bounds_its_buffers():
@@ -172,6 +202,7 @@ def test_pose_validation_accepts_and_renormalises_unit_quaternions():
             validated_pose([1, 0, 0, 0], bad)
 
 
+@pytest.mark.slow
 def test_shipped_scenarios_still_validate():
     for f in sorted(Path(SCENARIO_DIR).glob("*.toml")):
         r = run_cli("validate", str(f))

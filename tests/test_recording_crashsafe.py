@@ -89,6 +89,7 @@ CHILD = textwrap.dedent("""
 """)
 
 
+@pytest.mark.slow
 def test_sigkill_keeps_the_frames_written_and_they_load_plot_and_resimulate(tmp_path):
     path = tmp_path / "killed.whaprec"
     proc = subprocess.Popen([sys.executable, "-c", CHILD, str(path), str(FIG6)], stdout=subprocess.PIPE,
@@ -192,6 +193,7 @@ def test_bad_destinations_are_refused_at_start(tmp_path):
         Recorder(unwritable, sim)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("target", ["folder", "missing_folder", "unwritable"])
 def test_cli_record_destination_is_one_line_exit_2(tmp_path, target):
     dest = {"folder": tmp_path, "missing_folder": tmp_path / "no" / "x.whaprec",
@@ -235,6 +237,7 @@ def test_version_1_recording_still_loads_and_resimulates():
     assert all(v is None for v in compare_resimulation(rec, again).values())
 
 
+@pytest.mark.slow
 def test_version_1_damage_and_future_versions_are_one_clear_error(tmp_path):
     with zipfile.ZipFile(V1) as zf:
         meta = json.loads(zf.read("metadata.json"))
