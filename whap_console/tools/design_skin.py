@@ -16,7 +16,6 @@ the minimum spacing apart (see that module). The result is checked with
 from __future__ import annotations
 
 import math
-import tomllib
 from pathlib import Path
 
 from whap_console.core.errors import ConfigError
@@ -115,11 +114,10 @@ def validate_file(path) -> str:
     from whap_console.core.robot_model import RobotModel
     from whap_console.core.sensor_skin import load_skin
 
+    from whap_console.core.toml_reader import read_toml
+
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except (OSError, tomllib.TOMLDecodeError):
-        data = {}  # load_scenario says what is wrong
+    data = read_toml(path, "a scenario or sensor skin TOML file")  # one line for a missing, bad or too deep file
     if "sensor" in data:
         skin = load_skin(path)
         robot = RobotModel(str(PUMA560_URDF))
