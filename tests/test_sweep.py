@@ -61,6 +61,13 @@ def test_each_point_is_the_stand_alone_campaign_and_the_table_has_every_point(sw
         report = json.loads((d / "points" / f"{point:03d}" / "stress.json").read_text())
         assert report["strategies"] == alone["strategies"]
         assert report["d_min"] == d_min and report["noise_rms"] == 0.002 and report["sensor_model"] == sensor
+        md = (d / "points" / f"{point:03d}" / "stress.md").read_text()
+        assert f"overrides={{'d_min': {d_min}, 'noise_rms': 0.002}}" in md  # the replay hint names them
+        from whap_console.tools.stress import replay_episode
+
+        for c in report["strategies"]["whap"]["contacts"][:1]:  # a contact of the point replays bit for bit
+            r = replay_episode(2, c["index"], "whap", sensor=sensor, overrides={"d_min": d_min, "noise_rms": 0.002})
+            assert r["contact"]["step"] == c["step"] and r["contact"]["links"] == c["links"]
         s = alone["strategies"]["whap"]
         assert rows[point]["sensed_face_contacts"] == s["sensed_face_contacts"]
         assert rows[point]["sensed_face_contact_rate"] == round(s["sensed_face_contacts"] / 3, 6)

@@ -617,6 +617,12 @@ def _markdown(report: dict) -> str:
         options += f", sensor={report['sensor_model']!r}"
     if report.get("calibration", "on_axis") != "on_axis":
         options += f", calibration={report['calibration']!r}"
+    defaults = SimConfig()
+    changed = {k: report[k] for k in CONFIG_FIELDS if k in report and report[k] != getattr(defaults, k)}
+    if changed:
+        options += f", overrides={changed!r}"
+    if report.get("scenarios") and tuple(report["scenarios"]) != SCENARIOS:
+        options += f", scenarios={tuple(report['scenarios'])!r}"
     lines += ["## Contacts", "",
               "Replay one with `python -c \"from whap_console.tools.stress import replay_episode; "
               f"print(replay_episode(SEED, INDEX, 'STRATEGY'{options}))\"`.", ""]
