@@ -260,7 +260,8 @@ class _RayWorker:
 # --- the engine --------------------------------------------------------------------------------------------
 def run_units(job, units: Sequence, backend: Backend = Backend(), store: BatchStore | None = None,
               sizes: Sequence[int] | None = None, label: str = "campaign", progress: bool = True,
-              on_result: Callable[[int, list[dict]], None] | None = None) -> tuple[list[list[dict]], RunStats]:
+              on_result: Callable[[int, list[dict]], None] | None = None,
+              unit_name: str = "ep") -> tuple[list[list[dict]], RunStats]:
     """Run every unit of ``job``; returns ``(records per unit, in unit order; stats)``.
 
     Args:
@@ -272,6 +273,7 @@ def run_units(job, units: Sequence, backend: Backend = Backend(), store: BatchSt
         label: the progress bar's name.
         progress: show the tqdm bar (stderr).
         on_result: called in the driver with ``(unit index, records)`` as each unit completes or is loaded.
+        unit_name: what the bar counts (``"ep"``: episodes).
     """
     backend = backend.check()
     sizes = list(sizes) if sizes is not None else [1] * len(units)
@@ -289,7 +291,7 @@ def run_units(job, units: Sequence, backend: Backend = Backend(), store: BatchSt
 
     from tqdm import tqdm
 
-    bar = tqdm(total=sum(sizes), initial=sum(sizes[i] for i in resumed), unit="ep", file=sys.stderr,
+    bar = tqdm(total=sum(sizes), initial=sum(sizes[i] for i in resumed), unit=unit_name, file=sys.stderr,
                desc=f"{label} [{backend.kind} ×{workers}]", disable=not progress, mininterval=0.5, smoothing=0.05,
                dynamic_ncols=True)
 

@@ -242,7 +242,8 @@ def run_compare(out_dir: Path, strategies: list[str] | None = None,
             raise ConfigError(None, "--strategies", f"unknown strategy '{s}'", " | ".join(strategy_names()))
     setups = scenario_setups()
     units = [(name, strategy) for name in setups for strategy in strategies]
-    groups, _ = run_units(CompareJob(), units, where, label="compare", progress=progress is not None)
+    groups, _ = run_units(CompareJob(), units, where, label="compare", progress=progress is not None,
+                          unit_name="run")
     rows = [r for g in groups for r in g]
     with open(out_dir / "compare.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=["scenario", "strategy"] + METRICS)

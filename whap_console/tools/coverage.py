@@ -312,7 +312,8 @@ class CoverageJob:
         return [{"face": fi, "kind": kind, "vectorised": ev.vectorised, **{k: v.tolist() for k, v in r.items()}}]
 
 
-def coverage_map(sim, pose="home", grid: float = DEFAULT_GRID, kinds=None, backend=None) -> dict:
+def coverage_map(sim, pose="home", grid: float = DEFAULT_GRID, kinds=None, backend=None,
+                 show_progress: bool = False) -> dict:
     """The coverage map of ``sim``'s skin at ``pose``.
 
     Args:
@@ -335,7 +336,8 @@ def coverage_map(sim, pose="home", grid: float = DEFAULT_GRID, kinds=None, backe
 
     ``backend``: a :class:`~whap_console.tools.campaign.Backend` to spread the (face, kind) evaluations over
     workers (the simulation is rebuilt there from ``sim.config`` with the default sensor physics); None: in
-    this process. The map is the same either way, to the last bit.
+    this process. The map is the same either way, to the last bit. ``show_progress``: a progress bar (stderr)
+    over the (face, kind) units when ``backend`` is given.
     """
     t0 = time.perf_counter()
     pose_name, q, kinds = _checked_arguments(sim, pose, grid, kinds)
@@ -350,7 +352,8 @@ def coverage_map(sim, pose="home", grid: float = DEFAULT_GRID, kinds=None, backe
 
         units = [(fi, k) for fi in range(len(faces)) for k in kinds]
         job = CoverageJob(sim.config, [float(x) for x in q], float(grid))
-        groups, _ = run_units(job, units, backend, label="coverage", progress=False)
+        groups, _ = run_units(job, units, backend, label="coverage", progress=show_progress,
+                              unit_name="face×kind")
         for (unit, g) in zip(units, groups):
             r = g[0]
             remote[unit] = {"estimate_at_contact": np.array(r["estimate_at_contact"], dtype=float),
@@ -549,7 +552,7 @@ def run_coverage(skin=None, pose: str = "home", grid: float = DEFAULT_GRID, out_
     sim = Simulation(cfg, obstacles=[])
     _checked_arguments(sim, pose, grid, kinds)
     output_directory(out_dir)  # fail before the work, not after it
-    report = coverage_map(sim, pose=pose, grid=grid, kinds=kinds, backend=where)
+    report = coverage_map(sim, pose=pose, grid=grid, kinds=kinds, backend=where, show_progress=progress is not None)
     paths = write_report(report, out_dir)
     if progress:
         progress(summary_table(report))
