@@ -3,6 +3,9 @@
 // Every SEND_MS (about 100 Hz) it sends, over ws://<this host:port>/ws:
 //   {"type":"gamepad","seq","id","mapping","axes":[<=16],"buttons":[<=32]}  while a pad is connected
 //   {"type":"keyboard","seq","keys":[codes]}                               while this page has focus
+// and every BEAT_MS (50 Hz), whatever the devices do:
+//   {"type":"heartbeat","seq"}   the page is alive: the console's sliders count only while the driver's page
+//                                 beats (a frozen browser, a sleeping laptop: silence > 200 ms stops the arm)
 // Frames are sent even when nothing changed: the server's watchdog (100 ms, server clock) treats silence as
 // "input lost". When the pad disconnects or the page loses focus the corresponding stream simply stops.
 // The deadman (pad button from the server's config, or Shift/Space) must be held for any motion; the server
@@ -11,6 +14,7 @@
   "use strict";
 
   const SEND_MS = 10;               // ~100 Hz: stays above the required 50 Hz even when timers are throttled
+  const BEAT_MS = 20;               // 50 Hz heartbeat (the server needs >= 20 Hz: its timeout is 200 ms)
   const MAX_BUFFERED = 8192;        // bytes queued in the socket: above this, drop frames instead of queueing stale ones
   const params = new URLSearchParams(location.search);
   const token = params.get("token");
@@ -19,7 +23,7 @@
 
   const st = {
     ws: null, connected: false, config: null, status: null, role: "viewer",
-    seq: 0, keys: new Set(), running: true, timer: null, reconnectMs: 250,
+    seq: 0, keys: new Set(), running: true, timer: null, beatTimer: null, beats: 0, reconnectMs: 250,
     sentTimes: [], sent: 0, pad: null, lastError: "",
   };
   const $ = (id) => document.getElementById(id);
@@ -119,14 +123,21 @@
     draw();
   }
 
+  function beat() {
+    if (!st.running || !st.config) return;
+    if (send({ type: "heartbeat", seq: st.seq++ })) st.beats++;
+  }
+
   function startLoop() {
     st.running = true;
     if (st.timer === null) st.timer = setInterval(tick, SEND_MS);
+    if (st.beatTimer === null) st.beatTimer = setInterval(beat, BEAT_MS);
   }
 
   function stopLoop() {
     st.running = false;
     if (st.timer !== null) { clearInterval(st.timer); st.timer = null; }
+    if (st.beatTimer !== null) { clearInterval(st.beatTimer); st.beatTimer = null; }
     st.keys.clear();
     draw();
   }
@@ -253,6 +264,7 @@
     stop: stopLoop,
     start: startLoop,
     get sent() { return st.sent; },
+    get beats() { return st.beats; },
     get connected() { return st.connected; },
     get config() { return st.config; },
     get status() { return st.status; },

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 import viser
 import zstandard
+from console_wire import PageHeartbeat
 from support import wait_for
 from websockets.sync.client import connect
 
@@ -26,7 +27,8 @@ from whap_console.sim.scenes import waist_rotation_twist
 class ViserWire:
     """A minimal viser client: decodes the server's message windows, sends client messages."""
 
-    def __init__(self, url: str):
+    def __init__(self, url: str, heartbeat: bool = True):
+        self.heartbeat = None
         self.ws = connect(url.replace("http://", "ws://"), subprotocols=[f"viser-v{viser.__version__}"],
                           open_timeout=10, max_size=None)
         self.messages: list[dict] = []
@@ -39,6 +41,8 @@ class ViserWire:
         self.send({"type": "ViewerCameraMessage", "wxyz": [1.0, 0.0, 0.0, 0.0], "position": [2.0, -2.0, 1.5],
                    "fov": 1.3, "near": 0.01, "far": 100.0, "image_height": 800, "image_width": 1280,
                    "look_at": [0.3, 0.0, 0.8], "up_direction": [0.0, 0.0, 1.0]})
+        if heartbeat:  # the embedded input page beats, as a browser's does (the sliders need it)
+            self.heartbeat = PageHeartbeat.for_wire(self)
 
     def _recv(self) -> None:
         try:
@@ -60,6 +64,8 @@ class ViserWire:
 
     def close(self) -> None:
         self._closed = True
+        if self.heartbeat is not None:
+            self.heartbeat.close()
         self.ws.close()
         self._thread.join(2.0)
 
@@ -348,15 +354,15 @@ def test_transforms_round_trip():
 
 
 def test_record_button_and_replay(tmp_path):
-    c = Console(port=0).start()
+    c = Console(port=0, recordings_dir=tmp_path).start()  # GUI recordings live in the recordings folder
     try:
         if not c.recording_available:
             pytest.skip("whap_console.io.recording is not available")
         w = ViserWire(c.url)
         wait_for(lambda: c.arbiter.driver == "viser-0", 10, "driver")
         path = tmp_path / "run.whaprec"
-        w.set_value(w.find_gui("Recording file", "GuiTextMessage"), str(path))
-        wait_for(lambda: c.panels[0].replay_path.value == str(path), 5, "the file name")
+        w.set_value(w.find_gui("Recording file", "GuiTextMessage"), path.name)
+        wait_for(lambda: c.panels[0].replay_path.value == path.name, 5, "the file name")
         record = w.find_gui("Record", "GuiButtonMessage")
         w.click(record)
         wait_for(lambda: c.recorder is not None, 5, "recording")

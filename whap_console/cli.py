@@ -42,7 +42,13 @@ def _add_console_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1, loopback only)")
     p.add_argument("--port", type=_port, default=8080, help="viser port (default 8080; 0 = any free port)")
     p.add_argument("--input-port", type=_port, default=0, help="port of the gamepad/keyboard page (0 = free)")
-    p.add_argument("--token", default=None, help="token required to drive (recommended beyond loopback)")
+    tok = p.add_mutually_exclusive_group()
+    tok.add_argument("--token", default=None,
+                     help="the token required to drive (default: a fresh one per launch, printed in the link)")
+    tok.add_argument("--no-token", action="store_true",
+                     help="no token: the first browser drives (only sensible on loopback)")
+    p.add_argument("--recordings", type=Path, default=Path("recordings"),
+                   help="folder for recordings made and replayed from the GUI (default ./recordings)")
     p.add_argument("--scenario", type=Path, default=None, help="scenario TOML file to open")
     p.add_argument("--record", type=Path, default=None, help="record the session to this file")
     p.add_argument("--rate", type=_positive_float, default=None,
@@ -128,7 +134,8 @@ def _dispatch(args) -> int:
         from whap_console.console.app import run_console
 
         return run_console(host=args.host, port=args.port, input_port=args.input_port, token=args.token,
-                           scenario=args.scenario, record=args.record, rate=args.rate)
+                           scenario=args.scenario, record=args.record, rate=args.rate, no_token=args.no_token,
+                           recordings=args.recordings)
     if cmd == "info":
         return _info(args)
     if cmd == "reproduce":

@@ -13,7 +13,32 @@ Threads (all stopped and joined by :meth:`Console.stop`):
 * viser's server thread (+ its callback thread pool) and the input server's thread
   (:class:`~whap_console.console.input.InputServer`, the gamepad/keyboard page).
 
-GUI callbacks (viser's thread pool) only post commands to the loop (or to the thread-safe input arbiter).
+GUI callbacks are ``async`` (viser awaits them on its websocket event loop, not in its shared thread pool) and
+cheap: they only post commands to the loop (or to the thread-safe input arbiter) and ask the UI thread to
+re-sync; file work (record / replay) runs on the ``whap-console-jobs`` thread.
+
+Under attack (issue 13):
+
+* **STOP** runs first on viser's event loop, unconditionally: the arbiter's stop at once, then a priority
+  command the loop applies ahead of its queue (:meth:`ControlLoop.post_priority`); the loop logs the receipt
+  and application times (``loop.stop_log``, server clock).
+* **GUI floods**: every other GUI message passes a per-browser budget (:attr:`Console.gui_limiter`, 30/s,
+  bursts of 60) and a viewer's driving message is refused before any work; refusals notify at most once a
+  second. Nothing a browser sends lands in viser's thread pool.
+* **Origin**: a browser page whose ``Origin`` is not this console's own is disconnected at connect (a
+  non-browser client without an Origin may view; it could forge any header anyway, so driving needs the token).
+* **Token** (``run_console`` makes a per-launch one unless ``--no-token``): printed as a link to the input
+  server's ``/open?token=…``, which sets an HttpOnly SameSite=Strict cookie and redirects to the console; a
+  browser whose viser handshake carries that cookie may drive (the first one takes control at connect), any
+  other may view, or drive after typing the token. Token attempts are rate limited.
+* **Recordings** named in the GUI are file names inside one folder (``recordings_dir``); a name that is not
+  a plain file name, leaves the folder (symlinks included) or does not exist gets the same answer.
+* **Takeover**: the loop switches Enable motion off in the cycle that sees a new driver.
+* **Liveness**: the sliders count only while the driver's embedded input page beats (>= 20 Hz; 0.2 s).
+
+What this relies on in viser 1.1 (tested in ``tests/test_attack_*.py``): async GUI callbacks are awaited on
+the event loop; ``server._websock_server._live_connections[client_id]`` is the client's websockets
+``ServerConnection`` (its ``request.headers`` give Origin and Cookie) and ``server._event_loop`` its loop.
 
 Who drives: one :class:`~whap_console.console.input.InputArbiter` decides. Each browser is an arbiter client
 (``viser-<id>``, its embedded input page shares the identity through a link key). Without ``--token`` the first
@@ -23,17 +48,23 @@ viewers; a driver's disconnect zeroes the twist (the arbiter reports "no driver"
 
 from __future__ import annotations
 
+import asyncio
 import ipaddress
+import queue
+import secrets
 import signal
 import sys
 import threading
 import time
 from dataclasses import replace
+from http.cookies import CookieError, SimpleCookie
 from pathlib import Path
 
 import numpy as np
 
 from whap_console.console.input import InputArbiter, InputServer, SpaceMouseSource
+from whap_console.console.input.input_server import CONSOLE_LIMITS
+from whap_console.console.input.limits import KeyedLimiter
 from whap_console.console.panel import ClientPanel
 from whap_console.console.plots import PlotHistory
 from whap_console.console.scene import SceneView
@@ -42,6 +73,15 @@ from whap_console.core.robot_model import RobotModel
 from whap_console.core.rotations import rotation_from_wxyz
 from whap_console.sim.loop import Call, ControlLoop, SetEnabled, SetFrame, UpdateObstacle
 from whap_console.sim.simulation import Simulation
+
+COOKIE_NAME = "whap_token"
+SLIDER_TIMEOUT_S = 0.2  #: [s] the driver's page heartbeat may be silent this long before the sliders stop
+GUI_RATE = (30.0, 60.0)  #: GUI messages per second per browser, burst
+
+
+class RecordingPathError(ValueError):
+    """A recording name from the GUI that is not a plain name inside the recordings folder."""
+
 
 _WILDCARD = ("", "0.0.0.0", "::", "[::]")
 
@@ -91,18 +131,21 @@ class Console:
         rate: control rate [Hz] (default: the scenario's, else 100 Hz).
         sim: an already built :class:`Simulation` (tests); overrides ``scenario``.
         scene_hz, plot_hz: UI refresh rates [Hz].
+        recordings_dir: the one folder GUI recordings are written to and replayed from (default
+            ``./recordings``, created when first recording).
     """
 
     def __init__(self, host: str = "127.0.0.1", port: int = 8080, input_port: int = 0, token: str | None = None,
                  scenario: str | Path | None = None, record: str | Path | None = None, rate: float | None = None,
                  sim: Simulation | None = None, scene_hz: float = 40.0, plot_hz: float = 10.0,
-                 verbose: bool = False):
+                 verbose: bool = False, recordings_dir: str | Path = "recordings"):
         self.host = host
         self.requested_port = int(port)
         self.input_port = int(input_port)
         self.token = token or None
         self.scenario_path = Path(scenario) if scenario else None
         self.record_path = Path(record) if record else None
+        self.recordings_dir = Path(recordings_dir)
         self.rate = rate
         self.scene_hz = float(scene_hz)
         self.plot_hz = float(plot_hz)
@@ -119,7 +162,13 @@ class Console:
             self.injector, self.monitor = self.faults_module.install_faults(self.sim)
         elif self.sim.fault_monitor is not None:
             self.injector, self.monitor = self.sim.fault_injector, self.sim.fault_monitor
-        self.arbiter = InputArbiter(token=self.token, auto_driver=self.token is None)
+        self.arbiter = InputArbiter(token=self.token, auto_driver=self.token is None,
+                                    slider_timeout_s=SLIDER_TIMEOUT_S)
+        self.gui_limiter = KeyedLimiter(*GUI_RATE)
+        self.origins_refused = 0
+        self._sync_requested = threading.Event()
+        self._jobs: queue.Queue = queue.Queue(maxsize=8)
+        self._jobs_thread: threading.Thread | None = None
         self.arbiter.set_frame(self.sim.config.twist_frame)
         self.loop = ControlLoop(self.sim, rate_hz=1.0 / self.sim.config.dt, input_source=self.arbiter)
         self.history = PlotHistory(self.sim.robot.n, self.sim.skin.count)
@@ -138,8 +187,6 @@ class Console:
         self._ui_thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._obstacle_counter = 0
-        self._driver_lock = threading.Lock()
-        self._last_driver = None
         self.ui_stats: dict = {"scene_hz": 0.0, "scene_update_ms": 0.0}
         self.errors: list[str] = []
         self.recorder = None
@@ -191,6 +238,14 @@ class Console:
             return self._lan
         return self.url_host
 
+    def open_url(self, host: str | None = None) -> str:
+        """The link to print when a token is set: the input server's ``/open?token=…`` (sets the cookie, then
+        redirects to the console)."""
+        from urllib.parse import quote
+
+        return (f"http://{host or self.url_host}:{self.input_server.port}/open?token="
+                f"{quote(self.token or '', safe='')}")
+
     def input_iframe_html(self, link: str) -> str:
         """The ``<iframe>`` of the gamepad/keyboard page, acting as the browser's arbiter identity (link key;
         the token is never put in the URL: the page asks for it when taking control)."""
@@ -210,8 +265,10 @@ class Console:
             port = self.server.get_port()
             origins = {f"http://127.0.0.1:{port}", f"http://localhost:{port}"}
             origins.add(f"http://{self.public_host}:{port}")
+            self.allowed_origins = {o.lower() for o in origins} | {f"http://[::1]:{port}"}
             self.input_server = InputServer(self.arbiter, host=self.host, port=self.input_port,
-                                            allowed_origins=sorted(origins)).start()
+                                            allowed_origins=sorted(origins), open_redirect=self.url,
+                                            cookie_name=COOKIE_NAME, **CONSOLE_LIMITS).start()
             self.spacemouse = SpaceMouseSource(self.arbiter)
             if not self.spacemouse.start():  # no pyspacemouse / no device: the source stays silent
                 self.spacemouse = None
@@ -223,6 +280,8 @@ class Console:
             self.server.on_client_disconnect(self._on_disconnect)
             self._ui_thread = threading.Thread(target=self._ui_run, name="whap-console-ui", daemon=True)
             self._ui_thread.start()
+            self._jobs_thread = threading.Thread(target=self._jobs_run, name="whap-console-jobs", daemon=True)
+            self._jobs_thread.start()
             self.loop.start()
         except BaseException:
             self.stop()
@@ -260,6 +319,10 @@ class Console:
         if self._ui_thread is not None:
             self._ui_thread.join(3.0)
             self._ui_thread = None
+        if self._jobs_thread is not None:
+            self._jobs.put(None)
+            self._jobs_thread.join(3.0)
+            self._jobs_thread = None
         self.loop.stop()
         self.stop_recording()
         if self.spacemouse is not None:
@@ -269,10 +332,7 @@ class Console:
             self.input_server.stop()
             self.input_server = None
         if self.server is not None:
-            try:
-                self.server.stop()
-            finally:
-                pass
+            self.server.stop()
         self._started = False
 
     def __enter__(self) -> Console:
@@ -282,14 +342,53 @@ class Console:
         self.stop()
 
     # --- clients --------------------------------------------------------------------------------------------
+    def _handshake_headers(self, client_id: int):
+        """The websockets handshake headers of a viser client (viser keeps the connection in
+        ``_websock_server._live_connections``); None if it is gone."""
+        conn = getattr(self.server._websock_server, "_live_connections", {}).get(client_id)
+        return None if conn is None else conn.request.headers
+
+    def origin_allowed(self, origin: str | None) -> bool:
+        """A browser page may open the GUI socket only from this console's own origin; a client sending no
+        Origin (not a browser) is let in to view."""
+        return origin is None or origin.strip().rstrip("/").lower() in self.allowed_origins
+
+    def _disconnect_client(self, client_id: int, reason: str) -> None:
+        conn = getattr(self.server._websock_server, "_live_connections", {}).get(client_id)
+        if conn is not None:
+            asyncio.run_coroutine_threadsafe(conn.close(1008, reason), self.server._event_loop)
+
+    def _cookie_token(self, headers) -> str | None:
+        """The launch token carried by the handshake's cookie, if it is the right one."""
+        if headers is None or not self.arbiter.token_required:
+            return None
+        for raw in headers.get_all("Cookie"):
+            try:
+                jar = SimpleCookie(raw)
+            except CookieError:
+                continue
+            morsel = jar.get(COOKIE_NAME)
+            if morsel is not None and self.arbiter.check_token(morsel.value):
+                return morsel.value
+        return None
+
     def _on_connect(self, client) -> None:
         if self._stop.is_set():
+            return
+        headers = self._handshake_headers(client.client_id)
+        origins = headers.get_all("Origin") if headers is not None else []
+        if len(origins) > 1 or not self.origin_allowed(origins[0] if origins else None):
+            self.origins_refused += 1
+            self._disconnect_client(client.client_id, "origin not allowed")
             return
         try:
             client.camera.up_direction = (0.0, 0.0, 1.0)
         except Exception:
             pass
-        panel = ClientPanel(self, client)
+        cookie_token = self._cookie_token(headers)
+        panel = ClientPanel(self, client, cookie_token=cookie_token)
+        if cookie_token is not None and self.arbiter.driver is None:
+            self.arbiter.take_control(panel.key, cookie_token)  # the browser that opened the printed link drives
         with self._panels_lock:
             self.panels[client.client_id] = panel
         self.sync_panels()
@@ -308,17 +407,31 @@ class Console:
         with self._panels_lock:
             return [p for p in self.panels.values() if p.ready and not p.removed]
 
-    def _check_driver_change(self) -> None:
-        """A new driver (or none) starts with motion off: Enable motion is a deliberate act of the driver."""
-        with self._driver_lock:
-            driver = self.arbiter.driver
-            if driver != self._last_driver:
-                if self._last_driver is not None:
-                    self.loop.post(SetEnabled(False))
-                self._last_driver = driver
+    def request_sync(self) -> None:
+        """Ask the UI thread to mirror the state into every panel soon (GUI callbacks never sync inline)."""
+        self._sync_requested.set()
+
+    def run_job(self, fn) -> bool:
+        """Run ``fn()`` on the job thread (file work from GUI callbacks); False when the queue is full."""
+        try:
+            self._jobs.put_nowait(fn)
+            return True
+        except queue.Full:
+            return False
+
+    def _jobs_run(self) -> None:
+        while True:
+            fn = self._jobs.get()
+            if fn is None or self._stop.is_set():
+                return
+            try:
+                fn()
+            except Exception as exc:
+                self._error(f"job: {type(exc).__name__}: {exc}")
 
     def sync_panels(self) -> None:
-        self._check_driver_change()
+        """Mirror the loop/arbiter state into every panel (the UI thread; a new driver's motion-off is the
+        loop's own takeover rule)."""
         for p in self._panel_list():
             try:
                 p.sync()
@@ -466,23 +579,63 @@ class Console:
                 except Exception as exc:
                     self._error(f"download: {exc}")
         else:
-            text = panel.replay_path.value.strip()
-            path = Path(text) if text else Path.cwd() / time.strftime("whap-%Y%m%d-%H%M%S.whaprec")
+            text = panel.replay_path.value.strip() or time.strftime("whap-%Y%m%d-%H%M%S.whaprec")
             try:
+                path = self.recording_path(text, for_writing=True)
                 self.start_recording(path)
-                panel.notify("Recording", f"to {path}", "blue")
-            except Exception as exc:
+                panel.notify("Recording", f"to {path.name} in the recordings folder", "blue")
+            except RecordingPathError as exc:
                 panel.notify("Cannot record", str(exc), "red")
-        self.sync_panels()
+            except Exception as exc:
+                panel.notify("Cannot record", f"{text}: {type(exc).__name__}", "red")
+        self.request_sync()
+
+    def recording_path(self, name: str, for_writing: bool = False) -> Path:
+        """The file a recording name from the GUI stands for: a plain file name inside :attr:`recordings_dir`
+        (no folders, no ``..``, not hidden; ``.whaprec`` added when missing). Reading: it must exist inside
+        the folder after resolving symlinks. Writing: it must not exist yet (nothing is overwritten). Every
+        refusal of a name for reading says the same, so the GUI cannot tell which files exist elsewhere.
+
+        Raises:
+            RecordingPathError: one message for reading (missing and forbidden alike), a precise one for writing.
+        """
+        name = str(name).strip()
+        if not name.endswith(".whaprec"):
+            name += ".whaprec"
+        folder = self.recordings_dir
+        missing = RecordingPathError(f"no recording named {name!r} in the recordings folder")
+        plain = (name not in (".whaprec",) and not name.startswith(".") and "/" not in name and "\\" not in name
+                 and "\x00" not in name and len(name) <= 200 and name.isprintable())
+        if not plain:
+            raise missing if not for_writing else RecordingPathError(
+                "a recording name is a plain file name (no folders), saved in the recordings folder")
+        path = folder / name
+        if for_writing:
+            folder.mkdir(parents=True, exist_ok=True)
+            if path.exists() or path.is_symlink():
+                raise RecordingPathError(f"{name!r} exists in the recordings folder; choose another name")
+            if path.resolve().parent != folder.resolve():
+                raise RecordingPathError("the recordings folder is not a plain folder")
+            return path
+        try:
+            real, root = path.resolve(strict=True), folder.resolve(strict=True)
+        except (OSError, RuntimeError):
+            raise missing from None
+        if real.parent != root or not real.is_file():
+            raise missing
+        return real
 
     def open_replay(self, path: str, panel) -> None:
         """Replay a recording: the loop pauses, the scene and plots follow the recording."""
         if not self.recording_available:
             return
         try:
-            rec = self.recording_module.load_recording(path.strip())
-        except Exception as exc:
+            rec = self.recording_module.load_recording(self.recording_path(path))
+        except RecordingPathError as exc:
             panel.notify("Cannot open recording", str(exc), "red")
+            return
+        except Exception as exc:
+            panel.notify("Cannot open recording", f"{Path(path).name}: {exc}", "red")
             return
         if rec.frames == 0:
             panel.notify("Empty recording", path, "yellow")
@@ -490,7 +643,7 @@ class Console:
         self.loop.post(SetEnabled(False))  # leaving replay must not start the arm moving
         self.loop.pause(True)
         self.replay = Replay(self.recording_module.ReplayCursor(rec), rec, self.sim.skin.count)
-        self.sync_panels()
+        self.request_sync()
 
     def replay_play(self, playing: bool) -> None:
         r = self.replay
@@ -509,7 +662,7 @@ class Console:
         self.scene.set_obstacles(self.obstacles)
         self.history.clear()
         self.loop.pause(False)
-        self.sync_panels()
+        self.request_sync()
 
     # --- loop thread ----------------------------------------------------------------------------------------
     def _on_snapshot(self, snap) -> None:
@@ -559,7 +712,8 @@ class Console:
                 if now - last_plot >= plot_period:
                     last_plot = now
                     self._update_panels(snap)
-                if now - last_sync >= 0.25:
+                if now - last_sync >= 0.25 or self._sync_requested.is_set():
+                    self._sync_requested.clear()
                     last_sync = now
                     self.sync_panels()
             except Exception as exc:  # never let the UI thread die
@@ -730,13 +884,23 @@ class Replay:
 
 # --- CLI entry ------------------------------------------------------------------------------------------------
 def run_console(host: str = "127.0.0.1", port: int = 8080, input_port: int = 0, token: str | None = None,
-                scenario=None, record=None, rate: float | None = None) -> int:
-    """Start the console, print its address, block until Ctrl-C (or SIGTERM), stop cleanly, return 0."""
+                scenario=None, record=None, rate: float | None = None, no_token: bool = False,
+                recordings: str | Path = "recordings") -> int:
+    """Start the console, print its address, block until Ctrl-C (or SIGTERM), stop cleanly, return 0.
+
+    Driving needs a token, as in Jupyter: ``token`` (``--token``) or else a fresh one per launch, printed in
+    the link to open; ``no_token`` (``--no-token``) keeps the first browser driving without one.
+    """
+    if no_token:
+        token = None
+    elif not token:
+        token = secrets.token_urlsafe(18)
     if not is_loopback(host):
         sys.stderr.write(f"whap-console: warning: binding {host!r} exposes the console beyond this machine"
-                         + ("" if token else "; anyone who can reach it may drive the arm — use --token") + "\n")
+                         + ("" if token else "; anyone who can reach it may drive the arm — drop --no-token")
+                         + "\n")
     console = Console(host=host, port=port, input_port=input_port, token=token, scenario=scenario, record=record,
-                      rate=rate)
+                      rate=rate, recordings_dir=recordings)
     stop = threading.Event()
 
     def on_signal(signum, frame) -> None:
@@ -752,10 +916,16 @@ def run_console(host: str = "127.0.0.1", port: int = 8080, input_port: int = 0, 
         console.start()
         if port and console.port != port:
             sys.stderr.write(f"whap-console: port {port} is busy, using {console.port}\n")
-        print(f"whap-console: open {console.url}  (input page on port {console.input_server.port}; Ctrl-C stops)",
-              flush=True)
+        if token:
+            print(f"whap-console: open {console.open_url()}  (to drive: it sets the token and shows the console "
+                  f"at {console.url}; without it a browser may only view; Ctrl-C stops)", flush=True)
+        else:
+            print(f"whap-console: open {console.url}  (no token: the first browser drives; Ctrl-C stops)",
+                  flush=True)
         if host in _WILDCARD:
-            print(f"whap-console: from other machines: http://{console.public_host}:{console.port}", flush=True)
+            print(f"whap-console: from other machines: "
+                  f"{console.open_url(console.public_host) if token else f'http://{console.public_host}:{console.port}'}",
+                  flush=True)
         while not stop.wait(0.5):
             pass
     except KeyboardInterrupt:

@@ -30,6 +30,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from whap_console.console import colors
+from whap_console.console.input.limits import TokenBucket
 from whap_console.console.plots import PlotPanel
 from whap_console.core.strategies.registry import STRATEGIES, strategy_names
 from whap_console.sim.loop import (
@@ -39,7 +40,6 @@ from whap_console.sim.loop import (
     SetEnabled,
     SetFrame,
     SetPose,
-    SetSliderTwist,
     SetSpeed,
     SetStrategy,
     Stop,
@@ -62,8 +62,12 @@ EDIT_GRACE_S = 1.5  # [s] a control the user just changed is not overwritten by 
 class ClientPanel:
     """The GUI of one connected browser. Created by :class:`~whap_console.console.app.Console` on connect."""
 
-    def __init__(self, app: Console, client):
+    def __init__(self, app: Console, client, cookie_token: str | None = None):
         self.app = app
+        self.cookie_token = cookie_token  # the launch token this browser proved through its cookie, if any
+        self._stop_bucket = TokenBucket(20.0, 20.0)  # STOP posts to the loop (arbiter stops are never limited)
+        self._last_refusal = 0.0
+        self._force_sync = False
         self.client = client
         self.client_id = client.client_id
         self.key = app.arbiter_key(client.client_id)
@@ -109,11 +113,24 @@ class ClientPanel:
         if self.is_driver:
             self._touch(event.target)
             return True
-        self.notify("View only", "Another browser is driving. Press “Take control” first.", "yellow")
-        self.sync(force=True)  # put the mirrored values back
+        self.notify("View only", "Another browser is driving. Press “Take control” first.", "yellow",
+                    throttle=True)
+        self.request_sync(force=True)  # put the mirrored values back (UI thread)
         return False
 
-    def notify(self, title: str, body: str, color: str = "blue") -> None:
+    def request_sync(self, force: bool = False) -> None:
+        """Ask the UI thread to re-sync this panel (cheap; callbacks never sync inline)."""
+        if force:
+            self._force_sync = True
+        self.app.request_sync()
+
+    def notify(self, title: str, body: str, color: str = "blue", throttle: bool = False) -> None:
+        """A notification in this browser; with ``throttle`` at most one per second (refusals under a flood)."""
+        if throttle:
+            now = time.monotonic()
+            if now - self._last_refusal < 1.0:
+                return
+            self._last_refusal = now
         try:
             self.client.add_notification(title, body, auto_close_seconds=4.0, color=color)
         except Exception:  # the browser may have gone
@@ -235,186 +252,164 @@ class ClientPanel:
 
     # --- callbacks ---------------------------------------------------------------------------------------
     def _bind(self) -> None:
+        """Attach the callbacks. Every one is ``async``: viser awaits it on its websocket event loop instead of
+        queueing it in its shared thread pool, so a flood of messages from one browser cannot delay anyone's
+        STOP behind a FIFO of callbacks. Each callback is therefore cheap: permission and rate checks, posts to
+        the loop or the arbiter (thread-safe queues / one lock), handle updates; slow work (files) goes to the
+        console's job thread, panel re-syncs to the UI thread (:meth:`Console.request_sync`)."""
         app, loop, arb = self.app, self.app.loop, self.app.arbiter
+        on = self._on
 
-        @self.take_btn.on_click
-        def _(event) -> None:
+        @self.stop_btn.on_click
+        async def _(event) -> None:
+            # STOP first and without any rate limit or permission check: anyone may stop, at once
             if not self._from_user(event):
                 return
-            ok = arb.take_control(self.key, self.token_text.value or None)
+            now = time.monotonic()
+            arb.stop(self.key)  # the next cycle's twist is zero whatever else is queued
+            if self._stop_bucket.allow(now):
+                loop.post_priority(Stop(received_s=now, source=self.key))
+            self._zero_sliders()
+
+        def take(event) -> None:
+            ok = arb.take_control(self.key, self.token_text.value or self.cookie_token)
             if ok:
                 self.notify("Driving", "You drive now. Switch “Enable motion” on to move.", "green")
             else:
                 self.notify("Refused", "Wrong or missing token." if arb.token_required else "Not connected.",
-                            "red")
-            app.sync_panels()
+                            "red", throttle=True)
+            app.request_sync()
 
-        @self.release_btn.on_click
-        def _(event) -> None:
-            if self._driver_only(event):
-                arb.release_control(self.key)
-                app.sync_panels()
+        on(self.take_btn.on_click, take, driver_only=False)
 
-        @self.source_dd.on_update
-        def _(event) -> None:
-            if self._driver_only(event):
-                if not arb.set_active_source(self.source_dd.value, self.key):
-                    self.sync(force=True)
-                self._zero_sliders()
+        def release(event) -> None:
+            arb.release_control(self.key)
+            app.request_sync()
 
-        @self.enable_cb.on_update
-        def _(event) -> None:
-            if self._driver_only(event):
-                loop.post(SetEnabled(bool(self.enable_cb.value)))
+        on(self.release_btn.on_click, release)
 
-        @self.stop_btn.on_click
-        def _(event) -> None:
-            if not self._from_user(event):
-                return
-            loop.post(Stop())  # also latches the arbiter's stop
-            arb.stop(self.key)
+        def source(event) -> None:
+            if not arb.set_active_source(self.source_dd.value, self.key):
+                self.request_sync(force=True)
             self._zero_sliders()
 
-        @self.frame_dd.on_update
-        def _(event) -> None:
-            if self._driver_only(event):
-                arb.set_frame(self.frame_dd.value, self.key)
-                loop.post(SetFrame(self.frame_dd.value))
+        on(self.source_dd.on_update, source)
+        on(self.enable_cb.on_update, lambda e: loop.post(SetEnabled(bool(self.enable_cb.value))))
 
-        @self.speed_sl.on_update
-        def _(event) -> None:
-            if self._driver_only(event):
-                loop.post(SetSpeed(speed_scale=float(self.speed_sl.value)))
+        def frame(event) -> None:
+            arb.set_frame(self.frame_dd.value, self.key)
+            loop.post(SetFrame(self.frame_dd.value))
 
-        @self.vmax_num.on_update
-        def _(event) -> None:
-            if self._driver_only(event):
-                loop.post(SetSpeed(v_max=float(self.vmax_num.value)))
+        on(self.frame_dd.on_update, frame)
+        on(self.speed_sl.on_update, lambda e: loop.post(SetSpeed(speed_scale=float(self.speed_sl.value))))
+        on(self.vmax_num.on_update, lambda e: loop.post(SetSpeed(v_max=float(self.vmax_num.value))))
+        on(self.wmax_num.on_update, lambda e: loop.post(SetSpeed(w_max=float(self.wmax_num.value))))
 
-        @self.wmax_num.on_update
-        def _(event) -> None:
-            if self._driver_only(event):
-                loop.post(SetSpeed(w_max=float(self.wmax_num.value)))
-
-        def on_slider(event) -> None:
-            if self._driver_only(event):
-                f = tuple(float(s.value) for s in self.sliders)
-                arb.post_sliders(self.key, f)
-                loop.post(SetSliderTwist(f))
+        def slider(event) -> None:
+            arb.post_sliders(self.key, tuple(float(s.value) for s in self.sliders))
 
         for s in self.sliders:
-            s.on_update(on_slider)
+            on(s.on_update, slider)
 
-        @self.zero_btn.on_click
-        def _(event) -> None:
-            if self._driver_only(event):
-                self._zero_sliders()
-                arb.post_sliders(self.key, (0.0,) * 6)
-                loop.post(SetSliderTwist((0.0,) * 6))
+        def zero(event) -> None:
+            self._zero_sliders()
+            arb.post_sliders(self.key, (0.0,) * 6)
 
-        @self.pose_bg.on_click
-        def _(event) -> None:
-            if self._driver_only(event):
-                q = app.sim.robot.named_poses.get(self.pose_bg.value)
-                if q is not None:
-                    loop.post(SetPose(tuple(float(v) for v in q)))
+        on(self.zero_btn.on_click, zero)
 
-        @self.reset_btn.on_click
-        def _(event) -> None:
-            if self._driver_only(event):
-                loop.post(ResetSim(app.start_q))
-                arb.post_sliders(self.key, (0.0,) * 6)
-                self._zero_sliders()
+        def pose(event) -> None:
+            q = app.sim.robot.named_poses.get(self.pose_bg.value)
+            if q is not None:
+                loop.post(SetPose(tuple(float(v) for v in q)))
 
-        @self.strategy_dd.on_update
-        def _(event) -> None:
-            if self._driver_only(event):
-                loop.post(SetStrategy(self.strategy_dd.value))
-                self.strategy_md.content = self._strategy_label(self.strategy_dd.value)
+        on(self.pose_bg.on_click, pose)
+
+        def reset(event) -> None:
+            loop.post(ResetSim(app.start_q))
+            arb.post_sliders(self.key, (0.0,) * 6)
+            self._zero_sliders()
+
+        on(self.reset_btn.on_click, reset)
+
+        def strategy(event) -> None:
+            loop.post(SetStrategy(self.strategy_dd.value))
+            self.strategy_md.content = self._strategy_label(self.strategy_dd.value)
+
+        on(self.strategy_dd.on_update, strategy)
 
         # obstacles
-        @self.obstacle_dd.on_update
-        def _(event) -> None:
-            if self._from_user(event):
-                v = self.obstacle_dd.value
-                self._select(None if v == "(none)" else v)
+        def select(event) -> None:
+            v = self.obstacle_dd.value
+            self._select(None if v == "(none)" else v)
 
-        @self.add_bg.on_click
-        def _(event) -> None:
-            if self._driver_only(event):
-                o = app.new_obstacle(self.add_bg.value)
-                loop.post(AddObstacle(o))
-                self._selected = o.name  # selected once it exists (see refresh_obstacles)
+        on(self.obstacle_dd.on_update, select, driver_only=False)
 
-        @self.remove_btn.on_click
-        def _(event) -> None:
-            if self._driver_only(event) and self._selected:
-                loop.post(RemoveObstacle(self._selected))
+        def add(event) -> None:
+            o = app.new_obstacle(self.add_bg.value)
+            loop.post(AddObstacle(o))
+            self._selected = o.name  # selected once it exists (see refresh_obstacles)
 
-        @self.pos_vec.on_update
-        def _(event) -> None:
-            if self._driver_only(event) and self._selected:
-                loop.post(UpdateObstacle(self._selected, position_in_world=tuple(self.pos_vec.value)))
+        on(self.add_bg.on_click, add)
 
-        @self.radius_num.on_update
-        def _(event) -> None:
-            if self._driver_only(event) and self._selected:
-                loop.post(UpdateObstacle(self._selected, radius=float(self.radius_num.value)))
+        def selected(fn):
+            def cb(event) -> None:
+                if self._selected:
+                    loop.post(fn())
+            return cb
 
-        @self.length_num.on_update
-        def _(event) -> None:
-            if self._driver_only(event) and self._selected:
-                loop.post(UpdateObstacle(self._selected, length=float(self.length_num.value)))
+        on(self.remove_btn.on_click, selected(lambda: RemoveObstacle(self._selected)))
+        on(self.pos_vec.on_update, selected(
+            lambda: UpdateObstacle(self._selected, position_in_world=tuple(self.pos_vec.value))))
+        on(self.radius_num.on_update, selected(
+            lambda: UpdateObstacle(self._selected, radius=float(self.radius_num.value))))
+        on(self.length_num.on_update, selected(
+            lambda: UpdateObstacle(self._selected, length=float(self.length_num.value))))
+        on(self.extents_vec.on_update, selected(
+            lambda: UpdateObstacle(self._selected, extents=tuple(self.extents_vec.value))))
 
-        @self.extents_vec.on_update
-        def _(event) -> None:
-            if self._driver_only(event) and self._selected:
-                loop.post(UpdateObstacle(self._selected, extents=tuple(self.extents_vec.value)))
+        def clearance(event) -> None:
+            app.scene.show_clearance = bool(self.clearance_cb.value)
+            app.request_sync()
 
-        @self.clearance_cb.on_update
-        def _(event) -> None:
-            if self._driver_only(event):
-                app.scene.show_clearance = bool(self.clearance_cb.value)
-                app.sync_panels()
-
-        @self.save_btn.on_click
-        def _(event) -> None:
-            if self._from_user(event):
-                app.download_scenario(self.client)
+        on(self.clearance_cb.on_update, clearance)
+        on(self.save_btn.on_click, lambda e: app.download_scenario(self.client), driver_only=False)
 
         if self.fault_controls:
-            @self.fault_bg.on_click
-            def _(event) -> None:
-                if self._driver_only(event):
-                    idx = app.sim.skin.names.index(self.fault_sensor_dd.value)
-                    app.post_fault_action(self.fault_bg.value, idx, self.fault_kind_dd.value,
-                                          float(self.fault_value.value))
+            def fault(event) -> None:
+                idx = app.sim.skin.names.index(self.fault_sensor_dd.value)
+                app.post_fault_action(self.fault_bg.value, idx, self.fault_kind_dd.value,
+                                      float(self.fault_value.value))
+
+            on(self.fault_bg.on_click, fault)
 
         if self.record_controls:
-            @self.record_btn.on_click
-            def _(event) -> None:
-                if self._driver_only(event):
-                    app.toggle_recording(self)
+            # file work runs on the console's job thread, never on viser's event loop
+            on(self.record_btn.on_click, lambda e: app.run_job(lambda: app.toggle_recording(self)))
+            on(self.replay_load_btn.on_click,
+               lambda e: app.run_job(lambda path=self.replay_path.value: app.open_replay(path, self)))
+            on(self.replay_play_cb.on_update, lambda e: app.replay_play(bool(self.replay_play_cb.value)))
+            on(self.replay_slider.on_update, lambda e: app.replay_seek(float(self.replay_slider.value)))
+            on(self.replay_exit_btn.on_click, lambda e: app.run_job(app.close_replay))
 
-            @self.replay_load_btn.on_click
-            def _(event) -> None:
-                if self._driver_only(event):
-                    app.open_replay(self.replay_path.value, self)
+    def _on(self, register, fn, driver_only: bool = True) -> None:
+        """Register ``fn(event)`` through viser's ``register`` (e.g. ``handle.on_click``) as an async callback
+        behind the gate: a real browser event, within this browser's GUI message budget
+        (:attr:`Console.gui_limiter`, dropped cheaply beyond it), and from the driver unless ``driver_only`` is
+        False. Exceptions are recorded, never raised into viser's event loop."""
 
-            @self.replay_play_cb.on_update
-            def _(event) -> None:
-                if self._driver_only(event):
-                    app.replay_play(bool(self.replay_play_cb.value))
+        async def cb(event) -> None:
+            if not self._from_user(event):
+                return
+            if not self.app.gui_limiter.allow(self.client_id):
+                return
+            if driver_only and not self._driver_only(event):
+                return
+            try:
+                fn(event)
+            except Exception as exc:
+                self.app._error(f"gui callback: {type(exc).__name__}: {exc}")
 
-            @self.replay_slider.on_update
-            def _(event) -> None:
-                if self._driver_only(event):
-                    app.replay_seek(float(self.replay_slider.value))
-
-            @self.replay_exit_btn.on_click
-            def _(event) -> None:
-                if self._driver_only(event):
-                    app.close_replay()
+        register(cb)
 
     def _zero_sliders(self) -> None:
         for s in self.sliders:
@@ -465,6 +460,8 @@ class ClientPanel:
             return
         app, arb = self.app, self.app.arbiter
         op = app.loop.operator
+        if self._force_sync:
+            self._force_sync, force = False, True
         with self._lock:
             role = ROLE_DRIVER if self.is_driver else ROLE_VIEWER
             if force or role != self._role:

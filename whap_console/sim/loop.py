@@ -83,12 +83,22 @@ class SetSpeed:
 
 @dataclass
 class Stop:
-    """Zero the twist (sliders back to 0; motion stays enabled or not as it was)."""
+    """Zero the twist (sliders back to 0; motion stays enabled or not as it was).
+
+    Posted through :meth:`ControlLoop.post_priority` it jumps the command queue; ``received_s`` (server
+    clock, ``time.monotonic`` [s]) is when the STOP message arrived, and the loop logs ``(received_s,
+    applied_s)`` in :attr:`ControlLoop.stop_log` so that the delay is measured on the server's own clock.
+    """
+
+    received_s: float | None = None
+    source: str = ""
 
     def apply(self, loop: ControlLoop) -> None:
         loop.operator.slider_fraction = np.zeros(6)
         if loop.input is not None and hasattr(loop.input, "stop"):
             loop.input.stop()
+        loop.stop_log.append((self.received_s, time.monotonic(), self.source))
+        del loop.stop_log[:-100]
 
 
 @dataclass
@@ -199,8 +209,10 @@ class ControlLoop:
     Args:
         sim: the simulation (owned by the loop from now on).
         rate_hz: control rate (default ``1/sim.config.dt``); the simulation's ``dt`` is the period.
-        input_source: optional object with ``current_twist_fraction(now: float) -> (fraction (6,), status)``
-            (the input arbiter); when it reports the source ``"sliders"`` the GUI sliders are used.
+        input_source: optional object with ``current(now: float)`` returning an output with ``twist_fraction``
+            (6,), ``status`` and ``driver_epoch`` (the input arbiter), or only ``current_twist_fraction(now) ->
+            (fraction (6,), status)``; when it reports the status ``"sliders"`` the loop's own slider fraction
+            (:class:`SetSliderTwist`) is used (headless use without an arbiter).
     """
 
     def __init__(self, sim: Simulation, rate_hz: float | None = None, input_source=None):
@@ -209,6 +221,10 @@ class ControlLoop:
         self.operator = OperatorState()
         self.input = input_source
         self._commands: queue.SimpleQueue = queue.SimpleQueue()
+        self._priority: queue.SimpleQueue = queue.SimpleQueue()
+        self._driver_epoch = None
+        self.stop_log: list[tuple[float | None, float, str]] = []  #: (received [s], applied [s], source)
+        self.takeovers_disabled = 0  #: times a driver change switched Enable motion off
         self._subscribers: list[Callable[[Snapshot], None]] = []
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
@@ -218,11 +234,17 @@ class ControlLoop:
         self.stats = LoopStats()
         self._times: list[float] = []
         self.errors: list[str] = []
+        self.max_commands = 200  #: ordinary commands applied per cycle at most
 
     # --- public, thread-safe ----------------------------------------------------------------------
     def post(self, command) -> None:
         """Queue a command; it is applied at the start of the next cycle."""
         self._commands.put(command)
+
+    def post_priority(self, command) -> None:
+        """Queue a command ahead of every ordinary one (STOP): applied first at the start of the next cycle,
+        before the rest of the queue, however long that is."""
+        self._priority.put(command)
 
     def subscribe(self, fn: Callable[[Snapshot], None]) -> None:
         self._subscribers.append(fn)
@@ -257,25 +279,52 @@ class ControlLoop:
 
     # --- loop thread ---------------------------------------------------------------------------
     def operator_twist(self) -> np.ndarray:
+        """The twist of this cycle from the input source (the arbiter).
+
+        Takeover rule: when the input source reports a new driver (its ``driver_epoch`` changed since the last
+        cycle), **Enable motion** is switched off in this same cycle, before the twist is computed, so a new
+        driver never inherits the previous driver's Enable motion: the driver change and motion off are one
+        step of this thread, not a later UI poll.
+        """
         fraction = self.operator.slider_fraction
         status = "sliders"
         if self.input is not None:
-            fraction_in, status = self.input.current_twist_fraction(time.monotonic())
+            current = getattr(self.input, "current", None)
+            if current is not None:
+                out = current(time.monotonic())
+                fraction_in, status = out.twist_fraction, out.status
+                epoch = getattr(out, "driver_epoch", None)
+                if epoch != self._driver_epoch:
+                    if self._driver_epoch is not None and self.operator.enabled:
+                        self.operator.enabled = False
+                        self.takeovers_disabled += 1
+                    self._driver_epoch = epoch
+            else:
+                fraction_in, status = self.input.current_twist_fraction(time.monotonic())
             if status != "sliders":
                 fraction = fraction_in
         self.operator.input_status = status
         return self.operator.twist(fraction)
 
-    def drain_commands(self) -> None:
-        while True:
+    def _drain(self, q: queue.SimpleQueue, limit: int | None = None) -> None:
+        n = 0
+        while limit is None or n < limit:
             try:
-                cmd = self._commands.get_nowait()
+                cmd = q.get_nowait()
             except queue.Empty:
                 return
+            n += 1
             try:
                 cmd.apply(self)
             except Exception as exc:  # a bad command must never kill the loop
                 self.errors.append(f"{type(cmd).__name__}: {exc}")
+                del self.errors[:-200]
+
+    def drain_commands(self) -> None:
+        """Apply the priority commands (STOP) first, then the ordinary queue, at most ``max_commands`` of them
+        per cycle (a flood of commands cannot stall the loop; the rest wait for the next cycle)."""
+        self._drain(self._priority)
+        self._drain(self._commands, self.max_commands)
 
     def step_once(self) -> Snapshot | None:
         """Apply pending commands and advance one period (also used by tests, without the thread)."""

@@ -15,8 +15,18 @@ Model
   device on the server machine; it needs a driver too.
 * **Gating**: gamepad, keyboard and SpaceMouse are *streams*, each with an :class:`InputWatchdog` (100 ms,
   server clock at receipt, deadman release/re-press after loss; see :mod:`.watchdog`). Sliders are *latched*
-  values set from the panel (no deadman, no watchdog); they are zeroed on stop, source change, driver change
-  and driver disconnect - the panel should then show its sliders at zero too.
+  values set from the panel (no deadman); they are zeroed on stop, source change, driver change and driver
+  disconnect - the panel should then show its sliders at zero too.
+* **Slider liveness** (``slider_timeout_s``, the console uses 0.2 s): the sliders count only while the
+  driver's page proves it is alive: :meth:`InputArbiter.heartbeat` from the driver's input page (the embedded
+  iframe runs JavaScript, viser's panel does not) at >= 20 Hz. Silence longer than ``slider_timeout_s``
+  (server clock) zeroes the sliders (status ``"input lost"``) and only a fresh slider value received while the
+  heartbeat is alive again resumes (status ``"rearm sliders"`` until then) - as the gamepad watchdog does.
+* **Driver epoch**: every driver change (take-over, release, the driver's disconnect) increments
+  :attr:`ArbiterOutput.driver_epoch`; the control loop switches Enable motion off in the cycle that sees a new
+  epoch (a new driver never inherits Enable motion).
+* **Token attempts** are rate limited (per client and overall, :mod:`.limits`): a refused attempt is not even
+  compared with the token.
 * **Stop**: a stop button/key press on *any* connected client's stream, or :meth:`InputArbiter.stop`, latches a
   stop: twist zero, status ``"stopped"``, every stream disarmed. A stream resumes after a deadman
   release/re-press; sliders after the next :meth:`post_sliders`.
@@ -41,7 +51,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from whap_console.console.input.watchdog import OK, InputWatchdog
+from whap_console.console.input.limits import KeyedLimiter, TokenBucket
+from whap_console.console.input.watchdog import INPUT_LOST, NO_INPUT, OK, InputWatchdog
 from whap_console.io.mapping import TwistCommand
 
 SOURCES = ("sliders", "gamepad", "keyboard", "spacemouse")
@@ -52,6 +63,7 @@ FRAMES = ("world", "tool")
 NO_DRIVER = "no driver"
 STOPPED = "stopped"
 DRIVING = "driving"
+REARM_SLIDERS = "rearm sliders"
 
 ClientId = Hashable
 
@@ -70,7 +82,9 @@ class ArbiterOutput:
         moving: ``twist_fraction`` may be non-zero (status is "driving").
         input_alive: the active stream is within its timeout (always True for sliders).
         deadman: the active stream's latest deadman state (True for sliders).
-        last_receipt_s: server time [s] of the active stream's last frame (None for sliders / never).
+        last_receipt_s: server time [s] of the active stream's last frame (for sliders: of the driver's last
+            heartbeat; None if never).
+        driver_epoch: incremented on every driver change (see the module docstring).
     """
 
     twist_fraction: np.ndarray
@@ -82,6 +96,7 @@ class ArbiterOutput:
     input_alive: bool
     deadman: bool
     last_receipt_s: float | None
+    driver_epoch: int = 0
 
 
 class _Stream:
@@ -120,10 +135,14 @@ class InputArbiter:
         active_source: initial source (default ``"sliders"``).
         auto_driver: make the first client to connect the driver (only when no token is set). Default False:
             someone must take control explicitly.
+        slider_timeout_s: longest silence of the driver's heartbeat [s] before the sliders stop counting (None:
+            no liveness requirement, for headless use; the console passes 0.2 s).
+        token_rate: ``(per second, burst)`` token attempts allowed per client; ``token_rate_total`` overall.
     """
 
     def __init__(self, token: str | None = None, timeout_s: float = 0.1, clock: Callable[[], float] = time.monotonic,
-                 active_source: str = "sliders", auto_driver: bool = False):
+                 active_source: str = "sliders", auto_driver: bool = False, slider_timeout_s: float | None = None,
+                 token_rate: tuple[float, float] = (2.0, 5.0), token_rate_total: tuple[float, float] = (10.0, 20.0)):
         if active_source not in SOURCES:
             raise ValueError(f"active_source must be one of {SOURCES}, got {active_source!r}")
         self._lock = threading.RLock()
@@ -142,6 +161,14 @@ class InputArbiter:
         self._stopped = False
         self._prev_stop: dict[tuple[ClientId, str], bool] = {}
         self.counters: Counter[str] = Counter()
+        if slider_timeout_s is not None and not slider_timeout_s > 0:
+            raise ValueError("slider_timeout_s must be > 0 or None")
+        self.slider_timeout_s = None if slider_timeout_s is None else float(slider_timeout_s)
+        self._beat: float | None = None  # server time [s] of the driver's last heartbeat
+        self._sliders_lost = False
+        self._epoch = 0
+        self._token_per_client = KeyedLimiter(*token_rate, clock=clock)
+        self._token_total = TokenBucket(*token_rate_total, clock=clock)
 
     # ----------------------------------------------------------------------------------------- clients
 
@@ -185,6 +212,7 @@ class InputArbiter:
                     if s is not self._streams["spacemouse"]:
                         s.reset()
                 self._sliders = np.zeros(6)
+                self._beat = None
             for key in [k for k in self._prev_stop if k[0] == client_id]:
                 del self._prev_stop[key]
             if n <= 1:
@@ -192,8 +220,10 @@ class InputArbiter:
                 key = self._link_of.pop(client_id, None)
                 if key is not None:
                     self._links.pop(key, None)
+                self._token_per_client.forget(client_id)
                 if client_id == self._driver:
                     self._driver = None
+                    self._epoch += 1
                     self._disarm_all()
             else:
                 self._clients[client_id] = n - 1
@@ -236,6 +266,13 @@ class InputArbiter:
             if client_id not in self._clients:
                 self.counters["take_control_denied_unknown"] += 1
                 return False
+            if self._driver == client_id:
+                return True
+            if self._token_digest is not None:
+                now = self.clock()
+                if not (self._token_per_client.allow(client_id, now) and self._token_total.allow(now)):
+                    self.counters["take_control_rate_limited"] += 1
+                    return False
             if not self.check_token(token):
                 self.counters["take_control_denied_token"] += 1
                 return False
@@ -252,6 +289,7 @@ class InputArbiter:
             if not self.is_driver(client_id):
                 return False
             self._driver = None
+            self._epoch += 1
             self._disarm_all()
             for s in self._streams.values():
                 s.reset()
@@ -259,6 +297,9 @@ class InputArbiter:
 
     def _set_driver(self, client_id: ClientId) -> None:
         self._driver = client_id
+        self._epoch += 1
+        self._beat = None
+        self._sliders_lost = False
         for s in self._streams.values():
             if s is self._streams["spacemouse"]:
                 s.watchdog.disarm()  # the device stays, but its button must be re-pressed
@@ -374,10 +415,34 @@ class InputArbiter:
         """A mapped SpaceMouse sample from the server-side device."""
         return self.post("spacemouse", None, command, now)
 
+    def heartbeat(self, client_id: ClientId, now: float | None = None) -> bool:
+        """The page of ``client_id`` is alive at ``now`` (server clock [s] at receipt). Only the driver's count
+        (True); a gap longer than ``slider_timeout_s`` since the previous one marks the sliders lost."""
+        with self._lock:
+            now = self.clock() if now is None else float(now)
+            if not self.is_driver(client_id):
+                self.counters["heartbeats_from_viewer"] += 1
+                return False
+            self._check_slider_liveness(now)
+            self._beat = now
+            self.counters["heartbeats"] += 1
+            return True
+
+    def _slider_alive(self, now: float) -> bool:
+        return self.slider_timeout_s is None or (self._beat is not None and now - self._beat <= self.slider_timeout_s)
+
+    def _check_slider_liveness(self, now: float) -> None:
+        if self.slider_timeout_s is not None and self._beat is not None and not self._slider_alive(now):
+            if not self._sliders_lost:
+                self.counters["slider_losses"] += 1
+            self._sliders_lost = True
+            self._sliders = np.zeros(6)
+
     def post_sliders(self, client_id: ClientId, twist_fraction) -> bool:
         """Latch the panel sliders' twist (6,) in [-1, 1] from ``client_id``; only the driver's count.
 
-        Non-finite values are refused (returns False). Clears a latched stop when sliders are active.
+        Non-finite values are refused (returns False). Clears a latched stop when sliders are active, and
+        re-arms the sliders after a heartbeat loss when the heartbeat is alive again.
         """
         tw = _finite_fraction(twist_fraction)
         with self._lock:
@@ -387,7 +452,11 @@ class InputArbiter:
             if not self.is_driver(client_id):
                 self.counters["posts_from_viewer"] += 1
                 return False
+            now = self.clock()
+            self._check_slider_liveness(now)
             self._sliders = tw
+            if self._sliders_lost and self._beat is not None and self._slider_alive(now):
+                self._sliders_lost = False
             if self._source == "sliders":
                 self._stopped = False
             self.counters["posts_sliders"] += 1
@@ -410,17 +479,25 @@ class InputArbiter:
             src = self._source
             zero = np.zeros(6)
             if src == "sliders":
-                alive, deadman, last = True, True, None
+                self._check_slider_liveness(now)
+                alive, deadman, last = self._slider_alive(now), True, self._beat
             else:
                 wd = self._streams[src].watchdog
                 alive, deadman, last = wd.alive(now), wd.deadman, wd.last_receipt_s
             base = dict(source=src, frame=self._frame, driver=self._driver, input_alive=alive, deadman=deadman,
-                        last_receipt_s=last)
+                        last_receipt_s=last, driver_epoch=self._epoch)
             if self._driver is None:
                 return ArbiterOutput(zero, NO_DRIVER, moving=False, **base)
             if self._stopped:
                 return ArbiterOutput(zero, STOPPED, moving=False, **base)
             if src == "sliders":
+                if self.slider_timeout_s is not None:
+                    if self._beat is None:
+                        return ArbiterOutput(zero, NO_INPUT, moving=False, **base)
+                    if not alive:
+                        return ArbiterOutput(zero, INPUT_LOST, moving=False, **base)
+                    if self._sliders_lost:
+                        return ArbiterOutput(zero, REARM_SLIDERS, moving=False, **base)
                 return ArbiterOutput(self._sliders.copy(), DRIVING, moving=True, **base)
             st = self._streams[src]
             state = st.watchdog.state(now)
@@ -436,6 +513,7 @@ class InputArbiter:
     def stats(self) -> dict:
         """Counters (posts per source, ignored viewer posts, denials, stops, ...) and the current roles."""
         with self._lock:
-            return {"counters": dict(self.counters), "driver": self._driver, "clients": list(self._clients),
+            return {"counters": dict(self.counters), "driver": self._driver, "driver_epoch": self._epoch,
+                    "clients": list(self._clients),
                     "source": self._source, "frame": self._frame, "stopped": self._stopped,
                     "losses": {s: st.watchdog.losses for s, st in self._streams.items()}}

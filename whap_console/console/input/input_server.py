@@ -4,6 +4,10 @@ One ``websockets`` (asyncio) server on its own port and in its own thread:
 
 * ``GET /`` (= ``/input.html``), ``/input.js``, ``/input.css``: the input page from ``static/``
   (:data:`whap_console.core.paths.STATIC_DIR`). Nothing else is served.
+* ``GET /open?token=<secret>`` (when ``open_redirect`` is set, i.e. under the console): the link the console
+  prints, as Jupyter does. With the right token it answers ``303 See Other`` to the console's page with an
+  ``HttpOnly; SameSite=Strict`` cookie holding the token (cookies do not depend on the port, so the browser
+  sends it on the console's own websocket handshake); otherwise 403. Attempts are rate limited.
 * ``GET /ws`` (websocket upgrade): the frame stream, validated by :mod:`.validation`, mapped by
   :mod:`.mapping` and posted to the :class:`~whap_console.console.input.arbiter.InputArbiter` with the server's
   receipt time. Query parameters: ``link=<key>`` (from :meth:`InputArbiter.connect`, makes the page act as that
@@ -18,6 +22,14 @@ Who may connect: the websocket handshake is accepted only when the ``Origin`` he
 
 or when the query carries the valid token. Everything else gets HTTP 403 (counted). Connecting does not
 mean driving: that is :meth:`InputArbiter.take_control`, token-protected when a token is configured.
+
+Limits (a non-browser client can forge any Origin, so these hold for everyone; all on the server's clock,
+:mod:`.limits`): at most ``max_frame_rate`` frames per second per connection (bursts of ``frame_burst``):
+frames beyond it are dropped before parsing, and a connection that keeps flooding (``flood_close_after``
+dropped frames within one second) is closed (code 1008); at most ``max_connections_per_address`` open
+websockets per remote address and ``max_connections_per_client`` per arbiter client (link key); new
+handshakes per address at ``handshake_rate`` (HTTP 429 beyond); token attempts in the query at
+``token_rate`` per address (the arbiter limits ``take_control`` attempts too).
 
 Server -> page messages: ``{"type": "config", ...}`` once (mapping facts the page needs: deadman button, keys to
 send), ``{"type": "status", ...}`` every ``status_interval_s`` (role, source, status, frame, twist), and
@@ -46,10 +58,12 @@ from websockets.exceptions import ConnectionClosed
 from websockets.http11 import Request, Response
 
 from whap_console.console.input.arbiter import InputArbiter
+from whap_console.console.input.limits import KeyedLimiter, TokenBucket
 from whap_console.console.input.validation import (
     MAX_FRAME_BYTES,
     FrameValidator,
     GamepadFrame,
+    HeartbeatFrame,
     HelloFrame,
     InputRejected,
     KeyboardFrame,
@@ -68,6 +82,12 @@ STATIC_ROUTES = {"/": "input.html", "/input.html": "input.html", "/input.js": "i
 _CONTENT_TYPES = {".html": "text/html; charset=utf-8", ".js": "text/javascript; charset=utf-8",
                   ".css": "text/css; charset=utf-8"}
 _WILDCARD_HOSTS = ("", "0.0.0.0", "::", "[::]")
+
+#: The limits the console runs its input server with (see the module docstring). The page sends at most
+#: ~100 Hz gamepad + ~100 Hz keyboard + 50 Hz heartbeat frames, well inside 400/s.
+CONSOLE_LIMITS = dict(max_frame_rate=400.0, frame_burst=200.0, flood_close_after=1000,
+                      max_connections_per_address=16, max_connections_per_client=4, handshake_rate=(5.0, 20.0),
+                      token_rate=(2.0, 5.0))
 
 
 class _ServerLog(logging.LoggerAdapter):
@@ -93,8 +113,13 @@ class _Conn:
     client_id: Any
     origin: str | None
     token: str | None
+    bucket: TokenBucket | None = None
+    address: str = ""
     frames: int = 0
     rejected: int = 0
+    dropped: int = 0  #: frames dropped by the rate limit (never parsed)
+    window_start: float = 0.0
+    window_dropped: int = 0
     receipts: deque = field(default_factory=lambda: deque(maxlen=4096))
     pad_id: str = ""
     pad_mapping: str = ""
@@ -132,6 +157,9 @@ class InputServer:
         max_frame_bytes: frames larger than this are rejected (``"oversize"``) but the connection stays up.
         transport_max_bytes: frames larger than this close the connection (code 1009, counted as oversize).
         allow_missing_origin: accept handshakes without an ``Origin`` header (non-browser clients). Default False.
+        max_frame_rate, frame_burst, flood_close_after, max_connections_per_address, max_connections_per_client,
+            handshake_rate, token_rate: the limits of the module docstring (rates as ``(per second, burst)``;
+            None = unlimited, the default for a bare server; :data:`CONSOLE_LIMITS` is what the console uses).
     """
 
     def __init__(self, arbiter: InputArbiter, host: str = "127.0.0.1", port: int = 0,
@@ -139,7 +167,11 @@ class InputServer:
                  token: str | None = None, gamepad_mapping: GamepadMapping | None = None,
                  keyboard_mapping: KeyboardMapping | None = None, status_interval_s: float = 0.1,
                  max_frame_bytes: int = MAX_FRAME_BYTES, transport_max_bytes: int = 65536,
-                 allow_missing_origin: bool = False):
+                 allow_missing_origin: bool = False, max_frame_rate: float | None = None, frame_burst: float = 200.0,
+                 flood_close_after: int = 1000, max_connections_per_address: int | None = None,
+                 max_connections_per_client: int | None = None,
+                 handshake_rate: tuple[float, float] | None = None, token_rate: tuple[float, float] = (2.0, 5.0),
+                 open_redirect: str | None = None, cookie_name: str = "whap_token"):
         self.arbiter = arbiter
         self.host = host
         self._req_port = int(port)
@@ -152,8 +184,17 @@ class InputServer:
         self.transport_max_bytes = int(transport_max_bytes)
         self.allow_missing_origin = bool(allow_missing_origin)
         self.validator = FrameValidator(max_frame_bytes)
+        self.max_frame_rate, self.frame_burst = max_frame_rate, float(frame_burst)
+        self.flood_close_after = int(flood_close_after)
+        self.max_connections_per_address = max_connections_per_address
+        self.max_connections_per_client = max_connections_per_client
+        self._handshakes = None if handshake_rate is None else KeyedLimiter(*handshake_rate, clock=arbiter.clock)
+        self._token_attempts = KeyedLimiter(*token_rate, clock=arbiter.clock)
+        self.open_redirect = open_redirect
+        self.cookie_name = cookie_name
         self._lock = threading.Lock()
         self._conns: dict[int, _Conn] = {}
+        self._dropped_closed = 0
         self._refused: Counter[str] = Counter()
         self._http_served: Counter[str] = Counter()
         self._closed_by_transport: Counter[str] = Counter()
@@ -283,8 +324,12 @@ class InputServer:
 
     # ----------------------------------------------------------------------------------------- HTTP + handshake
 
-    def _token_ok(self, token: str | None) -> bool:
+    def _token_ok(self, token: str | None, address: str = "") -> bool:
         if not isinstance(token, str) or not token:
+            return False
+        if not self._token_attempts.allow(address):
+            with self._lock:
+                self._refused["token_rate_limited"] += 1
             return False
         if self._token is not None:
             return hmac.compare_digest(token.encode("utf-8", "surrogatepass"), self._token.encode())
@@ -316,13 +361,30 @@ class InputServer:
         route = parts.path
         if route in STATIC_ROUTES:
             return self._serve_static(STATIC_ROUTES[route], request)
+        if route == "/open" and self.open_redirect is not None:
+            return self._open(connection, parts.query)
         if route == "/favicon.ico":
             return Response(204, "No Content", Headers([("Content-Length", "0")]))
         if route != "/ws":
             return self._refuse(connection, 404, "not_found", "not found")
+        address = self._address(connection)
+        if self._handshakes is not None and not self._handshakes.allow(address):
+            return self._refuse(connection, 429, "handshake_rate", "too many connections, slow down")
+        if self.max_connections_per_address is not None:
+            with self._lock:
+                open_here = sum(1 for c in self._conns.values() if c.address == address)
+            if open_here >= self.max_connections_per_address:
+                return self._refuse(connection, 429, "connections_per_address", "too many connections")
         query = parse_qs(parts.query, max_num_fields=8)
+        link = (query.get("link") or [None])[0]
+        client = self.arbiter.client_for_link(link) if link else None
+        if client is not None and self.max_connections_per_client is not None:
+            with self._lock:
+                per_client = sum(1 for c in self._conns.values() if c.client_id == client)
+            if per_client >= self.max_connections_per_client:
+                return self._refuse(connection, 429, "connections_per_client", "too many connections")
         token = (query.get("token") or [None])[0]
-        if self._token_ok(token):
+        if self._token_ok(token, address):
             return None
         origins = request.headers.get_all("Origin")
         if not origins:
@@ -335,6 +397,33 @@ class InputServer:
         if self.origin_allowed(origins[0], host[0] if len(host) == 1 else None):
             return None
         return self._refuse(connection, 403, "bad_origin", "origin not allowed")
+
+    def _open(self, connection: ServerConnection, query_text: str) -> Response:
+        """``/open?token=…``: trade the launch token for a cookie and go to the console (see the module doc)."""
+        from http.cookies import SimpleCookie
+
+        query = parse_qs(query_text, max_num_fields=8)
+        token = (query.get("token") or [None])[0]
+        if not (self.arbiter.token_required and self._token_ok(token, self._address(connection))):
+            return self._refuse(connection, 403, "bad_open_token", "wrong or missing token")
+        jar = SimpleCookie()
+        jar[self.cookie_name] = token
+        jar[self.cookie_name]["httponly"] = True
+        jar[self.cookie_name]["samesite"] = "Strict"
+        jar[self.cookie_name]["path"] = "/"
+        headers = Headers([("Location", self.open_redirect), ("Set-Cookie", jar[self.cookie_name].OutputString()),
+                           ("Cache-Control", "no-store"), ("Referrer-Policy", "no-referrer"),
+                           ("Content-Length", "0"), ("Connection", "close")])
+        with self._lock:
+            self._http_served["open"] += 1
+        return Response(303, "See Other", headers)
+
+    @staticmethod
+    def _address(connection: ServerConnection) -> str:
+        try:
+            return str(connection.remote_address[0])
+        except (TypeError, IndexError, AttributeError):
+            return ""
 
     def _serve_static(self, name: str, request: Request) -> Response:
         path = self.static_dir / name
@@ -374,7 +463,10 @@ class InputServer:
         if client_id is None:
             client_id = f"page-{next(self._anon)}"
         origins = ws.request.headers.get_all("Origin")
-        conn = _Conn(client_id, origins[0] if origins else None, token)
+        conn = _Conn(client_id, origins[0] if origins else None, token,
+                     bucket=None if self.max_frame_rate is None else
+                     TokenBucket(self.max_frame_rate, self.frame_burst, self.arbiter.clock),
+                     address=self._address(ws))
         self.arbiter.connect(client_id)
         with self._lock:
             self._conns[id(ws)] = conn
@@ -382,7 +474,19 @@ class InputServer:
         try:
             await ws.send(json.dumps(self._config_message(conn)))
             status_task = asyncio.create_task(self._status_loop(ws, conn))
+            clock, bucket = self.arbiter.clock, conn.bucket
             async for message in ws:
+                if bucket is not None and not bucket.allow(now := clock()):  # over budget: dropped unparsed
+                    conn.dropped += 1
+                    if now - conn.window_start > 1.0:
+                        conn.window_start, conn.window_dropped = now, 0
+                    conn.window_dropped += 1
+                    if conn.window_dropped >= self.flood_close_after:
+                        with self._lock:
+                            self._closed_by_transport["flood"] += 1
+                        await ws.close(1008, "too many frames")
+                        break
+                    continue
                 reply = self._on_message(conn, message)
                 if reply is not None:
                     await ws.send(json.dumps(reply))
@@ -405,6 +509,7 @@ class InputServer:
             self.arbiter.disconnect(client_id)
             with self._lock:
                 self._conns.pop(id(ws), None)
+                self._dropped_closed += conn.dropped
 
     def _config_message(self, conn: _Conn) -> dict:
         g, k = self.gamepad_mapping, self.keyboard_mapping
@@ -454,6 +559,8 @@ class InputServer:
             self.arbiter.post_gamepad(cid, cmd, now=now, info={"id": frame.id, "mapping": frame.mapping})
         elif isinstance(frame, KeyboardFrame):
             self.arbiter.post_keyboard(cid, self.keyboard_mapping.apply(frame.keys), now=now)
+        elif isinstance(frame, HeartbeatFrame):
+            self.arbiter.heartbeat(cid, now=now)
         elif isinstance(frame, HelloFrame):
             if frame.token is not None:
                 conn.token = frame.token
@@ -486,12 +593,17 @@ class InputServer:
         now = self.arbiter.clock()
         with self._lock:
             conns = [{"client": c.client_id, "origin": c.origin, "frames": c.frames, "rejected": c.rejected,
+                      "dropped": c.dropped,
                       "rate_hz": c.rate_hz(now), "pad_id": c.pad_id, "pad_mapping": c.pad_mapping}
                      for c in self._conns.values()]
             refused, served, closed = dict(self._refused), dict(self._http_served), dict(self._closed_by_transport)
         return {"accepted": self.validator.accepted, "rejected": self.validator.rejected(),
+                "dropped_by_rate_limit": self._dropped_total(),
                 "refused_handshakes": refused, "http_served": served, "closed_by_transport": closed,
                 "connections": conns}
+
+    def _dropped_total(self) -> int:
+        return self._dropped_closed + sum(c.dropped for c in self._conns.values())
 
     def connections(self) -> list[dict]:
         """Per-connection info (client id, pad id, message rate [1/s]) for the panel."""

@@ -12,6 +12,7 @@ passed on. Accepted frame types (extra fields are rejected too)::
     {"type": "release_control"}
     {"type": "select_source",  "source": "sliders" | "gamepad" | "keyboard" | "spacemouse"}
     {"type": "stop"}
+    {"type": "heartbeat",      "seq": int (optional)}     the page is alive (>= 20 Hz, slider liveness)
 
 Ranges: every axis in ``[-1, 1]``, every button value in ``[0, 1]``, all finite (``NaN``/``Infinity`` literals
 and overflowing numbers such as ``1e999`` are rejected); ``seq`` in ``[0, 2**53]``; key strings are
@@ -114,8 +115,15 @@ class StopFrame:
     pass
 
 
+@dataclass(frozen=True)
+class HeartbeatFrame:
+    """The page's JavaScript is running (sent at >= 20 Hz whatever the devices do)."""
+
+    seq: int | None = None
+
+
 Frame = Union[HelloFrame, GamepadFrame, KeyboardFrame, TakeControlFrame, ReleaseControlFrame, SelectSourceFrame,
-              StopFrame]
+              StopFrame, HeartbeatFrame]
 
 
 class _NonFinite(Exception):
@@ -209,6 +217,7 @@ _FIELDS: dict[str, tuple[frozenset, frozenset]] = {  # type -> (required, option
     "release_control": (frozenset(), frozenset()),
     "select_source": (frozenset({"source"}), frozenset()),
     "stop": (frozenset(), frozenset()),
+    "heartbeat": (frozenset(), frozenset({"seq"})),
 }
 
 
@@ -281,6 +290,8 @@ def parse_frame(data: Any, max_bytes: int = MAX_FRAME_BYTES) -> Frame:
         return SelectSourceFrame(source=s)
     if t == "release_control":
         return ReleaseControlFrame()
+    if t == "heartbeat":
+        return HeartbeatFrame(seq=_seq(obj) if "seq" in obj else None)
     return StopFrame()
 
 
