@@ -111,3 +111,140 @@ class PageHeartbeat:
             pass
         for t in self._threads:
             t.join(2.0)
+
+
+# --- attack processes (run in a subprocess so that the attacker does not share the server's GIL) ------------
+def _viser_client(url: str):
+    import viser
+    import zstandard
+
+    ws = connect(url.replace("http://", "ws://"), subprotocols=[f"viser-v{viser.__version__}"], open_timeout=10,
+                 max_size=None)
+    ws.send(msgspec.msgpack.encode({
+        "type": "ViewerCameraMessage", "wxyz": [1.0, 0.0, 0.0, 0.0], "position": [2.0, -2.0, 1.5], "fov": 1.3,
+        "near": 0.01, "far": 100.0, "image_height": 800, "image_width": 1280, "look_at": [0.3, 0.0, 0.8],
+        "up_direction": [0.0, 0.0, 1.0]}))
+    return ws, zstandard.ZstdDecompressor()
+
+
+def _viser_button(url: str, label: str, timeout: float = 30.0):
+    """A new viser client and the uuid of its own ``label`` button (None if no panel came)."""
+    ws, dctx = _viser_client(url)
+    t_end = time.monotonic() + timeout
+    while time.monotonic() < t_end:
+        try:
+            raw = ws.recv(timeout=max(0.1, t_end - time.monotonic()))
+        except Exception:
+            return ws, None
+        if isinstance(raw, bytes):
+            for m in decode_window(raw, dctx):
+                props = m.get("props")
+                if isinstance(props, dict) and props.get("label") == label and m["type"] == "GuiButtonMessage":
+                    return ws, m["uuid"]
+    return ws, None
+
+
+def viser_flood(url: str, rate: float, seconds: float, clients: int, label: str = "Take control") -> dict:
+    """``clients`` viser clients each find their own ``label`` button and click it, ``rate`` clicks per second
+    in total, for ``seconds``; a client that is disconnected reconnects (as an attacker's script would).
+    Returns how many clicks were sent and how many reconnections it took."""
+    conns: list = [None] * clients
+    reconnects = 0
+
+    def open_one(i: int) -> bool:
+        ws, uuid = _viser_button(url, label)
+        if uuid is None:
+            ws.close()
+            return False
+        conns[i] = (ws, msgspec.msgpack.encode({"type": "GuiUpdateMessage", "uuid": uuid,
+                                                "updates": {"value": True}}))
+        threading.Thread(target=drain, args=(ws,), daemon=True).start()
+        return True
+
+    stop = threading.Event()
+
+    def drain(ws):
+        while not stop.is_set():
+            try:
+                ws.recv(timeout=0.2)
+            except TimeoutError:
+                continue
+            except Exception:
+                return
+
+    for i in range(clients):
+        if not open_one(i):
+            raise SystemExit(f"no {label!r} button")
+    print("ready", flush=True)
+    sent, batch = 0, max(1, int(rate * 0.01 / clients))
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < seconds:
+        for i in range(clients):
+            if conns[i] is None:
+                reconnects += 1
+                open_one(i)
+                continue
+            ws, msg = conns[i]
+            try:
+                for _ in range(batch):
+                    ws.send(msg)
+            except Exception:
+                conns[i] = None
+                continue
+            sent += batch
+        ahead = t0 + sent / rate - time.monotonic()
+        if ahead > 0:
+            time.sleep(ahead)
+    elapsed = time.monotonic() - t0
+    stop.set()
+    for c in conns:
+        if c is not None:
+            c[0].close()
+    return {"sent": sent, "seconds": elapsed, "rate": sent / elapsed, "reconnects": reconnects}
+
+
+def input_flood(hostport: str, rate: float, seconds: float, origin: str) -> dict:
+    """One websocket to the input server with a forged ``Origin``, ``rate`` gamepad frames per second; it
+    reconnects when closed, as an attacker would. Returns frames sent, connections made and refused."""
+    frame = json.dumps({"type": "gamepad", "seq": 0, "id": "x", "axes": [0.0] * 4, "buttons": [1.0] * 8})
+    sent = connects = refused = 0
+    print("ready", flush=True)
+    t0 = time.monotonic()
+    ws = None
+    while time.monotonic() - t0 < seconds:
+        if ws is None:
+            try:
+                ws = connect(f"ws://{hostport}/ws", origin=origin, open_timeout=5)
+                connects += 1
+            except Exception:
+                refused += 1
+                time.sleep(0.01)
+                continue
+        try:
+            for _ in range(max(1, int(rate * 0.005))):
+                ws.send(frame)
+                sent += 1
+        except Exception:
+            ws = None
+            continue
+        ahead = t0 + sent / rate - time.monotonic()
+        if ahead > 0:
+            time.sleep(ahead)
+    elapsed = time.monotonic() - t0
+    if ws is not None:
+        try:
+            ws.close()
+        except Exception:
+            pass
+    return {"sent": sent, "seconds": elapsed, "rate": sent / elapsed, "connects": connects, "refused": refused}
+
+
+if __name__ == "__main__":
+    import sys
+
+    kind, *args = sys.argv[1:]
+    if kind == "viser":
+        out = viser_flood(args[0], float(args[1]), float(args[2]), int(args[3]), *args[4:5])
+    else:
+        out = input_flood(args[0], float(args[1]), float(args[2]), args[3])
+    print(json.dumps(out), flush=True)

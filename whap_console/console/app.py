@@ -24,7 +24,10 @@ Under attack (issue 13):
   and application times (``loop.stop_log``, server clock).
 * **GUI floods**: every other GUI message passes a per-browser budget (:attr:`Console.gui_limiter`, 30/s,
   bursts of 60) and a viewer's driving message is refused before any work; refusals notify at most once a
-  second. Nothing a browser sends lands in viser's thread pool.
+  second. Nothing a browser sends lands in viser's thread pool. A client sending more than
+  ``GUI_KICK_PER_S`` GUI, camera or gizmo messages within one second (no person does; a slider drag is ~60/s)
+  is disconnected: viser decodes every message before any callback sees it, so a flood can only be bounded by
+  closing its connection. Panels are built at most ``PANEL_BUILDS`` per second (a reconnect flood).
 * **Origin**: a browser page whose ``Origin`` is not this console's own is disconnected at connect (a
   non-browser client without an Origin may view; it could forge any header anyway, so driving needs the token).
 * **Token** (``run_console`` makes a per-launch one unless ``--no-token``): printed as a link to the input
@@ -77,6 +80,8 @@ from whap_console.sim.simulation import Simulation
 COOKIE_NAME = "whap_token"
 SLIDER_TIMEOUT_S = 0.2  #: [s] the driver's page heartbeat may be silent this long before the sliders stop
 GUI_RATE = (30.0, 60.0)  #: GUI messages per second per browser, burst
+GUI_KICK_PER_S = 400  #: a browser sending more GUI/camera/gizmo messages than this within one second is cut off
+PANEL_BUILDS = (2.0, 6.0)  #: panels built per second (all browsers together), burst
 
 
 class RecordingPathError(ValueError):
@@ -165,6 +170,10 @@ class Console:
         self.arbiter = InputArbiter(token=self.token, auto_driver=self.token is None,
                                     slider_timeout_s=SLIDER_TIMEOUT_S)
         self.gui_limiter = KeyedLimiter(*GUI_RATE)
+        self.panel_builds = KeyedLimiter(*PANEL_BUILDS)
+        self._flood_window: dict[int, list] = {}  # client id -> [window start [s], messages]
+        self.kicked = 0
+        self.messages_counted = 0  #: GUI/camera/gizmo messages received from all clients
         self.origins_refused = 0
         self._sync_requested = threading.Event()
         self._jobs: queue.Queue = queue.Queue(maxsize=8)
@@ -276,6 +285,11 @@ class Console:
             self.loop.subscribe(self._on_snapshot)
             if self.record_path is not None:
                 self.start_recording(self.record_path)
+            import viser._messages as viser_messages
+
+            for cls in (viser_messages.GuiUpdateMessage, viser_messages.ViewerCameraMessage,
+                        viser_messages.TransformControlsUpdateMessage, viser_messages.GuiButtonHoldMessage):
+                self.server._websock_server.register_handler(cls, self._count_message)
             self.server.on_client_connect(self._on_connect)
             self.server.on_client_disconnect(self._on_disconnect)
             self._ui_thread = threading.Thread(target=self._ui_run, name="whap-console-ui", daemon=True)
@@ -353,10 +367,31 @@ class Console:
         Origin (not a browser) is let in to view."""
         return origin is None or origin.strip().rstrip("/").lower() in self.allowed_origins
 
-    def _disconnect_client(self, client_id: int, reason: str) -> None:
+    def _disconnect_client(self, client_id: int, reason: str, abort: bool = False) -> None:
+        """Close a viser client's websocket (code 1008), or with ``abort`` drop its TCP connection at once
+        (what it already sent is discarded unread: the only way to stop paying for a flood)."""
         conn = getattr(self.server._websock_server, "_live_connections", {}).get(client_id)
-        if conn is not None:
+        if conn is None:
+            return
+        if abort:
+            self.server._event_loop.call_soon_threadsafe(conn.transport.abort)
+        else:
             asyncio.run_coroutine_threadsafe(conn.close(1008, reason), self.server._event_loop)
+
+    def _count_message(self, client_id: int, message) -> None:
+        """viser's event loop, for every GUI/camera/gizmo message of every client (before any callback): cut
+        off a client that floods (see the module docstring)."""
+        now = time.monotonic()
+        self.messages_counted += 1
+        w = self._flood_window.get(client_id)
+        if w is None or now - w[0] > 1.0:
+            if w is None and len(self._flood_window) > 1024:
+                self._flood_window.clear()
+            w = self._flood_window[client_id] = [now, 0]
+        w[1] += 1
+        if w[1] == GUI_KICK_PER_S + 1:
+            self.kicked += 1
+            self._disconnect_client(client_id, "too many messages", abort=True)
 
     def _cookie_token(self, headers) -> str | None:
         """The launch token carried by the handshake's cookie, if it is the right one."""
@@ -381,6 +416,9 @@ class Console:
             self.origins_refused += 1
             self._disconnect_client(client.client_id, "origin not allowed")
             return
+        if not self.panel_builds.allow("all"):
+            self._disconnect_client(client.client_id, "too many connections, try again")  # browsers retry
+            return
         try:
             client.camera.up_direction = (0.0, 0.0, 1.0)
         except Exception:
@@ -394,6 +432,7 @@ class Console:
         self.sync_panels()
 
     def _on_disconnect(self, client) -> None:
+        self._flood_window.pop(client.client_id, None)
         with self._panels_lock:
             panel = self.panels.pop(client.client_id, None)
         if panel is not None:

@@ -272,6 +272,8 @@ class ClientPanel:
             self._zero_sliders()
 
         def take(event) -> None:
+            if self.is_driver:
+                return
             ok = arb.take_control(self.key, self.token_text.value or self.cookie_token)
             if ok:
                 self.notify("Driving", "You drive now. Switch “Enable motion” on to move.", "green")

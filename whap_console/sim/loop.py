@@ -228,6 +228,7 @@ class ControlLoop:
         self._subscribers: list[Callable[[Snapshot], None]] = []
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
+        self._wake = threading.Event()
         self._paused = threading.Event()
         self._latest: Snapshot | None = None
         self._lock = threading.Lock()
@@ -242,9 +243,10 @@ class ControlLoop:
         self._commands.put(command)
 
     def post_priority(self, command) -> None:
-        """Queue a command ahead of every ordinary one (STOP): applied first at the start of the next cycle,
-        before the rest of the queue, however long that is."""
+        """Queue a command ahead of every ordinary one (STOP) and wake the loop: it is applied at once (the
+        loop thread does not wait for its next period), before the rest of the queue, however long that is."""
         self._priority.put(command)
+        self._wake.set()
 
     def subscribe(self, fn: Callable[[Snapshot], None]) -> None:
         self._subscribers.append(fn)
@@ -273,11 +275,22 @@ class ControlLoop:
 
     def stop(self, timeout: float = 2.0) -> None:
         self._stop.set()
+        self._wake.set()
         if self._thread is not None:
             self._thread.join(timeout)
             self._thread = None
 
     # --- loop thread ---------------------------------------------------------------------------
+    def _sleep_until(self, t_next: float) -> None:
+        """Sleep until ``t_next`` (perf_counter [s]), applying priority commands (STOP) the moment they come."""
+        while not self._stop.is_set():
+            delay = t_next - time.perf_counter()
+            if delay <= 0:
+                return
+            if self._wake.wait(delay):
+                self._wake.clear()
+                self._drain(self._priority)
+
     def operator_twist(self) -> np.ndarray:
         """The twist of this cycle from the input source (the arbiter).
 
@@ -323,6 +336,7 @@ class ControlLoop:
     def drain_commands(self) -> None:
         """Apply the priority commands (STOP) first, then the ordinary queue, at most ``max_commands`` of them
         per cycle (a flood of commands cannot stall the loop; the rest wait for the next cycle)."""
+        self._wake.clear()
         self._drain(self._priority)
         self._drain(self._commands, self.max_commands)
 
@@ -363,7 +377,7 @@ class ControlLoop:
             next_t += self.period
             delay = next_t - time.perf_counter()
             if delay > 0:
-                self._stop.wait(delay)
+                self._sleep_until(next_t)
             else:
                 self.stats.overruns += 1
                 if delay < -5 * self.period:  # fell far behind: do not try to catch up in a burst

@@ -1,0 +1,118 @@
+"""Issue 13 item 1: the driver's STOP is not delayed by a flood of GUI messages from other browsers.
+
+A real console; the driver is a viser client over viser's wire protocol (plus its input page's heartbeat); the
+attackers are viser clients in a separate process (so they do not share the server's GIL) clicking their own
+"Take control" button 10,000 times a second in total. The STOP delay is measured on the server's clock: the
+control loop's time of applying the STOP minus the time the test sent it (the test runs in the server's
+process, so both are ``time.monotonic``) - an upper bound of the delay from the message's arrival.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from support import wait_for
+from test_console_server import ViserWire
+
+from whap_console.console.app import Console
+
+HERE = Path(__file__).resolve().parent
+FLOOD_RATE = 10_000.0  # GUI messages per second, from the attacking clients together
+STOP_TARGET_S = 0.200
+N_STOPS = 5
+
+
+def start_flood(kind: str, *args) -> subprocess.Popen:
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(HERE.parent), os.environ.get("PYTHONPATH", "")]))
+    p = subprocess.Popen([sys.executable, str(HERE / "console_wire.py"), kind, *map(str, args)],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    line = p.stdout.readline()
+    if line.strip() != "ready":
+        p.kill()
+        raise AssertionError(f"the flooder did not start: {line!r} {p.stderr.read()[-2000:]}")
+    return p
+
+
+def finish_flood(p: subprocess.Popen, timeout: float = 60.0) -> dict:
+    out, err = p.communicate(timeout=timeout)
+    lines = [ln for ln in out.splitlines() if ln.startswith("{")]
+    assert lines, f"flooder failed: {err[-2000:]}"
+    return json.loads(lines[-1])
+
+
+def drive(c: Console, w: ViserWire, token: str | None) -> list[str]:
+    """Make ``w`` the driver (with the token if any), sliders vy = 0.5, motion on; returns the slider uuids."""
+    if token is not None:
+        w.set_value(w.find_gui("Token", "GuiTextMessage"), token)
+        wait_for(lambda: c.panels[0].token_text.value == token, 10, "the token text")
+        w.click(w.find_gui("Take control", "GuiButtonMessage"))
+    wait_for(lambda: c.arbiter.driver == "viser-0", 10, "the driver")
+    sliders = [w.find_gui(lbl, "GuiSliderMessage") for lbl in ("vx", "vy", "vz", "ωx", "ωy", "ωz")]
+    w.set_value(w.find_gui("Enable motion", "GuiCheckboxMessage"), True)
+    wait_for(lambda: c.loop.operator.enabled, 10, "motion enabled")
+    w.set_value(sliders[1], 0.5)
+    wait_for(lambda: c.arbiter.current().status == "driving" and c.arbiter.current().twist_fraction[1] > 0.4, 10,
+             "driving")
+    return sliders
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("token, label", [(None, "Zero sliders"), ("s3cret-token", "Take control")])
+def test_stop_within_200ms_under_a_gui_flood(token, label):
+    """Without a token anyone may take control (by design), so the viewers flood a driver-only button there;
+    with a token they flood "Take control" (the attack of the issue)."""
+    c = Console(port=0, token=token).start()
+    flood = None
+    try:
+        w = ViserWire(c.url)
+        sliders = drive(c, w, token)
+        flood = start_flood("viser", c.url, FLOOD_RATE, 6.0, 2, label)
+        n0 = c.messages_counted
+        # the flood is under way when thousands of the attackers' messages arrived
+        wait_for(lambda: c.messages_counted - n0 > 2000, 20, "the flood to reach the server")
+        t_flood = time.monotonic()
+        n1, kicked1 = c.messages_counted, c.kicked
+        delays = []
+        stop_btn = w.find_gui("STOP", "GuiButtonMessage")
+        for k in range(N_STOPS):
+            n_before = len(c.loop.stop_log)
+            t_send = time.monotonic()
+            w.click(stop_btn)
+            entry = wait_for(lambda: next((e for e in c.loop.stop_log[n_before:] if e[2] == "viser-0"), None), 10,
+                             "the STOP to reach the loop")
+            received, applied, _ = entry
+            delays.append((applied - t_send, applied - received))
+            assert c.arbiter.current().status == "stopped"
+            q_stop = c.loop.latest().q.copy()
+            time.sleep(0.1)
+            assert np.allclose(c.loop.latest().q, q_stop, atol=1e-9), "the arm moved after STOP"
+            if k < N_STOPS - 1:  # resume for the next STOP: a fresh slider value
+                w.set_value(sliders[1], 0.3 + 0.05 * k)
+                wait_for(lambda: c.arbiter.current().status == "driving", 10, "driving again")
+        seen = c.messages_counted - n1
+        window = time.monotonic() - t_flood
+        kicked = c.kicked - kicked1
+        result = finish_flood(flood)
+        flood = None
+        print(f"\ntoken={token!r}, flooding {label!r}: STOP delay send->applied {[round(d[0] * 1000, 1) for d in delays]} ms, "
+              f"receipt->applied {[round(d[1] * 1000, 1) for d in delays]} ms; flood sent {result['rate']:.0f}/s, "
+              f"received by the server {seen / window:.0f}/s, {kicked} disconnections of flooders, "
+              f"{result['reconnects']} reconnections; loop {c.loop.stats.rate_hz:.0f} Hz")
+        assert max(d[0] for d in delays) <= STOP_TARGET_S, delays
+        assert seen > 1000, "the flood did not reach the server during the STOPs"
+        assert kicked >= 1, "the flooders were never cut off"
+        assert c.arbiter.driver == "viser-0"  # the attackers never took control
+        w.close()
+        assert not c.loop.errors, c.loop.errors
+    finally:
+        if flood is not None:
+            flood.kill()
+            flood.communicate()
+        c.stop()
