@@ -3,9 +3,11 @@
 // Every SEND_MS (about 100 Hz) it sends, over ws://<this host:port>/ws:
 //   {"type":"gamepad","seq","id","mapping","axes":[<=16],"buttons":[<=32]}  while a pad is connected
 //   {"type":"keyboard","seq","keys":[codes]}                               while this page has focus
-// and every BEAT_MS (50 Hz), whatever the devices do:
+// and, from the heartbeat worker (heartbeat.js, its own thread and websocket) at 50 Hz whatever the devices do:
 //   {"type":"heartbeat","seq"}   the page is alive: the console's sliders count only while the driver's page
-//                                 beats (a frozen browser, a sleeping laptop: silence > 200 ms stops the arm)
+//                                 beats (a frozen browser, a sleeping laptop: silence > 200 ms stops the arm).
+// This page pings the worker every PING_MS; the worker stops beating when the pings stop for 1 s (a hung page).
+// Without Worker support the page beats itself every BEAT_MS.
 // Frames are sent even when nothing changed: the server's watchdog (100 ms, server clock) treats silence as
 // "input lost". When the pad disconnects or the page loses focus the corresponding stream simply stops.
 // The deadman (pad button from the server's config, or Shift/Space) must be held for any motion; the server
@@ -15,6 +17,7 @@
 
   const SEND_MS = 10;               // ~100 Hz: stays above the required 50 Hz even when timers are throttled
   const BEAT_MS = 20;               // 50 Hz heartbeat (the server needs >= 20 Hz: its timeout is 200 ms)
+  const PING_MS = 100;              // page -> heartbeat worker
   const MAX_BUFFERED = 8192;        // bytes queued in the socket: above this, drop frames instead of queueing stale ones
   const params = new URLSearchParams(location.search);
   const token = params.get("token");
@@ -23,7 +26,7 @@
 
   const st = {
     ws: null, connected: false, config: null, status: null, role: "viewer",
-    seq: 0, keys: new Set(), running: true, timer: null, beatTimer: null, beats: 0, reconnectMs: 250,
+    seq: 0, keys: new Set(), running: true, timer: null, beatTimer: null, beats: 0, worker: null, reconnectMs: 250,
     sentTimes: [], sent: 0, pad: null, lastError: "",
   };
   const $ = (id) => document.getElementById(id);
@@ -123,21 +126,34 @@
     draw();
   }
 
-  function beat() {
+  function beat() {                 // fallback without a worker
     if (!st.running || !st.config) return;
     if (send({ type: "heartbeat", seq: st.seq++ })) st.beats++;
+  }
+
+  function startWorker() {
+    if (st.worker !== null) { st.worker.postMessage({ start: true }); return true; }
+    if (typeof Worker === "undefined") return false;
+    try { st.worker = new Worker("heartbeat.js"); } catch (e) { return false; }
+    st.worker.onmessage = (e) => { if (e.data && e.data.beats) st.beats = e.data.beats; };
+    st.worker.postMessage({ url: wsUrl() });
+    return true;
   }
 
   function startLoop() {
     st.running = true;
     if (st.timer === null) st.timer = setInterval(tick, SEND_MS);
-    if (st.beatTimer === null) st.beatTimer = setInterval(beat, BEAT_MS);
+    if (st.beatTimer === null) {
+      st.beatTimer = startWorker() ? setInterval(() => st.worker.postMessage(0), PING_MS)
+                                   : setInterval(beat, BEAT_MS);
+    }
   }
 
   function stopLoop() {
     st.running = false;
     if (st.timer !== null) { clearInterval(st.timer); st.timer = null; }
     if (st.beatTimer !== null) { clearInterval(st.beatTimer); st.beatTimer = null; }
+    if (st.worker !== null) st.worker.postMessage({ stop: true });
     st.keys.clear();
     draw();
   }

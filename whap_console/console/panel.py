@@ -153,8 +153,14 @@ class ClientPanel:
             self.release_btn = gui.add_button("Release control", hint="Stop driving; nobody drives then.")
             self.source_dd = gui.add_dropdown("Input source", ("sliders", "gamepad", "keyboard", "spacemouse"),
                                               initial_value=app.arbiter.active_source)
+            # the embedded input page stays mounted (viser unmounts a collapsed folder's content): its heartbeat
+            # worker is what keeps the sliders alive (collapsing "Control" stops the sliders: fail-safe)
+            self.input_html = gui.add_html(app.input_iframe_html(self.link))
             with gui.add_folder("Gamepad / keyboard page", expand_by_default=False):
-                self.input_html = gui.add_html(app.input_iframe_html(self.link))
+                gui.add_markdown("The page above streams a gamepad (hold the deadman button) or the keyboard "
+                                 "(click into it, hold Shift or Space + W/S A/D E/Q, I/K J/L O/U) once its source "
+                                 "is selected; it also proves this browser is alive: the sliders stop 0.2 s "
+                                 "after it falls silent (a frozen browser, a sleeping laptop, a lost network).")
 
         with gui.add_folder("Motion", order=3):
             self.enable_cb = gui.add_checkbox("Enable motion", op.enabled,

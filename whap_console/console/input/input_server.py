@@ -2,7 +2,8 @@
 
 One ``websockets`` (asyncio) server on its own port and in its own thread:
 
-* ``GET /`` (= ``/input.html``), ``/input.js``, ``/input.css``: the input page from ``static/``
+* ``GET /`` (= ``/input.html``), ``/input.js``, ``/input.css``, ``/heartbeat.js`` (its heartbeat worker): the
+  input page from ``static/``
   (:data:`whap_console.core.paths.STATIC_DIR`). Nothing else is served.
 * ``GET /open?token=<secret>`` (when ``open_redirect`` is set, i.e. under the console): the link the console
   prints, as Jupyter does. With the right token it answers ``303 See Other`` to the console's page with an
@@ -78,7 +79,8 @@ from whap_console.io.mapping import GamepadMapping, KeyboardMapping, default_key
 
 log = logging.getLogger("whap_console.console.input.server")
 
-STATIC_ROUTES = {"/": "input.html", "/input.html": "input.html", "/input.js": "input.js", "/input.css": "input.css"}
+STATIC_ROUTES = {"/": "input.html", "/input.html": "input.html", "/input.js": "input.js", "/input.css": "input.css",
+                 "/heartbeat.js": "heartbeat.js"}
 _CONTENT_TYPES = {".html": "text/html; charset=utf-8", ".js": "text/javascript; charset=utf-8",
                   ".css": "text/css; charset=utf-8"}
 _WILDCARD_HOSTS = ("", "0.0.0.0", "::", "[::]")
