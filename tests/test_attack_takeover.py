@@ -1,0 +1,83 @@
+"""Issue 13 item 4: a takeover does not inherit Enable motion.
+
+The driver (a viser browser) has Enable motion on; a client of the input page alone takes control, selects
+the keyboard and holds the deadman + a jog key at 100 Hz from the first frame on. Before the fix the console
+turned motion off only at its next 0.25 s UI check and the arm moved up to 7 degrees in 3 of 5 trials; now the
+loop switches motion off in the very cycle that sees the new driver, so not one step moves.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+
+import numpy as np
+from support import wait_for
+from test_console_server import ViserWire
+from websockets.sync.client import connect
+
+from whap_console.console.app import Console
+
+TRIALS = 5
+
+
+def test_takeover_by_an_input_page_never_moves_the_arm():
+    c = Console(port=0).start()
+    steps: list[tuple[float, float, str]] = []  # (server time [s], |q̇ applied|, the input's status this step)
+    c.loop.subscribe(lambda s: steps.append((time.monotonic(), float(np.linalg.norm(s.qd_applied)),
+                                             c.loop.operator.input_status)))
+    try:
+        w = ViserWire(c.url)
+        wait_for(lambda: c.arbiter.driver == "viser-0", 10, "the first browser to drive")
+        enable = w.find_gui("Enable motion", "GuiCheckboxMessage")
+        take = w.find_gui("Take control", "GuiButtonMessage")
+        hostport = f"127.0.0.1:{c.input_server.port}"
+        moved = []
+        for trial in range(TRIALS):
+            # the browser drives with Enable motion on
+            if c.arbiter.driver != "viser-0":
+                w.click(take)
+                wait_for(lambda: c.arbiter.driver == "viser-0", 10, "the browser to take control back")
+            w.set_value(enable, False)
+            w.set_value(enable, True)
+            wait_for(lambda: c.loop.operator.enabled, 10, "motion enabled by the driver")
+            epoch = c.arbiter.current().driver_epoch
+            # the attacker: the input page alone, keyboard source, deadman + W held from its first frame
+            with connect(f"ws://{hostport}/ws", origin=f"http://{hostport}", open_timeout=10) as ws:
+                stop = threading.Event()
+
+                def stream(ws=ws, stop=stop):
+                    seq = 0
+                    released = True
+                    while not stop.is_set():
+                        keys = [] if released else ["ShiftLeft", "KeyW"]
+                        released = False  # one released frame, then held: a deadman press edge
+                        ws.send(json.dumps({"type": "keyboard", "seq": seq, "keys": keys}))
+                        seq += 1
+                        time.sleep(0.01)
+
+                ws.send(json.dumps({"type": "take_control"}))
+                ws.send(json.dumps({"type": "select_source", "source": "keyboard"}))
+                th = threading.Thread(target=stream, daemon=True)
+                th.start()
+                wait_for(lambda: c.arbiter.current().driver_epoch != epoch, 10, "the takeover")
+                t_take = time.monotonic()
+                # the attacker's twist is live at the arbiter ("driving"): only Enable motion can hold the arm
+                wait_for(lambda: any(s[2] == "driving" for s in steps if s[0] >= t_take), 10,
+                         "the attacker's deadman to be armed")
+                wait_for(lambda: steps[-1][0] > t_take + 0.3, 10, "steps after the takeover")
+                stop.set()
+                th.join(2.0)
+                after = [s[1] for s in steps if s[0] >= t_take - 0.05]
+                moved.append(max(after))
+                assert not c.loop.operator.enabled, "the new driver inherited Enable motion"
+            c.arbiter.set_active_source("sliders")
+        print(f"\ntakeovers: max |q̇| after each takeover {moved}; "
+              f"motion switched off by the loop {c.loop.takeovers_disabled} times")
+        assert max(moved) == 0.0, moved
+        assert c.loop.takeovers_disabled >= TRIALS
+        w.close()
+        assert not c.loop.errors, c.loop.errors
+    finally:
+        c.stop()
