@@ -206,7 +206,8 @@ def viser_flood(url: str, rate: float, seconds: float, clients: int, label: str 
 def input_flood(hostport: str, rate: float, seconds: float, origin: str) -> dict:
     """One websocket to the input server with a forged ``Origin``, ``rate`` gamepad frames per second; it
     reconnects when closed, as an attacker would. Returns frames sent, connections made and refused."""
-    frame = json.dumps({"type": "gamepad", "seq": 0, "id": "x", "axes": [0.0] * 4, "buttons": [1.0] * 8})
+    # valid frames without the stop button (anyone's stop press stops the arm, by design: stopping is safe)
+    frame = json.dumps({"type": "gamepad", "seq": 0, "id": "x", "axes": [0.5] * 4, "buttons": [0.0] * 8})
     sent = connects = refused = 0
     print("ready", flush=True)
     t0 = time.monotonic()
