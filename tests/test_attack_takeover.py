@@ -41,7 +41,9 @@ def test_takeover_by_an_input_page_never_moves_the_arm():
                 wait_for(lambda: c.arbiter.driver == "viser-0", 10, "the browser to take control back")
             w.set_value(enable, False)
             w.set_value(enable, True)
-            wait_for(lambda: c.loop.operator.enabled, 10, "motion enabled by the driver")
+            ok = wait_for(lambda: c.loop.operator.enabled, 10)
+            assert ok, (f"motion not enabled by the driver: stale enables {c.loop.stale_enables}, "
+                        f"{c.arbiter.stats()}, handle {c.panels[0].enable_cb.value}, errors {c.errors}")
             epoch = c.arbiter.current().driver_epoch
             # the attacker: the input page alone, keyboard source, deadman + W held from its first frame
             with connect(f"ws://{hostport}/ws", origin=f"http://{hostport}", open_timeout=10) as ws:

@@ -174,6 +174,7 @@ class Console:
         self._flood_window: dict[int, list] = {}  # client id -> [window start [s], messages]
         self.kicked = 0
         self.messages_counted = 0  #: GUI/camera/gizmo messages received from all clients
+        self.gui_edits: dict[str, float] = {}  #: GUI element uuid -> time [s] of the driver's last edit
         self.origins_refused = 0
         self._sync_requested = threading.Event()
         self._jobs: queue.Queue = queue.Queue(maxsize=8)
@@ -383,6 +384,13 @@ class Console:
         off a client that floods (see the module docstring)."""
         now = time.monotonic()
         self.messages_counted += 1
+        uuid = getattr(message, "uuid", None)
+        if uuid is not None and type(message).__name__ == "GuiUpdateMessage" \
+                and self.arbiter.is_driver(self.arbiter_key(client_id)):
+            # the driver's edit, marked before viser applies it: the UI thread's mirror leaves it alone
+            if len(self.gui_edits) > 4096:
+                self.gui_edits.clear()
+            self.gui_edits[uuid] = now
         w = self._flood_window.get(client_id)
         if w is None or now - w[0] > 1.0:
             if w is None and len(self._flood_window) > 1024:
@@ -424,11 +432,9 @@ class Console:
         except Exception:
             pass
         cookie_token = self._cookie_token(headers)
-        panel = ClientPanel(self, client, cookie_token=cookie_token)
+        panel = ClientPanel(self, client, cookie_token=cookie_token)  # lists itself in self.panels
         if cookie_token is not None and self.arbiter.driver is None:
             self.arbiter.take_control(panel.key, cookie_token)  # the browser that opened the printed link drives
-        with self._panels_lock:
-            self.panels[client.client_id] = panel
         self.sync_panels()
 
     def _on_disconnect(self, client) -> None:

@@ -71,6 +71,8 @@ class ClientPanel:
         self.client = client
         self.client_id = client.client_id
         self.key = app.arbiter_key(client.client_id)
+        with app._panels_lock:  # listed (not yet ready) before the arbiter knows the client
+            app.panels[self.client_id] = self
         self.link = app.arbiter.connect(self.key)
         self.ready = False
         self.removed = False
@@ -85,6 +87,8 @@ class ClientPanel:
             self.build()
         except BaseException:
             app.arbiter.disconnect(self.key)
+            with app._panels_lock:
+                app.panels.pop(self.client_id, None)
             raise
         self.ready = True
         self.sync(force=True)
@@ -104,8 +108,16 @@ class ClientPanel:
         self._touched[id(handle)] = time.monotonic()
 
     def _recently_edited(self, handle) -> bool:
+        """Edited by the driver within ``EDIT_GRACE_S``: by our callback (:meth:`_touch`) or, marked before
+        viser applies the value (so the UI thread's mirror can never overwrite an edit in flight), by
+        :meth:`Console._count_message` (viser keeps an element's uuid in ``handle._impl.uuid``)."""
+        now = time.monotonic()
         t = self._touched.get(id(handle))
-        return t is not None and time.monotonic() - t < EDIT_GRACE_S
+        if t is not None and now - t < EDIT_GRACE_S:
+            return True
+        impl = getattr(handle, "_impl", None)
+        t = self.app.gui_edits.get(getattr(impl, "uuid", None))
+        return t is not None and now - t < EDIT_GRACE_S
 
     def _driver_only(self, event) -> bool:
         if not self._from_user(event):
@@ -302,7 +314,8 @@ class ClientPanel:
             self._zero_sliders()
 
         on(self.source_dd.on_update, source)
-        on(self.enable_cb.on_update, lambda e: loop.post(SetEnabled(bool(self.enable_cb.value))))
+        on(self.enable_cb.on_update, lambda e: loop.post(SetEnabled(bool(self.enable_cb.value),
+                                                                    driver_epoch=arb.current().driver_epoch)))
 
         def frame(event) -> None:
             arb.set_frame(self.frame_dd.value, self.key)

@@ -48,9 +48,20 @@ class OperatorState:
 # --- commands ------------------------------------------------------------------------------------
 @dataclass
 class SetEnabled:
+    """Enable motion on or off. ``driver_epoch``: the input source's driver epoch when the driver asked (see
+    :meth:`ControlLoop.operator_twist`); switching on is ignored when the driver changed since then (an old
+    driver's late "on" is never inherited by the new one), and a takeover not yet seen by the loop is applied
+    first (a new driver's "on" right after its takeover is kept)."""
+
     enabled: bool
+    driver_epoch: int | None = None
 
     def apply(self, loop: ControlLoop) -> None:
+        if self.enabled and self.driver_epoch is not None:
+            loop.observe_driver_epoch(loop.input_driver_epoch())
+            if self.driver_epoch != loop._driver_epoch:
+                loop.stale_enables += 1
+                return
         loop.operator.enabled = bool(self.enabled)
 
 
@@ -225,6 +236,7 @@ class ControlLoop:
         self._driver_epoch = None
         self.stop_log: list[tuple[float | None, float, str]] = []  #: (received [s], applied [s], source)
         self.takeovers_disabled = 0  #: times a driver change switched Enable motion off
+        self.stale_enables = 0  #: "Enable motion on" requests dropped because the driver changed since
         self._subscribers: list[Callable[[Snapshot], None]] = []
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
@@ -306,18 +318,26 @@ class ControlLoop:
             if current is not None:
                 out = current(time.monotonic())
                 fraction_in, status = out.twist_fraction, out.status
-                epoch = getattr(out, "driver_epoch", None)
-                if epoch != self._driver_epoch:
-                    if self._driver_epoch is not None and self.operator.enabled:
-                        self.operator.enabled = False
-                        self.takeovers_disabled += 1
-                    self._driver_epoch = epoch
+                self.observe_driver_epoch(getattr(out, "driver_epoch", None))
             else:
                 fraction_in, status = self.input.current_twist_fraction(time.monotonic())
             if status != "sliders":
                 fraction = fraction_in
         self.operator.input_status = status
         return self.operator.twist(fraction)
+
+    def observe_driver_epoch(self, epoch) -> None:
+        """The takeover rule: a driver epoch other than the last one seen switches Enable motion off."""
+        if epoch != self._driver_epoch:
+            if self._driver_epoch is not None and self.operator.enabled:
+                self.operator.enabled = False
+                self.takeovers_disabled += 1
+            self._driver_epoch = epoch
+
+    def input_driver_epoch(self):
+        """The input source's driver epoch now (None without one)."""
+        current = getattr(self.input, "current", None)
+        return None if current is None else getattr(current(time.monotonic()), "driver_epoch", None)
 
     def _drain(self, q: queue.SimpleQueue, limit: int | None = None) -> None:
         n = 0
