@@ -12,7 +12,7 @@ const PAGE_MS = 1000;
 let url = null, ws = null, seq = 0, lastPing = 0, stopped = false, beats = 0;
 
 function open() {
-  if (stopped || url === null) return;
+  if (url === null) return;
   try { ws = new WebSocket(url); } catch (e) { ws = null; setTimeout(open, 500); return; }
   ws.onmessage = () => {};
   ws.onclose = () => { ws = null; setTimeout(open, 500); };
@@ -22,7 +22,8 @@ function open() {
 onmessage = (e) => {
   const m = e.data || {};
   if (m.url && url === null) { url = m.url; open(); }
-  if (m.stop) { stopped = true; if (ws) ws.close(); }
+  // stop: silence with the socket left open (closing one of the driver's connections resets its streams)
+  if (m.stop) stopped = true;
   if (m.start) { stopped = false; if (!ws) open(); }
   lastPing = performance.now();
 };

@@ -104,6 +104,8 @@ def test_console_in_chromium():
 
                 # --- motion on (checkbox by its label), then the vy slider with the mouse -----------------------
                 _set_checkbox(enable, lambda: c.loop.operator.enabled, True)
+                # the sliders count once this browser's embedded input page beats (issue 13 item 2)
+                wait_for(lambda: c.arbiter.current().input_alive, 60, "the embedded input page's heartbeat")
                 q0 = c.loop.latest().q.copy()
                 slider = labelled(page, "vy")
                 thumb = slider.locator('[role="slider"]')

@@ -22,9 +22,10 @@ Under attack (issue 13):
 * **STOP** runs first on viser's event loop, unconditionally: the arbiter's stop at once, then a priority
   command the loop applies ahead of its queue (:meth:`ControlLoop.post_priority`); the loop logs the receipt
   and application times (``loop.stop_log``, server clock).
-* **GUI floods**: every other GUI message passes a per-browser budget (:attr:`Console.gui_limiter`, 30/s,
-  bursts of 60) and a viewer's driving message is refused before any work; refusals notify at most once a
-  second. Nothing a browser sends lands in viser's thread pool. A client sending more than
+* **GUI floods**: every other GUI message passes a per-browser budget (:attr:`Console.gui_limiter`, 100/s,
+  bursts of 200; beyond it a value update is applied later by the UI thread with the element's latest value,
+  a click is dropped) and a viewer's driving message is refused before any work; refusals notify at most once
+  a second. Nothing a browser sends lands in viser's thread pool. A client sending more than
   ``GUI_KICK_PER_S`` GUI, camera or gizmo messages within one second (no person does; a slider drag is ~60/s)
   is disconnected: viser decodes every message before any callback sees it, so a flood can only be bounded by
   closing its connection. Panels are built at most ``PANEL_BUILDS`` per second (a reconnect flood).
@@ -79,7 +80,7 @@ from whap_console.sim.simulation import Simulation
 
 COOKIE_NAME = "whap_token"
 SLIDER_TIMEOUT_S = 0.2  #: [s] the driver's page heartbeat may be silent this long before the sliders stop
-GUI_RATE = (30.0, 60.0)  #: GUI messages per second per browser, burst
+GUI_RATE = (100.0, 200.0)  #: GUI messages per second per browser, burst (a slider drag sends ~60/s)
 GUI_KICK_PER_S = 400  #: a browser sending more GUI/camera/gizmo messages than this within one second is cut off
 PANEL_BUILDS = (2.0, 6.0)  #: panels built per second (all browsers together), burst
 
@@ -479,6 +480,7 @@ class Console:
         loop's own takeover rule)."""
         for p in self._panel_list():
             try:
+                p.flush_pending()
                 p.sync()
             except Exception as exc:  # a browser that just left
                 self._error(f"panel sync: {exc}")
@@ -846,8 +848,11 @@ class Console:
                 kind = f[1] if len(f) > 1 else "fault"
                 items.append(f"{name} ({kind}{', BYPASSED' if len(f) > 2 and f[2] else ''})")
             warn.append("sensor fault " + ", ".join(items))
-        if status in ("input lost", "rearm deadman"):
-            warn.append(f"input: {status}")
+        if status in ("input lost", "rearm deadman", "rearm sliders", "no input"):
+            hint = {"rearm sliders": " (move a slider to resume)", "rearm deadman": " (release and press the deadman)"}
+            if self.arbiter.active_source == "sliders" and status in ("input lost", "no input"):
+                hint[status] = " (the driver's embedded input page is silent: the sliders wait for its heartbeat)"
+            warn.append(f"input: {status}{hint.get(status, '')}")
         if np.isfinite(clr) and clr <= self.calibration.d_min:
             warn.append(f"clearance below d_min ({self.calibration.d_min * 1000:.0f} mm)")
         if self.loop.errors:

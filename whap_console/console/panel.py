@@ -68,6 +68,7 @@ class ClientPanel:
         self._stop_bucket = TokenBucket(20.0, 20.0)  # STOP posts to the loop (arbiter stops are never limited)
         self._last_refusal = 0.0
         self._force_sync = False
+        self._pending: dict[int, tuple] = {}  # value updates deferred by the GUI budget
         self.client = client
         self.client_id = client.client_id
         self.key = app.arbiter_key(client.client_id)
@@ -165,14 +166,6 @@ class ClientPanel:
             self.release_btn = gui.add_button("Release control", hint="Stop driving; nobody drives then.")
             self.source_dd = gui.add_dropdown("Input source", ("sliders", "gamepad", "keyboard", "spacemouse"),
                                               initial_value=app.arbiter.active_source)
-            # the embedded input page stays mounted (viser unmounts a collapsed folder's content): its heartbeat
-            # worker is what keeps the sliders alive (collapsing "Control" stops the sliders: fail-safe)
-            self.input_html = gui.add_html(app.input_iframe_html(self.link))
-            with gui.add_folder("Gamepad / keyboard page", expand_by_default=False):
-                gui.add_markdown("The page above streams a gamepad (hold the deadman button) or the keyboard "
-                                 "(click into it, hold Shift or Space + W/S A/D E/Q, I/K J/L O/U) once its source "
-                                 "is selected; it also proves this browser is alive: the sliders stop 0.2 s "
-                                 "after it falls silent (a frozen browser, a sleeping laptop, a lost network).")
 
         with gui.add_folder("Motion", order=3):
             self.enable_cb = gui.add_checkbox("Enable motion", op.enabled,
@@ -232,6 +225,15 @@ class ClientPanel:
                 self.replay_exit_btn = gui.add_button("Back to live")
                 self.record_controls = (self.record_btn, self.replay_load_btn, self.replay_play_cb,
                                         self.replay_slider, self.replay_exit_btn)
+
+        # The embedded input page, at the end of the panel and outside any folder: viser unmounts a collapsed
+        # folder's content, and the page's heartbeat worker is what keeps the sliders alive.
+        with gui.add_folder("Gamepad / keyboard page", order=9, expand_by_default=False):
+            gui.add_markdown("The page below streams a gamepad (hold the deadman button) or the keyboard (click "
+                             "into it, hold Shift or Space + W/S A/D E/Q, I/K J/L O/U) once its source is "
+                             "selected. It also proves this browser is alive: the sliders stop 0.2 s after it "
+                             "falls silent (a frozen browser, a sleeping laptop, a lost network).")
+        self.input_html = gui.add_html(app.input_iframe_html(self.link), order=10)
 
         self.plot_panel_handle = None
         try:
@@ -422,15 +424,36 @@ class ClientPanel:
             if not self._from_user(event):
                 return
             if not self.app.gui_limiter.allow(self.client_id):
+                # over budget: dropped now; a value (not a click) is applied later by the UI thread with
+                # whatever the element holds then, so the latest slider position is never lost
+                if not getattr(event.target, "_impl", None) or not event.target._impl.is_button:
+                    self._pending[id(event.target)] = (fn, event, driver_only)
+                    self.app.request_sync()
                 return
             if driver_only and not self._driver_only(event):
                 return
+            self._pending.pop(id(event.target), None)
             try:
                 fn(event)
             except Exception as exc:
                 self.app._error(f"gui callback: {type(exc).__name__}: {exc}")
 
         register(cb)
+
+    def flush_pending(self) -> None:
+        """UI thread: apply the value updates the GUI budget deferred (the element's current value)."""
+        while self._pending:
+            try:
+                key = next(iter(self._pending))
+                fn, event, driver_only = self._pending.pop(key)
+            except (StopIteration, KeyError, RuntimeError):
+                return
+            if driver_only and not self.is_driver:
+                continue
+            try:
+                fn(event)
+            except Exception as exc:
+                self.app._error(f"gui callback: {type(exc).__name__}: {exc}")
 
     def _zero_sliders(self) -> None:
         for s in self.sliders:
