@@ -4,8 +4,8 @@ Threads (all stopped and joined by :meth:`Console.stop`):
 
 * ``whap-control-loop`` (:class:`~whap_console.sim.loop.ControlLoop`) — owns the simulation, steps it at the
   control rate (100 Hz default). Its snapshot subscriber here is cheap: it copies the plotted signals into ring
-  buffers (:class:`~.plots.PlotHistory`), keeps the scene events, feeds the recorder and keeps the
-  simulation's twist frame equal to the arbiter's (a gamepad button may toggle it).
+  buffers (:class:`~.plots.PlotHistory`), keeps the scene events and feeds the recorder (the loop itself applies
+  the arbiter's twist frame: one owner).
 * ``whap-console-ui`` — the UI thread: at ``scene_hz`` (40 Hz) it reads ``loop.latest()`` and updates the 3-D
   scene inside ``server.atomic()`` (link poses from pinocchio, 49 sensor colours; ~0.25 ms), applies scene
   events (obstacles), and at ``plot_hz`` (10 Hz) refreshes the plots and the status text of every browser.
@@ -75,7 +75,7 @@ from whap_console.console.scene import SceneView
 from whap_console.core.obstacles import Obstacle
 from whap_console.core.robot_model import RobotModel
 from whap_console.core.rotations import rotation_from_wxyz
-from whap_console.sim.loop import Call, ControlLoop, SetEnabled, SetFrame, UpdateObstacle
+from whap_console.sim.loop import Call, ControlLoop, SetEnabled, UpdateObstacle
 from whap_console.sim.simulation import Simulation
 
 COOKIE_NAME = "whap_token"
@@ -180,7 +180,8 @@ class Console:
         self._sync_requested = threading.Event()
         self._jobs: queue.Queue = queue.Queue(maxsize=8)
         self._jobs_thread: threading.Thread | None = None
-        self.arbiter.set_frame(self.sim.config.twist_frame)
+        self.arbiter.set_frame(self.sim.config.twist_frame)  # from now on the arbiter owns the frame
+        self.initial_strategy = self.sim.config.strategy  # read before the loop owns the simulation
         self.loop = ControlLoop(self.sim, rate_hz=1.0 / self.sim.config.dt, input_source=self.arbiter)
         self.history = PlotHistory(self.sim.robot.n, self.sim.skin.count)
         self.obstacles: list[Obstacle] = [o.copy() for o in self.sim.obstacles]
@@ -490,7 +491,7 @@ class Console:
 
     def current_strategy(self) -> str:
         snap = self.loop.latest()
-        return snap.strategy if snap is not None else self.sim.config.strategy
+        return snap.strategy if snap is not None else self.initial_strategy
 
     def may_drive(self, client_id: int | None) -> bool:
         return client_id is not None and self.arbiter.is_driver(self.arbiter_key(client_id)) and self.replay is None
@@ -719,9 +720,6 @@ class Console:
         if snap.events:
             with self._events_lock:
                 self._events.extend(snap.events)
-        frame = self.arbiter.frame
-        if frame != self.sim.config.twist_frame:
-            self.loop.post(SetFrame(frame))
         rec = self.recorder
         if rec is not None:
             try:

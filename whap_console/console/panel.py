@@ -38,7 +38,6 @@ from whap_console.sim.loop import (
     RemoveObstacle,
     ResetSim,
     SetEnabled,
-    SetFrame,
     SetPose,
     SetSpeed,
     SetStrategy,
@@ -172,7 +171,7 @@ class ClientPanel:
                                               hint="Off: the arm never moves, whatever the input says.")
             self.stop_btn = gui.add_button("STOP", color="red", hint="Zero the twist now (anyone may stop).")
             self.frame_dd = gui.add_dropdown("Twist frame", ("world", "tool"),
-                                             initial_value=app.sim.config.twist_frame)
+                                             initial_value=app.current_frame())
             self.speed_sl = gui.add_slider("Speed scale", 0.0, 1.0, 0.05, op.speed_scale)
             self.vmax_num = gui.add_number("Max linear [m/s]", op.v_max, min=0.01, max=2.0, step=0.01)
             self.wmax_num = gui.add_number("Max angular [rad/s]", op.w_max, min=0.01, max=5.0, step=0.01)
@@ -184,8 +183,8 @@ class ClientPanel:
             self.pose_bg = gui.add_button_group("Pose", poses)
             self.reset_btn = gui.add_button("Reset simulation", hint="Back to the start pose, sliders zero.")
             self.strategy_dd = gui.add_dropdown("Strategy", tuple(strategy_names()),
-                                                initial_value=app.sim.config.strategy)
-            self.strategy_md = gui.add_markdown(self._strategy_label(app.sim.config.strategy))
+                                                initial_value=app.current_strategy())
+            self.strategy_md = gui.add_markdown(self._strategy_label(app.current_strategy()))
 
         with gui.add_folder("Obstacles", order=5):
             names = tuple(o.name for o in app.obstacles) or ("(none)",)
@@ -319,11 +318,7 @@ class ClientPanel:
         on(self.enable_cb.on_update, lambda e: loop.post(SetEnabled(bool(self.enable_cb.value),
                                                                     driver_epoch=arb.current().driver_epoch)))
 
-        def frame(event) -> None:
-            arb.set_frame(self.frame_dd.value, self.key)
-            loop.post(SetFrame(self.frame_dd.value))
-
-        on(self.frame_dd.on_update, frame)
+        on(self.frame_dd.on_update, lambda e: arb.set_frame(self.frame_dd.value, self.key))  # the loop applies it
         on(self.speed_sl.on_update, lambda e: loop.post(SetSpeed(speed_scale=float(self.speed_sl.value))))
         on(self.vmax_num.on_update, lambda e: loop.post(SetSpeed(v_max=float(self.vmax_num.value))))
         on(self.wmax_num.on_update, lambda e: loop.post(SetSpeed(w_max=float(self.wmax_num.value))))

@@ -306,6 +306,9 @@ class ControlLoop:
     def operator_twist(self) -> np.ndarray:
         """The twist of this cycle from the input source (the arbiter).
 
+        The twist frame is the input source's (``out.frame``, e.g. toggled by a gamepad button): the loop
+        applies it to the simulation in the same cycle, so nobody else writes the controller's frame.
+
         Takeover rule: when the input source reports a new driver (its ``driver_epoch`` changed since the last
         cycle), **Enable motion** is switched off in this same cycle, before the twist is computed, so a new
         driver never inherits the previous driver's Enable motion: the driver change and motion off are one
@@ -319,6 +322,9 @@ class ControlLoop:
                 out = current(time.monotonic())
                 fraction_in, status = out.twist_fraction, out.status
                 self.observe_driver_epoch(getattr(out, "driver_epoch", None))
+                frame = getattr(out, "frame", None)  # the arbiter owns the twist frame; the loop applies it
+                if frame is not None and frame != self.sim.config.twist_frame:
+                    self.sim.set_twist_frame(frame)
             else:
                 fraction_in, status = self.input.current_twist_fraction(time.monotonic())
             if status != "sliders":
