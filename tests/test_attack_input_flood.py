@@ -78,7 +78,8 @@ def test_input_flood_keeps_the_loop_rate_and_the_driver():
 
         hostport = f"127.0.0.1:{c.input_server.port}"
         flood = start_flood("input", hostport, FLOOD_RATE, 5.0, f"http://{hostport}")  # the page's own Origin
-        wait_for(lambda: c.input_server.stats()["dropped_by_rate_limit"] > 1000, 20, "the flood")
+        wait_for(lambda: c.input_server.stats()["closed_by_transport"].get("flood", 0) >= 1, 20,
+                 "the flood to reach the server and its first connection to be cut off")
         q1 = c.loop.latest().q.copy()
         rate_flood, driving_flood = window(c, 3.0, statuses)
         q2 = c.loop.latest().q.copy()
@@ -92,7 +93,7 @@ def test_input_flood_keeps_the_loop_rate_and_the_driver():
               f"{st['dropped_by_rate_limit']} unread, closed {st['closed_by_transport'].get('flood', 0)} flooding "
               f"connections, refused {st['refused_handshakes']}")
         assert rate_flood >= 0.75 * rate_quiet, (rate_quiet, rate_flood)
-        assert driving_flood >= 0.9, driving_flood
+        assert driving_flood >= 0.9, (driving_flood, __import__("collections").Counter(statuses[-300:]), c.arbiter.stats())
         assert np.linalg.norm(q2 - q1) > 1e-3, "the driver did not move the arm under the flood"
         assert np.linalg.norm(q1 - q0) > 1e-3
         assert st["closed_by_transport"].get("flood", 0) >= 1, "the flooding connection was never closed"

@@ -105,6 +105,7 @@ def _chromium_pids() -> list[int]:
 
 
 @pytest.mark.slow
+@pytest.mark.browser
 def test_chromium_frozen_by_sigstop_stops_the_arm():
     chromium = chromium_path()
     from playwright.sync_api import sync_playwright

@@ -203,6 +203,7 @@ def test_gui_recordings_stay_in_the_recordings_folder(tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.browser
 def test_browser_opens_the_launch_link_and_drives():
     """The printed link in a real Chromium: the cookie set on the input server's port reaches viser's socket."""
     chromium = chromium_path()

@@ -87,8 +87,10 @@ _WILDCARD_HOSTS = ("", "0.0.0.0", "::", "[::]")
 
 #: The limits the console runs its input server with (see the module docstring). The page sends at most
 #: ~100 Hz gamepad + ~100 Hz keyboard + 50 Hz heartbeat frames, well inside 400/s.
-CONSOLE_LIMITS = dict(max_frame_rate=400.0, frame_burst=200.0, flood_close_after=1000,
-                      max_connections_per_address=16, max_connections_per_client=4, handshake_rate=(5.0, 20.0),
+#: A page never exceeds the frame budget, so a connection that had 100 frames dropped within a second is a flood
+#: and is closed; reconnections are held to 2/s (bursts of 5) per address.
+CONSOLE_LIMITS = dict(max_frame_rate=400.0, frame_burst=200.0, flood_close_after=100,
+                      max_connections_per_address=16, max_connections_per_client=4, handshake_rate=(2.0, 5.0),
                       token_rate=(2.0, 5.0))
 
 
