@@ -27,6 +27,8 @@ from websockets.sync.client import connect
 
 from whap_console.console.app import COOKIE_NAME, Console, RecordingPathError
 
+GUESSES = 150  # within the frame budget's burst: every guess reaches the arbiter
+
 CAMERA = {"type": "ViewerCameraMessage", "wxyz": [1.0, 0.0, 0.0, 0.0], "position": [2.0, -2.0, 1.5], "fov": 1.3,
           "near": 0.01, "far": 100.0, "image_height": 800, "image_width": 1280, "look_at": [0.3, 0.0, 0.8],
           "up_direction": [0.0, 0.0, 1.0]}
@@ -109,18 +111,19 @@ def test_token_guesses_are_rate_limited():
     c = Console(port=0, token="the-real-token").start()
     try:
         hostport = f"127.0.0.1:{c.input_server.port}"
-        with connect(f"ws://{hostport}/ws", origin=f"http://{hostport}", open_timeout=10) as ws:
+        # max_queue=None: the client keeps reading the replies (else the server's handler waits on its sends)
+        with connect(f"ws://{hostport}/ws", origin=f"http://{hostport}", open_timeout=10, max_queue=None) as ws:
             ws.recv(timeout=10)  # config
             t0 = time.monotonic()
-            for i in range(300):
+            for i in range(GUESSES):
                 ws.send(json.dumps({"type": "take_control", "token": f"guess-{i}"}))
             # every guess is compared, refused unread by the arbiter's limit, or dropped by the frame limit
             wait_for(lambda: sum(c.arbiter.counters.get(k, 0) for k in
                                  ("take_control_denied_token", "take_control_rate_limited"))
-                     + c.input_server.stats()["dropped_by_rate_limit"] >= 300, 20, "every guess answered")
+                     + c.input_server.stats()["dropped_by_rate_limit"] >= GUESSES, 20, "every guess answered")
             elapsed = time.monotonic() - t0
         compared = c.arbiter.counters.get("take_control_denied_token", 0)
-        print(f"\n300 token guesses in {elapsed:.2f} s: {compared} compared, "
+        print(f"\n{GUESSES} token guesses in {elapsed:.2f} s: {compared} compared, "
               f"{c.arbiter.counters.get('take_control_rate_limited', 0)} refused unread")
         assert compared <= 5 + 2.0 * elapsed + 1  # burst 5, then 2 per second per client
         # the launch link's guesses too
