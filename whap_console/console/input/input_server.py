@@ -26,11 +26,13 @@ mean driving: that is :meth:`InputArbiter.take_control`, token-protected when a 
 
 Limits (a non-browser client can forge any Origin, so these hold for everyone; all on the server's clock,
 :mod:`.limits`): at most ``max_frame_rate`` frames per second per connection (bursts of ``frame_burst``):
-frames beyond it are dropped before parsing, and a connection that keeps flooding (``flood_close_after``
-dropped frames within one second) is closed (code 1008); at most ``max_connections_per_address`` open
-websockets per remote address and ``max_connections_per_client`` per arbiter client (link key); new
-handshakes per address at ``handshake_rate`` (HTTP 429 beyond); token attempts in the query at
-``token_rate`` per address (the arbiter limits ``take_control`` attempts too).
+frames beyond it are dropped before validation, and a connection that keeps flooding (``flood_close_after``
+dropped frames within one second) is aborted at the TCP level (no close handshake to wait for); at most
+``max_connections_per_address`` open websockets per remote address and ``max_connections_per_client`` per
+arbiter client (link key); new handshakes per address at ``handshake_rate`` (HTTP 429 beyond; every attempt
+counts, so a client hammering the port stays locked out - and, on a shared address such as loopback, so does
+a page trying to reconnect meanwhile: fail-safe); token attempts in the query at ``token_rate`` per address
+(the arbiter limits ``take_control`` attempts too).
 
 Server -> page messages: ``{"type": "config", ...}`` once (mapping facts the page needs: deadman button, keys to
 send), ``{"type": "status", ...}`` every ``status_interval_s`` (role, source, status, frame, twist), and
@@ -488,7 +490,7 @@ class InputServer:
                     if conn.window_dropped >= self.flood_close_after:
                         with self._lock:
                             self._closed_by_transport["flood"] += 1
-                        await ws.close(1008, "too many frames")
+                        ws.transport.abort()  # at once: what it already sent is discarded unread
                         break
                     continue
                 reply = self._on_message(conn, message)
