@@ -31,6 +31,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from whap_console.console import colors
+from whap_console.console.input.limits import TokenBucket
 from whap_console.console.plots import PlotPanel
 from whap_console.core.strategies.registry import STRATEGIES, strategy_names
 from whap_console.sim.loop import (
@@ -39,9 +40,7 @@ from whap_console.sim.loop import (
     RemoveObstacle,
     ResetSim,
     SetEnabled,
-    SetFrame,
     SetPose,
-    SetSliderTwist,
     SetSpeed,
     SetStrategy,
     Stop,
@@ -63,11 +62,18 @@ EDIT_GRACE_S = 1.5  # [s] a control the user just changed is not overwritten by 
 class ClientPanel:
     """The GUI of one connected browser. Created by :class:`~whap_console.console.app.Console` on connect."""
 
-    def __init__(self, app: Console, client):
+    def __init__(self, app: Console, client, cookie_token: str | None = None):
         self.app = app
+        self.cookie_token = cookie_token  # the launch token this browser proved through its cookie, if any
+        self._stop_bucket = TokenBucket(20.0, 20.0)  # STOP posts to the loop (arbiter stops are never limited)
+        self._last_refusal = 0.0
+        self._force_sync = False
+        self._pending: dict[int, tuple] = {}  # value updates deferred by the GUI budget
         self.client = client
         self.client_id = client.client_id
         self.key = app.arbiter_key(client.client_id)
+        with app._panels_lock:  # listed (not yet ready) before the arbiter knows the client
+            app.panels[self.client_id] = self
         self.link = app.arbiter.connect(self.key)
         self.ready = False
         self.removed = False
@@ -82,6 +88,8 @@ class ClientPanel:
             self.build()
         except BaseException:
             app.arbiter.disconnect(self.key)
+            with app._panels_lock:
+                app.panels.pop(self.client_id, None)
             raise
         self.ready = True
         self.sync(force=True)
@@ -101,8 +109,16 @@ class ClientPanel:
         self._touched[id(handle)] = time.monotonic()
 
     def _recently_edited(self, handle) -> bool:
+        """Edited by the driver within ``EDIT_GRACE_S``: by our callback (:meth:`_touch`) or, marked before
+        viser applies the value (so the UI thread's mirror can never overwrite an edit in flight), by
+        :meth:`Console._count_message` (viser keeps an element's uuid in ``handle._impl.uuid``)."""
+        now = time.monotonic()
         t = self._touched.get(id(handle))
-        return t is not None and time.monotonic() - t < EDIT_GRACE_S
+        if t is not None and now - t < EDIT_GRACE_S:
+            return True
+        impl = getattr(handle, "_impl", None)
+        t = self.app.gui_edits.get(getattr(impl, "uuid", None))
+        return t is not None and now - t < EDIT_GRACE_S
 
     def _driver_only(self, event) -> bool:
         if not self._from_user(event):
@@ -110,11 +126,24 @@ class ClientPanel:
         if self.is_driver:
             self._touch(event.target)
             return True
-        self.notify("View only", "Another browser is driving. Press “Take control” first.", "yellow")
-        self.sync(force=True)  # put the mirrored values back
+        self.notify("View only", "Another browser is driving. Press “Take control” first.", "yellow",
+                    throttle=True)
+        self.request_sync(force=True)  # put the mirrored values back (UI thread)
         return False
 
-    def notify(self, title: str, body: str, color: str = "blue") -> None:
+    def request_sync(self, force: bool = False) -> None:
+        """Ask the UI thread to re-sync this panel (cheap; callbacks never sync inline)."""
+        if force:
+            self._force_sync = True
+        self.app.request_sync()
+
+    def notify(self, title: str, body: str, color: str = "blue", throttle: bool = False) -> None:
+        """A notification in this browser; with ``throttle`` at most one per second (refusals under a flood)."""
+        if throttle:
+            now = time.monotonic()
+            if now - self._last_refusal < 1.0:
+                return
+            self._last_refusal = now
         try:
             self.client.add_notification(title, body, auto_close_seconds=4.0, color=color)
         except Exception:  # the browser may have gone
@@ -140,15 +169,13 @@ class ClientPanel:
             self.release_btn = gui.add_button("Release control", hint="Stop driving; nobody drives then.")
             self.source_dd = gui.add_dropdown("Input source", ("sliders", "gamepad", "keyboard", "spacemouse"),
                                               initial_value=app.arbiter.active_source)
-            with gui.add_folder("Gamepad / keyboard page", expand_by_default=False):
-                self.input_html = gui.add_html(app.input_iframe_html(self.link))
 
         with gui.add_folder("Motion", order=3):
             self.enable_cb = gui.add_checkbox("Enable motion", op.enabled,
                                               hint="Off: the arm never moves, whatever the input says.")
             self.stop_btn = gui.add_button("STOP", color="red", hint="Zero the twist now (anyone may stop).")
             self.frame_dd = gui.add_dropdown("Twist frame", ("world", "tool"),
-                                             initial_value=app.sim.config.twist_frame)
+                                             initial_value=app.current_frame())
             self.speed_sl = gui.add_slider("Speed scale", 0.0, 1.0, 0.05, op.speed_scale)
             self.vmax_num = gui.add_number("Max linear [m/s]", op.v_max, min=0.01, max=2.0, step=0.01)
             self.wmax_num = gui.add_number("Max angular [rad/s]", op.w_max, min=0.01, max=5.0, step=0.01)
@@ -160,8 +187,8 @@ class ClientPanel:
             self.pose_bg = gui.add_button_group("Pose", poses)
             self.reset_btn = gui.add_button("Reset simulation", hint="Back to the start pose, sliders zero.")
             self.strategy_dd = gui.add_dropdown("Strategy", tuple(strategy_names()),
-                                                initial_value=app.sim.config.strategy)
-            self.strategy_md = gui.add_markdown(self._strategy_label(app.sim.config.strategy))
+                                                initial_value=app.current_strategy())
+            self.strategy_md = gui.add_markdown(self._strategy_label(app.current_strategy()))
 
         with gui.add_folder("Obstacles", order=5):
             names = tuple(o.name for o in app.obstacles) or ("(none)",)
@@ -200,6 +227,15 @@ class ClientPanel:
             self.record_controls = (self.record_btn, self.replay_load_btn, self.replay_play_cb,
                                     self.replay_slider, self.replay_exit_btn)
 
+        # The embedded input page, at the end of the panel and outside any folder: viser unmounts a collapsed
+        # folder's content, and the page's heartbeat worker is what keeps the sliders alive.
+        with gui.add_folder("Gamepad / keyboard page", order=9, expand_by_default=False):
+            gui.add_markdown("The page below streams a gamepad (hold the deadman button) or the keyboard (click "
+                             "into it, hold Shift or Space + W/S A/D E/Q, I/K J/L O/U) once its source is "
+                             "selected. It also proves this browser is alive: the sliders stop 0.2 s after it "
+                             "falls silent (a frozen browser, a sleeping laptop, a lost network).")
+        self.input_html = gui.add_html(app.input_iframe_html(self.link), order=10)
+
         self.plot_panel_handle = None
         try:
             panel = gui.add_panel()
@@ -237,191 +273,189 @@ class ClientPanel:
 
     # --- callbacks ---------------------------------------------------------------------------------------
     def _bind(self) -> None:
+        """Attach the callbacks. Every one is ``async``: viser awaits it on its websocket event loop instead of
+        queueing it in its shared thread pool, so a flood of messages from one browser cannot delay anyone's
+        STOP behind a FIFO of callbacks. Each callback is therefore cheap: permission and rate checks, posts to
+        the loop or the arbiter (thread-safe queues / one lock), handle updates; slow work (files) goes to the
+        console's job thread, panel re-syncs to the UI thread (:meth:`Console.request_sync`)."""
         app, loop, arb = self.app, self.app.loop, self.app.arbiter
+        on = self._on
 
-        @self.ack_btn.on_click
-        def _(event) -> None:
-            if self._driver_only(event):
-                loop.post(AcknowledgeContact())
-
-        @self.take_btn.on_click
-        def _(event) -> None:
+        @self.stop_btn.on_click
+        async def _(event) -> None:
+            # STOP first and without any rate limit or permission check: anyone may stop, at once
             if not self._from_user(event):
                 return
-            ok = arb.take_control(self.key, self.token_text.value or None)
+            now = time.monotonic()
+            arb.stop(self.key)  # the next cycle's twist is zero whatever else is queued
+            if self._stop_bucket.allow(now):
+                loop.post_priority(Stop(received_s=now, source=self.key))
+            self._zero_sliders()
+
+        def take(event) -> None:
+            if self.is_driver:
+                return
+            ok = arb.take_control(self.key, self.token_text.value or self.cookie_token)
             if ok:
                 self.notify("Driving", "You drive now. Switch “Enable motion” on to move.", "green")
             else:
                 self.notify("Refused", "Wrong or missing token." if arb.token_required else "Not connected.",
-                            "red")
-            app.sync_panels()
+                            "red", throttle=True)
+            app.request_sync()
 
-        @self.release_btn.on_click
-        def _(event) -> None:
-            if self._driver_only(event):
-                arb.release_control(self.key)
-                app.sync_panels()
+        on(self.take_btn.on_click, take, driver_only=False)
 
-        @self.source_dd.on_update
-        def _(event) -> None:
-            if self._driver_only(event):
-                if not arb.set_active_source(self.source_dd.value, self.key):
-                    self.sync(force=True)
-                self._zero_sliders()
+        def acknowledge(event) -> None:
+            loop.post(AcknowledgeContact())
 
-        @self.enable_cb.on_update
-        def _(event) -> None:
-            if self._driver_only(event):
-                loop.post(SetEnabled(bool(self.enable_cb.value)))
+        on(self.ack_btn.on_click, acknowledge)
 
-        @self.stop_btn.on_click
-        def _(event) -> None:
-            if not self._from_user(event):
-                return
-            loop.post(Stop())  # also latches the arbiter's stop
-            arb.stop(self.key)
+        def release(event) -> None:
+            arb.release_control(self.key)
+            app.request_sync()
+
+        on(self.release_btn.on_click, release)
+
+        def source(event) -> None:
+            if not arb.set_active_source(self.source_dd.value, self.key):
+                self.request_sync(force=True)
             self._zero_sliders()
 
-        @self.frame_dd.on_update
-        def _(event) -> None:
-            if self._driver_only(event):
-                arb.set_frame(self.frame_dd.value, self.key)
-                loop.post(SetFrame(self.frame_dd.value))
+        on(self.source_dd.on_update, source)
+        on(self.enable_cb.on_update, lambda e: loop.post(SetEnabled(bool(self.enable_cb.value),
+                                                                    driver_epoch=arb.current().driver_epoch)))
 
-        @self.speed_sl.on_update
-        def _(event) -> None:
-            if self._driver_only(event):
-                loop.post(SetSpeed(speed_scale=float(self.speed_sl.value)))
+        on(self.frame_dd.on_update, lambda e: arb.set_frame(self.frame_dd.value, self.key))  # the loop applies it
+        on(self.speed_sl.on_update, lambda e: loop.post(SetSpeed(speed_scale=float(self.speed_sl.value))))
+        on(self.vmax_num.on_update, lambda e: loop.post(SetSpeed(v_max=float(self.vmax_num.value))))
+        on(self.wmax_num.on_update, lambda e: loop.post(SetSpeed(w_max=float(self.wmax_num.value))))
 
-        @self.vmax_num.on_update
-        def _(event) -> None:
-            if self._driver_only(event):
-                loop.post(SetSpeed(v_max=float(self.vmax_num.value)))
-
-        @self.wmax_num.on_update
-        def _(event) -> None:
-            if self._driver_only(event):
-                loop.post(SetSpeed(w_max=float(self.wmax_num.value)))
-
-        def on_slider(event) -> None:
-            if self._driver_only(event):
-                f = tuple(float(s.value) for s in self.sliders)
-                arb.post_sliders(self.key, f)
-                loop.post(SetSliderTwist(f))
+        def slider(event) -> None:
+            arb.post_sliders(self.key, tuple(float(s.value) for s in self.sliders))
 
         for s in self.sliders:
-            s.on_update(on_slider)
+            on(s.on_update, slider)
 
-        @self.zero_btn.on_click
-        def _(event) -> None:
-            if self._driver_only(event):
-                self._zero_sliders()
-                arb.post_sliders(self.key, (0.0,) * 6)
-                loop.post(SetSliderTwist((0.0,) * 6))
+        def zero(event) -> None:
+            self._zero_sliders()
+            arb.post_sliders(self.key, (0.0,) * 6)
 
-        @self.pose_bg.on_click
-        def _(event) -> None:
-            if self._driver_only(event):
-                q = app.sim.robot.named_poses.get(self.pose_bg.value)
-                if q is not None:
-                    loop.post(SetPose(tuple(float(v) for v in q)))
+        on(self.zero_btn.on_click, zero)
 
-        @self.reset_btn.on_click
-        def _(event) -> None:
-            if self._driver_only(event):
-                loop.post(ResetSim(app.start_q))
-                arb.post_sliders(self.key, (0.0,) * 6)
-                self._zero_sliders()
+        def pose(event) -> None:
+            q = app.sim.robot.named_poses.get(self.pose_bg.value)
+            if q is not None:
+                loop.post(SetPose(tuple(float(v) for v in q)))
 
-        @self.strategy_dd.on_update
-        def _(event) -> None:
-            if self._driver_only(event):
-                loop.post(SetStrategy(self.strategy_dd.value))
-                self.strategy_md.content = self._strategy_label(self.strategy_dd.value)
+        on(self.pose_bg.on_click, pose)
+
+        def reset(event) -> None:
+            loop.post(ResetSim(app.start_q))
+            arb.post_sliders(self.key, (0.0,) * 6)
+            self._zero_sliders()
+
+        on(self.reset_btn.on_click, reset)
+
+        def strategy(event) -> None:
+            loop.post(SetStrategy(self.strategy_dd.value))
+            self.strategy_md.content = self._strategy_label(self.strategy_dd.value)
+
+        on(self.strategy_dd.on_update, strategy)
 
         # obstacles
-        @self.obstacle_dd.on_update
-        def _(event) -> None:
-            if self._from_user(event):
-                v = self.obstacle_dd.value
-                self._select(None if v == "(none)" else v)
+        def select(event) -> None:
+            v = self.obstacle_dd.value
+            self._select(None if v == "(none)" else v)
 
-        @self.add_bg.on_click
-        def _(event) -> None:
-            if self._driver_only(event):
-                o = app.new_obstacle(self.add_bg.value)
-                loop.post(AddObstacle(o))
-                self._selected = o.name  # selected once it exists (see refresh_obstacles)
+        on(self.obstacle_dd.on_update, select, driver_only=False)
 
-        @self.remove_btn.on_click
-        def _(event) -> None:
-            if self._driver_only(event) and self._selected:
-                loop.post(RemoveObstacle(self._selected))
+        def add(event) -> None:
+            o = app.new_obstacle(self.add_bg.value)
+            loop.post(AddObstacle(o))
+            self._selected = o.name  # selected once it exists (see refresh_obstacles)
 
-        @self.pos_vec.on_update
-        def _(event) -> None:
-            if self._driver_only(event) and self._selected:
-                loop.post(UpdateObstacle(self._selected, position_in_world=tuple(self.pos_vec.value)))
+        on(self.add_bg.on_click, add)
 
-        @self.radius_num.on_update
-        def _(event) -> None:
-            if self._driver_only(event) and self._selected:
-                loop.post(UpdateObstacle(self._selected, radius=float(self.radius_num.value)))
+        def selected(fn):
+            def cb(event) -> None:
+                if self._selected:
+                    loop.post(fn())
+            return cb
 
-        @self.length_num.on_update
-        def _(event) -> None:
-            if self._driver_only(event) and self._selected:
-                loop.post(UpdateObstacle(self._selected, length=float(self.length_num.value)))
+        on(self.remove_btn.on_click, selected(lambda: RemoveObstacle(self._selected)))
+        on(self.pos_vec.on_update, selected(
+            lambda: UpdateObstacle(self._selected, position_in_world=tuple(self.pos_vec.value))))
+        on(self.radius_num.on_update, selected(
+            lambda: UpdateObstacle(self._selected, radius=float(self.radius_num.value))))
+        on(self.length_num.on_update, selected(
+            lambda: UpdateObstacle(self._selected, length=float(self.length_num.value))))
+        on(self.extents_vec.on_update, selected(
+            lambda: UpdateObstacle(self._selected, extents=tuple(self.extents_vec.value))))
 
-        @self.extents_vec.on_update
-        def _(event) -> None:
-            if self._driver_only(event) and self._selected:
-                loop.post(UpdateObstacle(self._selected, extents=tuple(self.extents_vec.value)))
+        def clearance(event) -> None:
+            app.scene.show_clearance = bool(self.clearance_cb.value)
+            app.request_sync()
 
-        @self.clearance_cb.on_update
-        def _(event) -> None:
-            if self._driver_only(event):
-                app.scene.show_clearance = bool(self.clearance_cb.value)
-                app.sync_panels()
-
-        @self.save_btn.on_click
-        def _(event) -> None:
-            if self._from_user(event):
-                app.download_scenario(self.client)
+        on(self.clearance_cb.on_update, clearance)
+        on(self.save_btn.on_click, lambda e: app.download_scenario(self.client), driver_only=False)
 
         if self.fault_controls:
-            @self.fault_bg.on_click
-            def _(event) -> None:
-                if self._driver_only(event):
-                    idx = app.sim.skin.names.index(self.fault_sensor_dd.value)
-                    app.post_fault_action(self.fault_bg.value, idx, self.fault_kind_dd.value,
-                                          float(self.fault_value.value))
+            def fault(event) -> None:
+                idx = app.sim.skin.names.index(self.fault_sensor_dd.value)
+                app.post_fault_action(self.fault_bg.value, idx, self.fault_kind_dd.value,
+                                      float(self.fault_value.value))
+
+            on(self.fault_bg.on_click, fault)
 
         if self.record_controls:
-            @self.record_btn.on_click
-            def _(event) -> None:
-                if self._driver_only(event):
-                    app.toggle_recording(self)
+            # file work runs on the console's job thread, never on viser's event loop
+            on(self.record_btn.on_click, lambda e: app.run_job(lambda: app.toggle_recording(self)))
+            on(self.replay_load_btn.on_click,
+               lambda e: app.run_job(lambda path=self.replay_path.value: app.open_replay(path, self)))
+            on(self.replay_play_cb.on_update, lambda e: app.replay_play(bool(self.replay_play_cb.value)))
+            on(self.replay_slider.on_update, lambda e: app.replay_seek(float(self.replay_slider.value)))
+            on(self.replay_exit_btn.on_click, lambda e: app.run_job(app.close_replay))
 
-            @self.replay_load_btn.on_click
-            def _(event) -> None:
-                if self._driver_only(event):
-                    app.open_replay(self.replay_path.value, self)
+    def _on(self, register, fn, driver_only: bool = True) -> None:
+        """Register ``fn(event)`` through viser's ``register`` (e.g. ``handle.on_click``) as an async callback
+        behind the gate: a real browser event, within this browser's GUI message budget
+        (:attr:`Console.gui_limiter`, dropped cheaply beyond it), and from the driver unless ``driver_only`` is
+        False. Exceptions are recorded, never raised into viser's event loop."""
 
-            @self.replay_play_cb.on_update
-            def _(event) -> None:
-                if self._driver_only(event):
-                    app.replay_play(bool(self.replay_play_cb.value))
+        async def cb(event) -> None:
+            if not self._from_user(event):
+                return
+            if not self.app.gui_limiter.allow(self.client_id):
+                # over budget: dropped now; a value (not a click) is applied later by the UI thread with
+                # whatever the element holds then, so the latest slider position is never lost
+                if not getattr(event.target, "_impl", None) or not event.target._impl.is_button:
+                    self._pending[id(event.target)] = (fn, event, driver_only)
+                    self.app.request_sync()
+                return
+            if driver_only and not self._driver_only(event):
+                return
+            self._pending.pop(id(event.target), None)
+            try:
+                fn(event)
+            except Exception as exc:
+                self.app._error(f"gui callback: {type(exc).__name__}: {exc}")
 
-            @self.replay_slider.on_update
-            def _(event) -> None:
-                if self._driver_only(event):
-                    app.replay_seek(float(self.replay_slider.value))
+        register(cb)
 
-            @self.replay_exit_btn.on_click
-            def _(event) -> None:
-                if self._driver_only(event):
-                    app.close_replay()
+    def flush_pending(self) -> None:
+        """UI thread: apply the value updates the GUI budget deferred (the element's current value)."""
+        while self._pending:
+            try:
+                key = next(iter(self._pending))
+                fn, event, driver_only = self._pending.pop(key)
+            except (StopIteration, KeyError, RuntimeError):
+                return
+            if driver_only and not self.is_driver:
+                continue
+            try:
+                fn(event)
+            except Exception as exc:
+                self.app._error(f"gui callback: {type(exc).__name__}: {exc}")
 
     def _zero_sliders(self) -> None:
         for s in self.sliders:
@@ -472,6 +506,8 @@ class ClientPanel:
             return
         app, arb = self.app, self.app.arbiter
         op = app.loop.operator
+        if self._force_sync:
+            self._force_sync, force = False, True
         with self._lock:
             role = ROLE_DRIVER if self.is_driver else ROLE_VIEWER
             if force or role != self._role:

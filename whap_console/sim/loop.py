@@ -48,9 +48,20 @@ class OperatorState:
 # --- commands ------------------------------------------------------------------------------------
 @dataclass
 class SetEnabled:
+    """Enable motion on or off. ``driver_epoch``: the input source's driver epoch when the driver asked (see
+    :meth:`ControlLoop.operator_twist`); switching on is ignored when the driver changed since then (an old
+    driver's late "on" is never inherited by the new one), and a takeover not yet seen by the loop is applied
+    first (a new driver's "on" right after its takeover is kept)."""
+
     enabled: bool
+    driver_epoch: int | None = None
 
     def apply(self, loop: ControlLoop) -> None:
+        if self.enabled and self.driver_epoch is not None:
+            loop.observe_driver_epoch(loop.input_driver_epoch())
+            if self.driver_epoch != loop._driver_epoch:
+                loop.stale_enables += 1
+                return
         loop.operator.enabled = bool(self.enabled)
 
 
@@ -84,12 +95,22 @@ class SetSpeed:
 
 @dataclass
 class Stop:
-    """Zero the twist (sliders back to 0; motion stays enabled or not as it was)."""
+    """Zero the twist (sliders back to 0; motion stays enabled or not as it was).
+
+    Posted through :meth:`ControlLoop.post_priority` it jumps the command queue; ``received_s`` (server
+    clock, ``time.monotonic`` [s]) is when the STOP message arrived, and the loop logs ``(received_s,
+    applied_s)`` in :attr:`ControlLoop.stop_log` so that the delay is measured on the server's own clock.
+    """
+
+    received_s: float | None = None
+    source: str = ""
 
     def apply(self, loop: ControlLoop) -> None:
         loop.operator.slider_fraction = np.zeros(6)
         if loop.input is not None and hasattr(loop.input, "stop"):
             loop.input.stop()
+        loop.stop_log.append((self.received_s, time.monotonic(), self.source))
+        del loop.stop_log[:-100]
 
 
 @dataclass
@@ -231,8 +252,10 @@ class ControlLoop:
     Args:
         sim: the simulation (owned by the loop from now on).
         rate_hz: control rate (default ``1/sim.config.dt``); the simulation's ``dt`` is the period.
-        input_source: optional object with ``current_twist_fraction(now: float) -> (fraction (6,), status)``
-            (the input arbiter); when it reports the source ``"sliders"`` the GUI sliders are used.
+        input_source: optional object with ``current(now: float)`` returning an output with ``twist_fraction``
+            (6,), ``status`` and ``driver_epoch`` (the input arbiter), or only ``current_twist_fraction(now) ->
+            (fraction (6,), status)``; when it reports the status ``"sliders"`` the loop's own slider fraction
+            (:class:`SetSliderTwist`) is used (headless use without an arbiter).
     """
 
     def __init__(self, sim: Simulation, rate_hz: float | None = None, input_source=None):
@@ -241,20 +264,33 @@ class ControlLoop:
         self.operator = OperatorState()
         self.input = input_source
         self._commands: queue.SimpleQueue = queue.SimpleQueue()
+        self._priority: queue.SimpleQueue = queue.SimpleQueue()
+        self._driver_epoch = None
+        self.stop_log: list[tuple[float | None, float, str]] = []  #: (received [s], applied [s], source)
+        self.takeovers_disabled = 0  #: times a driver change switched Enable motion off
+        self.stale_enables = 0  #: "Enable motion on" requests dropped because the driver changed since
         self._subscribers: list[Callable[[Snapshot], None]] = []
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
+        self._wake = threading.Event()
         self._paused = threading.Event()
         self._latest: Snapshot | None = None
         self._lock = threading.Lock()
         self.stats = LoopStats()
         self._times: list[float] = []
         self.errors: list[str] = []
+        self.max_commands = 200  #: ordinary commands applied per cycle at most
 
     # --- public, thread-safe ----------------------------------------------------------------------
     def post(self, command) -> None:
         """Queue a command; it is applied at the start of the next cycle."""
         self._commands.put(command)
+
+    def post_priority(self, command) -> None:
+        """Queue a command ahead of every ordinary one (STOP) and wake the loop: it is applied at once (the
+        loop thread does not wait for its next period), before the rest of the queue, however long that is."""
+        self._priority.put(command)
+        self._wake.set()
 
     def subscribe(self, fn: Callable[[Snapshot], None]) -> None:
         self._subscribers.append(fn)
@@ -283,31 +319,84 @@ class ControlLoop:
 
     def stop(self, timeout: float = 2.0) -> None:
         self._stop.set()
+        self._wake.set()
         if self._thread is not None:
             self._thread.join(timeout)
             self._thread = None
 
     # --- loop thread ---------------------------------------------------------------------------
+    def _sleep_until(self, t_next: float) -> None:
+        """Sleep until ``t_next`` (perf_counter [s]), applying priority commands (STOP) the moment they come."""
+        while not self._stop.is_set():
+            delay = t_next - time.perf_counter()
+            if delay <= 0:
+                return
+            if self._wake.wait(delay):
+                self._wake.clear()
+                self._drain(self._priority)
+
     def operator_twist(self) -> np.ndarray:
+        """The twist of this cycle from the input source (the arbiter).
+
+        The twist frame is the input source's (``out.frame``, e.g. toggled by a gamepad button): the loop
+        applies it to the simulation in the same cycle, so nobody else writes the controller's frame.
+
+        Takeover rule: when the input source reports a new driver (its ``driver_epoch`` changed since the last
+        cycle), **Enable motion** is switched off in this same cycle, before the twist is computed, so a new
+        driver never inherits the previous driver's Enable motion: the driver change and motion off are one
+        step of this thread, not a later UI poll.
+        """
         fraction = self.operator.slider_fraction
         status = "sliders"
         if self.input is not None:
-            fraction_in, status = self.input.current_twist_fraction(time.monotonic())
+            current = getattr(self.input, "current", None)
+            if current is not None:
+                out = current(time.monotonic())
+                fraction_in, status = out.twist_fraction, out.status
+                self.observe_driver_epoch(getattr(out, "driver_epoch", None))
+                frame = getattr(out, "frame", None)  # the arbiter owns the twist frame; the loop applies it
+                if frame is not None and frame != self.sim.config.twist_frame:
+                    self.sim.set_twist_frame(frame)
+            else:
+                fraction_in, status = self.input.current_twist_fraction(time.monotonic())
             if status != "sliders":
                 fraction = fraction_in
         self.operator.input_status = status
         return self.operator.twist(fraction)
 
-    def drain_commands(self) -> None:
-        while True:
+    def observe_driver_epoch(self, epoch) -> None:
+        """The takeover rule: a driver epoch other than the last one seen switches Enable motion off."""
+        if epoch != self._driver_epoch:
+            if self._driver_epoch is not None and self.operator.enabled:
+                self.operator.enabled = False
+                self.takeovers_disabled += 1
+            self._driver_epoch = epoch
+
+    def input_driver_epoch(self):
+        """The input source's driver epoch now (None without one)."""
+        current = getattr(self.input, "current", None)
+        return None if current is None else getattr(current(time.monotonic()), "driver_epoch", None)
+
+    def _drain(self, q: queue.SimpleQueue, limit: int | None = None) -> None:
+        n = 0
+        while limit is None or n < limit:
             try:
-                cmd = self._commands.get_nowait()
+                cmd = q.get_nowait()
             except queue.Empty:
                 return
+            n += 1
             try:
                 cmd.apply(self)
             except Exception as exc:  # a bad command must never kill the loop
                 self.errors.append(f"{type(cmd).__name__}: {exc}")
+                del self.errors[:-200]
+
+    def drain_commands(self) -> None:
+        """Apply the priority commands (STOP) first, then the ordinary queue, at most ``max_commands`` of them
+        per cycle (a flood of commands cannot stall the loop; the rest wait for the next cycle)."""
+        self._wake.clear()
+        self._drain(self._priority)
+        self._drain(self._commands, self.max_commands)
 
     def step_once(self) -> Snapshot | None:
         """Apply pending commands and advance one period (also used by tests, without the thread)."""
@@ -340,6 +429,6 @@ class ControlLoop:
             delay = next_t - time.perf_counter()
             self.stats.tick(t1, overrun=delay <= 0)
             if delay > 0:
-                self._stop.wait(delay)
+                self._sleep_until(next_t)
             elif delay < -5 * self.period:  # fell far behind: do not try to catch up in a burst
                 next_t = time.perf_counter()
