@@ -119,7 +119,7 @@ def test_a_simulated_approach_is_bit_for_bit_the_numpy_one(numpy_reference):
     fast = _approach()
     ref = numpy_reference(_approach)
     assert min(s.gain.min() for s in fast) < 1.0  # the filter did act
-    for a, b in zip(fast, ref):
+    for a, b in zip(fast, ref, strict=True):
         for f in ("q", "qd_ref", "qd_filtered", "gain_pos", "gain_neg", "readings", "distance_estimate",
                   "sensor_distance"):
             assert np.array_equal(getattr(a, f), getattr(b, f)), (a.step, f)

@@ -92,7 +92,8 @@ def _weights(weights, n: int) -> np.ndarray:
     return w
 
 
-def _damped_solve(A: np.ndarray, x: np.ndarray, s: np.ndarray, U: np.ndarray, Vt: np.ndarray, lam2: float) -> np.ndarray:
+def _damped_solve(A: np.ndarray, x: np.ndarray, s: np.ndarray, U: np.ndarray, Vt: np.ndarray,
+                  lam2: float) -> np.ndarray:
     """``V diag(σ/(σ² + λ²)) Uᵀ x``; singular values at round-off level are dropped (pseudo-inverse)."""
     if s.size == 0:
         return np.zeros(A.shape[1])
@@ -149,7 +150,7 @@ def _fast_kernels():
 
 def _float_vectors(*arrays) -> bool:
     f64 = np.float64
-    for v in arrays:
+    for v in arrays:  # noqa: SIM110 - a plain loop: all() over a generator costs more on the hot path
         if type(v) is not np.ndarray or v.dtype != f64 or v.ndim != 1:
             return False
     return True

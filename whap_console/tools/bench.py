@@ -125,65 +125,72 @@ def bench_cases(quick: bool = False) -> list[dict]:
     physics = SensorPhysics()
     out = []
     for factor, n_obs in CASES:
-        skin = synthetic_skin(base, factor)
-        m = skin.count
-        rounds = (5 if quick else 41) if factor <= 10 else (3 if quick else 15)
-        block = 300.0 if quick else 2000.0
-        cal = calibrate(physics, m)
-        obs_arr = ObstacleArrays.pack(_obstacles(robot, base, n_obs))
-        q = robot.home.copy()
-        state = robot.kinematics(q)
-        pos, nrm = skin.world_poses(state)
-        readings = physics.noiseless_readings(pos, nrm, obs_arr)
-        ctrl = Controller(robot, skin, cal, "whap")
-        sj = SensorJacobian(skin)
-        twist = np.array([0.0, 0.2, 0.0, 0.0, 0.0, 0.0])
-        rng = np.random.default_rng(0)
-        jac = sj.compute(state)
-        jac_ee = state.ee_jacobian("world")
-        qd_ref = reference_joint_velocity(jac_ee, twist, q=q, q_lower=robot.q_lower, q_upper=robot.q_upper,
-                                          qd_max=robot.qd_max, dt=0.01).qd
-        q_alt = [q, q + 1e-7]  # a real controller sees a new q every cycle
-        k = [0]
+        out += _run_case(robot, base, physics, factor, n_obs, quick)
+    return out
 
-        def kin():
-            k[0] ^= 1
-            robot.kinematics(q_alt[k[0]])
 
-        def control_step(ctrl=ctrl, readings=readings):
-            k[0] ^= 1
-            ctrl.step(q_alt[k[0]], twist, readings)
+def _run_case(robot, base, physics, factor: int, n_obs: int, quick: bool) -> list[dict]:
+    """The rows of one (skin factor, obstacle count) case."""
+    out = []
+    skin = synthetic_skin(base, factor)
+    m = skin.count
+    rounds = (5 if quick else 41) if factor <= 10 else (3 if quick else 15)
+    block = 300.0 if quick else 2000.0
+    cal = calibrate(physics, m)
+    obs_arr = ObstacleArrays.pack(_obstacles(robot, base, n_obs))
+    q = robot.home.copy()
+    state = robot.kinematics(q)
+    pos, nrm = skin.world_poses(state)
+    readings = physics.noiseless_readings(pos, nrm, obs_arr)
+    ctrl = Controller(robot, skin, cal, "whap")
+    sj = SensorJacobian(skin)
+    twist = np.array([0.0, 0.2, 0.0, 0.0, 0.0, 0.0])
+    rng = np.random.default_rng(0)
+    jac = sj.compute(state)
+    jac_ee = state.ee_jacobian("world")
+    qd_ref = reference_joint_velocity(jac_ee, twist, q=q, q_lower=robot.q_lower, q_upper=robot.q_upper,
+                                      qd_max=robot.qd_max, dt=0.01).qd
+    q_alt = [q, q + 1e-7]  # a real controller sees a new q every cycle
+    k = [0]
 
-        def sim_step(ctrl=ctrl, skin=skin, obs_arr=obs_arr, rng=rng):  # one kinematic state per step
-            k[0] ^= 1
-            s = robot.kinematics(q_alt[k[0]])
-            p, n = skin.world_poses(s)
-            r = physics.readings(p, n, obs_arr, rng, DEFAULT_NOISE_RMS)
-            ctrl.step(q_alt[k[0]], twist, r, kin=s)
+    def kin():
+        k[0] ^= 1
+        robot.kinematics(q_alt[k[0]])
 
-        def sensor_jacobian(state=state, sj=sj, jac=jac):
-            # the link Jacobians J_ql are memoised per state: forget them so each call extracts them again
-            state._local_jacobians.clear()
-            sj.compute(state, jac)
+    def control_step(ctrl=ctrl, readings=readings):
+        k[0] ^= 1
+        ctrl.step(q_alt[k[0]], twist, readings)
 
-        stages = {
-            "sensor_model": lambda: physics.readings(pos, nrm, obs_arr, rng, DEFAULT_NOISE_RMS),
-            "kinematics": kin,
-            "sensor_jacobian": sensor_jacobian,
-            "inverse_kinematics": lambda: reference_joint_velocity(
-                jac_ee, twist, q=q, q_lower=robot.q_lower, q_upper=robot.q_upper, qd_max=robot.qd_max, dt=0.01,
-                check=False),
-            "filter": lambda: whap_filter_eq14(jac, readings, cal.c_max, cal.c_min, qd_ref),
-            "control_step": control_step,
-            "sim_step": sim_step,
-        }
-        extra = {}
-        if factor == 1:
-            qp, qp_readings, status = _qp_case(robot, skin, cal, physics, obs_arr, twist)
-            stages["control_step_qp_damper"] = lambda: control_step(qp, qp_readings)
-            extra["qp_damper_status"] = status
-        for stage, us in _time_blocks(stages, rounds, block).items():
-            out.append(dict(sensors=m, obstacles=n_obs, stage=stage, median_us=round(us, 2), **extra))
+    def sim_step(ctrl=ctrl, skin=skin, obs_arr=obs_arr, rng=rng):  # one kinematic state per step
+        k[0] ^= 1
+        s = robot.kinematics(q_alt[k[0]])
+        p, n = skin.world_poses(s)
+        r = physics.readings(p, n, obs_arr, rng, DEFAULT_NOISE_RMS)
+        ctrl.step(q_alt[k[0]], twist, r, kin=s)
+
+    def sensor_jacobian(state=state, sj=sj, jac=jac):
+        # the link Jacobians J_ql are memoised per state: forget them so each call extracts them again
+        state._local_jacobians.clear()
+        sj.compute(state, jac)
+
+    stages = {
+        "sensor_model": lambda: physics.readings(pos, nrm, obs_arr, rng, DEFAULT_NOISE_RMS),
+        "kinematics": kin,
+        "sensor_jacobian": sensor_jacobian,
+        "inverse_kinematics": lambda: reference_joint_velocity(
+            jac_ee, twist, q=q, q_lower=robot.q_lower, q_upper=robot.q_upper, qd_max=robot.qd_max, dt=0.01,
+            check=False),
+        "filter": lambda: whap_filter_eq14(jac, readings, cal.c_max, cal.c_min, qd_ref),
+        "control_step": control_step,
+        "sim_step": sim_step,
+    }
+    extra = {}
+    if factor == 1:
+        qp, qp_readings, status = _qp_case(robot, skin, cal, physics, obs_arr, twist)
+        stages["control_step_qp_damper"] = lambda: control_step(qp, qp_readings)
+        extra["qp_damper_status"] = status
+    for stage, us in _time_blocks(stages, rounds, block).items():
+        out.append(dict(sensors=m, obstacles=n_obs, stage=stage, median_us=round(us, 2), **extra))
     return out
 
 
