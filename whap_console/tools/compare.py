@@ -472,8 +472,9 @@ def write_hold_report(rows: list[dict], out_dir) -> None:
              f"Each case holds one slider at full deflection ({HOLD_V_MAX} m/s or {HOLD_W_MAX} rad/s) for "
              f"{HOLD_SECONDS:.0f} s of simulated time. Passed: no contact on a sensed link ({', '.join(SENSED_LINKS)}) "
              f"and, over the last {HOLD_SETTLE:.0f} s, the arm at rest (every joint's mean |q̇| < {REST_SPEED} rad/s), "
-             "moving away (true clearance growing) or in free space (true clearance ≥ d_max). A contact is the "
-             "protective stop (latched, at rest).", "",
+             "moving away (true clearance growing), executing the command (tool twist within ~46° of it) or in free "
+             "space (true clearance ≥ d_max). A contact is the protective stop (latched, at rest); a contact on a "
+             "sensed link whose sensors read farther than d_min at contact is a sensing case (cause listed).", "",
              "| strategy | cases | skipped (touching at start) | contacts by link | unsettled | failed | "
              "worst clearance, sensed links [mm] | worst clearance, all links [mm] |",
              "|---|---|---|---|---|---|---|---|"]
