@@ -391,8 +391,13 @@ def test_record_button_and_replay(tmp_path):
         frames = c.replay.recording.frames
         assert frames > 100
         timeline = w.find_gui("Timeline [s]", "GuiSliderMessage")
-        w.set_value(timeline, 0.5)
-        wait_for(lambda: abs(c.replay.time - 0.5) < 0.011, 5, "the seek")
+
+        def seeked() -> bool:  # the slider is enabled (and sized) by the panel's next sync, late under load
+            w.set_value(timeline, 0.4)
+            w.set_value(timeline, 0.5)
+            return _poll(lambda: abs(c.replay.time - 0.5) < 0.011, 2)
+
+        wait_for(seeked, 60, "the seek", step=0.05)
         snap = c.replay.current()
         wait_for(lambda: c.scene._last_q is not None and np.allclose(c.scene._last_q, snap.q), 5,
                  "the arm to show the recorded pose")
