@@ -38,13 +38,15 @@ def test_unknown_pose_is_a_config_error():
 
 
 @pytest.mark.slow
-def test_the_full_hold_matrix(tmp_path):
-    rows = run_hold(tmp_path, progress=None)
-    assert len(rows) == 4 * 5 * 2 * 12  # scenes × poses × frames × signed axes
+def test_every_scene_and_pose_holds_the_issues_command(tmp_path):
+    """The issue's first user action — world vy held at full deflection for 20 s — from every named pose of every
+    shipped scene: it comes to rest (or moves away), and a contact on a sensed link is only ever a sensing case.
+    (The exhaustive 480-case matrix is ``whap-console compare --family hold``: too long for the test suite.)"""
+    rows = run_hold(tmp_path, frames=("world",), axes=("vy",), progress=None)
+    assert len(rows) == 4 * 5 * 2  # scenes × poses × signs
     unsettled = [r for r in rows if not r["settled"]]
     assert not unsettled, unsettled[:5]
     sensed = [r for r in rows if r["contact_link"] in SENSED_LINKS]
-    # every remaining contact on a sensed link is a sensing case (listed with its cause), none is the filter's
     not_sensing = [r for r in sensed if not r["contact_cause"].startswith("sensing")]
     assert not not_sensing, not_sensing
     assert (tmp_path / "hold.md").is_file()
