@@ -9,6 +9,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import re
 import threading
@@ -105,10 +106,8 @@ class PageHeartbeat:
 
     def close(self) -> None:
         self._closed.set()
-        try:
+        with contextlib.suppress(Exception):
             self.ws.close()
-        except Exception:
-            pass
         for t in self._threads:
             t.join(2.0)
 
@@ -233,10 +232,8 @@ def input_flood(hostport: str, rate: float, seconds: float, origin: str) -> dict
             time.sleep(ahead)
     elapsed = time.monotonic() - t0
     if ws is not None:
-        try:
+        with contextlib.suppress(Exception):
             ws.close()
-        except Exception:
-            pass
     return {"sent": sent, "seconds": elapsed, "rate": sent / elapsed, "connects": connects, "refused": refused}
 
 

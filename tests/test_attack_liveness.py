@@ -8,6 +8,7 @@ with SIGSTOP.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import time
@@ -152,10 +153,8 @@ def test_chromium_frozen_by_sigstop_stops_the_arm():
                 assert log.last_moving_after(t_thaw) is None, "moved again without a fresh slider value"
             finally:
                 for p in pids:
-                    try:
+                    with contextlib.suppress(OSError):
                         os.kill(p, signal.SIGCONT)
-                    except OSError:
-                        pass
                 browser.close()
     finally:
         c.stop()

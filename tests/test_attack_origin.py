@@ -12,6 +12,7 @@ may write and read recordings.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import time
 import urllib.error
@@ -46,10 +47,8 @@ def closed_within(ws, timeout: float) -> int | None:
     t_end = time.monotonic() + timeout
     try:
         while time.monotonic() < t_end:
-            try:
+            with contextlib.suppress(TimeoutError):
                 ws.recv(timeout=0.2)
-            except TimeoutError:
-                pass
     except ConnectionClosed as e:
         return e.rcvd.code if e.rcvd is not None else -1
     return None

@@ -34,7 +34,7 @@ def test_takeover_by_an_input_page_never_moves_the_arm():
         take = w.find_gui("Take control", "GuiButtonMessage")
         hostport = f"127.0.0.1:{c.input_server.port}"
         moved = []
-        for trial in range(TRIALS):
+        for _trial in range(TRIALS):
             # the browser drives with Enable motion on
             if c.arbiter.driver != "viser-0":
                 w.click(take)

@@ -90,7 +90,7 @@ def test_parquet_is_readable_with_pyarrow_alone_and_matches_the_report(local_run
         contacts = {c["index"]: c["step"] for c in report["strategies"][s]["contacts"]}
         step = t["contact_step"][k] if t["contact_step"] else None
         assert step == contacts.get(t["index"][k])
-    whap = [m for m, s in zip(t["min_sensed"], t["strategy"]) if s == "whap"]
+    whap = [m for m, s in zip(t["min_sensed"], t["strategy"], strict=False) if s == "whap"]
     assert min(whap) == report["strategies"]["whap"]["min_clearance_sensed"]
 
 

@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 import viser
 import zstandard
-from support import poll as _poll
 from console_wire import PageHeartbeat
+from support import poll as _poll
 from support import wait_for
 from websockets.sync.client import connect
 
@@ -175,7 +175,7 @@ def test_drive_drag_slow_stop_and_clean_shutdown():
         twist = waist_rotation_twist(c.scene.robot, 0.10)
         fraction = np.round(twist / np.array([op.v_max] * 3 + [op.w_max] * 3), 2)
         assert np.all(np.abs(fraction) <= 1.0)
-        for uuid, f in zip(sliders, fraction):
+        for uuid, f in zip(sliders, fraction, strict=False):
             w.set_value(uuid, float(f))
         q_before = c.loop.latest().q.copy()
         time.sleep(0.3)

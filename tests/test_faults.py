@@ -236,7 +236,7 @@ def test_injector_does_not_disturb_the_simulation_noise():
     b.fault_monitor = None  # only the corruption, no fail-safe (the motion stays identical)
     injector.inject(7, "noisy")
     injector.inject(8, "offset", 0.01)
-    for k in range(50):
+    for _k in range(50):
         sa, sb = a.step(np.zeros(6)), b.step(np.zeros(6))
         keep = np.ones(a.skin.count, bool)
         keep[[7, 8]] = False
@@ -248,7 +248,7 @@ def test_injector_does_not_disturb_the_simulation_noise():
     c.fault_monitor = None
     inj_c.inject(7, "noisy")
     inj_c.inject(8, "offset", 0.01)
-    for k in range(50):
+    for _k in range(50):
         sc = c.step(np.zeros(6))
     assert np.array_equal(sc.readings, sb.readings)
 

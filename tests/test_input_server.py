@@ -3,6 +3,7 @@ static files, driver disconnect, clean stop."""
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import json
 import random
@@ -292,10 +293,8 @@ def test_junk_http_survives(server):
     for junk in (b"POST / HTTP/1.1\r\nHost: x\r\n\r\n", b"\x00\xff\xfe garbage\r\n\r\n", b"GET /" + b"a" * 9000):
         c = socket.create_connection(("127.0.0.1", server.port), timeout=2)
         c.sendall(junk)
-        try:
+        with contextlib.suppress(OSError):
             c.recv(100)
-        except OSError:
-            pass
         c.close()
     assert wait_for(lambda: server.stats()["refused_handshakes"].get("bad_http", 0) >= 2)
     with ws_connect(server) as ws:

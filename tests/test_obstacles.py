@@ -275,7 +275,7 @@ def test_points_exactly_on_the_surface():
     obs = [Obstacle.sphere("s", [0, 0, 0], 0.5), Obstacle.box("b", [0, 0, 0], [1.0, 2.0, 3.0]),
            Obstacle.cylinder("c", [0, 0, 0], [0, 0, 1], 0.5, 2.0)]
     p = np.array([[0, 0, 0.5], [0.5, 0.3, 1.5], [0.5, 0.0, 0.2]])
-    for o, pt in zip(obs, p):
+    for o, pt in zip(obs, p, strict=False):
         arr = ObstacleArrays.pack([o])
         d, c = signed_distance_and_closest_point(pt[None], arr)
         assert abs(d[0, 0]) < 1e-15

@@ -219,7 +219,7 @@ def test_custom_scenario_round_trips_exactly(tmp_path, memo):
     (sub / "custom.toml").write_text(text, encoding="utf-8")
     b = load_scenario(sub / "custom.toml")
     assert same_scene(_without_source(a), _without_source(b))
-    for oa, ob in zip(a.obstacles, b.obstacles):
+    for oa, ob in zip(a.obstacles, b.obstacles, strict=False):
         assert np.array_equal(oa.rotation_obstacle_to_world, ob.rotation_obstacle_to_world)
         assert np.array_equal(oa.position_in_world, ob.position_in_world)
     # absolute paths when no folder is given; still the same scene
@@ -256,7 +256,7 @@ def test_scenario_from_simulation_saves_the_current_scene(tmp_path):
     sim2 = build_simulation(back)
     assert np.array_equal(sim2.q, sim.q)
     assert sim2.config.strategy == "uniform_slowdown" and sim2.config.twist_frame == "world"
-    for a, b in zip(sim.obstacles, sim2.obstacles):
+    for a, b in zip(sim.obstacles, sim2.obstacles, strict=False):
         assert np.array_equal(a.rotation_obstacle_to_world, b.rotation_obstacle_to_world)
         assert np.array_equal(a.half_sizes(), b.half_sizes())
 

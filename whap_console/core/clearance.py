@@ -111,7 +111,7 @@ class ClearanceModel:
             m = self.geom_data.oMg[g]
             tf = coal.Transform3s(m.rotation, m.translation)
             row = self._link_row[g]
-            for k, (shape, place) in enumerate(zip(self._shapes, self._placements)):
+            for k, (shape, place) in enumerate(zip(self._shapes, self._placements, strict=False)):
                 res.clear()
                 d = coal.distance(go.geometry, tf, shape, place, self._request, res)
                 if d < dist[row, k]:

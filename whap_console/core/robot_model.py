@@ -102,7 +102,7 @@ class RobotModel:
             poses = {}
             for name, q6 in NAMED_POSES_6DOF.items():
                 q = np.zeros(self.n)
-                for j, v in zip(arm, q6):
+                for j, v in zip(arm, q6, strict=False):
                     q[self.joint_names.index(j)] = v
                 poses[name] = np.clip(q, self.q_lower, self.q_upper)
             return poses
@@ -132,7 +132,7 @@ class RobotModel:
         return [dict(name=n, lower=float(lo), upper=float(hi), velocity=float(v),
                      type="prismatic" if p else "revolute")
                 for n, lo, hi, v, p in zip(self.joint_names, self.q_lower, self.q_upper, self.qd_max,
-                                           self.joint_is_prismatic)]
+                                           self.joint_is_prismatic, strict=False)]
 
 
 class _NativeError(Exception):

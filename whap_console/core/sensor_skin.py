@@ -135,7 +135,7 @@ class SensorSkin:
     def to_toml(self) -> str:
         lines = ["[skin]", f"disc_diameter = {self.disc_diameter}",
                  f"ring_inner_diameter = {self.ring_inner_diameter}", f"ring_width = {self.ring_width}", ""]
-        for n, l, p, a in zip(self.names, self.link_names, self.position_in_link, self.normal_in_link):
+        for n, l, p, a in zip(self.names, self.link_names, self.position_in_link, self.normal_in_link, strict=False):
             lines += ["[[sensor]]", f'name = "{n}"', f'link = "{l}"',
                       "position = [" + ", ".join(f"{v:.9g}" for v in p) + "]",
                       "normal = [" + ", ".join(f"{v:.9g}" for v in a) + "]", ""]

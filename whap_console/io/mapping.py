@@ -195,7 +195,7 @@ class GamepadMapping:
         if self.stop_button is not None:
             lines.append(f"stop_button = {self.stop_button}")
         lines.append(f"button_threshold = {_toml_float(self.button_threshold)}")
-        for name, b in zip(COMPONENTS, self.components):
+        for name, b in zip(COMPONENTS, self.components, strict=False):
             if b is None:
                 continue
             lines += ["", f"[gamepad.{name}]"]
@@ -266,7 +266,7 @@ class KeyboardMapping:
             lines.append(f"toggle_frame_key = {_toml_str(self.toggle_frame_key)}")
         if self.stop_key is not None:
             lines.append(f"stop_key = {_toml_str(self.stop_key)}")
-        for name, b in zip(COMPONENTS, self.components):
+        for name, b in zip(COMPONENTS, self.components, strict=False):
             if b is None:
                 continue
             lines += ["", f"[keyboard.{name}]"]
@@ -428,7 +428,7 @@ def _parse_gamepad(file: str, table: Any) -> GamepadMapping:
     claim("button", m.deadman_button, "deadman_button")
     claim("button", m.toggle_frame_button, "toggle_frame_button")
     claim("button", m.stop_button, "stop_button")
-    for name, b in zip(COMPONENTS, m.components):
+    for name, b in zip(COMPONENTS, m.components, strict=False):
         if b is None:
             continue
         for i in sorted(set(b.buttons_used())):
@@ -466,7 +466,7 @@ def _parse_keyboard(file: str, table: Any) -> KeyboardMapping:
     seen: dict[str, str] = {}
     uses = [("deadman_keys", k) for k in m.deadman_keys] + [("toggle_frame_key", m.toggle_frame_key),
                                                              ("stop_key", m.stop_key)]
-    for name, b in zip(COMPONENTS, m.components):
+    for name, b in zip(COMPONENTS, m.components, strict=False):
         if b is not None:
             uses += [(name, b.plus), (name, b.minus)]
     for who, k in uses:

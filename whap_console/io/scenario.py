@@ -77,6 +77,7 @@ matrix bit for bit, so a saved scene reloads identically.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -319,7 +320,7 @@ def _parse_start_pose(file, v, robot) -> tuple[np.ndarray, str | None]:
     if not isinstance(v, list) or len(v) != robot.n or not all(_is_num(x) for x in v):
         raise ConfigError(file, fld, f"got {v!r}", expected)
     q = np.array([float(x) for x in v])
-    for k, (val, lo, hi, jn) in enumerate(zip(q, robot.q_lower, robot.q_upper, robot.joint_names)):
+    for k, (val, lo, hi, jn) in enumerate(zip(q, robot.q_lower, robot.q_upper, robot.joint_names, strict=False)):
         if not math.isfinite(val):
             raise ConfigError(file, f"{fld}[{k}]", f"{jn} = {val!r}", "a finite number [rad]")
         if not lo <= val <= hi:
@@ -570,10 +571,8 @@ def _atomic_write_bytes(path: Path, data: bytes) -> None:
             os.fsync(fh.fileno())
         os.replace(tmp, path)
     except BaseException:
-        try:
+        with contextlib.suppress(OSError):
             os.unlink(tmp)
-        except OSError:
-            pass
         raise
 
 

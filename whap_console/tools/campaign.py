@@ -124,7 +124,7 @@ class RunStats:
         first (start-up excluded); None when there are none."""
         import statistics
 
-        later = [o for o, f in zip(self.unit_overheads_s, self.first_unit) if not f]
+        later = [o for o, f in zip(self.unit_overheads_s, self.first_unit, strict=False) if not f]
         if not later or not self.units_computed:
             return None, None
         return statistics.median(later), self.compute_s / self.units_computed
@@ -134,7 +134,7 @@ class RunStats:
         per_unit, compute = self.steady()
         d.pop("unit_overheads_s")
         d.pop("first_unit")
-        d["startup_s"] = round(sum(o for o, f in zip(self.unit_overheads_s, self.first_unit) if f), 3)
+        d["startup_s"] = round(sum(o for o, f in zip(self.unit_overheads_s, self.first_unit, strict=False) if f), 3)
         d["steady_overhead_per_unit_s"] = None if per_unit is None else round(per_unit, 5)
         d["steady_overhead_fraction"] = None if per_unit is None else round(per_unit / compute, 5)
         d["overhead_fraction"] = None if self.overhead_fraction is None else round(self.overhead_fraction, 4)

@@ -356,7 +356,7 @@ def coverage_map(sim, pose="home", grid: float = DEFAULT_GRID, kinds=None, backe
         job = CoverageJob(sim.config, [float(x) for x in q], float(grid))
         groups, _ = run_units(job, units, backend, label="coverage", progress=show_progress,
                               unit_name="face×kind")
-        for (unit, g) in zip(units, groups):
+        for (unit, g) in zip(units, groups, strict=False):
             r = g[0]
             remote[unit] = {"estimate_at_contact": np.array(r["estimate_at_contact"], dtype=float),
                             "stop_gap": np.array(r["stop_gap"], dtype=float),
@@ -394,7 +394,8 @@ def coverage_map(sim, pose="home", grid: float = DEFAULT_GRID, kinds=None, backe
     summary = {}
     for k in kinds:
         rs = pooled[k]
-        cat = (lambda key: np.concatenate([r[key] for r in rs]) if rs else np.zeros(0))
+        def cat(key):
+            return (np.concatenate([r[key] for r in rs]) if rs else np.zeros(0))
         summary[k] = _stats(cat("estimate_at_contact"), cat("stop_gap"), cat("covered").astype(bool), nearest_cat,
                             cat("monotone").astype(bool))
     return {
@@ -487,7 +488,7 @@ def _plot(report: dict, path: Path) -> None:
     nrows = max(1, math.ceil(len(faces) / ncols))
     fig, axes = plt.subplots(nrows, ncols, figsize=(7.5 * ncols, 3.6 * nrows), squeeze=False)
     image = None
-    for ax, f in zip(axes.ravel(), faces):
+    for ax, f in zip(axes.ravel(), faces, strict=False):
         pts = f["points"]
         nv, nu = pts["shape"]
         on_face = pts["on_face"]

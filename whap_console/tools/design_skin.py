@@ -113,7 +113,6 @@ def validate_file(path) -> str:
     :class:`ConfigError` naming the file, the sensor and the field."""
     from whap_console.core.robot_model import RobotModel
     from whap_console.core.sensor_skin import load_skin
-
     from whap_console.core.toml_reader import read_toml
 
     path = Path(path)

@@ -55,7 +55,7 @@ def _num(x) -> float | None:
 
 
 def _named(names, values, kind=_num) -> dict:
-    return {n: kind(v) for n, v in zip(names, values)}
+    return {n: kind(v) for n, v in zip(names, values, strict=False)}
 
 
 def _jsonable(x):
@@ -177,14 +177,14 @@ def export_mcap(recording: str | Path, out: str | Path) -> Path:
                                        "gain_pos": _named(joints, a["gain_pos"][i]),
                                        "gain_neg": _named(joints, a["gain_neg"][i])})
             cp = a["closest_points"][i].astype(float)
-            arm, obs = (None, None) if np.isnan(cp).any() else ({k: float(v) for k, v in zip("xyz", cp[0])},
-                                                                 {k: float(v) for k, v in zip("xyz", cp[1])})
+            arm, obs = (None, None) if np.isnan(cp).any() else ({k: float(v) for k, v in zip("xyz", cp[0], strict=False)},
+                                                                 {k: float(v) for k, v in zip("xyz", cp[1], strict=False)})
             put("/clearance", ns, {**stamp, "clearance": _num(a["clearance"][i]),
                                    "by_link": _named(links, a["clearance_by_link"][i].astype(float)),
                                    "closest_on_arm": arm, "closest_on_obstacle": obs})
             tw = a["twist"][i]
-            put("/operator/twist", ns, {**stamp, "linear": dict(zip("xyz", map(float, tw[:3]))),
-                                        "angular": dict(zip("xyz", map(float, tw[3:])))})
+            put("/operator/twist", ns, {**stamp, "linear": dict(zip("xyz", map(float, tw[:3]), strict=False)),
+                                        "angular": dict(zip("xyz", map(float, tw[3:]), strict=False))})
             put("/controller", ns, {**stamp, "manipulability": _num(a["manipulability"][i]),
                                     "damping": _num(a["damping"][i]), "near_singular": bool(a["near_singular"][i]),
                                     "at_limit": _named(joints, a["at_limit"][i], bool),

@@ -30,6 +30,6 @@ def describe(scenario: Path | None = None) -> dict:
         "sensors": [
             {"name": n, "link": l, "position_world": [round(float(v), 6) for v in p],
              "normal_world": [round(float(v), 6) for v in a]}
-            for n, l, p, a in zip(skin.names, skin.link_names, pos, nrm)
+            for n, l, p, a in zip(skin.names, skin.link_names, pos, nrm, strict=False)
         ],
     }

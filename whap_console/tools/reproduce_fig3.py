@@ -166,7 +166,7 @@ def run_fig3(out_dir: Path, physics: SensorPhysics | None = None,
         w = csv.writer(f)
         w.writerow(["target", "offset_mm", "distance_mm", "reading_v"])
         for target, off, readings in curves:
-            for d_mm, v in zip(DISTANCES_MM, readings):
+            for d_mm, v in zip(DISTANCES_MM, readings, strict=False):
                 w.writerow([target, int(off), int(d_mm), f"{float(v):.6f}"])
     say(f"fig3: wrote {csv_path}")
 

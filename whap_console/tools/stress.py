@@ -409,7 +409,7 @@ def run_episode(sim: Simulation, episode: Episode, strategy: str, steps: int = E
         "contact": contact,
         "min_clearance_sensed": _r(min_by_link[sensed].min()),
         "min_clearance_unsensed": _r(min_by_link[~sensed].min()),
-        "min_clearance_by_link": {l: _r(v) for l, v in zip(links, min_by_link)},
+        "min_clearance_by_link": {l: _r(v) for l, v in zip(links, min_by_link, strict=False)},
     }
 
 
@@ -705,7 +705,7 @@ def campaign_base(job: StressJob, episodes: int, batch_size: int, probe: Simulat
             "d_max": probe.config.d_max, "sensed_links": list(probe.skin.links),
             "unsensed_links": [l for l in probe.clearance_model.links if l not in probe.skin.links],
             "scenarios": ({x: SCENARIO_WEIGHTS[SCENARIOS.index(x)] for x in job.scenarios} if job.scenarios
-                          else dict(zip(SCENARIOS, SCENARIO_WEIGHTS)))}
+                          else dict(zip(SCENARIOS, SCENARIO_WEIGHTS, strict=False)))}
 
 
 def run_stress(episodes: int, out_dir, workers: int | None = None, strategies=("whap",), seed: int = 0,

@@ -174,7 +174,7 @@ def load_grid(path: str | Path, episodes: int | None = None) -> Sweep:
             raise ConfigError(source, f"grid.{k}", "repeats a value", "distinct values")
     sweep = Sweep(source, int(n), int(seed), int(batch), metric, axes, fixed)
     for combo in itertools.product(*axes.values()):
-        params = dict(fixed, **dict(zip(axes, combo)))
+        params = dict(fixed, **dict(zip(axes, combo, strict=False)))
         _job(sweep, params)  # checks the combination (e.g. d_max > d_min) before any work
         sweep.points.append(params)
     return sweep
@@ -266,11 +266,11 @@ def _plot(sweep: Sweep, rows: list[dict], path: Path) -> None:
     numeric = all(isinstance(v, float) for v in xs)
     fig, ax = plt.subplots(figsize=(7.5, 4.5))
     groups: dict[tuple, list[dict]] = {}
-    for r, params in zip(rows, sweep.points):
+    for r, params in zip(rows, sweep.points, strict=False):
         groups.setdefault(tuple(params[k] for k in rest), []).append((params[x_name], r[sweep.metric]))
     for key, pts in groups.items():
         label = ", ".join(f"{k}={Path(v).stem if k == 'skin' else (f'{v:g}' if isinstance(v, float) else v)}"
-                          for k, v in zip(rest, key)) or None
+                          for k, v in zip(rest, key, strict=False)) or None
         px = [v if numeric else xs.index(v) for v, _ in pts]
         py = [float("nan") if y is None else y for _, y in pts]
         ax.plot(px, py, "o-", label=label)
@@ -325,8 +325,8 @@ def run_sweep(grid: str | Path, out_dir, episodes: int | None = None, backend: s
     groups, stats = run_units(SweepJob(jobs), units, where, store, sizes=[b - a for _, a, b in units],
                               label="sweep", progress=progress is not None)
     rows = []
-    for p, (params, job) in enumerate(zip(sweep.points, jobs)):
-        records = [r for u, g in zip(units, groups) if u[0] == p for r in g]
+    for p, (params, job) in enumerate(zip(sweep.points, jobs, strict=False)):
+        records = [r for u, g in zip(units, groups, strict=False) if u[0] == p for r in g]
         probe = make_simulation(skin=job.skin, sensor=job.sensor, calibration=job.calibration,
                                 overrides=job.overrides)
         report = dict(campaign_base(job, sweep.episodes, sweep.batch_size, probe), point=p, parameters=params,
@@ -352,7 +352,7 @@ def run_sweep(grid: str | Path, out_dir, episodes: int | None = None, backend: s
     run = stats.as_dict()
     run["resumed"] = bool(resume)
     (out_dir / "run.json").write_text(json.dumps(run, indent=1) + "\n")
-    for r, params in zip(rows, sweep.points):
+    for r, params in zip(rows, sweep.points, strict=False):
         say(f"sweep: {_label(params, sweep.axes)}: {sweep.metric} = {r[sweep.metric]}")
     oh = stats.overhead_fraction
     say(f"sweep: {len(rows)} points, {stats.units_computed} batch(es) computed, {stats.units_resumed} resumed; "
