@@ -73,8 +73,9 @@ from whap_console.console.panel import ClientPanel, clearance_status_lines
 from whap_console.console.plots import PlotHistory
 from whap_console.console.scene import SceneView
 from whap_console.core import faults as faults_core
+from whap_console.core.errors import ConfigError
 from whap_console.core.obstacles import Obstacle
-from whap_console.core.rotations import rotation_from_wxyz
+from whap_console.core.rotations import rotation_from_wxyz, validated_pose
 from whap_console.io import recording as recording_io
 from whap_console.io import scenario as scenario_io
 from whap_console.sim.loop import Call, ControlLoop, SetEnabled, UpdateObstacle
@@ -329,7 +330,8 @@ class Console:
             self._jobs_thread.join(3.0)
             self._jobs_thread = None
         self.loop.stop()
-        self.stop_recording()
+        saved = self.stop_recording()
+        self.saved_recording = saved if saved is not None else getattr(self, "saved_recording", None)
         if self.spacemouse is not None:
             self.spacemouse.stop()
             self.spacemouse = None
@@ -488,6 +490,10 @@ class Console:
     def _on_drag(self, name: str, client_id, phase: str, wxyz: np.ndarray, position: np.ndarray) -> bool:
         """A gizmo moved (viser event loop). Accepted from the driver only; coalesced into one loop command."""
         if not self.may_drive(client_id):
+            return False
+        try:  # a NaN or non-unit quaternion, or a position far out, never reaches the loop
+            wxyz, position = validated_pose(wxyz, position)
+        except ConfigError:
             return False
         with self._moves_lock:
             self._moves[name] = (tuple(float(v) for v in position), rotation_from_wxyz(wxyz))
@@ -955,7 +961,7 @@ def run_console(host: str = "127.0.0.1", port: int = 8080, input_port: int = 0, 
         console.stop()
         for sig, h in old.items():
             signal.signal(sig, h)
-    if recording is not None and Path(recording).exists():
-        print(f"whap-console: recording saved to {recording}", flush=True)
+    if recording is not None and getattr(console, "saved_recording", None) is not None:
+        print(f"whap-console: recording saved to {console.saved_recording}", flush=True)
     print("whap-console: stopped", flush=True)
     return 0
