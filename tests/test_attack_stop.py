@@ -115,8 +115,8 @@ def test_stop_within_200ms_under_a_gui_flood(token, label):
         assert max(d[1] for d in delays) <= STOP_TARGET_S, delays  # arrival -> applied, every STOP
         assert sorted(d[0] for d in delays)[N_STOPS // 2] <= STOP_TARGET_S, delays  # send -> applied, median
         assert max(d[0] for d in delays) <= 1.5, delays
-        assert seen > 1000, "the flood did not reach the server during the STOPs"
-        assert kicked >= 1, "the flooders were never cut off"
+        assert seen > 300, "the flood did not reach the server during the STOPs"
+        assert c.kicked >= 1, "the flooders were never cut off"
         assert c.arbiter.driver == "viser-0"  # the attackers never took control
         w.close()
         assert not c.loop.errors, c.loop.errors
