@@ -240,11 +240,29 @@ def input_flood(hostport: str, rate: float, seconds: float, origin: str) -> dict
     return {"sent": sent, "seconds": elapsed, "rate": sent / elapsed, "connects": connects, "refused": refused}
 
 
+def keyboard_stream(url: str, seconds: float) -> dict:
+    """A driver's input page in its own process: 100 Hz keyboard frames on ``url`` (ws://…/ws?link=…), deadman
+    held after one released frame, W and S alternating each second."""
+    hostport = url.split("/")[2]
+    ws = connect(url, origin=f"http://{hostport}", open_timeout=10, max_queue=None)
+    print("ready", flush=True)
+    seq, t0 = 0, time.monotonic()
+    while time.monotonic() - t0 < seconds:
+        key = "KeyW" if int(time.monotonic() - t0) % 2 == 0 else "KeyS"
+        ws.send(json.dumps({"type": "keyboard", "seq": seq, "keys": ["ShiftLeft", key] if seq > 0 else []}))
+        seq += 1
+        time.sleep(0.01)
+    ws.close()
+    return {"sent": seq}
+
+
 if __name__ == "__main__":
     import sys
 
     kind, *args = sys.argv[1:]
-    if kind == "viser":
+    if kind == "keyboard":
+        out = keyboard_stream(args[0], float(args[1]))
+    elif kind == "viser":
         out = viser_flood(args[0], float(args[1]), float(args[2]), int(args[3]), *args[4:5])
     else:
         out = input_flood(args[0], float(args[1]), float(args[2]), args[3])

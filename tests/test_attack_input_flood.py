@@ -1,6 +1,6 @@
 """Issue 13 item 6: a non-browser client forging the input page's Origin floods the input server (~9,000
 frames/s from one connection, reconnecting when cut off). The control loop keeps its rate and the driver, who
-streams the keyboard through the same server, keeps driving.
+streams the keyboard through the same server (from its own process, as a browser would), keeps driving.
 
 The loop's rate is measured on its own clock (its step count over ``time.monotonic``, the server's clock: the
 test runs in the server's process); the bound is relative to an unflooded run in the same test, and generous
@@ -9,8 +9,8 @@ test runs in the server's process); the bound is relative to an unflooded run in
 
 from __future__ import annotations
 
-import threading
 import time
+from collections import Counter
 
 import numpy as np
 import pytest
@@ -22,32 +22,6 @@ from whap_console.console.app import Console
 from whap_console.sim.loop import SetEnabled
 
 FLOOD_RATE = 9000.0
-
-
-class KeyboardDriver:
-    """The driver's input page streaming the keyboard at 100 Hz: deadman held, W and S alternating each second."""
-
-    def __init__(self, heartbeat):
-        self.hb = heartbeat
-        self.stop = threading.Event()
-        self.thread = threading.Thread(target=self._run, daemon=True)
-        self.thread.start()
-
-    def _run(self) -> None:
-        seq, t0 = 0, time.monotonic()
-        while not self.stop.is_set():
-            held = seq > 0
-            key = "KeyW" if int(time.monotonic() - t0) % 2 == 0 else "KeyS"
-            try:
-                self.hb.send({"type": "keyboard", "seq": seq, "keys": ["ShiftLeft", key] if held else []})
-            except Exception:
-                return
-            seq += 1
-            time.sleep(0.01)
-
-    def close(self) -> None:
-        self.stop.set()
-        self.thread.join(2.0)
 
 
 def window(c: Console, seconds: float, statuses: list) -> tuple[float, float]:
@@ -70,7 +44,7 @@ def test_input_flood_keeps_the_loop_rate_and_the_driver():
         w = ViserWire(c.url)
         wait_for(lambda: c.arbiter.driver == "viser-0", 10, "the driver")
         assert c.arbiter.set_active_source("keyboard", "viser-0")
-        kb = KeyboardDriver(w.heartbeat)
+        kb = start_flood("keyboard", w.heartbeat.url, 30.0)  # the driver's page, in its own process
         c.loop.post(SetEnabled(True))
         wait_for(lambda: c.arbiter.current().status == "driving", 10, "driving by keyboard")
         q0 = c.loop.latest().q.copy()
@@ -93,17 +67,19 @@ def test_input_flood_keeps_the_loop_rate_and_the_driver():
               f"{st['dropped_by_rate_limit']} unread, closed {st['closed_by_transport'].get('flood', 0)} flooding "
               f"connections, refused {st['refused_handshakes']}")
         assert rate_flood >= 0.75 * rate_quiet, (rate_quiet, rate_flood)
-        assert driving_flood >= 0.9, (driving_flood, __import__("collections").Counter(statuses[-300:]), c.arbiter.stats())
+        assert driving_flood >= 0.9, (driving_flood, Counter(statuses[-300:]), c.arbiter.stats())
         assert np.linalg.norm(q2 - q1) > 1e-3, "the driver did not move the arm under the flood"
         assert np.linalg.norm(q1 - q0) > 1e-3
         assert st["closed_by_transport"].get("flood", 0) >= 1, "the flooding connection was never closed"
         assert c.arbiter.driver == "viser-0"
-        kb.close()
+        kb.kill()
+        kb.communicate()
         kb = None
         w.close()
     finally:
         if kb is not None:
-            kb.close()
+            kb.kill()
+            kb.communicate()
         if flood is not None:
             flood.kill()
             flood.communicate()
