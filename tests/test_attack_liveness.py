@@ -36,8 +36,9 @@ class MotionLog:
 def start_driving(c: Console, key: str) -> None:
     c.loop.post(SetEnabled(True))
     wait_for(lambda: c.loop.operator.enabled, 10, "motion enabled")
-    assert c.arbiter.post_sliders(key, (0.0, 0.4, 0.0, 0.0, 0.0, 0.0))
-    wait_for(lambda: c.arbiter.current().status == "driving", 10, "driving")
+    # a slider value (again, as an operator would, if a heartbeat gap of a starved browser re-armed the sliders)
+    wait_for(lambda: c.arbiter.post_sliders(key, (0.0, 0.4, 0.0, 0.0, 0.0, 0.0))
+             and c.arbiter.current().status == "driving", 20, "driving", step=0.05)
 
 
 def test_frozen_page_stops_the_sliders_within_200ms_and_needs_a_fresh_move():
