@@ -12,7 +12,7 @@ import pytest
 from whap_console.sim.loop import LoopStats
 from whap_console.tools import bench
 
-STAGES = {"sensor_model", "kinematics", "sensor_jacobian", "inverse_kinematics", "filter", "control_step",
+STAGES = {"sensor_model", "kinematics", "sensor_jacobian", "inverse_kinematics", "filter", "fusion", "control_step",
           "sim_step"}
 
 

@@ -375,7 +375,9 @@ def make_simulation(strategy: str = "whap", skin: str | Path | None = None, sens
 
 
 def _r(x: float) -> float:
-    return float(x) if not math.isfinite(x) else round(float(x), 6)
+    """Rounded to 1 µm / 1e-6 for the report; ``+ 0.0`` drops the sign of a zero, so a value within 5e-7 of 0 reads
+    the same whichever side of zero its last bits fell (the report is compared byte for byte)."""
+    return float(x) if not math.isfinite(x) else round(float(x), 6) + 0.0
 
 
 def run_episode(sim: Simulation, episode: Episode, strategy: str, steps: int = EPISODE_STEPS) -> dict:
