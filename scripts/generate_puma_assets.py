@@ -30,8 +30,9 @@ Body dimensions (approximate, from the published PUMA 560 outline):
 * wrist housing, wrist cross and flange.
 
 Sensor skin — 49 WHAP sensors (paper §3): 27 on the upper arm's large planar outer face (9 × 3 grid at 78 ×
-80 mm pitch, reaching to 50 mm from the rounded ends), 22 on the forearm (10 on the inner face down to the elbow end, 6 on the exposed part of the outer face, 3 on
-each of the front and back faces). Each sensor is a 20 mm disc in a ring of 30 mm inner diameter and 4 mm width.
+80 mm pitch, reaching to 50 mm from the rounded ends), 22 on the forearm (10 on the inner face down to the elbow
+end, 6 on the exposed part of the outer face, 3 on each of the front and back faces). Each sensor is a 20 mm disc
+in a ring of 30 mm inner diameter and 4 mm width.
 
 A dense what-if skin (``puma560_skin_dense.toml``, :func:`build_dense_skin`) covers the same faces on a 40 mm
 grid — not the paper's, for the stress campaign and the coverage map.

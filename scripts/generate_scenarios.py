@@ -69,8 +69,9 @@ def both_sides_forearm() -> tuple[Scenario, str]:
     sc = Scenario(
         name="both_sides_forearm",
         description=("Two horizontal 60 mm pipes across the top of the forearm, one 120 mm from its inner "
-                     "face and one 120 mm from its outer face: a corridor. Motion toward either pipe is filtered (each face's sensors limit the "
-                     "joints that drive them toward their pipe) while motion along the corridor stays free."),
+                     "face and one 120 mm from its outer face: a corridor. Motion toward either pipe is filtered "
+                     "(each face's sensors limit the joints that drive them toward their pipe) while motion along "
+                     "the corridor stays free."),
         config=SimConfig(noise_rms=0.003, seed=0, strategy=DEFAULT_STRATEGY),
         obstacles=[inner, outer], start_pose=robot.home, start_pose_name="home")
     return sc, "Pipe poses computed from the skin's sensor poses at home by scripts/generate_scenarios.py."

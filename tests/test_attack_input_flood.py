@@ -93,7 +93,8 @@ def test_input_flood_keeps_the_loop_rate_and_the_driver():
               f"{st['dropped_by_rate_limit']} unread, closed {st['closed_by_transport'].get('flood', 0)} flooding "
               f"connections, refused {st['refused_handshakes']}")
         assert rate_flood >= 0.75 * rate_quiet, (rate_quiet, rate_flood)
-        assert driving_flood >= 0.9, (driving_flood, __import__("collections").Counter(statuses[-300:]), c.arbiter.stats())
+        assert driving_flood >= 0.9, (driving_flood, __import__("collections").Counter(statuses[-300:]),
+                                      c.arbiter.stats())
         assert np.linalg.norm(q2 - q1) > 1e-3, "the driver did not move the arm under the flood"
         assert np.linalg.norm(q1 - q0) > 1e-3
         assert st["closed_by_transport"].get("flood", 0) >= 1, "the flooding connection was never closed"

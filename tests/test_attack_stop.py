@@ -92,8 +92,9 @@ def test_stop_within_200ms_under_a_gui_flood(token, label):
             n_before = len(c.loop.stop_log)
             t_send = time.monotonic()
             w.click(stop_btn)
-            entry = wait_for(lambda: next((e for e in c.loop.stop_log[n_before:] if e[2] == "viser-0"), None), 10,
-                             "the STOP to reach the loop")
+            entry = wait_for(lambda n_before=n_before: next((e for e in c.loop.stop_log[n_before:]
+                                                             if e[2] == "viser-0"), None),
+                             10, "the STOP to reach the loop")
             received, applied, _ = entry
             delays.append((applied - t_send, applied - received))
             assert c.arbiter.current().status == "stopped"
@@ -108,7 +109,8 @@ def test_stop_within_200ms_under_a_gui_flood(token, label):
         kicked = c.kicked - kicked1
         result = finish_flood(flood)
         flood = None
-        print(f"\ntoken={token!r}, flooding {label!r}: STOP delay send->applied {[round(d[0] * 1000, 1) for d in delays]} ms, "
+        print(f"\ntoken={token!r}, flooding {label!r}: "
+              f"STOP delay send->applied {[round(d[0] * 1000, 1) for d in delays]} ms, "
               f"receipt->applied {[round(d[1] * 1000, 1) for d in delays]} ms; flood sent {result['rate']:.0f}/s, "
               f"received by the server {seen / window:.0f}/s, {kicked} disconnections of flooders, "
               f"{result['reconnects']} reconnections; loop {c.loop.stats.rate_hz:.0f} Hz")

@@ -63,12 +63,12 @@ def test_takeover_by_an_input_page_never_moves_the_arm():
                 ws.send(json.dumps({"type": "select_source", "source": "keyboard"}))
                 th = threading.Thread(target=stream, daemon=True)
                 th.start()
-                wait_for(lambda: c.arbiter.current().driver_epoch != epoch, 10, "the takeover")
+                wait_for(lambda epoch=epoch: c.arbiter.current().driver_epoch != epoch, 10, "the takeover")
                 t_take = time.monotonic()
                 # the attacker's twist is live at the arbiter ("driving"): only Enable motion can hold the arm
-                wait_for(lambda: any(s[2] == "driving" for s in steps if s[0] >= t_take), 10,
+                wait_for(lambda t_take=t_take: any(s[2] == "driving" for s in steps if s[0] >= t_take), 10,
                          "the attacker's deadman to be armed")
-                wait_for(lambda: steps[-1][0] > t_take + 0.3, 10, "steps after the takeover")
+                wait_for(lambda t_take=t_take: steps[-1][0] > t_take + 0.3, 10, "steps after the takeover")
                 stop.set()
                 th.join(2.0)
                 after = [s[1] for s in steps if s[0] >= t_take - 0.05]

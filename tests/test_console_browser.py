@@ -10,15 +10,15 @@ Skipped when chromium or playwright is missing, except under ``CI=true`` (confte
 
 from __future__ import annotations
 
+import contextlib
 import time
 
 import numpy as np
 import pytest
-
-pytestmark = pytest.mark.browser
-
 from support import ARTIFACTS, WEBGL_ARGS, chromium_path, wait_for
 from support import poll as _poll
+
+pytestmark = pytest.mark.browser
 
 
 def _set_checkbox(box, server_state, want: bool) -> None:
@@ -135,17 +135,16 @@ def test_console_in_chromium():
                 # world +y swings the forearm's inner face onto the pipe: WHAP slows joint 1 down
                 wait_for(lambda: np.linalg.norm(c.loop.latest().q - q0) > 0.05, 20, "the arm to move")
                 wait_for(lambda: c.loop.latest().clearance < 0.06, 20, "the approach")
-                _set_checkbox(enable, lambda: c.loop.operator.enabled, False)  # done: motion off (the screenshot shows the arm at rest in front of the pipe)
+                # done: motion off (the screenshot shows the arm at rest in front of the pipe)
+                _set_checkbox(enable, lambda: c.loop.operator.enabled, False)
                 wait_for(lambda: not c.loop.operator.enabled, 10, "motion off")
                 # --- the gamepad/keyboard page is embedded and linked to this browser's identity --------------
                 page.get_by_text("Gamepad / keyboard page").first.click()
                 wait_for(lambda: any(cn["client"] == c.arbiter.driver for cn in c.input_server.connections()), 20,
                          "the embedded input page to connect as this browser")
                 page.mouse.move(660, 450)  # no tooltip in the picture
-                try:  # viser's "software WebGL" notice would cover part of the view
+                with contextlib.suppress(Exception):  # viser's "software WebGL" notice would cover part of the view
                     page.locator(".mantine-Notification-closeButton").first.click(timeout=2000)
-                except Exception:
-                    pass
                 time.sleep(1.0)  # let the sensor colours reach the screen
                 page.screenshot(path=str(ARTIFACTS / "console.png"))
                 assert np.linalg.norm(c.loop.latest().q - q0) > 0.05

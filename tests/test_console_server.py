@@ -246,7 +246,7 @@ def test_drive_drag_slow_stop_and_clean_shutdown():
     try:
         wait_for(lambda: not leftover(), 10, "threads to end")
     except AssertionError:
-        raise AssertionError(f"threads left: {[t.name for t in leftover()]}")
+        raise AssertionError(f"threads left: {[t.name for t in leftover()]}") from None
     assert port_free(port), "viser port still bound"
     assert port_free(input_port), "input port still bound"
 

@@ -175,13 +175,15 @@ def test_console_colours_the_contact_and_the_button_acknowledges():
         wait_for(lambda: c.scene.contact == (link, "pipe"), 10, "the scene to show the contact")
         assert all(tuple(h.color) == colors.CONTACT for h, _ in c.scene.link_meshes[link])
         assert tuple(c.scene.obstacle_nodes["pipe"]["shape"].color) == colors.CONTACT
-        wait_for(lambda: f"**CONTACT** {link} ↔ pipe" in next(iter(c.panels.values())).status_md.content, 10, "the status line")
+        wait_for(lambda: f"**CONTACT** {link} ↔ pipe" in next(iter(c.panels.values())).status_md.content, 10,
+                 "the status line")
         wait_for(lambda: next(iter(c.panels.values())).ack_btn.visible, 10, "the button")
         w.click(ack)
         wait_for(lambda: c.loop.latest().contact is None, 10, "the acknowledgement")
         wait_for(lambda: c.scene.contact is None, 10, "the colours back")
         assert all(tuple(h.color) == tuple(rgb) for h, rgb in c.scene.link_meshes[link])
-        wait_for(lambda: "CONTACT" not in next(iter(c.panels.values())).status_md.content, 10, "the status line without CONTACT")
+        wait_for(lambda: "CONTACT" not in next(iter(c.panels.values())).status_md.content, 10,
+                 "the status line without CONTACT")
     finally:
         c.stop()
 

@@ -22,7 +22,8 @@ seeds = st.integers(0, 2**32 - 1)
 
 def free_limits(n, qd_max=1e6):
     """Keyword arguments with no position limit in reach and speed limits out of the way."""
-    return dict(q=np.zeros(n), q_lower=np.full(n, -np.inf), q_upper=np.full(n, np.inf), qd_max=np.full(n, qd_max), dt=0.01)
+    return dict(q=np.zeros(n), q_lower=np.full(n, -np.inf), q_upper=np.full(n, np.inf), qd_max=np.full(n, qd_max),
+                dt=0.01)
 
 
 def with_singular_values(rng, s, n):
@@ -105,7 +106,8 @@ def test_speed_is_continuous_through_the_damping_threshold():
     sig = np.linspace(0.03, 0.05, 401)
     U, _ = np.linalg.qr(rng.normal(size=(6, 6)))
     V, _ = np.linalg.qr(rng.normal(size=(6, 6)))
-    qds = np.array([reference_joint_velocity(U @ np.diag([1, 1, 1, 1, 1, s]) @ V.T, x, **free_limits(6)).qd for s in sig])
+    qds = np.array([reference_joint_velocity(U @ np.diag([1, 1, 1, 1, 1, s]) @ V.T, x, **free_limits(6)).qd
+                    for s in sig])
     assert np.max(np.abs(np.diff(qds, axis=0))) < 0.5  # no jump at sigma = 0.04 (1/sigma ~ 25 here)
 
 
@@ -228,7 +230,8 @@ def test_joint_over_its_limit_can_only_move_back_and_is_never_pushed():
 def test_approaching_a_limit_stops_exactly_on_it():
     J = np.eye(6)
     q = np.full(6, 0.995)
-    r = reference_joint_velocity(J, np.ones(6), q=q, q_lower=-np.ones(6), q_upper=np.ones(6), qd_max=np.full(6, 10.0), dt=0.01)
+    r = reference_joint_velocity(J, np.ones(6), q=q, q_lower=-np.ones(6), q_upper=np.ones(6), qd_max=np.full(6, 10.0),
+                                 dt=0.01)
     np.testing.assert_allclose(q + r.qd * 0.01, 1.0)
     assert r.limited_joints.all()
 
@@ -242,7 +245,8 @@ def test_unit_weights_are_the_least_squares_solution(seed, n):
     rng = np.random.default_rng(seed)
     J = rng.normal(size=(6, n))
     x = rng.normal(size=6)
-    np.testing.assert_allclose(weighted_pseudo_inverse_velocity(J, x, np.ones(n)), np.linalg.pinv(J) @ x, rtol=1e-8, atol=1e-10)
+    np.testing.assert_allclose(weighted_pseudo_inverse_velocity(J, x, np.ones(n)), np.linalg.pinv(J) @ x,
+                               rtol=1e-8, atol=1e-10)
 
 
 @SETTINGS
@@ -252,7 +256,8 @@ def test_zero_weight_stops_that_joint_exactly(seed, n, j):
     j = j % n
     w = rng.uniform(0.0, 1.0, n)
     w[j] = 0.0
-    qd = weighted_pseudo_inverse_velocity(rng.normal(size=(6, n)), rng.normal(size=6), w, damping=rng.choice([0.0, 1e-3]))
+    qd = weighted_pseudo_inverse_velocity(rng.normal(size=(6, n)), rng.normal(size=6), w,
+                                          damping=rng.choice([0.0, 1e-3]))
     assert qd[j] == 0.0
     assert np.all(np.isfinite(qd))
 

@@ -121,8 +121,10 @@ def test_fig6_reproduces_with_single():
 def test_fails_two_obstacles_in_one_neighbourhood(sim, fusion):
     """Two pipes, one over each of two neighbouring columns, 80 mm away: read as one pipe between them,
     nearer than either (a false near: the arm would stop early)."""
-    a = pipe_facing_sensors(sim.robot.kinematics(sim.robot.home), sim.skin, ["L3_in_r0c1", "L3_in_r1c1"], 0.080, along="x", name="a")
-    b = pipe_facing_sensors(sim.robot.kinematics(sim.robot.home), sim.skin, ["L3_in_r0c2", "L3_in_r1c2"], 0.080, along="x", name="b")
+    a = pipe_facing_sensors(sim.robot.kinematics(sim.robot.home), sim.skin, ["L3_in_r0c1", "L3_in_r1c1"], 0.080,
+                            along="x", name="a")
+    b = pipe_facing_sensors(sim.robot.kinematics(sim.robot.home), sim.skin, ["L3_in_r0c2", "L3_in_r1c2"], 0.080,
+                            along="x", name="b")
     single, fused = _estimates(sim, fusion, [a, b])
     assert abs(single.min() - 0.080) < 0.008
     assert fused.min() < 0.080 - 0.015
@@ -140,7 +142,8 @@ def test_fails_a_plate_reads_nearer(sim, fusion):
 def test_fails_a_pipe_along_a_single_row(sim, fusion):
     """The forearm's front face has one row of three sensors (no witness): a pipe along that row, on their
     axes, 80 mm away, is read as a pipe across between two of them — nearer than it is."""
-    pipe = pipe_facing_sensors(sim.robot.kinematics(sim.robot.home), sim.skin, ["L3_front_c0", "L3_front_c1", "L3_front_c2"], 0.080)
+    pipe = pipe_facing_sensors(sim.robot.kinematics(sim.robot.home), sim.skin,
+                               ["L3_front_c0", "L3_front_c1", "L3_front_c2"], 0.080)
     single, fused = _estimates(sim, fusion, [pipe])
     assert abs(single.min() - 0.080) < 0.008
     assert fused.min() < 0.080 - 0.015

@@ -126,7 +126,7 @@ def test_gamepad_deadman_signs_and_watchdog(setup):
               ({}, {7: 0, 6: 1}, 2, -1)]           # LT               -> -vz
     for axes, buttons, k, sign in checks:
         pad(page, axes=axes, buttons=buttons)
-        assert wait_for(lambda: np.sign(arb.current().twist_fraction[k]) == sign
+        assert wait_for(lambda k=k, sign=sign: np.sign(arb.current().twist_fraction[k]) == sign
                         and np.count_nonzero(arb.current().twist_fraction) == 1), (axes, buttons,
                                                                                      arb.current())
     pad(page, buttons={6: 0})

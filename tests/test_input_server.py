@@ -219,9 +219,8 @@ def test_token_instead_of_origin():
             assert json.loads(ws.recv(timeout=2))["token_required"] is True
             ws.send(json.dumps({"type": "take_control"}))  # uses the connection's token
             assert wait_for(lambda: arb.driver is not None)
-        with pytest.raises(InvalidStatus):
-            with ws_connect(srv, origin="http://elsewhere.example", query="?token=wrong"):
-                pass
+        with pytest.raises(InvalidStatus), ws_connect(srv, origin="http://elsewhere.example", query="?token=wrong"):
+            pass
         with ws_connect(srv) as ws:  # own origin, no token: may connect and watch, but not drive
             ws.recv(timeout=2)
             ws.send(json.dumps({"type": "take_control", "token": "guess"}))

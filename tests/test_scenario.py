@@ -205,7 +205,8 @@ def test_custom_scenario_round_trips_exactly(tmp_path, memo):
     assert a.config.skin == str((tmp_path / "skin_copy.toml").resolve())
     assert [o.kind for o in a.obstacles] == ["sphere", "cylinder", "box", "plate", "box"]
     assert a.obstacles[3].extents[2] == scenario_mod.PLATE_THICKNESS_DEFAULT
-    assert np.allclose(a.obstacles[1].rotation_obstacle_to_world[:, 2], np.array([1, 1, 0.3]) / np.linalg.norm([1, 1, 0.3]))
+    assert np.allclose(a.obstacles[1].rotation_obstacle_to_world[:, 2],
+                       np.array([1, 1, 0.3]) / np.linalg.norm([1, 1, 0.3]))
     assert np.array_equal(a.obstacles[2].rotation_obstacle_to_world, rpy_to_matrix([0.1, -0.2, 0.3]))
     if not memo:
         scenario_mod._ORIENTATION_MEMO.clear()

@@ -421,7 +421,8 @@ class FaultMonitor:
             readings: ``(m,)`` [V] as the sensors (and any injected fault) delivered them.
             q: ``(n,)`` joint positions [rad] at this sample (motion is measured from successive ``q``).
             t: time [s] of this sample.
-            calibration: with ``c_min``, ``c_max`` ``(m,)`` [V] (:class:`~whap_console.core.sensor_physics.Calibration`).
+            calibration: with ``c_min``, ``c_max`` ``(m,)`` [V]
+                (:class:`~whap_console.core.sensor_physics.Calibration`).
 
         Returns:
             ``(readings_for_control (m,), valid (m,) bool, faults, events)``: readings with every flagged,

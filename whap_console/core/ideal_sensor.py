@@ -33,6 +33,7 @@ from whap_console.core.obstacles import ObstacleArrays, distance_details
 from whap_console.core.sensor_physics import SensorPhysics, SensorPhysicsParams
 
 DEFAULT_RANGE = 0.5  #: [m] beyond this the ideal sensor reads ``v_bias`` (well past d_max = 0.1 m)
+_DEFAULT_PARAMS = SensorPhysicsParams()  # frozen: one shared default instance, as the call in the signature was
 
 
 class IdealRangeSensor(SensorPhysics):
@@ -45,7 +46,7 @@ class IdealRangeSensor(SensorPhysics):
 
     name = "ideal"
 
-    def __init__(self, params: SensorPhysicsParams = SensorPhysicsParams(), range_m: float = DEFAULT_RANGE):
+    def __init__(self, params: SensorPhysicsParams = _DEFAULT_PARAMS, range_m: float = DEFAULT_RANGE):
         super().__init__(params)
         if isinstance(range_m, bool) or not isinstance(range_m, (int, float)) or not math.isfinite(range_m) \
                 or range_m <= 0.0:

@@ -154,7 +154,8 @@ def _quiet_native_stderr(fn, *args):
         try:
             return fn(*args), ""
         except Exception as exc:
-            raise _NativeError(str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__)
+            msg = str(exc).strip()
+            raise _NativeError(msg.splitlines()[0] if msg else type(exc).__name__) from exc
     with tempfile.TemporaryFile() as tmp:
         os.dup2(tmp.fileno(), 2)
         error = None

@@ -182,7 +182,8 @@ class GamepadMapping:
             if b is not None:
                 tw[k] = b.value(axes, buttons) + 0.0  # + 0.0 turns -0.0 into 0.0
         deadman = _get(buttons, self.deadman_button) > self.deadman_threshold
-        toggle = self.toggle_frame_button is not None and _get(buttons, self.toggle_frame_button) > self.button_threshold
+        toggle = (self.toggle_frame_button is not None
+                  and _get(buttons, self.toggle_frame_button) > self.button_threshold)
         stop = self.stop_button is not None and _get(buttons, self.stop_button) > self.button_threshold
         return TwistCommand(tw, deadman=bool(deadman), toggle_frame=bool(toggle), stop=bool(stop))
 
@@ -350,7 +351,8 @@ class _Reader(TomlTable):
         if optional and v is False:
             return None
         if not isinstance(v, str) or (code and not _valid_code(v)):
-            raise ConfigError(self.file, self.f(key), f"invalid value {v!r}", expected + (" or false" if optional else ""))
+            raise ConfigError(self.file, self.f(key), f"invalid value {v!r}",
+                              expected + (" or false" if optional else ""))
         return v
 
 

@@ -183,7 +183,8 @@ def quaternion_wxyz_to_matrix(qwxyz) -> np.ndarray:
 
 
 def matrix_to_quaternion_wxyz(rot: np.ndarray) -> np.ndarray:
-    """``(4,)`` unit quaternion ``[w, x, y, z]`` (w >= 0) of a rotation matrix (see :mod:`whap_console.core.rotations`)."""
+    """``(4,)`` unit quaternion ``[w, x, y, z]`` (w >= 0) of a rotation matrix
+    (see :mod:`whap_console.core.rotations`)."""
     return wxyz_from_rotation(np.asarray(rot, float))
 
 
@@ -361,7 +362,7 @@ def _parse_obstacles(file, items) -> list[Obstacle]:
         position = t.vector("position", 3, "m", MAX_SIZE)
         rotation = _parse_orientation(t)
 
-        def size(key, default=...):
+        def size(key, default=..., t=t):
             return t.number(key, default, lo=0.0, lo_open=True, hi=MAX_SIZE, unit="m")
 
         kw: dict[str, Any] = {}

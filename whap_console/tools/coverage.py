@@ -394,7 +394,7 @@ def coverage_map(sim, pose="home", grid: float = DEFAULT_GRID, kinds=None, backe
     summary = {}
     for k in kinds:
         rs = pooled[k]
-        def cat(key):
+        def cat(key, rs=rs):
             return (np.concatenate([r[key] for r in rs]) if rs else np.zeros(0))
         summary[k] = _stats(cat("estimate_at_contact"), cat("stop_gap"), cat("covered").astype(bool), nearest_cat,
                             cat("monotone").astype(bool))

@@ -177,8 +177,9 @@ def export_mcap(recording: str | Path, out: str | Path) -> Path:
                                        "gain_pos": _named(joints, a["gain_pos"][i]),
                                        "gain_neg": _named(joints, a["gain_neg"][i])})
             cp = a["closest_points"][i].astype(float)
-            arm, obs = (None, None) if np.isnan(cp).any() else ({k: float(v) for k, v in zip("xyz", cp[0], strict=False)},
-                                                                 {k: float(v) for k, v in zip("xyz", cp[1], strict=False)})
+            arm, obs = (None, None) if np.isnan(cp).any() else (
+                {k: float(v) for k, v in zip("xyz", cp[0], strict=False)},
+                {k: float(v) for k, v in zip("xyz", cp[1], strict=False)})
             put("/clearance", ns, {**stamp, "clearance": _num(a["clearance"][i]),
                                    "by_link": _named(links, a["clearance_by_link"][i].astype(float)),
                                    "closest_on_arm": arm, "closest_on_obstacle": obs})

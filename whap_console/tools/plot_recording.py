@@ -103,8 +103,10 @@ def _plot_readings(rec: Recording, t, marks, path: Path, title: str) -> Path:
     ax_a, ax_b, ax_c = fig.subplots(3, 1)
     for k in active:
         ax_a.plot(t, readings[:, k], lw=1.0, label=f"{names[k]} (min {readings[:, k].min():.3f} V)")
-    ax_a.axhline(float(np.median(c_max)), color="0.4", ls="--", lw=0.8, label=f"c_max (d_max = {cal['d_max'] * 1000:.0f} mm)")
-    ax_a.axhline(float(np.median(c_min)), color="0.2", ls="-.", lw=0.8, label=f"c_min (d_min = {cal['d_min'] * 1000:.0f} mm)")
+    ax_a.axhline(float(np.median(c_max)), color="0.4", ls="--", lw=0.8,
+                 label=f"c_max (d_max = {cal['d_max'] * 1000:.0f} mm)")
+    ax_a.axhline(float(np.median(c_min)), color="0.2", ls="-.", lw=0.8,
+                 label=f"c_min (d_min = {cal['d_min'] * 1000:.0f} mm)")
     ax_a.set_ylabel("raw WHAP reading [V]")
     ax_a.set_xlabel("time [s]")
     ax_a.set_title("(a) readings of the most active sensors")

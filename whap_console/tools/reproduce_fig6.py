@@ -141,7 +141,8 @@ def run_fig6(out_dir: Path, speeds=SPEEDS_MM_S, progress: Callable[[str], None] 
         summary[f"{speed:.0f}"] = summarise(rows)
         if progress:
             s = summary[f"{speed:.0f}"]
-            progress(f"      onset {s['onset_mm']:.1f} mm, zero {s['zero_mm'] if s['zero_mm'] is None else round(s['zero_mm'], 1)} mm, "
+            zero = s["zero_mm"] if s["zero_mm"] is None else round(s["zero_mm"], 1)
+            progress(f"      onset {s['onset_mm']:.1f} mm, zero {zero} mm, "
                      f"rest clearance {s['rest_clearance_mm']:.1f} mm, min {s['min_clearance_mm']:.1f} mm")
     with open(out_dir / "fig6.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=["speed_mm_s", "time_s", "distance_mm", "clearance_mm", "reading_v",

@@ -250,7 +250,8 @@ def _table(r: dict) -> str:
     if r["tracemalloc"]:
         h = r["tracemalloc"]
         rows.append(("traced heap", f"{h['start_bytes'] / 2**20:.2f} → {h['end_bytes'] / 2**20:.2f} MiB "
-                                    f"(growth {h['growth_bytes'] / 1024:+.1f} KiB, peak {h['peak_bytes'] / 2**20:.2f} MiB)"))
+                                    f"(growth {h['growth_bytes'] / 1024:+.1f} KiB, "
+                                    f"peak {h['peak_bytes'] / 2**20:.2f} MiB)"))
     rows += [("faults flagged", str(r["faults_flagged"] or "none")),
              ("min clearance", f"{r['min_clearance_m'] * 1000:.1f} mm"), ("finite", str(r["finite"]))]
     w = max(len(k) for k, _ in rows)

@@ -424,7 +424,8 @@ def _contact_location(sim: Simulation, snap) -> dict:
     along = np.einsum("ij,ij->i", rel, nrm)
     lateral = np.linalg.norm(rel - along[:, None] * nrm, axis=1)
     on_face = np.abs(along) <= FACE_TOLERANCE
-    j = int(np.argmin(np.where(on_face, lateral, np.inf))) if on_face.any() else int(np.argmin(np.linalg.norm(rel, axis=1)))
+    j = int(np.argmin(np.where(on_face, lateral, np.inf))) if on_face.any() \
+        else int(np.argmin(np.linalg.norm(rel, axis=1)))
     return {"on_sensed_face": bool(on_face.any()), "nearest_sensor": sim.skin.names[j],
             "lateral_to_sensor": _r(float(lateral[j])), "normal_offset": _r(float(along[j]))}
 

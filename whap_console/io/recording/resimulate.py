@@ -139,7 +139,8 @@ def compare_resimulation(rec: Recording, snaps: list[Snapshot], names=REPRODUCED
             out[name] = min(len(snaps), rec.frames)
             continue
         sim_a = np.array([getattr(s, name) for s in snaps], dtype=rec_a.dtype).reshape(rec_a.shape)
-        same = np.array([np.array_equal(x, y, equal_nan=x.dtype.kind == "f") for x, y in zip(rec_a, sim_a, strict=False)]) \
+        same = np.array([np.array_equal(x, y, equal_nan=x.dtype.kind == "f")
+                         for x, y in zip(rec_a, sim_a, strict=False)]) \
             if rec.frames else np.ones(0, bool)
         bad = np.flatnonzero(~same)
         out[name] = int(bad[0]) if bad.size else None
