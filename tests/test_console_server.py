@@ -99,14 +99,24 @@ class ViserWire:
     def click(self, uuid: str) -> None:
         self.set_value(uuid, True)
 
-    def drag(self, gizmo: str, wxyz, positions) -> None:
-        """Grab the gizmo, move it through ``positions``, release (what three.js TransformControls sends)."""
-        self.send({"type": "TransformControlsDragStartMessage", "name": gizmo, "owner": ""})
+    def owner_of(self, name: str) -> str:
+        """The owner of the gizmo ``name`` as the browser echoes it: viser stamps each scene node with its scope
+        ("" = the shared scene, else this client's own scene, which shadows a shared node of the same name)."""
+        with self._lock:
+            found = [m.get("owner", "") for m in self.messages
+                     if m.get("name") == name and m.get("type") == "TransformControlsMessage"]
+        return found[-1] if found else ""
+
+    def drag(self, gizmo: str, wxyz, positions, owner: str | None = None) -> None:
+        """Grab the gizmo, move it through ``positions``, release (what three.js TransformControls sends; the
+        browser echoes the gizmo's owner, default: the owner of the node of that name it received)."""
+        owner = self.owner_of(gizmo) if owner is None else owner
+        self.send({"type": "TransformControlsDragStartMessage", "name": gizmo, "owner": owner})
         for p in positions:
             self.send({"type": "TransformControlsUpdateMessage", "name": gizmo, "wxyz": [float(v) for v in wxyz],
-                       "position": [float(v) for v in p], "owner": ""})
+                       "position": [float(v) for v in p], "owner": owner})
             time.sleep(0.02)
-        self.send({"type": "TransformControlsDragEndMessage", "name": gizmo, "owner": ""})
+        self.send({"type": "TransformControlsDragEndMessage", "name": gizmo, "owner": owner})
 
 
 
@@ -208,9 +218,13 @@ def test_drive_drag_slow_stop_and_clean_shutdown():
         v_slider = v.find_gui("vy", "GuiSliderMessage")
         posts = c.arbiter.counters.get("posts_sliders", 0)
         v.set_value(v_slider, 0.9)
-        v_gizmo = v.find_gizmos()[0]
+        time.sleep(0.5)
+        with v._lock:  # a viewer gets no gizmo (the one gizmo lives in the driver's own scene) ...
+            assert not [m for m in v.messages if m.get("type") == "TransformControlsMessage"]
         before = c.sim.obstacles[0].position_in_world.copy()
-        v.drag(v_gizmo, wxyz, [before + np.array([0.0, 0.0, 0.2])])
+        # ... and a forged drag of the driver's gizmo, in the viewer's or the driver's scope, is refused
+        v.drag(gizmo, wxyz, [before + np.array([0.0, 0.0, 0.2])], owner="")
+        v.drag(gizmo, wxyz, [before + np.array([0.0, 0.0, 0.2])], owner=w.owner_of(gizmo))
         time.sleep(0.5)
         assert c.arbiter.counters.get("posts_sliders", 0) == posts
         np.testing.assert_allclose(c.sim.obstacles[0].position_in_world, before)
@@ -278,8 +292,8 @@ def test_gui_edits_obstacles_strategy_and_pose():
         add = w.find_gui("Add", "GuiButtonGroupMessage")
         w.set_value(add, "sphere")
         wait_for(lambda: any(o.kind == "sphere" for o in c.sim.obstacles), 5, "the new sphere")
-        wait_for(lambda: len(w.find_gizmos()) == 2, 5, "a gizmo for the sphere")
         name = next(o.name for o in c.sim.obstacles if o.kind == "sphere")
+        wait_for(lambda: name in c.scene.obstacle_nodes, 5, "the sphere in the scene")
         dd = w.find_gui("Obstacle", "GuiDropdownMessage")
         wait_for(lambda: name in c.panels[0].obstacle_dd.options, 5, "the dropdown to list it")
         w.set_value(dd, name)
@@ -290,6 +304,8 @@ def test_gui_edits_obstacles_strategy_and_pose():
                  "the resize")
         w.click(w.find_gui("Remove selected", "GuiButtonMessage"))
         wait_for(lambda: not any(o.name == name for o in c.sim.obstacles), 5, "the removal")
+        # (the console's view too: a pose near the sphere would warn first instead of jumping)
+        wait_for(lambda: not any(o.name == name for o in c.obstacles), 5, "the removal in the console")
         strategy = w.find_gui("Strategy", "GuiDropdownMessage")
         w.set_value(strategy, "uniform_slowdown")
         wait_for(lambda: c.sim.config.strategy == "uniform_slowdown", 5, "the strategy")

@@ -117,6 +117,7 @@ class Console:
         self.loop = ControlLoop(self.sim, rate_hz=1.0 / self.sim.config.dt, input_source=self.arbiter)
         self.history = PlotHistory(self.sim.robot.n, self.sim.skin.count)
         self.obstacles: list[Obstacle] = [o.copy() for o in self.sim.obstacles]
+        self.initial_obstacles: list[Obstacle] = [o.copy() for o in self.sim.obstacles]  # for Reset scene
         self.server = None
         self.input_server = None
         self.spacemouse = None
@@ -239,6 +240,7 @@ class Console:
                                sim_joint_names=self.sim.robot.joint_names)
         self.scene.build()
         self.scene.on_drag = self._on_drag
+        self.scene.on_pick = self._on_pick
         self.scene.set_obstacles(self.obstacles)
         self.scene.update(self.sim.q, None)
 
@@ -309,6 +311,57 @@ class Console:
                 p.sync()
             except Exception as exc:  # a browser that just left
                 self._error(f"panel sync: {exc}")
+        self.update_gizmo()
+
+    def driver_panel(self) -> ClientPanel | None:
+        driver = self.arbiter.driver
+        return next((p for p in self._panel_list() if p.key == driver), None)
+
+    def update_gizmo(self) -> None:
+        """The one gizmo: in the driver's browser, on the driver's selected obstacle (none while replaying or
+        when nobody drives)."""
+        if self.scene is None:
+            return
+        p = self.driver_panel() if self.replay is None else None
+        try:
+            if p is None:
+                self.scene.set_gizmo(None, None)
+            else:
+                self.scene.set_gizmo(p.client, p._selected, bool(p.rotate_cb.value))
+        except Exception as exc:  # the driver's browser just left
+            self._error(f"gizmo: {exc}")
+
+    def _on_pick(self, client_id: int, kind: str, name: str, index: int | None) -> None:
+        """A click in the 3-D view (viser's thread pool): an obstacle selects it in that browser's panel, a
+        sensor disk shows its name, reading and estimate there."""
+        with self._panels_lock:
+            panel = self.panels.get(client_id)
+        if panel is None or not panel.ready:
+            return
+        if kind == "obstacle":
+            panel.pick_obstacle(name)
+            self.update_gizmo()
+        elif kind == "sensor" and index is not None:
+            panel.show_pick(self.sensor_readout(index))
+
+    def sensor_readout(self, index: int) -> str:
+        """Markdown: sensor ``index``'s name, link, reading [V] and distance estimate (Eq. 9 inverted) [mm]."""
+        skin, cal = self.sim.skin, self.calibration
+        snap = self.current_snapshot()
+        text = f"**Sensor {skin.names[index]}** on {skin.link_names[index]}"
+        if snap is None:
+            return text + " — no reading yet"
+        reading = float(snap.readings[index])
+        est = float(snap.distance_estimate[index]) if len(snap.distance_estimate) > index else float("nan")
+        valid = bool(np.asarray(getattr(snap, "valid", np.ones(skin.count, bool)))[index])
+        if not valid:
+            est_txt = "invalid (fault)"
+        elif np.isfinite(est) and est <= cal.d_max:
+            est_txt = f"{est * 1000:.0f} mm"
+        else:
+            est_txt = f"nothing within d_max ({cal.d_max * 1000:.0f} mm)"
+        return (f"{text}: reading {reading:.3f} V (c_max {float(cal.c_max[index]):.3f}, c_min "
+                f"{float(cal.c_min[index]):.3f}) · estimate {est_txt}")
 
     def current_frame(self) -> str:
         return self.arbiter.frame
@@ -343,6 +396,55 @@ class Console:
                 kind = next(o.kind for o in loop.sim.obstacles if o.name == name)
                 UpdateObstacle(name, position_in_world=pos,
                                rotation_obstacle_to_world=None if kind == "sphere" else rot).apply(loop)
+
+    def reset_scene(self) -> None:
+        """Obstacles back to the scenario's (the arm stays where it is)."""
+        obstacles = [o.copy() for o in self.initial_obstacles]
+        self.loop.post(Call(lambda loop: loop.sim.set_obstacles([o.copy() for o in obstacles]), "reset scene"))
+
+    def play_fig6(self, key: str, speed: float = 0.200) -> None:
+        """Stage the paper's Fig. 6 experiment for the driver ``key``: home pose, the Fig. 6 pipe
+        (:func:`~whap_console.sim.scenes.fig6_pipe`), the tool-frame waist-rotation twist
+        (:func:`~whap_console.sim.scenes.waist_rotation_twist`) at ``speed`` [m/s] on the sliders, strategy
+        ``whap`` (Eq. 14), motion on, plots reset. The arm slows inside d_max and rests near d_min."""
+        from whap_console.sim import scenes
+
+        robot = self.sim.robot
+        twist = scenes.waist_rotation_twist(robot, speed)
+        pipe = scenes.fig6_pipe(robot, self.sim.skin)
+        arb = self.arbiter
+        if not arb.is_driver(key):
+            return
+        op = self.loop.operator
+        scale = np.array([op.v_max] * 3 + [op.w_max] * 3)
+        if np.any(np.abs(twist) > scale):  # the maximum speeds cannot express it: make room
+            op_v, op_w = max(op.v_max, float(np.max(np.abs(twist[:3])))), max(op.w_max, float(np.max(np.abs(twist[3:]))))
+        else:
+            op_v, op_w = op.v_max, op.w_max
+        fraction = twist / np.array([op_v] * 3 + [op_w] * 3)
+        arb.set_active_source("sliders", key)
+        arb.set_frame("tool", key)
+
+        def fn(loop: ControlLoop) -> None:
+            sim = loop.sim
+            loop.operator.enabled = False
+            sim.reset(robot.home.copy())
+            sim.set_obstacles([pipe])
+            sim.set_strategy("whap")
+            sim.set_twist_frame("tool")
+            loop.operator.speed_scale = 1.0
+            loop.operator.v_max, loop.operator.w_max = op_v, op_w
+            loop.operator.slider_fraction = fraction.copy()
+            self.history.clear()
+            loop.operator.enabled = True
+
+        self.loop.post(Call(fn, "play fig6"))
+        arb.post_sliders(key, tuple(float(v) for v in fraction))
+        p = self.driver_panel()
+        if p is not None:
+            for s_, v in zip(p.sliders, fraction):
+                s_.value = round(float(v), 2)
+            p._touch(p.enable_cb)
 
     def new_obstacle(self, label: str) -> Obstacle:
         """A new obstacle of GUI kind ``label`` (pipe, sphere, box, plate) with a unique name, in front of the arm."""

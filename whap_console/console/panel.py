@@ -30,9 +30,9 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from whap_console.console import colors
+from whap_console.console import colors, labels
 from whap_console.console.plots import PlotPanel
-from whap_console.core.strategies.registry import STRATEGIES, strategy_names
+from whap_console.core.strategies.registry import STRATEGIES
 from whap_console.sim.loop import (
     AcknowledgeContact,
     AddObstacle,
@@ -124,12 +124,15 @@ class ClientPanel:
     def build(self) -> None:
         app, gui = self.app, self.client.gui
         op = app.loop.operator
+        self.banner_md = gui.add_markdown("", order=0)  # "view only" for viewers (sync)
         with gui.add_folder("Status", order=1):
             self.status_md = gui.add_markdown("starting…")
             self.ack_btn = gui.add_button("Acknowledge contact", color="red", visible=False,
                                           hint="Contact is a protective stop: the arm backs off one control period "
                                                "along the reverse of its last motion and motion resumes.")
             gui.add_html(colors.legend_html(app.calibration.d_min, app.calibration.d_max))
+            self.pick_md = gui.add_markdown("<small>Click a sensor disk to read it; click an obstacle to select "
+                                            "it.</small>")
 
         with gui.add_folder("Control", order=2):
             self.role_md = gui.add_markdown("")
@@ -157,16 +160,25 @@ class ClientPanel:
 
         with gui.add_folder("Pose & strategy", order=4):
             poses = [p for p in POSES if p in app.sim.robot.named_poses] or list(app.sim.robot.named_poses)
-            self.pose_bg = gui.add_button_group("Pose", poses)
+            self.pose_bg = gui.add_button_group("Pose", tuple(labels.pose_label(p) for p in poses),
+                                                hint=labels.pose_hint(poses))
+            self._pose_pending: tuple[str, float] | None = None
             self.reset_btn = gui.add_button("Reset simulation", hint="Back to the start pose, sliders zero.")
-            self.strategy_dd = gui.add_dropdown("Strategy", tuple(strategy_names()),
-                                                initial_value=app.sim.config.strategy)
+            self.reset_scene_btn = gui.add_button("Reset scene", hint="Obstacles back to the scenario's.")
+            self.fig6_btn = gui.add_button("Play Fig. 6", hint=(
+                "The paper's experiment: home pose, the 60 mm pipe, a tool-frame waist rotation at 200 mm/s, "
+                "strategy whap (Eq. 14), plots reset. The arm slows from ~100 mm and rests ~30 mm from the pipe."))
+            self.strategy_dd = gui.add_dropdown("Strategy", labels.strategy_options(),
+                                                initial_value=labels.strategy_label(app.sim.config.strategy),
+                                                hint=labels.strategy_hint())
             self.strategy_md = gui.add_markdown(self._strategy_label(app.sim.config.strategy))
 
         with gui.add_folder("Obstacles", order=5):
             names = tuple(o.name for o in app.obstacles) or ("(none)",)
             self.obstacle_dd = gui.add_dropdown("Obstacle", names, initial_value=names[0])
             self._obstacle_names = names
+            self.rotate_cb = gui.add_checkbox("Rotate gizmo", False,
+                                              hint="Off: the gizmo only translates. On: rotation rings too.")
             self.add_bg = gui.add_button_group("Add", tuple(OBSTACLE_KINDS))
             self.remove_btn = gui.add_button("Remove selected")
             self.pos_vec = gui.add_vector3("Position [m]", (0.0, 0.0, 0.0), step=0.005)
@@ -214,6 +226,7 @@ class ClientPanel:
 
         self._driver_inputs = [self.enable_cb, self.frame_dd, self.speed_sl, self.vmax_num, self.wmax_num,
                                *self.sliders, self.zero_btn, self.pose_bg, self.reset_btn, self.strategy_dd,
+                               self.reset_scene_btn, self.fig6_btn, self.rotate_cb,
                                self.add_bg, self.remove_btn, self.pos_vec, self.radius_num, self.length_num,
                                self.extents_vec, self.clearance_cb, self.source_dd, self.release_btn]
         self._button_groups = [self.pose_bg, self.add_bg]
@@ -233,7 +246,7 @@ class ClientPanel:
     @staticmethod
     def _strategy_label(name: str) -> str:
         label = STRATEGIES.get(name, (name,))[0]
-        return f"<small>{label}</small>"
+        return f"<small>`{name}`: {label}</small>"
 
     # --- callbacks ---------------------------------------------------------------------------------------
     def _bind(self) -> None:
@@ -322,8 +335,16 @@ class ClientPanel:
         @self.pose_bg.on_click
         def _(event) -> None:
             if self._driver_only(event):
-                q = app.sim.robot.named_poses.get(self.pose_bg.value)
+                code = labels.pose_code(self.pose_bg.value)
+                q = app.sim.robot.named_poses.get(code)
                 if q is not None:
+                    warning = labels.pose_warning(app.sim.robot, app.obstacles, q, app.calibration.d_max, code)
+                    pending = self._pose_pending
+                    if warning and not (pending and pending[0] == code and time.monotonic() - pending[1] < 10.0):
+                        self._pose_pending = (code, time.monotonic())
+                        self.notify("Pose near an obstacle", warning, "yellow")
+                        return
+                    self._pose_pending = None
                     loop.post(SetPose(tuple(float(v) for v in q)))
 
         @self.reset_btn.on_click
@@ -336,8 +357,25 @@ class ClientPanel:
         @self.strategy_dd.on_update
         def _(event) -> None:
             if self._driver_only(event):
-                loop.post(SetStrategy(self.strategy_dd.value))
-                self.strategy_md.content = self._strategy_label(self.strategy_dd.value)
+                code = labels.strategy_code(self.strategy_dd.value)
+                loop.post(SetStrategy(code))
+                self.strategy_md.content = self._strategy_label(code)
+
+        @self.reset_scene_btn.on_click
+        def _(event) -> None:
+            if self._driver_only(event):
+                app.reset_scene()
+
+        @self.fig6_btn.on_click
+        def _(event) -> None:
+            if self._driver_only(event):
+                self._zero_sliders()
+                app.play_fig6(self.key)
+
+        @self.rotate_cb.on_update
+        def _(event) -> None:
+            if self._driver_only(event):
+                app.update_gizmo()
 
         # obstacles
         @self.obstacle_dd.on_update
@@ -345,6 +383,7 @@ class ClientPanel:
             if self._from_user(event):
                 v = self.obstacle_dd.value
                 self._select(None if v == "(none)" else v)
+                app.update_gizmo()
 
         @self.add_bg.on_click
         def _(event) -> None:
@@ -435,6 +474,20 @@ class ClientPanel:
                 self.app.scene.select(name)
             self._fill_obstacle_fields()
 
+    def pick_obstacle(self, name: str) -> None:
+        """An obstacle's shape was clicked in this browser: select it (the selector follows)."""
+        with self._lock:
+            if name not in self._obstacle_names:
+                return
+            if self.obstacle_dd.value != name:
+                self.obstacle_dd.value = name
+            self._select(name)
+
+    def show_pick(self, text: str) -> None:
+        """The read-out of a clicked sensor disk (markdown)."""
+        if self.pick_md.content != text:
+            self.pick_md.content = text
+
     def _fill_obstacle_fields(self) -> None:
         o = next((x for x in self.app.obstacles if x.name == self._selected), None)
         for h in (self.pos_vec, self.radius_num, self.length_num, self.extents_vec, self.remove_btn):
@@ -492,6 +545,14 @@ class ClientPanel:
                 text += " (token required)"
             if self.role_md.content != text:
                 self.role_md.content = text
+            banner = "" if role == ROLE_DRIVER else (
+                "### 👁 View only\n<small>Another browser drives: controls are disabled and there is no gizmo. "
+                "*Take control* (Control) to drive.</small>" if driver is not None else
+                "### 👁 View only\n<small>Nobody drives. *Take control* (Control) to drive.</small>")
+            if self.banner_md.content != banner:
+                self.banner_md.content = banner
+            if self.banner_md.visible != bool(banner):
+                self.banner_md.visible = bool(banner)
             def mirror(handle, value, differs) -> None:
                 if differs and not self._recently_edited(handle):
                     handle.value = value
@@ -503,8 +564,9 @@ class ClientPanel:
             frame = app.current_frame()
             mirror(self.frame_dd, frame, self.frame_dd.value != frame)
             strategy = app.current_strategy()
-            if self.strategy_dd.value != strategy and not self._recently_edited(self.strategy_dd):
-                self.strategy_dd.value = strategy
+            if self.strategy_dd.value != labels.strategy_label(strategy) and \
+                    not self._recently_edited(self.strategy_dd):
+                self.strategy_dd.value = labels.strategy_label(strategy)
                 self.strategy_md.content = self._strategy_label(strategy)
             mirror(self.source_dd, arb.active_source, self.source_dd.value != arb.active_source)
             mirror(self.clearance_cb, app.scene.show_clearance, self.clearance_cb.value != app.scene.show_clearance)

@@ -15,9 +15,11 @@ Cost model (measured, see DEVELOPERS.md and :mod:`whap_console.console.bench_sce
 Measured here (``python -m whap_console.console.bench_scene``): one full update (7 moving link frames + 49 colours,
 both changing) ≈ 0.23 ms median on the server.
 
-The scene is shared by every browser (viser's server-level scene). Obstacles are dragged with transform gizmos
-(``/obstacles/<id>``, the shape is the gizmo's child so it follows the drag in the browser at once); the
-application decides, per client, whether a drag is accepted (:meth:`SceneView.set_obstacles` ``on_drag``).
+The scene is shared by every browser (viser's server-level scene), except the one obstacle gizmo: it exists in
+the driver's own scene only, on the selected obstacle (:meth:`SceneView.set_gizmo`; viewers get none), under the
+obstacle frame's name (``/obstacles/<id>``), so the obstacle's shape follows the drag in the driver's browser at
+once. The application still decides whether a drag is accepted (``on_drag``); a refused one snaps back.
+Obstacle shapes and sensor disks are clickable (``on_pick``: select an obstacle, read a sensor).
 """
 
 from __future__ import annotations
@@ -41,6 +43,9 @@ from whap_console.core.rotations import (
 
 DISC_SEGMENTS = 28
 SENSOR_LIFT = 0.0008  # [m] disks drawn this far above the link surface (no z-fighting)
+#: [m] size of the obstacle gizmo. Small enough that at the default zoom (~1.8 m away) the arrows sit on the
+#: obstacle and a mouse pixel moves it ~1-2 mm along an arrow seen side-on.
+GIZMO_SCALE = 0.15
 
 
 # --- fast pose writes ------------------------------------------------------------------------------------------
@@ -208,6 +213,10 @@ class SceneView:
         self.contact: tuple[str, str] | None = None  # (link, obstacle) shown in the contact colour
         self.dragging: dict[str, int] = {}  # obstacle name -> client id dragging it
         self.on_drag: Callable[[str, int | None, str, np.ndarray, np.ndarray], bool] | None = None
+        #: ``on_pick(client_id, kind, name, index)``: a click on an obstacle ("obstacle", its name, None) or on a
+        #: sensor disk ("sensor", the sensor's name, its skin index)
+        self.on_pick: Callable[[int, str, str, int | None], None] | None = None
+        self._gizmo: dict | None = None
         self.updates = 0
 
     # --- building ----------------------------------------------------------------------------------------------
@@ -241,6 +250,7 @@ class SceneView:
                 batched_colors=np.tile(np.array(colors.RAMP_STOPS[0][1], np.uint8), (idx.size, 1)),
                 side="double", lod="off", cast_shadow=False, receive_shadow=False, material="standard")
             self.sensor_batches[link] = (handle, idx)
+            self._bind_sensor_pick(handle, idx)
         # links whose placement depends on q (the others are posed once)
         lo = np.where(np.isfinite(self.robot.q_lower), self.robot.q_lower, -np.pi)
         hi = np.where(np.isfinite(self.robot.q_upper), self.robot.q_upper, np.pi)
@@ -301,26 +311,31 @@ class SceneView:
 
     # --- obstacles ---------------------------------------------------------------------------------------------
     def set_obstacles(self, obstacles: list[Obstacle]) -> None:
-        """Make the scene's obstacles match ``obstacles`` (add, remove, move, resize)."""
+        """Make the scene's obstacles match ``obstacles`` (add, remove, move, resize).
+
+        Every browser sees each obstacle as a frame (``/obstacles/o<k>``, shared scene) with its shape as a child;
+        the shape is clickable (:attr:`on_pick`). The one gizmo lives in the driver's own scene under the same
+        name (:meth:`set_gizmo`): viser shows a client's variant of a node instead of the shared one, so the shape
+        follows the driver's drag at once while viewers have nothing to drag.
+        """
         sc = self.server.scene
         with self._lock:
             wanted = {o.name: o for o in obstacles}
             for name in [n for n in self.obstacle_nodes if n not in wanted]:
                 node = self.obstacle_nodes.pop(name)
-                node["gizmo"].remove()
+                node["frame"].remove()
                 self.dragging.pop(name, None)
+                if self._gizmo is not None and self._gizmo["name"] == name:
+                    self._remove_gizmo()
             for name, o in wanted.items():
                 node = self.obstacle_nodes.get(name)
                 wxyz = wxyz_from_rotation(o.rotation_obstacle_to_world)
                 if node is None:
                     self._obstacle_ids += 1
                     path = f"/obstacles/o{self._obstacle_ids}"
-                    gizmo = sc.add_transform_controls(path, scale=0.22, line_width=2.0, depth_test=False,
-                                                      wxyz=wxyz, position=o.position_in_world,
-                                                      disable_rotations=(o.kind == "sphere"))
-                    node = dict(path=path, gizmo=gizmo, shape=None, size=None, obstacle=o)
+                    frame = sc.add_frame(path, show_axes=False, wxyz=wxyz, position=o.position_in_world)
+                    node = dict(path=path, frame=frame, shape=None, size=None, obstacle=o)
                     self.obstacle_nodes[name] = node
-                    self._bind_gizmo(name, gizmo)
                 node["obstacle"] = o
                 if node["size"] != _size_key(o):
                     if node["shape"] is not None:
@@ -329,11 +344,70 @@ class SceneView:
                     node["shape"] = sc.add_mesh_simple(
                         node["path"] + "/shape", v, f, color=self._obstacle_color(name, o), flat_shading=False,
                         cast_shadow=False, receive_shadow=False)
+                    self._bind_pick(name, node["shape"])
                     node["size"] = _size_key(o)
-                if name not in self.dragging:  # never fight a drag in progress
-                    node["gizmo"].wxyz = wxyz
-                    node["gizmo"].position = o.position_in_world
+                node["frame"].wxyz = wxyz
+                node["frame"].position = o.position_in_world
+                g = self._gizmo
+                if g is not None and g["name"] == name and name not in self.dragging:  # never fight a drag
+                    g["handle"].wxyz = wxyz
+                    g["handle"].position = o.position_in_world
             self.select(self.selected if self.selected in wanted else None)
+
+    # --- the one gizmo ---------------------------------------------------------------------------------------
+    def set_gizmo(self, client, name: str | None, rotate: bool = False) -> None:
+        """Show the one gizmo on obstacle ``name`` in ``client``'s browser only (the driver), or none.
+
+        ``rotate``: also the rotation rings (off by default: translate only, so a grab near the centre cannot
+        tilt the obstacle). Spheres never rotate. Idempotent: an unchanged request sends nothing.
+        """
+        with self._lock:
+            node = self.obstacle_nodes.get(name) if name is not None else None
+            if client is None or node is None:
+                self._remove_gizmo()
+                return
+            o = node["obstacle"]
+            rotate = bool(rotate) and o.kind != "sphere"
+            key = (client.client_id, name, rotate)
+            if self._gizmo is not None and self._gizmo["key"] == key:
+                return
+            self._remove_gizmo()
+            handle = client.scene.add_transform_controls(
+                node["path"], scale=GIZMO_SCALE, line_width=2.0, depth_test=False,
+                wxyz=wxyz_from_rotation(o.rotation_obstacle_to_world), position=o.position_in_world,
+                disable_rotations=not rotate)
+            self._gizmo = dict(key=key, name=name, handle=handle, client_id=client.client_id)
+            self._bind_gizmo(name, handle)
+
+    def _remove_gizmo(self) -> None:
+        g, self._gizmo = self._gizmo, None
+        if g is not None:
+            self.dragging.pop(g["name"], None)
+            try:
+                g["handle"].remove()
+            except Exception:  # the browser has gone (its scene with it)
+                pass
+
+    @property
+    def gizmo(self) -> tuple[int, str, bool] | None:
+        """``(client id, obstacle name, rotate)`` of the shown gizmo, or None."""
+        with self._lock:
+            g = self._gizmo
+            return None if g is None else g["key"]
+
+    def _bind_sensor_pick(self, handle, idx: np.ndarray) -> None:
+        @handle.on_click
+        def _(event) -> None:
+            k = event.instance_index
+            if self.on_pick is not None and k is not None and 0 <= k < idx.size:
+                i = int(idx[k])
+                self.on_pick(event.client_id, "sensor", self.skin.names[i], i)
+
+    def _bind_pick(self, name: str, shape) -> None:
+        @shape.on_click
+        def _(event) -> None:
+            if self.on_pick is not None:
+                self.on_pick(event.client_id, "obstacle", name, None)
 
     def _obstacle_color(self, name: str, o: Obstacle):
         if self.contact is not None and name == self.contact[1]:
@@ -364,16 +438,26 @@ class SceneView:
                     node["shape"].color = self._obstacle_color(n, node["obstacle"])
 
     def revert_obstacle(self, name: str) -> None:
-        """Put a gizmo back to the obstacle's simulated pose (e.g. a viewer tried to drag it)."""
+        """Put the gizmo back to the obstacle's simulated pose (a refused drag snaps back at once)."""
         with self._lock:
             node = self.obstacle_nodes.get(name)
-            if node is None:
+            g = self._gizmo
+            if node is None or g is None or g["name"] != name:
                 return
             o = node["obstacle"]
-            g = node["gizmo"]
-            # the handle already holds the client's pose; force a re-send by writing the true pose
-            g.wxyz = wxyz_from_rotation(o.rotation_obstacle_to_world)
-            g.position = o.position_in_world
+            wxyz = tuple(map(float, wxyz_from_rotation(o.rotation_obstacle_to_world)))
+            pos = tuple(map(float, o.position_in_world))
+            h = g["handle"]
+            # always re-send: the browser holds the dropped pose whatever the handle's state says
+            try:
+                impl = h._impl
+                impl.wxyz[:] = wxyz
+                impl.position[:] = pos
+                impl.api._queue_scene_message(_vmsg.SetOrientationMessage(impl.name, wxyz))
+                impl.api._queue_scene_message(_vmsg.SetPositionMessage(impl.name, pos))
+            except Exception:  # another viser: the public setters
+                h.wxyz = wxyz
+                h.position = pos
 
     def _bind_gizmo(self, name: str, gizmo) -> None:
         # async: runs on viser's event loop in message order (thread-pool callbacks may reorder start/end)
@@ -389,5 +473,9 @@ class SceneView:
                     self.dragging[name] = cid
                 elif phase == "end":
                     self.dragging.pop(name, None)
+                node = self.obstacle_nodes.get(name)
+                if ok and node is not None:  # the viewers see the drag too
+                    node["frame"].wxyz = wxyz
+                    node["frame"].position = pos
             if not ok:
                 self.revert_obstacle(name)

@@ -1,0 +1,272 @@
+"""Issue 17, the console a first-time user can read: one gizmo (driver only, on the selected obstacle, translate
+by default), the "view only" banner, click to select / to read a sensor, readable labels, the pose warning,
+Reset scene and Play Fig. 6. Through the real viser server and the raw websocket client of
+``test_console_server`` (what the browser sends)."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+from support import wait_for
+from test_console_server import ViserWire
+
+from whap_console.console import labels
+from whap_console.console.app import Console
+from whap_console.core.obstacles import Obstacle
+from whap_console.core.rotations import wxyz_from_rotation
+from whap_console.core.strategies.registry import DEFAULT_STRATEGY, strategy_names
+from whap_console.sim.loop import Call, UpdateObstacle
+
+
+def _messages(w: ViserWire, type_: str, name: str | None = None) -> list[dict]:
+    with w._lock:
+        return [m for m in w.messages if m.get("type") == type_ and (name is None or m.get("name") == name)]
+
+
+def _markdown(w: ViserWire, uuid: str) -> list[str]:
+    """Every content the browser received for a markdown element (creation, then updates)."""
+    with w._lock:
+        out = []
+        for m in w.messages:
+            if m.get("uuid") != uuid:
+                continue
+            if m.get("type") == "GuiMarkdownMessage":
+                out.append(m["props"].get("_markdown", ""))
+            elif m.get("type") == "GuiUpdateMessage" and "_markdown" in m["updates"]:
+                out.append(m["updates"]["_markdown"])
+        return out
+
+
+def _click_node(w: ViserWire, name: str, instance: int | None = None, owner: str = "") -> None:
+    w.send({"type": "SceneNodeClickMessage", "name": name, "instance_index": instance,
+            "ray_origin": [0.0, 0.0, 2.0], "ray_direction": [0.0, 0.0, -1.0], "screen_pos": [0.5, 0.5],
+            "modifier": None, "owner": owner})
+
+
+def _driver(c: Console) -> ViserWire:
+    """A browser that drives, once its panel is built (its callbacks are bound at the end of the build: a value
+    sent before would be lost, as a real browser's click during page load is)."""
+    w = ViserWire(c.url)
+    wait_for(lambda: c.arbiter.driver == "viser-0", 10, "the driver")
+    wait_for(lambda: 0 in c.panels and c.panels[0].ready, 10, "the driver's panel")
+    return w
+
+
+@pytest.fixture
+def console():
+    c = Console(port=0).start()
+    try:
+        yield c
+    finally:
+        c.stop()
+
+
+def test_one_gizmo_for_the_driver_on_the_selected_obstacle_and_a_view_only_banner(console):
+    c = console
+    w = _driver(c)
+    gizmos = w.find_gizmos()
+    assert gizmos == [c.scene.obstacle_nodes["pipe"]["path"]]
+    tc = _messages(w, "TransformControlsMessage")[-1]
+    assert tc["owner"] != ""  # in the driver's own scene, not the shared one
+    assert tc["props"]["disable_rotations"] is True  # translate only by default
+    # two more obstacles: still one gizmo, it follows the selection
+    w.set_value(w.find_gui("Add", "GuiButtonGroupMessage"), "sphere")
+    w.set_value(w.find_gui("Add", "GuiButtonGroupMessage"), "box")
+    wait_for(lambda: len(c.scene.obstacle_nodes) == 3, 5, "three obstacles")
+    wait_for(lambda: c.scene.gizmo is not None and c.scene.gizmo[1].startswith("box"), 5,
+             "the gizmo on the new box (selected once it exists)")
+    time.sleep(0.3)
+    live = {m["name"] for m in _messages(w, "TransformControlsMessage")} - \
+        {m["name"] for m in _messages(w, "RemoveSceneNodeMessage")}
+    assert live == {c.scene.obstacle_nodes[c.scene.gizmo[1]]["path"]}, live
+    # rotate toggle: the gizmo gets its rings (and loses them again)
+    w.set_value(w.find_gui("Rotate gizmo", "GuiCheckboxMessage"), True)
+    wait_for(lambda: c.scene.gizmo[2] is True, 5, "a rotating gizmo")
+    wait_for(lambda: _messages(w, "TransformControlsMessage")[-1]["props"]["disable_rotations"] is False, 5,
+             "the rings in the browser")
+
+    # a second browser is a viewer: banner, no gizmo at all
+    v = ViserWire(c.url)
+    wait_for(lambda: 1 in c.panels and c.panels[1].ready, 10, "the viewer's panel")
+    time.sleep(0.3)
+    with v._lock:  # the unlabelled markdown at the panel's top (order 0)
+        tops = [m["uuid"] for m in v.messages if m.get("type") == "GuiMarkdownMessage" and m["props"].get("order") == 0]
+    assert tops, "no top-of-panel markdown"
+    banner = tops[-1]
+    wait_for(lambda: any("View only" in t for t in _markdown(v, banner)), 5, "the viewer's banner")
+    time.sleep(0.3)
+    assert not _messages(v, "TransformControlsMessage")
+    # the driver's own banner stays empty
+    with w._lock:
+        w_tops = [m["uuid"] for m in w.messages if m.get("type") == "GuiMarkdownMessage"
+                  and m["props"].get("order") == 0]
+    assert not any("View only" in t for t in _markdown(w, w_tops[-1]))
+    # take-over: the gizmo moves to the new driver's scene, the old driver gets the banner
+    v.click(v.find_gui("Take control", "GuiButtonMessage"))
+    wait_for(lambda: c.arbiter.driver == "viser-1", 5, "the take-over")
+    wait_for(lambda: c.scene.gizmo is not None and c.scene.gizmo[0] == 1, 5, "the gizmo with the new driver")
+    wait_for(lambda: _messages(v, "TransformControlsMessage"), 5, "the gizmo in the new driver's browser")
+    wait_for(lambda: any("View only" in t for t in _markdown(w, w_tops[-1])), 5, "the old driver's banner")
+    v.close()
+    w.close()
+    assert not c.errors, c.errors
+
+
+def test_refused_drag_snaps_back_and_an_accepted_one_moves_the_shared_frame(console):
+    c = console
+    w = _driver(c)
+    gizmo = w.find_gizmos()[0]
+    pipe = c.sim.obstacles[0]
+    wxyz = wxyz_from_rotation(pipe.rotation_obstacle_to_world)
+    start = pipe.position_in_world.copy()
+    # the driver's drag: the simulation and the shared frame (what viewers see) follow
+    target = start + np.array([0.0, 0.0, 0.03])
+    w.drag(gizmo, wxyz, [start + f * (target - start) for f in (0.5, 1.0)])
+    wait_for(lambda: np.linalg.norm(c.sim.obstacles[0].position_in_world - target) < 1e-6, 5, "the move")
+    wait_for(lambda: np.allclose(c.scene.obstacle_nodes["pipe"]["frame"].position, target), 5,
+             "the shared frame (what viewers see) to follow")
+    # a drag the console refuses (e.g. the driver role moved on while the gizmo was held) snaps back at once:
+    # the gizmo is told the true pose
+    c.may_drive = lambda client_id: False
+    n_before = len(_messages(w, "SetPositionMessage", gizmo))
+    w.drag(gizmo, wxyz, [target + np.array([0.0, 0.0, 0.2])])
+    wait_for(lambda: len(_messages(w, "SetPositionMessage", gizmo)) > n_before, 5, "the snap back")
+    time.sleep(0.3)
+    assert np.allclose(c.sim.obstacles[0].position_in_world, target)
+    last = [m for m in _messages(w, "SetPositionMessage", gizmo)][-1]
+    assert np.allclose(last["position"], target, atol=1e-6), last
+    w.close()
+
+
+def test_click_selects_an_obstacle_and_reads_a_sensor(console):
+    c = console
+    w = _driver(c)
+    w.set_value(w.find_gui("Add", "GuiButtonGroupMessage"), "sphere")
+    wait_for(lambda: len(c.scene.obstacle_nodes) == 2, 5, "the sphere")
+    sphere = next(n for n in c.scene.obstacle_nodes if n != "pipe")
+    dd = w.find_gui("Obstacle", "GuiDropdownMessage")
+    wait_for(lambda: w.gui_values(dd) and w.gui_values(dd)[-1] == sphere, 5, "the new sphere selected")
+    # click the pipe's shape: it is selected, the selector follows, the gizmo moves to it
+    _click_node(w, c.scene.obstacle_nodes["pipe"]["path"] + "/shape")
+    wait_for(lambda: c.panels[0]._selected == "pipe", 5, "selection by click")
+    wait_for(lambda: w.gui_values(dd) and w.gui_values(dd)[-1] == "pipe", 5, "the selector to follow")
+    wait_for(lambda: c.scene.gizmo is not None and c.scene.gizmo[1] == "pipe", 5, "the gizmo on the pipe")
+    # click a sensor disk (a batched mesh: the instance index names the sensor)
+    skin = c.sim.skin
+    i = skin.names.index("L3_in_r1c2")
+    link = skin.link_names[i]
+    handle, idx = c.scene.sensor_batches[link]
+    k = int(np.flatnonzero(idx == i)[0])
+    wait_for(lambda: c.loop.latest() is not None, 5, "a snapshot")
+    _click_node(w, f"/robot/{link}/sensors", k)
+    pick = c.panels[0].pick_md._impl.uuid
+    wait_for(lambda: any("L3_in_r1c2" in t for t in _markdown(w, pick)), 5, "the sensor read-out")
+    text = [t for t in _markdown(w, pick) if "L3_in_r1c2" in t][-1]
+    snap = c.loop.latest()
+    assert "V" in text and "estimate" in text
+    assert f"{snap.readings[i]:.2f}"[:4] in text or "reading" in text
+    # the pipe stands 150 mm away at home: outside d_max, the read-out says so
+    assert "nothing within d_max" in text, text
+    w.close()
+    assert not c.errors, c.errors
+
+
+def test_sensor_readout_names_the_estimate_inside_d_max():
+    from whap_console.sim.simulation import Simulation
+    from whap_console.sim.scenes import fig6_pipe
+
+    sim = Simulation.default()
+    pipe = fig6_pipe(sim.robot, sim.skin, gap=0.06, rest_gap=0.06)  # 60 mm in front of the Fig. 6 row at home
+    sim.set_obstacles([pipe])
+    c = Console(port=0, sim=sim)  # not started: the read-out only needs a snapshot
+    c.loop.step_once()
+    i = sim.skin.names.index("L3_in_r1c2")
+    text = c.sensor_readout(i)
+    est = float(c.loop.latest().distance_estimate[i])
+    assert est < c.calibration.d_max
+    assert f"estimate {est * 1000:.0f} mm" in text, text
+
+
+def test_readable_labels_round_trip_and_code_names_in_hints():
+    for code in strategy_names():
+        assert labels.strategy_code(labels.strategy_label(code)) == code
+        assert labels.strategy_code(code) == code
+        assert f"`{code}`" in labels.strategy_hint()
+    assert labels.strategy_label("whap") == "WHAP filter, Eq. 14"
+    assert labels.strategy_label(DEFAULT_STRATEGY).endswith("(default)")
+    assert labels.pose_label("qz") == "zero (qz)" and labels.pose_code("zero (qz)") == "qz"
+    assert len(set(labels.strategy_options())) == len(strategy_names())
+
+
+def test_pose_warns_within_d_max_and_goes_on_a_second_press(console):
+    c = console
+    robot = c.sim.robot
+    qs = robot.named_poses["qs"]
+    # an obstacle 50 mm beyond the tool at qs: the pose would put the arm inside d_max
+    tip = robot.kinematics(qs).tool_pose()[:3, 3]
+    ball = Obstacle.sphere("ball", tuple(tip + np.array([0.0, 0.0, 0.05 + 0.04])), 0.04)
+    assert labels.pose_warning(robot, [ball], qs, c.calibration.d_max, "qs") is not None
+    assert labels.pose_warning(robot, [], qs, c.calibration.d_max, "qs") is None
+    w = _driver(c)
+    w.set_value(w.find_gui("Add", "GuiButtonGroupMessage"), "sphere")
+    wait_for(lambda: len(c.obstacles) == 2, 5, "a second obstacle")
+    c.loop.post(Call(lambda loop: loop.sim.set_obstacles([loop.sim.obstacles[0], ball]), "ball"))
+    wait_for(lambda: any(o.name == "ball" for o in c.obstacles), 5, "the ball in the console")
+    pose = w.find_gui("Pose", "GuiButtonGroupMessage")
+    w.set_value(pose, labels.pose_label("qs"))
+    wait_for(lambda: c.panels[0]._pose_pending is not None, 5, "the warning")
+    wait_for(lambda: [m for m in _messages(w, "NotificationShowMessage") if "d_max" in str(m)], 5,
+             "the warning notification")
+    time.sleep(0.3)
+    assert not np.allclose(c.loop.latest().q, qs)  # not there yet
+    w.set_value(pose, labels.pose_label("qs"))  # the second press goes
+    wait_for(lambda: np.allclose(c.loop.latest().q, qs), 5, "pose qs after the second press")
+    w.close()
+
+
+def test_reset_scene_puts_the_scenario_obstacles_back(console):
+    c = console
+    w = _driver(c)
+    original = [(o.name, o.position_in_world.copy()) for o in c.sim.obstacles]
+    w.set_value(w.find_gui("Add", "GuiButtonGroupMessage"), "box")
+    gizmo = w.find_gizmos()[0]
+    pipe = c.sim.obstacles[0]
+    wait_for(lambda: len(c.sim.obstacles) == 2, 5, "the box")
+    c.loop.post(UpdateObstacle("pipe", position_in_world=tuple(pipe.position_in_world + 0.05)))
+    wait_for(lambda: not np.allclose(c.sim.obstacles[0].position_in_world, original[0][1]), 5, "the moved pipe")
+    w.click(w.find_gui("Reset scene", "GuiButtonMessage"))
+    wait_for(lambda: [o.name for o in c.sim.obstacles] == [n for n, _ in original], 5, "the scenario's obstacles")
+    np.testing.assert_allclose(c.sim.obstacles[0].position_in_world, original[0][1])
+    wait_for(lambda: set(c.scene.obstacle_nodes) == {"pipe"}, 5, "the scene to follow")
+    assert gizmo
+    w.close()
+
+
+def test_play_fig6_ends_at_rest_25_to_40_mm_from_the_pipe(console):
+    c = console
+    samples: list[tuple] = []
+    c.loop.subscribe(lambda s: samples.append((s.t, float(np.linalg.norm(s.qd_applied)), s.clearance,
+                                               s.strategy)))
+    w = _driver(c)
+    w.click(w.find_gui("Play Fig. 6", "GuiButtonMessage"))
+    wait_for(lambda: c.loop.operator.enabled and c.sim.config.strategy == "whap", 5, "the staged experiment")
+    assert c.history.count < 100  # the plots were reset (the console ran ~1 s before: < 4 s of 25 Hz samples)
+    n0 = len(samples)
+
+    def at_rest():
+        run = samples[n0:]
+        return len(run) > 150 and run[-1][0] > 1.0 and max(s[1] for s in run[-50:]) < 1e-4
+
+    wait_for(at_rest, 60, "the arm to come to rest", step=0.1)
+    run = [s for s in samples[n0:] if s[3] == "whap"]
+    speeds = np.array([s[1] for s in run])
+    clearance = np.array([s[2] for s in run])
+    assert speeds.max() > 0.1, "never moved"
+    assert 0.025 <= clearance[-1] <= 0.040, f"rests {clearance[-1] * 1000:.1f} mm from the pipe"
+    assert clearance.min() >= 0.025, f"came {clearance.min() * 1000:.1f} mm close"
+    assert c.sim.config.twist_frame == "tool"
+    assert [o.name for o in c.sim.obstacles] == ["pipe"]
+    w.close()
+    assert not c.errors, c.errors
