@@ -270,3 +270,68 @@ def test_play_fig6_ends_at_rest_25_to_40_mm_from_the_pipe(console):
     assert [o.name for o in c.sim.obstacles] == ["pipe"]
     w.close()
     assert not c.errors, c.errors
+
+
+# --- plots and legend -----------------------------------------------------------------------------------------
+def test_plot_lines_keep_their_sensor_while_it_stays_active():
+    from whap_console.console.plots import most_active
+
+    v_far, m, T = 5.0, 10, 20
+    r = np.full((T, m), v_far)
+    r[:, 7] -= 0.5
+    r[:, 2] -= 0.3
+    lines = most_active(r, v_far, None, 4)
+    assert lines[:2] == [7, 2] and len(set(lines)) == 4  # the most active first, then the rest
+    # sensor 7 stays active, 2 goes quiet, 5 becomes the most active: only 2's line changes, to 5
+    r2 = np.full((T, m), v_far)
+    r2[:, 7] -= 0.05
+    r2[:, 5] -= 0.9
+    new = most_active(r2, v_far, lines, 4)
+    assert new[0] == 7 and new[1] == 5 and new[2:] == lines[2:], (lines, new)
+    # nothing active: the lines keep their sensors
+    assert most_active(np.full((T, m), v_far), v_far, new, 4) == new
+    # a more active newcomer does not steal a line whose sensor is still active
+    r3 = r2.copy()
+    r3[:, 9] -= 2.0
+    for j in (0, 1):
+        assert most_active(r3, v_far, new, 4)[j] == new[j]
+
+
+def test_plots_have_fixed_ranges_named_lines_and_visible_legends(console):
+    c = console
+    w = _driver(c)
+    def uplots() -> dict:
+        with w._lock:
+            return {m["props"]["title"]: m["props"] for m in w.messages if m.get("type") == "GuiUplotMessage"}
+
+    wait_for(lambda: len(uplots()) >= 4, 10, "the four plots")
+    plots = uplots()
+    gain = next(v for k, v in plots.items() if k.startswith("WHAP filter value"))
+    vel = next(v for k, v in plots.items() if k.startswith("Joint velocity"))
+    clr = next(v for k, v in plots.items() if k.startswith("Minimum clearance"))
+    assert tuple(gain["scales"]["y"]["range"]) == (0.0, 1.0)
+    lim = float(np.max(c.sim.robot.qd_max))
+    assert tuple(vel["scales"]["y"]["range"]) == pytest.approx((-lim, lim))
+    lo, hi = clr["scales"]["y"]["range"]
+    assert lo < 0 < c.calibration.d_max * 1000 < hi
+    for p in (gain, vel, clr):
+        assert p["scales"]["y"].get("auto") is False
+        assert p["legend"]["show"] is True
+    # the lines of the readings plot are named by their sensor, in the lines' colours
+    names = c.panels[0].plots.reading_names
+    text = names.content
+    for k, i in enumerate(c.panels[0].plots.active):
+        assert f"#{k + 1} <b>{c.sim.skin.names[i]}</b>" in text
+    w.close()
+
+
+def test_colour_legend_labels_every_band():
+    from whap_console.console import colors
+
+    html = colors.legend_html(0.030, 0.100)
+    for text in ("nothing seen", "seen, farther than d_max (100 mm)", "d_max (100 mm)", "d_min (30 mm)",
+                 "closer than d_min", "fault", "bypassed", "disc + ring", "true size"):
+        assert text in html, text
+    # every ramp colour has a labelled swatch (green had none)
+    for s, rgb in colors.RAMP_STOPS:
+        assert "background:rgb({},{},{})".format(*rgb) in html, (s, rgb)

@@ -76,23 +76,44 @@ def _css(rgb) -> str:
     return "rgb({},{},{})".format(*rgb)
 
 
+#: (ramp coordinate s of the swatch, text) of every band of the legend; texts take d_min / d_max [mm]
+LEGEND_BANDS = (
+    (-1.0, "nothing seen"),
+    (-0.9, "seen, farther than d_max ({d_max} mm)"),
+    (0.0, "d_max ({d_max} mm): slowing starts"),
+    (0.5, "slowing"),
+    (1.0, "d_min ({d_min} mm): stopped"),
+    (1.5, "closer than d_min"),
+)
+
+
+def _swatch(rgb) -> str:
+    return (f'<span style="display:inline-block;width:10px;height:10px;background:{_css(rgb)};'
+            'vertical-align:middle;border-radius:2px;margin-right:3px"></span>')
+
+
 def legend_html(d_min: float, d_max: float) -> str:
-    """A small HTML legend of the sensor colours (a gradient bar with the calibration points)."""
+    """A small HTML legend of the sensor colours: the gradient bar with the calibration points, then every
+    colour band with its meaning (nothing seen, seen beyond d_max, d_max, slowing, d_min, inside d_min, fault,
+    bypassed), and what is drawn (each sensor's disc + ring electrodes, true size)."""
     # position of each stop along the bar, s in [-1, 1.5] -> [0, 100] %
     def pct(s: float) -> float:
         return (s + 1.0) / 2.5 * 100.0
 
     grad = ", ".join(f"{_css(c)} {pct(s):.1f}%" for s, c in RAMP_STOPS)
-    marks = [(-1.0, "far"), (0.0, f"d_max {d_max * 1000:.0f} mm"), (1.0, f"d_min {d_min * 1000:.0f} mm")]
+    marks = [(0.0, f"d_max {d_max * 1000:.0f} mm"), (1.0, f"d_min {d_min * 1000:.0f} mm")]
     labels = "".join(
-        f'<span style="position:absolute;left:{pct(s):.1f}%;transform:translateX(-{0 if s < -0.5 else 50}%);'
+        f'<span style="position:absolute;left:{pct(s):.1f}%;transform:translateX(-50%);'
         f'white-space:nowrap">{t}</span>' for s, t in marks)
+    mm = dict(d_min=f"{d_min * 1000:.0f}", d_max=f"{d_max * 1000:.0f}")
+    bands = [(ramp_rgb(np.array([s]))[0], t.format(**mm)) for s, t in LEGEND_BANDS]
+    bands += [(FAULT, "fault (fail-safe: treated as d_min)"), (BYPASSED, "bypassed (ignored!)")]
+    items = "".join(f'<div style="white-space:nowrap">{_swatch(tuple(int(v) for v in c))}{t}</div>'
+                    for c, t in bands)
     return (
-        '<div style="font-size:0.72em;line-height:1.25;padding:2px 0 4px 0">'
-        '<div style="margin-bottom:2px"><b>Sensor reading</b> (disc + ring, true size)</div>'
+        '<div style="font-size:0.72em;line-height:1.3;padding:2px 0 4px 0">'
+        '<div style="margin-bottom:2px"><b>Sensor reading</b> — each sensor drawn as its disc + ring '
+        'electrodes, true size, coloured by what it reads</div>'
         f'<div style="height:10px;border-radius:3px;background:linear-gradient(to right, {grad})"></div>'
         f'<div style="position:relative;height:1.3em;margin:1px 8px 0 0">{labels}</div>'
-        f'<div><span style="display:inline-block;width:10px;height:10px;background:{_css(FAULT)};'
-        'vertical-align:middle;border-radius:2px"></span> fault (fail-safe: treated as d_min) &nbsp;'
-        f'<span style="display:inline-block;width:10px;height:10px;background:{_css(BYPASSED)};'
-        'vertical-align:middle;border-radius:2px"></span> bypassed</div></div>')
+        f'<div style="display:block">{items}</div></div>')

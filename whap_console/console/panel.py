@@ -241,7 +241,8 @@ class ClientPanel:
     def _make_plots(self, gui) -> PlotPanel:
         app = self.app
         return PlotPanel(gui, app.sim.robot.joint_names, app.sim.skin.names, app.calibration.c_max,
-                         app.calibration.c_min, app.v_far, app.calibration.d_min, app.calibration.d_max)
+                         app.calibration.c_min, app.v_far, app.calibration.d_min, app.calibration.d_max,
+                         qd_max=app.sim.robot.qd_max)
 
     @staticmethod
     def _strategy_label(name: str) -> str:

@@ -86,18 +86,30 @@ class PlotHistory:
                         qd_f=self.qd_f[idx], clearance=self.clearance[idx], nearest=self.nearest[idx])
 
 
-def most_active(readings: np.ndarray, v_far: float, previous: list[int] | None, k: int = N_ACTIVE) -> list[int]:
-    """Indices of the ``k`` sensors with the largest drop below ``v_far`` over the window ``(T, m)``.
+ACTIVE_DROP = 0.010  # [V] a sensor whose reading fell this far below v_far in the window is "active"
 
-    Sticky: the previous choice is kept unless a new sensor is clearly (> 10 mV) more active than the least
-    active chosen one, so the plot legend does not flicker."""
+
+def most_active(readings: np.ndarray, v_far: float, previous: list[int] | None, k: int = N_ACTIVE,
+                active_drop: float = ACTIVE_DROP) -> list[int]:
+    """The sensor plotted on each of the ``k`` lines (#1..#k), from the window of readings ``(T, m)`` [V].
+
+    Stable assignment: a line keeps its sensor while that sensor stays active (its largest drop below
+    ``v_far`` over the window exceeds ``active_drop``); only lines whose sensor went quiet take the most
+    active sensors not yet plotted. With nothing active the lines keep their sensors (no reshuffle at rest).
+    Line ``j`` is ``out[j]``: the order is the lines' order, not sorted."""
     drop = v_far - np.min(readings, axis=0)
-    order = list(np.argsort(-drop)[:k])
-    if previous and len(previous) == k:
-        worst_kept = min(drop[i] for i in previous)
-        if all(drop[i] <= worst_kept + 0.010 for i in order if i not in previous):
-            return list(previous)
-    return sorted(int(i) for i in order)
+    k = min(k, drop.size)
+    prev = [int(i) for i in (previous or [])][:k]
+    if len(prev) < k:  # first call or more sensors: fill with the most active ones
+        prev += [int(i) for i in np.argsort(-drop, kind="stable") if int(i) not in prev][:k - len(prev)]
+    keep = [drop[i] > active_drop for i in prev]
+    candidates = [int(i) for i in np.argsort(-drop, kind="stable")
+                  if drop[i] > active_drop and int(i) not in prev]
+    out = list(prev)
+    for j in range(k):
+        if not keep[j] and candidates:
+            out[j] = candidates.pop(0)
+    return out
 
 
 def _series(label: str, color: str, width: float = 1.5, dash: tuple | None = None, scale: str = "y") -> dict:
@@ -115,7 +127,8 @@ class PlotPanel:
     """One browser's four live uPlots (create inside the GUI container they belong to)."""
 
     def __init__(self, gui, joint_names: list[str], sensor_names: list[str], c_max: np.ndarray,
-                 c_min: np.ndarray, v_far: float, d_min: float, d_max: float, height: int = 170):
+                 c_min: np.ndarray, v_far: float, d_min: float, d_max: float, height: int = 150,
+                 qd_max: np.ndarray | None = None):
         self.joint_names = [j.replace("joint", "q") for j in joint_names]
         self.sensor_names = sensor_names
         self.c_max, self.c_min, self.v_far = np.asarray(c_max), np.asarray(c_min), float(v_far)
@@ -124,8 +137,14 @@ class PlotPanel:
         n = len(joint_names)
         empty = np.zeros(2)
         legend = {"show": True, "live": False}
+        #: fixed y ranges (no autoscale): filter values 0-1, joint speed ± the fastest joint's limit, clearance
+        #: from below zero (contact shows) to 1.5 d_max
+        self.qd_limit = float(np.max(qd_max)) if qd_max is not None and len(qd_max) else 3.0
+        self.y_ranges = {"gain": (0.0, 1.0), "velocity": (-self.qd_limit, self.qd_limit),
+                         "clearance": (-20.0, 1.5 * d_max * 1000.0)}
+        self._off_chart = 10.0 * d_max * 1000.0  # [mm] where a missing value goes (beyond the fixed range)
         # fixed series labels (#1..#4): changing a uPlot's series config on the fly froze the chart in the
-        # browser, so the names of the plotted sensors go in a line of text under it
+        # browser, so the names of the plotted sensors go in a line of text under it, in the lines' colours
         self.readings = gui.add_uplot(
             data=(empty,) * (len(self.active) + 3),
             series=self._reading_series(),
@@ -135,7 +154,8 @@ class PlotPanel:
         self.gains = gui.add_uplot(
             data=(empty,) * (n + 1),
             series=({"label": "t"},) + tuple(_series(self.joint_names[j], colors.SERIES[j % 8]) for j in range(n)),
-            title="WHAP filter value per joint (Fig. 6b)", scales={**_SCALES_X, "y": {"range": (-0.05, 1.05)}},
+            title="WHAP filter value per joint (Fig. 6b)",
+            scales={**_SCALES_X, "y": {"auto": False, "range": self.y_ranges["gain"]}},
             height=height, legend=legend, cursor={"show": False})
         vel_series = [{"label": "t"}]
         for j in range(n):
@@ -143,19 +163,22 @@ class PlotPanel:
             vel_series.append(_series(self.joint_names[j] + " filt", colors.SERIES[j % 8], 1.8))
         self.velocities = gui.add_uplot(
             data=(empty,) * (2 * n + 1), series=tuple(vel_series),
-            title="Joint velocity [rad/s]: commanded (dashed) vs filtered", scales={**_SCALES_X, "y": {"auto": True}},
-            height=height, legend={"show": False}, cursor={"show": False})
+            title=f"Joint velocity [rad/s] (± {self.qd_limit:.1f}, the joint-speed limit): commanded (dashed) vs "
+                  "filtered", scales={**_SCALES_X, "y": {"auto": False, "range": self.y_ranges["velocity"]}},
+            height=height, legend=legend, cursor={"show": False})
         self.clearance = gui.add_uplot(
             data=(empty,) * 5,
             series=({"label": "t"}, _series("clearance", "#d62728", 2.0), _series("nearest sensor est.", "#1f77b4"),
                     _series("d_max", "#bbbb00", 1.0, (5, 4)), _series("d_min", "#cc0000", 1.0, (5, 4))),
-            title="Minimum clearance [mm]", scales={**_SCALES_X, "y": {"auto": True}}, height=height,
+            title="Minimum clearance [mm] (below 0 = contact)",
+            scales={**_SCALES_X, "y": {"auto": False, "range": self.y_ranges["clearance"]}}, height=height,
             legend=legend, cursor={"show": False})
         self._last_version = -1
 
     def _names_text(self) -> str:
-        return "<small>" + " · ".join(f"#{k + 1} {self.sensor_names[i]}" for k, i in enumerate(self.active)) + \
-            "</small>"
+        return "<small>" + " · ".join(
+            f'<span style="color:{colors.SERIES[k % 8]}">■</span> #{k + 1} <b>{self.sensor_names[i]}</b>'
+            for k, i in enumerate(self.active)) + "</small>"
 
     def _reading_series(self) -> tuple:
         out = [{"label": "t"}]
@@ -183,6 +206,7 @@ class PlotPanel:
         for j in range(a["qd_ref"].shape[1]):
             vel += [a["qd_ref"][:, j], a["qd_f"][:, j]]
         self.velocities.data = (t, *vel)
-        self.clearance.data = (t, np.nan_to_num(a["clearance"], nan=0.0, posinf=1000.0),
-                               np.nan_to_num(a["nearest"], nan=0.0, posinf=1000.0),
+        off = self._off_chart  # no obstacle / nothing sensed: beyond the range, never drawn as 0 mm
+        self.clearance.data = (t, np.nan_to_num(a["clearance"], nan=off, posinf=off),
+                               np.nan_to_num(a["nearest"], nan=off, posinf=off),
                                ones * self.d_max * 1000.0, ones * self.d_min * 1000.0)
