@@ -335,3 +335,93 @@ def test_colour_legend_labels_every_band():
     # every ramp colour has a labelled swatch (green had none)
     for s, rgb in colors.RAMP_STOPS:
         assert "background:rgb({},{},{})".format(*rgb) in html, (s, rgb)
+
+
+# --- camera, spawn, start-up line -----------------------------------------------------------------------------
+def _in_view(position, look_at, points, radii, fov) -> bool:
+    d = (look_at - position) / np.linalg.norm(look_at - position)
+    v = points - position
+    dist = np.linalg.norm(v, axis=1)
+    ang = np.arccos(np.clip((v @ d) / dist, -1, 1)) + np.arcsin(np.clip(radii / dist, 0, 1))
+    return bool(np.all(ang <= fov / 2 + 1e-9))
+
+
+def test_a_scenario_without_camera_is_fitted_and_one_with_camera_keeps_it(tmp_path):
+    from whap_console.console import camera
+    from whap_console.core.paths import ASSETS_DIR
+    from whap_console.io.scenario import load_scenario
+
+    path = ASSETS_DIR / "scenarios" / "hazardous_waste_cell.toml"
+    c = Console(port=0, scenario=path)  # not started: only the camera is asked for
+    pos, look = c.initial_camera()
+    pts, rad = camera.scene_points(c.sim.robot, c.sim.q, c.sim.obstacles)
+    assert _in_view(pos, look, pts, rad, camera.FOV), "the fitted camera does not see the whole cell"
+    # the default camera (hand-picked for the built-in scene) does not see the whole cell: the fit is needed
+    assert not _in_view(camera.DEFAULT_POSITION, camera.DEFAULT_LOOK_AT, pts, rad, camera.FOV)
+    text = path.read_text() + "\n[camera]\nposition = [2.0, -2.0, 1.5]\nlook_at = [0.3, 0.0, 0.6]\n"
+    own = tmp_path / "cam.toml"
+    own.write_text(text)
+    sc = load_scenario(own)
+    np.testing.assert_allclose(sc.camera[0], (2.0, -2.0, 1.5))
+    c2 = Console(port=0, scenario=own)
+    np.testing.assert_allclose(c2.initial_camera()[1], (0.3, 0.0, 0.6))
+
+
+def test_camera_key_errors_are_config_errors(tmp_path):
+    from whap_console.core.errors import ConfigError
+    from whap_console.io.scenario import loads_scenario
+
+    with pytest.raises(ConfigError, match="camera.look_at"):
+        loads_scenario("[camera]\nposition = [1.0, 1.0, 1.0]\n")
+    with pytest.raises(ConfigError, match="camera.position"):
+        loads_scenario("[camera]\nposition = [1.0, 1.0]\nlook_at = [0.0, 0.0, 0.0]\n")
+    with pytest.raises(ConfigError, match="camera"):
+        loads_scenario("[camera]\nfov = 1.0\n")
+
+
+def test_new_obstacles_spawn_in_view_and_clear_of_the_arm():
+    from whap_console.console import camera
+    from whap_console.core.clearance import ClearanceModel
+
+    c = Console(port=0)  # not started
+    pos, look = c.initial_camera()
+    model = ClearanceModel(c.sim.robot)
+    for kind in ("sphere", "pipe", "box", "plate"):
+        o = c.new_obstacle(kind, camera=(pos, look))
+        r = camera.obstacle_radius(o)
+        assert _in_view(pos, look, o.position_in_world[None], np.array([0.0]), camera.FOV), kind
+        model.set_obstacles([o])
+        clr = model.compute(c.sim.robot.kinematics(c.sim.q)).minimum()
+        assert clr > c.calibration.d_max, (kind, clr)  # not already inside the filter's range
+        # not hidden: the sight line from the camera to the obstacle's centre misses every link
+        seg = pos + np.linspace(0.05, 1.0, 40)[:, None] * (o.position_in_world - pos)
+        seg = seg[np.linalg.norm(seg - o.position_in_world, axis=1) > r]
+        assert model.point_distances(seg, c.sim.robot.kinematics(c.sim.q)).min() > 0.0, kind
+
+
+def test_start_up_line_names_the_scenario():
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    from whap_console.core.paths import ASSETS_DIR
+
+    path = ASSETS_DIR / "scenarios" / "fig6_pipe.toml"
+    proc = subprocess.Popen([sys.executable, "-m", "whap_console.cli", "--port", "0", "--scenario", str(path)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=os.environ.copy())
+    try:
+        line = ""
+        t_end = time.monotonic() + 120
+        while time.monotonic() < t_end and "open http" not in line:
+            line = proc.stdout.readline()
+            if not line and proc.poll() is not None:
+                break
+        assert "open http" in line, (line, proc.stderr.read() if proc.poll() is not None else "")
+        assert "scenario" in line and "fig6" in line, line
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(30)
+        except subprocess.TimeoutExpired:
+            proc.kill()

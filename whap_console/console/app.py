@@ -33,6 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
+from whap_console.console import camera as camera_mod
 from whap_console.console.input import InputArbiter, InputServer, SpaceMouseSource
 from whap_console.console.panel import ClientPanel, clearance_status_lines
 from whap_console.console.plots import PlotHistory
@@ -132,6 +133,8 @@ class Console:
         self._ui_thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._obstacle_counter = 0
+        self._spawn_lock = threading.Lock()
+        self._spawn_clearance = None  # the Console's own ClearanceModel, for spawn_position
         self._driver_lock = threading.Lock()
         self._last_driver = None
         self.ui_stats: dict = {"scene_hz": 0.0, "scene_update_ms": 0.0}
@@ -228,9 +231,9 @@ class Console:
             s.gui.set_panel_label("whap-console")
         except Exception:
             pass
-        # from the side the forearm's sensed inner face and the default pipe are seen from
-        s.initial_camera.position = (-0.45, 1.25, 1.45)
-        s.initial_camera.look_at = (0.30, -0.10, 0.80)
+        position, look_at = self.initial_camera()
+        s.initial_camera.position = tuple(float(v) for v in position)
+        s.initial_camera.look_at = tuple(float(v) for v in look_at)
         try:  # controls docked left, plots docked right (ClientPanel), the 3-D view in between
             s.gui.main_panel.dock_left()
             s.gui.main_panel.set_width(330)
@@ -243,6 +246,17 @@ class Console:
         self.scene.on_pick = self._on_pick
         self.scene.set_obstacles(self.obstacles)
         self.scene.update(self.sim.q, None)
+
+    def initial_camera(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(position, look_at)`` [m]: the scenario's ``[camera]``; else, for a scenario, a camera that fits the
+        arm and every obstacle (:func:`~whap_console.console.camera.fit_camera`); else the built-in scene's view
+        from the side the forearm's sensed inner face and the default pipe are seen from."""
+        sc = getattr(self, "scenario", None)
+        if sc is not None and getattr(sc, "camera", None) is not None:
+            return np.asarray(sc.camera[0], float), np.asarray(sc.camera[1], float)
+        if sc is not None:
+            return camera_mod.fit_camera(self.sim.robot, self.sim.q, self.sim.obstacles)
+        return camera_mod.DEFAULT_POSITION.copy(), camera_mod.DEFAULT_LOOK_AT.copy()
 
     def stop(self) -> None:
         """Stop everything (idempotent): UI thread, control loop, recorder, input server, viser server."""
@@ -446,21 +460,40 @@ class Console:
                 s_.value = round(float(v), 2)
             p._touch(p.enable_cb)
 
-    def new_obstacle(self, label: str) -> Obstacle:
-        """A new obstacle of GUI kind ``label`` (pipe, sphere, box, plate) with a unique name, in front of the arm."""
+    def new_obstacle(self, label: str, camera: tuple | None = None) -> Obstacle:
+        """A new obstacle of GUI kind ``label`` (pipe, sphere, box, plate) with a unique name, in front of the
+        ``camera`` ``(position, look_at)`` [m] of the browser that asked (default: the initial camera), clear of
+        the arm by more than d_max and not hidden behind it (:func:`~whap_console.console.camera.spawn_position`)."""
         names = {o.name for o in self.obstacles}
         while True:
             self._obstacle_counter += 1
             name = f"{label}{self._obstacle_counter}"
             if name not in names:
                 break
+        cam_pos, look = camera if camera is not None else self.initial_camera()
+        cam_pos, look = np.asarray(cam_pos, float), np.asarray(look, float)
+        facing = cam_pos - look
+        facing[2] = 0.0
+        facing = facing / np.linalg.norm(facing) if np.linalg.norm(facing) > 1e-6 else np.array([-1.0, 0.0, 0.0])
         if label == "pipe":
-            return Obstacle.cylinder(name, (0.65, 0.35, 0.55), (0.0, 1.0, 0.0), 0.03, 0.6)
-        if label == "sphere":
-            return Obstacle.sphere(name, (0.55, -0.45, 0.95), 0.06)
-        if label == "box":
-            return Obstacle.box(name, (0.7, -0.35, 0.25), (0.25, 0.25, 0.25))
-        return Obstacle.plate(name, (0.95, 0.0, 0.8), (-1.0, 0.0, 0.0), 0.8, 0.8, 0.01)
+            o = Obstacle.cylinder(name, (0.0, 0.0, 0.0), (0.0, 0.0, 1.0), 0.03, 0.4)
+        elif label == "sphere":
+            o = Obstacle.sphere(name, (0.0, 0.0, 0.0), 0.06)
+        elif label == "box":
+            o = Obstacle.box(name, (0.0, 0.0, 0.0), (0.15, 0.15, 0.15))
+        else:
+            o = Obstacle.plate(name, (0.0, 0.0, 0.0), tuple(facing), 0.4, 0.4, 0.01)
+        with self._spawn_lock:
+            if self._spawn_clearance is None:
+                from whap_console.core.clearance import ClearanceModel
+
+                self._spawn_clearance = ClearanceModel(self.sim.robot)
+            snap = self.loop.latest()
+            q = snap.q if snap is not None else self.sim.q
+            o.position_in_world = camera_mod.spawn_position(
+                self.sim.robot, q, self._spawn_clearance, cam_pos, look, camera_mod.obstacle_radius(o),
+                self.calibration.d_max, self.obstacles)
+        return o
 
     def download_scenario(self, client) -> None:
         mod = self.scenario_module
@@ -823,8 +856,10 @@ def run_console(host: str = "127.0.0.1", port: int = 8080, input_port: int = 0, 
         console.start()
         if port and console.port != port:
             sys.stderr.write(f"whap-console: port {port} is busy, using {console.port}\n")
-        print(f"whap-console: open {console.url}  (input page on port {console.input_server.port}; Ctrl-C stops)",
-              flush=True)
+        sc = getattr(console, "scenario", None)
+        scene = f"scenario {sc.name} ({sc.source})" if sc is not None else "the built-in PUMA 560 + 60 mm pipe scene"
+        print(f"whap-console: {scene} — open {console.url}  (input page on port {console.input_server.port}; "
+              "Ctrl-C stops)", flush=True)
         if host in _WILDCARD:
             print(f"whap-console: from other machines: http://{console.public_host}:{console.port}", flush=True)
         while not stop.wait(0.5):

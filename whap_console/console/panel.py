@@ -389,7 +389,7 @@ class ClientPanel:
         @self.add_bg.on_click
         def _(event) -> None:
             if self._driver_only(event):
-                o = app.new_obstacle(self.add_bg.value)
+                o = app.new_obstacle(self.add_bg.value, camera=self._camera())
                 loop.post(AddObstacle(o))
                 self._selected = o.name  # selected once it exists (see refresh_obstacles)
 
@@ -474,6 +474,14 @@ class ClientPanel:
             if self.is_driver or self.app.arbiter.driver is None:
                 self.app.scene.select(name)
             self._fill_obstacle_fields()
+
+    def _camera(self) -> tuple | None:
+        """This browser's camera ``(position, look_at)`` [m] (None before it reported one)."""
+        try:
+            cam = self.client.camera
+            return tuple(cam.position), tuple(cam.look_at)
+        except Exception:
+            return None
 
     def pick_obstacle(self, name: str) -> None:
         """An obstacle's shape was clicked in this browser: select it (the selector follows)."""

@@ -48,6 +48,10 @@ TOML layout (every section and key is optional; defaults are :class:`SimConfig`'
     mapping = "my_pad.toml"             # a gamepad mapping TOML (see assets/input/gamepad_default.toml),
                                         # relative to this file's folder, or "builtin:gamepad_default"
 
+    [camera]                            # optional: the console's initial camera [m], world frame (both keys;
+    position = [2.2, -1.6, 1.6]         # without it the console fits the scene)
+    look_at = [0.4, 0.0, 0.6]
+
     [[obstacle]]                        # one table per obstacle
     type = "cylinder"                   # "sphere" | "cylinder" | "box" | "plate"
     name = "pipe"                       # unique; default "obstacle_<k>"
@@ -106,6 +110,7 @@ _SECTION_KEYS: dict[str, tuple[str, ...]] = {
     "sensors": ("noise_rms", "seed"),
     "control": ("strategy", "rate_hz", "dt", "command_delay", "twist_frame"),
     "input": ("mapping",),
+    "camera": ("position", "look_at"),
 }
 _ORIENTATION_KEYS = ("axis", "rpy", "quaternion_wxyz", "rotation")
 _SIZE_KEYS = {"sphere": ("radius",), "cylinder": ("radius", "length"), "box": ("extents",),
@@ -150,6 +155,8 @@ class Scenario:
     start_pose_name: str | None = None
     input_mapping: str | None = None
     source: str | None = None
+    #: optional ``[camera]``: the console's initial camera ``(position (3,), look_at (3,))`` [m], world frame
+    camera: tuple[np.ndarray, np.ndarray] | None = None
 
 
 # --------------------------------------------------------------------------------------------- rotations
@@ -385,12 +392,22 @@ def parse_scenario(data: dict, source: str | Path | None) -> Scenario:
         load_mappings(mp)  # its errors name the mapping file and field
         mapping = str(mp)
 
+    camera = None
+    cam = sec["camera"]
+    if cam.has("position") or cam.has("look_at"):
+        if not (cam.has("position") and cam.has("look_at")):
+            missing = "camera.look_at" if cam.has("position") else "camera.position"
+            raise ConfigError(file, missing, "missing", "both camera.position and camera.look_at [m]")
+        camera = (cam.vector("position", 3, "m", MAX_SIZE), cam.vector("look_at", 3, "m", MAX_SIZE))
+        if np.linalg.norm(camera[0] - camera[1]) < 1e-3:
+            raise ConfigError(file, "camera.look_at", "is the camera position", "a point away from the camera")
+
     obstacles = _parse_obstacles(file, data.get("obstacle", []))
     config = SimConfig(dt=dt, command_delay=command_delay, noise_rms=noise_rms, seed=seed, d_min=d_min,
                        d_max=d_max, calibration=calibration_mode, strategy=strategy, twist_frame=twist_frame, urdf=str(urdf), skin=str(skin_path))
     config.validate(file)
     return Scenario(name=name, description=description, config=config, obstacles=obstacles, start_pose=start_pose,
-                    start_pose_name=start_pose_name, input_mapping=mapping, source=file)
+                    start_pose_name=start_pose_name, input_mapping=mapping, source=file, camera=camera)
 
 
 def _parse_start_pose(file, v, robot) -> tuple[np.ndarray, str | None]:
