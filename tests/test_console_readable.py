@@ -425,3 +425,59 @@ def test_start_up_line_names_the_scenario():
             proc.wait(30)
         except subprocess.TimeoutExpired:
             proc.kill()
+
+
+# --- what the filter does -------------------------------------------------------------------------------------
+def test_ghost_is_the_commanded_motion_ahead_and_rays_are_the_estimates(console):
+    from whap_console.console import ghost
+    from whap_console.sim.scenes import waist_rotation_twist
+
+    c = console
+    w = _driver(c)
+    w.set_value(w.find_gui("Show what the filter does", "GuiCheckboxMessage"), True)
+    wait_for(lambda: c.filter_view.visible, 5, "the ghost switched on")
+    # stage Fig. 6: the arm drives onto the pipe and the filter holds joint 1 back while q̇_ref keeps asking
+    w.click(w.find_gui("Play Fig. 6", "GuiButtonMessage"))
+    wait_for(lambda: c.sim.config.strategy == "whap" and c.loop.operator.enabled, 5, "the staged run")
+
+    def blocked():
+        s = c.loop.latest()
+        return s is not None and s.t > 0.5 and s.gain[0] < 0.5 and c.filter_view.ghost_q is not None \
+            and c.filter_view.ray_sensors.size > 0
+
+    wait_for(blocked, 30, "the filter holding joint 1 with the ghost and rays shown", step=0.05)
+    snap = c.loop.latest()
+    g = c.filter_view.ghost_q
+    # the ghost runs ahead on joint 1 (where the command goes), by about q̇_ref · τ
+    twist = waist_rotation_twist(c.sim.robot, 0.2)
+    assert np.sign(g[0] - snap.q[0]) == np.sign(np.linalg.pinv(
+        c.sim.robot.kinematics(c.sim.robot.home).ee_jacobian("tool")) @ twist)[0]
+    assert abs(g[0] - snap.q[0]) > 0.3 * ghost.LOOKAHEAD * abs(snap.qd_ref[0]) - 1e-6
+    assert all(c.filter_view.frames[n].visible for n in c.filter_view.frames)
+    # rays: the Fig. 6 row sees the pipe; each ray is its estimate long, along its normal
+    names = {c.sim.skin.names[i] for i in c.filter_view.ray_sensors}
+    assert names & {"L3_in_r1c1", "L3_in_r1c2", "L3_in_r1c3"}, names
+    pts = c.filter_view.rays.points
+    lengths = np.linalg.norm(pts[:, 1] - pts[:, 0], axis=1)
+    assert np.all(lengths <= c.calibration.d_max + 1e-6) and np.all(lengths > 0.0)
+    cols = c.filter_view.rays.colors
+    rgb = c.scene._last_rgb[c.filter_view.ray_sensors]
+    assert np.max(np.abs(cols[:, 0].astype(int) - rgb.astype(int))) <= 1  # coloured like the disks
+    # off again: hidden
+    w.set_value(w.find_gui("Show what the filter does", "GuiCheckboxMessage"), False)
+    wait_for(lambda: not c.filter_view.rays.visible and not any(f.visible for f in c.filter_view.frames.values()),
+             5, "the ghost and rays hidden")
+    w.close()
+    assert not c.errors, c.errors
+
+
+def test_ghost_configuration_is_clipped_to_the_limits():
+    from whap_console.console.ghost import estimate_segments, ghost_configuration
+
+    q = np.array([0.0, 1.0])
+    g = ghost_configuration(q, np.array([1.0, 10.0]), np.array([-1.0, -1.0]), np.array([1.0, 2.0]), tau=0.5)
+    np.testing.assert_allclose(g, [0.5, 2.0])
+    seg, idx = estimate_segments(np.zeros((3, 3)), np.tile([0.0, 0.0, 1.0], (3, 1)), np.array([0.05, 0.2, 0.03]),
+                                 np.array([True, True, False]), 0.1)
+    assert list(idx) == [0]
+    np.testing.assert_allclose(seg[0, 1], [0.0, 0.0, 0.05])

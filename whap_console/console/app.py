@@ -35,6 +35,7 @@ import numpy as np
 
 from whap_console.console import camera as camera_mod
 from whap_console.console.input import InputArbiter, InputServer, SpaceMouseSource
+from whap_console.console.ghost import FilterView
 from whap_console.console.panel import ClientPanel, clearance_status_lines
 from whap_console.console.plots import PlotHistory
 from whap_console.console.scene import SceneView
@@ -244,6 +245,8 @@ class Console:
         self.scene.build()
         self.scene.on_drag = self._on_drag
         self.scene.on_pick = self._on_pick
+        self.filter_view = FilterView(self.scene)
+        self.filter_view.build()
         self.scene.set_obstacles(self.obstacles)
         self.scene.update(self.sim.q, None)
 
@@ -719,6 +722,10 @@ class Console:
         faulted, bypassed = self._fault_masks(snap, self.sim.skin.count)
         self.scene.update(snap.q, snap.readings, faulted, bypassed, snap.closest_points)
         self.scene.set_contact(getattr(snap, "contact", None))
+        fv = getattr(self, "filter_view", None)
+        if fv is not None and (fv.visible or fv._shown):
+            fv.update(snap, self.scene._last_rgb, self.calibration.d_max)
+            fv._shown = fv.visible
 
     def status_text(self, snap) -> str:
         st = self.loop.stats

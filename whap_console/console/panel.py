@@ -172,6 +172,10 @@ class ClientPanel:
                                                 initial_value=labels.strategy_label(app.sim.config.strategy),
                                                 hint=labels.strategy_hint())
             self.strategy_md = gui.add_markdown(self._strategy_label(app.sim.config.strategy))
+            self.filter_cb = gui.add_checkbox(
+                "Show what the filter does", False,
+                hint="A translucent ghost arm where the commanded (unfiltered) motion would be in 0.5 s, and each "
+                     "seeing sensor's distance estimate as a ray along its normal, coloured like its disk.")
 
         with gui.add_folder("Obstacles", order=5):
             names = tuple(o.name for o in app.obstacles) or ("(none)",)
@@ -226,7 +230,7 @@ class ClientPanel:
 
         self._driver_inputs = [self.enable_cb, self.frame_dd, self.speed_sl, self.vmax_num, self.wmax_num,
                                *self.sliders, self.zero_btn, self.pose_bg, self.reset_btn, self.strategy_dd,
-                               self.reset_scene_btn, self.fig6_btn, self.rotate_cb,
+                               self.reset_scene_btn, self.fig6_btn, self.rotate_cb, self.filter_cb,
                                self.add_bg, self.remove_btn, self.pos_vec, self.radius_num, self.length_num,
                                self.extents_vec, self.clearance_cb, self.source_dd, self.release_btn]
         self._button_groups = [self.pose_bg, self.add_bg]
@@ -372,6 +376,12 @@ class ClientPanel:
             if self._driver_only(event):
                 self._zero_sliders()
                 app.play_fig6(self.key)
+
+        @self.filter_cb.on_update
+        def _(event) -> None:
+            if self._driver_only(event):
+                app.filter_view.visible = bool(self.filter_cb.value)
+                app.sync_panels()
 
         @self.rotate_cb.on_update
         def _(event) -> None:
@@ -579,6 +589,9 @@ class ClientPanel:
                 self.strategy_md.content = self._strategy_label(strategy)
             mirror(self.source_dd, arb.active_source, self.source_dd.value != arb.active_source)
             mirror(self.clearance_cb, app.scene.show_clearance, self.clearance_cb.value != app.scene.show_clearance)
+            fv = getattr(app, "filter_view", None)
+            if fv is not None:
+                mirror(self.filter_cb, fv.visible, self.filter_cb.value != fv.visible)
             if self.record_controls:
                 self._sync_record(role)
             out = arb.current()
