@@ -90,7 +90,7 @@ def test_console_in_chromium():
                 pipe = c.obstacles[0]
                 centre = pipe.position_in_world.copy()
                 axis = pipe.rotation_obstacle_to_world[:, 2]  # the pipe's axis = world +z
-                scale = 0.22  # SceneView's gizmo scale
+                from whap_console.console.scene import GIZMO_SCALE as scale
                 box = page.locator("canvas").first.bounding_box()
                 cam = client.camera
                 grab = project(cam, centre + 0.75 * scale * axis, box)

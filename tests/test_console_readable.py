@@ -95,20 +95,20 @@ def test_one_gizmo_for_the_driver_on_the_selected_obstacle_and_a_view_only_banne
         tops = [m["uuid"] for m in v.messages if m.get("type") == "GuiMarkdownMessage" and m["props"].get("order") == 0]
     assert tops, "no top-of-panel markdown"
     banner = tops[-1]
-    wait_for(lambda: any("View only" in t for t in _markdown(v, banner)), 5, "the viewer's banner")
+    wait_for(lambda: any("VIEW ONLY" in t for t in _markdown(v, banner)), 5, "the viewer's banner")
     time.sleep(0.3)
     assert not _messages(v, "TransformControlsMessage")
     # the driver's own banner stays empty
     with w._lock:
         w_tops = [m["uuid"] for m in w.messages if m.get("type") == "GuiMarkdownMessage"
                   and m["props"].get("order") == 0]
-    assert not any("View only" in t for t in _markdown(w, w_tops[-1]))
+    assert not any("VIEW ONLY" in t for t in _markdown(w, w_tops[-1]))
     # take-over: the gizmo moves to the new driver's scene, the old driver gets the banner
     v.click(v.find_gui("Take control", "GuiButtonMessage"))
     wait_for(lambda: c.arbiter.driver == "viser-1", 5, "the take-over")
     wait_for(lambda: c.scene.gizmo is not None and c.scene.gizmo[0] == 1, 5, "the gizmo with the new driver")
     wait_for(lambda: _messages(v, "TransformControlsMessage"), 5, "the gizmo in the new driver's browser")
-    wait_for(lambda: any("View only" in t for t in _markdown(w, w_tops[-1])), 5, "the old driver's banner")
+    wait_for(lambda: any("VIEW ONLY" in t for t in _markdown(w, w_tops[-1])), 5, "the old driver's banner")
     v.close()
     w.close()
     assert not c.errors, c.errors

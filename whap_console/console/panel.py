@@ -565,9 +565,9 @@ class ClientPanel:
             if self.role_md.content != text:
                 self.role_md.content = text
             banner = "" if role == ROLE_DRIVER else (
-                "### 👁 View only\n<small>Another browser drives: controls are disabled and there is no gizmo. "
+                "### VIEW ONLY\n<small>Another browser drives: controls are disabled and there is no gizmo. "
                 "*Take control* (Control) to drive.</small>" if driver is not None else
-                "### 👁 View only\n<small>Nobody drives. *Take control* (Control) to drive.</small>")
+                "### VIEW ONLY\n<small>Nobody drives. *Take control* (Control) to drive.</small>")
             if self.banner_md.content != banner:
                 self.banner_md.content = banner
             if self.banner_md.visible != bool(banner):
