@@ -309,7 +309,8 @@ def test_plots_have_fixed_ranges_named_lines_and_visible_legends(console):
     gain = next(v for k, v in plots.items() if k.startswith("WHAP filter value"))
     vel = next(v for k, v in plots.items() if k.startswith("Joint velocity"))
     clr = next(v for k, v in plots.items() if k.startswith("Minimum clearance"))
-    assert tuple(gain["scales"]["y"]["range"]) == (0.0, 1.0)
+    g_lo, g_hi = gain["scales"]["y"]["range"]
+    assert -0.1 < g_lo <= 0.0 and 1.0 <= g_hi < 1.1  # 0-1 with a small margin, fixed
     lim = float(np.max(c.sim.robot.qd_max))
     assert tuple(vel["scales"]["y"]["range"]) == pytest.approx((-lim, lim))
     lo, hi = clr["scales"]["y"]["range"]

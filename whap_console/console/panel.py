@@ -401,7 +401,7 @@ class ClientPanel:
             if self._driver_only(event):
                 o = app.new_obstacle(self.add_bg.value, camera=self._camera())
                 loop.post(AddObstacle(o))
-                self._selected = o.name  # selected once it exists (see refresh_obstacles)
+                self._pending_select = o.name  # selected once it exists (see refresh_obstacles)
 
         @self.remove_btn.on_click
         def _(event) -> None:
@@ -530,7 +530,12 @@ class ClientPanel:
             if names != self._obstacle_names:
                 self.obstacle_dd.options = names
                 self._obstacle_names = names
-            sel = self._selected if self._selected in names else (names[0] if names[0] != "(none)" else None)
+            pending = getattr(self, "_pending_select", None)
+            if pending in names:  # a just-added obstacle (a second add may arrive before the first exists)
+                self._pending_select = None
+                sel = pending
+            else:
+                sel = self._selected if self._selected in names else (names[0] if names[0] != "(none)" else None)
             if self.obstacle_dd.value != (sel or "(none)"):
                 self.obstacle_dd.value = sel or "(none)"
             if sel != self._selected:
