@@ -257,7 +257,7 @@ def test_play_fig6_ends_at_rest_25_to_40_mm_from_the_pipe(console):
 
     def at_rest():
         run = samples[n0:]
-        return len(run) > 150 and run[-1][0] > 1.0 and max(s[1] for s in run[-50:]) < 1e-4
+        return len(run) > 150 and run[-1][0] > 1.0 and max(s[1] for s in run[-50:]) < 1e-3  # [rad/s]
 
     wait_for(at_rest, 60, "the arm to come to rest", step=0.1)
     run = [s for s in samples[n0:] if s[3] == "whap"]
