@@ -344,7 +344,7 @@ class SceneView:
                     node["shape"] = sc.add_mesh_simple(
                         node["path"] + "/shape", v, f, color=self._obstacle_color(name, o), flat_shading=False,
                         cast_shadow=False, receive_shadow=False)
-                    self._bind_pick(name, node["shape"])
+                    node["pickable"] = False
                     node["size"] = _size_key(o)
                 node["frame"].wxyz = wxyz
                 node["frame"].position = o.position_in_world
@@ -353,6 +353,22 @@ class SceneView:
                     g["handle"].wxyz = wxyz
                     g["handle"].position = o.position_in_world
             self.select(self.selected if self.selected in wanted else None)
+            self._update_pickable()
+
+    def _update_pickable(self) -> None:
+        """Every obstacle shape is clickable except the one under the gizmo: a clickable mesh under the gizmo
+        takes the mouse press in the browser, and the gizmo never sees its drag start."""
+        g = self._gizmo
+        for name, node in self.obstacle_nodes.items():
+            want = g is None or g["name"] != name
+            shape = node["shape"]
+            if shape is None or node.get("pickable") == want:
+                continue
+            if want:
+                self._bind_pick(name, shape)
+            else:
+                shape.remove_click_callback("all")
+            node["pickable"] = want
 
     # --- the one gizmo ---------------------------------------------------------------------------------------
     def set_gizmo(self, client, name: str | None, rotate: bool = False) -> None:
@@ -365,6 +381,7 @@ class SceneView:
             node = self.obstacle_nodes.get(name) if name is not None else None
             if client is None or node is None:
                 self._remove_gizmo()
+                self._update_pickable()
                 return
             o = node["obstacle"]
             rotate = bool(rotate) and o.kind != "sphere"
@@ -378,6 +395,7 @@ class SceneView:
                 disable_rotations=not rotate)
             self._gizmo = dict(key=key, name=name, handle=handle, client_id=client.client_id)
             self._bind_gizmo(name, handle)
+            self._update_pickable()
 
     def _remove_gizmo(self) -> None:
         g, self._gizmo = self._gizmo, None
