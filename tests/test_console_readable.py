@@ -148,6 +148,8 @@ def test_click_selects_an_obstacle_and_reads_a_sensor(console):
     sphere = next(n for n in c.scene.obstacle_nodes if n != "pipe")
     dd = w.find_gui("Obstacle", "GuiDropdownMessage")
     wait_for(lambda: w.gui_values(dd) and w.gui_values(dd)[-1] == sphere, 5, "the new sphere selected")
+    # (the pipe is clickable once the gizmo has left it: the shape under the gizmo is not)
+    wait_for(lambda: c.scene.gizmo is not None and c.scene.gizmo[1] == sphere, 5, "the gizmo on the sphere")
     # click the pipe's shape: it is selected, the selector follows, the gizmo moves to it
     _click_node(w, c.scene.obstacle_nodes["pipe"]["path"] + "/shape")
     wait_for(lambda: c.panels[0]._selected == "pipe", 5, "selection by click")
