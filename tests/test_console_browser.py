@@ -107,6 +107,8 @@ def test_console_in_chromium():
                 _set_checkbox(enable, lambda: c.loop.operator.enabled, True)
                 q0 = c.loop.latest().q.copy()
                 slider = labelled(page, "vy")
+                slider.scroll_into_view_if_needed()  # the panel is taller than the window
+                time.sleep(0.5)
                 thumb = slider.locator('[role="slider"]')
                 tb = thumb.bounding_box()
                 track = slider.bounding_box()
