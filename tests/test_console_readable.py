@@ -463,9 +463,16 @@ def test_ghost_is_the_commanded_motion_ahead_and_rays_are_the_estimates(console)
     pts = c.filter_view.rays.points
     lengths = np.linalg.norm(pts[:, 1] - pts[:, 0], axis=1)
     assert np.all(lengths <= c.calibration.d_max + 1e-6) and np.all(lengths > 0.0)
-    cols = c.filter_view.rays.colors
-    rgb = c.scene._last_rgb[c.filter_view.ray_sensors]
-    assert np.max(np.abs(cols[:, 0].astype(int) - rgb.astype(int))) <= 1  # coloured like the disks
+    # coloured like the disks (the loop paused, so that the UI thread's last update is the one compared)
+    c.loop.pause(True)
+
+    def same_colours():
+        cols = c.filter_view.rays.colors
+        rgb = c.scene._last_rgb[c.filter_view.ray_sensors]
+        return cols.shape[0] == rgb.shape[0] and np.max(np.abs(cols[:, 0].astype(int) - rgb.astype(int))) <= 1
+
+    wait_for(same_colours, 5, "the rays in their disks' colours")
+    c.loop.pause(False)
     # off again: hidden
     w.set_value(w.find_gui("Show what the filter does", "GuiCheckboxMessage"), False)
     wait_for(lambda: not c.filter_view.rays.visible and not any(f.visible for f in c.filter_view.frames.values()),
