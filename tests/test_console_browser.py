@@ -101,7 +101,7 @@ def test_console_in_chromium():
                 pipe = c.obstacles[0]
                 centre = pipe.position_in_world.copy()
                 axis = pipe.rotation_obstacle_to_world[:, 2]  # the pipe's axis = world +z
-                scale = 0.22  # SceneView's gizmo scale
+                from whap_console.console.scene import GIZMO_SCALE as scale
                 box = page.locator("canvas").first.bounding_box()
                 cam = client.camera
                 grab = project(cam, centre + 0.75 * scale * axis, box)
@@ -125,6 +125,8 @@ def test_console_in_chromium():
                 wait_for(lambda: c.arbiter.current().input_alive, 60, "the embedded input page's heartbeat")
                 q0 = c.loop.latest().q.copy()
                 slider = labelled(page, "vy")
+                slider.scroll_into_view_if_needed()  # the panel is taller than the window
+                time.sleep(0.5)
                 thumb = slider.locator('[role="slider"]')
                 tb = thumb.bounding_box()
                 track = slider.bounding_box()

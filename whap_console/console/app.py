@@ -66,6 +66,8 @@ from pathlib import Path
 
 import numpy as np
 
+from whap_console.console import camera as camera_mod
+from whap_console.console.ghost import FilterView
 from whap_console.console.input import InputArbiter, InputServer, SpaceMouseSource
 from whap_console.console.input.input_server import CONSOLE_LIMITS
 from whap_console.console.input.limits import KeyedLimiter
@@ -179,6 +181,7 @@ class Console:
         self.loop = ControlLoop(self.sim, rate_hz=1.0 / self.sim.config.dt, input_source=self.arbiter)
         self.history = PlotHistory(self.sim.robot.n, self.sim.skin.count)
         self.obstacles: list[Obstacle] = [o.copy() for o in self.sim.obstacles]
+        self.initial_obstacles: list[Obstacle] = [o.copy() for o in self.sim.obstacles]  # for Reset scene
         self.server = None
         self.input_server = None
         self.spacemouse = None
@@ -193,6 +196,10 @@ class Console:
         self._ui_thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._obstacle_counter = 0
+        self._spawn_lock = threading.Lock()
+        self._spawn_clearance = None  # the Console's own ClearanceModel, for spawn_position
+        self._driver_lock = threading.Lock()
+        self._last_driver = None
         self.ui_stats: dict = {"scene_hz": 0.0, "scene_update_ms": 0.0}
         self.errors: list[str] = []
         self.recorder = None
@@ -304,9 +311,9 @@ class Console:
             s.gui.set_panel_label("whap-console")
         except Exception:
             pass
-        # from the side the forearm's sensed inner face and the default pipe are seen from
-        s.initial_camera.position = (-0.45, 1.25, 1.45)
-        s.initial_camera.look_at = (0.30, -0.10, 0.80)
+        position, look_at = self.initial_camera()
+        s.initial_camera.position = tuple(float(v) for v in position)
+        s.initial_camera.look_at = tuple(float(v) for v in look_at)
         try:  # controls docked left, plots docked right (ClientPanel), the 3-D view in between
             s.gui.main_panel.dock_left()
             s.gui.main_panel.set_width(330)
@@ -316,8 +323,22 @@ class Console:
                                sim_joint_names=self.sim.robot.joint_names)
         self.scene.build()
         self.scene.on_drag = self._on_drag
+        self.scene.on_pick = self._on_pick
+        self.filter_view = FilterView(self.scene)
+        self.filter_view.build()
         self.scene.set_obstacles(self.obstacles)
         self.scene.update(self.sim.q, None)
+
+    def initial_camera(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(position, look_at)`` [m]: the scenario's ``[camera]``; else, for a scenario, a camera that fits the
+        arm and every obstacle (:func:`~whap_console.console.camera.fit_camera`); else the built-in scene's view
+        from the side the forearm's sensed inner face and the default pipe are seen from."""
+        sc = getattr(self, "scenario", None)
+        if sc is not None and getattr(sc, "camera", None) is not None:
+            return np.asarray(sc.camera[0], float), np.asarray(sc.camera[1], float)
+        if sc is not None:
+            return camera_mod.fit_camera(self.sim.robot, self.sim.q, self.sim.obstacles)
+        return camera_mod.DEFAULT_POSITION.copy(), camera_mod.DEFAULT_LOOK_AT.copy()
 
     def stop(self) -> None:
         """Stop everything (idempotent): UI thread, control loop, recorder, input server, viser server."""
@@ -475,6 +496,57 @@ class Console:
                 p.sync()
             except Exception as exc:  # a browser that just left
                 self._error(f"panel sync: {exc}")
+        self.update_gizmo()
+
+    def driver_panel(self) -> ClientPanel | None:
+        driver = self.arbiter.driver
+        return next((p for p in self._panel_list() if p.key == driver), None)
+
+    def update_gizmo(self) -> None:
+        """The one gizmo: in the driver's browser, on the driver's selected obstacle (none while replaying or
+        when nobody drives)."""
+        if self.scene is None:
+            return
+        p = self.driver_panel() if self.replay is None else None
+        try:
+            if p is None:
+                self.scene.set_gizmo(None, None)
+            else:
+                self.scene.set_gizmo(p.client, p._selected, bool(p.rotate_cb.value))
+        except Exception as exc:  # the driver's browser just left
+            self._error(f"gizmo: {exc}")
+
+    def _on_pick(self, client_id: int, kind: str, name: str, index: int | None) -> None:
+        """A click in the 3-D view (viser's thread pool): an obstacle selects it in that browser's panel, a
+        sensor disk shows its name, reading and estimate there."""
+        with self._panels_lock:
+            panel = self.panels.get(client_id)
+        if panel is None or not panel.ready:
+            return
+        if kind == "obstacle":
+            panel.pick_obstacle(name)
+            self.update_gizmo()
+        elif kind == "sensor" and index is not None:
+            panel.show_pick(self.sensor_readout(index))
+
+    def sensor_readout(self, index: int) -> str:
+        """Markdown: sensor ``index``'s name, link, reading [V] and distance estimate (Eq. 9 inverted) [mm]."""
+        skin, cal = self.sim.skin, self.calibration
+        snap = self.current_snapshot()
+        text = f"**Sensor {skin.names[index]}** on {skin.link_names[index]}"
+        if snap is None:
+            return text + " — no reading yet"
+        reading = float(snap.readings[index])
+        est = float(snap.distance_estimate[index]) if len(snap.distance_estimate) > index else float("nan")
+        valid = bool(np.asarray(getattr(snap, "valid", np.ones(skin.count, bool)))[index])
+        if not valid:
+            est_txt = "invalid (fault)"
+        elif np.isfinite(est) and est <= cal.d_max:
+            est_txt = f"{est * 1000:.0f} mm"
+        else:
+            est_txt = f"nothing within d_max ({cal.d_max * 1000:.0f} mm)"
+        return (f"{text}: reading {reading:.3f} V (c_max {float(cal.c_max[index]):.3f}, c_min "
+                f"{float(cal.c_min[index]):.3f}) · estimate {est_txt}")
 
     def current_frame(self) -> str:
         return self.arbiter.frame
@@ -514,21 +586,89 @@ class Console:
                 UpdateObstacle(name, position_in_world=pos,
                                rotation_obstacle_to_world=None if kind == "sphere" else rot).apply(loop)
 
-    def new_obstacle(self, label: str) -> Obstacle:
-        """A new obstacle of GUI kind ``label`` (pipe, sphere, box, plate) with a unique name, in front of the arm."""
+    def reset_scene(self) -> None:
+        """Obstacles back to the scenario's (the arm stays where it is)."""
+        obstacles = [o.copy() for o in self.initial_obstacles]
+        self.loop.post(Call(lambda loop: loop.sim.set_obstacles([o.copy() for o in obstacles]), "reset scene"))
+
+    def play_fig6(self, key: str, speed: float = 0.200) -> None:
+        """Stage the paper's Fig. 6 experiment for the driver ``key``: home pose, the Fig. 6 pipe
+        (:func:`~whap_console.sim.scenes.fig6_pipe`), the tool-frame waist-rotation twist
+        (:func:`~whap_console.sim.scenes.waist_rotation_twist`) at ``speed`` [m/s] on the sliders, strategy
+        ``whap`` (Eq. 14), motion on, plots reset. The arm slows inside d_max and rests near d_min."""
+        from whap_console.sim import scenes
+
+        robot = self.sim.robot
+        twist = scenes.waist_rotation_twist(robot, speed)
+        pipe = scenes.fig6_pipe(robot, self.sim.skin)
+        arb = self.arbiter
+        if not arb.is_driver(key):
+            return
+        op = self.loop.operator
+        scale = np.array([op.v_max] * 3 + [op.w_max] * 3)
+        if np.any(np.abs(twist) > scale):  # the maximum speeds cannot express it: make room
+            op_v, op_w = max(op.v_max, float(np.max(np.abs(twist[:3])))), max(op.w_max, float(np.max(np.abs(twist[3:]))))
+        else:
+            op_v, op_w = op.v_max, op.w_max
+        fraction = twist / np.array([op_v] * 3 + [op_w] * 3)
+        arb.set_active_source("sliders", key)
+        arb.set_frame("tool", key)
+
+        def fn(loop: ControlLoop) -> None:
+            sim = loop.sim
+            loop.operator.enabled = False
+            sim.reset(robot.home.copy())
+            sim.set_obstacles([pipe])
+            sim.set_strategy("whap")
+            sim.set_twist_frame("tool")
+            loop.operator.speed_scale = 1.0
+            loop.operator.v_max, loop.operator.w_max = op_v, op_w
+            loop.operator.slider_fraction = fraction.copy()
+            self.history.clear()
+            loop.operator.enabled = True
+
+        self.loop.post(Call(fn, "play fig6"))
+        arb.post_sliders(key, tuple(float(v) for v in fraction))
+        p = self.driver_panel()
+        if p is not None:
+            for s_, v in zip(p.sliders, fraction):
+                s_.value = round(float(v), 2)
+            p._touch(p.enable_cb)
+
+    def new_obstacle(self, label: str, camera: tuple | None = None) -> Obstacle:
+        """A new obstacle of GUI kind ``label`` (pipe, sphere, box, plate) with a unique name, in front of the
+        ``camera`` ``(position, look_at)`` [m] of the browser that asked (default: the initial camera), clear of
+        the arm by more than d_max and not hidden behind it (:func:`~whap_console.console.camera.spawn_position`)."""
         names = {o.name for o in self.obstacles}
         while True:
             self._obstacle_counter += 1
             name = f"{label}{self._obstacle_counter}"
             if name not in names:
                 break
+        cam_pos, look = camera if camera is not None else self.initial_camera()
+        cam_pos, look = np.asarray(cam_pos, float), np.asarray(look, float)
+        facing = cam_pos - look
+        facing[2] = 0.0
+        facing = facing / np.linalg.norm(facing) if np.linalg.norm(facing) > 1e-6 else np.array([-1.0, 0.0, 0.0])
         if label == "pipe":
-            return Obstacle.cylinder(name, (0.65, 0.35, 0.55), (0.0, 1.0, 0.0), 0.03, 0.6)
-        if label == "sphere":
-            return Obstacle.sphere(name, (0.55, -0.45, 0.95), 0.06)
-        if label == "box":
-            return Obstacle.box(name, (0.7, -0.35, 0.25), (0.25, 0.25, 0.25))
-        return Obstacle.plate(name, (0.95, 0.0, 0.8), (-1.0, 0.0, 0.0), 0.8, 0.8, 0.01)
+            o = Obstacle.cylinder(name, (0.0, 0.0, 0.0), (0.0, 0.0, 1.0), 0.03, 0.4)
+        elif label == "sphere":
+            o = Obstacle.sphere(name, (0.0, 0.0, 0.0), 0.06)
+        elif label == "box":
+            o = Obstacle.box(name, (0.0, 0.0, 0.0), (0.15, 0.15, 0.15))
+        else:
+            o = Obstacle.plate(name, (0.0, 0.0, 0.0), tuple(facing), 0.4, 0.4, 0.01)
+        with self._spawn_lock:
+            if self._spawn_clearance is None:
+                from whap_console.core.clearance import ClearanceModel
+
+                self._spawn_clearance = ClearanceModel(self.sim.robot)
+            snap = self.loop.latest()
+            q = snap.q if snap is not None else self.sim.q
+            o.position_in_world = camera_mod.spawn_position(
+                self.sim.robot, q, self._spawn_clearance, cam_pos, look, camera_mod.obstacle_radius(o),
+                self.calibration.d_max, self.obstacles)
+        return o
 
     def download_scenario(self, client) -> None:
         mod = self.scenario_module
@@ -792,6 +932,10 @@ class Console:
         faulted, bypassed = self._fault_masks(snap, self.sim.skin.count)
         self.scene.update(snap.q, snap.readings, faulted, bypassed, snap.closest_points)
         self.scene.set_contact(getattr(snap, "contact", None))
+        fv = getattr(self, "filter_view", None)
+        if fv is not None and (fv.visible or fv._shown):
+            fv.update(snap, self.scene._last_rgb, self.calibration.d_max)
+            fv._shown = fv.visible
 
     def status_text(self, snap) -> str:
         st = self.loop.stats
@@ -942,11 +1086,13 @@ def run_console(host: str = "127.0.0.1", port: int = 8080, input_port: int = 0, 
         console.start()
         if port and console.port != port:
             sys.stderr.write(f"whap-console: port {port} is busy, using {console.port}\n")
+        sc = getattr(console, "scenario", None)
+        scene = f"scenario {sc.name} ({sc.source})" if sc is not None else "the built-in PUMA 560 + 60 mm pipe scene"
         if token:
-            print(f"whap-console: open {console.open_url()}  (to drive: it sets the token and shows the console "
-                  f"at {console.url}; without it a browser may only view; Ctrl-C stops)", flush=True)
+            print(f"whap-console: {scene} — open {console.open_url()}  (to drive: it sets the token and shows the "
+                  f"console at {console.url}; without it a browser may only view; Ctrl-C stops)", flush=True)
         else:
-            print(f"whap-console: open {console.url}  (no token: the first browser drives; Ctrl-C stops)",
+            print(f"whap-console: {scene} — open {console.url}  (no token: the first browser drives; Ctrl-C stops)",
                   flush=True)
         if host in _WILDCARD:
             print(f"whap-console: from other machines: "

@@ -30,10 +30,10 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from whap_console.console import colors
+from whap_console.console import colors, labels
 from whap_console.console.input.limits import TokenBucket
 from whap_console.console.plots import PlotPanel
-from whap_console.core.strategies.registry import STRATEGIES, strategy_names
+from whap_console.core.strategies.registry import STRATEGIES
 from whap_console.sim.loop import (
     AcknowledgeContact,
     AddObstacle,
@@ -153,12 +153,15 @@ class ClientPanel:
     def build(self) -> None:
         app, gui = self.app, self.client.gui
         op = app.loop.operator
+        self.banner_md = gui.add_markdown("", order=0)  # "view only" for viewers (sync)
         with gui.add_folder("Status", order=1):
             self.status_md = gui.add_markdown("starting…")
             self.ack_btn = gui.add_button("Acknowledge contact", color="red", visible=False,
                                           hint="Contact is a protective stop: the arm backs off one control period "
                                                "along the reverse of its last motion and motion resumes.")
             gui.add_html(colors.legend_html(app.calibration.d_min, app.calibration.d_max))
+            self.pick_md = gui.add_markdown("<small>Click a sensor disk to read it; click an obstacle to select "
+                                            "it.</small>")
 
         with gui.add_folder("Control", order=2):
             self.role_md = gui.add_markdown("")
@@ -184,16 +187,29 @@ class ClientPanel:
 
         with gui.add_folder("Pose & strategy", order=4):
             poses = [p for p in POSES if p in app.sim.robot.named_poses] or list(app.sim.robot.named_poses)
-            self.pose_bg = gui.add_button_group("Pose", poses)
+            self.pose_bg = gui.add_button_group("Pose", tuple(labels.pose_label(p) for p in poses),
+                                                hint=labels.pose_hint(poses))
+            self._pose_pending: tuple[str, float] | None = None
             self.reset_btn = gui.add_button("Reset simulation", hint="Back to the start pose, sliders zero.")
-            self.strategy_dd = gui.add_dropdown("Strategy", tuple(strategy_names()),
-                                                initial_value=app.current_strategy())
+            self.reset_scene_btn = gui.add_button("Reset scene", hint="Obstacles back to the scenario's.")
+            self.fig6_btn = gui.add_button("Play Fig. 6", hint=(
+                "The paper's experiment: home pose, the 60 mm pipe, a tool-frame waist rotation at 200 mm/s, "
+                "strategy whap (Eq. 14), plots reset. The arm slows from ~100 mm and rests ~30 mm from the pipe."))
+            self.strategy_dd = gui.add_dropdown("Strategy", labels.strategy_options(),
+                                                initial_value=labels.strategy_label(app.current_strategy()),
+                                                hint=labels.strategy_hint())
             self.strategy_md = gui.add_markdown(self._strategy_label(app.current_strategy()))
+            self.filter_cb = gui.add_checkbox(
+                "Show what the filter does", False,
+                hint="A translucent ghost arm where the commanded (unfiltered) motion would be in 0.5 s, and each "
+                     "seeing sensor's distance estimate as a ray along its normal, coloured like its disk.")
 
         with gui.add_folder("Obstacles", order=5):
             names = tuple(o.name for o in app.obstacles) or ("(none)",)
             self.obstacle_dd = gui.add_dropdown("Obstacle", names, initial_value=names[0])
             self._obstacle_names = names
+            self.rotate_cb = gui.add_checkbox("Rotate gizmo", False,
+                                              hint="Off: the gizmo only translates. On: rotation rings too.")
             self.add_bg = gui.add_button_group("Add", tuple(OBSTACLE_KINDS))
             self.remove_btn = gui.add_button("Remove selected")
             self.pos_vec = gui.add_vector3("Position [m]", (0.0, 0.0, 0.0), step=0.005)
@@ -250,6 +266,7 @@ class ClientPanel:
 
         self._driver_inputs = [self.enable_cb, self.frame_dd, self.speed_sl, self.vmax_num, self.wmax_num,
                                *self.sliders, self.zero_btn, self.pose_bg, self.reset_btn, self.strategy_dd,
+                               self.reset_scene_btn, self.fig6_btn, self.rotate_cb, self.filter_cb,
                                self.add_bg, self.remove_btn, self.pos_vec, self.radius_num, self.length_num,
                                self.extents_vec, self.clearance_cb, self.source_dd, self.release_btn]
         self._button_groups = [self.pose_bg, self.add_bg]
@@ -264,12 +281,13 @@ class ClientPanel:
     def _make_plots(self, gui) -> PlotPanel:
         app = self.app
         return PlotPanel(gui, app.sim.robot.joint_names, app.sim.skin.names, app.calibration.c_max,
-                         app.calibration.c_min, app.v_far, app.calibration.d_min, app.calibration.d_max)
+                         app.calibration.c_min, app.v_far, app.calibration.d_min, app.calibration.d_max,
+                         qd_max=app.sim.robot.qd_max)
 
     @staticmethod
     def _strategy_label(name: str) -> str:
         label = STRATEGIES.get(name, (name,))[0]
-        return f"<small>{label}</small>"
+        return f"<small>`{name}`: {label}</small>"
 
     # --- callbacks ---------------------------------------------------------------------------------------
     def _bind(self) -> None:
@@ -343,9 +361,18 @@ class ClientPanel:
         on(self.zero_btn.on_click, zero)
 
         def pose(event) -> None:
-            q = app.sim.robot.named_poses.get(self.pose_bg.value)
-            if q is not None:
-                loop.post(SetPose(tuple(float(v) for v in q)))
+            code = labels.pose_code(self.pose_bg.value)
+            q = app.sim.robot.named_poses.get(code)
+            if q is None:
+                return
+            warning = labels.pose_warning(app.sim.robot, app.obstacles, q, app.calibration.d_max, code)
+            pending = self._pose_pending
+            if warning and not (pending and pending[0] == code and time.monotonic() - pending[1] < 10.0):
+                self._pose_pending = (code, time.monotonic())  # a second press within 10 s goes there anyway
+                self.notify("Pose near an obstacle", warning, "yellow")
+                return
+            self._pose_pending = None
+            loop.post(SetPose(tuple(float(v) for v in q)))
 
         on(self.pose_bg.on_click, pose)
 
@@ -357,22 +384,39 @@ class ClientPanel:
         on(self.reset_btn.on_click, reset)
 
         def strategy(event) -> None:
-            loop.post(SetStrategy(self.strategy_dd.value))
-            self.strategy_md.content = self._strategy_label(self.strategy_dd.value)
+            code = labels.strategy_code(self.strategy_dd.value)
+            loop.post(SetStrategy(code))
+            self.strategy_md.content = self._strategy_label(code)
 
         on(self.strategy_dd.on_update, strategy)
+        on(self.reset_scene_btn.on_click, lambda e: app.reset_scene())
+
+        def fig6(event) -> None:
+            self._zero_sliders()
+            arb.post_sliders(self.key, (0.0,) * 6)
+            app.play_fig6(self.key)
+
+        on(self.fig6_btn.on_click, fig6)
+
+        def filter_view(event) -> None:
+            app.filter_view.visible = bool(self.filter_cb.value)
+            app.request_sync()
+
+        on(self.filter_cb.on_update, filter_view)
+        on(self.rotate_cb.on_update, lambda e: app.update_gizmo())
 
         # obstacles
         def select(event) -> None:
             v = self.obstacle_dd.value
             self._select(None if v == "(none)" else v)
+            app.update_gizmo()
 
         on(self.obstacle_dd.on_update, select, driver_only=False)
 
         def add(event) -> None:
-            o = app.new_obstacle(self.add_bg.value)
+            o = app.new_obstacle(self.add_bg.value, camera=self._camera())
             loop.post(AddObstacle(o))
-            self._selected = o.name  # selected once it exists (see refresh_obstacles)
+            self._pending_select = o.name  # selected once it exists (see refresh_obstacles)
 
         on(self.add_bg.on_click, add)
 
@@ -469,6 +513,28 @@ class ClientPanel:
                 self.app.scene.select(name)
             self._fill_obstacle_fields()
 
+    def _camera(self) -> tuple | None:
+        """This browser's camera ``(position, look_at)`` [m] (None before it reported one)."""
+        try:
+            cam = self.client.camera
+            return tuple(cam.position), tuple(cam.look_at)
+        except Exception:
+            return None
+
+    def pick_obstacle(self, name: str) -> None:
+        """An obstacle's shape was clicked in this browser: select it (the selector follows)."""
+        with self._lock:
+            if name not in self._obstacle_names:
+                return
+            if self.obstacle_dd.value != name:
+                self.obstacle_dd.value = name
+            self._select(name)
+
+    def show_pick(self, text: str) -> None:
+        """The read-out of a clicked sensor disk (markdown)."""
+        if self.pick_md.content != text:
+            self.pick_md.content = text
+
     def _fill_obstacle_fields(self) -> None:
         o = next((x for x in self.app.obstacles if x.name == self._selected), None)
         for h in (self.pos_vec, self.radius_num, self.length_num, self.extents_vec, self.remove_btn):
@@ -492,7 +558,12 @@ class ClientPanel:
             if names != self._obstacle_names:
                 self.obstacle_dd.options = names
                 self._obstacle_names = names
-            sel = self._selected if self._selected in names else (names[0] if names[0] != "(none)" else None)
+            pending = getattr(self, "_pending_select", None)
+            if pending in names:  # a just-added obstacle (a second add may arrive before the first exists)
+                self._pending_select = None
+                sel = pending
+            else:
+                sel = self._selected if self._selected in names else (names[0] if names[0] != "(none)" else None)
             if self.obstacle_dd.value != (sel or "(none)"):
                 self.obstacle_dd.value = sel or "(none)"
             if sel != self._selected:
@@ -528,6 +599,14 @@ class ClientPanel:
                 text += " (token required)"
             if self.role_md.content != text:
                 self.role_md.content = text
+            banner = "" if role == ROLE_DRIVER else (
+                "### VIEW ONLY\n<small>Another browser drives: controls are disabled and there is no gizmo. "
+                "*Take control* (Control) to drive.</small>" if driver is not None else
+                "### VIEW ONLY\n<small>Nobody drives. *Take control* (Control) to drive.</small>")
+            if self.banner_md.content != banner:
+                self.banner_md.content = banner
+            if self.banner_md.visible != bool(banner):
+                self.banner_md.visible = bool(banner)
             def mirror(handle, value, differs) -> None:
                 if differs and not self._recently_edited(handle):
                     handle.value = value
@@ -539,11 +618,15 @@ class ClientPanel:
             frame = app.current_frame()
             mirror(self.frame_dd, frame, self.frame_dd.value != frame)
             strategy = app.current_strategy()
-            if self.strategy_dd.value != strategy and not self._recently_edited(self.strategy_dd):
-                self.strategy_dd.value = strategy
+            if self.strategy_dd.value != labels.strategy_label(strategy) and \
+                    not self._recently_edited(self.strategy_dd):
+                self.strategy_dd.value = labels.strategy_label(strategy)
                 self.strategy_md.content = self._strategy_label(strategy)
             mirror(self.source_dd, arb.active_source, self.source_dd.value != arb.active_source)
             mirror(self.clearance_cb, app.scene.show_clearance, self.clearance_cb.value != app.scene.show_clearance)
+            fv = getattr(app, "filter_view", None)
+            if fv is not None:
+                mirror(self.filter_cb, fv.visible, self.filter_cb.value != fv.visible)
             if self.record_controls:
                 self._sync_record(role)
             out = arb.current()
