@@ -176,8 +176,8 @@ def test_click_selects_an_obstacle_and_reads_a_sensor(console):
 
 
 def test_sensor_readout_names_the_estimate_inside_d_max():
-    from whap_console.sim.simulation import Simulation
     from whap_console.sim.scenes import fig6_pipe
+    from whap_console.sim.simulation import Simulation
 
     sim = Simulation.default()
     pipe = fig6_pipe(sim.robot, sim.skin, gap=0.06, rest_gap=0.06)  # 60 mm in front of the Fig. 6 row at home

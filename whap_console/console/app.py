@@ -53,6 +53,7 @@ viewers; a driver's disconnect zeroes the twist (the arbiter reports "no driver"
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import ipaddress
 import queue
 import secrets
@@ -307,10 +308,8 @@ class Console:
         s = self.server
         s.gui.configure_theme(dark_mode=False, show_share_button=False, brand_color=(40, 90, 160),
                               control_width="medium")
-        try:
+        with contextlib.suppress(Exception):
             s.gui.set_panel_label("whap-console")
-        except Exception:
-            pass
         position, look_at = self.initial_camera()
         s.initial_camera.position = tuple(float(v) for v in position)
         s.initial_camera.look_at = tuple(float(v) for v in look_at)
@@ -440,10 +439,8 @@ class Console:
         if not self.panel_builds.allow("all"):
             self._disconnect_client(client.client_id, "too many connections, try again")  # browsers retry
             return
-        try:
+        with contextlib.suppress(Exception):
             client.camera.up_direction = (0.0, 0.0, 1.0)
-        except Exception:
-            pass
         cookie_token = self._cookie_token(headers)
         panel = ClientPanel(self, client, cookie_token=cookie_token)  # lists itself in self.panels
         if cookie_token is not None and self.arbiter.driver is None:
@@ -607,7 +604,8 @@ class Console:
         op = self.loop.operator
         scale = np.array([op.v_max] * 3 + [op.w_max] * 3)
         if np.any(np.abs(twist) > scale):  # the maximum speeds cannot express it: make room
-            op_v, op_w = max(op.v_max, float(np.max(np.abs(twist[:3])))), max(op.w_max, float(np.max(np.abs(twist[3:]))))
+            op_v = max(op.v_max, float(np.max(np.abs(twist[:3]))))
+            op_w = max(op.w_max, float(np.max(np.abs(twist[3:]))))
         else:
             op_v, op_w = op.v_max, op.w_max
         fraction = twist / np.array([op_v] * 3 + [op_w] * 3)
@@ -631,7 +629,7 @@ class Console:
         arb.post_sliders(key, tuple(float(v) for v in fraction))
         p = self.driver_panel()
         if p is not None:
-            for s_, v in zip(p.sliders, fraction):
+            for s_, v in zip(p.sliders, fraction, strict=False):
                 s_.value = round(float(v), 2)
             p._touch(p.enable_cb)
 
@@ -1078,10 +1076,8 @@ def run_console(host: str = "127.0.0.1", port: int = 8080, input_port: int = 0, 
 
     old = {}
     for sig in (signal.SIGINT, signal.SIGTERM):
-        try:
+        with contextlib.suppress(ValueError, OSError):  # not the main thread
             old[sig] = signal.signal(sig, on_signal)
-        except (ValueError, OSError):  # not the main thread
-            pass
     try:
         console.start()
         if port and console.port != port:

@@ -80,7 +80,7 @@ class FilterView:
             qd = np.asarray(snap.qd_ref, float)[scene._q_index]
             self.ghost_q = ghost_configuration(q, qd, robot.q_lower, robot.q_upper)
             poses = poses_from_se3(robot.kinematics(self.ghost_q).frame_placements(scene._moving_frame_ids))
-            for n, (w, p) in zip(scene._moving_links, poses):
+            for n, (w, p) in zip(scene._moving_links, poses, strict=False):
                 set_pose(self.frames[n], w, p, False)
         else:
             self.ghost_q = None

@@ -24,6 +24,7 @@ UI thread mirroring the loop state) are ignored by the callbacks.
 
 from __future__ import annotations
 
+import contextlib
 import threading
 import time
 from typing import TYPE_CHECKING
@@ -144,10 +145,8 @@ class ClientPanel:
             if now - self._last_refusal < 1.0:
                 return
             self._last_refusal = now
-        try:
+        with contextlib.suppress(Exception):  # the browser may have gone
             self.client.add_notification(title, body, auto_close_seconds=4.0, color=color)
-        except Exception:  # the browser may have gone
-            pass
 
     # --- building ----------------------------------------------------------------------------------------
     def build(self) -> None:
@@ -637,7 +636,7 @@ class ClientPanel:
                     self._zero_sliders()
             else:
                 f = out.twist_fraction if out.source == "sliders" else np.zeros(6)
-                for s, v in zip(self.sliders, f):
+                for s, v in zip(self.sliders, f, strict=False):
                     if abs(s.value - float(v)) > 1e-6:
                         s.value = round(float(v), 2)
 

@@ -137,8 +137,8 @@ class PlotPanel:
         n = len(joint_names)
         empty = np.zeros(2)
         legend = {"show": True, "live": False}
-        #: fixed y ranges (no autoscale): filter values 0-1 (a 5 % margin keeps the 1.0 line and label in view), joint speed ± the fastest joint's limit, clearance
-        #: from below zero (contact shows) to 1.5 d_max
+        #: fixed y ranges (no autoscale): filter values 0-1 (a 5 % margin keeps the 1.0 line and label in view),
+        #: joint speed ± the fastest joint's limit, clearance from below zero (contact shows) to 1.5 d_max
         self.qd_limit = float(np.max(qd_max)) if qd_max is not None and len(qd_max) else 3.0
         self.y_ranges = {"gain": (-0.05, 1.05), "velocity": (-self.qd_limit, self.qd_limit),
                          "clearance": (-20.0, 1.5 * d_max * 1000.0)}

@@ -24,6 +24,7 @@ Obstacle shapes and sensor disks are clickable (``on_pick``: select an obstacle,
 
 from __future__ import annotations
 
+import contextlib
 import threading
 from collections.abc import Callable
 from pathlib import Path
@@ -286,7 +287,7 @@ class SceneView:
             if self._last_q is None or not np.array_equal(q_sim, self._last_q):
                 q = q_sim[self._q_index]
                 poses = poses_from_se3(self.robot.kinematics(q).frame_placements(self._moving_frame_ids))
-                for n, (w, p) in zip(self._moving_links, poses):
+                for n, (w, p) in zip(self._moving_links, poses, strict=False):
                     set_pose(self.link_frames[n], w, p, self._fast)
                 self._last_q = q_sim.copy()
             if readings is not None:
@@ -401,10 +402,8 @@ class SceneView:
         g, self._gizmo = self._gizmo, None
         if g is not None:
             self.dragging.pop(g["name"], None)
-            try:
+            with contextlib.suppress(Exception):  # the browser has gone (its scene with it)
                 g["handle"].remove()
-            except Exception:  # the browser has gone (its scene with it)
-                pass
 
     @property
     def gizmo(self) -> tuple[int, str, bool] | None:

@@ -42,6 +42,7 @@ send), ``{"type": "status", ...}`` every ``status_interval_s`` (role, source, st
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import hmac
 import ipaddress
 import itertools
@@ -238,10 +239,8 @@ class InputServer:
             return
         loop, ev = self._loop, self._stop_event
         if loop is not None and ev is not None:
-            try:
+            with contextlib.suppress(RuntimeError):  # loop already closed
                 loop.call_soon_threadsafe(ev.set)
-            except RuntimeError:  # loop already closed
-                pass
         t.join(timeout_s)
         if t.is_alive():
             log.warning("input server thread did not stop within %.1f s", timeout_s)

@@ -29,7 +29,7 @@ import math
 import threading
 from collections import Counter
 from dataclasses import dataclass
-from typing import Any, Union
+from typing import Any
 
 from whap_console.core.errors import WhapError
 
@@ -122,8 +122,8 @@ class HeartbeatFrame:
     seq: int | None = None
 
 
-Frame = Union[HelloFrame, GamepadFrame, KeyboardFrame, TakeControlFrame, ReleaseControlFrame, SelectSourceFrame,
-              StopFrame, HeartbeatFrame]
+Frame = (HelloFrame | GamepadFrame | KeyboardFrame | TakeControlFrame | ReleaseControlFrame | SelectSourceFrame
+         | StopFrame | HeartbeatFrame)
 
 
 class _NonFinite(Exception):
