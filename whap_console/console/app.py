@@ -941,7 +941,7 @@ class Console:
         if self.replay is not None:
             lines.append(f"**REPLAY** {self.replay.describe()}")
         lines.append(f"**Control** {st.rate_hz:.0f} Hz · step {st.step_time_median_ms:.2f} ms "
-                     f"(max {st.step_time_max_ms:.1f}) · overruns {st.overruns}")
+                     f"(max {st.step_time_max_ms:.1f}) · overruns {st.overruns_per_s:.1f}/s")
         if snap is None:
             lines.append("waiting for the first step…")
             return "  \n".join(lines)
