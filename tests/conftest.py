@@ -15,3 +15,16 @@ def pytest_runtest_makereport(item, call):
         report.outcome = "failed"
         reason = report.longrepr[2] if isinstance(report.longrepr, tuple) else str(report.longrepr)
         report.longrepr = f"skipped under CI=true (a required piece is missing): {reason}"
+
+
+@pytest.fixture(scope="module")
+def ray_instance():
+    """A real local Ray instance with 2 CPUs, started once per test module that asks for it (and shut down after
+    it, unless one was already running)."""
+    ray = pytest.importorskip("ray", reason="the test extra brings ray (whap-console[cluster])")
+    started = not ray.is_initialized()
+    if started:
+        ray.init(num_cpus=2, include_dashboard=False, logging_level="WARNING")
+    yield ray
+    if started:
+        ray.shutdown()

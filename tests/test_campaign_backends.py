@@ -20,16 +20,6 @@ ROOT = Path(__file__).resolve().parents[1]
 ray = pytest.importorskip("ray", reason="the test extra brings ray (whap-console[cluster])")
 
 
-@pytest.fixture(scope="module")
-def ray_instance():
-    started = not ray.is_initialized()
-    if started:
-        ray.init(num_cpus=2, include_dashboard=False, logging_level="WARNING")
-    yield ray
-    if started:
-        ray.shutdown()
-
-
 def _outputs(d: Path) -> dict[str, bytes]:
     return {n: (d / n).read_bytes() for n in ("stress.json", "stress.md", "episodes.parquet")}
 

@@ -17,16 +17,6 @@ ray = pytest.importorskip("ray", reason="the test extra brings ray (whap-console
 COARSE = 0.03
 
 
-@pytest.fixture(scope="module")
-def ray_instance():
-    started = not ray.is_initialized()
-    if started:
-        ray.init(num_cpus=2, include_dashboard=False, logging_level="WARNING")
-    yield ray
-    if started:
-        ray.shutdown()
-
-
 def _coverage(backend):
     sim = Simulation(SimConfig(calibration="coverage"), obstacles=[])
     rep = cov.coverage_map(sim, grid=COARSE, kinds=["pipe60", "sphere10"], backend=backend)
