@@ -123,7 +123,10 @@ def _add_backend_args(p: argparse.ArgumentParser, workers: bool = True) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog="whap-console", description=__doc__.splitlines()[0])
+    p = _Parser(prog="whap-console", description=(
+        "Whole-arm proximity-sensor (WHAP) obstacle avoidance for teleoperation, after Feddema & Novak. "
+        "With no sub-command: the browser console on the built-in PUMA 560 scene. Sub-commands run the "
+        "headless tools; 'whap-console SUBCOMMAND --help' describes each."))
     _add_console_args(p)
     sub = p.add_subparsers(dest="command", parser_class=_Parser)
 
