@@ -44,9 +44,12 @@ def test_input_flood_keeps_the_loop_rate_and_the_driver():
         w = ViserWire(c.url)
         wait_for(lambda: c.arbiter.driver == "viser-0", 10, "the driver")
         assert c.arbiter.set_active_source("keyboard", "viser-0")
-        kb = start_flood("keyboard", w.heartbeat.url, 30.0)  # the driver's page, in its own process
+        # the driver's page, in its own process, streaming until the test kills it (a deadline, not a duration:
+        # on a loaded machine the windows below can take longer than a fixed 30 s)
+        kb = start_flood("keyboard", w.heartbeat.url, 600.0)
         c.loop.post(SetEnabled(True))
         wait_for(lambda: c.arbiter.current().status == "driving", 10, "driving by keyboard")
+        wait_for(lambda: c.loop.latest() is not None, 60, "the loop's first step")
         q0 = c.loop.latest().q.copy()
         rate_quiet, driving_quiet = window(c, 3.0, statuses)
 
