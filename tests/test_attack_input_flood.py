@@ -47,9 +47,17 @@ def test_input_flood_keeps_the_loop_rate_and_the_driver():
         # the driver's page, in its own process, streaming until the test kills it (a deadline, not a duration:
         # on a loaded machine the windows below can take longer than a fixed 30 s)
         kb = start_flood("keyboard", w.heartbeat.url, 600.0)
-        c.loop.post(SetEnabled(True))
         wait_for(lambda: c.arbiter.current().status == "driving", 10, "driving by keyboard")
         wait_for(lambda: c.loop.latest() is not None, 60, "the loop's first step")
+
+        def motion_on() -> bool:  # the driver's "on", re-asked until the loop holds it (a takeover may land first)
+            if not c.loop.operator.enabled:
+                c.loop.post(SetEnabled(True, driver_epoch=c.arbiter.current().driver_epoch))
+            return c.loop.operator.enabled
+
+        wait_for(motion_on, 60, "motion enabled by the driver")
+        q_start = c.loop.latest().q.copy()
+        wait_for(lambda: np.linalg.norm(c.loop.latest().q - q_start) > 1e-3, 60, "the keyboard driver to move the arm")
         q0 = c.loop.latest().q.copy()
         rate_quiet, driving_quiet = window(c, 3.0, statuses)
 
