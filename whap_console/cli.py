@@ -94,6 +94,139 @@ def _check_console_args(args) -> None:
         check_destination(args.record, probe=True)
 
 
+class _Names:
+    """The valid names of an option, read from their registry (strategy registry, scene list, pose table…) the
+    first time they are needed — in ``--help`` or to check a value — so that building the parser imports
+    nothing heavy and every name is written once, in its registry.
+
+    ``csv=True``: the option takes a comma-separated subset; ``value in names`` then means every item is valid
+    (argparse's ``choices`` check), and :meth:`parse` is the option's ``type``.
+    """
+
+    def __init__(self, what: str, load, csv: bool = False):
+        self.what, self._load, self.csv, self._names = what, load, csv, None
+
+    def names(self) -> list[str]:
+        if self._names is None:
+            self._names = [str(n) for n in self._load()]
+        return self._names
+
+    def __iter__(self):
+        return iter(self.names())
+
+    def __len__(self) -> int:
+        return len(self.names())
+
+    def __contains__(self, value) -> bool:
+        if self.csv and isinstance(value, list):
+            return all(v in self.names() for v in value)
+        return value in self.names()
+
+    def parse(self, text: str) -> list[str]:
+        """``"a,b"`` -> ``["a", "b"]``, each a valid name; otherwise one line saying what is expected."""
+        items = [t.strip() for t in text.split(",")]
+        bad = [t for t in items if t not in self.names()]
+        if not text.strip() or bad:
+            got = f"unknown {self.what} {bad[0]!r}" if bad and bad[0] else f"got {text!r}"
+            raise argparse.ArgumentTypeError(
+                f"{got} (expected a comma-separated list of: {', '.join(self.names())})")
+        return items
+
+
+def _strategy_names():
+    from whap_console.core.strategies.registry import strategy_names
+
+    return strategy_names()
+
+
+def _hold_scene_names():
+    from whap_console.tools.compare import hold_scene_names
+
+    return hold_scene_names()
+
+
+def _pose_names():
+    from whap_console.core.robot_model import NAMED_POSES_6DOF
+
+    return list(NAMED_POSES_6DOF)
+
+
+def _hold_attr(name: str):
+    def load():
+        from whap_console.tools import compare
+
+        return getattr(compare, name)
+    return load
+
+
+def _coverage_kinds():
+    from whap_console.tools.coverage import KINDS
+
+    return list(KINDS)
+
+
+def _sensor_models():
+    from whap_console.tools.stress import SENSORS
+
+    return SENSORS
+
+
+def _calibrations():
+    from whap_console.sim.simulation import CALIBRATIONS
+
+    return CALIBRATIONS
+
+
+def _estimates():
+    from whap_console.core.fusion import ESTIMATES
+
+    return ESTIMATES
+
+
+def _backends():
+    from whap_console.tools.campaign import BACKENDS
+
+    return BACKENDS
+
+
+STRATEGIES = _Names("strategy", _strategy_names, csv=True)
+SCENES = _Names("scene", _hold_scene_names, csv=True)
+POSES = _Names("pose", _pose_names)
+HOLD_POSES = _Names("pose", _hold_attr("HOLD_POSES"), csv=True)
+HOLD_FRAMES = _Names("frame", _hold_attr("HOLD_FRAMES"), csv=True)
+HOLD_AXES = _Names("axis", _hold_attr("HOLD_AXES"), csv=True)
+KINDS = _Names("obstacle kind", _coverage_kinds, csv=True)
+SENSOR_MODELS = _Names("sensor model", _sensor_models)
+CALIBRATIONS = _Names("calibration", _calibrations)
+ESTIMATES = _Names("estimate", _estimates)
+BACKENDS = _Names("backend", _backends)
+
+#: ``reproduce FIGURE``: figure -> (module, function, what it shows)
+FIGURES = {
+    "fig3": ("whap_console.tools.reproduce_fig3", "run_fig3",
+             "sensor output vs distance: the 60 mm pipe 0/25/50 mm off centre and a flat plate"),
+    "fig6": ("whap_console.tools.reproduce_fig6", "run_fig6",
+             "approach to the pipe at 50/200/500 mm/s: readings, WHAP filter, clearance"),
+}
+
+
+def _csv_option(p: argparse.ArgumentParser, flag: str, names: _Names, help: str, **kw) -> None:
+    """A comma-separated subset of ``names``; the help lists them (``%(choices)s``)."""
+    p.add_argument(flag, type=names.parse, choices=names, metavar=f"{names.what.split()[-1].upper()}[,...]",
+                   help=f"{help}; comma-separated, of: %(choices)s", **kw)
+
+
+def _choice_option(p: argparse.ArgumentParser, flag: str, names: _Names, help: str, **kw) -> None:
+    """One of ``names``; the help lists them (a metavar, so that building the parser loads no registry)."""
+    p.add_argument(flag, choices=names, metavar=names.what.split()[-1].upper(), help=f"{help}; one of %(choices)s",
+                   **kw)
+
+
+def _add_quiet(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--quiet", "-q", action="store_true",
+                   help="no progress bar on stderr (the results are still written)")
+
+
 def _add_console_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1, loopback only)")
     p.add_argument("--port", type=_port, default=8080, help="viser port (default 8080; 0 = any free port)")
@@ -113,7 +246,7 @@ def _add_console_args(p: argparse.ArgumentParser) -> None:
 
 def _add_backend_args(p: argparse.ArgumentParser, workers: bool = True) -> None:
     """``--backend local|ray``, ``--ray-address`` and (for campaigns) ``--workers``."""
-    p.add_argument("--backend", choices=("local", "ray"), default="local",
+    p.add_argument("--backend", choices=BACKENDS, default="local",
                    help="local process pool (default) or Ray (the optional extra whap-console[cluster])")
     p.add_argument("--ray-address", default=None,
                    help="Ray cluster to join ('auto': the running one; default: start a local Ray instance)")
@@ -122,96 +255,115 @@ def _add_backend_args(p: argparse.ArgumentParser, workers: bool = True) -> None:
                        help="worker processes / Ray actors (default: every core / every CPU of the cluster)")
 
 
+def _sub(sub, name: str, help: str, description: str | None = None) -> argparse.ArgumentParser:
+    """A sub-command whose one-line ``help`` (in ``whap-console --help``) is also its ``--help`` description."""
+    return sub.add_parser(name, help=help, description=description or (help[0].upper() + help[1:] + "."))
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="whap-console", description=(
         "Whole-arm proximity-sensor (WHAP) obstacle avoidance for teleoperation, after Feddema & Novak. "
         "With no sub-command: the browser console on the built-in PUMA 560 scene. Sub-commands run the "
         "headless tools; 'whap-console SUBCOMMAND --help' describes each."))
     _add_console_args(p)
-    sub = p.add_subparsers(dest="command", parser_class=_Parser)
+    sub = p.add_subparsers(dest="command", parser_class=_Parser, metavar="SUBCOMMAND",
+                           title="sub-commands (each has --help)")
 
-    c = sub.add_parser("console", help="start the browser console (the default)")
+    c = _sub(sub, "console", "start the browser console (the default)")
     _add_console_args(c)
 
-    i = sub.add_parser("info", help="print the loaded robot and sensor skin")
+    i = _sub(sub, "info", "print the loaded robot (joints, limits) and sensor skin (sensors at home)")
     i.add_argument("--json", action="store_true", help="machine-readable output")
-    i.add_argument("--scenario", type=Path, default=None)
+    i.add_argument("--scenario", type=Path, default=None,
+                   help="scenario TOML file whose robot and skin to describe (default: the built-in PUMA 560)")
 
-    r = sub.add_parser("reproduce", help="reproduce a figure of the paper headless")
-    r.add_argument("figure", choices=["fig3", "fig6"])
+    r = _sub(sub, "reproduce", "reproduce a figure of the paper headless (CSV, PNG, summary JSON)")
+    r.add_argument("figure", choices=list(FIGURES),
+                   help="; ".join(f"{k}: {v[2]}" for k, v in FIGURES.items()))
     r.add_argument("--out", type=Path, required=True, help="output directory")
+    _add_quiet(r)
 
-    b = sub.add_parser("bench", help="benchmark the sensor model and the control step")
-    b.add_argument("--json", action="store_true")
+    b = _sub(sub, "bench", "benchmark each stage of the control step for 49 … 4,900 sensors (median µs)")
+    b.add_argument("--json", action="store_true", help="machine-readable output (the whole report)")
     b.add_argument("--quick", action="store_true", help="fewer repeats (for smoke tests)")
+    _add_quiet(b)
 
-    cmp_ = sub.add_parser("compare", help="compare avoidance strategies on scripted scenarios")
-    cmp_.add_argument("--out", type=Path, required=True)
-    cmp_.add_argument("--strategies", default=None, help="comma-separated subset")
+    cmp_ = _sub(sub, "compare", "compare avoidance strategies on scripted scenarios, or the hold_* family")
+    cmp_.add_argument("--out", type=Path, required=True, help="output directory (compare.csv/.md or hold.*)")
+    _csv_option(cmp_, "--strategies", STRATEGIES, "strategies to run (default: all; hold family: whap_hold)")
     cmp_.add_argument("--family", choices=("scripted", "hold"), default="scripted",
                       help="scripted scenarios (default), or hold_*: every scene x named pose x twist axis held 20 s")
-    cmp_.add_argument("--scenes", default=None, help="hold family: comma-separated scenes (default: all)")
-    cmp_.add_argument("--poses", default=None, help="hold family: comma-separated named poses (default: all)")
+    _csv_option(cmp_, "--scenes", SCENES, "hold family: scenes (default: all)")
+    _csv_option(cmp_, "--poses", HOLD_POSES, "hold family: named poses (default: all)")
+    _csv_option(cmp_, "--frames", HOLD_FRAMES, "hold family: twist frames (default: all)")
+    _csv_option(cmp_, "--axes", HOLD_AXES, "hold family: twist axes, each held + and - (default: all)")
     _add_backend_args(cmp_)
+    _add_quiet(cmp_)
 
-    s = sub.add_parser("stress", help="randomised safety campaign")
-    s.add_argument("--episodes", type=_positive_int, required=True)
-    s.add_argument("--out", type=Path, required=True)
-    s.add_argument("--strategies", default="whap")
-    s.add_argument("--seed", type=_seed, default=0)
+    s = _sub(sub, "stress", "randomised safety campaign with replayable seeds (contacts, clearances)")
+    s.add_argument("--episodes", type=_positive_int, required=True, help="number of episodes (per strategy)")
+    s.add_argument("--out", type=Path, required=True, help="output directory (report, parts/, run.json)")
+    _csv_option(s, "--strategies", STRATEGIES, "strategies to run (default: whap, the paper's Eq. 14)",
+                default="whap")
+    s.add_argument("--seed", type=_seed, default=0, help="campaign seed: every episode replays from it (default 0)")
     s.add_argument("--skin", type=Path, default=None, help="skin TOML file (default: the paper's 49 sensors)")
-    s.add_argument("--sensor", choices=("whap", "ideal"), default="whap",
-                   help="sensor model: the fringing-field model, or the ideal range sensor (an oracle)")
-    s.add_argument("--calibration", choices=("on_axis", "coverage"), default="on_axis",
-                   help="the paper's on-axis calibration, or the coverage-aware one (stop over each sensor's cell)")
-    s.add_argument("--estimate", choices=("single", "fusion"), default="single",
-                   help="the paper's per-sensor Eq. 9 distance, or the neighbour-fusion estimate (core/fusion.py)")
+    _choice_option(s, "--sensor", SENSOR_MODELS, default="whap",
+                   help="the fringing-field model (default), or the ideal range sensor (an oracle)")
+    _choice_option(s, "--calibration", CALIBRATIONS, default="on_axis",
+                   help="the paper's on-axis stop (default), or coverage-aware (stop over each sensor's cell)")
+    _choice_option(s, "--estimate", ESTIMATES, default="single",
+                   help="the paper's per-sensor Eq. 9 distance (default), or the neighbour fusion (core/fusion.py)")
     _add_backend_args(s)
     s.add_argument("--resume", action="store_true",
                    help="continue an interrupted campaign in --out (same arguments): compute only missing batches")
     s.add_argument("--batch-size", type=_positive_int, default=None, help="episodes per work unit (default 10)")
+    _add_quiet(s)
 
-    sw = sub.add_parser("sweep", help="one stress campaign per point of a TOML parameter grid, one combined table")
+    sw = _sub(sub, "sweep", "one stress campaign per point of a TOML parameter grid, one combined table")
     sw.add_argument("--grid", type=Path, required=True, help="grid TOML file (see assets/sweeps/)")
     sw.add_argument("--out", type=Path, required=True, help="output directory")
     sw.add_argument("--episodes", type=_positive_int, default=None, help="episodes per point (overrides the file)")
     _add_backend_args(sw)
     sw.add_argument("--resume", action="store_true", help="continue an interrupted sweep in --out")
+    _add_quiet(sw)
 
-    ex = sub.add_parser("export", help="convert a recording for other tools (MCAP: Foxglove, PlotJuggler)")
+    ex = _sub(sub, "export", "convert a recording for other tools (MCAP: Foxglove, PlotJuggler)")
     ex.add_argument("file", type=Path, help="recording (.whaprec)")
     ex.add_argument("--mcap", type=Path, required=True, help="output MCAP file")
 
-    v = sub.add_parser("validate", help="check a scenario or skin file (and the skin's layout rules)")
-    v.add_argument("file", type=Path)
+    v = _sub(sub, "validate", "check a scenario or skin file (and the skin's layout rules)")
+    v.add_argument("file", type=Path, help="scenario or sensor skin TOML file")
 
-    pl = sub.add_parser("plot", help="PNG figures of a recording")
-    pl.add_argument("file", type=Path)
-    pl.add_argument("--out", type=Path, required=True)
+    pl = _sub(sub, "plot", "PNG figures of a recording")
+    pl.add_argument("file", type=Path, help="recording (.whaprec)")
+    pl.add_argument("--out", type=Path, required=True, help="output directory for the PNG files")
 
-    sk = sub.add_parser("soak", help="long headless run at a high rate (benchmark)")
-    sk.add_argument("--seconds", type=_soak_seconds, default=600.0)
-    sk.add_argument("--rate", type=_rate, default=1000.0, help="[Hz], 1 … 100000")
-    sk.add_argument("--json", action="store_true")
+    sk = _sub(sub, "soak", "long headless run at a high rate: achieved rate, step times, overruns, memory growth")
+    sk.add_argument("--seconds", type=_soak_seconds, default=600.0, help="[s] how long to run (default 600)")
+    sk.add_argument("--rate", type=_rate, default=1000.0, help="control rate [Hz], 1 … 100000 (default 1000)")
+    sk.add_argument("--json", action="store_true", help="machine-readable output")
 
-    ds = sub.add_parser("design-skin", help="a sensor layout by optimisation (smallest covering radius per face)")
+    ds = _sub(sub, "design-skin", "a sensor layout by optimisation (smallest covering radius per face)")
     ds.add_argument("--urdf", type=Path, default=None, help="robot URDF (default: the PUMA 560)")
-    ds.add_argument("--link", action="append", default=[], metavar="LINK=COUNT", help="sensor budget of a link")
+    ds.add_argument("--link", action="append", default=[], metavar="LINK=COUNT",
+                    help="sensor budget of a link of the URDF, repeatable (e.g. --link link2=27 --link link3=22)")
     ds.add_argument("--spacing", default="0.05,0.12", help="centre-to-centre MIN,MAX [m] (default 0.05,0.12)")
     ds.add_argument("--template", type=Path, default=None,
                     help="skin marking the faces to sense (default: the packaged PUMA 560 skin)")
-    ds.add_argument("--seed", type=int, default=0)
+    ds.add_argument("--seed", type=_seed, default=0, help="seed of the optimiser's restarts (default 0)")
     ds.add_argument("--grid", type=_positive_float, default=0.005, help="face sampling pitch [m] (0.005)")
     ds.add_argument("--report", type=Path, default=None, help="coverage report directory (default: beside --out)")
     ds.add_argument("--out", type=Path, required=True, help="the skin TOML file to write")
+    _add_quiet(ds)
 
-    cv = sub.add_parser("coverage", help="static coverage map of a sensor skin (blind spots, stop gaps)")
+    cv = _sub(sub, "coverage", "static coverage map of a sensor skin (blind spots, stop gaps; JSON, Markdown, PNG)")
     cv.add_argument("--skin", type=Path, default=None, help="skin TOML file (default: the paper's 49 sensors)")
-    cv.add_argument("--pose", default="home", help="named robot pose (default home)")
+    _choice_option(cv, "--pose", POSES, default="home", help="named robot pose (default home)")
     cv.add_argument("--grid", type=_grid, default=0.005, help="sampling pitch on each face [m], 0.001 … 0.1 (0.005)")
-    cv.add_argument("--kinds", default=None, help="comma-separated obstacle kinds (default: all)")
+    _csv_option(cv, "--kinds", KINDS, "obstacle kinds (default: all)")
     cv.add_argument("--out", type=Path, required=True, help="output directory")
     _add_backend_args(cv)
+    _add_quiet(cv)
     return p
 
 
@@ -242,15 +394,15 @@ def _dispatch(args) -> int:
                            recordings=args.recordings)
     if cmd == "info":
         return _info(args)
+    if getattr(args, "quiet", False):
+        from whap_console.tools.progress import set_quiet
+
+        set_quiet(True)
     if cmd == "reproduce":
-        if args.figure == "fig3":
-            from whap_console.tools.reproduce_fig3 import run_fig3
+        import importlib
 
-            run_fig3(args.out)
-        else:
-            from whap_console.tools.reproduce_fig6 import run_fig6
-
-            run_fig6(args.out)
+        module, function, _ = FIGURES[args.figure]
+        getattr(importlib.import_module(module), function)(args.out)
         return 0
     if cmd == "bench":
         from whap_console.tools.bench import run_bench
@@ -259,21 +411,22 @@ def _dispatch(args) -> int:
     if cmd == "compare":
         from whap_console.tools.compare import run_compare
 
-        strategies = args.strategies.split(",") if args.strategies else None
         if args.family == "hold":
-            from whap_console.tools.compare import HOLD_POSES, run_hold
+            from whap_console.tools import compare
 
-            run_hold(args.out, strategies=strategies, scenes=args.scenes.split(",") if args.scenes else None,
-                     poses=tuple(args.poses.split(",")) if args.poses else HOLD_POSES)
+            compare.run_hold(args.out, strategies=args.strategies, scenes=args.scenes,
+                             poses=tuple(args.poses or compare.HOLD_POSES),
+                             frames=tuple(args.frames or compare.HOLD_FRAMES),
+                             axes=tuple(args.axes or compare.HOLD_AXES))
             return 0
-        run_compare(args.out, strategies=strategies, backend=args.backend,
+        run_compare(args.out, strategies=args.strategies, backend=args.backend,
                     workers=args.workers or (1 if args.backend == "local" else None),
                     ray_address=args.ray_address)
         return 0
     if cmd == "stress":
         from whap_console.tools.stress import run_stress
 
-        run_stress(args.episodes, args.out, workers=args.workers, strategies=args.strategies.split(","),
+        run_stress(args.episodes, args.out, workers=args.workers, strategies=args.strategies,
                    seed=args.seed, skin=args.skin, sensor=args.sensor, calibration=args.calibration,
                    backend=args.backend, ray_address=args.ray_address, resume=args.resume,
                    batch_size=args.batch_size, estimate=args.estimate)
@@ -315,7 +468,7 @@ def _dispatch(args) -> int:
         from whap_console.tools.coverage import run_coverage
 
         run_coverage(args.skin, pose=args.pose, grid=args.grid, out_dir=args.out,
-                     kinds=args.kinds.split(",") if args.kinds else None, backend=args.backend,
+                     kinds=args.kinds, backend=args.backend,
                      workers=args.workers, ray_address=args.ray_address)
         return 0
     raise AssertionError(cmd)

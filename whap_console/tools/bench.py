@@ -48,6 +48,7 @@ from whap_console.core.sensor_physics import SensorPhysics, calibrate
 from whap_console.core.sensor_skin import SensorSkin, load_skin
 from whap_console.core.whap_filter import whap_filter_eq14
 from whap_console.sim.scenes import FIG6_SENSORS, pipe_facing_sensors
+from whap_console.tools.progress import progress
 
 
 def synthetic_skin(base: SensorSkin, factor: int, seed: int = 0) -> SensorSkin:
@@ -128,8 +129,10 @@ def bench_cases(quick: bool = False) -> list[dict]:
     base = load_skin()
     physics = SensorPhysics()
     out = []
-    for factor, n_obs in CASES:
-        out += _run_case(robot, base, physics, factor, n_obs, quick)
+    with progress(len(CASES), "bench", unit="case") as bar:  # stderr: the report stays alone on stdout
+        for factor, n_obs in CASES:
+            out += _run_case(robot, base, physics, factor, n_obs, quick)
+            bar.update(1, sensors=out[-1]["sensors"], obstacles=n_obs)
     return out
 
 

@@ -25,8 +25,8 @@ same identity, only the missing units run. Since at most one unit per worker is 
 at any instant (even by SIGKILL) loses at most one unit per worker. ``DIR/parts/dispatch.log`` lists every
 unit handed to a worker (one line each, before the hand-over), so that bound can be checked after a kill.
 
-Progress: a tqdm bar on stderr — done/total episodes, rate and ETA — labelled with the backend and the number
-of workers; for Ray, the driver updates it as results come back.
+Progress (:mod:`whap_console.tools.progress`): done/total episodes, rate and ETA on stderr — labelled with the
+backend and the number of workers; for Ray, the driver updates it as results come back.
 
 Cost accounting (:class:`RunStats`): ``compute_s`` is the time spent inside ``job.run`` summed over the units
 computed (measured in the workers), ``setup_s`` the workers' ``job.setup`` time, ``wall_s`` the driver's wall
@@ -42,7 +42,6 @@ from __future__ import annotations
 
 import json
 import os
-import sys
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -271,7 +270,7 @@ def run_units(job, units: Sequence, backend: Backend = Backend(), store: BatchSt
         store: write each unit as it completes and skip the units already stored (None: memory only).
         sizes: episodes per unit (for the progress bar and the episode count; default 1 each).
         label: the progress bar's name.
-        progress: show the tqdm bar (stderr).
+        progress: show the progress bar (stderr; see tools/progress.py).
         on_result: called in the driver with ``(unit index, records)`` as each unit completes or is loaded.
         unit_name: what the bar counts (``"ep"``: episodes).
     """
@@ -289,11 +288,10 @@ def run_units(job, units: Sequence, backend: Backend = Backend(), store: BatchSt
     stats = RunStats(backend.kind, workers, len(units), units_resumed=len(resumed),
                      backend_start_s=time.perf_counter() - t_backend if backend.kind == "ray" and todo else 0.0)
 
-    from tqdm import tqdm
+    from whap_console.tools.progress import Progress
 
-    bar = tqdm(total=sum(sizes), initial=sum(sizes[i] for i in resumed), unit=unit_name, file=sys.stderr,
-               desc=f"{label} [{backend.kind} ×{workers}]", disable=not progress, mininterval=0.5, smoothing=0.05,
-               dynamic_ncols=True)
+    bar = Progress(sum(sizes), f"{label} [{backend.kind} ×{workers}]", unit=unit_name,
+                   initial=sum(sizes[i] for i in resumed), enabled=progress)
 
     sent: dict[int, float] = {}
 

@@ -47,6 +47,7 @@ from whap_console.core.strategies.hold import COS_FULL, direction_factor
 from whap_console.core.strategies.registry import strategy_names
 from whap_console.sim.scenes import FIG6_SENSORS, fig6_pipe, pipe_facing_sensors, waist_rotation_twist
 from whap_console.sim.simulation import SimConfig, Simulation
+from whap_console.tools.progress import Progress
 
 SPEED = 0.5  # [m/s]
 METRICS = ["rest_clearance_mm", "min_clearance_mm", "contact", "peak_decel_m_s2", "peak_jerk_m_s3",
@@ -434,7 +435,9 @@ def run_hold(out_dir: Path | None = None, strategies: list[str] | None = None, s
     strategies = strategies or [DEFAULT_STRATEGY]
     rows: list[dict] = []
     sims: dict[tuple[str, str], Simulation] = {}
-    for scene, pose, frame, axis, sign in hold_cases(scenes, poses, frames, axes):
+    cases = list(hold_cases(scenes, poses, frames, axes))
+    bar = Progress(len(cases) * len(strategies), "compare hold", unit="case", enabled=progress is not None)
+    for scene, pose, frame, axis, sign in cases:
         for strategy in strategies:
             sim = sims.get((scene, strategy))
             if sim is None:
@@ -444,6 +447,8 @@ def run_hold(out_dir: Path | None = None, strategies: list[str] | None = None, s
             if progress and (not r["passed"] or r["contact_link"]):
                 progress(f"hold_{scene}_{pose}_{frame}_{r['axis']} {strategy}: contact {r['contact_link']} "
                          f"{r['contact_obstacle']} end {r['end_state']} (mean |q̇| {r['end_mean_qd_max']:.2g})")
+            bar.update(1, contacts=sum(bool(x["contact_link"]) for x in rows))
+    bar.close()
     if out_dir is not None:
         write_hold_report(rows, out_dir)
         if progress:

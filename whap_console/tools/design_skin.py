@@ -22,6 +22,7 @@ from whap_console.core.errors import ConfigError
 from whap_console.core.paths import PUMA560_SKIN, PUMA560_URDF, output_directory
 from whap_console.core.skin_design import SPACING, check_layout, design_skin, designed_skin_toml
 from whap_console.core.skin_faces import DEFAULT_GRID
+from whap_console.tools.progress import Progress
 
 REPORT_GRID = 0.010  #: [m] grid of the coverage map in the report
 REPORT_KINDS = ("pipe60", "sphere50", "rod")  #: obstacle kinds of the report
@@ -84,7 +85,18 @@ def run_design_skin(urdf, budgets: dict[str, int], out, spacing: tuple[float, fl
         progress(f"design-skin: {urdf.name}, faces of {Path(tpl.source).name}, budget "
                  + ", ".join(f"{k}={v}" for k, v in budgets.items())
                  + f", spacing {spacing[0] * 1000:.0f}–{spacing[1] * 1000:.0f} mm, seed {seed}")
-    result = design_skin(robot, tpl, budgets, clearance_model, spacing, grid, seed, progress)
+    bar = Progress(len(budgets) + 1, "design-skin", unit="step", enabled=progress is not None)  # links, map
+    links = list(budgets)
+    ends = dict(zip([f"{b}: " for b in links[1:]] + ["spacing:"], links, strict=False))
+
+    def say(line: str) -> None:  # the optimiser's lines: the next link's start (or the spacing) ends a link
+        if progress:
+            progress(line)
+        done = next((link for head, link in ends.items() if line.startswith(head)), None)
+        if done is not None:
+            bar.update(1, link=done)
+
+    result = design_skin(robot, tpl, budgets, clearance_model, spacing, grid, seed, say)
     check_layout(result.skin, robot, clearance_model, spacing_min=spacing[0])
     text = designed_skin_toml(result, f"WHAP sensor skin designed by whap-console design-skin for {urdf.name} ("
                               + ", ".join(f"{k}={v}" for k, v in budgets.items()) + f", seed {seed}).")
@@ -94,6 +106,8 @@ def run_design_skin(urdf, budgets: dict[str, int], out, spacing: tuple[float, fl
     sim = Simulation(SimConfig(urdf=str(urdf), skin=str(out)), obstacles=[])
     cov = coverage_map(sim, grid=REPORT_GRID, kinds=list(REPORT_KINDS))
     paths = write_report(cov, report_dir)
+    bar.update(1, link="coverage map")
+    bar.close()
     radii = {k: round(v * 1000.0, 1) for k, v in result.radii().items()}
     if progress:
         progress("| face | link | sensors | covering radius [mm] |\n|---|---|---:|---:|\n" + "\n".join(

@@ -23,6 +23,7 @@ import numpy as np
 from whap_console.core.constants import D_MAX, D_MIN, PIPE_OFFSETS
 from whap_console.core.paths import output_directory
 from whap_console.core.sensor_physics import SensorPhysics, calibrate
+from whap_console.tools.progress import Progress
 
 DISTANCES_MM = np.arange(5, 401, 5)  #: the Fig. 3 distance grid [mm]
 PIPE_OFFSETS_MM = tuple(int(round(1000 * o)) for o in PIPE_OFFSETS)  #: (0, 25, 50) [mm], Fig. 3
@@ -160,7 +161,9 @@ def run_fig3(out_dir: Path, physics: SensorPhysics | None = None,
     out_dir = output_directory(out_dir)
 
     say("fig3: evaluating the bench curves (pipe 0/25/50 mm off centre, plate)")
+    bar = Progress(3, "fig3", unit="step", enabled=progress is not None)  # curves, summary, figure (stderr)
     curves = fig3_curves(physics)
+    bar.update(1, step="curves")
     csv_path = out_dir / "fig3.csv"
     with csv_path.open("w", newline="") as f:
         w = csv.writer(f)
@@ -171,12 +174,15 @@ def run_fig3(out_dir: Path, physics: SensorPhysics | None = None,
     say(f"fig3: wrote {csv_path}")
 
     summary = summarize(physics, curves)
+    bar.update(1, step="summary")
     json_path = out_dir / "fig3_summary.json"
     json_path.write_text(json.dumps(summary, indent=2) + "\n")
     say(f"fig3: wrote {json_path}")
 
     png_path = out_dir / "fig3.png"
     _plot(png_path, physics, curves, summary)
+    bar.update(1, step="figure")
+    bar.close()
     say(f"fig3: wrote {png_path}")
     say(f"fig3: plate range {summary['plate_range_mm']:.0f} mm, pipe range {summary['pipe_range_mm']:.0f} mm, "
         f"R²(30–100 mm) {summary['linear_fit_r2_30_100mm']:.4f}, knee {summary['knee_mm']:.1f} mm")

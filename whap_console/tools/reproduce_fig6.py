@@ -27,6 +27,7 @@ from whap_console.core.constants import DEFAULT_NOISE_RMS
 from whap_console.core.paths import output_directory
 from whap_console.sim.scenes import fig6_pipe, waist_rotation_twist
 from whap_console.sim.simulation import SimConfig, Simulation
+from whap_console.tools.progress import Progress
 
 SPEEDS_MM_S = (50.0, 200.0, 500.0)
 START_GAP = 0.20  # [m]
@@ -133,6 +134,7 @@ def run_fig6(out_dir: Path, speeds=SPEEDS_MM_S, progress: Callable[[str], None] 
     out_dir = output_directory(out_dir)
     by_speed = {}
     summary = {}
+    bar = Progress(len(speeds), "fig6", unit="speed", enabled=progress is not None)  # stderr
     for k, speed in enumerate(speeds):
         if progress:
             progress(f"[{k + 1}/{len(speeds)}] approaching the 60 mm pipe at {speed:.0f} mm/s ...")
@@ -144,6 +146,8 @@ def run_fig6(out_dir: Path, speeds=SPEEDS_MM_S, progress: Callable[[str], None] 
             zero = s["zero_mm"] if s["zero_mm"] is None else round(s["zero_mm"], 1)
             progress(f"      onset {s['onset_mm']:.1f} mm, zero {zero} mm, "
                      f"rest clearance {s['rest_clearance_mm']:.1f} mm, min {s['min_clearance_mm']:.1f} mm")
+        bar.update(1, speed=f"{speed:.0f} mm/s")
+    bar.close()
     with open(out_dir / "fig6.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=["speed_mm_s", "time_s", "distance_mm", "clearance_mm", "reading_v",
                                           "filter"])
