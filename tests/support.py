@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import shutil
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
@@ -28,6 +29,49 @@ def chromium_path() -> str:
     if not path:
         pytest.skip("Debian chromium is not installed")
     return path
+
+
+VIEWPORT = {"width": 1400, "height": 900}  #: the browser tests' window (the README screenshot's size)
+
+
+@contextmanager
+def chromium(args=WEBGL_ARGS):
+    """Headless Debian Chromium through playwright (skipped when missing, see :func:`chromium_path`), with
+    ``args`` (:data:`WEBGL_ARGS`: SwiftShader WebGL for the 3-D view; :data:`CHROMIUM_ARGS` without); yields the
+    playwright ``Browser`` and closes it at the end."""
+    path = chromium_path()
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=path, headless=True, args=list(args))
+        try:
+            yield browser
+        finally:
+            browser.close()
+
+
+def open_console_page(browser, url: str, viewport: dict | None = None):
+    """A new page on the console at ``url``, returned once viser's canvas is there."""
+    page = browser.new_page(viewport=viewport or VIEWPORT)
+    page.goto(url)
+    page.wait_for_selector("canvas", timeout=60000)
+    return page
+
+
+@contextmanager
+def console_in_chromium(**console_args):
+    """A started :class:`~whap_console.console.app.Console` (free port) and a headless Chromium page on it:
+    yields ``(console, browser, page)``; the browser closes and the console stops at the end."""
+    chromium_path()  # skip before starting anything
+    from whap_console.console.app import Console
+
+    ARTIFACTS.mkdir(exist_ok=True)
+    c = Console(port=0, **console_args).start()
+    try:
+        with chromium() as browser:
+            yield c, browser, open_console_page(browser, c.url)
+    finally:
+        c.stop()
 
 
 #: [s] every wait lasts at least this long before it gives up: a deadline, not a timing assertion — a condition

@@ -57,9 +57,10 @@ def _problems(parser) -> list[str]:
             continue
         if "\n" in a.help:
             problems.append(f"{name}: help is more than one line")
-        if a.choices is not None:
+        names = a.choices if a.choices is not None else getattr(a, "registry", None)  # registry: see cli._Names
+        if names is not None:
             text = " ".join(_action_text(parser, a).split())
-            missing = [str(c) for c in a.choices if str(c) not in text]
+            missing = [str(c) for c in names if str(c) not in text]
             if missing:
                 problems.append(f"{name}: choices not shown: {missing}")
     return problems
@@ -99,7 +100,8 @@ def test_choices_come_from_the_registries():
     sub = _subparsers(PARSER).choices
 
     def choices(cmd, flag):
-        return [str(c) for c in next(a for a in sub[cmd]._actions if flag in a.option_strings).choices]
+        a = next(a for a in sub[cmd]._actions if flag in a.option_strings)
+        return [str(c) for c in (a.choices if a.choices is not None else a.registry)]
 
     assert choices("stress", "--strategies") == strategy_names()
     assert choices("compare", "--strategies") == strategy_names()
@@ -113,23 +115,28 @@ def test_choices_come_from_the_registries():
     assert choices("stress", "--estimate") == list(ESTIMATES)
 
 
-def test_comma_separated_names_are_checked_and_parsed():
+def test_comma_separated_names_are_parsed():
     p = cli.build_parser()
-    args = p.parse_args(["compare", "--out", "x", "--strategies", "whap,none", "--family", "hold", "--axes", "vy"])
+    args = p.parse_args(["compare", "--out", "x", "--strategies", "whap, none", "--family", "hold", "--axes", "vy"])
     assert args.strategies == ["whap", "none"] and args.axes == ["vy"]
     assert p.parse_args(["stress", "--episodes", "1", "--out", "x"]).strategies == ["whap"]  # the default, parsed
-    with pytest.raises(argparse.ArgumentTypeError, match="unknown strategy 'bogus'.*whap_hold"):
-        cli.STRATEGIES.parse("whap,bogus")
-    with pytest.raises(argparse.ArgumentTypeError, match="expected a comma-separated list"):
-        cli.KINDS.parse("")
 
 
-def test_bad_name_is_one_line_and_exit_2(capsys):
-    with pytest.raises(SystemExit) as e:
-        cli.build_parser().parse_args(["coverage", "--out", "x", "--kinds", "pipe60,brick"])
-    assert e.value.code == 2
+@pytest.mark.parametrize("argv, expect", [
+    (["coverage", "--kinds", "pipe60,brick"], ["--kinds: unknown obstacle kind 'brick'", "rod", "sphere50"]),
+    (["coverage", "--pose", "sitting"], ["--pose: unknown pose 'sitting'", "qz | qr"]),
+    (["compare", "--strategies", "whap,bogus"], ["--strategies: unknown strategy 'bogus'", "whap_hold"]),
+    (["compare", "--family", "hold", "--frames", "base"], ["--frames: unknown frame 'base'", "world | tool"]),
+    (["stress", "--episodes", "1", "--sensor", "sonar"], ["--sensor: unknown sensor model 'sonar'", "ideal"]),
+])
+def test_an_unknown_name_is_one_line_and_exit_2_before_any_work(argv, expect, capsys, tmp_path):
+    out = tmp_path / "o"
+    assert cli.main([*argv, "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "--kinds" in err[0] and "unknown obstacle kind 'brick'" in err[0] and "rod" in err[0]
+    assert len(err) == 1 and err[0].startswith("whap-console: error: "), err
+    for e in expect:
+        assert e in err[0], (e, err[0])
+    assert not out.exists()
 
 
 def test_building_the_parser_imports_no_registry():

@@ -15,7 +15,7 @@ import time
 
 import numpy as np
 import pytest
-from support import ARTIFACTS, WEBGL_ARGS, chromium_path, wait_for
+from support import ARTIFACTS, console_in_chromium, wait_for
 from support import poll as _poll
 
 pytestmark = pytest.mark.browser
@@ -76,83 +76,66 @@ def drag(page, start, end, steps: int = 12) -> None:
 
 @pytest.mark.slow  # Chromium + SwiftShader rendering of the whole console: the longest test by far
 def test_console_in_chromium():
-    chromium = chromium_path()
-    from playwright.sync_api import sync_playwright
+    with console_in_chromium() as (c, _browser, page):
+        enable = labelled(page, "Enable motion")
+        wait_for(lambda: c.arbiter.driver is not None, 20, "the browser to drive")
+        wait_for(lambda: len(c.server.get_clients()) == 1, 10, "the viser client")
+        client = next(iter(c.server.get_clients().values()))
+        wait_for(lambda: client.camera.image_width > 0 and c.scene.updates > 0, 60, "the first frames")
 
-    from whap_console.console.app import Console
+        # --- drag the obstacle's gizmo with the mouse: up its z arrow (the one the default camera sees
+        #     best), 50 mm -----------------------------------------------------------------------------
+        pipe = c.obstacles[0]
+        centre = pipe.position_in_world.copy()
+        axis = pipe.rotation_obstacle_to_world[:, 2]  # the pipe's axis = world +z
+        from whap_console.console.scene import GIZMO_SCALE as scale
+        box = page.locator("canvas").first.bounding_box()
+        cam = client.camera
+        grab = project(cam, centre + 0.75 * scale * axis, box)
+        to = project(cam, centre + (0.75 * scale + 0.05) * axis, box)
+        # SwiftShader may not have drawn the gizmo yet on a loaded machine: drag again until the pipe follows
+        # (the pipe is only moved by a drag that grabbed the arrow, so a missed one leaves it in place)
+        def dragged() -> bool:
+            drag(page, grab, to)
+            return _poll(lambda: np.linalg.norm(c.sim.obstacles[0].position_in_world - centre) > 0.02, 5)
 
-    ARTIFACTS.mkdir(exist_ok=True)
-    c = Console(port=0).start()
-    try:
-        with sync_playwright() as pw:
-            browser = pw.chromium.launch(executable_path=chromium, headless=True, args=WEBGL_ARGS)
-            try:
-                page = browser.new_page(viewport={"width": 1400, "height": 900})
-                page.goto(c.url)
-                page.wait_for_selector("canvas", timeout=60000)
-                enable = labelled(page, "Enable motion")
-                wait_for(lambda: c.arbiter.driver is not None, 20, "the browser to drive")
-                wait_for(lambda: len(c.server.get_clients()) == 1, 10, "the viser client")
-                client = next(iter(c.server.get_clients().values()))
-                wait_for(lambda: client.camera.image_width > 0 and c.scene.updates > 0, 60, "the first frames")
+        wait_for(dragged, 180, "the pipe to follow the mouse drag", step=0.1)
+        wait_for(_settled(lambda: c.sim.obstacles[0].position_in_world.copy()), 30, "the drag to settle",
+                 step=0.1)
+        moved = c.sim.obstacles[0].position_in_world - centre
+        assert moved @ axis > 0.02, moved  # along the dragged arrow
+        assert np.linalg.norm(moved - (moved @ axis) * axis) < 0.005, moved
 
-                # --- drag the obstacle's gizmo with the mouse: up its z arrow (the one the default camera sees
-                #     best), 50 mm -----------------------------------------------------------------------------
-                pipe = c.obstacles[0]
-                centre = pipe.position_in_world.copy()
-                axis = pipe.rotation_obstacle_to_world[:, 2]  # the pipe's axis = world +z
-                from whap_console.console.scene import GIZMO_SCALE as scale
-                box = page.locator("canvas").first.bounding_box()
-                cam = client.camera
-                grab = project(cam, centre + 0.75 * scale * axis, box)
-                to = project(cam, centre + (0.75 * scale + 0.05) * axis, box)
-                # SwiftShader may not have drawn the gizmo yet on a loaded machine: drag again until the pipe follows
-                # (the pipe is only moved by a drag that grabbed the arrow, so a missed one leaves it in place)
-                def dragged() -> bool:
-                    drag(page, grab, to)
-                    return _poll(lambda: np.linalg.norm(c.sim.obstacles[0].position_in_world - centre) > 0.02, 5)
-
-                wait_for(dragged, 180, "the pipe to follow the mouse drag", step=0.1)
-                wait_for(_settled(lambda: c.sim.obstacles[0].position_in_world.copy()), 30, "the drag to settle",
-                         step=0.1)
-                moved = c.sim.obstacles[0].position_in_world - centre
-                assert moved @ axis > 0.02, moved  # along the dragged arrow
-                assert np.linalg.norm(moved - (moved @ axis) * axis) < 0.005, moved
-
-                # --- motion on (checkbox by its label), then the vy slider with the mouse -----------------------
-                _set_checkbox(enable, lambda: c.loop.operator.enabled, True)
-                # the sliders count once this browser's embedded input page beats (issue 13 item 2)
-                wait_for(lambda: c.arbiter.current().input_alive, 60, "the embedded input page's heartbeat")
-                q0 = c.loop.latest().q.copy()
-                slider = labelled(page, "vy")
-                slider.scroll_into_view_if_needed()  # the panel is taller than the window
-                time.sleep(0.5)
-                thumb = slider.locator('[role="slider"]')
-                tb = thumb.bounding_box()
-                track = slider.bounding_box()
-                start = (tb["x"] + tb["width"] / 2, tb["y"] + tb["height"] / 2)
-                drag(page, start, (start[0] + 0.2 * track["width"], start[1]))  # to about +0.4
-                wait_for(lambda: abs(float(thumb.get_attribute("aria-valuenow"))) > 0.2, 10, "the slider value")
-                wait_for(lambda: c.arbiter.current().twist_fraction[1] > 0.2, 10, "the slider twist at the server")
-                # world +y swings the forearm's inner face onto the pipe: WHAP slows joint 1 down
-                wait_for(lambda: np.linalg.norm(c.loop.latest().q - q0) > 0.05, 20, "the arm to move")
-                wait_for(lambda: c.loop.latest().clearance < 0.06, 20, "the approach")
-                # done: motion off (the screenshot shows the arm at rest in front of the pipe)
-                _set_checkbox(enable, lambda: c.loop.operator.enabled, False)
-                wait_for(lambda: not c.loop.operator.enabled, 10, "motion off")
-                # --- the gamepad/keyboard page is embedded and linked to this browser's identity --------------
-                page.get_by_text("Gamepad / keyboard page").first.click()
-                wait_for(lambda: any(cn["client"] == c.arbiter.driver for cn in c.input_server.connections()), 20,
-                         "the embedded input page to connect as this browser")
-                page.mouse.move(660, 450)  # no tooltip in the picture
-                with contextlib.suppress(Exception):  # viser's "software WebGL" notice would cover part of the view
-                    page.locator(".mantine-Notification-closeButton").first.click(timeout=2000)
-                time.sleep(1.0)  # let the sensor colours reach the screen
-                page.screenshot(path=str(ARTIFACTS / "console.png"))
-                assert np.linalg.norm(c.loop.latest().q - q0) > 0.05
-                assert c.scene.updates > 10
-                assert not c.errors, c.errors
-            finally:
-                browser.close()
-    finally:
-        c.stop()
+        # --- motion on (checkbox by its label), then the vy slider with the mouse -----------------------
+        _set_checkbox(enable, lambda: c.loop.operator.enabled, True)
+        # the sliders count once this browser's embedded input page beats (issue 13 item 2)
+        wait_for(lambda: c.arbiter.current().input_alive, 60, "the embedded input page's heartbeat")
+        q0 = c.loop.latest().q.copy()
+        slider = labelled(page, "vy")
+        slider.scroll_into_view_if_needed()  # the panel is taller than the window
+        time.sleep(0.5)
+        thumb = slider.locator('[role="slider"]')
+        tb = thumb.bounding_box()
+        track = slider.bounding_box()
+        start = (tb["x"] + tb["width"] / 2, tb["y"] + tb["height"] / 2)
+        drag(page, start, (start[0] + 0.2 * track["width"], start[1]))  # to about +0.4
+        wait_for(lambda: abs(float(thumb.get_attribute("aria-valuenow"))) > 0.2, 10, "the slider value")
+        wait_for(lambda: c.arbiter.current().twist_fraction[1] > 0.2, 10, "the slider twist at the server")
+        # world +y swings the forearm's inner face onto the pipe: WHAP slows joint 1 down
+        wait_for(lambda: np.linalg.norm(c.loop.latest().q - q0) > 0.05, 20, "the arm to move")
+        wait_for(lambda: c.loop.latest().clearance < 0.06, 20, "the approach")
+        # done: motion off (the screenshot shows the arm at rest in front of the pipe)
+        _set_checkbox(enable, lambda: c.loop.operator.enabled, False)
+        wait_for(lambda: not c.loop.operator.enabled, 10, "motion off")
+        # --- the gamepad/keyboard page is embedded and linked to this browser's identity --------------
+        page.get_by_text("Gamepad / keyboard page").first.click()
+        wait_for(lambda: any(cn["client"] == c.arbiter.driver for cn in c.input_server.connections()), 20,
+                 "the embedded input page to connect as this browser")
+        page.mouse.move(660, 450)  # no tooltip in the picture
+        with contextlib.suppress(Exception):  # viser's "software WebGL" notice would cover part of the view
+            page.locator(".mantine-Notification-closeButton").first.click(timeout=2000)
+        time.sleep(1.0)  # let the sensor colours reach the screen
+        page.screenshot(path=str(ARTIFACTS / "console.png"))
+        assert np.linalg.norm(c.loop.latest().q - q0) > 0.05
+        assert c.scene.updates > 10
+        assert not c.errors, c.errors

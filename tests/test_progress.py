@@ -54,9 +54,9 @@ def test_log_mode_is_sparse_with_count_eta_and_postfix(clock):
         bar.update(25)  # the last item: its line is the final one
     lines = out.getvalue().splitlines()
     assert lines == [
-        "campaign: 1/100 ep (1%), elapsed 0:02, ETA 3:18, contacts=0",
-        "campaign: 75/100 ep (75%), elapsed 0:12, ETA 0:04, contacts=3",
-        "campaign: 100/100 ep (100%), done in 0:13, 7.63 ep/s, contacts=3",
+        "campaign:   1% 1/100 [00:02<03:18,  2.00s/ep, contacts=0]",
+        "campaign:  75% 75/100 [00:12<00:04,  6.20ep/s, contacts=3]",
+        "campaign: 100% 100/100 [00:13<00:00,  7.63ep/s, contacts=3]",
     ]
 
 
@@ -73,8 +73,7 @@ def test_resumed_count_and_a_stopped_campaign(clock):
     clock.t += 3.0
     bar.update(2)
     bar.close()
-    assert out.getvalue().splitlines() == ["stress: 6/10 ep (60%), elapsed 0:03, ETA 0:06",
-                                           "stress: 6/10 ep (60%), stopped after 0:03, 0.667 ep/s"]
+    assert out.getvalue().splitlines() == ["stress:  60% 6/10 [00:03<00:06,  1.50s/ep]"] * 2  # the last: closed
 
 
 def test_quiet_writes_nothing_but_still_counts():
@@ -106,15 +105,16 @@ def test_a_terminal_gets_a_tqdm_bar_with_count_rate_and_eta():
 
 
 # --- the commands -------------------------------------------------------------------------------------
-COUNT = re.compile(r"(\d+)/(\d+) ")
+COUNT = re.compile(r" (\d+)/(\d+) \[\d\d:\d\d<\d\d:\d\d, +[\d.]+(?:\S+/s|s/\S+)")
 
 
 def _final_count(err: str, desc: str) -> tuple[int, int]:
+    """The ``done/total`` of the last progress line of ``desc`` (with its elapsed<remaining and rate)."""
     lines = [ln for ln in err.splitlines() if ln.startswith(desc)]
     assert lines, f"no progress line '{desc}: …' in stderr:\n{err}"
-    assert "done in" in lines[-1], lines
-    done, total = map(int, COUNT.search(lines[-1]).groups())
-    return done, total
+    m = COUNT.search(lines[-1])
+    assert m, lines[-1]
+    return int(m.group(1)), int(m.group(2))
 
 
 def _run(capsys, argv) -> tuple[str, str]:
@@ -126,7 +126,7 @@ def _run(capsys, argv) -> tuple[str, str]:
 def test_reproduce_fig3_reports_its_steps_and_quiet_silences_it(capsys, tmp_path):
     out, err = _run(capsys, ["reproduce", "fig3", "--out", str(tmp_path / "a")])
     assert _final_count(err, "fig3:") == (3, 3)
-    assert "fig3:" in out and "done in" not in out  # results on stdout, progress on stderr only
+    assert "fig3:" in out and "3/3" not in out  # results on stdout, progress on stderr only
     out, err = _run(capsys, ["reproduce", "fig3", "--out", str(tmp_path / "b"), "--quiet"])
     assert err == "" and "knee" in out
 

@@ -99,12 +99,12 @@ class _Names:
     first time they are needed — in ``--help`` or to check a value — so that building the parser imports
     nothing heavy and every name is written once, in its registry.
 
-    ``csv=True``: the option takes a comma-separated subset; ``value in names`` then means every item is valid
-    (argparse's ``choices`` check), and :meth:`parse` is the option's ``type``.
+    An option carries its ``_Names`` as ``action.registry``; :func:`_check_names` checks the parsed values (a
+    :class:`ConfigError`: one line, exit 2 — before any work starts) and the help lists them.
     """
 
-    def __init__(self, what: str, load, csv: bool = False):
-        self.what, self._load, self.csv, self._names = what, load, csv, None
+    def __init__(self, what: str, load):
+        self.what, self._load, self._names = what, load, None
 
     def names(self) -> list[str]:
         if self._names is None:
@@ -118,19 +118,26 @@ class _Names:
         return len(self.names())
 
     def __contains__(self, value) -> bool:
-        if self.csv and isinstance(value, list):
-            return all(v in self.names() for v in value)
         return value in self.names()
 
-    def parse(self, text: str) -> list[str]:
-        """``"a,b"`` -> ``["a", "b"]``, each a valid name; otherwise one line saying what is expected."""
-        items = [t.strip() for t in text.split(",")]
-        bad = [t for t in items if t not in self.names()]
-        if not text.strip() or bad:
-            got = f"unknown {self.what} {bad[0]!r}" if bad and bad[0] else f"got {text!r}"
-            raise argparse.ArgumentTypeError(
-                f"{got} (expected a comma-separated list of: {', '.join(self.names())})")
-        return items
+    def __str__(self) -> str:  # ``%(registry)s`` in an option's help
+        return ", ".join(self.names())
+
+    def check(self, flag: str, value) -> None:
+        """Raise :class:`ConfigError` unless ``value`` (a name, or a list of names) is valid."""
+        from whap_console.core.errors import ConfigError
+
+        for v in value if isinstance(value, list) else [value]:
+            if v not in self.names():
+                raise ConfigError(None, flag, f"unknown {self.what} {v!r}", " | ".join(self.names()))
+
+
+def _comma_list(text: str) -> list[str]:
+    """``"a, b"`` -> ``["a", "b"]`` (an argparse type: an empty list is an error)."""
+    items = [t.strip() for t in text.split(",") if t.strip()]
+    if not items:
+        raise argparse.ArgumentTypeError(f"expected a comma-separated list of names, got {text!r}")
+    return items
 
 
 def _strategy_names():
@@ -189,13 +196,13 @@ def _backends():
     return BACKENDS
 
 
-STRATEGIES = _Names("strategy", _strategy_names, csv=True)
-SCENES = _Names("scene", _hold_scene_names, csv=True)
+STRATEGIES = _Names("strategy", _strategy_names)
+SCENES = _Names("scene", _hold_scene_names)
 POSES = _Names("pose", _pose_names)
-HOLD_POSES = _Names("pose", _hold_attr("HOLD_POSES"), csv=True)
-HOLD_FRAMES = _Names("frame", _hold_attr("HOLD_FRAMES"), csv=True)
-HOLD_AXES = _Names("axis", _hold_attr("HOLD_AXES"), csv=True)
-KINDS = _Names("obstacle kind", _coverage_kinds, csv=True)
+HOLD_POSES = _Names("pose", _hold_attr("HOLD_POSES"))
+HOLD_FRAMES = _Names("frame", _hold_attr("HOLD_FRAMES"))
+HOLD_AXES = _Names("axis", _hold_attr("HOLD_AXES"))
+KINDS = _Names("obstacle kind", _coverage_kinds)
 SENSOR_MODELS = _Names("sensor model", _sensor_models)
 CALIBRATIONS = _Names("calibration", _calibrations)
 ESTIMATES = _Names("estimate", _estimates)
@@ -211,15 +218,29 @@ FIGURES = {
 
 
 def _csv_option(p: argparse.ArgumentParser, flag: str, names: _Names, help: str, **kw) -> None:
-    """A comma-separated subset of ``names``; the help lists them (``%(choices)s``)."""
-    p.add_argument(flag, type=names.parse, choices=names, metavar=f"{names.what.split()[-1].upper()}[,...]",
-                   help=f"{help}; comma-separated, of: %(choices)s", **kw)
+    """A comma-separated subset of ``names``; the help lists them (``%(registry)s``)."""
+    a = p.add_argument(flag, type=_comma_list, metavar=f"{names.what.split()[-1].upper()}[,...]",
+                       help=f"{help}; comma-separated, of: %(registry)s", **kw)
+    a.registry = names
 
 
 def _choice_option(p: argparse.ArgumentParser, flag: str, names: _Names, help: str, **kw) -> None:
-    """One of ``names``; the help lists them (a metavar, so that building the parser loads no registry)."""
-    p.add_argument(flag, choices=names, metavar=names.what.split()[-1].upper(), help=f"{help}; one of %(choices)s",
-                   **kw)
+    """One of ``names``; the help lists them."""
+    a = p.add_argument(flag, metavar=names.what.split()[-1].upper(), help=f"{help}; one of %(registry)s", **kw)
+    a.registry = names
+
+
+def _check_names(parser: argparse.ArgumentParser, args) -> None:
+    """Check every option that names registry entries (strategies, scenes, poses, kinds…); see :class:`_Names`."""
+    actions = list(parser._actions)
+    for a in parser._actions:
+        if isinstance(a, argparse._SubParsersAction) and args.command in a.choices:
+            actions = a.choices[args.command]._actions
+    for a in actions:
+        names = getattr(a, "registry", None)
+        value = getattr(args, a.dest, None)
+        if names is not None and value is not None:
+            names.check(a.option_strings[0], value)
 
 
 def _add_quiet(p: argparse.ArgumentParser) -> None:
@@ -478,6 +499,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
+        _check_names(parser, args)
         return _dispatch(args)
     except WhapError as exc:
         sys.stderr.write(f"whap-console: error: {exc}\n")

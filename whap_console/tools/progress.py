@@ -15,7 +15,8 @@ Three modes, chosen when the bar is made:
   bar still counts (``bar.n``).
 * **terminal** — stderr is a TTY: a tqdm bar redrawn in place (``done/total [elapsed<ETA, rate, postfix]``).
 * **log** — stderr is not a TTY (a pipe, a CI log, a test's captured output): sparse plain lines
-  ``desc: done/total (pct%) elapsed 0:12, ETA 0:30, postfix`` — one at the first item done, then at most one
+  ``desc:  75% 75/100 [00:12<00:04,  6.20ep/s, contacts=3]`` (tqdm's meter without the bar: done/total
+  [elapsed<remaining, rate, postfix]) — one at the first item done, then at most one
   every :data:`LOG_INTERVAL_S` seconds, and the final count when it closes, so a log gets a handful of lines
   instead of thousands of carriage returns.
 
@@ -35,6 +36,8 @@ from contextlib import contextmanager
 from typing import IO
 
 LOG_INTERVAL_S = 10.0  #: [s] at most one progress line this often when stderr is not a terminal
+#: the log mode's line: ``desc:  75% 75/100 [00:12<00:04,  6.20ep/s, contacts=3]`` (elapsed<remaining, rate)
+LOG_FORMAT = "{desc}: {percentage:3.0f}% {n_fmt}/{total_fmt} [{elapsed}<{remaining}, {rate_fmt}{postfix}]"
 TERMINAL_DELAY_S = 0.5  #: [s] the terminal bar shows up this long after it is made (a quick failure: no bar)
 
 _quiet = False
@@ -48,14 +51,6 @@ def set_quiet(quiet: bool = True) -> None:
 
 def is_quiet() -> bool:
     return _quiet
-
-
-def _clock(seconds: float) -> str:
-    """``m:ss`` or ``h:mm:ss``."""
-    s = int(round(max(0.0, seconds)))
-    h, rem = divmod(s, 3600)
-    m, s = divmod(rem, 60)
-    return f"{h}:{m:02d}:{s:02d}" if h else f"{m}:{s:02d}"
 
 
 def _postfix_text(postfix: dict) -> str:
@@ -129,35 +124,21 @@ class Progress:
         if self._tqdm is not None:
             self._tqdm.close()
         elif self.mode == "log" and not failed:
-            self._line(final=True)
+            self._line()
 
     # -- the log mode's line ---------------------------------------------------------------------------------
-    def eta_s(self) -> float | None:
-        """[s] the remaining time at the mean rate so far (None before the first item)."""
-        done = self.n - self._initial
-        if done <= 0 or self.total <= 0:
-            return None
-        return (time.monotonic() - self._t0) / done * max(0, self.total - self.n)
+    def line(self) -> str:
+        """The log mode's text, tqdm's meter without the bar (:data:`LOG_FORMAT`): the same count, elapsed time,
+        remaining time (at the mean rate so far) and rate as the terminal bar."""
+        from tqdm import tqdm
 
-    def line(self, final: bool = False) -> str:
-        """The log mode's text: ``desc: done/total (pct%) elapsed m:ss, ETA m:ss, postfix``."""
-        elapsed = time.monotonic() - self._t0
-        pct = f" ({100.0 * self.n / self.total:.0f}%)" if self.total > 0 else ""
-        parts = [f"{self.desc}: {self.n}/{self.total} {self.unit}{pct}"]
-        if final:
-            done = self.n - self._initial
-            rate = f", {done / elapsed:.3g} {self.unit}/s" if elapsed > 0 and done > 0 else ""
-            parts.append(f"{'done in' if self.n >= self.total else 'stopped after'} {_clock(elapsed)}{rate}")
-        else:
-            eta = self.eta_s()
-            parts.append(f"elapsed {_clock(elapsed)}, ETA " + (_clock(eta) if eta is not None else "?"))
-        if self.postfix:
-            parts.append(_postfix_text(self.postfix))
-        return ", ".join(parts)
+        return tqdm.format_meter(self.n, self.total, time.monotonic() - self._t0, prefix=self.desc, unit=self.unit,
+                                 initial=self._initial, postfix=_postfix_text(self.postfix) or None,
+                                 bar_format=LOG_FORMAT)
 
-    def _line(self, final: bool = False) -> None:
+    def _line(self) -> None:
         self._last_line = time.monotonic()
-        print(self.line(final), file=self._file, flush=True)
+        print(self.line(), file=self._file, flush=True)
 
     def __enter__(self) -> Progress:
         return self
