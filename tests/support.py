@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import io
 import os
 import shutil
+import subprocess
 import time
-from contextlib import contextmanager
+from contextlib import contextmanager, redirect_stderr, redirect_stdout
 from pathlib import Path
 
 import pytest
@@ -29,6 +31,25 @@ def chromium_path() -> str:
     if not path:
         pytest.skip("Debian chromium is not installed")
     return path
+
+
+def cli(*args: str) -> subprocess.CompletedProcess:
+    """``whap-console ARGS`` run in this process (``whap_console.cli.main``), returning what a subprocess would
+    (``returncode``, ``stdout``, ``stderr``) without a new interpreter's start-up (imports, numba's cache) per
+    call. ``tests/test_cli_errors.py`` keeps running the real command as a subprocess."""
+    from whap_console.cli import main
+    from whap_console.tools.progress import set_quiet
+
+    out, err = io.StringIO(), io.StringIO()
+    try:
+        with redirect_stdout(out), redirect_stderr(err):
+            try:
+                code = main([str(a) for a in args])
+            except SystemExit as e:  # argparse: --help (0) or a bad value (2)
+                code = e.code if isinstance(e.code, int) else (0 if e.code is None else 2)
+    finally:
+        set_quiet(False)  # --quiet is process-wide: do not leak it into the next test
+    return subprocess.CompletedProcess(["whap-console", *map(str, args)], code, out.getvalue(), err.getvalue())
 
 
 VIEWPORT = {"width": 1400, "height": 900}  #: the browser tests' window (the README screenshot's size)

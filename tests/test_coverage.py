@@ -154,7 +154,7 @@ def test_summary_is_consistent(default_map):
 def test_cli_writes_the_three_files(tmp_path, capsys):
     """(d) The sub-command writes coverage.json / .md / .png."""
     out = tmp_path / "cov"
-    assert main(["coverage", "--grid", "0.03", "--out", str(out)]) == 0
+    assert main(["coverage", "--grid", "0.03", "--workers", "1", "--out", str(out)]) == 0  # pools: campaign tests
     for name in ("coverage.json", "coverage.md", "coverage.png"):
         assert (out / name).is_file() and (out / name).stat().st_size > 0, name
     data = json.loads((out / "coverage.json").read_text())

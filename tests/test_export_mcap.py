@@ -5,13 +5,12 @@ recording's."""
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 from mcap.reader import make_reader
+from support import cli
 
 from whap_console.core.paths import SCENARIO_DIR
 from whap_console.io.recording import Recorder, load_recording
@@ -101,16 +100,14 @@ def test_every_channel_reads_back_with_the_recordings_values(recording, tmp_path
 
 def test_cli_export_and_errors(recording, tmp_path):
     out = tmp_path / "cli.mcap"
-    r = subprocess.run([sys.executable, "-m", "whap_console.cli", "export", str(recording), "--mcap", str(out)],
-                       capture_output=True, text=True, timeout=300)
+    r = cli("export", recording, "--mcap", out)
     assert r.returncode == 0, r.stderr
     assert len(_read(out)["/joints/position"]) == STEPS
     bad = tmp_path / "not_a_recording.whaprec"
     bad.write_text("hello")
     for args in ([str(bad), "--mcap", str(tmp_path / "x.mcap")],
                  [str(recording), "--mcap", str(tmp_path / "missing" / "x.mcap")]):
-        r = subprocess.run([sys.executable, "-m", "whap_console.cli", "export", *args], capture_output=True,
-                           text=True, timeout=300)
+        r = cli("export", *args)
         assert r.returncode == 2, r.stderr
         lines = [l for l in r.stderr.splitlines() if l.strip()]
         assert len(lines) == 1 and "Traceback" not in r.stderr, r.stderr

@@ -16,6 +16,7 @@ import pytest
 from whap_console.tools.compare import SENSED_LINKS, hold_summary, run_hold
 
 
+@pytest.mark.slow  # two 20 s holds; the fast lane keeps test_hold_strategy's held commands coming to rest
 def test_corridor_held_across_comes_to_rest_without_contact(tmp_path):
     rows = run_hold(tmp_path, scenes=["both_sides_forearm"], poses=("home",), frames=("world",), axes=("vy",),
                     progress=None)

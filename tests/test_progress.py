@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import io
 import re
-import time
 
 import pytest
 
@@ -93,15 +92,22 @@ class _Tty(io.StringIO):
         return True
 
 
-def test_a_terminal_gets_a_tqdm_bar_with_count_rate_and_eta():
+def test_a_terminal_gets_a_tqdm_bar_with_count_rate_and_eta(monkeypatch):
+    monkeypatch.setattr(pmod, "TERMINAL_DELAY_S", 0.0)
     out = _Tty()
     with progress(4, "compare hold", unit="case", file=out) as bar:
         assert bar.mode == "terminal"
-        time.sleep(pmod.TERMINAL_DELAY_S + 0.1)  # past tqdm's display delay (not a timing assertion)
         for _ in range(4):
             bar.update(1, contacts=1)
     text = out.getvalue()
     assert "compare hold" in text and "4/4" in text and "case/s" in text and "contacts=1" in text
+
+
+def test_a_terminal_bar_that_fails_at_once_shows_nothing():
+    out = _Tty()  # the display delay (TERMINAL_DELAY_S) has not passed: a quick error is its one line alone
+    with pytest.raises(ValueError), progress(4, "design-skin", file=out):
+        raise ValueError("bad --link")
+    assert out.getvalue() == ""
 
 
 # --- the commands -------------------------------------------------------------------------------------
@@ -137,6 +143,7 @@ def test_reproduce_fig6_reports_each_speed(capsys, tmp_path):
     assert _final_count(err, "fig6:") == (3, 3)
 
 
+@pytest.mark.slow  # the bench itself is slow in test_bench.py
 def test_bench_reports_each_case(capsys):
     out, err = _run(capsys, ["bench", "--quick", "--json"])
     from whap_console.tools.bench import CASES

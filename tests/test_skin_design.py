@@ -8,6 +8,7 @@ import sys
 
 import numpy as np
 import pytest
+from support import cli
 
 from whap_console.cli import main
 from whap_console.core import skin_design as sd
@@ -134,14 +135,12 @@ def _write_bad_skin(tmp_path):
 
 def test_validate_rejects_a_bad_skin_in_one_line(tmp_path):
     bad = _write_bad_skin(tmp_path)
-    proc = subprocess.run([sys.executable, "-m", "whap_console.cli", "validate", str(bad)], capture_output=True,
-                          text=True, timeout=120)
+    proc = cli("validate", bad)
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and "Traceback" not in proc.stderr
     assert "sensor 'L3_in_r0c1'.position: its ring overlaps sensor 'L3_in_r1c1'" in lines[0]
-    ok = subprocess.run([sys.executable, "-m", "whap_console.cli", "validate", str(OPTIMISED)], capture_output=True,
-                        text=True, timeout=120)
+    ok = cli("validate", OPTIMISED)
     assert ok.returncode == 0 and "layout rules hold" in ok.stdout
 
 

@@ -2,11 +2,10 @@
 the report does not depend on the number of worker processes, and the scenes are what they claim to be."""
 
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pytest
+from support import cli
 
 from whap_console.core.obstacles import ObstacleArrays, signed_distance_and_closest_point
 from whap_console.tools.stress import (
@@ -101,22 +100,22 @@ def test_scenes_are_in_front_of_sensed_faces_and_start_clear():
 
 
 def test_cli_stress(tmp_path):
-    r = subprocess.run([sys.executable, "-m", "whap_console.cli", "stress", "--episodes", "2", "--workers", "1",
-                        "--out", str(tmp_path), "--strategies", "whap,none", "--seed", "1"],
-                       capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0, r.stderr
+    from whap_console.cli import main  # in this process: test_cli_errors runs the command as a subprocess
+
+    assert main(["stress", "--episodes", "2", "--workers", "1", "--out", str(tmp_path), "--strategies", "whap,none",
+                 "--seed", "1"]) == 0
     data = json.loads((tmp_path / "stress.json").read_text())
     assert set(data["strategies"]) == {"whap", "none"}
     assert all(v["episodes"] == 2 for v in data["strategies"].values())
     assert data["episode_steps"] == EPISODE_STEPS
 
 
-def test_soak_smoke():
+def test_soak_smoke(capsys):
     """The soak benchmark (``whap-console soak``) runs, reports its numbers and stays healthy."""
-    r = subprocess.run([sys.executable, "-m", "whap_console.cli", "soak", "--seconds", "1.5", "--rate", "200",
-                        "--json"], capture_output=True, text=True, timeout=120)
-    assert r.returncode == 0, r.stderr
-    data = json.loads(r.stdout)
+    from whap_console.cli import main  # in this process (the subprocess start-up cost more than the soak)
+
+    assert main(["soak", "--seconds", "1.5", "--rate", "200", "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
     assert data["finite"] and data["faults_flagged"] == []
     assert data["steps"] > 100 and data["target_rate_hz"] == 200
     assert data["step_ms"]["median"] > 0 and data["rss"]["start_mib"] > 0
@@ -151,8 +150,7 @@ def test_ideal_sensor_and_custom_skin_campaign_is_recorded_and_replays(tmp_path)
 @pytest.mark.parametrize("args,needle", [(["--sensor", "sonar"], "--sensor"),
                                           (["--skin", "/nonexistent/skin.toml"], "skin.toml")])
 def test_cli_stress_rejects_a_bad_sensor_or_skin_in_one_line(tmp_path, args, needle):
-    r = subprocess.run([sys.executable, "-m", "whap_console.cli", "stress", "--episodes", "1", "--workers", "1",
-                        "--out", str(tmp_path)] + args, capture_output=True, text=True, timeout=120)
+    r = cli("stress", "--episodes", "1", "--workers", "1", "--out", tmp_path, *args)
     assert r.returncode == 2
     lines = [l for l in r.stderr.splitlines() if l.strip()]
     assert len(lines) == 1 and needle in lines[0], r.stderr

@@ -6,11 +6,10 @@ from __future__ import annotations
 
 import csv
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+from support import cli
 
 from whap_console.core.errors import ConfigError
 from whap_console.core.paths import ASSETS_DIR
@@ -148,19 +147,19 @@ def test_bad_grids_name_the_file_and_the_field(tmp_path, body, needle):
 
 @pytest.mark.parametrize("body,needle", [BAD[0], BAD[2]])
 def test_cli_bad_grid_is_one_line_and_exit_2(tmp_path, body, needle):
-    r = subprocess.run([sys.executable, "-m", "whap_console.cli", "sweep", "--grid", str(_bad(tmp_path, body)),
-                        "--out", str(tmp_path / "o")], capture_output=True, text=True, timeout=120)
+    r = cli("sweep", "--grid", _bad(tmp_path, body), "--out", tmp_path / "o")
     assert r.returncode == 2
     lines = [l for l in r.stderr.splitlines() if l.strip()]
     assert len(lines) == 1 and needle in lines[0] and "bad.toml" in lines[0], r.stderr
     assert "Traceback" not in r.stderr
 
 
-def test_cli_sweep(tmp_path, grid):
-    r = subprocess.run([sys.executable, "-m", "whap_console.cli", "sweep", "--grid", str(grid), "--episodes", "1",
-                        "--workers", "1", "--out", str(tmp_path)], capture_output=True, text=True, timeout=600)
-    assert r.returncode == 0, r.stderr
-    assert "sweep [local ×1]" in r.stderr and "4/4" in r.stderr
+def test_cli_sweep(tmp_path, grid, capsys):
+    from whap_console.cli import main  # in this process (test_cli_errors runs the command as a subprocess)
+
+    assert main(["sweep", "--grid", str(grid), "--episodes", "1", "--workers", "1", "--out", str(tmp_path)]) == 0
+    err = capsys.readouterr().err
+    assert "sweep [local ×1]" in err and "4/4" in err
     rows = json.loads((tmp_path / "sweep.json").read_text())["rows"]
     assert len(rows) == 4 and all(x["episodes"] == 1 for x in rows)
     assert Path(tmp_path / "sweep.png").stat().st_size > 0
