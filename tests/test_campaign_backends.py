@@ -13,6 +13,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from support import cli
 
 from whap_console.tools.stress import run_stress
 
@@ -102,8 +103,7 @@ def test_without_ray_the_backend_names_the_extra_in_one_line(tmp_path):
 
 
 def test_cli_progress_shows_done_total_rate_and_eta(tmp_path):
-    r = subprocess.run([sys.executable, "-m", "whap_console.cli", "stress", "--episodes", "3", "--workers", "1",
-                        "--batch-size", "1", "--out", str(tmp_path)], capture_output=True, text=True, timeout=300)
+    r = cli("stress", "--episodes", "3", "--workers", "1", "--batch-size", "1", "--out", tmp_path)  # not a TTY
     assert r.returncode == 0, r.stderr
     final = r.stderr.replace("\r", "\n").splitlines()
     bars = [l for l in final if l.startswith("stress [local ×1]")]

@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 
 import pytest
+from support import cli
 
 from whap_console.tools.stress import run_stress
 
@@ -71,9 +72,8 @@ def test_sigkilled_campaign_resumes_to_the_same_report(tmp_path):
 
 def test_resume_with_other_arguments_is_refused_in_one_line(tmp_path):
     run_stress(2, tmp_path, workers=1, seed=1, batch_size=1, progress=None)
-    r = subprocess.run([sys.executable, "-m", "whap_console.cli", "stress", "--episodes", "2", "--batch-size", "1",
-                        "--workers", "1", "--seed", "2", "--out", str(tmp_path), "--resume"],
-                       capture_output=True, text=True, timeout=300)
+    r = cli("stress", "--episodes", "2", "--batch-size", "1", "--workers", "1", "--seed", "2", "--out", tmp_path,
+            "--resume")
     assert r.returncode == 2
     lines = [l for l in r.stderr.splitlines() if l.strip()]
     assert len(lines) == 1 and "--resume" in lines[0] and "seed" in lines[0], r.stderr
