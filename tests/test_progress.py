@@ -110,6 +110,23 @@ def test_a_terminal_bar_that_fails_at_once_shows_nothing():
     assert out.getvalue() == ""
 
 
+def test_lines_printed_beside_a_terminal_bar_go_above_it_whole(monkeypatch):
+    import sys
+
+    monkeypatch.setattr(pmod, "TERMINAL_DELAY_S", 0.0)
+    screen, stdout = _Tty(), _Tty()
+    monkeypatch.setattr(sys, "stdout", stdout)
+    with progress(2, "fig6", unit="speed", file=screen) as bar:
+        assert sys.stdout is not stdout  # print goes through tqdm's external write mode while the bar is up
+        bar.update(1)
+        print("[2/3] approaching the pipe", end="")
+        print(" ...")
+        bar.update(1)
+    assert sys.stdout is stdout
+    assert stdout.getvalue() == "[2/3] approaching the pipe ...\n"  # one whole line, not glued to the bar
+    assert "2/2" in screen.getvalue()
+
+
 # --- the commands -------------------------------------------------------------------------------------
 COUNT = re.compile(r" (\d+)/(\d+) \[\d\d:\d\d<\d\d:\d\d, +[\d.]+(?:\S+/s|s/\S+)")
 

@@ -93,6 +93,9 @@ class Progress:
             self.mode = "terminal"
             self._tqdm = tqdm(total=self.total, initial=self.n, desc=desc, unit=unit, file=self._file,
                               mininterval=0.5, smoothing=0.05, dynamic_ncols=True, delay=TERMINAL_DELAY_S)
+            self._stdout = None
+            if _isatty(sys.stdout) and not isinstance(sys.stdout, _AboveTheBar):
+                self._stdout, sys.stdout = sys.stdout, _AboveTheBar(sys.stdout, self._file)
         else:
             self.mode = "log"
 
@@ -123,6 +126,10 @@ class Progress:
         self._closed = True
         if self._tqdm is not None:
             self._tqdm.close()
+            if self._stdout is not None:
+                if isinstance(sys.stdout, _AboveTheBar):
+                    sys.stdout.release()
+                sys.stdout, self._stdout = self._stdout, None
         elif self.mode == "log" and not failed:
             self._line()
 
@@ -145,6 +152,43 @@ class Progress:
 
     def __exit__(self, kind, value, tb) -> None:
         self.close(failed=kind is not None)
+
+
+class _AboveTheBar:
+    """``sys.stdout`` while a terminal bar is shown on ``bar_file`` (the same terminal): each line the command
+    prints is written in tqdm's ``external_write_mode``, which lifts the bar, lets the line through and redraws
+    the bar under it, instead of appending the line to the bar's."""
+
+    def __init__(self, file, bar_file):
+        self.file, self.bar_file, self._partial = file, bar_file, ""
+
+    def write(self, text: str) -> int:
+        """Whole lines go out at once (``print`` writes the text and its newline separately)."""
+        self._partial += text
+        if "\n" in self._partial:
+            from tqdm import tqdm
+
+            lines, _, self._partial = self._partial.rpartition("\n")
+            with tqdm.external_write_mode(file=self.bar_file):
+                self.file.write(lines + "\n")
+                self.file.flush()
+        return len(text)
+
+    def release(self):
+        """The wrapped stdout back, with any unfinished line written to it."""
+        if self._partial:
+            self.file.write(self._partial)
+            self._partial = ""
+        return self.file
+
+    def flush(self) -> None:
+        self.file.flush()
+
+    def isatty(self) -> bool:
+        return True
+
+    def __getattr__(self, name):
+        return getattr(self.file, name)
 
 
 def _isatty(f) -> bool:
