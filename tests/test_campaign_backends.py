@@ -46,6 +46,7 @@ def test_local_in_process_equals_pool_of_two_byte_for_byte(local_runs):
     assert "elapsed_s" not in report and "workers" not in report  # how it ran is in run.json only
 
 
+@pytest.mark.slow  # a Ray instance (~15 s of CPU); the fast lane keeps the pool of two and the no-Ray error
 def test_ray_backend_equals_local_byte_for_byte(local_runs, ray_instance):
     root, kw = local_runs
     rep = run_stress(4, root / "ray", workers=2, backend="ray", **kw)

@@ -141,6 +141,7 @@ def test_held_world_vy_comes_to_rest_at_the_pipe(strategy):
     assert abs(sim.q[3]) < 1.0
 
 
+@pytest.mark.slow  # the fast lane keeps the held world vy (test_held_world_vy_comes_to_rest_at_the_pipe)
 def test_held_diagonal_and_tool_frame_commands_rest():
     from whap_console.tools.compare import run_hold_case
 
