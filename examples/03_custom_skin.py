@@ -3,8 +3,8 @@
 Run:  python examples/03_custom_skin.py
 
 A skin is a TOML file of ``[[sensor]]`` tables (name, link, position and outward normal in the link frame).
-Here we take the paper's 49 sensors, remove the row of five on the forearm's inner face that the Fig. 6 pipe
-runs over (``L3_in_r1c*``), save the result as TOML, load it back (validated, like any skin file) and drive
+Here we take the default 49 sensors, remove the row on the forearm's inner face that the Fig. 6 pipe runs
+over (``scenes.fig6_sensors``: L3_in_s0, s2, s4, s7), save the result as TOML, load it back (validated, like any skin file) and drive
 the same approach with both skins. The remaining row sees the pipe off its axis and reads it as much farther
 away than it is: the arm runs into it. The filter only knows what its sensors see.
 """
@@ -15,12 +15,13 @@ from pathlib import Path
 import numpy as np
 
 from whap_console.core.sensor_skin import SensorSkin, load_skin
-from whap_console.sim.scenes import waist_rotation_twist
+from whap_console.sim.scenes import fig6_sensors, waist_rotation_twist
 from whap_console.sim.simulation import SimConfig, Simulation
 from whap_console.tools.reproduce_fig6 import fig6_scene
 
 paper = load_skin()  # assets/urdf/puma560_skin.toml: 27 sensors on link2, 22 on link3
-keep = [i for i, n in enumerate(paper.names) if not n.startswith("L3_in_r1")]
+row = fig6_sensors(paper)  # the sensors under the Fig. 6 pipe's path
+keep = [i for i, n in enumerate(paper.names) if n not in row]
 sparse = SensorSkin([paper.names[i] for i in keep], [paper.link_names[i] for i in keep],
                     paper.position_in_link[keep], paper.normal_in_link[keep])
 

@@ -29,10 +29,18 @@ Body dimensions (approximate, from the published PUMA 560 outline):
   d3 = 0.15005 m;
 * wrist housing, wrist cross and flange.
 
-Sensor skin — 49 WHAP sensors (paper §3): 27 on the upper arm's large planar outer face (9 × 3 grid at 78 ×
-80 mm pitch, reaching to 50 mm from the rounded ends), 22 on the forearm (10 on the inner face down to the elbow
-end, 6 on the exposed part of the outer face, 3 on each of the front and back faces). Each sensor is a 20 mm disc
-in a ring of 30 mm inner diameter and 4 mm width.
+Sensor skin — 49 WHAP sensors (paper §3), two layouts on the same faces (the upper arm's large planar outer face;
+the forearm's inner face down to the elbow end, the exposed part of its outer face, its front and back faces):
+
+* ``puma560_skin.toml``, **the default**: the optimised layout
+  (:func:`whap_console.core.skin_design.generate_optimised_puma_skin`, seed 0): the paper's counts, 27 on link 2
+  and 22 on link 3, 50–120 mm apart, placed to minimise each face's covering radius (≤ 75 mm on every face).
+* ``puma560_skin_grid.toml``, **the first layout, kept for comparison** (:func:`build_skin`): a 9 × 3 grid at
+  78 × 80 mm pitch on the upper arm, reaching to 50 mm from the rounded ends; on the forearm 10 on the inner
+  face, 6 on the exposed part of the outer face, 3 on each of the front and back faces (which leaves points of
+  those two faces 186 mm from the nearest sensor). It also marks the faces the optimised layout is designed on.
+
+Each sensor is a 20 mm disc in a ring of 30 mm inner diameter and 4 mm width.
 
 A dense what-if skin (``puma560_skin_dense.toml``, :func:`build_dense_skin`) covers the same faces on a 40 mm
 grid — not the paper's, for the stress campaign and the coverage map.
@@ -262,7 +270,8 @@ def build_urdf(rail: bool) -> str:
 
 # --- sensor skin -----------------------------------------------------------------------------
 def build_skin() -> list[dict]:
-    """49 sensors: ``name``, ``link``, ``position`` and outward ``normal`` in the link frame."""
+    """The first layout (``puma560_skin_grid.toml``), 49 sensors: ``name``, ``link``, ``position`` and outward
+    ``normal`` in the link frame."""
     sensors = []
     # link 2: outer face z = UPPER_ARM_Z_OUT, 9 columns × 3 rows
     # columns span the whole face, 50 mm from each rounded end (faces' ends are where a swinging link leads)
@@ -295,6 +304,9 @@ def build_skin() -> list[dict]:
                                 position=(FOREARM_X + sx * half_w, y, FOREARM_Z), normal=tuple(n)))
     return sensors
 
+
+GRID_TITLE = ("The first WHAP sensor skin of the PUMA 560 (Feddema & Novak §3), a hand-placed grid, kept for "
+              "comparison; the default is puma560_skin.toml.")
 
 DENSE_PITCH = 0.040  # [m] centre-to-centre pitch of the dense skin (rings 38 mm across do not overlap)
 EDGE_MARGIN = 0.020  # [m] a sensor's centre stays this far inside its face (the ring is 19 mm in radius)
@@ -378,17 +390,18 @@ def main() -> None:
     (URDF_DIR / "puma560_rail.urdf").write_text(build_urdf(rail=True))
     sensors = build_skin()
     assert len(sensors) == 49, len(sensors)
-    (URDF_DIR / "puma560_skin.toml").write_text(skin_toml(sensors))
+    (URDF_DIR / "puma560_skin_grid.toml").write_text(skin_toml(sensors, GRID_TITLE))
     dense = build_dense_skin()
     (URDF_DIR / "puma560_skin_dense.toml").write_text(skin_toml(
         dense, f"A dense what-if skin for the PUMA 560 ({len(dense)} sensors on a 40 mm grid; not the paper's 49)."))
-    print(f"wrote {URDF_DIR} ({len(sensors)} sensors; dense what-if skin {len(dense)} sensors)")
-    # the optimised layout (not the default skin): the same faces and counts, the smallest covering radius found
+    print(f"wrote {URDF_DIR} (first layout {len(sensors)} sensors; dense what-if skin {len(dense)} sensors)")
+    # the default skin: the optimised layout on the first layout's faces (the paper's counts, the smallest
+    # covering radius found)
     sys.path.insert(0, str(ROOT))
     from whap_console.core.skin_design import generate_optimised_puma_skin
-    from whap_console.sim.scenes import FIG6_SENSORS
+    from whap_console.sim.scenes import fig6_sensors
 
-    generate_optimised_puma_skin(URDF_DIR / "puma560_skin_optimised.toml", FIG6_SENSORS)
+    generate_optimised_puma_skin(URDF_DIR / "puma560_skin.toml", URDF_DIR / "puma560_skin_grid.toml", fig6_sensors)
 
 
 if __name__ == "__main__":

@@ -22,12 +22,12 @@ sys.path.insert(0, str(ROOT))
 
 from whap_console.core.clearance import ClearanceModel  # noqa: E402
 from whap_console.core.obstacles import Obstacle  # noqa: E402
-from whap_console.core.paths import SCENARIO_DIR  # noqa: E402
+from whap_console.core.paths import PUMA560_SKIN_GRID, SCENARIO_DIR  # noqa: E402
 from whap_console.core.robot_model import RobotModel  # noqa: E402
 from whap_console.core.sensor_skin import load_skin  # noqa: E402
 from whap_console.core.strategies.registry import DEFAULT_STRATEGY  # noqa: E402
 from whap_console.io.scenario import Scenario, load_scenario, same_scene, scenario_to_toml  # noqa: E402
-from whap_console.sim.scenes import FIG6_SENSORS, default_obstacles  # noqa: E402
+from whap_console.sim.scenes import default_obstacles, fig6_sensors  # noqa: E402
 from whap_console.sim.simulation import SimConfig  # noqa: E402
 
 S45 = math.sqrt(0.5)
@@ -39,7 +39,7 @@ def fig6_pipe() -> tuple[Scenario, str]:
     sc = Scenario(
         name="fig6_pipe",
         description=("The paper's Fig. 6 set-up: the 60 mm steel pipe standing about 200 mm from the forearm's "
-                     "inner face, on the path of the sensor row " + ", ".join(FIG6_SENSORS) + " when the waist "
+                     "inner face, on the path of the sensor row " + ", ".join(fig6_sensors(load_skin())) + " when the waist "
                      "(joint 1) turns; PUMA at home, 3 mV rms noise. Turn the waist toward the pipe (a constant "
                      "tool-frame twist, as `whap-console reproduce fig6` does): the WHAP filter slows the arm "
                      "from d_max = 100 mm and stops it at d_min = 30 mm."),
@@ -62,7 +62,8 @@ def _pipe_across(kin, skin, sensors, gap, name, radius=0.030, length=0.40):
 
 
 def both_sides_forearm() -> tuple[Scenario, str]:
-    robot, skin = RobotModel.puma560(), load_skin()
+    # laid out on the first layout's sensor rows (a fixed place on the forearm whatever the skin)
+    robot, skin = RobotModel.puma560(), load_skin(PUMA560_SKIN_GRID)
     kin = robot.kinematics(robot.home)
     inner = _pipe_across(kin, skin, ["L3_in_r0c3", "L3_in_r1c3"], 0.12, "pipe_inner")
     outer = _pipe_across(kin, skin, ["L3_out_r0c2", "L3_out_r1c2"], 0.12, "pipe_outer")
@@ -74,7 +75,8 @@ def both_sides_forearm() -> tuple[Scenario, str]:
                      "the corridor stays free."),
         config=SimConfig(noise_rms=0.003, seed=0, strategy=DEFAULT_STRATEGY),
         obstacles=[inner, outer], start_pose=robot.home, start_pose_name="home")
-    return sc, "Pipe poses computed from the skin's sensor poses at home by scripts/generate_scenarios.py."
+    return sc, ("Pipe poses computed from the sensor poses at home of the first layout (puma560_skin_grid.toml, its\n"
+                "rows L3_in_*c3 and L3_out_*c2) by scripts/generate_scenarios.py.")
 
 
 def hazardous_waste_cell() -> tuple[Scenario, str]:

@@ -18,6 +18,7 @@ from whap_console.core.obstacles import Obstacle
 from whap_console.core.rotations import wxyz_from_rotation
 from whap_console.core.strategies.registry import DEFAULT_STRATEGY, strategy_names
 from whap_console.sim.loop import Call, UpdateObstacle
+from whap_console.sim.scenes import fig6_sensors
 
 
 def _messages(w: ViserWire, type_: str, name: str | None = None) -> list[dict]:
@@ -157,15 +158,17 @@ def test_click_selects_an_obstacle_and_reads_a_sensor(console):
     wait_for(lambda: c.scene.gizmo is not None and c.scene.gizmo[1] == "pipe", 5, "the gizmo on the pipe")
     # click a sensor disk (a batched mesh: the instance index names the sensor)
     skin = c.sim.skin
-    i = skin.names.index("L3_in_r1c2")
+    row = fig6_sensors(skin)  # the forearm's inner-face row the pipe stands in front of
+    name = row[len(row) // 2]
+    i = skin.names.index(name)
     link = skin.link_names[i]
     handle, idx = c.scene.sensor_batches[link]
     k = int(np.flatnonzero(idx == i)[0])
     wait_for(lambda: c.loop.latest() is not None, 5, "a snapshot")
     _click_node(w, f"/robot/{link}/sensors", k)
     pick = c.panels[0].pick_md._impl.uuid
-    wait_for(lambda: any("L3_in_r1c2" in t for t in _markdown(w, pick)), 5, "the sensor read-out")
-    text = [t for t in _markdown(w, pick) if "L3_in_r1c2" in t][-1]
+    wait_for(lambda: any(name in t for t in _markdown(w, pick)), 5, "the sensor read-out")
+    text = [t for t in _markdown(w, pick) if name in t][-1]
     snap = c.loop.latest()
     assert "V" in text and "estimate" in text
     assert f"{snap.readings[i]:.2f}"[:4] in text or "reading" in text
@@ -184,7 +187,8 @@ def test_sensor_readout_names_the_estimate_inside_d_max():
     sim.set_obstacles([pipe])
     c = Console(port=0, sim=sim)  # not started: the read-out only needs a snapshot
     c.loop.step_once()
-    i = sim.skin.names.index("L3_in_r1c2")
+    i = int(np.argmin(c.loop.latest().distance_estimate))  # the sensor nearest the pipe
+    assert sim.skin.names[i] in fig6_sensors(sim.skin)
     text = c.sensor_readout(i)
     est = float(c.loop.latest().distance_estimate[i])
     assert est < c.calibration.d_max
@@ -459,7 +463,7 @@ def test_ghost_is_the_commanded_motion_ahead_and_rays_are_the_estimates(console)
     assert all(c.filter_view.frames[n].visible for n in c.filter_view.frames)
     # rays: the Fig. 6 row sees the pipe; each ray is its estimate long, along its normal
     names = {c.sim.skin.names[i] for i in c.filter_view.ray_sensors}
-    assert names & {"L3_in_r1c1", "L3_in_r1c2", "L3_in_r1c3"}, names
+    assert names & set(fig6_sensors(c.sim.skin)), names
     pts = c.filter_view.rays.points
     lengths = np.linalg.norm(pts[:, 1] - pts[:, 0], axis=1)
     assert np.all(lengths <= c.calibration.d_max + 1e-6) and np.all(lengths > 0.0)

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from whap_console.core.obstacles import Obstacle
-from whap_console.sim.scenes import fig6_pipe, waist_rotation_twist
+from whap_console.sim.scenes import fig6_pipe, fig6_sensors, waist_rotation_twist
 from whap_console.sim.simulation import Contact, SimConfig, Simulation
 
 
@@ -145,9 +145,10 @@ def test_status_separates_true_clearance_and_sensor_estimate():
     assert not any(n in line for n in names)
     # one sensor at 45 mm: named, with its estimate
     est = np.full(len(names), far)
-    est[names.index("L3_in_r1c0")] = 0.045
+    one = names[len(names) // 2]  # any sensor
+    est[names.index(one)] = 0.045
     (line,) = clearance_status_lines(type(snap)(**{**snap.__dict__, "distance_estimate": est}), names, 0.03, 0.10)
-    assert "45 mm at **L3_in_r1c0**" in line and f"{snap.clearance * 1000:.1f} mm" in line
+    assert f"45 mm at **{one}**" in line and f"{snap.clearance * 1000:.1f} mm" in line
     # a contact: CONTACT with link and obstacle first
     c = Contact("link3", "pipe", -0.001, 1.23, 123)
     lines = clearance_status_lines(type(snap)(**{**snap.__dict__, "contact": c}), names, 0.03, 0.10)
@@ -191,7 +192,8 @@ def test_console_colours_the_contact_and_the_button_acknowledges():
 def test_obstacle_names_in_contact_come_from_the_scene():
     sim = Simulation(SimConfig(strategy="none", twist_frame="tool"))
     pos, _ = sim.skin.world_poses(sim.kinematics())
-    ball = Obstacle.sphere("ball", pos[sim.skin.names.index("L3_in_r1c2")], 0.02)  # on the forearm's inner face
+    ball = Obstacle.sphere("ball", pos[sim.skin.names.index(fig6_sensors(sim.skin)[1])], 0.02)  # on the forearm's
+    # inner face, on a sensor of the Fig. 6 row
     sim.set_obstacles([fig6_pipe(sim.robot, sim.skin, 0.3, 0.3), ball])
     snap = sim.step(np.zeros(6))
     assert snap.contact is not None and snap.contact.obstacle == "ball" and snap.contact.link == "link3"

@@ -9,6 +9,7 @@ import pytest
 
 from whap_console.cli import main
 from whap_console.core import skin_faces
+from whap_console.core.paths import PUMA560_SKIN_GRID
 from whap_console.core.sensor_skin import SensorSkin, load_skin
 from whap_console.sim.simulation import SimConfig, Simulation
 from whap_console.tools import coverage as cov
@@ -18,7 +19,8 @@ COARSE = 0.020  # [m] test grid: fast, still several points per sensor cell
 
 @pytest.fixture(scope="module")
 def sim():
-    return Simulation(SimConfig(), obstacles=[])
+    """The first layout (``puma560_skin_grid.toml``): a regular grid, so its faces and pitches are known numbers."""
+    return Simulation(SimConfig(skin=str(PUMA560_SKIN_GRID)), obstacles=[])
 
 
 @pytest.fixture(scope="module")
@@ -32,7 +34,7 @@ def _faces_at_home(sim):
 
 
 def test_default_skin_faces(sim):
-    """The paper's skin: one face on link 2 (3 × 9) and four on link 3 (inner 2 × 5, outer 2 × 3, two lines of
+    """The first layout: one face on link 2 (3 × 9) and four on link 3 (inner 2 × 5, outer 2 × 3, two lines of
     three); every sensor on exactly one face."""
     _, _, faces = _faces_at_home(sim)
     assert {n: f.sensors.size for n, f in faces.items()} == {"L2": 27, "L3_in": 10, "L3_out": 6, "L3_front": 3,
@@ -104,9 +106,9 @@ def _denser_skin(skin: SensorSkin) -> SensorSkin:
 def test_denser_skin_covers_at_least_as_much(default_map):
     """(c) Extra sensors midway between neighbours on link 2's face: the covered fraction for a 100 mm ball
     on that face is at least the default skin's, and the farthest point from a sensor comes closer."""
-    dense = _denser_skin(load_skin())
+    dense = _denser_skin(load_skin(PUMA560_SKIN_GRID))
     assert dense.count > 27 + 22
-    dsim = Simulation(SimConfig(), obstacles=[], skin=dense)
+    dsim = Simulation(SimConfig(skin=str(PUMA560_SKIN_GRID)), obstacles=[], skin=dense)
     dmap = cov.coverage_map(dsim, grid=COARSE, kinds=["sphere50"])
     base = next(f for f in default_map["faces"] if f["name"] == "L2")["kinds"]["sphere50"]
     new = next(f for f in dmap["faces"] if f["name"] == "L2")

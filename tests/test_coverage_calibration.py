@@ -8,7 +8,7 @@ import pytest
 from whap_console.core.errors import ConfigError
 from whap_console.core.ideal_sensor import IdealRangeSensor
 from whap_console.core.obstacles import Obstacle
-from whap_console.core.paths import URDF_DIR
+from whap_console.core.paths import PUMA560_SKIN_GRID, URDF_DIR
 from whap_console.core.sensor_physics import SensorPhysics, SensorPhysicsParams, calibrate
 from whap_console.core.skin_faces import cell_radii, coverage_stop_offsets
 from whap_console.io.scenario import load_scenario, scenario_to_toml
@@ -20,7 +20,8 @@ DENSE = URDF_DIR / "puma560_skin_dense.toml"
 
 @pytest.fixture(scope="module")
 def default_sim():
-    return Simulation(SimConfig(), obstacles=[])
+    """The first layout (``puma560_skin_grid.toml``): a regular grid, so its cells are known numbers."""
+    return Simulation(SimConfig(skin=str(PUMA560_SKIN_GRID)), obstacles=[])
 
 
 @pytest.mark.slow  # dense face sampling; the fast lane keeps the clearance and scenario tests
@@ -62,7 +63,7 @@ def test_offset_breakpoints_stop_the_on_axis_pipe_at_d_min_plus_offset(physics):
 def _approach_between(calibration: str) -> float:
     """Drive the upper-arm point midway between four sensors (56 mm from each) straight at a 10 mm ball at
     0.3 m/s (ideal range sensors, no noise); return the smallest true clearance [m] over 4 s."""
-    sim = Simulation(SimConfig(calibration=calibration, noise_rms=0.0), obstacles=[],
+    sim = Simulation(SimConfig(skin=str(PUMA560_SKIN_GRID), calibration=calibration, noise_rms=0.0), obstacles=[],
                      physics=IdealRangeSensor(SensorPhysicsParams(noise_rms=0.0)))
     robot, skin = sim.robot, sim.skin
     kin = robot.kinematics(robot.home)

@@ -10,6 +10,9 @@ from pathlib import Path
 
 import pytest
 
+from whap_console.core.sensor_skin import load_skin
+from whap_console.sim.scenes import fig6_sensors
+
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 NUMBER = r"(-?\d+(?:\.\d+)?)"
 
@@ -55,10 +58,12 @@ def test_02_reproduce_fig6():
 @pytest.mark.slow  # two approaches in a fresh interpreter
 def test_03_custom_skin():
     out = run_example("03_custom_skin.py")
-    assert 'one entry: name = "L2_r0c0"; link = "link2"' in out
+    assert 'one entry: name = "L2_s0"; link = "link2"' in out
     paper = re.search(rf"paper skin : 49 sensors \(22 on the forearm\), stops {NUMBER} mm", out)
     assert paper and 29.0 < float(paper.group(1)) < 31.0, out
-    assert re.search(r"sparse skin: 44 sensors \(17 on the forearm\), CONTACT", out), out
+    sparse = re.search(r"sparse skin: (\d+) sensors \((\d+) on the forearm\), CONTACT", out)
+    row = len(fig6_sensors(load_skin()))  # the example removes the Fig. 6 row
+    assert sparse and (int(sparse.group(1)), int(sparse.group(2))) == (49 - row, 22 - row), out
 
 
 def test_04_custom_strategy():

@@ -11,10 +11,19 @@ from whap_console.core.errors import ConfigError
 from whap_console.core.faults import FaultInjector, FaultMonitor, install_faults
 from whap_console.core.sensor_physics import Calibration
 from whap_console.core.strategies.registry import strategy_names
+from whap_console.sim.scenes import fig6_sensors
 from whap_console.sim.simulation import SimConfig, Simulation
 
-SENSOR = "L3_in_r1c1"  # forearm inner face, faces the default pipe
-FREE_SENSOR = "L2_r1c4"  # upper arm outer face, nothing in front of it in the default scene
+def _facing(sim) -> int:
+    """A sensor of the forearm's inner face that faces the default pipe (the Fig. 6 row's second)."""
+    return sim.skin.names.index(fig6_sensors(sim.skin)[1])
+
+
+def _free(sim) -> int:
+    """The upper arm's middle sensor (outer face): nothing in front of it in the default scene."""
+    idx = [i for i, link in enumerate(sim.skin.link_names) if link == "link2"]
+    p = sim.skin.position_in_link[idx]
+    return idx[int(np.argmin(np.linalg.norm(p - p.mean(axis=0), axis=1)))]
 
 
 def _moving_twist(k: int) -> np.ndarray:
@@ -51,7 +60,7 @@ def _first_detection(sim, index, steps, twist=_moving_twist):
 ])
 def test_each_fault_kind_detected_in_time(sim, kind, value, expected, within):
     injector, monitor = install_faults(sim)
-    i = sim.skin.names.index(FREE_SENSOR)
+    i = _free(sim)
     for k in range(20):
         sim.step(_moving_twist(k))
     injector.inject(i, kind, value)
@@ -74,7 +83,7 @@ def test_injection_is_logged_as_event(sim):
 
 def test_stuck_needs_arm_motion_and_holds_the_injection_time_value(sim):
     injector, monitor = install_faults(sim)
-    i = sim.skin.names.index(FREE_SENSOR)
+    i = _free(sim)
     last = sim.step(np.zeros(6)).readings[i]
     injector.inject(i, "stuck")
     kind, _ = _first_detection(sim, i, 150, twist=lambda k: np.zeros(6))  # 1.5 s at rest: not "moving"
@@ -88,7 +97,7 @@ def test_stuck_needs_arm_motion_and_holds_the_injection_time_value(sim):
 def test_offset_within_range_is_not_detectable(sim):
     """Documented limit: a small offset keeps the reading physically plausible."""
     injector, monitor = install_faults(sim)
-    i = sim.skin.names.index(FREE_SENSOR)
+    i = _free(sim)
     injector.inject(i, "offset", -0.2)
     assert _first_detection(sim, i, 100)[0] is None
 
@@ -116,7 +125,7 @@ STOPPING = [n for n in strategy_names() if n != "none" and not n.startswith("uni
 def test_failsafe_stops_motion_toward_the_faulted_side_only(strategy):
     sim = Simulation(SimConfig(seed=2, strategy=strategy), obstacles=[])  # nothing near: only the fault acts
     injector, monitor = install_faults(sim)
-    i = sim.skin.names.index(SENSOR)
+    i = _facing(sim)
     toward = _toward_twist(sim, i)
     # healthy: the sensor moves toward its side at the commanded speed
     q0 = sim.q.copy()
@@ -140,7 +149,7 @@ def test_failsafe_stops_motion_toward_the_faulted_side_only(strategy):
 def test_bypass_restores_motion_with_a_visible_warning():
     sim = Simulation(SimConfig(seed=2), obstacles=[])
     injector, monitor = install_faults(sim)
-    i = sim.skin.names.index(SENSOR)
+    i = _facing(sim)
     injector.inject(i, "dead")
     toward = _toward_twist(sim, i)
     snap = sim.step(toward)
@@ -161,7 +170,7 @@ def test_bypass_restores_motion_with_a_visible_warning():
 
 def test_faults_are_latched_until_acknowledged(sim):
     injector, monitor = install_faults(sim)
-    i = sim.skin.names.index(FREE_SENSOR)
+    i = _free(sim)
     injector.inject(i, "nan")
     sim.step(np.zeros(6))
     injector.clear(i)
@@ -219,7 +228,7 @@ def test_no_false_positive_over_a_long_noisy_run(dt):
         if 1200 <= k < 1500:
             tw = np.zeros(6)  # standstill
         elif 1500 <= k < 1800:
-            tw = _toward_twist(sim, sim.skin.names.index(SENSOR), 0.3)  # into the pipe: the filter stops it
+            tw = _toward_twist(sim, _facing(sim), 0.3)  # into the pipe: the filter stops it
         else:
             tw = _moving_twist(kk)
         if k % 97 == 0:  # the operator drags the pipe around

@@ -10,16 +10,18 @@ from whap_console.core.errors import ConfigError
 from whap_console.core.fusion import NEIGHBOURS, NeighbourFusion
 from whap_console.core.obstacles import Obstacle, ObstacleArrays
 from whap_console.io.scenario import load_scenario
-from whap_console.sim.scenes import FIG6_SENSORS, pipe_facing_sensors
+from whap_console.core.paths import PUMA560_SKIN_GRID
+from whap_console.sim.scenes import fig6_sensors, pipe_facing_sensors
 from whap_console.sim.simulation import SimConfig, Simulation
 from whap_console.tools.reproduce_fig6 import run_speed, summarise
 
+# the geometric cases are laid out on the first layout (puma560_skin_grid.toml): a regular grid of rows and columns
 BETWEEN = ["L3_in_r0c1", "L3_in_r1c1", "L3_in_r0c2", "L3_in_r1c2"]  # a pipe across the forearm between columns
 
 
 @pytest.fixture(scope="module")
 def sim():
-    s = Simulation(SimConfig(), obstacles=[])
+    s = Simulation(SimConfig(skin=str(PUMA560_SKIN_GRID)), obstacles=[])
     return s
 
 
@@ -98,7 +100,7 @@ def test_a_pipe_at_the_forearm_edge_is_seen_near(sim, fusion, off, clearance):
 def test_fig6_setup_is_unchanged(sim, fusion, gap):
     """The pipe along a row, on the sensors' axes (Fig. 6): the witnesses of the other row veto the
     'pipe across' reading, so the fused estimate is the single one (within 1 mm)."""
-    pipe = pipe_facing_sensors(sim.robot.kinematics(sim.robot.home), sim.skin, FIG6_SENSORS, gap)
+    pipe = pipe_facing_sensors(sim.robot.kinematics(sim.robot.home), sim.skin, fig6_sensors(sim.skin), gap)
     single, fused = _estimates(sim, fusion, [pipe])
     assert abs(fused.min() - single.min()) <= 0.001
 
@@ -163,7 +165,7 @@ def test_fusion_reaches_the_filter(sim):
     (where Eq. 13–14 stop the motion) with fusion, beyond 70 mm without."""
     nearest = {}
     for est in ("single", "fusion"):
-        s = Simulation(SimConfig(estimate=est, noise_rms=0.0), obstacles=[])
+        s = Simulation(SimConfig(skin=str(PUMA560_SKIN_GRID), estimate=est, noise_rms=0.0), obstacles=[])
         s.set_obstacles([pipe_facing_sensors(s.robot.kinematics(s.robot.home), s.skin, BETWEEN, 0.030, along="x")])
         out = s.step(np.zeros(6))
         nearest[est] = float(out.distance_estimate.min())

@@ -27,9 +27,9 @@ def _placed_at_home(robot, skin):
     return kin, skin, cm
 
 
-@pytest.fixture(scope="module", params=["puma560_skin.toml", "puma560_skin_dense.toml"])
+@pytest.fixture(scope="module", params=["puma560_skin.toml", "puma560_skin_grid.toml", "puma560_skin_dense.toml"])
 def any_skin(request):
-    """The paper's 49-sensor skin and the dense what-if skin: both must sit on the arm's faces."""
+    """The default 49-sensor skin, the first layout and the dense what-if skin: all must sit on the arm's faces."""
     robot = RobotModel.puma560()
     skin = load_skin(URDF_DIR / request.param)
     skin.check_links(robot)

@@ -13,11 +13,12 @@ from whap_console.cli import main
 from whap_console.core import skin_design as sd
 from whap_console.core.clearance import ClearanceModel
 from whap_console.core.errors import ConfigError
-from whap_console.core.paths import PUMA560_SKIN
+from whap_console.core.paths import PUMA560_SKIN, PUMA560_SKIN_GRID
 from whap_console.core.robot_model import RobotModel
 from whap_console.core.sensor_skin import SensorSkin, load_skin
 
-OPTIMISED = PUMA560_SKIN.with_name("puma560_skin_optimised.toml")
+OPTIMISED = PUMA560_SKIN  # the default skin is the optimised layout
+GRID = PUMA560_SKIN_GRID  # the first layout, kept for comparison
 
 
 @pytest.fixture(scope="module")
@@ -36,9 +37,9 @@ def faces(robot, cm):
 
 
 def test_optimised_skin_covers_every_face_within_75_mm(faces):
-    """Every sensed face: no point farther than 75 mm from its nearest sensor; the paper's layout leaves the
+    """Every sensed face: no point farther than 75 mm from its nearest sensor; the first layout leaves the
     forearm's front and back faces at ~185 mm (so the measure can fail)."""
-    opt, paper = load_skin(OPTIMISED), load_skin()
+    opt, paper = load_skin(OPTIMISED), load_skin(GRID)
     r_opt = sd.face_covering_radii(opt, faces)
     r_paper = sd.face_covering_radii(paper, faces)
     print({k: round(v * 1000, 1) for k, v in r_opt.items()}, {k: round(v * 1000, 1) for k, v in r_paper.items()})
@@ -58,12 +59,22 @@ def test_optimised_skin_keeps_the_papers_counts_and_spacing(robot, cm):
     assert nn.min() >= 0.050 and nn.max() <= 0.120, (nn.min(), nn.max())
 
 
-def test_default_skin_is_still_the_papers():
-    """The optimised skin is an extra file: the default stays the paper's layout."""
-    from whap_console.sim.simulation import SimConfig
+def test_default_skin_is_the_optimised_layout_and_the_grid_stays_selectable(tmp_path):
+    """Everything loads the optimised layout by default; the first layout is one file, scenario key or config
+    field away."""
+    from whap_console.io.scenario import BUILTIN_SKIN, load_scenario
+    from whap_console.sim.simulation import SimConfig, Simulation
 
-    assert SimConfig().skin == str(PUMA560_SKIN)
-    assert "L3_in_r1c0" in load_skin().names
+    assert SimConfig().skin == str(PUMA560_SKIN) and load_skin().source == str(PUMA560_SKIN)
+    default, grid = load_skin(), load_skin(GRID)
+    assert default.count == grid.count == 49
+    assert not set(default.names) & set(grid.names)  # two layouts, no name reused with another meaning
+    assert Simulation.default().skin.names == default.names
+    assert BUILTIN_SKIN["builtin:puma560_skin_grid"] == GRID
+    f = tmp_path / "grid.toml"
+    f.write_text('[robot]\nskin = "builtin:puma560_skin_grid"\n')
+    assert load_scenario(f).config.skin == str(GRID)
+    assert Simulation(SimConfig(skin=str(GRID)), obstacles=[]).skin.names == grid.names
 
 
 def _rectangle_face(width=0.200, height=0.100, grid=0.005, ring=0.019) -> sd.DesignFace:
@@ -100,61 +111,77 @@ def _skin_with(skin: SensorSkin, i: int, position=None, normal=None) -> SensorSk
     return out
 
 
-@pytest.mark.parametrize("case, match", [
-    ("overlap", "L3_in_r0c1'.position: its ring overlaps sensor 'L3_in_r1c1'"),
-    ("off_surface", "L3_in_r1c1'.position: is 10.0 mm off link 'link3'"),
-    ("inside", "L3_in_r1c1'.position: is [0-9.]+ mm inside"),
-    ("not_unit", "L3_in_r1c1'.normal: has length 1.2"),
-    ("inward", "L3_in_r1c1'.normal: does not point out"),
-])
-def test_check_layout_names_the_sensor(robot, cm, case, match):
+def _pair(skin):
+    """``(a, b)``: a sensor of the Fig. 6 row and its nearest neighbour on its face (found by role, not name)."""
+    from whap_console.sim.scenes import fig6_sensors
+
+    a = skin.names.index(fig6_sensors(skin)[1])
+    same = [j for j in range(skin.count) if j != a and skin.link_names[j] == skin.link_names[a]
+            and skin.normal_in_link[j] @ skin.normal_in_link[a] > 0.99]
+    b = min(same, key=lambda j: np.linalg.norm(skin.position_in_link[j] - skin.position_in_link[a]))
+    return a, b
+
+
+def _onto_ring(skin, a, b):
+    """``b``'s centre moved 30 mm from ``a``'s, in the face plane: inside its 38 mm ring."""
+    pa, pb, n = skin.position_in_link[a], skin.position_in_link[b], skin.normal_in_link[a]
+    d = (pb - pa) - ((pb - pa) @ n) * n
+    return pa + 0.030 * d / np.linalg.norm(d)
+
+
+@pytest.mark.parametrize("case", ["overlap", "off_surface", "inside", "not_unit", "inward"])
+def test_check_layout_names_the_sensor(robot, cm, case):
     skin = load_skin()
-    i = skin.names.index("L3_in_r1c1")
+    i, b = _pair(skin)
     p, n = skin.position_in_link[i], skin.normal_in_link[i]
-    bad = {
-        "overlap": _skin_with(skin, skin.names.index("L3_in_r0c1"), position=p + np.array([-0.030, 0.0, 0.0])),
-        "off_surface": _skin_with(skin, i, position=p + 0.010 * n),
-        "inside": _skin_with(skin, i, position=p - 0.008 * n),
-        "not_unit": _skin_with(skin, i, normal=1.2 * n),
-        "inward": _skin_with(skin, i, normal=-n),
+    a_, b_ = skin.names[i], skin.names[b]
+    bad, match = {
+        "overlap": (_skin_with(skin, b, position=_onto_ring(skin, i, b)),
+                    f"'{a_}'.position: its ring overlaps sensor '{b_}'" if i < b
+                    else f"'{b_}'.position: its ring overlaps sensor '{a_}'"),
+        "off_surface": (_skin_with(skin, i, position=p + 0.010 * n), f"'{a_}'.position: is 10.0 mm off link 'link3'"),
+        "inside": (_skin_with(skin, i, position=p - 0.008 * n), f"'{a_}'.position: is [0-9.]+ mm inside"),
+        "not_unit": (_skin_with(skin, i, normal=1.2 * n), f"'{a_}'.normal: has length 1.2"),
+        "inward": (_skin_with(skin, i, normal=-n), f"'{a_}'.normal: does not point out"),
     }[case]
     with pytest.raises(ConfigError, match=match):
         sd.check_layout(bad, robot, cm)
 
 
 def _write_bad_skin(tmp_path):
-    text = PUMA560_SKIN.read_text()
-    # move L3_in_r0c1 onto L3_in_r1c1's ring: x 0.0523 - 0.064 + 0.030
-    old = 'name = "L3_in_r0c1"\nlink = "link3"\nposition = [-0.011700, 0.040000, 0.105050]'
-    assert old in text
+    """The default skin with one sensor moved onto its neighbour's ring; returns ``(path, first, second)`` — the
+    names the one-line error gives (the earlier sensor in the file first)."""
+    skin = load_skin()
+    a, b = _pair(skin)
+    bad = _skin_with(skin, b, position=_onto_ring(skin, a, b))
     path = tmp_path / "bad_skin.toml"
-    path.write_text(text.replace(old, 'name = "L3_in_r0c1"\nlink = "link3"\nposition = [0.030000, 0.040000, 0.105050]'))
-    return path
+    path.write_text(bad.to_toml())
+    first, second = sorted((a, b))
+    return path, skin.names[first], skin.names[second]
 
 
 def test_validate_rejects_a_bad_skin_in_one_line(tmp_path):
-    bad = _write_bad_skin(tmp_path)
+    bad, first, second = _write_bad_skin(tmp_path)
     proc = subprocess.run([sys.executable, "-m", "whap_console.cli", "validate", str(bad)], capture_output=True,
                           text=True, timeout=120)
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and "Traceback" not in proc.stderr
-    assert "sensor 'L3_in_r0c1'.position: its ring overlaps sensor 'L3_in_r1c1'" in lines[0]
-    ok = subprocess.run([sys.executable, "-m", "whap_console.cli", "validate", str(OPTIMISED)], capture_output=True,
-                        text=True, timeout=120)
-    assert ok.returncode == 0 and "layout rules hold" in ok.stdout
+    assert f"sensor '{first}'.position: its ring overlaps sensor '{second}'" in lines[0]
+    for good in (OPTIMISED, GRID):
+        ok = subprocess.run([sys.executable, "-m", "whap_console.cli", "validate", str(good)], capture_output=True,
+                            text=True, timeout=120)
+        assert ok.returncode == 0 and "layout rules hold" in ok.stdout
 
 
 def test_validate_rejects_a_non_unit_normal(tmp_path, capsys):
-    text = PUMA560_SKIN.read_text()
-    old = ('name = "L2_r1c1"\nlink = "link2"\nposition = [-0.016600, 0.000000, 0.335000]\n'
-           'normal = [0.000000, 0.000000, 1.000000]')
-    assert old in text
+    skin = load_skin()
+    i = skin.link_names.index("link2")
     path = tmp_path / "skin.toml"
-    path.write_text(text.replace(old, old.replace("normal = [0.000000, 0.000000, 1.000000]", "normal = [0, 0, 2]")))
+    path.write_text(_skin_with(skin, i, normal=2.0 * skin.normal_in_link[i]).to_toml())
     assert main(["validate", str(path)]) == 2
     err = capsys.readouterr().err
-    assert "sensor 'L2_r1c1'.normal: has length 2" in err and len(err.strip().splitlines()) == 1
+    assert f"sensor '{skin.names[i]}'.normal: has length 2" in err and len(err.strip().splitlines()) == 1
 
 
 @pytest.mark.parametrize("argv, match", [
@@ -171,10 +198,10 @@ def test_design_skin_bad_arguments_are_one_line(tmp_path, capsys, argv, match):
 
 
 def test_design_skin_rejects_a_bad_template(tmp_path, capsys):
-    bad = _write_bad_skin(tmp_path)
+    bad, first, _ = _write_bad_skin(tmp_path)
     assert main(["design-skin", "--template", str(bad), "--link", "link3=22", "--out", str(tmp_path / "s.toml")]) == 2
     err = capsys.readouterr().err
-    assert "sensor 'L3_in_r0c1'.position: its ring overlaps" in err and len(err.strip().splitlines()) == 1
+    assert f"sensor '{first}'.position: its ring overlaps" in err and len(err.strip().splitlines()) == 1
 
 
 @pytest.mark.slow
@@ -194,10 +221,18 @@ def test_design_skin_command_writes_a_skin_and_its_coverage_report(tmp_path, fac
 
 
 @pytest.mark.slow
-def test_generation_is_deterministic(tmp_path):
-    """The committed optimised skin is what the generator writes (seed 0)."""
-    from whap_console.sim.scenes import FIG6_SENSORS
+def test_generator_writes_the_committed_skins(tmp_path):
+    """The committed skins are what scripts/generate_puma_assets.py writes: the first layout (build_skin) and
+    the default, optimised one (seed 0, on the first layout's faces), byte for byte."""
+    import importlib.util
 
+    from whap_console.sim.scenes import fig6_sensors
+
+    spec = importlib.util.spec_from_file_location("generate_puma_assets", PUMA560_SKIN.parents[2] / "scripts"
+                                                  / "generate_puma_assets.py")
+    gen = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(gen)
+    assert gen.skin_toml(gen.build_skin(), gen.GRID_TITLE) == GRID.read_text()
     path = tmp_path / "opt.toml"
-    sd.generate_optimised_puma_skin(path, FIG6_SENSORS, progress=None)
+    sd.generate_optimised_puma_skin(path, GRID, fig6_sensors, progress=None)
     assert path.read_text() == OPTIMISED.read_text()

@@ -140,6 +140,11 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("reproduce", help="reproduce a figure of the paper headless")
     r.add_argument("figure", choices=["fig3", "fig6"])
     r.add_argument("--out", type=Path, required=True, help="output directory")
+    r.add_argument("--skin", type=Path, default=None,
+                   help="fig6: skin TOML file (default: the packaged skin; the first layout: "
+                        "assets/urdf/puma560_skin_grid.toml)")
+    r.add_argument("--estimate", choices=("single", "fusion"), default="single",
+                   help="fig6: the paper's per-sensor Eq. 9 distance, or the neighbour-fusion estimate")
 
     b = sub.add_parser("bench", help="benchmark the sensor model and the control step")
     b.add_argument("--json", action="store_true")
@@ -250,7 +255,7 @@ def _dispatch(args) -> int:
         else:
             from whap_console.tools.reproduce_fig6 import run_fig6
 
-            run_fig6(args.out)
+            run_fig6(args.out, skin=args.skin, estimate=args.estimate)
         return 0
     if cmd == "bench":
         from whap_console.tools.bench import run_bench

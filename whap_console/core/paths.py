@@ -27,7 +27,12 @@ STATIC_DIR = _pick("_static", "static")
 
 PUMA560_URDF = URDF_DIR / "puma560.urdf"
 PUMA560_RAIL_URDF = URDF_DIR / "puma560_rail.urdf"
+#: the default skin: the optimised layout (the paper's counts, 27 on link 2 and 22 on link 3, 50–120 mm spacing,
+#: the smallest covering radius per face found; ``scripts/generate_puma_assets.py``)
 PUMA560_SKIN = URDF_DIR / "puma560_skin.toml"
+#: the first layout, a hand-placed grid on the same faces (the forearm's front and back faces carry 3 sensors each
+#: and leave points 186 mm from the nearest sensor), kept for comparison
+PUMA560_SKIN_GRID = URDF_DIR / "puma560_skin_grid.toml"
 
 
 def output_directory(path, option: str = "--out") -> Path:

@@ -8,7 +8,7 @@ The skin is a human-editable TOML file beside the URDF (``assets/urdf/puma560_sk
     ring_width = 0.004           # [m]
 
     [[sensor]]
-    name = "L2_r0c0"
+    name = "L2_s0"
     link = "link2"               # a URDF link name
     position = [x, y, z]         # centre in the link frame [m]
     normal = [nx, ny, nz]        # outward unit normal (approach vector a_i of Eq. 16), link frame

@@ -7,7 +7,7 @@ per link so that the **covering radius** of every sensed face — the largest di
 (on the link's collision geometry) to the nearest sensor centre of that face — is as small as it can make it:
 
 1. **Faces** (:func:`surface_faces`): the faces a *template* skin marks (any skin with at least one sensor on
-   each face to sense; the packaged PUMA skin by default), found with
+   each face to sense; the PUMA's first layout, ``puma560_skin_grid.toml``, by default), found with
    :func:`whap_console.core.skin_faces.find_faces` and sampled on the link's real surface with
    :func:`whap_console.core.skin_faces.face_region` (the clearance model at ``robot.home``; points covered by
    another link are not part of a face). A sensor's centre must keep its ring on the face: the *candidate*
@@ -447,11 +447,16 @@ def face_covering_radii(skin: SensorSkin, faces: list[DesignFace]) -> dict[str, 
 
 def reference_faces(robot, clearance_model=None, template: SensorSkin | None = None,
                     grid: float = DEFAULT_GRID) -> list[DesignFace]:
-    """The sensed faces of ``template`` (default: the packaged PUMA skin) on ``robot``'s surface."""
+    """The sensed faces of ``template`` on ``robot``'s surface.
+
+    Default template: the PUMA's first layout (``puma560_skin_grid.toml``), the faces the default skin was
+    designed on — so the default skin's radii here are the ones its header prints, and every skin is measured
+    on the same surface samples."""
     if template is None:
+        from whap_console.core.paths import PUMA560_SKIN_GRID
         from whap_console.core.sensor_skin import load_skin
 
-        template = load_skin()
+        template = load_skin(PUMA560_SKIN_GRID)
     if clearance_model is None:
         from whap_console.core.clearance import ClearanceModel
 
@@ -570,10 +575,13 @@ def designed_skin_toml(result: DesignResult, title: str, notes: list[str] = (),
     return "\n".join(lines)
 
 
-def generate_optimised_puma_skin(path, fig6_row: list[str], progress=print) -> DesignResult:
-    """Write the optimised PUMA 560 skin (the paper's counts, 27 on link 2 and 22 on link 3, on the faces of the
-    packaged skin; seed 0) to ``path``; its header names the sensors under Fig. 6's pipe path (the line through
-    the packaged skin's ``fig6_row``). Called by ``scripts/generate_puma_assets.py``."""
+def generate_optimised_puma_skin(path, template_path, fig6_row=None, progress=print) -> DesignResult:
+    """Write the PUMA 560's default skin — the optimised layout: the paper's counts (27 on link 2, 22 on link 3) on
+    the faces the first layout ``template_path`` marks, seed 0 — to ``path``. Called by
+    ``scripts/generate_puma_assets.py``.
+
+    ``fig6_row``: a callable ``skin -> [sensor names]`` (:func:`whap_console.sim.scenes.fig6_sensors`), whose
+    answer for the new layout the file's header names as the sensors under Fig. 6's pipe path."""
     from pathlib import Path
 
     from whap_console.core.clearance import ClearanceModel
@@ -582,19 +590,19 @@ def generate_optimised_puma_skin(path, fig6_row: list[str], progress=print) -> D
 
     robot = RobotModel.puma560()
     clearance_model = ClearanceModel(robot)
-    template = load_skin()
+    template = load_skin(template_path)
     result = design_skin(robot, template, {"link2": 27, "link3": 22}, clearance_model, progress=progress)
     check_layout(result.skin, robot, clearance_model, spacing_min=SPACING[0])
-    idx = [template.names.index(n) for n in fig6_row]
-    p = template.position_in_link[idx]
-    row = sensors_near_line(result.skin, template.link_names[idx[0]], p.mean(axis=0), p[-1] - p[0],
-                            template.normal_in_link[idx[0]])
-    notes = [f"Fig. 6's pipe path (over {fig6_row[0]} … {fig6_row[-1]} of puma560_skin.toml) runs within 30 mm of "
-             + (", ".join(row) if row else "no sensor") + "."]
-    text = designed_skin_toml(result, "Optimised WHAP sensor skin of the PUMA 560: the paper's counts (27 on link 2, "
-                              "22 on link 3) and 50–120 mm spacing, the smallest covering radius found.", notes,
-                              "puma560")
+    notes = [f"The faces are those of {Path(template_path).name} (the first layout, kept for comparison)."]
+    if fig6_row is not None:
+        row = fig6_row(result.skin)
+        notes.append("Fig. 6's pipe runs along the forearm's inner face over " + (", ".join(row) if row else
+                                                                                  "no sensor") + ".")
+    text = designed_skin_toml(result, "WHAP sensor skin of the PUMA 560 (the default): the paper's counts (27 on "
+                              "link 2, 22 on link 3) and 50–120 mm spacing, the smallest covering radius found.",
+                              notes, "puma560")
     Path(path).write_text(text)
     if progress:
-        progress(notes[0][2:] if notes[0].startswith("# ") else notes[0])
+        for n in notes:
+            progress(n)
     return result

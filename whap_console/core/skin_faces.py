@@ -80,7 +80,7 @@ def _nn_distances(points: np.ndarray) -> np.ndarray:
 
 
 def _face_name(skin, idx: list[int], link: str, k: int) -> str:
-    """The common prefix of the sensors' names before their last ``_`` (``L3_in_r0c0`` → ``L3_in``)."""
+    """The common prefix of the sensors' names before their last ``_`` (``L3_in_s0`` → ``L3_in``)."""
     prefix = os.path.commonprefix([skin.names[i].rsplit("_", 1)[0] for i in idx]).rstrip("_")
     return prefix if prefix and prefix != skin.names[idx[0]] else f"{link}_face{k}"
 

@@ -26,7 +26,7 @@ TOML layout (every section and key is optional; defaults are :class:`SimConfig`'
 
     [robot]
     urdf = "builtin:puma560"            # or "builtin:puma560_rail", or a path relative to this file's folder
-    skin = "builtin:puma560_skin"       # or a path
+    skin = "builtin:puma560_skin"       # the default layout; "builtin:puma560_skin_grid" (the first); or a path
     start_pose = "home"                 # a named pose (qz, qr, qs, qn, home) or [q1, ..., qn] [rad]
 
     [calibration]
@@ -95,7 +95,8 @@ import numpy as np
 
 from whap_console.core.errors import ConfigError, ModelError
 from whap_console.core.obstacles import KINDS, Obstacle, rotation_with_z_along
-from whap_console.core.paths import ASSETS_DIR, PUMA560_RAIL_URDF, PUMA560_SKIN, PUMA560_URDF, SCENARIO_DIR
+from whap_console.core.paths import (ASSETS_DIR, PUMA560_RAIL_URDF, PUMA560_SKIN, PUMA560_SKIN_GRID, PUMA560_URDF,
+                                     SCENARIO_DIR)
 from whap_console.core.rotations import rotation_from_wxyz, wxyz_from_rotation
 from whap_console.core.sensor_physics import SENSOR_MODELS
 from whap_console.core.toml_reader import TomlTable, is_number, loads_toml, read_toml, type_name
@@ -103,7 +104,7 @@ from whap_console.sim.simulation import CALIBRATIONS, SimConfig, Simulation
 
 #: ``builtin:`` names, per path field.
 BUILTIN_URDF = {"builtin:puma560": PUMA560_URDF, "builtin:puma560_rail": PUMA560_RAIL_URDF}
-BUILTIN_SKIN = {"builtin:puma560_skin": PUMA560_SKIN}
+BUILTIN_SKIN = {"builtin:puma560_skin": PUMA560_SKIN, "builtin:puma560_skin_grid": PUMA560_SKIN_GRID}
 BUILTIN_MAPPING = {"builtin:gamepad_default": ASSETS_DIR / "input" / "gamepad_default.toml"}
 
 MAX_SIZE = 20.0  # [m] sanity bound on obstacle sizes and |position| components
@@ -495,7 +496,8 @@ def orientation_toml(rot: np.ndarray) -> tuple[str | None, str]:
 _HEADER = """\
 # whap-console scenario (load: whap-console --scenario FILE; check: whap-console validate FILE).
 # Layout: [scenario] name, description | [robot] urdf, skin ("builtin:puma560", "builtin:puma560_rail",
-# "builtin:puma560_skin" or paths relative to this file), start_pose (named pose or joint values [rad]) |
+# "builtin:puma560_skin", "builtin:puma560_skin_grid" (the first layout) or paths relative to this file),
+# start_pose (named pose or joint values [rad]) |
 # [calibration] d_min, d_max [m], mode (on_axis | coverage) | [sensors] noise_rms [V], seed |
 # [control] strategy, rate_hz [Hz] (or dt [s]), command_delay [s], twist_frame (world|tool) |
 # [input] mapping (gamepad mapping TOML, optional) |

@@ -36,24 +36,72 @@ def pipe_facing_sensors(kin, skin, sensor_names: list[str], gap: float,
     return Obstacle.cylinder(name, centre + normal * (gap + radius), across, radius, length)
 
 
-#: the forearm's inner-face sensor row the Fig. 6 pipe runs over (on their axis), parallel to the forearm
-FIG6_SENSORS = ["L3_in_r1c0", "L3_in_r1c1", "L3_in_r1c2", "L3_in_r1c3", "L3_in_r1c4"]
+def pipe_over_point(kin, link: str, point_in_link, normal_in_link, gap: float, radius: float = PIPE_RADIUS,
+                    length: float = PIPE_LENGTH, name: str = "pipe", along: str = "y"):
+    """A pipe like :func:`pipe_facing_sensors`'s, placed over a fixed point of a link's face rather than over
+    sensors: ``gap`` [m] from ``point_in_link`` (``(3,)`` [m], link frame) along the face's outward
+    ``normal_in_link``, its axis the link's ``along`` axis projected into the face plane. The scene is then
+    the same whatever the skin."""
+    rot, trans = kin.rotation_translation(link)
+    normal = rot @ np.asarray(normal_in_link, float)
+    normal /= np.linalg.norm(normal)
+    centre = rot @ np.asarray(point_in_link, float) + trans
+    axis = rot[:, {'x': 0, 'y': 1}[along]]
+    across = axis - normal * (axis @ normal)
+    across /= np.linalg.norm(across)
+    return Obstacle.cylinder(name, centre + normal * (gap + radius), across, radius, length)
+
+
+#: Fig. 6's pipe path in the forearm's frame (link 3) [m]: along the forearm (y) over its inner face (normal −z),
+#: 40 mm behind (−x) the face's centre line (x = 0.0203). Under it: L3_in_s1, s3, s5, s6 of the default skin
+#: (2–18 mm off their axes) and L3_in_r0c0 … r0c4 of the first layout (``puma560_skin_grid.toml``, 8 mm off).
+#: Beyond the paper's words (which give no position on the face). The first layout's Fig. 6 used its other row
+#: (x = 0.0523, L3_in_r1c*); the default skin's row there (L3_in_s0, s2, s4, s7) lies near the front edge,
+#: where the fusion estimate's edge pairs with the front face read the 3 mV noise at 110–130 mm as a corner pipe
+#: inside d_max (the filter then starts at up to 131 mm); this row keeps both estimates on the paper's numbers.
+FIG6_LINK = "link3"
+FIG6_PATH_POINT = (-0.020, 0.14, 0.10505)
+FIG6_PATH_DIRECTION = (0.0, 1.0, 0.0)
+FIG6_FACE_NORMAL = (0.0, 0.0, -1.0)
+FIG6_PATH_TOL = 0.030  #: [m] a sensor whose centre is this close to the path reads the pipe near its axis
+
+
+def fig6_sensors(skin) -> list[str]:
+    """The names of ``skin``'s sensors under Fig. 6's pipe path (:data:`FIG6_PATH_POINT`), ordered along the
+    forearm: the forearm's inner-face sensors whose centres lie within :data:`FIG6_PATH_TOL` of it. The Fig. 6
+    pipe (:func:`fig6_pipe`) runs along the path; ``reproduce fig6`` reads the nearest sensor each period.
+    A skin without such a sensor is a :class:`~whap_console.core.errors.ConfigError`."""
+    from whap_console.core.errors import ConfigError
+    from whap_console.core.skin_design import sensors_near_line
+
+    if FIG6_LINK not in skin.links:
+        row = []
+    else:
+        row = sensors_near_line(skin, FIG6_LINK, np.array(FIG6_PATH_POINT), np.array(FIG6_PATH_DIRECTION),
+                                np.array(FIG6_FACE_NORMAL), FIG6_PATH_TOL)
+    if not row:
+        raise ConfigError(getattr(skin, "source", None), "sensor", "no sensor lies under Fig. 6's pipe path (the "
+                          "forearm's inner face, along it, 40 mm behind its centre line)",
+                          f"a {FIG6_LINK} sensor facing −z within {FIG6_PATH_TOL * 1000:.0f} mm of that line")
+    return row
 
 
 def fig6_pipe(robot: RobotModel, skin, gap: float = 0.20, rest_gap: float = D_MIN) -> Obstacle:
     """The Fig. 6 pipe for an approach by a waist rotation (joint 1) from ``robot.home``.
 
-    The forearm's inner-face sensors then move on a circle about the base axis. The pipe is placed where they
-    will be ``rest_gap`` [m] from it after travelling ``gap − rest_gap`` along that arc, so the approach is
-    straight onto the pipe's axis: within the slowdown band the pipe stays within a few mm of the sensors'
-    axis (the arc's sagitta), and about ``gap`` [m] from the face at home.
+    The forearm's inner-face sensors then move on a circle about the base axis. The pipe lies along Fig. 6's
+    path (:data:`FIG6_PATH_POINT`, over the row :func:`fig6_sensors`), where the path's centre will be
+    ``rest_gap`` [m] from it after travelling ``gap − rest_gap`` along that arc, so the approach is straight onto
+    the pipe's axis: within the slowdown band the pipe stays within a few mm of the path (the arc's sagitta),
+    and about ``gap`` [m] from the face at home. A skin with no sensor under the path is a ConfigError.
     """
+    fig6_sensors(skin)  # a skin without sensors under the path cannot reproduce Fig. 6: say so here
     q = robot.home.copy()
-    pos, _ = skin.world_poses(robot.kinematics(q))
-    centre = pos[[skin.names.index(n) for n in FIG6_SENSORS]].mean(axis=0)
+    rot, trans = robot.kinematics(q).rotation_translation(FIG6_LINK)
+    centre = rot @ np.array(FIG6_PATH_POINT) + trans
     radius = float(np.hypot(centre[0], centre[1]))
     q[robot.joint_names.index("joint1")] += (gap - rest_gap) / radius
-    return pipe_facing_sensors(robot.kinematics(q), skin, FIG6_SENSORS, rest_gap)
+    return pipe_over_point(robot.kinematics(q), FIG6_LINK, FIG6_PATH_POINT, FIG6_FACE_NORMAL, rest_gap)
 
 
 def waist_rotation_twist(robot: RobotModel, speed: float) -> np.ndarray:

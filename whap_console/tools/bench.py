@@ -47,7 +47,7 @@ from whap_console.core.sensor_jacobian import SensorJacobian
 from whap_console.core.sensor_physics import SensorPhysics, calibrate
 from whap_console.core.sensor_skin import SensorSkin, load_skin
 from whap_console.core.whap_filter import whap_filter_eq14
-from whap_console.sim.scenes import FIG6_SENSORS, pipe_facing_sensors
+from whap_console.sim.scenes import fig6_sensors, pipe_facing_sensors
 
 
 def synthetic_skin(base: SensorSkin, factor: int, seed: int = 0) -> SensorSkin:
@@ -71,7 +71,7 @@ def synthetic_skin(base: SensorSkin, factor: int, seed: int = 0) -> SensorSkin:
 
 
 def _obstacles(robot, skin, count: int) -> list[Obstacle]:
-    obs = [pipe_facing_sensors(robot.kinematics(robot.home), skin, FIG6_SENSORS, 0.06, name="pipe0")]
+    obs = [pipe_facing_sensors(robot.kinematics(robot.home), skin, fig6_sensors(skin), 0.06, name="pipe0")]
     rng = np.random.default_rng(1)
     kinds = ["sphere", "box", "cylinder", "plate"]
     for k in range(1, count):

@@ -45,7 +45,7 @@ from whap_console.core.obstacles import Obstacle
 from whap_console.core.paths import PUMA560_RAIL_URDF, output_directory
 from whap_console.core.strategies.hold import COS_FULL, direction_factor
 from whap_console.core.strategies.registry import strategy_names
-from whap_console.sim.scenes import FIG6_SENSORS, fig6_pipe, pipe_facing_sensors, waist_rotation_twist
+from whap_console.sim.scenes import fig6_pipe, fig6_sensors, pipe_over_point, waist_rotation_twist
 from whap_console.sim.simulation import SimConfig, Simulation
 
 SPEED = 0.5  # [m/s]
@@ -74,6 +74,12 @@ def _tool_twist_world_to_tool(sim: Simulation, twist_world: np.ndarray) -> np.nd
     return np.concatenate([rot.T @ twist_world[:3], rot.T @ twist_world[3:]])
 
 
+# fixed places on the forearm (link-3 frame [m]), the same whatever the skin (the first layout's sensors sat there):
+OUTER_PIPE_POINT = (0.0523, 0.3025, 0.19505)  #: outer face, over the first layout's L3_out_r1c1 … r1c2
+FRONT_POINT = (0.075692, 0.30, 0.15005)  #: front face, the first layout's L3_front_c2
+FRONT_NORMAL = (0.99880069, 0.04896098, 0.0)  #: the front face's outward normal
+
+
 def scenario_setups() -> dict[str, Callable[[str], ScenarioRun]]:
     def approach(obstacle_kind: str):
         def make(strategy):
@@ -82,7 +88,7 @@ def scenario_setups() -> dict[str, Callable[[str], ScenarioRun]]:
             if obstacle_kind == "plate":
                 axis = pipe.rotation_obstacle_to_world[:, 2]
                 _, nrm = sim.skin.world_poses(sim.robot.kinematics(sim.q))
-                n = nrm[[sim.skin.names.index(s) for s in FIG6_SENSORS]].mean(axis=0)
+                n = nrm[[sim.skin.names.index(s) for s in fig6_sensors(sim.skin)]].mean(axis=0)
                 n /= np.linalg.norm(n)
                 centre = pipe.position_in_world - n * pipe.radius  # the plate's face where the pipe's was
                 obs = Obstacle.plate("plate", centre - n * 0.0025, -n, 0.35, 0.35)
@@ -108,8 +114,8 @@ def scenario_setups() -> dict[str, Callable[[str], ScenarioRun]]:
 
     def opposite(strategy):
         sim = pipe_at(0.060, strategy)
-        outer = pipe_facing_sensors(sim.robot.kinematics(sim.q), sim.skin, ["L3_out_r1c1", "L3_out_r1c2"], 0.060,
-                                    length=0.16, name="pipe_outer")  # short: clear of the upper-arm plate
+        outer = pipe_over_point(sim.robot.kinematics(sim.q), "link3", OUTER_PIPE_POINT, (0.0, 0.0, 1.0), 0.060,
+                                length=0.16, name="pipe_outer")  # short: clear of the upper-arm plate
         sim.set_obstacles(sim.obstacles + [outer])
         return ScenarioRun(sim, waist_rotation_twist(sim.robot, SPEED), 150, "approach")
 
@@ -119,11 +125,11 @@ def scenario_setups() -> dict[str, Callable[[str], ScenarioRun]]:
 
     def two(strategy):
         sim = pipe_at(0.150, strategy)
-        pos, nrm = sim.skin.world_poses(sim.robot.kinematics(sim.q))
-        i = sim.skin.names.index("L3_front_c2")
-        sphere = Obstacle.sphere("sphere", pos[i] + nrm[i] * (0.150 + 0.05), 0.05)
+        rot, trans = sim.robot.kinematics(sim.q).rotation_translation("link3")
+        p, n = rot @ np.array(FRONT_POINT) + trans, rot @ np.array(FRONT_NORMAL)
+        sphere = Obstacle.sphere("sphere", p + n * (0.150 + 0.05), 0.05)
         sim.set_obstacles(sim.obstacles + [sphere])
-        fwd = _tool_twist_world_to_tool(sim, np.concatenate([nrm[i] * SPEED * 0.5, np.zeros(3)]))
+        fwd = _tool_twist_world_to_tool(sim, np.concatenate([n * SPEED * 0.5, np.zeros(3)]))
         return ScenarioRun(sim, waist_rotation_twist(sim.robot, SPEED * 0.5) + fwd, 300, "approach")
 
     def redundant(urdf):

@@ -334,7 +334,9 @@ def coverage_map(sim, pose="home", grid: float = DEFAULT_GRID, kinds=None, backe
         ``stop_gap`` ``(P,)`` [m] and ``covered`` ``(P,)`` bool. :func:`write_report` leaves ``points`` out of
         the JSON. Stats: ``points``, ``covered_fraction`` (area fraction: the grid cells are equal),
         ``blind_points``, ``min_stop_gap_mm`` / ``median_stop_gap_mm`` (over covered points),
-        ``worst_estimate_at_contact_mm``, ``farthest_from_sensor_mm``.
+        ``worst_estimate_at_contact_mm``, ``farthest_from_sensor_mm``. Each face also has ``covering_radius_mm``:
+        the largest in-plane distance from a face point to the nearest of that face's own sensors (what
+        ``design-skin`` minimises; :func:`faces_table`).
 
     ``backend``: a :class:`~whap_console.tools.campaign.Backend` to spread the (face, kind) evaluations over
     workers (the simulation is rebuilt there from ``sim.config`` with the default sensor physics); None: in
@@ -382,8 +384,13 @@ def coverage_map(sim, pose="home", grid: float = DEFAULT_GRID, kinds=None, backe
             pts[k] = r
             pooled[k].append(r)
             stats[k] = _stats(r["estimate_at_contact"], r["stop_gap"], r["covered"], nearest, r["monotone"])
+        # the face's covering radius: the largest in-plane distance from a face point to the nearest of the
+        # face's own sensors (the quantity skin_design minimises)
+        own = np.linalg.norm(uv[:, None, :] - f.sensor_uv[None, :, :], axis=-1).min(axis=1) if uv.size else \
+            np.zeros(0)
         face_reports.append({
             "name": f.name, "link": f.link, "sensors": [sim.skin.names[i] for i in f.sensors],
+            "covering_radius_mm": _mm(float(own.max())) if own.size else None,
             "origin": [round(float(x), 6) for x in f.origin], "normal": [round(float(x), 6) for x in f.normal],
             "u": [round(float(x), 6) for x in f.u], "v": [round(float(x), 6) for x in f.v],
             "sensor_uv_mm": [[_mm(a), _mm(b)] for a, b in f.sensor_uv],
@@ -432,6 +439,15 @@ def _row(label: str, s: dict) -> str:
             f"{_fmt(s['worst_estimate_at_contact_mm'])} | {_fmt(s['farthest_from_sensor_mm'])} |")
 
 
+def faces_table(report: dict) -> str:
+    """Per face: its sensors and covering radius (largest distance from a face point to the face's nearest
+    sensor) as a Markdown table."""
+    lines = ["| face | link | sensors | covering radius [mm] |", "|---|---|---:|---:|"]
+    lines += [f"| {f['name']} | {f['link']} | {len(f['sensors'])} | {_fmt(f['covering_radius_mm'])} |"
+              for f in report["faces"]]
+    return "\n".join(lines)
+
+
 def summary_table(report: dict) -> str:
     """The skin-wide summary per kind as a Markdown table."""
     lines = ["| kind | " + " | ".join(_COLUMNS) + " |", "|---" * (len(_COLUMNS) + 1) + "|"]
@@ -449,6 +465,7 @@ def _markdown(report: dict) -> str:
         "the motion (Eq. 13–14). The *stop gap* is the largest gap [0, d_max] at which that holds: the "
         "clearance kept when the obstacle comes straight at the point along the face normal. Pipes and rods lie "
         "in the face plane along u and along v; the worse orientation counts. Noiseless readings.", "",
+        "## Covering radius per face", "", faces_table(report), "",
         "## Skin-wide summary", "", summary_table(report), "",
         "## Obstacle kinds", "",
     ]
@@ -558,6 +575,7 @@ def run_coverage(skin=None, pose: str = "home", grid: float = DEFAULT_GRID, out_
     report = coverage_map(sim, pose=pose, grid=grid, kinds=kinds, backend=where, show_progress=progress is not None)
     paths = write_report(report, out_dir)
     if progress:
+        progress(faces_table(report))
         progress(summary_table(report))
         progress(f"coverage: {len(report['faces'])} faces, {report['elapsed_s']:.1f} s; wrote "
                  + ", ".join(str(p) for p in paths))

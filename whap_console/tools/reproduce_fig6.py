@@ -2,7 +2,10 @@
 the 60 mm pipe, for 50, 200 and 500 mm/s, with 3 mV rms sensor noise.
 
 Set-up: the PUMA at its home pose (forearm vertical); the pipe stands vertical beside the forearm, parallel to
-its inner face, about 200 mm away, on the path of one row of five sensors (:func:`scenes.fig6_pipe`). The
+its inner face, about 200 mm away, along a line of the face 40 mm behind its centre line
+(:data:`scenes.FIG6_PATH_POINT`, :func:`scenes.fig6_pipe`), over the sensors within 30 mm of it
+(:func:`scenes.fig6_sensors`): L3_in_s1, s3, s5, s6 of the default skin, L3_in_r0c0 … r0c4 of the first layout
+(``--skin assets/urdf/puma560_skin_grid.toml``). The figure reads the nearest sensor each period. The
 operator commands a constant tool-frame twist — the tool moving at the commanded speed by a waist rotation
 (joint 1), which swings the forearm's inner face straight at the pipe — and never lets go; the WHAP filter
 (Eq. 14) slows the arm from ``d_max`` = 100 mm and stops it at ``d_min`` = 30 mm.
@@ -11,7 +14,8 @@ Outputs (``DIR``): ``fig6.csv`` (``speed_mm_s,time_s,distance_mm,clearance_mm,re
 ``fig6.png`` (panels a: raw reading, b: WHAP filter against distance, as in the paper; c–e: reading, filter
 and true clearance against time, where the speeds separate) and ``fig6_summary.json`` with, per speed,
 ``onset_mm`` (distance where the filter first drops below 0.99), ``zero_mm`` (first ≤ 0.01),
-``rest_clearance_mm`` and ``min_clearance_mm``.
+``rest_clearance_mm`` and ``min_clearance_mm``; the summary also names the skin, the estimate (``single``, the
+paper's Eq. 9, or ``fusion``) and the sensor row.
 """
 
 from __future__ import annotations
@@ -25,7 +29,7 @@ import numpy as np
 
 from whap_console.core.constants import DEFAULT_NOISE_RMS
 from whap_console.core.paths import output_directory
-from whap_console.sim.scenes import fig6_pipe, waist_rotation_twist
+from whap_console.sim.scenes import fig6_pipe, fig6_sensors, waist_rotation_twist
 from whap_console.sim.simulation import SimConfig, Simulation
 
 SPEEDS_MM_S = (50.0, 200.0, 500.0)
@@ -35,7 +39,7 @@ START_GAP = 0.20  # [m]
 def fig6_scene(gap: float = START_GAP, **config):
     """A fresh :class:`Simulation` (tool-frame twists) at home with the pipe about ``gap`` [m] from the
     Fig. 6 sensors; the paper's literal Eq. 14 (strategy ``whap``) unless ``config`` says otherwise."""
-    cfg = SimConfig(noise_rms=DEFAULT_NOISE_RMS, twist_frame="tool", **{"strategy": "whap", **config})
+    cfg = SimConfig(**{"noise_rms": DEFAULT_NOISE_RMS, "twist_frame": "tool", "strategy": "whap", **config})
     sim = Simulation(cfg)
     sim.set_obstacles([fig6_pipe(sim.robot, sim.skin, gap, sim.config.d_min)])
     return sim
@@ -128,15 +132,25 @@ def _plot(path: Path, by_speed: dict[float, list[dict]], d_min: float, d_max: fl
     plt.close(fig)
 
 
-def run_fig6(out_dir: Path, speeds=SPEEDS_MM_S, progress: Callable[[str], None] | None = print) -> dict:
-    """Run the three approaches and write ``fig6.csv``, ``fig6.png`` and ``fig6_summary.json``."""
+def run_fig6(out_dir: Path, speeds=SPEEDS_MM_S, progress: Callable[[str], None] | None = print, skin=None,
+             estimate: str = "single") -> dict:
+    """Run the three approaches and write ``fig6.csv``, ``fig6.png`` and ``fig6_summary.json``.
+
+    ``skin``: a skin TOML file (default: the packaged skin); ``estimate``: ``"single"`` (the paper's) or
+    ``"fusion"`` (beyond the paper, :mod:`whap_console.core.fusion`)."""
     out_dir = output_directory(out_dir)
+    config = {"estimate": estimate, **({} if skin is None else {"skin": str(skin)})}
+    sim = fig6_scene(**config)  # fails here, before the runs, on a bad skin or one without the Fig. 6 row
+    row = fig6_sensors(sim.skin)
+    if progress:
+        progress(f"skin {Path(sim.skin.source).name if sim.skin.source else 'builtin'}, estimate {estimate}; "
+                 f"the pipe runs over {', '.join(row)}")
     by_speed = {}
     summary = {}
     for k, speed in enumerate(speeds):
         if progress:
             progress(f"[{k + 1}/{len(speeds)}] approaching the 60 mm pipe at {speed:.0f} mm/s ...")
-        rows = run_speed(speed, seed=k)
+        rows = run_speed(speed, seed=k, **config)
         by_speed[speed] = rows
         summary[f"{speed:.0f}"] = summarise(rows)
         if progress:
@@ -151,10 +165,10 @@ def run_fig6(out_dir: Path, speeds=SPEEDS_MM_S, progress: Callable[[str], None] 
         for rows in by_speed.values():
             for r in rows:
                 w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()})
-    sim = fig6_scene()
     _plot(out_dir / "fig6.png", by_speed, sim.config.d_min, sim.config.d_max)
     result = {"speeds_mm_s": list(speeds), "d_min_mm": sim.config.d_min * 1000, "d_max_mm": sim.config.d_max * 1000,
-              "noise_rms_v": sim.config.noise_rms, "per_speed": summary}
+              "noise_rms_v": sim.config.noise_rms, "skin": str(sim.skin.source), "estimate": estimate,
+              "sensor_row": row, "per_speed": summary}
     (out_dir / "fig6_summary.json").write_text(json.dumps(result, indent=2))
     if progress:
         progress(f"wrote {out_dir / 'fig6.csv'}, {out_dir / 'fig6.png'}, {out_dir / 'fig6_summary.json'}")
