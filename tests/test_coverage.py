@@ -166,7 +166,24 @@ def test_cli_writes_the_three_files(tmp_path, capsys):
     assert (out / "coverage.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     md = (out / "coverage.md").read_text()
     assert "## Skin-wide summary" in md and "| pipe60 |" in md
-    assert "pipe60" in capsys.readouterr().out
+    assert "## Covering radius per face" in md
+    printed = capsys.readouterr().out
+    assert "pipe60" in printed and "| face | link | sensors | covering radius [mm] |" in printed
+    # the default skin (the optimised layout): every face within 75 mm of a sensor (on this coarse grid)
+    assert all(f["covering_radius_mm"] <= 75.0 for f in data["faces"]), [f["covering_radius_mm"] for f in data["faces"]]
+
+
+def test_each_face_reports_its_covering_radius(default_map):
+    """The first layout: the forearm's front and back faces (three sensors over 0.51 m) leave points more than
+    150 mm from their nearest sensor; the radius (own face's sensors, in its plane) is never below the distance
+    to the nearest of all sensors."""
+    faces = {f["name"]: f for f in default_map["faces"]}
+    assert faces["L3_front"]["covering_radius_mm"] > 150 and faces["L3_back"]["covering_radius_mm"] > 150
+    assert faces["L2"]["covering_radius_mm"] < 90
+    for f in faces.values():
+        assert f["covering_radius_mm"] >= f["points"]["nearest_sensor"].max() * 1000 - 0.01, f["name"]
+    table = cov.faces_table(default_map)
+    assert all(f"| {name} |" in table for name in faces)
 
 
 @pytest.mark.parametrize("args, expect", [
