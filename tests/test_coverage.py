@@ -175,13 +175,10 @@ def test_cli_writes_the_three_files(tmp_path, capsys):
 
 def test_each_face_reports_its_covering_radius(default_map):
     """The first layout: the forearm's front and back faces (three sensors over 0.51 m) leave points more than
-    150 mm from their nearest sensor; the radius (own face's sensors, in its plane) is never below the distance
-    to the nearest of all sensors."""
+    150 mm from their nearest sensor, the other faces less than 90 mm."""
     faces = {f["name"]: f for f in default_map["faces"]}
     assert faces["L3_front"]["covering_radius_mm"] > 150 and faces["L3_back"]["covering_radius_mm"] > 150
-    assert faces["L2"]["covering_radius_mm"] < 90
-    for f in faces.values():
-        assert f["covering_radius_mm"] >= f["points"]["nearest_sensor"].max() * 1000 - 0.01, f["name"]
+    assert all(faces[n]["covering_radius_mm"] < 90 for n in ("L2", "L3_in", "L3_out"))
     table = cov.faces_table(default_map)
     assert all(f"| {name} |" in table for name in faces)
 

@@ -58,6 +58,8 @@ from whap_console.core.skin_faces import DEFAULT_GRID, face_region, find_faces
 
 LADDER_STEPS = 8  #: intervals of the gap ladder over [0, d_max] that locates the stop-gap bracket
 BISECTION_STEPS = 10  #: halvings of that bracket in the stop-gap search
+EDGE_LIFT = 0.0005  #: [m] a face point lifted this far off the face is on it if its link is this far, ±EDGE_TOL
+EDGE_TOL = 0.00025  #: [m] (a point 1 mm beyond the face's edge, lifted, is about 1.1 mm from the link)
 CHUNK = 2048  #: points evaluated per vectorised pass (memory ~ CHUNK × m × 3 × 8 B per array)
 
 
@@ -385,9 +387,17 @@ def coverage_map(sim, pose="home", grid: float = DEFAULT_GRID, kinds=None, backe
             pooled[k].append(r)
             stats[k] = _stats(r["estimate_at_contact"], r["stop_gap"], r["covered"], nearest, r["monotone"])
         # the face's covering radius: the largest in-plane distance from a face point to the nearest of the
-        # face's own sensors (the quantity skin_design minimises)
-        own = np.linalg.norm(uv[:, None, :] - f.sensor_uv[None, :, :], axis=-1).min(axis=1) if uv.size else \
-            np.zeros(0)
+        # face's own sensors (the quantity skin_design minimises), over the points on the face itself — the
+        # region's grid keeps a row up to its surface tolerance beyond an edge, which this drops (as
+        # skin_design.surface_faces does)
+        own = np.zeros(0)
+        if uv.size:
+            col = sim.clearance_model.links.index(f.link) if f.link in sim.clearance_model.links else None
+            inside = np.ones(uv.shape[0], dtype=bool)
+            if col is not None and how == "link surface":
+                lifted = sim.clearance_model.point_distances(world + EDGE_LIFT * f.normal, kin)[:, col]
+                inside = np.abs(lifted - EDGE_LIFT) <= EDGE_TOL
+            own = np.linalg.norm(uv[inside][:, None, :] - f.sensor_uv[None, :, :], axis=-1).min(axis=1)
         face_reports.append({
             "name": f.name, "link": f.link, "sensors": [sim.skin.names[i] for i in f.sensors],
             "covering_radius_mm": _mm(float(own.max())) if own.size else None,
