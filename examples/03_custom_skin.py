@@ -4,9 +4,9 @@ Run:  python examples/03_custom_skin.py
 
 A skin is a TOML file of ``[[sensor]]`` tables (name, link, position and outward normal in the link frame).
 Here we take the default 49 sensors, remove the row on the forearm's inner face that the Fig. 6 pipe runs
-over (``scenes.fig6_sensors``: L3_in_s0, s2, s4, s7), save the result as TOML, load it back (validated, like any skin file) and drive
-the same approach with both skins. The remaining row sees the pipe off its axis and reads it as much farther
-away than it is: the arm runs into it. The filter only knows what its sensors see.
+over (``scenes.fig6_sensors``: L3_in_s1, s3, s5, s6), save the result as TOML, load it back (validated, like
+any skin file) and drive the same approach with both skins. The remaining row sees the pipe off its axis and
+reads it as much farther away than it is: the arm runs into it. The filter only knows what its sensors see.
 """
 
 import tempfile
@@ -25,12 +25,12 @@ keep = [i for i, n in enumerate(paper.names) if n not in row]
 sparse = SensorSkin([paper.names[i] for i in keep], [paper.link_names[i] for i in keep],
                     paper.position_in_link[keep], paper.normal_in_link[keep])
 
-pipe = fig6_scene().obstacles  # the Fig. 6 pipe, placed with the paper's skin, ~200 mm from the face
+pipe = fig6_scene().obstacles  # the Fig. 6 pipe, ~200 mm from the face
 with tempfile.TemporaryDirectory() as tmp:
     path = Path(tmp) / "sparse_skin.toml"
     path.write_text(sparse.to_toml())  # the shipped skin's format: edit it by hand if you like
     print("one entry:", path.read_text().split("[[sensor]]")[1].strip().replace("\n", "; "))
-    for label, skin_file in (("paper skin ", SimConfig.skin), ("sparse skin", str(path))):
+    for label, skin_file in (("paper skin ", SimConfig.skin), ("sparse skin", str(path))):  # default, then sparse
         sim = Simulation(SimConfig(skin=skin_file, twist_frame="tool"), obstacles=pipe)  # loads + checks it
         twist = waist_rotation_twist(sim.robot, 0.2)  # the Fig. 6 approach at 200 mm/s
         closest = np.inf

@@ -39,10 +39,10 @@ def fig6_pipe() -> tuple[Scenario, str]:
     sc = Scenario(
         name="fig6_pipe",
         description=("The paper's Fig. 6 set-up: the 60 mm steel pipe standing about 200 mm from the forearm's "
-                     "inner face, on the path of the sensor row " + ", ".join(fig6_sensors(load_skin())) + " when the waist "
-                     "(joint 1) turns; PUMA at home, 3 mV rms noise. Turn the waist toward the pipe (a constant "
-                     "tool-frame twist, as `whap-console reproduce fig6` does): the WHAP filter slows the arm "
-                     "from d_max = 100 mm and stops it at d_min = 30 mm."),
+                     "inner face, on the path of the sensor row " + ", ".join(fig6_sensors(load_skin()))
+                     + " when the waist (joint 1) turns; PUMA at home, 3 mV rms noise. Turn the waist toward the "
+                     "pipe (a constant tool-frame twist, as `whap-console reproduce fig6` does): the WHAP filter "
+                     "slows the arm from d_max = 100 mm and stops it at d_min = 30 mm."),
         config=SimConfig(noise_rms=0.003, seed=0, strategy="whap", d_min=0.030, d_max=0.100, twist_frame="tool"),
         obstacles=[pipe], start_pose=robot.home, start_pose_name="home")
     notes = ("Same pipe as whap_console.sim.scenes.default_obstacles(gap=0.2) and `whap-console reproduce fig6`\n"

@@ -14,6 +14,7 @@ from whap_console.core.strategies.registry import strategy_names
 from whap_console.sim.scenes import fig6_sensors
 from whap_console.sim.simulation import SimConfig, Simulation
 
+
 def _facing(sim) -> int:
     """A sensor of the forearm's inner face that faces the default pipe (the Fig. 6 row's second)."""
     return sim.skin.names.index(fig6_sensors(sim.skin)[1])

@@ -9,8 +9,8 @@ import pytest
 from whap_console.core.errors import ConfigError
 from whap_console.core.fusion import NEIGHBOURS, NeighbourFusion
 from whap_console.core.obstacles import Obstacle, ObstacleArrays
-from whap_console.io.scenario import load_scenario
 from whap_console.core.paths import PUMA560_SKIN_GRID
+from whap_console.io.scenario import load_scenario
 from whap_console.sim.scenes import fig6_sensors, pipe_facing_sensors
 from whap_console.sim.simulation import SimConfig, Simulation
 from whap_console.tools.reproduce_fig6 import run_speed, summarise

@@ -204,7 +204,8 @@ def build_parser() -> argparse.ArgumentParser:
     ds.add_argument("--link", action="append", default=[], metavar="LINK=COUNT", help="sensor budget of a link")
     ds.add_argument("--spacing", default="0.05,0.12", help="centre-to-centre MIN,MAX [m] (default 0.05,0.12)")
     ds.add_argument("--template", type=Path, default=None,
-                    help="skin marking the faces to sense (default: the packaged PUMA 560 skin)")
+                    help="skin marking the faces to sense (default: the PUMA 560's first layout, "
+                         "puma560_skin_grid.toml)")
     ds.add_argument("--seed", type=int, default=0)
     ds.add_argument("--grid", type=_positive_float, default=0.005, help="face sampling pitch [m] (0.005)")
     ds.add_argument("--report", type=Path, default=None, help="coverage report directory (default: beside --out)")

@@ -95,8 +95,14 @@ import numpy as np
 
 from whap_console.core.errors import ConfigError, ModelError
 from whap_console.core.obstacles import KINDS, Obstacle, rotation_with_z_along
-from whap_console.core.paths import (ASSETS_DIR, PUMA560_RAIL_URDF, PUMA560_SKIN, PUMA560_SKIN_GRID, PUMA560_URDF,
-                                     SCENARIO_DIR)
+from whap_console.core.paths import (
+    ASSETS_DIR,
+    PUMA560_RAIL_URDF,
+    PUMA560_SKIN,
+    PUMA560_SKIN_GRID,
+    PUMA560_URDF,
+    SCENARIO_DIR,
+)
 from whap_console.core.rotations import rotation_from_wxyz, wxyz_from_rotation
 from whap_console.core.sensor_physics import SENSOR_MODELS
 from whap_console.core.toml_reader import TomlTable, is_number, loads_toml, read_toml, type_name

@@ -5,9 +5,11 @@ coverage map as its report; and the layout-rule check behind ``whap-console vali
                              [--template SKIN] [--seed N] [--grid M] [--report DIR] --out skin.toml
 
 The faces to sense are the ones a *template* skin marks (at least one sensor on each face; default: the
-packaged PUMA 560 skin). :func:`whap_console.core.skin_design.design_skin` places each link's budget so that
-the largest distance from a face point to its nearest sensor is as small as it finds, with centres at least
-the minimum spacing apart (see that module). The result is checked with
+PUMA 560's first layout, ``puma560_skin_grid.toml``, the template the default skin was designed on — so the
+defaults with ``--link link2=27 --link link3=22`` place the default skin's sensors).
+:func:`whap_console.core.skin_design.design_skin` places each link's budget so that the largest distance
+from a face point to its nearest sensor is as small as it finds, with centres at least the minimum spacing apart
+(see that module). The result is checked with
 :func:`~whap_console.core.skin_design.check_layout`, written as a skin TOML file, and mapped with
 :func:`whap_console.tools.coverage.coverage_map` (``coverage.json``/``.md``/``.png`` in ``--report``, default
 ``<out stem>_coverage`` beside ``--out``).
@@ -19,7 +21,7 @@ import math
 from pathlib import Path
 
 from whap_console.core.errors import ConfigError
-from whap_console.core.paths import PUMA560_SKIN, PUMA560_URDF, output_directory
+from whap_console.core.paths import PUMA560_SKIN_GRID, PUMA560_URDF, output_directory
 from whap_console.core.skin_design import SPACING, check_layout, design_skin, designed_skin_toml
 from whap_console.core.skin_faces import DEFAULT_GRID
 
@@ -75,7 +77,7 @@ def run_design_skin(urdf, budgets: dict[str, int], out, spacing: tuple[float, fl
     if not urdf.is_file():
         raise ConfigError(None, "--urdf", f"no such file '{urdf}'", "a URDF file")
     robot = RobotModel(str(urdf))
-    tpl = load_skin(template if template is not None else PUMA560_SKIN)
+    tpl = load_skin(template if template is not None else PUMA560_SKIN_GRID)
     clearance_model = ClearanceModel(robot)
     check_layout(tpl, robot, clearance_model)  # a template that breaks the rules: one line naming the sensor
     output_directory(out.parent if str(out.parent) else ".")
