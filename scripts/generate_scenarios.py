@@ -22,12 +22,13 @@ sys.path.insert(0, str(ROOT))
 
 from whap_console.core.clearance import ClearanceModel  # noqa: E402
 from whap_console.core.obstacles import Obstacle  # noqa: E402
-from whap_console.core.paths import PUMA560_SKIN_GRID, SCENARIO_DIR  # noqa: E402
+from whap_console.core.paths import SCENARIO_DIR  # noqa: E402
 from whap_console.core.robot_model import RobotModel  # noqa: E402
 from whap_console.core.sensor_skin import load_skin  # noqa: E402
 from whap_console.core.strategies.registry import DEFAULT_STRATEGY  # noqa: E402
 from whap_console.io.scenario import Scenario, load_scenario, same_scene, scenario_to_toml  # noqa: E402
-from whap_console.sim.scenes import default_obstacles, fig6_sensors  # noqa: E402
+from whap_console.sim.scenes import fig6_pipe as fig6_pipe_obstacle  # noqa: E402
+from whap_console.sim.scenes import fig6_sensors  # noqa: E402
 from whap_console.sim.simulation import SimConfig  # noqa: E402
 
 S45 = math.sqrt(0.5)
@@ -35,7 +36,7 @@ S45 = math.sqrt(0.5)
 
 def fig6_pipe() -> tuple[Scenario, str]:
     robot = RobotModel.puma560()
-    pipe = default_obstacles(gap=0.20)[0]
+    pipe = fig6_pipe_obstacle(robot, load_skin(), 0.20)
     sc = Scenario(
         name="fig6_pipe",
         description=("The paper's Fig. 6 set-up: the 60 mm steel pipe standing about 200 mm from the forearm's "
@@ -45,8 +46,8 @@ def fig6_pipe() -> tuple[Scenario, str]:
                      "slows the arm from d_max = 100 mm and stops it at d_min = 30 mm."),
         config=SimConfig(noise_rms=0.003, seed=0, strategy="whap", d_min=0.030, d_max=0.100, twist_frame="tool"),
         obstacles=[pipe], start_pose=robot.home, start_pose_name="home")
-    notes = ("Same pipe as whap_console.sim.scenes.default_obstacles(gap=0.2) and `whap-console reproduce fig6`\n"
-             "(scenes.fig6_pipe; position and axis computed from the robot model by scripts/generate_scenarios.py).")
+    notes = ("Same pipe as `whap-console reproduce fig6` (scenes.fig6_pipe, 200 mm; position and axis computed\n"
+             "from the robot model and the default skin by scripts/generate_scenarios.py).")
     return sc, notes
 
 
@@ -61,12 +62,21 @@ def _pipe_across(kin, skin, sensors, gap, name, radius=0.030, length=0.40):
     return Obstacle.cylinder(name, centre + normal * (gap + radius), across, radius, length)
 
 
+def _nearest_two(skin, point, normal) -> list[str]:
+    """The two link-3 sensors facing ``normal`` nearest ``point`` (link frame [m])."""
+    idx = [i for i in range(skin.count) if skin.link_names[i] == "link3"
+           and skin.normal_in_link[i] @ np.asarray(normal) > 0.99]
+    idx.sort(key=lambda i: float(np.linalg.norm(skin.position_in_link[i] - np.asarray(point))))
+    return [skin.names[i] for i in idx[:2]]
+
+
 def both_sides_forearm() -> tuple[Scenario, str]:
-    # laid out on the first layout's sensor rows (a fixed place on the forearm whatever the skin)
-    robot, skin = RobotModel.puma560(), load_skin(PUMA560_SKIN_GRID)
+    # each pipe across the top of the forearm over the two sensors of its face nearest a fixed point (link-3
+    # frame: the middle of the face, 240 mm / 340 mm up the forearm) — on their axes, whatever the skin
+    robot, skin = RobotModel.puma560(), load_skin()
     kin = robot.kinematics(robot.home)
-    inner = _pipe_across(kin, skin, ["L3_in_r0c3", "L3_in_r1c3"], 0.12, "pipe_inner")
-    outer = _pipe_across(kin, skin, ["L3_out_r0c2", "L3_out_r1c2"], 0.12, "pipe_outer")
+    inner = _pipe_across(kin, skin, _nearest_two(skin, (0.0203, 0.24, 0.10505), (0.0, 0.0, -1.0)), 0.12, "pipe_inner")
+    outer = _pipe_across(kin, skin, _nearest_two(skin, (0.0203, 0.34, 0.19505), (0.0, 0.0, 1.0)), 0.12, "pipe_outer")
     sc = Scenario(
         name="both_sides_forearm",
         description=("Two horizontal 60 mm pipes across the top of the forearm, one 120 mm from its inner "
@@ -75,8 +85,10 @@ def both_sides_forearm() -> tuple[Scenario, str]:
                      "the corridor stays free."),
         config=SimConfig(noise_rms=0.003, seed=0, strategy=DEFAULT_STRATEGY),
         obstacles=[inner, outer], start_pose=robot.home, start_pose_name="home")
-    return sc, ("Pipe poses computed from the sensor poses at home of the first layout (puma560_skin_grid.toml, its\n"
-                "rows L3_in_*c3 and L3_out_*c2) by scripts/generate_scenarios.py.")
+    return sc, ("Pipe poses computed from the default skin's sensor poses at home (over " + " and ".join(
+        ", ".join(_nearest_two(skin, p, n)) for p, n in (((0.0203, 0.24, 0.10505), (0, 0, -1.0)),
+                                                         ((0.0203, 0.34, 0.19505), (0, 0, 1.0))))
+                + ")\nby scripts/generate_scenarios.py.")
 
 
 def hazardous_waste_cell() -> tuple[Scenario, str]:

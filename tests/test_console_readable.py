@@ -18,7 +18,7 @@ from whap_console.core.obstacles import Obstacle
 from whap_console.core.rotations import wxyz_from_rotation
 from whap_console.core.strategies.registry import DEFAULT_STRATEGY, strategy_names
 from whap_console.sim.loop import Call, UpdateObstacle
-from whap_console.sim.scenes import fig6_sensors
+from whap_console.sim.scenes import fig6_sensors, scene_sensors
 
 
 def _messages(w: ViserWire, type_: str, name: str | None = None) -> list[dict]:
@@ -158,7 +158,7 @@ def test_click_selects_an_obstacle_and_reads_a_sensor(console):
     wait_for(lambda: c.scene.gizmo is not None and c.scene.gizmo[1] == "pipe", 5, "the gizmo on the pipe")
     # click a sensor disk (a batched mesh: the instance index names the sensor)
     skin = c.sim.skin
-    row = fig6_sensors(skin)  # the forearm's inner-face row the pipe stands in front of
+    row = scene_sensors(skin)  # the forearm's inner-face row the default scene's pipe stands in front of
     name = row[len(row) // 2]
     i = skin.names.index(name)
     link = skin.link_names[i]

@@ -11,13 +11,13 @@ from whap_console.core.errors import ConfigError
 from whap_console.core.faults import FaultInjector, FaultMonitor, install_faults
 from whap_console.core.sensor_physics import Calibration
 from whap_console.core.strategies.registry import strategy_names
-from whap_console.sim.scenes import fig6_sensors
+from whap_console.sim.scenes import scene_sensors
 from whap_console.sim.simulation import SimConfig, Simulation
 
 
 def _facing(sim) -> int:
-    """A sensor of the forearm's inner face that faces the default pipe (the Fig. 6 row's second)."""
-    return sim.skin.names.index(fig6_sensors(sim.skin)[1])
+    """A sensor of the forearm's inner face that faces the default pipe (the second under its path)."""
+    return sim.skin.names.index(scene_sensors(sim.skin)[1])
 
 
 def _free(sim) -> int:

@@ -29,7 +29,6 @@ from whap_console.io.scenario import (
     scenario_to_toml,
     shipped_scenarios,
 )
-from whap_console.sim.scenes import default_obstacles
 from whap_console.sim.simulation import SimConfig
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -74,7 +73,11 @@ def test_shipped_scenario_validates_builds_and_is_clear_of_the_arm(name):
 def test_fig6_scenario_is_the_papers_pipe():
     sc = load_scenario(Path(SCENARIO_DIR) / "fig6_pipe.toml")
     (pipe,) = sc.obstacles
-    (ref,) = default_obstacles(gap=0.2)
+    from whap_console.core.robot_model import RobotModel
+    from whap_console.core.sensor_skin import load_skin
+    from whap_console.sim.scenes import fig6_pipe
+
+    ref = fig6_pipe(RobotModel.puma560(), load_skin(), 0.2)  # reproduce fig6's pipe
     assert pipe.kind == ref.kind == "cylinder"
     assert np.array_equal(pipe.position_in_world, ref.position_in_world)
     assert np.array_equal(pipe.rotation_obstacle_to_world, ref.rotation_obstacle_to_world)

@@ -66,42 +66,61 @@ FIG6_FACE_NORMAL = (0.0, 0.0, -1.0)
 FIG6_PATH_TOL = 0.030  #: [m] a sensor whose centre is this close to the path reads the pipe near its axis
 
 
-def fig6_sensors(skin) -> list[str]:
-    """The names of ``skin``'s sensors under Fig. 6's pipe path (:data:`FIG6_PATH_POINT`), ordered along the
-    forearm: the forearm's inner-face sensors whose centres lie within :data:`FIG6_PATH_TOL` of it. The Fig. 6
-    pipe (:func:`fig6_pipe`) runs along the path; ``reproduce fig6`` reads the nearest sensor each period.
-    A skin without such a sensor is a :class:`~whap_console.core.errors.ConfigError`."""
+#: the default scene's pipe path (link-3 frame [m]): along the forearm's inner face, 32 mm to the front (+x) of its
+#: centre line, where the pipe always stood (the first layout's Fig. 6 row L3_in_r1c*; L3_in_s0, s2, s4, s7 of the
+#: default skin, within 6 mm of their axes). A world-frame push held onto it rests 29.6 mm from the pipe; on
+#: Fig. 6's path, nearer the back edge, 21 mm (the edge leads once the wrist compensates the blocked waist).
+SCENE_PATH_POINT = (0.0523, 0.14, 0.10505)
+
+
+def sensors_under_path(skin, point=FIG6_PATH_POINT) -> list[str]:
+    """The names of ``skin``'s sensors under a pipe path along the forearm's inner face through ``point``
+    (link-3 frame [m]), ordered along the forearm: the inner-face sensors whose centres lie within
+    :data:`FIG6_PATH_TOL` of it. A skin without such a sensor is a
+    :class:`~whap_console.core.errors.ConfigError`."""
     from whap_console.core.errors import ConfigError
     from whap_console.core.skin_design import sensors_near_line
 
     if FIG6_LINK not in skin.links:
         row = []
     else:
-        row = sensors_near_line(skin, FIG6_LINK, np.array(FIG6_PATH_POINT), np.array(FIG6_PATH_DIRECTION),
+        row = sensors_near_line(skin, FIG6_LINK, np.array(point), np.array(FIG6_PATH_DIRECTION),
                                 np.array(FIG6_FACE_NORMAL), FIG6_PATH_TOL)
     if not row:
         raise ConfigError(getattr(skin, "source", None), "sensor", "no sensor lies under Fig. 6's pipe path (the "
-                          "forearm's inner face, along it, 40 mm behind its centre line)",
+                          f"forearm's inner face, along it, through {tuple(point)} m in the {FIG6_LINK} frame)",
                           f"a {FIG6_LINK} sensor facing −z within {FIG6_PATH_TOL * 1000:.0f} mm of that line")
     return row
 
 
-def fig6_pipe(robot: RobotModel, skin, gap: float = 0.20, rest_gap: float = D_MIN) -> Obstacle:
+def fig6_sensors(skin) -> list[str]:
+    """The sensors under Fig. 6's pipe path (:data:`FIG6_PATH_POINT`; :func:`sensors_under_path`). The Fig. 6
+    pipe (:func:`fig6_pipe`) runs along the path; ``reproduce fig6`` reads the nearest sensor each period."""
+    return sensors_under_path(skin, FIG6_PATH_POINT)
+
+
+def scene_sensors(skin) -> list[str]:
+    """The sensors under the default scene's pipe path (:data:`SCENE_PATH_POINT`; :func:`sensors_under_path`)."""
+    return sensors_under_path(skin, SCENE_PATH_POINT)
+
+
+def fig6_pipe(robot: RobotModel, skin, gap: float = 0.20, rest_gap: float = D_MIN,
+              point=FIG6_PATH_POINT) -> Obstacle:
     """The Fig. 6 pipe for an approach by a waist rotation (joint 1) from ``robot.home``.
 
     The forearm's inner-face sensors then move on a circle about the base axis. The pipe lies along Fig. 6's
-    path (:data:`FIG6_PATH_POINT`, over the row :func:`fig6_sensors`), where the path's centre will be
+    path (``point``, default :data:`FIG6_PATH_POINT`, over the row :func:`fig6_sensors`), where its centre will be
     ``rest_gap`` [m] from it after travelling ``gap − rest_gap`` along that arc, so the approach is straight onto
     the pipe's axis: within the slowdown band the pipe stays within a few mm of the path (the arc's sagitta),
     and about ``gap`` [m] from the face at home. A skin with no sensor under the path is a ConfigError.
     """
-    fig6_sensors(skin)  # a skin without sensors under the path cannot reproduce Fig. 6: say so here
+    sensors_under_path(skin, point)  # a skin without sensors under the path cannot reproduce Fig. 6: say so here
     q = robot.home.copy()
     rot, trans = robot.kinematics(q).rotation_translation(FIG6_LINK)
-    centre = rot @ np.array(FIG6_PATH_POINT) + trans
+    centre = rot @ np.array(point) + trans
     radius = float(np.hypot(centre[0], centre[1]))
     q[robot.joint_names.index("joint1")] += (gap - rest_gap) / radius
-    return pipe_over_point(robot.kinematics(q), FIG6_LINK, FIG6_PATH_POINT, FIG6_FACE_NORMAL, rest_gap)
+    return pipe_over_point(robot.kinematics(q), FIG6_LINK, point, FIG6_FACE_NORMAL, rest_gap)
 
 
 def waist_rotation_twist(robot: RobotModel, speed: float) -> np.ndarray:
@@ -117,8 +136,8 @@ def default_obstacles(gap: float = 0.15) -> list[Obstacle]:
     """The default console scene: the 60 mm pipe ``gap`` [m] from the forearm's inner face at home.
 
     At home the forearm stands vertical, so the pipe is vertical too, placed for a waist-rotation approach
-    (:func:`fig6_pipe`).
+    (:func:`fig6_pipe`) along the default scene's path (:data:`SCENE_PATH_POINT`, over :func:`scene_sensors`).
     """
     robot = RobotModel.puma560()
     skin = load_skin()
-    return [fig6_pipe(robot, skin, gap)]
+    return [fig6_pipe(robot, skin, gap, point=SCENE_PATH_POINT)]

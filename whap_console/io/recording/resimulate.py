@@ -87,6 +87,21 @@ def recorded_sensor_model(rec: Recording):
         raise ConfigError(file, "sensor_physics", f"invalid ({e})", "the sensor parameters") from None
 
 
+def _first_layout_if_recorded_on_it(sc, meta) -> None:
+    """A recording made before the optimised layout became the default skin names the first layout's sensors
+    under the default skin's file: re-simulate it on the first layout (``puma560_skin_grid.toml``)."""
+    from pathlib import Path
+
+    from whap_console.core.paths import PUMA560_SKIN, PUMA560_SKIN_GRID
+    from whap_console.core.sensor_skin import load_skin
+
+    if Path(sc.config.skin).resolve() != PUMA560_SKIN.resolve() or not PUMA560_SKIN_GRID.is_file():
+        return
+    names = meta.get("sensor_names")
+    if names != load_skin(PUMA560_SKIN).names and names == load_skin(PUMA560_SKIN_GRID).names:
+        sc.config.skin = str(PUMA560_SKIN_GRID)
+
+
 def resimulate(rec: Recording, handlers: dict[str, Callable] | None = None) -> list[Snapshot]:
     """Rebuild the simulation from the metadata, apply the recorded events at their frames and the recorded
     twists; returns one :class:`Snapshot` per frame, bit-identical in ``q``, ``readings``, ``qd_filtered``
@@ -109,6 +124,7 @@ def resimulate(rec: Recording, handlers: dict[str, Callable] | None = None) -> l
     apply = dict(EVENT_HANDLERS)
     apply.update(handlers or {})
     sc = rec.scenario()
+    _first_layout_if_recorded_on_it(sc, meta)
     sim = build_simulation(sc, physics=recorded_sensor_model(rec))
     if sim.robot.joint_names != meta["joint_names"] or sim.skin.names != meta["sensor_names"]:
         raise ConfigError(file, "joint_names", "the robot or skin files changed since the recording",
