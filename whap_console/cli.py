@@ -302,6 +302,11 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("figure", choices=list(FIGURES),
                    help="; ".join(f"{k}: {v[2]}" for k, v in FIGURES.items()))
     r.add_argument("--out", type=Path, required=True, help="output directory")
+    r.add_argument("--skin", type=Path, default=None,
+                   help="fig6: skin TOML file (default: the packaged skin; the first layout: "
+                        "assets/urdf/puma560_skin_grid.toml)")
+    _choice_option(r, "--estimate", ESTIMATES, default="single",
+                   help="fig6: the paper's per-sensor Eq. 9 distance (single) or the neighbour-fusion estimate")
     _add_quiet(r)
 
     b = _sub(sub, "bench", "benchmark each stage of the control step for 49 … 4,900 sensors (median µs)")
@@ -370,7 +375,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="sensor budget of a link of the URDF, repeatable (e.g. --link link2=27 --link link3=22)")
     ds.add_argument("--spacing", default="0.05,0.12", help="centre-to-centre MIN,MAX [m] (default 0.05,0.12)")
     ds.add_argument("--template", type=Path, default=None,
-                    help="skin marking the faces to sense (default: the packaged PUMA 560 skin)")
+                    help="skin marking the faces to sense (default: the PUMA 560's first layout, "
+                         "puma560_skin_grid.toml)")
     ds.add_argument("--seed", type=_seed, default=0, help="seed of the optimiser's restarts (default 0)")
     ds.add_argument("--grid", type=_positive_float, default=0.005, help="face sampling pitch [m] (0.005)")
     ds.add_argument("--report", type=Path, default=None, help="coverage report directory (default: beside --out)")
@@ -423,7 +429,11 @@ def _dispatch(args) -> int:
         import importlib
 
         module, function, _ = FIGURES[args.figure]
-        getattr(importlib.import_module(module), function)(args.out)
+        run = getattr(importlib.import_module(module), function)
+        if args.figure == "fig6":
+            run(args.out, skin=args.skin, estimate=args.estimate)
+        else:
+            run(args.out)
         return 0
     if cmd == "bench":
         from whap_console.tools.bench import run_bench
