@@ -13,6 +13,7 @@ from whap_console.tools.stress import (
     EPISODE_STEPS,
     SCENARIOS,
     START_CLEARANCE,
+    episode_steps,
     generate_episode,
     make_simulation,
     replay_episode,
@@ -108,7 +109,8 @@ def test_cli_stress(tmp_path):
     data = json.loads((tmp_path / "stress.json").read_text())
     assert set(data["strategies"]) == {"whap", "none"}
     assert all(v["episodes"] == 2 for v in data["strategies"].values())
-    assert data["episode_steps"] == EPISODE_STEPS
+    assert data["operator"] == "console"  # the command's default operator
+    assert data["episode_steps"] == episode_steps(0.01, "console") > EPISODE_STEPS
 
 
 def test_soak_smoke():

@@ -166,6 +166,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the paper's on-axis calibration, or the coverage-aware one (stop over each sensor's cell)")
     s.add_argument("--estimate", choices=("single", "fusion"), default="single",
                    help="the paper's per-sensor Eq. 9 distance, or the neighbour-fusion estimate (core/fusion.py)")
+    s.add_argument("--operator", choices=("console", "adversarial"), default="console",
+                   help="the console's input space (v_max/ω_max twists: straight, grazing, random, held; default), "
+                        "or the adversarial aimed link point at 0.5 m/s")
     _add_backend_args(s)
     s.add_argument("--resume", action="store_true",
                    help="continue an interrupted campaign in --out (same arguments): compute only missing batches")
@@ -276,7 +279,7 @@ def _dispatch(args) -> int:
         run_stress(args.episodes, args.out, workers=args.workers, strategies=args.strategies.split(","),
                    seed=args.seed, skin=args.skin, sensor=args.sensor, calibration=args.calibration,
                    backend=args.backend, ray_address=args.ray_address, resume=args.resume,
-                   batch_size=args.batch_size, estimate=args.estimate)
+                   batch_size=args.batch_size, estimate=args.estimate, operator=args.operator)
         return 0
     if cmd == "sweep":
         from whap_console.tools.sweep import run_sweep

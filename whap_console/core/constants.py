@@ -26,3 +26,12 @@ D_MIN = 0.030  #: [m] §5, Fig. 6: the WHAP filter reaches zero (motion toward t
 D_MAX = 0.100  #: [m] §5, Fig. 6: the WHAP filter begins to decrease at ~100 mm
 SENSOR_PERIOD = 0.010  #: [s] §5: the WHAP sensor data is updated every 10 ms (this tool's control period)
 COMMAND_EXCHANGE_PERIOD = 0.028  #: [s] §5: the SLAVE program exchanges joint positions every 28 ms
+
+# --- beyond the paper: this tool's operator input and the sensor's specified envelope -----------------------
+CONSOLE_V_MAX = 0.25  #: [m/s] the console's linear speed at full slider deflection (``OperatorState.v_max``)
+CONSOLE_W_MAX = 0.5  #: [rad/s] the console's angular speed at full slider deflection (``OperatorState.w_max``)
+#: [m] §3/§5: the smallest pipe diameter in the detection envelope — the paper calibrates the sensor on it
+ENVELOPE_PIPE_DIAMETER = PIPE_DIAMETER
+#: [m] the smallest ball diameter / box side in the detection envelope (beyond the paper, which specifies
+#: its sensor on the 60 mm pipe and the flat plate: a 100 mm ball or box shields a sensor at least as much)
+ENVELOPE_MIN_SIZE = 0.100

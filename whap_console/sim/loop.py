@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from whap_console.core.constants import CONSOLE_V_MAX, CONSOLE_W_MAX
 from whap_console.core.obstacles import Obstacle
 from whap_console.sim.simulation import MAX_ANGULAR_SPEED, MAX_LINEAR_SPEED, Simulation, Snapshot
 
@@ -32,8 +33,8 @@ class OperatorState:
 
     enabled: bool = False
     speed_scale: float = 1.0
-    v_max: float = 0.25  # [m/s] at full deflection
-    w_max: float = 0.5  # [rad/s] at full deflection
+    v_max: float = CONSOLE_V_MAX  # [m/s] at full deflection
+    w_max: float = CONSOLE_W_MAX  # [rad/s] at full deflection
     slider_fraction: np.ndarray = field(default_factory=lambda: np.zeros(6))
     input_status: str = "sliders"
 

@@ -261,7 +261,8 @@ class _RayWorker:
 def run_units(job, units: Sequence, backend: Backend = Backend(), store: BatchStore | None = None,
               sizes: Sequence[int] | None = None, label: str = "campaign", progress: bool = True,
               on_result: Callable[[int, list[dict]], None] | None = None,
-              unit_name: str = "ep") -> tuple[list[list[dict]], RunStats]:
+              unit_name: str = "ep",
+              status: Callable[[int, list[dict]], str | None] | None = None) -> tuple[list[list[dict]], RunStats]:
     """Run every unit of ``job``; returns ``(records per unit, in unit order; stats)``.
 
     Args:
@@ -274,6 +275,8 @@ def run_units(job, units: Sequence, backend: Backend = Backend(), store: BatchSt
         progress: show the tqdm bar (stderr).
         on_result: called in the driver with ``(unit index, records)`` as each unit completes or is loaded.
         unit_name: what the bar counts (``"ep"``: episodes).
+        status: called in the driver with ``(unit index, records)`` for each unit as it completes or is loaded
+            from a resume; the text it returns is shown after the bar (e.g. stress's contact count).
     """
     backend = backend.check()
     sizes = list(sizes) if sizes is not None else [1] * len(units)
@@ -308,13 +311,25 @@ def run_units(job, units: Sequence, backend: Backend = Backend(), store: BatchSt
         stats.compute_s += compute_s
         stats.setup_s += setup_s
         stats.computed_units.append(i)
+        if on_result is not None or status is not None:
+            records = _loads(text)
+            if on_result is not None:
+                on_result(i, records)
+            show(i, records)
         bar.update(sizes[i])
-        if on_result is not None:
-            on_result(i, _loads(text))
 
-    if on_result is not None:
+    def show(i: int, records: list[dict]) -> None:
+        if status is not None:
+            text = status(i, records)
+            if text:
+                bar.set_postfix_str(text, refresh=False)
+
+    if on_result is not None or status is not None:
         for i in sorted(resumed):
-            on_result(i, _loads(texts[i]))
+            records = _loads(texts[i])
+            if on_result is not None:
+                on_result(i, records)
+            show(i, records)
 
     def dispatch(i: int) -> None:
         if store is not None:

@@ -52,17 +52,23 @@ import json
 import math
 import os
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
-from whap_console.core.constants import PIPE_RADIUS
+from whap_console.core.constants import (
+    CONSOLE_V_MAX,
+    CONSOLE_W_MAX,
+    ENVELOPE_MIN_SIZE,
+    ENVELOPE_PIPE_DIAMETER,
+    PIPE_RADIUS,
+)
 from whap_console.core.errors import ConfigError
 from whap_console.core.obstacles import Obstacle, rotation_with_z_along
 from whap_console.core.paths import output_directory
 from whap_console.core.strategies.registry import strategy_names
-from whap_console.sim.simulation import SimConfig, Simulation
+from whap_console.sim.simulation import SimConfig, SimState, Simulation
 
 SCENARIOS = ("pipe60", "straight", "grazing", "between", "thin_rod", "random")
 SCENARIO_WEIGHTS = (0.1, 0.25, 0.15, 0.15, 0.15, 0.2)
@@ -114,6 +120,8 @@ class Episode:
     target_sensor: str
     gap: float
     details: dict = field(default_factory=dict)
+    operator: str = "adversarial"  #: ``"adversarial"`` (``segments``) or ``"console"`` (``drive``)
+    drive: ConsoleDrive | None = None
 
 
 def _basis(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -248,13 +256,17 @@ def _draw(rng: np.random.Generator, robot, skin, scenario: str) -> tuple:
 
 
 def generate_episode(seed: int, index: int, robot, skin, clearance_model,
-                     scenarios: tuple[str, ...] | None = None) -> Episode:
+                     scenarios: tuple[str, ...] | None = None, operator: str = "adversarial") -> Episode:
     """The scene, start pose and operator of episode ``(seed, index)`` (deterministic).
 
     Uses ``robot`` for the start pose placements and ``clearance_model`` (obstacles are set on it) to reject
-    scenes that start within :data:`START_CLEARANCE` of any link. ``scenarios``: draw the operator from this
-    subset of :data:`SCENARIOS` only (their weights renormalised); None = all, with :data:`SCENARIO_WEIGHTS`.
+    scenes that start within :data:`START_CLEARANCE` of any link. ``operator``: ``"adversarial"`` (aimed link
+    points, :data:`SCENARIOS`) or ``"console"`` (the console's input space, :data:`CONSOLE_KINDS`).
+    ``scenarios``: draw the operator from this subset of the operator's kinds only (their weights
+    renormalised); None = all, with :data:`SCENARIO_WEIGHTS` / :data:`CONSOLE_KIND_WEIGHTS`.
     """
+    if operator == "console":
+        return _generate_console(seed, index, robot, skin, clearance_model, scenarios)
     rng = np.random.default_rng([int(seed), int(index)])
     if scenarios is None:
         scenario = str(rng.choice(SCENARIOS, p=SCENARIO_WEIGHTS))
@@ -269,6 +281,26 @@ def generate_episode(seed: int, index: int, robot, skin, clearance_model,
             details["attempts"] = attempt + 1
             return Episode(int(seed), int(index), scenario, q0, obstacles, kinds, segments, sim_seed, target,
                            gap, details)
+    raise RuntimeError(f"episode ({seed}, {index}): no collision-free scene in 50 attempts")  # not expected
+
+
+def _generate_console(seed: int, index: int, robot, skin, clearance_model, scenarios) -> Episode:
+    """:func:`generate_episode` for the console operator (its own random stream: ``default_rng([seed, index,
+    1])``, so console and adversarial campaigns of one seed are independent draws)."""
+    rng = np.random.default_rng([int(seed), int(index), 1])
+    kinds = scenarios or CONSOLE_KINDS
+    w = np.array([CONSOLE_KIND_WEIGHTS[CONSOLE_KINDS.index(x)] for x in kinds])
+    kind = str(rng.choice(list(kinds), p=w / w.sum()))
+    sim_seed = int(rng.integers(2**31))
+    for attempt in range(50):
+        q0, obstacles, okinds, drive, target, gap, details = _draw_console(rng, robot, skin, kind)
+        if drive.walk is not None and drive.walk.shape[0] < episode_steps(0.01, "console"):
+            raise AssertionError("the random walk is shorter than the episode")
+        clearance_model.set_obstacles(obstacles)
+        if clearance_model.compute(q0).minimum() >= START_CLEARANCE:
+            details["attempts"] = attempt + 1
+            return Episode(int(seed), int(index), kind, q0, obstacles, okinds, [], sim_seed, target, gap, details,
+                           operator="console", drive=drive)
     raise RuntimeError(f"episode ({seed}, {index}): no collision-free scene in 50 attempts")  # not expected
 
 
@@ -316,6 +348,224 @@ class Operator:
         return tw
 
 
+# --- the console operator (``--operator console``, the command's default) ------------------------------------
+# Beyond the paper: the paper's operator drives a master arm; this tool's operator drives the console's six
+# slider fractions (or a gamepad mapped onto them), each in [-1, 1], scaled by v_max / ω_max. The console
+# campaign draws its operators from that input space alone, so that no episode commands what a console user
+# cannot.
+OPERATORS = ("console", "adversarial")  #: the stress operators: the console's input space, or aimed link points
+CONSOLE_KINDS = ("straight", "grazing", "random", "held")  #: the console operator's kinds (its "scenarios")
+CONSOLE_KIND_WEIGHTS = (0.3, 0.2, 0.2, 0.3)
+#: the console campaign's obstacle kinds -> (sizes drawn, weight, envelope class); the class is what
+#: :func:`obstacle_class` finds for every size drawn (tested)
+CONSOLE_OBSTACLES = {
+    "pipe60": ("the paper's 60 mm pipe, 0.6 m", 0.15, "in"),
+    "pipe": ("a pipe of 60–120 mm diameter, 0.3–1 m", 0.10, "in"),
+    "plate": ("a plate of 0.2–1 m × 0.2–1 m, 3–20 mm thick", 0.10, "in"),
+    "box": ("a box of 100–300 mm sides", 0.10, "in"),
+    "ball": ("a ball of 100–200 mm diameter", 0.15, "in"),
+    "rod": ("a rod of 8–12 mm diameter, 0.3–1 m (a quarter end-on)", 0.15, "out"),
+    "small_ball": ("a ball of 20–98 mm diameter", 0.15, "out"),
+    "thin_pipe": ("a pipe of 20–59 mm diameter, 0.3–1 m", 0.10, "out"),
+}
+ENVELOPE_CLASSES = ("in", "out")  #: in the detection envelope (what the sensor is specified for), outside it
+LATERAL_RANGE = 0.060  #: [m] the obstacle's offset from the target sensor's axis, uniform in this disc of the face
+DEFLECTION_RANGE = (0.5, 1.0)  #: straight/grazing: the largest slider's deflection (fraction of full)
+CLOSED_LOOP_SHARE = 0.5  #: straight/grazing: share of operators who re-aim every period (else a held stick)
+RANDOM_TAU = 0.5  #: [s] random walk: time constant of the slider fractions' mean reversion
+RANDOM_STD = 0.4  #: random walk: stationary standard deviation of each slider fraction
+RANDOM_DRIFT = 0.5  #: random walk: its mean, this fraction of the full-deflection straight command
+HELD_SHARE = 0.2  #: held: candidate axes approach the obstacle at ≥ this share of the best axis's speed
+CONSOLE_EPISODE_SECONDS = 5.0  #: [s] a console episode's length (its face points move at ~0.1 m/s, not 0.5)
+REST_SPEED = 1e-3  #: [rad/s] a console episode under a constant command ends when every |q̇| stays below this ...
+REST_SECONDS = 1.0  #: [s] ... for this long (at rest: nothing changes any more; a creeping arm keeps running)
+
+
+def console_limits() -> np.ndarray:
+    """``(6,)`` full slider deflection: ``[v_max]·3`` [m/s] and ``[ω_max]·3`` [rad/s], the console's limits
+    (:data:`~whap_console.core.constants.CONSOLE_V_MAX`, :data:`~whap_console.core.constants.CONSOLE_W_MAX`)."""
+    return np.array([CONSOLE_V_MAX] * 3 + [CONSOLE_W_MAX] * 3)
+
+
+def obstacle_class(obstacle: Obstacle) -> str:
+    """``"in"`` if ``obstacle`` is in the detection envelope, else ``"out"``.
+
+    The envelope (beyond the paper's text, from what it calibrates and specifies the sensor for, §3 and §5):
+    pipes (cylinders) of diameter ≥ :data:`~whap_console.core.constants.ENVELOPE_PIPE_DIAMETER` (60 mm),
+    plates and boxes whose two larger sides are ≥ :data:`~whap_console.core.constants.ENVELOPE_MIN_SIZE`
+    (100 mm), balls of diameter ≥ 100 mm. Outside: rods and thin pipes, small balls, small boxes.
+    """
+    eps = 1e-9
+    if obstacle.kind == "sphere":
+        return "in" if 2.0 * obstacle.radius >= ENVELOPE_MIN_SIZE - eps else "out"
+    if obstacle.kind == "cylinder":
+        return "in" if 2.0 * obstacle.radius >= ENVELOPE_PIPE_DIAMETER - eps else "out"
+    sides = np.sort(obstacle.extents)
+    return "in" if sides[1] >= ENVELOPE_MIN_SIZE - eps else "out"
+
+
+@dataclass
+class ConsoleDrive:
+    """The console operator of one episode: six slider fractions in [-1, 1] every period, times
+    :func:`console_limits`, in ``frame`` (``"world"`` | ``"tool"``, as the console's frame selector).
+
+    ``kind``: ``straight`` / ``grazing`` — the stick pushed so that the aimed link point (``aim``) moves along
+    its direction, the largest slider at ``deflection``; ``closed_loop`` re-aims every period (an operator
+    steering along the line), otherwise the first instant's fractions are held. ``random`` — ``walk``
+    ``(steps, 6)`` precomputed fractions (a smooth random walk, see :func:`_random_walk`). ``held`` — one slider
+    at full deflection (``fraction`` ``(6,)``, one entry ±1), issue 12's hold matrix as a campaign operator.
+    """
+
+    kind: str
+    frame: str
+    deflection: float = 1.0
+    aim: Aim | None = None
+    closed_loop: bool = False
+    fraction: np.ndarray | None = None
+    walk: np.ndarray | None = None
+
+
+def _aim_fraction(kin, aim: Aim, frame: str, deflection: float) -> np.ndarray:
+    """``(6,)`` slider fractions whose twist (in ``frame``) moves the aimed point along its direction, scaled so
+    that the largest fraction is ``deflection`` (the twist stays within the console's limits)."""
+    jp = _point_jacobian_world(kin, aim.link, aim.point_in_link)
+    qd = np.linalg.pinv(jp, rcond=1e-6) @ aim.direction_in_world
+    f = (kin.ee_jacobian(frame) @ qd) / console_limits()
+    top = float(np.max(np.abs(f)))
+    return f * (deflection / top) if top > 1e-12 else np.zeros(6)
+
+
+def _held_axis(rng, kin, aim: Aim, frame: str) -> tuple[np.ndarray, dict]:
+    """One slider at full deflection: among the 12 signed axes in ``frame``, one whose inverse-Jacobian motion
+    (Eq. 4) moves the aimed point toward the obstacle at ≥ :data:`HELD_SHARE` of the best axis's speed (the
+    best one if none approaches). Returns ``(fraction (6,), details)``."""
+    limits = console_limits()
+    jinv = np.linalg.pinv(kin.ee_jacobian(frame), rcond=1e-6)
+    jp = _point_jacobian_world(kin, aim.link, aim.point_in_link)
+    speeds = []
+    for k in range(6):
+        for sign in (1.0, -1.0):
+            tw = np.zeros(6)
+            tw[k] = sign * limits[k]
+            speeds.append(float(aim.direction_in_world @ (jp @ (jinv @ tw))))
+    speeds = np.array(speeds)
+    best = float(speeds.max())
+    pick = np.flatnonzero(speeds >= HELD_SHARE * best) if best > 0 else np.array([int(np.argmax(speeds))])
+    j = int(pick[rng.integers(len(pick))])
+    f = np.zeros(6)
+    f[j // 2] = 1.0 if j % 2 == 0 else -1.0
+    axis = ("vx", "vy", "vz", "wx", "wy", "wz")[j // 2] + ("+" if j % 2 == 0 else "-")
+    return f, {"axis": axis, "approach_speed": round(float(speeds[j]), 4)}
+
+
+def _random_walk(rng, mean: np.ndarray, steps: int, dt: float = 0.01) -> np.ndarray:
+    """``(steps, 6)`` slider fractions: an Ornstein–Uhlenbeck walk around ``mean`` (time constant
+    :data:`RANDOM_TAU`, stationary std :data:`RANDOM_STD`), clipped to [-1, 1]: a smooth, bounded stick."""
+    a = dt / RANDOM_TAU
+    sigma = RANDOM_STD * math.sqrt(2.0 * a)
+    noise = rng.normal(size=(steps, 6))
+    out = np.empty((steps, 6))
+    f = mean + RANDOM_STD * noise[0]
+    for k in range(steps):
+        if k:
+            f = f + a * (mean - f) + sigma * noise[k]
+        f = np.clip(f, -1.0, 1.0)
+        out[k] = f
+    return out
+
+
+class ConsoleOperator:
+    """Plays a :class:`ConsoleDrive`: ``twist(step, kin)`` in the drive's frame, always within the console's
+    limits (every component ``|twist_k| ≤ limit_k``)."""
+
+    def __init__(self, drive: ConsoleDrive):
+        self.drive = drive
+        self.limits = console_limits()
+
+    def fraction(self, step: int, kin) -> np.ndarray:
+        d = self.drive
+        if d.kind == "random":
+            return d.walk[min(step, len(d.walk) - 1)]
+        if d.kind in ("straight", "grazing") and d.closed_loop:
+            return _aim_fraction(kin, d.aim, d.frame, d.deflection)
+        return d.fraction
+
+    def twist(self, step: int, kin) -> np.ndarray:
+        return np.clip(self.fraction(step, kin), -1.0, 1.0) * self.limits
+
+
+def _place_console(rng: np.random.Generator, kind: str, p: np.ndarray, n: np.ndarray, gap: float) -> Obstacle:
+    """A :data:`CONSOLE_OBSTACLES` obstacle whose nearest surface is ``gap`` [m] from ``p`` along unit ``n``."""
+    t1, t2 = _basis(n)
+    phi = rng.uniform(0.0, math.pi)
+    along = math.cos(phi) * t1 + math.sin(phi) * t2
+    rot = np.column_stack([along, np.cross(n, along), n])
+    name = "obstacle0"
+    if kind in ("ball", "small_ball"):
+        r = rng.uniform(0.050, 0.100) if kind == "ball" else rng.uniform(0.010, 0.049)
+        return Obstacle.sphere(name, p + n * (gap + r), r)
+    if kind == "pipe60":
+        return Obstacle.cylinder(name, p + n * (gap + PIPE_RADIUS), along, PIPE_RADIUS, 0.6)
+    if kind in ("pipe", "thin_pipe", "rod"):
+        r = {"pipe": (0.030, 0.060), "thin_pipe": (0.010, 0.0295), "rod": (0.004, 0.006)}[kind]
+        r, length = rng.uniform(*r), rng.uniform(0.3, 1.0)
+        if kind == "rod" and rng.random() < 0.25:  # end-on: the rod points at the face
+            return Obstacle.cylinder(name, p + n * (gap + 0.5 * length), n, r, length)
+        return Obstacle.cylinder(name, p + n * (gap + r), along, r, length)
+    if kind == "box":
+        e = rng.uniform(0.10, 0.30, size=3)
+        return Obstacle.box(name, p + n * (gap + 0.5 * e[2]), e, rot)
+    if kind == "plate":
+        w, h, th = rng.uniform(0.2, 1.0), rng.uniform(0.2, 1.0), rng.uniform(0.003, 0.020)
+        return Obstacle("plate", name, p + n * (gap + 0.5 * th), rot, extents=np.array([w, h, th]))
+    raise AssertionError(kind)
+
+
+def _draw_console(rng: np.random.Generator, robot, skin, kind: str) -> tuple:
+    """One attempt of a console episode: (q0, obstacles, kinds, drive, target sensor, gap, details).
+
+    One obstacle in front of a random sensor of a sensed face (gap :data:`GAP_RANGE`, its contact point anywhere
+    within :data:`LATERAL_RANGE` of that sensor's axis in the face plane), the operator of ``kind`` in the world
+    or the tool frame (even odds)."""
+    spread = START_SPREAD if robot.n == START_SPREAD.size else np.full(robot.n, 0.2)
+    q0 = np.clip(robot.home + rng.normal(0.0, 1.0, size=robot.n) * spread, robot.q_lower, robot.q_upper)
+    kin = robot.kinematics(q0)
+    pos, nrm = skin.world_poses(kin)
+    i = int(rng.integers(skin.count))
+    link = skin.link_names[i]
+    gap = float(rng.uniform(*GAP_RANGE))
+    n = nrm[i]
+    t1, t2 = _basis(n)
+    rho, phi = LATERAL_RANGE * math.sqrt(rng.random()), rng.uniform(0.0, 2.0 * math.pi)
+    p = pos[i] + rho * (math.cos(phi) * t1 + math.sin(phi) * t2)
+    names = list(CONSOLE_OBSTACLES)
+    w = np.array([CONSOLE_OBSTACLES[k][1] for k in names])
+    okind = str(rng.choice(names, p=w / w.sum()))
+    obstacle = _place_console(rng, okind, p, n, gap)
+    frame = "world" if rng.random() < 0.5 else "tool"
+    details: dict = {"lateral": round(rho, 6), "class": obstacle_class(obstacle)}
+    direction = n
+    if kind == "grazing":
+        alpha = math.radians(rng.uniform(10.0, 45.0))
+        psi = rng.uniform(0.0, 2.0 * math.pi)
+        direction = math.cos(alpha) * (math.cos(psi) * t1 + math.sin(psi) * t2) + math.sin(alpha) * n
+        details["angle_deg"] = round(math.degrees(alpha), 2)
+    aim = Aim(link, _point_in_link(kin, link, p), direction, 0.0, False)
+    if kind in ("straight", "grazing"):
+        deflection = float(rng.uniform(*DEFLECTION_RANGE))
+        closed = bool(rng.random() < CLOSED_LOOP_SHARE)
+        drive = ConsoleDrive(kind, frame, deflection, aim, closed, _aim_fraction(kin, aim, frame, deflection))
+        details.update(deflection=round(deflection, 4), closed_loop=closed)
+    elif kind == "held":
+        f, more = _held_axis(rng, kin, aim, frame)
+        drive = ConsoleDrive(kind, frame, 1.0, aim, False, f)
+        details.update(more)
+    else:
+        mean = RANDOM_DRIFT * _aim_fraction(kin, aim, frame, 1.0)
+        drive = ConsoleDrive(kind, frame, walk=_random_walk(rng, mean, episode_steps(0.01, "console")))
+    return q0, [obstacle], [okind], drive, skin.names[i], gap, details
+
+
 # --- running --------------------------------------------------------------------------------------------
 SENSORS = ("whap", "ideal")  #: the fringing-field model, or the ideal range sensor (the oracle)
 
@@ -340,8 +590,11 @@ def check_overrides(overrides: dict | None, source=None) -> dict:
     return out
 
 
-def episode_steps(dt: float) -> int:
-    """Periods of one episode: :data:`EPISODE_STEPS` at the default 10 ms, the same 3 s at another ``dt`` [s]."""
+def episode_steps(dt: float, operator: str = "adversarial") -> int:
+    """Periods of one episode: :data:`EPISODE_STEPS` at the default 10 ms, the same 3 s at another ``dt`` [s];
+    :data:`CONSOLE_EPISODE_SECONDS` for the console operator."""
+    if operator == "console":
+        return max(1, int(round(CONSOLE_EPISODE_SECONDS / dt)))
     return max(1, int(round(EPISODE_STEPS * 0.01 / dt)))
 
 
@@ -380,22 +633,51 @@ def _r(x: float) -> float:
     return float(x) if not math.isfinite(x) else round(float(x), 6) + 0.0
 
 
+def episode_start_state(sim: Simulation, episode: Episode, strategy: str) -> SimState:
+    """The :class:`~whap_console.sim.simulation.SimState` at the start of ``episode``: its start pose (clipped to
+    the joint limits), time and step 0, a fresh noise generator seeded with the episode's ``sim_seed``, an empty
+    command-delay pipeline, its obstacles, ``strategy``, its twist frame, no latched contact — what
+    ``set_obstacles`` + ``reset(q0, seed)`` gave, as one value for :meth:`Simulation.restore` (issue 14)."""
+    robot = sim.robot
+    delay_steps = int(round(sim.config.command_delay / sim.config.dt))
+    q0 = np.clip(np.asarray(episode.q0, dtype=float), robot.q_lower, robot.q_upper)
+    return replace(sim.state(), q=q0, t=0.0, step=0, seed=int(episode.sim_seed),
+                   rng_state=np.random.default_rng(int(episode.sim_seed)).bit_generator.state,
+                   pipeline=tuple(np.zeros(robot.n) for _ in range(delay_steps)),
+                   obstacles=tuple(o.copy() for o in episode.obstacles), strategy=strategy,
+                   twist_frame=episode.drive.frame if episode.drive is not None else "world",
+                   pending_events=(), contact=None, q_backoff=None, tolerated=())
+
+
 def run_episode(sim: Simulation, episode: Episode, strategy: str, steps: int = EPISODE_STEPS) -> dict:
-    """Run ``episode`` with ``strategy`` on ``sim`` (reset first) and return its JSON-ready result."""
+    """Run ``episode`` with ``strategy`` on ``sim`` (put in :func:`episode_start_state` first: a fresh strategy,
+    then :meth:`Simulation.restore`) and return its JSON-ready result.
+
+    Console episodes (``episode.operator == "console"``) also record the operator (``operator``, ``frame``),
+    the obstacle's envelope class (``obstacle_class``) and, at a contact, its impact speed and cause
+    (:func:`_impact`)."""
     sim.set_strategy(strategy)
-    sim.set_obstacles(episode.obstacles)
-    sim.reset(episode.q0, seed=episode.sim_seed)
+    sim.restore(episode_start_state(sim, episode, strategy))
     links = sim.clearance_model.links
     sensed_links = set(sim.skin.links)
     sensed = np.array([l in sensed_links for l in links])
-    operator = Operator(episode.segments)
+    operator = ConsoleOperator(episode.drive) if episode.drive is not None else Operator(episode.segments)
     min_by_link = np.full(len(links), np.inf)
     contact = None
     k = 0
+    constant = episode.drive is not None and episode.drive.kind != "random"  # closed loop: constant at rest too
+    rest_steps = max(1, int(round(REST_SECONDS / sim.config.dt)))
+    resting, end = 0, "time"
     for k in range(steps):
+        q_before = sim.q
         snap = sim.step(operator.twist(k, sim.kinematics()))
         clr = snap.clearance_by_link
         np.minimum(min_by_link, clr, out=min_by_link)
+        if constant:  # a constant command and a static scene: at rest for REST_SECONDS, nothing changes any more
+            resting = resting + 1 if float(np.max(np.abs(snap.qd_applied))) < REST_SPEED else 0
+            if resting >= rest_steps and clr.min() > 0.0:
+                end = "rest"
+                break
         if clr.min() <= 0.0:
             hit = [links[j] for j in np.flatnonzero(clr <= 0.0)]
             contact = {"step": snap.step, "links": hit, "sensed": bool(any(l in sensed_links for l in hit)),
@@ -403,8 +685,11 @@ def run_episode(sim: Simulation, episode: Episode, strategy: str, steps: int = E
             contact.update(_contact_location(sim, snap))
             if snap.contact is not None:  # the simulation's protective stop (latched link and obstacle)
                 contact["stop"] = {"link": snap.contact.link, "obstacle": snap.contact.obstacle}
+            if episode.drive is not None:
+                contact.update(_impact(sim, snap, q_before))
+            end = "contact"
             break
-    return {
+    out = {
         "seed": episode.seed, "index": episode.index, "strategy": strategy, "scenario": episode.scenario,
         "obstacles": list(episode.obstacle_kinds), "target_sensor": episode.target_sensor,
         "gap": _r(episode.gap), "details": episode.details, "steps": k + 1,
@@ -413,6 +698,40 @@ def run_episode(sim: Simulation, episode: Episode, strategy: str, steps: int = E
         "min_clearance_unsensed": _r(min_by_link[~sensed].min()),
         "min_clearance_by_link": {l: _r(v) for l, v in zip(links, min_by_link, strict=False)},
     }
+    if episode.drive is not None:
+        out.update(operator="console", frame=episode.drive.frame, end=end,
+                   obstacle_class=obstacle_class(episode.obstacles[0]))
+    return out
+
+
+def _impact(sim: Simulation, snap, q_before: np.ndarray) -> dict:
+    """At a contact: ``impact_speed`` [m/s] — the approach speed of the touching link point along the contact
+    normal, ``n · J_p(q) q̇`` at the configuration ``q`` one period before the contact, with ``n`` the unit vector
+    from the link's nearest point to the obstacle's there and ``q̇`` the joint speeds that made the contact
+    (positive: toward the obstacle); ``estimate_at_contact`` [m] — the smallest distance estimate of the
+    touching link's sensors that the controller used in that step (None for a bare link) — and ``cause``:
+    ``"bare link"``, ``"sensing"`` (that estimate above d_min: the controller did not know) or ``"control"``
+    (at or below d_min: it knew and still touched). Beyond the paper (ISO/TS 15066 reasons in impact speed)."""
+    out: dict = {}
+    stop = snap.contact
+    link = stop.link if stop is not None else None
+    if link is not None:
+        kin = sim.robot.kinematics(q_before)
+        clr = sim.clearance_model.compute(kin)
+        i = clr.links.index(link)
+        k = [o.name for o in sim.obstacles].index(stop.obstacle)
+        gap = clr.point_on_obstacle[i, k] - clr.point_on_link[i, k]
+        norm = float(np.linalg.norm(gap))
+        if norm > 0.0:
+            jp = _point_jacobian_world(kin, link, _point_in_link(kin, link, clr.point_on_link[i, k]))
+            out["impact_speed"] = _r(float(gap / norm @ (jp @ snap.qd_applied)))
+    idx = [j for j, l in enumerate(sim.skin.link_names) if l == link]
+    if not idx:
+        out.update(estimate_at_contact=None, cause="bare link")
+        return out
+    est = float(np.min(np.asarray(snap.distance_estimate)[idx]))
+    out.update(estimate_at_contact=_r(est), cause="sensing" if est > sim.calibration.d_min else "control")
+    return out
 
 
 def _contact_location(sim: Simulation, snap) -> dict:
@@ -433,9 +752,9 @@ def _contact_location(sim: Simulation, snap) -> dict:
 
 
 def _run_all(sim: Simulation, seed: int, index: int, strategies: tuple[str, ...],
-             scenarios: tuple[str, ...] | None = None) -> list[dict]:
-    episode = generate_episode(seed, index, sim.robot, sim.skin, sim.clearance_model, scenarios)
-    steps = episode_steps(sim.config.dt)
+             scenarios: tuple[str, ...] | None = None, operator: str = "adversarial") -> list[dict]:
+    episode = generate_episode(seed, index, sim.robot, sim.skin, sim.clearance_model, scenarios, operator)
+    steps = episode_steps(sim.config.dt, operator)
     return [run_episode(sim, episode, s, steps) for s in strategies]
 
 
@@ -453,6 +772,7 @@ class StressJob:
     overrides: dict = field(default_factory=dict)
     scenarios: tuple[str, ...] | None = None
     estimate: str = "single"
+    operator: str = "adversarial"
     sim: Simulation | None = field(default=None, repr=False, compare=False)
 
     def __getstate__(self):
@@ -467,26 +787,30 @@ class StressJob:
             self.setup()
         out: list[dict] = []
         for index in range(*unit):
-            out += _run_all(self.sim, self.seed, index, self.strategies, self.scenarios)
+            out += _run_all(self.sim, self.seed, index, self.strategies, self.scenarios, self.operator)
         return out
 
     def identity(self) -> dict:
-        """What defines the campaign's results (a resume must match it)."""
-        return {"seed": self.seed, "strategies": list(self.strategies), "skin": self.skin, "sensor": self.sensor,
-                "calibration": self.calibration, "overrides": dict(sorted(self.overrides.items())),
-                "scenarios": None if self.scenarios is None else list(self.scenarios), "estimate": self.estimate}
+        """What defines the campaign's results (a resume must match it; an adversarial campaign's identity is
+        what it was before the console operator existed, so its earlier directories still resume)."""
+        out = {"seed": self.seed, "strategies": list(self.strategies), "skin": self.skin, "sensor": self.sensor,
+               "calibration": self.calibration, "overrides": dict(sorted(self.overrides.items())),
+               "scenarios": None if self.scenarios is None else list(self.scenarios), "estimate": self.estimate}
+        if self.operator != "adversarial":
+            out["operator"] = self.operator
+        return out
 
 
 def replay_episode(seed: int, index: int, strategy: str = "whap", sim: Simulation | None = None,
                    skin: str | Path | None = None, sensor: str = "whap", calibration: str = "on_axis",
                    overrides: dict | None = None, scenarios: tuple[str, ...] | None = None,
-                   estimate: str = "single") -> dict:
+                   estimate: str = "single", operator: str = "adversarial") -> dict:
     """Re-run episode ``(seed, index)`` with ``strategy``: the same result as in the campaign, bit for bit
-    (pass the campaign's ``skin``, ``sensor``, ``calibration``, ``overrides`` and ``scenarios``)."""
+    (pass the campaign's ``skin``, ``sensor``, ``calibration``, ``overrides``, ``scenarios`` and ``operator``)."""
     sim = sim or make_simulation(strategy, skin=skin, sensor=sensor, calibration=calibration, overrides=overrides,
                                  estimate=estimate)
-    episode = generate_episode(seed, index, sim.robot, sim.skin, sim.clearance_model, scenarios)
-    return run_episode(sim, episode, strategy, episode_steps(sim.config.dt))
+    episode = generate_episode(seed, index, sim.robot, sim.skin, sim.clearance_model, scenarios, operator)
+    return run_episode(sim, episode, strategy, episode_steps(sim.config.dt, operator))
 
 
 # --- the report -------------------------------------------------------------------------------------------
@@ -495,8 +819,65 @@ def _min(values) -> float:
     return min(values) if values else math.inf
 
 
-def summarise(results: list[dict], strategies: tuple[str, ...]) -> dict:
-    """Per-strategy aggregates of episode results (order-independent)."""
+def sensed_face_contact(record: dict) -> bool:
+    """The campaign's headline count — a *contact on a sensed face*: the episode ended in contact, a touching
+    link carries sensors and the contact point lies on a face that carries sensors (not on its edges or
+    unsensed sides). The one definition behind the summary (``sensed_face_contacts``) and the progress bar."""
+    c = record["contact"]
+    return bool(c is not None and c["sensed"] and c.get("on_sensed_face"))
+
+
+def _speed_stats(values: list[float]) -> dict:
+    """``{"contacts", "median", "p95", "max"}`` of impact speeds [m/s] (None without contacts)."""
+    v = np.array([x for x in values if x is not None and math.isfinite(x)], dtype=float)
+    if not v.size:
+        return {"contacts": 0, "median": None, "p95": None, "max": None}
+    return {"contacts": int(v.size), "median": _r(float(np.median(v))), "p95": _r(float(np.percentile(v, 95))),
+            "max": _r(float(v.max()))}
+
+
+def _console_summary(rs: list[dict]) -> dict:
+    """The console campaign's additions for one strategy's results ``rs`` (sorted by index): per envelope
+    class, contacts and impact speeds; every in-envelope contact on a sensed face with its cause."""
+    by_class = {}
+    for cls in ENVELOPE_CLASSES:
+        sub = [r for r in rs if r["obstacle_class"] == cls]
+        hits = [r for r in sub if r["contact"] is not None]
+        face = [r for r in sub if sensed_face_contact(r)]
+        by_class[cls] = {
+            "episodes": len(sub), "contacts": len(hits), "sensed_face_contacts": len(face),
+            "sensed_contacts": sum(1 for r in hits if r["contact"]["sensed"]),
+            "unsensed_contacts": sum(1 for r in hits if r["contact"]["unsensed"] and not r["contact"]["sensed"]),
+            "contact_rate": _r(len(hits) / len(sub)) if sub else None,
+            "sensed_face_contact_rate": _r(len(face) / len(sub)) if sub else None,
+            "impact_speed": _speed_stats([r["contact"].get("impact_speed") for r in hits]),
+            "sensed_face_causes": {c: sum(1 for r in face if r["contact"].get("cause") == c)
+                                   for c in ("sensing", "control")},
+        }
+    by_obstacle = {}
+    for kind in CONSOLE_OBSTACLES:
+        sub = [r for r in rs if kind in r["obstacles"]]
+        if sub:
+            by_obstacle[kind] = {"episodes": len(sub), "class": sub[0]["obstacle_class"],
+                                 "contacts": sum(1 for r in sub if r["contact"] is not None),
+                                 "sensed_face_contacts": sum(1 for r in sub if sensed_face_contact(r))}
+    inside = [{"seed": r["seed"], "index": r["index"], "scenario": r["scenario"], "frame": r["frame"],
+               "obstacle": r["obstacles"][0], "links": r["contact"]["links"], "step": r["contact"]["step"],
+               "target_sensor": r["target_sensor"], "nearest_sensor": r["contact"].get("nearest_sensor"),
+               "lateral_to_sensor": r["contact"].get("lateral_to_sensor"),
+               "estimate_at_contact": r["contact"].get("estimate_at_contact"),
+               "impact_speed": r["contact"].get("impact_speed"), "cause": r["contact"].get("cause")}
+              for r in rs if r["obstacle_class"] == "in" and sensed_face_contact(r)]
+    return {"by_class": by_class, "by_console_obstacle": by_obstacle,
+            "impact_speed": _speed_stats([r["contact"].get("impact_speed") for r in rs if r["contact"]]),
+            "in_envelope_sensed_face_contacts": inside}
+
+
+def summarise(results: list[dict], strategies: tuple[str, ...], operator: str = "adversarial") -> dict:
+    """Per-strategy aggregates of episode results (order-independent). ``operator="console"`` adds
+    :func:`_console_summary` and counts scenarios and obstacle kinds over the console's own sets."""
+    scenarios, kinds = (CONSOLE_KINDS, tuple(CONSOLE_OBSTACLES)) if operator == "console" else (SCENARIOS,
+                                                                                               OBSTACLE_KINDS)
     out = {}
     for s in strategies:
         rs = sorted((r for r in results if r["strategy"] == s), key=lambda r: r["index"])
@@ -504,7 +885,7 @@ def summarise(results: list[dict], strategies: tuple[str, ...]) -> dict:
         sensed = [r for r in contacts if r["contact"]["sensed"]]
         unsensed = [r for r in contacts if r["contact"]["unsensed"] and not r["contact"]["sensed"]]
         by_scenario = {}
-        for sc in SCENARIOS:
+        for sc in scenarios:
             sub = [r for r in rs if r["scenario"] == sc]
             if not sub:
                 continue
@@ -516,7 +897,7 @@ def summarise(results: list[dict], strategies: tuple[str, ...]) -> dict:
                 "min_clearance_sensed": _r(_min(r["min_clearance_sensed"] for r in sub)),
             }
         by_kind = {}
-        for kind in OBSTACLE_KINDS:
+        for kind in kinds:
             sub = [r for r in rs if kind in r["obstacles"]]
             if sub:
                 by_kind[kind] = {"episodes": len(sub),
@@ -540,7 +921,7 @@ def summarise(results: list[dict], strategies: tuple[str, ...]) -> dict:
         out[s] = {
             "episodes": len(rs),
             "sensed_contacts": len(sensed),
-            "sensed_face_contacts": len(sensed) - where["off_the_sensed_faces"],
+            "sensed_face_contacts": sum(1 for r in rs if sensed_face_contact(r)),
             "unsensed_contacts": len(unsensed),
             "contact_links": dict(sorted(by_link.items())),
             "sensed_contact_location": where,
@@ -556,8 +937,14 @@ def summarise(results: list[dict], strategies: tuple[str, ...]) -> dict:
                           "target_sensor": r["target_sensor"], "gap": r["gap"],
                           "on_sensed_face": r["contact"].get("on_sensed_face"),
                           "nearest_sensor": r["contact"].get("nearest_sensor"),
-                          "lateral_to_sensor": r["contact"].get("lateral_to_sensor")} for r in contacts],
+                          "lateral_to_sensor": r["contact"].get("lateral_to_sensor"),
+                          **({"obstacle_class": r["obstacle_class"], "frame": r["frame"],
+                              "impact_speed": r["contact"].get("impact_speed"),
+                              "cause": r["contact"].get("cause")} if operator == "console" else {})}
+                         for r in contacts],
         }
+        if operator == "console":
+            out[s].update(_console_summary(rs))
     return out
 
 
@@ -597,19 +984,23 @@ def _markdown(report: dict) -> str:
         w = v["sensed_contact_location"]
         lines.append(f"| {s} | {w['over_a_sensor']} | {w['between_sensors']} | {w['beyond_the_sensor_grid']} | "
                      f"{w['off_the_sensed_faces']} |")
+    console = report.get("operator") == "console"
+    scenarios, kinds = (CONSOLE_KINDS, tuple(CONSOLE_OBSTACLES)) if console else (SCENARIOS, OBSTACLE_KINDS)
+    if console:
+        lines += _console_markdown(report)
     lines += ["", "## By scenario (sensed contacts / unsensed-only contacts / episodes)", "",
-              "| strategy | " + " | ".join(SCENARIOS) + " |", "|---|" + "---:|" * len(SCENARIOS)]
+              "| strategy | " + " | ".join(scenarios) + " |", "|---|" + "---:|" * len(scenarios)]
     for s, v in report["strategies"].items():
         cells = []
-        for sc in SCENARIOS:
+        for sc in scenarios:
             b = v["by_scenario"].get(sc)
             cells.append(f"{b['sensed_contacts']} / {b['unsensed_contacts']} / {b['episodes']}" if b else "–")
         lines.append(f"| {s} | " + " | ".join(cells) + " |")
     lines += ["", "## Sensed contacts by obstacle kind (contacts / episodes with that kind)", "",
-              "| strategy | " + " | ".join(OBSTACLE_KINDS) + " |", "|---|" + "---:|" * len(OBSTACLE_KINDS)]
+              "| strategy | " + " | ".join(kinds) + " |", "|---|" + "---:|" * len(kinds)]
     for s, v in report["strategies"].items():
         cells = []
-        for k in OBSTACLE_KINDS:
+        for k in kinds:
             b = v["by_obstacle_kind"].get(k)
             cells.append(f"{b['sensed_contacts']} / {b['episodes']}" if b else "–")
         lines.append(f"| {s} | " + " | ".join(cells) + " |")
@@ -628,11 +1019,13 @@ def _markdown(report: dict) -> str:
         options += f", calibration={report['calibration']!r}"
     if report.get("estimate", "single") != "single":
         options += f", estimate={report['estimate']!r}"
+    if console:
+        options += ", operator='console'"
     defaults = SimConfig()
     changed = {k: report[k] for k in CONFIG_FIELDS if k in report and report[k] != getattr(defaults, k)}
     if changed:
         options += f", overrides={changed!r}"
-    if report.get("scenarios") and tuple(report["scenarios"]) != SCENARIOS:
+    if report.get("scenarios") and tuple(report["scenarios"]) != scenarios:
         options += f", scenarios={tuple(report['scenarios'])!r}"
     lines += ["## Contacts", "",
               "Replay one with `python -c \"from whap_console.tools.stress import replay_episode; "
@@ -657,6 +1050,85 @@ def _markdown(report: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _mm_s(x) -> str:
+    return "–" if x is None else f"{x:.3f}"
+
+
+def _console_markdown(report: dict) -> list[str]:
+    """The console campaign's sections: the operator, the envelope classes, impact speeds against ``none`` and
+    every in-envelope contact on a sensed face with its cause."""
+    lim = report["console_limits"]
+    env = report["envelope"]
+    strategies = report["strategies"]
+    lines = ["", "## The operator and the detection envelope", "",
+             f"Operator: the console's input space — six slider fractions in [−1, 1] times v_max = {lim['v_max']} m/s, "
+             f"ω_max = {lim['w_max']} rad/s, in the world or the tool frame: *straight* (the stick that moves a "
+             "point of the face straight at the obstacle, the largest slider at 50–100 %, held or re-aimed every "
+             "period), *grazing* (the same at 10–45° to the face), *random* (a smooth random walk of the sliders "
+             "around half the straight command), *held* (one slider at full deflection, an axis that drives the "
+             "face toward the obstacle: issue 12's hold matrix). One obstacle per episode, in front of a random "
+             "sensor, up to 60 mm off its axis.", "",
+             f"In the envelope (what the sensor is calibrated and specified for): pipes ≥ "
+             f"{env['pipe_diameter_min'] * 1000:.0f} mm diameter, plates, boxes and balls ≥ "
+             f"{env['ball_box_size_min'] * 1000:.0f} mm. Outside: rods, thin pipes, small balls.", "",
+             "| obstacle kind | class | what |", "|---|---|---|"]
+    for k, spec in report["obstacle_kinds"].items():
+        lines.append(f"| {k} | {spec['class']} | {spec['note']} |")
+    lines += ["", "## By obstacle class", "",
+              "Contacts: any link; on sensed faces: the headline count (the target for in-envelope obstacles: 0). "
+              "Impact speed: the touching link point's approach speed along the contact normal in the period "
+              "before the contact [m/s] (ISO/TS 15066 power and force limiting reasons in it).", "",
+              "| strategy | class | episodes | contacts | contacts on sensed faces | rate on sensed faces | "
+              "cause sensing / control | impact median [m/s] | impact p95 [m/s] | impact max [m/s] |",
+              "|---|---|---:|---:|---:|---:|---|---:|---:|---:|"]
+    for s, v in strategies.items():
+        for cls, b in v["by_class"].items():
+            rate = "–" if b["sensed_face_contact_rate"] is None else f"{100 * b['sensed_face_contact_rate']:.2f} %"
+            sp = b["impact_speed"]
+            lines.append(f"| {s} | {cls} | {b['episodes']} | {b['contacts']} | {b['sensed_face_contacts']} | {rate} | "
+                         f"{b['sensed_face_causes']['sensing']} / {b['sensed_face_causes']['control']} | "
+                         f"{_mm_s(sp['median'])} | {_mm_s(sp['p95'])} | {_mm_s(sp['max'])} |")
+    if "none" in strategies:
+        lines += ["", "## Against `none` (no avoidance)", "",
+                  "| strategy | class | contacts / none's | impact median / none's | impact p95 / none's |",
+                  "|---|---|---:|---:|---:|"]
+        ref = strategies["none"]["by_class"]
+        for s, v in strategies.items():
+            if s == "none":
+                continue
+            for cls, b in v["by_class"].items():
+                r = ref[cls]
+
+                def ratio(a, b):
+                    return "–" if a is None or not b else f"{a / b:.2f}"
+                lines.append(f"| {s} | {cls} | {ratio(b['contacts'], r['contacts'])} | "
+                             f"{ratio(b['impact_speed']['median'], r['impact_speed']['median'])} | "
+                             f"{ratio(b['impact_speed']['p95'], r['impact_speed']['p95'])} |")
+    lines += ["", "## In-envelope contacts on sensed faces", "",
+              "Cause: *sensing* — the touching link's smallest distance estimate was above d_min at contact (the "
+              "controller did not know); *control* — at or below d_min (it knew and still touched). Location as "
+              "below (the nearest sensor to the contact point and the point's distance from its axis).", ""]
+    for s, v in strategies.items():
+        inside = v["in_envelope_sensed_face_contacts"]
+        lines.append(f"### {s}: {len(inside)}")
+        lines.append("")
+        if inside:
+            lines += ["| seed | index | operator | frame | obstacle | links | nearest sensor | lateral [mm] | "
+                      "estimate at contact [mm] | cause | impact [m/s] |",
+                      "|---:|---:|---|---|---|---|---|---:|---:|---|---:|"]
+            for c in inside[:100]:
+                est = c["estimate_at_contact"]
+                lines.append(f"| {c['seed']} | {c['index']} | {c['scenario']} | {c['frame']} | {c['obstacle']} | "
+                             f"{', '.join(c['links'])} | {c['nearest_sensor']} | "
+                             f"{(c['lateral_to_sensor'] or 0) * 1000:.0f} | "
+                             f"{'–' if est is None else f'{est * 1000:.0f}'} | {c['cause']} | "
+                             f"{_mm_s(c['impact_speed'])} |")
+            if len(inside) > 100:
+                lines.append(f"| … {len(inside) - 100} more in stress.json | | | | | | | | | | |")
+        lines.append("")
+    return lines
+
+
 DEFAULT_BATCH = 10  #: episodes per work unit (≈ 1–2 s of compute: the overhead per unit is a few ms)
 
 
@@ -669,8 +1141,12 @@ def _write(out_dir: Path, report: dict) -> None:
         os.replace(tmp, out_dir / name)
 
 
-def check_arguments(episodes, strategies, workers=None, batch_size=None, scenarios=None) -> tuple:
-    """``(strategies, scenarios)`` cleaned; :class:`ConfigError` naming the option for a bad value."""
+def check_arguments(episodes, strategies, workers=None, batch_size=None, scenarios=None,
+                    operator: str = "adversarial") -> tuple:
+    """``(strategies, scenarios)`` cleaned; :class:`ConfigError` naming the option for a bad value.
+    ``scenarios`` are kinds of ``operator`` (:data:`SCENARIOS` or :data:`CONSOLE_KINDS`)."""
+    if operator not in OPERATORS:
+        raise ConfigError(None, "--operator", f"unknown operator {operator!r}", " | ".join(OPERATORS))
     def positive(name, v):
         if v is not None and (isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v <= 0):
             raise ConfigError(None, name, f"got {v!r}", "a positive integer")
@@ -688,19 +1164,20 @@ def check_arguments(episodes, strategies, workers=None, batch_size=None, scenari
     if not strategies:
         raise ConfigError(None, "--strategies", "empty", " | ".join(known))
     if scenarios is not None:
+        known = CONSOLE_KINDS if operator == "console" else SCENARIOS
         scenarios = tuple(x.strip() for x in scenarios if x.strip())
         for x in scenarios:
-            if x not in SCENARIOS:
-                raise ConfigError(None, "scenario", f"unknown stress scenario '{x}'", " | ".join(SCENARIOS))
+            if x not in known:
+                raise ConfigError(None, "scenario", f"unknown {operator} stress scenario '{x}'", " | ".join(known))
         if not scenarios:
-            raise ConfigError(None, "scenario", "empty", " | ".join(SCENARIOS))
+            raise ConfigError(None, "scenario", "empty", " | ".join(known))
     return strategies, scenarios
 
 
 def campaign_base(job: StressJob, episodes: int, batch_size: int, probe: Simulation) -> dict:
     """The report's header: what was measured (nothing about how or where it ran)."""
-    return {"seed": int(job.seed), "episodes": int(episodes), "batch_size": int(batch_size),
-            "episode_steps": episode_steps(probe.config.dt),
+    base = {"seed": int(job.seed), "episodes": int(episodes), "batch_size": int(batch_size),
+            "episode_steps": episode_steps(probe.config.dt, job.operator),
             "skin": probe.skin.source, "sensors": probe.skin.count, "sensor_model": job.sensor,
             "calibration": job.calibration, "estimate": job.estimate,
             "dt": probe.config.dt, "command_delay": probe.config.command_delay,
@@ -709,6 +1186,32 @@ def campaign_base(job: StressJob, episodes: int, batch_size: int, probe: Simulat
             "unsensed_links": [l for l in probe.clearance_model.links if l not in probe.skin.links],
             "scenarios": ({x: SCENARIO_WEIGHTS[SCENARIOS.index(x)] for x in job.scenarios} if job.scenarios
                           else dict(zip(SCENARIOS, SCENARIO_WEIGHTS, strict=False)))}
+    if job.operator == "console":  # an adversarial report stays as it was before the console operator
+        base["operator"] = "console"
+        base["scenarios"] = {x: CONSOLE_KIND_WEIGHTS[CONSOLE_KINDS.index(x)] for x in job.scenarios or CONSOLE_KINDS}
+        base["console_limits"] = {"v_max": CONSOLE_V_MAX, "w_max": CONSOLE_W_MAX}
+        base["envelope"] = {"pipe_diameter_min": ENVELOPE_PIPE_DIAMETER, "ball_box_size_min": ENVELOPE_MIN_SIZE}
+        base["obstacle_kinds"] = {k: {"note": v[0], "weight": v[1], "class": v[2]}
+                                  for k, v in CONSOLE_OBSTACLES.items()}
+    return base
+
+
+HEADLINE = "contacts on sensed faces"  #: the name of :func:`sensed_face_contact`'s count, in progress and summary
+
+
+class ProgressTally:
+    """The progress bar's status: per strategy, the :func:`sensed_face_contact` count of the episodes done so
+    far — the same definition and the same name (:data:`HEADLINE`) as the summary's ``sensed_face_contacts``
+    (issue 17: the bar and the summary count one thing). All of stress's progress text is here."""
+
+    def __init__(self, strategies: tuple[str, ...]):
+        self.counts = dict.fromkeys(strategies, 0)
+
+    def update(self, _unit: int, records: list[dict]) -> str:
+        for r in records:
+            if sensed_face_contact(r):
+                self.counts[r["strategy"]] += 1
+        return f"{HEADLINE}: " + ", ".join(f"{s} {n}" for s, n in self.counts.items())
 
 
 def run_stress(episodes: int, out_dir, workers: int | None = None, strategies=("whap",), seed: int = 0,
@@ -716,7 +1219,7 @@ def run_stress(episodes: int, out_dir, workers: int | None = None, strategies=("
                sensor: str = "whap", calibration: str = "on_axis", backend: str = "local",
                ray_address: str | None = None, resume: bool = False, batch_size: int | None = None,
                overrides: dict | None = None, scenarios: tuple[str, ...] | None = None,
-               estimate: str = "single") -> dict:
+               estimate: str = "single", operator: str = "adversarial") -> dict:
     """Run the campaign and write ``out_dir/stress.json``, ``stress.md``, ``episodes.parquet`` and ``run.json``;
     returns the report.
 
@@ -733,7 +1236,10 @@ def run_stress(episodes: int, out_dir, workers: int | None = None, strategies=("
         resume: keep the episode batches already in ``out_dir/parts`` from an interrupted run with the same
             arguments and compute only the others.
         batch_size: episodes per work unit (default :data:`DEFAULT_BATCH`).
-        overrides: SimConfig fields (:data:`CONFIG_FIELDS`); scenarios: a subset of :data:`SCENARIOS`.
+        overrides: SimConfig fields (:data:`CONFIG_FIELDS`); scenarios: a subset of the operator's kinds.
+        operator: ``"console"`` (the command's default: the console's input space, :data:`CONSOLE_KINDS`, with
+            the envelope classes and impact speeds in the report) or ``"adversarial"`` (aimed link points at
+            0.5 m/s, :data:`SCENARIOS`; the Python default, whose report is what it always was).
         progress: called with the summary lines; not None also shows the progress bar (None: silent).
 
     ``stress.json`` / ``stress.md`` / ``episodes.parquet`` depend only on the arguments that define the
@@ -742,34 +1248,40 @@ def run_stress(episodes: int, out_dir, workers: int | None = None, strategies=("
     """
     from whap_console.tools.campaign import Backend, BatchStore, batches, run_units, write_parquet
 
-    strategies, scenarios = check_arguments(episodes, strategies, workers, batch_size, scenarios)
+    strategies, scenarios = check_arguments(episodes, strategies, workers, batch_size, scenarios, operator)
     where = Backend(backend, None if workers is None else int(workers), ray_address).check()
     batch_size = int(batch_size or DEFAULT_BATCH)
     out_dir = output_directory(out_dir)
     say = progress or (lambda _msg: None)
     skin = None if skin is None else str(skin)
     job = StressJob(int(seed), strategies, skin, sensor, calibration, check_overrides(overrides), scenarios,
-                    estimate)
+                    estimate, operator)
     probe = make_simulation(skin=skin, sensor=sensor, calibration=calibration, overrides=job.overrides,
                             estimate=estimate)
     base = campaign_base(job, int(episodes), batch_size, probe)
     units = batches(int(episodes), batch_size)
     store = BatchStore(out_dir / "parts", dict(job.identity(), episodes=int(episodes), batch_size=batch_size),
                        resume=resume)
+    tally = ProgressTally(strategies)
     groups, stats = run_units(job, units, where, store, sizes=[b - a for a, b in units], label="stress",
-                              progress=progress is not None)
+                              progress=progress is not None, status=tally.update)
     results = [r for g in groups for r in g]
-    rep = dict(base, strategies=summarise(results, strategies))
+    rep = dict(base, strategies=summarise(results, strategies, operator))
     _write(out_dir, rep)
     write_parquet(groups, out_dir / "episodes.parquet")
     run = stats.as_dict()
     run["resumed"] = bool(resume)
     (out_dir / "run.json").write_text(json.dumps(run, indent=1) + "\n")
     for s, v in rep["strategies"].items():
-        say(f"stress: {s}: {v['episodes']} episodes, {v['sensed_face_contacts']} contacts on sensed faces, "
+        say(f"stress: {s}: {v['episodes']} episodes, {v['sensed_face_contacts']} {HEADLINE}, "
             f"{v['sensed_contacts']} on sensed links, "
             f"{v['unsensed_contacts']} on unsensed links only, min clearance sensed "
             f"{v['min_clearance_sensed'] * 1000:.1f} mm")
+        for cls, b in v.get("by_class", {}).items():
+            sp = b["impact_speed"]
+            say(f"stress: {s}: {'in the envelope' if cls == 'in' else 'outside the envelope'}: {b['episodes']} "
+                f"episodes, {b['sensed_face_contacts']} {HEADLINE}, {b['contacts']} contacts in all, impact speed "
+                f"median {_mm_s(sp['median'])} m/s, p95 {_mm_s(sp['p95'])} m/s")
     oh = stats.overhead_fraction
     say(f"stress: {stats.units_computed} batch(es) computed, {stats.units_resumed} resumed; {stats.backend} ×"
         f"{stats.workers}, {stats.wall_s:.1f} s wall, {stats.compute_s:.1f} s compute"
