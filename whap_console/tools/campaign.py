@@ -161,9 +161,14 @@ class BatchStore:
     ``identity``: the campaign's defining arguments (JSON-ready). ``resume=False`` starts afresh (earlier
     units in the directory are removed); ``resume=True`` keeps them if the manifest's identity equals
     ``identity`` and raises a :class:`ConfigError` (``--resume``) naming the differing fields otherwise.
+
+    ``prefix_key`` (e.g. ``"episodes"``, with a ``"batch_size"`` in the identity): a campaign whose units are
+    batches of that many items may be resumed with another count — shortened (a killed 10,000-episode run
+    reported over the episodes it finished) or extended — when both counts are multiples of the batch size:
+    unit ``i`` is then the same batch in both, so the stored units that fall inside the new count are reused.
     """
 
-    def __init__(self, directory: str | Path, identity: dict, resume: bool = False):
+    def __init__(self, directory: str | Path, identity: dict, resume: bool = False, prefix_key: str | None = None):
         self.directory = Path(directory)
         self.directory.mkdir(parents=True, exist_ok=True)
         self.identity = json.loads(json.dumps(identity))
@@ -174,8 +179,19 @@ class BatchStore:
             except (OSError, ValueError) as exc:
                 raise ConfigError(manifest, "--resume", f"unreadable manifest ({exc})",
                                   "a campaign's directory") from None
-            if old != self.identity:
-                diff = sorted(k for k in set(old) | set(self.identity) if old.get(k) != self.identity.get(k))
+            diff = sorted(k for k in set(old) | set(self.identity) if old.get(k) != self.identity.get(k))
+            if diff == [prefix_key] and prefix_key is not None:
+                size = self.identity.get("batch_size")
+                counts = (old.get(prefix_key), self.identity.get(prefix_key))
+                if not (isinstance(size, int) and size > 0 and all(isinstance(c, int) and c % size == 0
+                                                                   for c in counts)):
+                    raise ConfigError(self.directory.parent, "--resume",
+                                      f"{prefix_key} changed from {counts[0]} to {counts[1]}",
+                                      f"the same {prefix_key}, or both multiples of the batch size {size}")
+                tmp = manifest.with_suffix(".tmp")
+                tmp.write_text(json.dumps(self.identity, indent=1, sort_keys=True) + "\n")
+                os.replace(tmp, manifest)
+            elif diff:
                 raise ConfigError(self.directory.parent, "--resume",
                                   f"the results there are of another campaign (differs in {', '.join(diff)})",
                                   "the same arguments as the interrupted run, or no --resume")

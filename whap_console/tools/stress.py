@@ -686,7 +686,7 @@ def run_episode(sim: Simulation, episode: Episode, strategy: str, steps: int = E
             if snap.contact is not None:  # the simulation's protective stop (latched link and obstacle)
                 contact["stop"] = {"link": snap.contact.link, "obstacle": snap.contact.obstacle}
             if episode.drive is not None:
-                contact.update(_impact(sim, snap, q_before))
+                contact.update(_impact(sim, snap, q_before, hit))
             end = "contact"
             break
     out = {
@@ -704,28 +704,28 @@ def run_episode(sim: Simulation, episode: Episode, strategy: str, steps: int = E
     return out
 
 
-def _impact(sim: Simulation, snap, q_before: np.ndarray) -> dict:
+def _impact(sim: Simulation, snap, q_before: np.ndarray, touching: list[str]) -> dict:
     """At a contact: ``impact_speed`` [m/s] — the approach speed of the touching link point along the contact
     normal, ``n · J_p(q) q̇`` at the configuration ``q`` one period before the contact, with ``n`` the unit vector
     from the link's nearest point to the obstacle's there and ``q̇`` the joint speeds that made the contact
-    (positive: toward the obstacle); ``estimate_at_contact`` [m] — the smallest distance estimate of the
-    touching link's sensors that the controller used in that step (None for a bare link) — and ``cause``:
-    ``"bare link"``, ``"sensing"`` (that estimate above d_min: the controller did not know) or ``"control"``
-    (at or below d_min: it knew and still touched). Beyond the paper (ISO/TS 15066 reasons in impact speed)."""
+    (positive: toward the obstacle), for the latched pair (the deepest); ``estimate_at_contact`` [m] — the
+    smallest distance estimate, in that step, of the sensors on the touching links (``touching``) that carry
+    sensors (None if none does) — and ``cause``: ``"bare link"`` (only links without sensors touch),
+    ``"sensing"`` (that estimate above d_min: the controller did not know) or ``"control"`` (at or below d_min:
+    it knew and still touched). Beyond the paper (ISO/TS 15066 reasons in impact speed)."""
     out: dict = {}
     stop = snap.contact
-    link = stop.link if stop is not None else None
-    if link is not None:
+    if stop is not None:
         kin = sim.robot.kinematics(q_before)
         clr = sim.clearance_model.compute(kin)
-        i = clr.links.index(link)
+        i = clr.links.index(stop.link)
         k = [o.name for o in sim.obstacles].index(stop.obstacle)
         gap = clr.point_on_obstacle[i, k] - clr.point_on_link[i, k]
         norm = float(np.linalg.norm(gap))
         if norm > 0.0:
-            jp = _point_jacobian_world(kin, link, _point_in_link(kin, link, clr.point_on_link[i, k]))
+            jp = _point_jacobian_world(kin, stop.link, _point_in_link(kin, stop.link, clr.point_on_link[i, k]))
             out["impact_speed"] = _r(float(gap / norm @ (jp @ snap.qd_applied)))
-    idx = [j for j, l in enumerate(sim.skin.link_names) if l == link]
+    idx = [j for j, l in enumerate(sim.skin.link_names) if l in touching]
     if not idx:
         out.update(estimate_at_contact=None, cause="bare link")
         return out
@@ -1234,7 +1234,8 @@ def run_stress(episodes: int, out_dir, workers: int | None = None, strategies=("
             (see :func:`make_simulation`); calibration: ``"on_axis"`` | ``"coverage"``.
         backend: ``"local"`` | ``"ray"``; ray_address: see :class:`~whap_console.tools.campaign.Backend`.
         resume: keep the episode batches already in ``out_dir/parts`` from an interrupted run with the same
-            arguments and compute only the others.
+            arguments and compute only the others; ``episodes`` may differ from that run's when both are
+            multiples of the batch size (report a killed campaign over the batches it finished, or extend one).
         batch_size: episodes per work unit (default :data:`DEFAULT_BATCH`).
         overrides: SimConfig fields (:data:`CONFIG_FIELDS`); scenarios: a subset of the operator's kinds.
         operator: ``"console"`` (the command's default: the console's input space, :data:`CONSOLE_KINDS`, with
@@ -1261,7 +1262,7 @@ def run_stress(episodes: int, out_dir, workers: int | None = None, strategies=("
     base = campaign_base(job, int(episodes), batch_size, probe)
     units = batches(int(episodes), batch_size)
     store = BatchStore(out_dir / "parts", dict(job.identity(), episodes=int(episodes), batch_size=batch_size),
-                       resume=resume)
+                       resume=resume, prefix_key="episodes")
     tally = ProgressTally(strategies)
     groups, stats = run_units(job, units, where, store, sizes=[b - a for a, b in units], label="stress",
                               progress=progress is not None, status=tally.update)
