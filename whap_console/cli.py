@@ -213,6 +213,8 @@ def build_parser() -> argparse.ArgumentParser:
     cv.add_argument("--pose", default="home", help="named robot pose (default home)")
     cv.add_argument("--grid", type=_grid, default=0.005, help="sampling pitch on each face [m], 0.001 … 0.1 (0.005)")
     cv.add_argument("--kinds", default=None, help="comma-separated obstacle kinds (default: all)")
+    cv.add_argument("--estimate", choices=("single", "fusion"), default="single",
+                    help="the paper's per-sensor Eq. 9 distance, or the neighbour-fusion estimate")
     cv.add_argument("--out", type=Path, required=True, help="output directory")
     _add_backend_args(cv)
     return p
@@ -319,7 +321,7 @@ def _dispatch(args) -> int:
 
         run_coverage(args.skin, pose=args.pose, grid=args.grid, out_dir=args.out,
                      kinds=args.kinds.split(",") if args.kinds else None, backend=args.backend,
-                     workers=args.workers, ray_address=args.ray_address)
+                     workers=args.workers, ray_address=args.ray_address, estimate=args.estimate)
         return 0
     raise AssertionError(cmd)
 

@@ -66,11 +66,14 @@ class Kind:
     """An obstacle kind of the map.
 
     Attributes:
-        shape: ``"sphere"`` or ``"cylinder"``.
-        radius: [m].
-        length: cylinder length [m] (ignored for a sphere).
+        shape: ``"sphere"``, ``"cylinder"``, ``"box"`` or ``"plate"`` (boxes and plates lie parallel to the face).
+        radius: [m] (sphere, cylinder; for a box or plate half its thickness along the face normal).
+        length: cylinder length [m] (ignored otherwise).
         axes: for a cylinder, the in-plane axis directions tried (``"u"``, ``"v"``); the worst counts.
         note: what it stands for.
+        envelope: ``"in"`` if the kind is in the detection envelope (what the paper's sensor is calibrated and
+            specified for), ``"out"`` if not (see :func:`whap_console.tools.stress.obstacle_class`).
+        extents: box / plate full extents (u, v, normal) [m].
     """
 
     shape: str
@@ -78,15 +81,22 @@ class Kind:
     length: float = 0.0
     axes: tuple[str, ...] = ()
     note: str = ""
+    envelope: str = "in"
+    extents: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
 
 #: The obstacle kinds of the map (the one table: names, sizes, orientations).
 KINDS: dict[str, Kind] = {
     "pipe60": Kind("cylinder", PIPE_RADIUS, 0.6, ("u", "v"), "the paper's 60 mm steel pipe, 0.6 m, in the face plane"),
-    "rod": Kind("cylinder", 0.005, 0.6, ("u", "v"), "a 10 mm rod, 0.6 m, in the face plane"),
-    "sphere10": Kind("sphere", 0.010, note="a 20 mm ball (a finger-sized object)"),
+    "rod": Kind("cylinder", 0.005, 0.6, ("u", "v"), "a 10 mm rod, 0.6 m, in the face plane", "out"),
+    "sphere10": Kind("sphere", 0.010, note="a 20 mm ball (a finger-sized object)", envelope="out"),
     "sphere50": Kind("sphere", 0.050, note="a 100 mm ball (a head-sized object)"),
+    "box100": Kind("box", 0.050, note="a 100 mm cube, a face parallel to the sensed face",
+                   extents=(0.100, 0.100, 0.100)),
+    "plate": Kind("plate", 0.005, note="a 400 × 400 × 10 mm plate parallel to the sensed face",
+                  extents=(0.400, 0.400, 0.010)),
 }
+ENVELOPE_CLASSES = ("in", "out")  #: the detection envelope's classes (:attr:`Kind.envelope`)
 COLOUR_KIND = "pipe60"  #: the kind shown in coverage.png
 
 
@@ -100,6 +110,9 @@ def _obstacles(kind: Kind, points: np.ndarray, normal: np.ndarray, axis: np.ndar
     if kind.shape == "cylinder":
         rot = np.broadcast_to(rotation_with_z_along(axis), (p, 3, 3)).copy()
         half = np.tile([kind.radius, 0.5 * kind.length, 0.0], (p, 1))
+    elif kind.shape in ("box", "plate"):
+        rot = np.broadcast_to(rotation_with_z_along(normal), (p, 3, 3)).copy()
+        half = np.tile(0.5 * np.asarray(kind.extents, dtype=float), (p, 1))
     else:
         rot = np.broadcast_to(np.eye(3), (p, 3, 3)).copy()
         half = np.tile([kind.radius, 0.0, 0.0], (p, 1))
@@ -117,6 +130,8 @@ class _Evaluator:
     def __init__(self, sim, kin=None):
         self.physics = sim.physics
         self.calibration = sim.calibration
+        #: ``SimConfig.estimate = "fusion"``: the readings are fused first, as the controller does (core/fusion.py)
+        self.fusion = getattr(sim.controller, "fusion", None)
         self.pos, self.nrm = sim.skin.world_poses(kin if kin is not None else sim.kinematics())
         from whap_console.core.sensor_physics import SensorPhysics
 
@@ -143,6 +158,8 @@ class _Evaluator:
         for a in range(0, points.shape[0], CHUNK):
             sl = slice(a, a + CHUNK)
             v = self._readings(_obstacles(kind, points[sl], normal, axis, gap[sl]))
+            if self.fusion is not None:
+                v = self.fusion.readings(v)
             out[sl] = self.calibration.distance_estimate(v).min(axis=1)
         return out
 
@@ -251,6 +268,41 @@ def _stats(est: np.ndarray, stop: np.ndarray, covered: np.ndarray, nearest: np.n
         "farthest_from_sensor_mm": _mm(nearest.max()) if nearest.size else None,
         "non_monotone_points": int((~monotone).sum()),
     }
+
+
+def envelope_stats(covered: dict[str, np.ndarray]) -> dict:
+    """The detection envelope of one face (or of the whole skin): per class of :data:`ENVELOPE_CLASSES` that
+    has kinds in ``covered`` (kind -> ``(P,)`` bool, the same points for every kind), ``kinds`` and
+    ``covered_fraction`` — the fraction of the points where the estimate reaches d_min before contact for
+    **every** kind of the class (the class's worst case) — and ``per_kind`` (each kind's fraction)."""
+    out = {}
+    for cls in ENVELOPE_CLASSES:
+        ks = [k for k in covered if KINDS[k].envelope == cls]
+        if not ks:
+            continue
+        both = np.logical_and.reduce([np.asarray(covered[k], dtype=bool) for k in ks])
+        out[cls] = {"kinds": ks, "covered_fraction": round(float(both.mean()), 4) if both.size else None,
+                    "per_kind": {k: round(float(np.mean(covered[k])), 4) if len(covered[k]) else None for k in ks}}
+    return out
+
+
+def envelope_table(report: dict) -> str:
+    """Per sensed face and envelope class: the fraction of the face where the estimate reaches d_min before
+    contact for every kind of the class, as a Markdown table (the last row: the whole skin)."""
+    classes = [c for c in ENVELOPE_CLASSES if c in report["envelope"]]
+
+    def cell(e, c):
+        v = e.get(c, {}).get("covered_fraction")
+        return "—" if v is None else f"{100 * v:.1f} %"
+    head = " | ".join(f"{'in the envelope' if c == 'in' else 'outside'} ({', '.join(report['envelope'][c]['kinds'])})"
+                      for c in classes)
+    lines = [f"| face | link | sensors | {head} |", "|---|---|---:|" + "---:|" * len(classes)]
+    for f in report["faces"]:
+        lines.append(f"| {f['name']} | {f['link']} | {len(f['sensors'])} | "
+                     + " | ".join(cell(f["envelope"], c) for c in classes) + " |")
+    lines.append(f"| **skin** | | {report['sensors']} | " + " | ".join(cell(report["envelope"], c) for c in classes)
+                 + " |")
+    return "\n".join(lines)
 
 
 def _resolve_pose(robot, pose) -> tuple[str, np.ndarray]:
@@ -384,6 +436,7 @@ def coverage_map(sim, pose="home", grid: float = DEFAULT_GRID, kinds=None, backe
             stats[k] = _stats(r["estimate_at_contact"], r["stop_gap"], r["covered"], nearest, r["monotone"])
         face_reports.append({
             "name": f.name, "link": f.link, "sensors": [sim.skin.names[i] for i in f.sensors],
+            "envelope": envelope_stats({k: pts[k]["covered"] for k in kinds}),
             "origin": [round(float(x), 6) for x in f.origin], "normal": [round(float(x), 6) for x in f.normal],
             "u": [round(float(x), 6) for x in f.u], "v": [round(float(x), 6) for x in f.v],
             "sensor_uv_mm": [[_mm(a), _mm(b)] for a, b in f.sensor_uv],
@@ -398,14 +451,18 @@ def coverage_map(sim, pose="home", grid: float = DEFAULT_GRID, kinds=None, backe
             return (np.concatenate([r[key] for r in rs]) if rs else np.zeros(0))
         summary[k] = _stats(cat("estimate_at_contact"), cat("stop_gap"), cat("covered").astype(bool), nearest_cat,
                             cat("monotone").astype(bool))
+    envelope = envelope_stats({k: np.concatenate([r["covered"] for r in pooled[k]]) if pooled[k] else np.zeros(0, bool)
+                               for k in kinds})
     return {
         "skin": sim.skin.source, "sensors": sim.skin.count, "pose": pose_name, "q": [round(float(x), 6) for x in q],
         "grid_mm": _mm(grid), "d_min_mm": _mm(sim.calibration.d_min), "d_max_mm": _mm(sim.calibration.d_max),
+        "estimate": sim.config.estimate,
         "ladder_steps": LADDER_STEPS, "bisection_steps": BISECTION_STEPS,
         "kinds": {k: {"shape": KINDS[k].shape, "radius_mm": _mm(KINDS[k].radius),
                       "length_mm": _mm(KINDS[k].length) if KINDS[k].shape == "cylinder" else None,
-                      "orientations": list(KINDS[k].axes), "note": KINDS[k].note} for k in kinds},
-        "faces": face_reports, "summary": summary,
+                      "orientations": list(KINDS[k].axes), "note": KINDS[k].note,
+                      "envelope": KINDS[k].envelope} for k in kinds},
+        "faces": face_reports, "summary": summary, "envelope": envelope,
         "vectorised": bool(ev.vectorised) if ev.vectorised is not None else None,
         "elapsed_s": round(time.perf_counter() - t0, 2),
     }
@@ -442,7 +499,8 @@ def summary_table(report: dict) -> str:
 def _markdown(report: dict) -> str:
     lines = [
         "# Sensor-skin coverage map", "",
-        f"Skin `{report['skin']}` ({report['sensors']} sensors) at pose `{report['pose']}`, grid "
+        f"Skin `{report['skin']}` ({report['sensors']} sensors) at pose `{report['pose']}`, estimate "
+        f"`{report.get('estimate', 'single')}`, grid "
         f"{report['grid_mm']:g} mm, d_min = {report['d_min_mm']:g} mm, d_max = {report['d_max_mm']:g} mm.", "",
         "A face point is *covered* for an obstacle kind if, with the obstacle touching the face there, the "
         "minimum distance estimate over all sensors (Eq. 9 inverted) is ≤ d_min, where the WHAP filter stops "
@@ -450,11 +508,17 @@ def _markdown(report: dict) -> str:
         "clearance kept when the obstacle comes straight at the point along the face normal. Pipes and rods lie "
         "in the face plane along u and along v; the worse orientation counts. Noiseless readings.", "",
         "## Skin-wide summary", "", summary_table(report), "",
+        "## Detection envelope", "",
+        "Per sensed face, the fraction where the estimate reaches d_min before contact for every obstacle kind "
+        "of the class: *in the envelope* — what the paper's sensor is calibrated and specified for (pipes of "
+        "≥ 60 mm diameter, plates, boxes and balls ≥ 100 mm) — and *outside* (rods, small balls).", "",
+        envelope_table(report), "",
         "## Obstacle kinds", "",
     ]
     for k, spec in report["kinds"].items():
         size = f"r = {spec['radius_mm']:g} mm" + (f", length {spec['length_mm']:g} mm" if spec["length_mm"] else "")
-        lines.append(f"- `{k}`: {spec['shape']}, {size}; {spec['note']}")
+        lines.append(f"- `{k}`: {spec['shape']}, {size}; {spec['note']} "
+                     f"({'in the envelope' if spec['envelope'] == 'in' else 'outside the envelope'})")
     lines += ["", "## Faces", ""]
     for f in report["faces"]:
         b = f["bounds_mm"]
@@ -538,7 +602,7 @@ def write_report(report: dict, out_dir) -> list[Path]:
 
 def run_coverage(skin=None, pose: str = "home", grid: float = DEFAULT_GRID, out_dir=".", kinds=None,
                  progress=print, backend: str | None = None, workers: int | None = None,
-                 ray_address: str | None = None) -> dict:
+                 ray_address: str | None = None, estimate: str = "single") -> dict:
     """The ``coverage`` sub-command: build the simulation (default PUMA 560 and skin, or ``skin``), map, write.
 
     ``backend`` (``"local"`` | ``"ray"``), ``workers``, ``ray_address``: spread the (face, kind) evaluations
@@ -551,7 +615,7 @@ def run_coverage(skin=None, pose: str = "home", grid: float = DEFAULT_GRID, out_
         from whap_console.tools.campaign import Backend
 
         where = Backend(backend, workers, ray_address).check()
-    cfg = SimConfig() if skin is None else SimConfig(skin=str(skin))
+    cfg = SimConfig(estimate=estimate) if skin is None else SimConfig(skin=str(skin), estimate=estimate)
     sim = Simulation(cfg, obstacles=[])
     _checked_arguments(sim, pose, grid, kinds)
     output_directory(out_dir)  # fail before the work, not after it
@@ -559,6 +623,7 @@ def run_coverage(skin=None, pose: str = "home", grid: float = DEFAULT_GRID, out_
     paths = write_report(report, out_dir)
     if progress:
         progress(summary_table(report))
+        progress(envelope_table(report))
         progress(f"coverage: {len(report['faces'])} faces, {report['elapsed_s']:.1f} s; wrote "
                  + ", ".join(str(p) for p in paths))
     return report
