@@ -266,3 +266,20 @@ def test_resume_shortens_a_campaign_by_whole_batches(tmp_path):
     with pytest.raises(ConfigError, match="multiples of the batch size"):
         run_stress(3, tmp_path / "c", resume=True, **kw)
     assert math.isfinite(full["strategies"]["none"]["min_clearance"])
+
+
+def test_campaigns_of_one_scene_set_combine_into_one_report(tmp_path):
+    """``whap_hold`` and ``none`` run as two parallel campaigns report like one campaign with both."""
+    from whap_console.core.errors import ConfigError
+    from whap_console.tools.stress import combine_campaigns
+
+    kw = dict(seed=3, progress=None, operator="console", batch_size=1, workers=1)
+    run_stress(2, tmp_path / "hold", strategies=("whap_hold",), **kw)
+    run_stress(3, tmp_path / "none", strategies=("none",), **kw)
+    both = run_stress(2, tmp_path / "both", strategies=("whap_hold", "none"), **kw)
+    rep = combine_campaigns([tmp_path / "hold", tmp_path / "none"], tmp_path / "combined")
+    assert rep == both
+    assert (tmp_path / "combined" / "stress.md").read_text() == (tmp_path / "both" / "stress.md").read_text()
+    run_stress(2, tmp_path / "other", strategies=("none",), **dict(kw, seed=4))
+    with pytest.raises(ConfigError, match="differs in seed"):
+        combine_campaigns([tmp_path / "hold", tmp_path / "other"], tmp_path / "x")

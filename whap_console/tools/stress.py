@@ -29,6 +29,19 @@ Operators (:data:`SCENARIOS`):
 * ``random`` — piecewise-constant random twists (up to 0.5 m/s and 0.5 rad/s), interleaved with full-speed
   approaches toward one of the obstacles.
 
+Operators (``--operator``): the list above is the ``adversarial`` operator (the Python API's default, kept
+bit for bit for comparison: an aimed link point at 0.5 m/s through the point Jacobian's pseudo-inverse, which
+can ask the tool for far more than a console user can). The command's default is ``console`` (beyond the
+paper): the console's own input space — tool or world twists within ``v_max`` / ``ω_max``
+(:data:`~whap_console.core.constants.CONSOLE_V_MAX` 0.25 m/s, :data:`~whap_console.core.constants.CONSOLE_W_MAX`
+0.5 rad/s at full slider deflection) — in four kinds (:data:`CONSOLE_KINDS`): ``straight`` and ``grazing``
+(the sliders that move a face point at / obliquely toward the obstacle, held or re-aimed), ``random`` (a smooth
+random walk of the sliders) and ``held`` (one slider at full deflection, issue 12's hold matrix as a campaign
+operator); one obstacle per episode (:data:`CONSOLE_OBSTACLES`), tagged *in* or *outside* the detection
+envelope (:func:`obstacle_class`); episodes of :data:`CONSOLE_EPISODE_SECONDS` that end at a contact or once
+the arm rests under a constant command; every contact carries its impact speed along the contact normal and
+its cause (:func:`_impact`), and the report splits contacts and impact speeds by class.
+
 Every episode is fully determined by ``(seed, index)`` (scene, start pose, operator and sensor-noise seed all
 come from ``numpy.random.default_rng([seed, index])``), so any reported contact can be replayed with
 :func:`replay_episode`. Episodes run in batches of :data:`DEFAULT_BATCH` on the campaign engine
@@ -1194,6 +1207,41 @@ def campaign_base(job: StressJob, episodes: int, batch_size: int, probe: Simulat
         base["obstacle_kinds"] = {k: {"note": v[0], "weight": v[1], "class": v[2]}
                                   for k, v in CONSOLE_OBSTACLES.items()}
     return base
+
+
+def combine_campaigns(directories, out_dir) -> dict:
+    """One report over campaigns that ran the same episodes with different strategies (e.g. ``whap_hold`` and
+    ``none`` as two parallel runs): the same seed, skin, sensor, calibration, estimate, overrides, operator
+    and batch size, only ``strategies`` and ``episodes`` differ. The report covers their common first episodes
+    (whole batches) and every strategy; it is what one campaign with all the strategies would have written
+    (``stress.json``, ``stress.md``; no Parquet). Raises :class:`ConfigError` for campaigns of other scenes."""
+    from whap_console.tools.campaign import _loads
+
+    dirs = [Path(d) for d in directories]
+    idents, heads = [], []
+    for d in dirs:
+        try:
+            idents.append(json.loads((d / "parts" / "manifest.json").read_text()))
+            heads.append(json.loads((d / "stress.json").read_text()))
+        except (OSError, ValueError) as exc:
+            raise ConfigError(d, "campaign", f"unreadable ({exc})", "a finished stress campaign's directory") from None
+    same = [{k: v for k, v in i.items() if k not in ("strategies", "episodes")} for i in idents]
+    for d, x in zip(dirs[1:], same[1:], strict=True):
+        if x != same[0]:
+            diff = sorted(k for k in set(x) | set(same[0]) if x.get(k) != same[0].get(k))
+            raise ConfigError(d, "campaign", f"other episodes than {dirs[0]} (differs in {', '.join(diff)})",
+                              "campaigns that differ only in strategies and episode count")
+    episodes = min(h["episodes"] for h in heads)
+    size = int(idents[0]["batch_size"])
+    strategies, results = [], []
+    for d, h in zip(dirs, heads, strict=True):
+        for u in range(math.ceil(episodes / size)):
+            results += [r for r in _loads((d / "parts" / f"unit-{u:06d}.jsonl").read_text()) if r["index"] < episodes]
+        strategies += [s for s in h["strategies"] if s not in strategies]
+    rep = dict({k: v for k, v in heads[0].items() if k != "strategies"}, episodes=episodes,
+               strategies=summarise(results, tuple(strategies), heads[0].get("operator", "adversarial")))
+    _write(Path(out_dir), rep)
+    return rep
 
 
 HEADLINE = "contacts on sensed faces"  #: the name of :func:`sensed_face_contact`'s count, in progress and summary
