@@ -108,7 +108,9 @@ def test_cli_progress_shows_done_total_rate_and_eta(tmp_path):
     final = r.stderr.replace("\r", "\n").splitlines()
     bars = [l for l in final if l.startswith("stress [local ×1]")]
     assert bars, r.stderr
-    assert re.search(r"3/3 \[\d\d:\d\d<\d\d:\d\d, +[\d.]+(ep/s|s/ep)\]", bars[-1]), bars[-1]
+    # done/total, elapsed<ETA, rate, then stress's status: the summary's own count by its own name
+    assert re.search(r"3/3 \[\d\d:\d\d<\d\d:\d\d, +[\d.]+(ep/s|s/ep), contacts on sensed faces: whap \d+\]",
+                     bars[-1]), bars[-1]
     assert "overhead" in r.stdout and "3 batch(es) computed" in r.stdout
 
 
