@@ -190,6 +190,12 @@ def _estimates():
     return ESTIMATES
 
 
+def _operators():
+    from whap_console.tools.stress import OPERATORS
+
+    return OPERATORS
+
+
 def _backends():
     from whap_console.tools.campaign import BACKENDS
 
@@ -207,6 +213,7 @@ SENSOR_MODELS = _Names("sensor model", _sensor_models)
 CALIBRATIONS = _Names("calibration", _calibrations)
 ESTIMATES = _Names("estimate", _estimates)
 BACKENDS = _Names("backend", _backends)
+OPERATORS = _Names("operator", _operators)
 
 #: ``reproduce FIGURE``: figure -> (module, function, what it shows)
 FIGURES = {
@@ -339,6 +346,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the paper's on-axis stop (default), or coverage-aware (stop over each sensor's cell)")
     _choice_option(s, "--estimate", ESTIMATES, default="single",
                    help="the paper's per-sensor Eq. 9 distance (default), or the neighbour fusion (core/fusion.py)")
+    _choice_option(s, "--operator", OPERATORS, default="console",
+                   help="the console's input space (v_max/ω_max twists: straight, grazing, random, held; default), "
+                        "or the adversarial aimed link point at 0.5 m/s")
     _add_backend_args(s)
     s.add_argument("--resume", action="store_true",
                    help="continue an interrupted campaign in --out (same arguments): compute only missing batches")
@@ -388,6 +398,8 @@ def build_parser() -> argparse.ArgumentParser:
     _choice_option(cv, "--pose", POSES, default="home", help="named robot pose (default home)")
     cv.add_argument("--grid", type=_grid, default=0.005, help="sampling pitch on each face [m], 0.001 … 0.1 (0.005)")
     _csv_option(cv, "--kinds", KINDS, "obstacle kinds (default: all)")
+    _choice_option(cv, "--estimate", ESTIMATES, default="single",
+                   help="the paper's per-sensor Eq. 9 distance (default), or the neighbour-fusion estimate")
     cv.add_argument("--out", type=Path, required=True, help="output directory")
     _add_backend_args(cv)
     _add_quiet(cv)
@@ -460,7 +472,7 @@ def _dispatch(args) -> int:
         run_stress(args.episodes, args.out, workers=args.workers, strategies=args.strategies,
                    seed=args.seed, skin=args.skin, sensor=args.sensor, calibration=args.calibration,
                    backend=args.backend, ray_address=args.ray_address, resume=args.resume,
-                   batch_size=args.batch_size, estimate=args.estimate)
+                   batch_size=args.batch_size, estimate=args.estimate, operator=args.operator)
         return 0
     if cmd == "sweep":
         from whap_console.tools.sweep import run_sweep
@@ -500,7 +512,7 @@ def _dispatch(args) -> int:
 
         run_coverage(args.skin, pose=args.pose, grid=args.grid, out_dir=args.out,
                      kinds=args.kinds, backend=args.backend,
-                     workers=args.workers, ray_address=args.ray_address)
+                     workers=args.workers, ray_address=args.ray_address, estimate=args.estimate)
         return 0
     raise AssertionError(cmd)
 

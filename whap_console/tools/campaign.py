@@ -160,9 +160,14 @@ class BatchStore:
     ``identity``: the campaign's defining arguments (JSON-ready). ``resume=False`` starts afresh (earlier
     units in the directory are removed); ``resume=True`` keeps them if the manifest's identity equals
     ``identity`` and raises a :class:`ConfigError` (``--resume``) naming the differing fields otherwise.
+
+    ``prefix_key`` (e.g. ``"episodes"``, with a ``"batch_size"`` in the identity): a campaign whose units are
+    batches of that many items may be resumed with another count — shortened (a killed 10,000-episode run
+    reported over the episodes it finished) or extended — when both counts are multiples of the batch size:
+    unit ``i`` is then the same batch in both, so the stored units that fall inside the new count are reused.
     """
 
-    def __init__(self, directory: str | Path, identity: dict, resume: bool = False):
+    def __init__(self, directory: str | Path, identity: dict, resume: bool = False, prefix_key: str | None = None):
         self.directory = Path(directory)
         self.directory.mkdir(parents=True, exist_ok=True)
         self.identity = json.loads(json.dumps(identity))
@@ -173,8 +178,19 @@ class BatchStore:
             except (OSError, ValueError) as exc:
                 raise ConfigError(manifest, "--resume", f"unreadable manifest ({exc})",
                                   "a campaign's directory") from None
-            if old != self.identity:
-                diff = sorted(k for k in set(old) | set(self.identity) if old.get(k) != self.identity.get(k))
+            diff = sorted(k for k in set(old) | set(self.identity) if old.get(k) != self.identity.get(k))
+            if diff == [prefix_key] and prefix_key is not None:
+                size = self.identity.get("batch_size")
+                counts = (old.get(prefix_key), self.identity.get(prefix_key))
+                if not (isinstance(size, int) and size > 0 and all(isinstance(c, int) and c % size == 0
+                                                                   for c in counts)):
+                    raise ConfigError(self.directory.parent, "--resume",
+                                      f"{prefix_key} changed from {counts[0]} to {counts[1]}",
+                                      f"the same {prefix_key}, or both multiples of the batch size {size}")
+                tmp = manifest.with_suffix(".tmp")
+                tmp.write_text(json.dumps(self.identity, indent=1, sort_keys=True) + "\n")
+                os.replace(tmp, manifest)
+            elif diff:
                 raise ConfigError(self.directory.parent, "--resume",
                                   f"the results there are of another campaign (differs in {', '.join(diff)})",
                                   "the same arguments as the interrupted run, or no --resume")
@@ -260,7 +276,8 @@ class _RayWorker:
 def run_units(job, units: Sequence, backend: Backend = Backend(), store: BatchStore | None = None,
               sizes: Sequence[int] | None = None, label: str = "campaign", progress: bool = True,
               on_result: Callable[[int, list[dict]], None] | None = None,
-              unit_name: str = "ep") -> tuple[list[list[dict]], RunStats]:
+              unit_name: str = "ep",
+              status: Callable[[int, list[dict]], str | None] | None = None) -> tuple[list[list[dict]], RunStats]:
     """Run every unit of ``job``; returns ``(records per unit, in unit order; stats)``.
 
     Args:
@@ -273,6 +290,8 @@ def run_units(job, units: Sequence, backend: Backend = Backend(), store: BatchSt
         progress: show the progress bar (stderr; see tools/progress.py).
         on_result: called in the driver with ``(unit index, records)`` as each unit completes or is loaded.
         unit_name: what the bar counts (``"ep"``: episodes).
+        status: called in the driver with ``(unit index, records)`` for each unit as it completes or is loaded
+            from a resume; the text it returns is shown after the bar (e.g. stress's contact count).
     """
     backend = backend.check()
     sizes = list(sizes) if sizes is not None else [1] * len(units)
@@ -306,13 +325,25 @@ def run_units(job, units: Sequence, backend: Backend = Backend(), store: BatchSt
         stats.compute_s += compute_s
         stats.setup_s += setup_s
         stats.computed_units.append(i)
+        if on_result is not None or status is not None:
+            records = _loads(text)
+            if on_result is not None:
+                on_result(i, records)
+            show(i, records)
         bar.update(sizes[i])
-        if on_result is not None:
-            on_result(i, _loads(text))
 
-    if on_result is not None:
+    def show(i: int, records: list[dict]) -> None:
+        if status is not None:
+            text = status(i, records)
+            if text:
+                bar.set_status(text)
+
+    if on_result is not None or status is not None:
         for i in sorted(resumed):
-            on_result(i, _loads(texts[i]))
+            records = _loads(texts[i])
+            if on_result is not None:
+                on_result(i, records)
+            show(i, records)
 
     def dispatch(i: int) -> None:
         if store is not None:

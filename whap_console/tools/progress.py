@@ -78,6 +78,7 @@ class Progress:
         self.n = int(initial)
         self._initial = self.n
         self.postfix: dict = {}
+        self.status = ""
         self._file = file if file is not None else sys.stderr
         self._interval = float(log_interval)
         self._t0 = time.monotonic()
@@ -112,6 +113,13 @@ class Progress:
         elif self.mode == "log" and self.n < self.total and time.monotonic() - self._last_line >= self._interval:
             self._line()  # the first item's line, then sparse ones (the last item's line is close's)
 
+    def set_status(self, text: str) -> None:
+        """A free-text status shown after the rate in place of the ``key=value`` fields (e.g. a campaign's
+        "contacts on sensed faces: whap 1, none 2"); the next line or bar refresh shows it."""
+        self.status = str(text)
+        if self._tqdm is not None:
+            self._tqdm.set_postfix_str(self.status, refresh=False)
+
     def write(self, message: str) -> None:
         """A message line (on the progress stream) that does not break the bar; silent when quiet."""
         if self._tqdm is not None:
@@ -140,7 +148,7 @@ class Progress:
         from tqdm import tqdm
 
         return tqdm.format_meter(self.n, self.total, time.monotonic() - self._t0, prefix=self.desc, unit=self.unit,
-                                 initial=self._initial, postfix=_postfix_text(self.postfix) or None,
+                                 initial=self._initial, postfix=self.status or _postfix_text(self.postfix) or None,
                                  bar_format=LOG_FORMAT)
 
     def _line(self) -> None:
