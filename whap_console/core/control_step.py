@@ -74,6 +74,12 @@ class Controller:
         self._all_valid = np.ones(skin.count, dtype=bool)
         self._all_valid.flags.writeable = False
         self.fusion = None  # a NeighbourFusion (core/fusion.py, beyond the paper): corrects the readings first
+        # the edge points of a strategy that asks for them (``needs_edge_points``, beyond the paper): built from
+        # the sensor model the readings come from (attach_sensor_model; the paper's sensor until then)
+        self.sensor_model = None
+        self.noise_rms = None
+        self.clearance_model = None
+        self.edge_points = None
         self.set_strategy(strategy)
         from whap_console.core import fast_kernels
 
@@ -83,6 +89,26 @@ class Controller:
         if isinstance(strategy, str):
             strategy = make_strategy(strategy, self.calibration.d_min, self.calibration.d_max)
         self.strategy = strategy
+        if getattr(strategy, "needs_edge_points", False) and self.sensor_model is not None:
+            self._edge_points()
+
+    def attach_sensor_model(self, sensor_model, noise_rms: float, clearance_model=None) -> None:
+        """The sensor model behind the readings (for a strategy's edge points, built now if it needs them)."""
+        self.sensor_model, self.noise_rms, self.clearance_model = sensor_model, float(noise_rms), clearance_model
+        self.edge_points = None
+        if getattr(self.strategy, "needs_edge_points", False):
+            self._edge_points()
+
+    def _edge_points(self):
+        if self.edge_points is None:
+            from whap_console.core.sensor_physics import SensorPhysics
+            from whap_console.core.strategies.edge_points import EdgePointGuard
+
+            model = self.sensor_model if self.sensor_model is not None else SensorPhysics()
+            noise = self.noise_rms if self.noise_rms is not None else model.params.noise_rms
+            self.edge_points = EdgePointGuard.cached(self.skin, self.robot, model, noise, self.clearance_model,
+                                                     self.calibration.d_min)
+        return self.edge_points
 
     def step(self, q: np.ndarray, twist: np.ndarray, readings: np.ndarray, valid: np.ndarray | None = None,
              kin: KinematicState | None = None) -> ControlOutput:
@@ -110,6 +136,8 @@ class Controller:
                              distance_estimate=self.calibration.distance_estimate(readings),
                              normal_in_world=normals, valid=valid, dt=self.dt, qd_max=robot.qd_max,
                              q_lower=robot.q_lower, q_upper=robot.q_upper, limited=ik.limited_joints)
+        if getattr(self.strategy, "needs_edge_points", False):
+            ctx.kin, ctx.edge_points, ctx.d_far = kin, self._edge_points(), self.calibration.d_far
         if getattr(self.strategy, "needs_tangential_jacobian", False):
             ctx.tangential_jacobian = self.sensor_jacobian.compute_tangential(kin, self._J_tangential)
         out: StrategyOutput = self.strategy(ctx)

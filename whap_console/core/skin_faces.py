@@ -237,3 +237,92 @@ def coverage_stop_offsets(skin, robot, d_min: float, grid: float = CALIBRATION_G
     price is the paper's behaviour on the axis: the arm stops ``s_i`` farther away there.
     """
     return np.maximum(cell_radii(skin, robot, grid, clearance_model) - float(d_min), 0.0)
+
+
+# --- the faces' bare edges: where the edge guard watches (beyond the paper) --------------------------------------
+EDGE_GRID = 0.010  #: [m] sampling pitch of the face region whose boundary the edge points lie on
+EDGE_SPACING = 0.020  #: [m] smallest distance between two edge points of one face
+EDGE_NORMAL_RADIUS = 3  #: [cells] window of the outward-direction estimate at a boundary cell
+
+
+@dataclass
+class EdgePoints:
+    """Points on the boundary of each sensed face, in their link frames (rigid, so pose-independent).
+
+    Attributes:
+        link_names: ``P`` parent link names.
+        face_names: ``P`` names of the face each point bounds.
+        position_in_link: ``(P, 3)`` [m] the point on the face's edge (the face plane, at the link's real surface).
+        outward_in_link: ``(P, 3)`` unit in-plane direction pointing off the face, across its edge: the
+            direction in which the paper's sensors (whose normals are the face's) do not look.
+        normal_in_link: ``(P, 3)`` unit outward normal of the face the point bounds.
+        face_sensors: ``P`` arrays of the skin indices of that face's sensors.
+    """
+
+    link_names: list[str]
+    face_names: list[str]
+    position_in_link: np.ndarray
+    outward_in_link: np.ndarray
+    normal_in_link: np.ndarray
+    face_sensors: list
+
+    @property
+    def count(self) -> int:
+        return len(self.link_names)
+
+
+def face_edge_points(skin, robot, clearance_model=None, grid: float = EDGE_GRID,
+                     spacing: float = EDGE_SPACING) -> EdgePoints:
+    """The boundary of every sensed face's region (:func:`face_region`, the link's real surface in the face's
+    plane when ``clearance_model`` is given), sampled every ``spacing`` [m], with the outward in-plane direction.
+
+    A boundary cell is a face cell with a non-face cell among its 8 neighbours (or at the grid's border); its
+    outward direction is the normalised sum of the directions to the non-face cells within
+    :data:`EDGE_NORMAL_RADIUS` cells (a smoothed normal of the region's outline), and the point is moved half a
+    cell outward, onto the edge. Computed at ``robot.home`` and returned in the link frames. Beyond the paper.
+    """
+    kin = robot.kinematics(robot.home)
+    pos, nrm = skin.world_poses(kin)
+    links, faces_out, pts, outs, nrms, sens = [], [], [], [], [], []
+    r = EDGE_NORMAL_RADIUS
+    offs = [(dr, dc) for dr in range(-r, r + 1) for dc in range(-r, r + 1) if (dr, dc) != (0, 0) and
+            dr * dr + dc * dc <= r * r]
+    for face in find_faces(skin, pos, nrm):
+        uv, (nv, nu), on_face, _ = face_region(face, grid, clearance_model, kin)
+        mask = np.pad(on_face.reshape(nv, nu), r, constant_values=False)
+        uvg = uv.reshape(nv, nu, 2)
+        cand = []
+        for i in range(nv):
+            for j in range(nu):
+                if not mask[i + r, j + r]:
+                    continue
+                if mask[i + r - 1:i + r + 2, j + r - 1:j + r + 2].all():
+                    continue  # interior
+                d = np.zeros(2)
+                for dr, dc in offs:
+                    if not mask[i + r + dr, j + r + dc]:
+                        d += np.array([dc, dr], float) / math.hypot(dc, dr)
+                norm = float(np.linalg.norm(d))
+                if norm < 1e-9:
+                    continue
+                d /= norm
+                cand.append((uvg[i, j] + 0.5 * grid * d, d))
+        kept: list[tuple[np.ndarray, np.ndarray]] = []
+        for p, d in cand:  # greedy thinning, in grid order (deterministic)
+            if all(np.linalg.norm(p - q) >= spacing for q, _ in kept):
+                kept.append((p, d))
+        if not kept:
+            continue
+        rot, trans = kin.rotation_translation(face.link)
+        for p, d in kept:
+            pw = face.to_world(p)[0]
+            dw = d[0] * face.u + d[1] * face.v
+            links.append(face.link)
+            faces_out.append(face.name)
+            pts.append(rot.T @ (pw - trans))
+            outs.append(rot.T @ dw)
+            nrms.append(rot.T @ face.normal)
+            sens.append(face.sensors)
+    shape = (len(pts), 3)
+    return EdgePoints(links, faces_out, np.array(pts).reshape(shape), np.array(outs).reshape(shape),
+                      np.array(nrms).reshape(shape), sens)

@@ -224,6 +224,7 @@ class Simulation:
                                      stop_offset=offset)
         self.controller = Controller(self.robot, self.skin, self.calibration, self.config.strategy,
                                      self.config.dt, self.config.twist_frame)
+        self.controller.attach_sensor_model(self.physics, self.config.noise_rms, self.clearance_model)
         if self.config.estimate == "fusion":
             self.controller.fusion = NeighbourFusion(self.skin, self.physics, self.calibration)
         self.fault_injector = None  # set by whap_console.core.faults (injection for tests and the GUI)

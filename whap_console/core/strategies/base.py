@@ -53,6 +53,9 @@ class ControlContext:
             computed only for a strategy whose ``needs_tangential_jacobian`` is True, else None.
         limited: ``(n,)`` bool, True where the differential IK's joint-position clamp cut ``q̇_r`` (the joint is
             at a limit), or None when unknown.
+        kin, edge_points, d_far: for a strategy whose ``needs_edge_points`` is True (else None): the
+            :class:`~whap_console.core.kinematics.KinematicState` at ``q``, the skin's
+            :class:`~whap_console.core.strategies.edge_points.EdgePointGuard` and the estimate's ceiling [m].
     """
 
     q: np.ndarray
@@ -74,6 +77,9 @@ class ControlContext:
     q_upper: np.ndarray | None = None
     tangential_jacobian: np.ndarray | None = None
     limited: np.ndarray | None = None
+    kin: object | None = None
+    edge_points: object | None = None
+    d_far: float | None = None
 
 
 @dataclass

@@ -117,6 +117,36 @@ def approach_scale(sensor_jacobian: np.ndarray, e_c: np.ndarray, qd_eq14: np.nda
     return float(np.clip(np.min(allowed[over] / z[over]), 0.0, 1.0))
 
 
+def with_edge_rows(ctx: ControlContext, valid: np.ndarray | None):
+    """The filter's rows: the real sensors' ``J``, ``c``, ``c_max``, ``c_min`` plus one row per edge point nearer
+    than ``d_max`` (:mod:`~whap_console.core.strategies.edge_points`, beyond the paper) — its Eq. 15–16 row along
+    ``u`` and its conservative estimate as a unit-span Eq. 9 reading ``(d̂ − d_min)/(d_max − d_min)``.
+    Returns ``(J (m + a, n), c, c_max, c_min, edge points (a,) or None)``; without edge points the context's
+    own arrays (the paper's rows)."""
+    guard = ctx.edge_points
+    if guard is None or ctx.kin is None:
+        return ctx.sensor_jacobian, ctx.readings, ctx.c_max, ctx.c_min, None
+    est = guard.estimate(ctx.readings, valid, ctx.d_far if ctx.d_far is not None else 1.0)
+    act = np.flatnonzero(est < ctx.d_max)
+    if act.size == 0:
+        return ctx.sensor_jacobian, ctx.readings, ctx.c_max, ctx.c_min, None
+    span = ctx.d_max - ctx.d_min
+    J = np.vstack([ctx.sensor_jacobian, guard.rows(ctx.kin, act)])
+    c = np.concatenate([ctx.readings, (est[act] - ctx.d_min) / span])
+    c_max = np.concatenate([ctx.c_max, np.ones(act.size)])
+    c_min = np.concatenate([ctx.c_min, np.zeros(act.size)])
+    return J, c, c_max, c_min, act
+
+
+def _sensor_indices_only(result, m: int):
+    """The active-sensor indices of Eq. 14's result with edge-point rows (``≥ m``) shown as ``-1``."""
+    for name in ("active_sensor_pos", "active_sensor_neg"):
+        a = getattr(result, name, None)
+        if a is not None:
+            setattr(result, name, np.where(np.asarray(a) >= m, -1, a))
+    return result
+
+
 class WhapHold:
     """Eq. 14, then the commanded twist tracked within Eq. 14's per-joint bounds (module docstring)."""
 
@@ -124,31 +154,36 @@ class WhapHold:
     label = "WHAP, held command tracked within Eq. 14's bounds (beyond the paper)"
 
     def __init__(self, rotation_length: float = ROTATION_LENGTH, cos_stop: float = COS_STOP,
-                 cos_full: float = COS_FULL):
+                 cos_full: float = COS_FULL, edge_points: bool = False):
         self.rotation_length = float(rotation_length)
         self.cos_stop = float(cos_stop)
         self.cos_full = float(cos_full)
+        self.needs_edge_points = bool(edge_points)
 
     def __call__(self, ctx: ControlContext) -> StrategyOutput:
         valid = None if bool(ctx.valid.all()) else ctx.valid
-        first = whap_filter_eq14(ctx.sensor_jacobian, ctx.readings, ctx.c_max, ctx.c_min, ctx.qd_ref, valid,
-                                 check=False)
+        J, c, c_max, c_min, edge = with_edge_rows(ctx, valid)
+        if edge is not None and valid is not None:
+            valid = np.concatenate([valid, np.ones(edge.size, dtype=bool)])
+        first = whap_filter_eq14(J, c, c_max, c_min, ctx.qd_ref, valid, check=False)
+        if edge is not None:
+            first = _sensor_indices_only(first, ctx.sensor_jacobian.shape[0])
         qd14 = first.qd_filtered
         limited = ctx.limited is not None and bool(np.any(ctx.limited))
         cut = limited or not np.array_equal(qd14, ctx.qd_ref)
         factor, kappa = direction_factor(ctx.jacobian_ee, ctx.twist, qd14, self.rotation_length, self.cos_stop,
                                          self.cos_full)
+        extra = {"direction_cos": kappa} if edge is None else {"direction_cos": kappa, "edge_points": edge}
         if kappa >= self.cos_full:  # Eq. 14's answer still goes the commanded way: it is the answer
-            return _output(first, {"direction_cos": kappa})
+            return _output(first, extra)
         qd = track_within_box(ctx.jacobian_ee, ctx.twist, qd14, self.rotation_length) if cut else qd14
         if cut:
             factor, kappa = direction_factor(ctx.jacobian_ee, ctx.twist, qd, self.rotation_length, self.cos_stop,
                                              self.cos_full)
         qd_f = qd * factor
-        guard = approach_scale(ctx.sensor_jacobian, first.e_c, qd14, qd_f)
+        guard = approach_scale(J, first.e_c, qd14, qd_f)
         qd_f = qd_f * guard
-        out = _output(first, {"qd_eq14": qd14, "direction_cos": kappa, "direction_factor": factor,
-                              "approach_scale": guard})
+        out = _output(first, {**extra, "qd_eq14": qd14, "direction_factor": factor, "approach_scale": guard})
         out.qd_filtered = qd_f
         out.gain_pos, out.gain_neg = _gains(ctx.qd_ref, qd_f)  # Fig. 6b's filter value q̇_f/q̇_r, as Eq. 14's
         return out
