@@ -1,4 +1,4 @@
-"""Edge points (``whap_hold_edges``, beyond the paper): virtual sensors on the bare edges of the sensed faces with a
+"""Edge points (``whap_hold``, beyond the paper): virtual sensors on the bare edges of the sensed faces with a
 conservative distance from the nearest real sensors' readings through the sensor model's off-axis response.
 
 What is proved here: the geometry (points on each face's outline, in its plane, pointing off it), the estimate
@@ -68,13 +68,17 @@ def test_nothing_seen_is_d_far_and_the_row_is_the_velocity_across_the_edge(sim, 
         assert rows[g] @ qd == pytest.approx(vel @ (T1[:3, :3] @ guard.points.outward_in_link[g]), abs=1e-4)
 
 
-def test_zero_command_stays_zero_and_the_default_does_not_use_edge_points(sim):
-    assert not getattr(make_strategy("whap_hold"), "needs_edge_points", False)
-    s = Simulation.default(strategy="whap_hold_edges")
+def test_zero_command_stays_zero_and_the_default_uses_edge_points(sim):
+    assert getattr(make_strategy("whap_hold"), "needs_edge_points", False)
+    assert not getattr(make_strategy("whap_hold_no_edges"), "needs_edge_points", False)
+    s = Simulation.default(strategy="whap_hold")
     s.reset(s.robot.home, seed=0)
     for _ in range(20):
         snap = s.step(np.zeros(6))
         assert np.all(snap.qd_applied == 0.0)
+
+
+_SIMS: dict = {}
 
 
 def _case(strategy, pose, frame, axis):
@@ -83,27 +87,53 @@ def _case(strategy, pose, frame, axis):
 
 
 def test_the_elbow_end_stops_short_of_the_pipe_beside_it():
-    """hold_both_sides_forearm_home_tool_vx-: whap_hold meets pipe_outer with the upper arm's rounded elbow end
+    """hold_both_sides_forearm_home_tool_vx-: without edge points whap_hold meets pipe_outer with the upper arm's rounded elbow end
     (its nearest sensor reading ~70 mm at contact); with the edge points it stops before."""
-    plain = _case("whap_hold", "home", "tool", "vx-")
+    plain = _case("whap_hold_no_edges", "home", "tool", "vx-")
     assert plain["contact_link"] == "link2" and plain["contact_cause"].startswith("sensing")
-    edges = _case("whap_hold_edges", "home", "tool", "vx-")
+    edges = _case("whap_hold", "home", "tool", "vx-")
     assert edges["contact_link"] is None and edges["min_sensed_clearance_mm"] > 0.0 and edges["settled"]
 
 
-#: the sensing-caused sensed-link contacts of whap_hold that the edge points remove (measured 2026-12-15)
-FIXED = [("qz", "tool", "vx-"), ("qn", "tool", "vx-"), ("home", "tool", "vx-"), ("qz", "tool", "vy+"),
-         ("qn", "tool", "vy+"), ("home", "tool", "wx+"), ("qz", "tool", "vz+"), ("home", "tool", "vz+"),
-         ("qz", "world", "vy+"), ("qn", "world", "vy+"), ("qn", "tool", "vz-"), ("qn", "tool", "wy+"),
-         ("home", "tool", "wy+"), ("home", "tool", "wx-"), ("qz", "world", "vx-"), ("qn", "world", "vx-"),
-         ("home", "world", "vx-"), ("qn", "world", "wy+"), ("home", "world", "wy+"), ("qz", "tool", "wy-"),
-         ("home", "tool", "wy-"), ("qz", "world", "wy-"), ("home", "world", "wy-"), ("qz", "world", "vz+"),
-         ("qn", "world", "vz+"), ("home", "world", "vz+")]
-
+#: the 32 sensing-caused sensed-link contacts of the hold matrix without edge points (whap_hold_no_edges,
+#: issue 12) but the two at the forearm's tip (qz vy+, world and tool: still touching, see docs/hold_matrix.md)
+FIXED = [
+    ('both_sides_forearm', 'qr', 'tool', 'vx+'),
+    ('both_sides_forearm', 'qz', 'tool', 'vx-'),
+    ('both_sides_forearm', 'qn', 'tool', 'vx-'),
+    ('both_sides_forearm', 'home', 'tool', 'vx-'),
+    ('hazardous_waste_cell', 'qz', 'tool', 'vy+'),
+    ('both_sides_forearm', 'qn', 'tool', 'vy+'),
+    ('both_sides_forearm', 'home', 'tool', 'wx+'),
+    ('both_sides_forearm', 'qz', 'tool', 'vz+'),
+    ('both_sides_forearm', 'home', 'tool', 'vz+'),
+    ('hazardous_waste_cell', 'qz', 'world', 'vy+'),
+    ('both_sides_forearm', 'qn', 'world', 'vy+'),
+    ('both_sides_forearm', 'qs', 'tool', 'vz-'),
+    ('both_sides_forearm', 'qn', 'tool', 'vz-'),
+    ('both_sides_forearm', 'qn', 'tool', 'wy+'),
+    ('both_sides_forearm', 'home', 'tool', 'wy+'),
+    ('both_sides_forearm', 'home', 'tool', 'wx-'),
+    ('both_sides_forearm', 'qz', 'world', 'vx-'),
+    ('both_sides_forearm', 'qs', 'world', 'vx-'),
+    ('both_sides_forearm', 'qn', 'world', 'vx-'),
+    ('both_sides_forearm', 'home', 'world', 'vx-'),
+    ('both_sides_forearm', 'qn', 'world', 'wy+'),
+    ('both_sides_forearm', 'home', 'world', 'wy+'),
+    ('both_sides_forearm', 'qr', 'world', 'vx+'),
+    ('both_sides_forearm', 'qz', 'tool', 'wy-'),
+    ('both_sides_forearm', 'home', 'tool', 'wy-'),
+    ('both_sides_forearm', 'qz', 'world', 'wy-'),
+    ('both_sides_forearm', 'home', 'world', 'wy-'),
+    ('both_sides_forearm', 'qz', 'world', 'vz+'),
+    ('both_sides_forearm', 'qn', 'world', 'vz+'),
+    ('both_sides_forearm', 'home', 'world', 'vz+'),
+]
 
 @pytest.mark.slow
-@pytest.mark.parametrize("pose,frame,axis", FIXED)
-def test_edge_points_remove_the_sensing_contacts(pose, frame, axis):
-    r = _case("whap_hold_edges", pose, frame, axis)
+@pytest.mark.parametrize("scene,pose,frame,axis", FIXED)
+def test_edge_points_remove_the_sensing_contacts(scene, pose, frame, axis):
+    s = _SIMS.get(scene) or _SIMS.setdefault(scene, cmp.hold_simulation(scene, "whap_hold"))
+    r = cmp.run_hold_case(s, scene, pose, frame, axis[:-1], 1 if axis[-1] == "+" else -1)
     assert r["contact_link"] not in ("link2", "link3"), r
     assert r["settled"], r

@@ -154,7 +154,7 @@ class WhapHold:
     label = "WHAP, held command tracked within Eq. 14's bounds (beyond the paper)"
 
     def __init__(self, rotation_length: float = ROTATION_LENGTH, cos_stop: float = COS_STOP,
-                 cos_full: float = COS_FULL, edge_points: bool = False):
+                 cos_full: float = COS_FULL, edge_points: bool = True):
         self.rotation_length = float(rotation_length)
         self.cos_stop = float(cos_stop)
         self.cos_full = float(cos_full)
