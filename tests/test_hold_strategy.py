@@ -157,3 +157,50 @@ def test_held_commands_at_a_singular_pose_do_not_drift():
 
     r = run_hold_case(Simulation.default(), "default", "qz", "tool", "vz", 1)
     assert r["passed"] and r["end_state"] == "rest", r
+
+
+def test_command_progress_is_the_share_of_the_command_executed_along_it():
+    from whap_console.core.strategies.hold import command_progress
+
+    jac = np.eye(6)
+    tw = np.array([0.2, 0.0, 0.0, 0.0, 0.0, 0.0])
+    assert command_progress(jac, tw, tw) == pytest.approx(1.0)
+    assert command_progress(jac, tw, 0.5 * tw) == pytest.approx(0.5)
+    assert command_progress(jac, tw, np.array([0.0, 0.2, 0.0, 0.0, 0.0, 0.0])) == pytest.approx(0.0)
+    assert command_progress(jac, np.zeros(6), tw) == 1.0
+
+
+def test_a_leftover_of_a_blocked_command_stops():
+    """Step 3b: off the command (κ < κ_1) and executing under MIN_PROGRESS of it → q̇_f = 0; executing more → kept."""
+    from whap_console.core.strategies.hold import MIN_PROGRESS
+
+    jac = np.eye(6)
+    tw = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.5])  # a rotation about z
+    J = np.zeros((1, 6))
+    # the joint that carries the command is at its limit (limited), the rest is a leftover: 1 % along the
+    # command and a sideways part (κ between κ_0 and κ_1)
+    leftover = np.array([0.0, 0.0, 0.0, 0.0, 0.006, 0.005])  # κ ≈ 0.64
+    out = WhapHold(edge_points=False)(_ctx(J, np.ones(1), leftover, jac, tw,
+                                           limited=np.array([0, 0, 0, 1, 0, 0], bool)))
+    assert out.info["progress"] < MIN_PROGRESS and np.all(out.qd_filtered == 0.0)
+    partial = np.array([0.0, 0.0, 0.0, 0.0, 0.3, 0.25])  # half the command, the same direction mix
+    out = WhapHold(edge_points=False)(_ctx(J, np.ones(1), partial, jac, tw,
+                                           limited=np.array([0, 0, 0, 1, 0, 0], bool)))
+    assert out.info["progress"] >= MIN_PROGRESS and np.any(out.qd_filtered != 0.0)
+
+
+@pytest.mark.slow
+def test_the_wrist_at_its_limit_leaves_nothing_creeping():
+    """hold_both_sides_forearm_qz_world_ωz+ (issue 12's one unsettled case): at qz the reference spins q4 and q6;
+    at their limit the waist and q5 were left creeping at 0.002–0.003 rad/s, 95 mm from pipe_outer, for ever."""
+    from whap_console.tools.compare import hold_simulation, run_hold_case
+
+    sim = hold_simulation("both_sides_forearm", "whap_hold")
+    r = run_hold_case(sim, "both_sides_forearm", "qz", "world", "wz", 1)
+    assert r["settled"] and r["contact_link"] is None, r
+    # after the wrist reached its limit (~18.7 s) every joint is at rest
+    sim.reset(sim.robot.named_poses["qz"], seed=0)
+    sim.set_twist_frame("world")
+    tw = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.5])
+    last = [np.abs(sim.step(tw).qd_applied).max() for _ in range(2000)][-100:]
+    assert max(last) < 1e-3

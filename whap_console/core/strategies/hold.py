@@ -30,6 +30,12 @@ The rule (strategy ``whap_hold``, the default):
    the damped inverse of Eq. 4 can drift the arm in a direction the operator did not command (traced: at
    qz with a tool-frame vz held, the arm stretches to qr and then turns the waist at 0.01 rad/s toward the
    pipe, 63 mm away and unsensed); away from singularities and limits ``J_e q̇_r = ẋ_e`` and κ = 1.
+   Step 3b: off the command (κ < κ_1, so never in the paper's cases of the next paragraph), a result that executes
+   less than :data:`MIN_PROGRESS` of the command along its direction (``⟨Lẋ_f, Lẋ_e⟩/‖Lẋ_e‖²``) stops too:
+   what is left when the joints that carried the command are blocked — traced in ``hold_both_sides_forearm_qz_
+   world_ωz+``: at qz (q5 = 0, the wrist singular) the reference spins q4 and q6 together; at their limit
+   (±266°) the clamp leaves the waist and q5 creeping at 0.002–0.003 rad/s (κ ≈ 0.5, 1 % of the command)
+   95 mm from ``pipe_outer``, for ever.
 4. No sensor may approach faster than under Eq. 14's own answer: a joint reduced in step 2 may have been
    moving a sensor *away*, so for every trusted sensor nearer than ``d_max`` (``e_ic > 0``) the result is
    scaled down (one factor for all joints, keeping the direction) until ``J_i q̇_f ≤ max(J_i q̇_14, 0)``.
@@ -55,6 +61,7 @@ ROTATION_LENGTH = 0.5  #: [m] ℓ: 1 rad/s of rotation error weighs as 0.5 m/s o
 COS_STOP = 0.4  #: κ_0: executed twist ~66° or more off the command → stop
 COS_FULL = 0.7  #: κ_1: within ~46° → full speed (linear ramp between)
 MIN_FACTOR = 0.1  #: a direction factor below this is 0: the ramp would otherwise creep toward κ_0 for ever
+MIN_PROGRESS = 0.05  #: off the command (κ < κ_1), executing less than this share of it along its direction → stop
 _TINY = 1e-12
 
 
@@ -96,6 +103,18 @@ def direction_factor(jacobian_ee: np.ndarray, twist: np.ndarray, qd: np.ndarray,
     kappa = float(done @ want) / (nd * nw)
     f = float(np.clip((kappa - cos_stop) / (cos_full - cos_stop), 0.0, 1.0))
     return (f if f >= MIN_FACTOR else 0.0), kappa
+
+
+def command_progress(jacobian_ee: np.ndarray, twist: np.ndarray, qd: np.ndarray,
+                     rotation_length: float = ROTATION_LENGTH) -> float:
+    """Step 3b: ``⟨Lẋ_f, Lẋ_e⟩ / ‖Lẋ_e‖²`` — the share of the commanded twist the joint velocity ``qd`` ``(n,)``
+    executes along the command's direction (1 = all of it, 0 = none or across it); 1 for a zero command."""
+    w = np.array([1.0, 1.0, 1.0, rotation_length, rotation_length, rotation_length])[: jacobian_ee.shape[0]]
+    want = w * np.asarray(twist, float)
+    nw2 = float(want @ want)
+    if nw2 <= _TINY * _TINY:
+        return 1.0
+    return float((w * (jacobian_ee @ qd)) @ want) / nw2
 
 
 def approach_scale(sensor_jacobian: np.ndarray, e_c: np.ndarray, qd_eq14: np.ndarray, qd: np.ndarray) -> float:
@@ -180,10 +199,14 @@ class WhapHold:
         if cut:
             factor, kappa = direction_factor(ctx.jacobian_ee, ctx.twist, qd, self.rotation_length, self.cos_stop,
                                              self.cos_full)
+        progress = command_progress(ctx.jacobian_ee, ctx.twist, qd, self.rotation_length)
+        if progress < MIN_PROGRESS:  # step 3b: a leftover of a blocked command, not a slower execution of it
+            factor = 0.0
         qd_f = qd * factor
         guard = approach_scale(J, first.e_c, qd14, qd_f)
         qd_f = qd_f * guard
-        out = _output(first, {**extra, "qd_eq14": qd14, "direction_factor": factor, "approach_scale": guard})
+        out = _output(first, {**extra, "qd_eq14": qd14, "direction_factor": factor, "approach_scale": guard,
+                              "progress": progress})
         out.qd_filtered = qd_f
         out.gain_pos, out.gain_neg = _gains(ctx.qd_ref, qd_f)  # Fig. 6b's filter value q̇_f/q̇_r, as Eq. 14's
         return out
