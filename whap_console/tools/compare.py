@@ -333,7 +333,8 @@ def hold_twist(axis: str, sign: int) -> np.ndarray:
 
 
 def _contact_cause(sim: Simulation, snap, link: str) -> str:
-    """Why a sensed link touched: what its sensors estimated at the contact (the controller's view)."""
+    """Why a sensed link touched: what its sensors estimated at the contact (the controller's view), and with the
+    edge points (:mod:`whap_console.core.strategies.edge_points`) what the edge point nearest the contact saw."""
     idx = [i for i, l in enumerate(sim.skin.link_names) if l == link]
     if not idx:
         return "bare link (no sensors)"
@@ -341,8 +342,28 @@ def _contact_cause(sim: Simulation, snap, link: str) -> str:
     i = idx[int(np.argmin(est))]
     d_min = sim.calibration.d_min
     kind = "sensing" if est.min() > d_min else "filter"
-    return (f"{kind}: nearest estimate {sim.skin.names[i]} {est.min() * 1000:.0f} mm "
+    text = (f"{kind}: nearest estimate {sim.skin.names[i]} {est.min() * 1000:.0f} mm "
             f"({'above' if est.min() > d_min else 'at or below'} d_min {d_min * 1000:.0f} mm) at contact")
+    guard = getattr(sim.controller, "edge_points", None)
+    if guard is not None and getattr(sim.controller.strategy, "needs_edge_points", False) and snap.contact:
+        text += "; " + _edge_point_at_contact(sim, snap, guard)
+    return text
+
+
+def _edge_point_at_contact(sim: Simulation, snap, guard) -> str:
+    kin = sim.robot.kinematics(snap.q)
+    mine = [g for g in range(guard.count) if guard.points.link_names[g] == snap.contact.link]
+    if not mine:
+        return "no edge point on this link"
+    T = np.stack([np.asarray(kin.transform_link_to_world(guard.points.link_names[g])) for g in mine])
+    pw = np.einsum("pij,pj->pi", T[:, :3, :3], guard.points.position_in_link[mine]) + T[:, :3, 3]
+    gap = np.linalg.norm(pw - np.asarray(snap.contact.point), axis=1)
+    g = mine[int(np.argmin(gap))]
+    d_hat = guard.estimate(np.asarray(snap.readings), None, sim.calibration.d_far)[g]
+    usable = int(np.sum(guard.sensors[g] >= 0))
+    seen = "nothing seen" if d_hat >= sim.calibration.d_far else f"estimate {d_hat * 1000:.0f} mm"
+    return (f"nearest edge point ({guard.points.face_names[g]}, {gap.min() * 1000:.0f} mm from the contact point): "
+            f"{seen}, {usable} usable sensor{'s' if usable != 1 else ''}")
 
 
 def _tracking_cos(sim: Simulation, snap, twist: np.ndarray) -> float:
