@@ -81,18 +81,21 @@ def test_zero_command_stays_zero_and_the_default_uses_edge_points(sim):
 _SIMS: dict = {}
 
 
-def _case(strategy, pose, frame, axis):
+def _case(strategy, pose, frame, axis, seconds=cmp.HOLD_SECONDS):
     s = cmp.hold_simulation("both_sides_forearm", strategy)
-    return cmp.run_hold_case(s, "both_sides_forearm", pose, frame, axis[:-1], 1 if axis[-1] == "+" else -1)
+    return cmp.run_hold_case(s, "both_sides_forearm", pose, frame, axis[:-1], 1 if axis[-1] == "+" else -1,
+                             seconds)
 
 
 def test_the_elbow_end_stops_short_of_the_pipe_beside_it():
     """hold_both_sides_forearm_home_tool_vx-: without edge points whap_hold meets pipe_outer with the upper arm's rounded elbow end
-    (its nearest sensor reading ~70 mm at contact); with the edge points it stops before."""
-    plain = _case("whap_hold_no_edges", "home", "tool", "vx-")
-    assert plain["contact_link"] == "link2" and plain["contact_cause"].startswith("sensing")
-    edges = _case("whap_hold", "home", "tool", "vx-")
-    assert edges["contact_link"] is None and edges["min_sensed_clearance_mm"] > 0.0 and edges["settled"]
+    (its nearest sensor reading ~70 mm at contact, 0.94 s in); with the edge points it stops before and rests (the
+    full 20 s are the slow test below)."""
+    plain = _case("whap_hold_no_edges", "home", "tool", "vx-", 4.0)
+    assert plain["contact_link"] == "link2" and plain["contact_cause"].startswith("sensing") and plain["contact_t"] < 2
+    edges = _case("whap_hold", "home", "tool", "vx-", 4.0)
+    assert edges["contact_link"] is None and edges["min_sensed_clearance_mm"] > 10.0, edges
+    assert edges["settled"], edges
 
 
 #: the 32 sensing-caused sensed-link contacts of the hold matrix without edge points (whap_hold_no_edges,
