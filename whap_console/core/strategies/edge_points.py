@@ -22,9 +22,9 @@ axis along the edge — is placed with its nearest surface at distance ``d`` fro
 ``cos φ u + sin φ n`` (``φ`` in :data:`ELEVATIONS_DEG`: level with the face to 30° over it); ``R_s(d)`` is the
 *highest* (farthest-looking) reading sensor ``s`` gives over those placements at any distance up to ``d`` (a
 non-decreasing envelope). A reading ``c_s`` then proves ``d ≥ min{d : R_s(d) ≥ c_s}`` (the grid point below it).
-A reading within 3σ of ``v_far`` (``noise_rms``) says nothing (as the paper's sensor says nothing beyond
-``d_max``); a sensor that sees nothing proves the pipe farther than where its envelope drops 3σ below ``v_far``,
-and a sensor whose envelope stays within 3σ of ``v_far`` closer than ``d_min`` is not used for that point. The
+A reading within 5σ of ``v_far`` (``noise_rms``; at 3σ one of 49 sensors crosses it in 6 % of the periods) says nothing (as the paper's sensor says nothing beyond
+``d_max``); a sensor that sees nothing proves the pipe farther than where its envelope drops 5σ below ``v_far``,
+and a sensor whose envelope stays within 5σ of ``v_far`` closer than ``d_min`` is not used for that point. The
 edge point's estimate is the largest of these bounds when at least one of its sensors sees something, else
 ``d_far``.
 
@@ -42,8 +42,8 @@ d_min)``, ``c_max = 1``, ``c_min = 0``) appended to the real sensors' rows of Eq
 Only edge points whose estimate is below ``d_max`` get a row (a handful, near an obstacle).
 
 What it is not: conservative for other obstacle shapes than the calibration pipe (a thin rod or a small ball is
-seen later, as by the paper's sensors), nor under noise larger than 3σ; and where a sensor's envelope stays within
-3σ of ``v_far`` closer than ``d_min`` (an edge point too far from every sensor) it cannot stop the point in time
+seen later, as by the paper's sensors), nor under noise larger than 5σ; and where a sensor's envelope stays within
+5σ of ``v_far`` closer than ``d_min`` (an edge point too far from every sensor) it cannot stop the point in time
 — :attr:`EdgePointGuard.blind_distance` lists that per point. The witness veto trusts one obstacle per
 neighbourhood: a second obstacle beside the edge while one lies over the face is hidden by it; a face edge whose
 sensors have no inward neighbour (a single row across ``u``) cannot be vetoed, and an obstacle over the face near
@@ -67,7 +67,7 @@ ELEVATIONS_DEG = (0.0, 15.0, 30.0)  #: φ: the pipe's direction from the edge po
 PIPE_LENGTH = 0.4  #: [m] the calibration pipe's length (shorter shields less: the scenes' pipes are 0.4 m)
 GRID_STEP = 0.0025  #: [m] distance grid of the envelopes
 GRID_END = 0.20  #: [m]
-NOISE_SIGMAS = 3.0  #: a reading within this many noise σ of v_far says nothing
+NOISE_SIGMAS = 5.0  #: a reading within this many noise σ of v_far says nothing (3σ: 6 % of steps saw noise somewhere)
 WATCHED_COS = math.cos(math.radians(30.0))  #: an edge whose ``u`` is within 30° of a real sensor's normal ...
 WATCHED_DISTANCE = 0.15  #: [m] ... within this distance is watched by that sensor (a convex edge of two faces)
 WITNESS_STEP = 0.02  #: [m] the witness lies at least this far inward (along −u) of the edge sensor
@@ -111,9 +111,9 @@ class EdgePointGuard:
         points: :class:`~whap_console.core.skin_faces.EdgePoints` ``P``.
         sensors: ``(P, K)`` skin indices of each point's sensors (``-1`` = none).
         envelope: ``(P, K, D)`` [V] ``R_s(d)`` on :attr:`distances` ``(D,)`` [m].
-        seen_below: ``(P, K)`` [V] a reading below this sees something (``v_far − 3σ``).
+        seen_below: ``(P, K)`` [V] a reading below this sees something (``v_far − 5σ``).
         blind_distance: ``(P, K)`` [m] the distance up to which sensor ``s`` may not see the pipe at point
-            ``p`` (its envelope within 3σ of ``v_far``): a sensor that sees nothing proves ``d ≥`` this.
+            ``p`` (its envelope within 5σ of ``v_far``): a sensor that sees nothing proves ``d ≥`` this.
     """
 
     def __init__(self, skin, robot, sensor_model, noise_rms: float, clearance_model=None, d_min: float = D_MIN):
