@@ -30,6 +30,12 @@ The rule (strategy ``whap_hold``, the default):
    the damped inverse of Eq. 4 can drift the arm in a direction the operator did not command (traced: at
    qz with a tool-frame vz held, the arm stretches to qr and then turns the waist at 0.01 rad/s toward the
    pipe, 63 mm away and unsensed); away from singularities and limits ``J_e q̇_r = ẋ_e`` and κ = 1.
+   Step 3b: off the command (κ < κ_1, so never in the paper's cases of the next paragraph), a result that executes
+   less than :data:`MIN_PROGRESS` of the command along its direction (``⟨Lẋ_f, Lẋ_e⟩/‖Lẋ_e‖²``) stops too:
+   what is left when the joints that carried the command are blocked — traced in ``hold_both_sides_forearm_qz_
+   world_ωz+``: at qz (q5 = 0, the wrist singular) the reference spins q4 and q6 together; at their limit
+   (±266°) the clamp leaves the waist and q5 creeping at 0.002–0.003 rad/s (κ ≈ 0.5, 1 % of the command)
+   95 mm from ``pipe_outer``, for ever.
 4. No sensor may approach faster than under Eq. 14's own answer: a joint reduced in step 2 may have been
    moving a sensor *away*, so for every trusted sensor nearer than ``d_max`` (``e_ic > 0``) the result is
    scaled down (one factor for all joints, keeping the direction) until ``J_i q̇_f ≤ max(J_i q̇_14, 0)``.
@@ -55,6 +61,7 @@ ROTATION_LENGTH = 0.5  #: [m] ℓ: 1 rad/s of rotation error weighs as 0.5 m/s o
 COS_STOP = 0.4  #: κ_0: executed twist ~66° or more off the command → stop
 COS_FULL = 0.7  #: κ_1: within ~46° → full speed (linear ramp between)
 MIN_FACTOR = 0.1  #: a direction factor below this is 0: the ramp would otherwise creep toward κ_0 for ever
+MIN_PROGRESS = 0.05  #: off the command (κ < κ_1), executing less than this share of it along its direction → stop
 _TINY = 1e-12
 
 
@@ -98,6 +105,18 @@ def direction_factor(jacobian_ee: np.ndarray, twist: np.ndarray, qd: np.ndarray,
     return (f if f >= MIN_FACTOR else 0.0), kappa
 
 
+def command_progress(jacobian_ee: np.ndarray, twist: np.ndarray, qd: np.ndarray,
+                     rotation_length: float = ROTATION_LENGTH) -> float:
+    """Step 3b: ``⟨Lẋ_f, Lẋ_e⟩ / ‖Lẋ_e‖²`` — the share of the commanded twist the joint velocity ``qd`` ``(n,)``
+    executes along the command's direction (1 = all of it, 0 = none or across it); 1 for a zero command."""
+    w = np.array([1.0, 1.0, 1.0, rotation_length, rotation_length, rotation_length])[: jacobian_ee.shape[0]]
+    want = w * np.asarray(twist, float)
+    nw2 = float(want @ want)
+    if nw2 <= _TINY * _TINY:
+        return 1.0
+    return float((w * (jacobian_ee @ qd)) @ want) / nw2
+
+
 def approach_scale(sensor_jacobian: np.ndarray, e_c: np.ndarray, qd_eq14: np.ndarray, qd: np.ndarray) -> float:
     """Step 4: the largest ``t ∈ [0, 1]`` with ``J_i (t q̇) ≤ max(J_i q̇_14, 0)`` for every row with ``e_ic > 0``.
 
@@ -117,6 +136,36 @@ def approach_scale(sensor_jacobian: np.ndarray, e_c: np.ndarray, qd_eq14: np.nda
     return float(np.clip(np.min(allowed[over] / z[over]), 0.0, 1.0))
 
 
+def with_edge_rows(ctx: ControlContext, valid: np.ndarray | None):
+    """The filter's rows: the real sensors' ``J``, ``c``, ``c_max``, ``c_min`` plus one row per edge point nearer
+    than ``d_max`` (:mod:`~whap_console.core.strategies.edge_points`, beyond the paper) — its Eq. 15–16 row along
+    ``u`` and its conservative estimate as a unit-span Eq. 9 reading ``(d̂ − d_min)/(d_max − d_min)``.
+    Returns ``(J (m + a, n), c, c_max, c_min, edge points (a,) or None)``; without edge points the context's
+    own arrays (the paper's rows)."""
+    guard = ctx.edge_points
+    if guard is None or ctx.kin is None:
+        return ctx.sensor_jacobian, ctx.readings, ctx.c_max, ctx.c_min, None
+    est = guard.estimate(ctx.readings, valid, ctx.d_far if ctx.d_far is not None else 1.0)
+    act = np.flatnonzero(est < ctx.d_max)
+    if act.size == 0:
+        return ctx.sensor_jacobian, ctx.readings, ctx.c_max, ctx.c_min, None
+    span = ctx.d_max - ctx.d_min
+    J = np.vstack([ctx.sensor_jacobian, guard.rows(ctx.kin, act)])
+    c = np.concatenate([ctx.readings, (est[act] - ctx.d_min) / span])
+    c_max = np.concatenate([ctx.c_max, np.ones(act.size)])
+    c_min = np.concatenate([ctx.c_min, np.zeros(act.size)])
+    return J, c, c_max, c_min, act
+
+
+def _sensor_indices_only(result, m: int):
+    """The active-sensor indices of Eq. 14's result with edge-point rows (``≥ m``) shown as ``-1``."""
+    for name in ("active_sensor_pos", "active_sensor_neg"):
+        a = getattr(result, name, None)
+        if a is not None:
+            setattr(result, name, np.where(np.asarray(a) >= m, -1, a))
+    return result
+
+
 class WhapHold:
     """Eq. 14, then the commanded twist tracked within Eq. 14's per-joint bounds (module docstring)."""
 
@@ -124,31 +173,40 @@ class WhapHold:
     label = "WHAP, held command tracked within Eq. 14's bounds (beyond the paper)"
 
     def __init__(self, rotation_length: float = ROTATION_LENGTH, cos_stop: float = COS_STOP,
-                 cos_full: float = COS_FULL):
+                 cos_full: float = COS_FULL, edge_points: bool = True):
         self.rotation_length = float(rotation_length)
         self.cos_stop = float(cos_stop)
         self.cos_full = float(cos_full)
+        self.needs_edge_points = bool(edge_points)
 
     def __call__(self, ctx: ControlContext) -> StrategyOutput:
         valid = None if bool(ctx.valid.all()) else ctx.valid
-        first = whap_filter_eq14(ctx.sensor_jacobian, ctx.readings, ctx.c_max, ctx.c_min, ctx.qd_ref, valid,
-                                 check=False)
+        J, c, c_max, c_min, edge = with_edge_rows(ctx, valid)
+        if edge is not None and valid is not None:
+            valid = np.concatenate([valid, np.ones(edge.size, dtype=bool)])
+        first = whap_filter_eq14(J, c, c_max, c_min, ctx.qd_ref, valid, check=False)
+        if edge is not None:
+            first = _sensor_indices_only(first, ctx.sensor_jacobian.shape[0])
         qd14 = first.qd_filtered
         limited = ctx.limited is not None and bool(np.any(ctx.limited))
         cut = limited or not np.array_equal(qd14, ctx.qd_ref)
         factor, kappa = direction_factor(ctx.jacobian_ee, ctx.twist, qd14, self.rotation_length, self.cos_stop,
                                          self.cos_full)
+        extra = {"direction_cos": kappa} if edge is None else {"direction_cos": kappa, "edge_points": edge}
         if kappa >= self.cos_full:  # Eq. 14's answer still goes the commanded way: it is the answer
-            return _output(first, {"direction_cos": kappa})
+            return _output(first, extra)
         qd = track_within_box(ctx.jacobian_ee, ctx.twist, qd14, self.rotation_length) if cut else qd14
         if cut:
             factor, kappa = direction_factor(ctx.jacobian_ee, ctx.twist, qd, self.rotation_length, self.cos_stop,
                                              self.cos_full)
+        progress = command_progress(ctx.jacobian_ee, ctx.twist, qd, self.rotation_length)
+        if progress < MIN_PROGRESS:  # step 3b: a leftover of a blocked command, not a slower execution of it
+            factor = 0.0
         qd_f = qd * factor
-        guard = approach_scale(ctx.sensor_jacobian, first.e_c, qd14, qd_f)
+        guard = approach_scale(J, first.e_c, qd14, qd_f)
         qd_f = qd_f * guard
-        out = _output(first, {"qd_eq14": qd14, "direction_cos": kappa, "direction_factor": factor,
-                              "approach_scale": guard})
+        out = _output(first, {**extra, "qd_eq14": qd14, "direction_factor": factor, "approach_scale": guard,
+                              "progress": progress})
         out.qd_filtered = qd_f
         out.gain_pos, out.gain_neg = _gains(ctx.qd_ref, qd_f)  # Fig. 6b's filter value q̇_f/q̇_r, as Eq. 14's
         return out
