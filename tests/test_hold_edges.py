@@ -89,8 +89,8 @@ def _case(strategy, pose, frame, axis, seconds=cmp.HOLD_SECONDS):
 
 def test_the_elbow_end_stops_short_of_the_pipe_beside_it():
     """hold_both_sides_forearm_home_tool_vx-: without edge points whap_hold meets pipe_outer with the upper arm's
-    rounded elbow end (its nearest sensor reading ~70 mm at contact, 0.94 s in); with the edge points it stops before and rests (the
-    full 20 s are the slow test below)."""
+    rounded elbow end (its nearest sensor reading ~70 mm at contact, 0.94 s in); with the edge points it stops
+    before and rests (the full 20 s are the slow test below)."""
     plain = _case("whap_hold_no_edges", "home", "tool", "vx-", 4.0)
     assert plain["contact_link"] == "link2" and plain["contact_cause"].startswith("sensing") and plain["contact_t"] < 2
     edges = _case("whap_hold", "home", "tool", "vx-", 4.0)
