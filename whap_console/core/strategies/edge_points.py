@@ -23,7 +23,8 @@ axis along the edge — is placed with its nearest surface at distance ``d`` fro
 *highest* (farthest-looking) reading sensor ``s`` gives over those placements at any distance up to ``d`` (a
 non-decreasing envelope). A reading ``c_s`` then proves ``d ≥ min{d : R_s(d) ≥ c_s}`` (the grid point below it).
 A reading within 5σ of ``v_far`` (``noise_rms``; at 3σ one of 49 sensors crosses it in 6 % of the periods)
-says nothing (as the paper's sensor says nothing beyond ``d_max``); a sensor that sees nothing proves the pipe farther than where its envelope drops 5σ below ``v_far``,
+says nothing (as the paper's sensor says nothing beyond ``d_max``); a sensor that sees nothing proves the pipe
+farther than where its envelope drops 5σ below ``v_far``,
 and a sensor whose envelope stays within 5σ of ``v_far`` closer than ``d_min`` is not used for that point. The
 edge point's estimate is the largest of these bounds when at least one of its sensors sees something, else
 ``d_far``.
