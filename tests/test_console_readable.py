@@ -218,7 +218,7 @@ def test_pose_warns_within_d_max_and_goes_on_a_second_press(console):
     wait_for(lambda: any(o.name == "ball" for o in c.obstacles), 5, "the ball in the console")
     pose = w.find_gui("Pose", "GuiButtonGroupMessage")
     w.set_value(pose, labels.pose_label("qs"))
-    wait_for(lambda: c.panels[0]._pose_pending is not None, 5, "the warning")
+    wait_for(lambda: c.panels[0].pose._pose_pending is not None, 5, "the warning")
     wait_for(lambda: [m for m in _messages(w, "NotificationShowMessage") if "d_max" in str(m)], 5,
              "the warning notification")
     time.sleep(0.3)

@@ -334,7 +334,7 @@ def test_gui_edits_obstacles_strategy_and_pose():
             sensor = w.find_gui("Sensor", "GuiDropdownMessage")
             w.set_value(sensor, c.sim.skin.names[5])
             action = w.find_gui("Action", "GuiButtonGroupMessage")
-            wait_for(lambda: c.panels[0].fault_sensor_dd.value == c.sim.skin.names[5], 5, "sensor choice")
+            wait_for(lambda: c.panels[0].faults.sensor_dd.value == c.sim.skin.names[5], 5, "sensor choice")
             w.set_value(action, "inject")  # default kind: dead
             wait_for(lambda: any(int(f[0]) == 5 for f in c.loop.latest().faults), 5, "the injected fault")
             assert "sensor fault" in c.status_text(c.loop.latest())

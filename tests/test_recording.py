@@ -26,7 +26,7 @@ from whap_console.io.recording import (
     resimulate,
 )
 from whap_console.io.scenario import build_simulation, load_scenario
-from whap_console.sim.loop import Call, ControlLoop, SetEnabled, SetSliderTwist, SetStrategy
+from whap_console.sim.loop import Call, ControlLoop, HeldTwist, SetEnabled, SetStrategy
 from whap_console.sim.scenes import waist_rotation_twist
 from whap_console.tools.plot_recording import plot_recording
 
@@ -201,7 +201,7 @@ def test_resimulation_with_injected_faults(tmp_path):
 
 def test_recording_through_the_control_loop(tmp_path):
     sim = build_simulation(load_scenario(FIG6))
-    loop = ControlLoop(sim)
+    loop = ControlLoop(sim, input_source=HeldTwist((0.0, 0.4, 0.0, 0.0, 0.0, 0.0)))
     holder = {}
 
     def start(lp):
@@ -209,7 +209,6 @@ def test_recording_through_the_control_loop(tmp_path):
         lp.subscribe(holder["rec"].append)
 
     loop.post(SetEnabled(True))
-    loop.post(SetSliderTwist((0.0, 0.4, 0.0, 0.0, 0.0, 0.0)))
     for _ in range(5):
         loop.step_once()
     loop.post(Call(start))

@@ -44,6 +44,13 @@ What this relies on in viser 1.1 (tested in ``tests/test_attack_*.py``): async G
 the event loop; ``server._websock_server._live_connections[client_id]`` is the client's websockets
 ``ServerConnection`` (its ``request.headers`` give Origin and Cookie) and ``server._event_loop`` its loop.
 
+Parts (issue 14): this module is the app — lifecycle, threads, the UI loop, clients and the status text. What
+it does is in services (:mod:`whap_console.console.services`): :class:`~.services.driver.DriverPolicy` (origins,
+token cookie, budgets, flood cut-off), :class:`~.services.recording.RecordingService`,
+:class:`~.services.faults.FaultService`, :class:`~.services.obstacles.ObstacleEditor` and
+:func:`~.services.fig6.stage_fig6`. Each browser's panel (:class:`~.panel.ClientPanel`) is made of one widget
+per folder (:mod:`whap_console.console.widgets`), each with ``build`` / ``bind`` / ``sync``.
+
 Who drives: one :class:`~whap_console.console.input.InputArbiter` decides. Each browser is an arbiter client
 (``viser-<id>``, its embedded input page shares the identity through a link key). Without ``--token`` the first
 browser to connect drives; with a token nobody drives until someone presses *Take control* with it. Others are
@@ -52,9 +59,7 @@ viewers; a driver's disconnect zeroes the twist (the arbiter reports "no driver"
 
 from __future__ import annotations
 
-import asyncio
 import contextlib
-import ipaddress
 import queue
 import secrets
 import signal
@@ -62,7 +67,6 @@ import sys
 import threading
 import time
 from dataclasses import replace
-from http.cookies import CookieError, SimpleCookie
 from pathlib import Path
 
 import numpy as np
@@ -71,55 +75,34 @@ from whap_console.console import camera as camera_mod
 from whap_console.console.ghost import FilterView
 from whap_console.console.input import InputArbiter, InputServer, SpaceMouseSource
 from whap_console.console.input.input_server import CONSOLE_LIMITS
-from whap_console.console.input.limits import KeyedLimiter
 from whap_console.console.panel import ClientPanel, clearance_status_lines
 from whap_console.console.plots import PlotHistory
 from whap_console.console.scene import SceneView
-from whap_console.core import faults as faults_core
-from whap_console.core.errors import ConfigError
+from whap_console.console.services.driver import (
+    COOKIE_NAME,
+    GUI_KICK_PER_S,
+    GUI_RATE,
+    PANEL_BUILDS,
+    WILDCARD,
+    DriverPolicy,
+    arbiter_key,
+    is_loopback,
+    lan_address,
+)
+from whap_console.console.services.faults import FaultService
+from whap_console.console.services.fig6 import FIG6_SPEED, stage_fig6
+from whap_console.console.services.obstacles import ObstacleEditor
+from whap_console.console.services.recording import RecordingPathError, RecordingService
 from whap_console.core.obstacles import Obstacle
-from whap_console.core.rotations import rotation_from_wxyz, validated_pose
-from whap_console.io import recording as recording_io
 from whap_console.io import scenario as scenario_io
-from whap_console.sim.loop import Call, ControlLoop, SetEnabled, UpdateObstacle
+from whap_console.sim.loop import ControlLoop
 from whap_console.sim.simulation import Simulation
 
-COOKIE_NAME = "whap_token"
+__all__ = ["COOKIE_NAME", "GUI_KICK_PER_S", "GUI_RATE", "PANEL_BUILDS", "SLIDER_TIMEOUT_S", "Console",
+           "RecordingPathError", "is_loopback", "lan_address", "run_console"]
+
 SLIDER_TIMEOUT_S = 0.2  #: [s] the driver's page heartbeat may be silent this long before the sliders stop
-GUI_RATE = (100.0, 200.0)  #: GUI messages per second per browser, burst (a slider drag sends ~60/s)
-GUI_KICK_PER_S = 400  #: a browser sending more GUI/camera/gizmo messages than this within one second is cut off
-PANEL_BUILDS = (2.0, 6.0)  #: panels built per second (all browsers together), burst
-
-
-class RecordingPathError(ValueError):
-    """A recording name from the GUI that is not a plain name inside the recordings folder."""
-
-
-_WILDCARD = ("", "0.0.0.0", "::", "[::]")
-
-
-def is_loopback(host: str) -> bool:
-    if host in ("localhost",):
-        return True
-    try:
-        return ipaddress.ip_address(host.strip("[]")).is_loopback
-    except ValueError:
-        return False
-
-
-def lan_address() -> str:
-    """This machine's address on its default route (no packet is sent), for pages served on a wildcard bind;
-    127.0.0.1 when there is none."""
-    import socket
-
-    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        sock.connect(("10.255.255.255", 1))
-        return sock.getsockname()[0]
-    except OSError:
-        return "127.0.0.1"
-    finally:
-        sock.close()
+PLOT_HISTORY_S = 60.0  #: [s] of plotted signals kept (Pause + the time slider scrub them)
 
 
 class Console:
@@ -130,7 +113,7 @@ class Console:
         input_port: port of the gamepad/keyboard input page (0 = free).
         token: secret needed to take control (recommended when binding beyond loopback).
         scenario: scenario TOML file (:mod:`whap_console.io.scenario`), else the built-in PUMA + pipe scene.
-        record: record the session to this file (:mod:`whap_console.io.recording`, when available).
+        record: record the session to this file (:mod:`whap_console.io.recording`).
         rate: control rate [Hz] (default: the scenario's, else 100 Hz).
         sim: an already built :class:`Simulation` (tests); overrides ``scenario``.
         scene_hz, plot_hz: UI refresh rates [Hz].
@@ -148,89 +131,130 @@ class Console:
         self.token = token or None
         self.scenario_path = Path(scenario) if scenario else None
         self.record_path = Path(record) if record else None
-        self.recordings_dir = Path(recordings_dir)
         self.rate = rate
         self.scene_hz = float(scene_hz)
         self.plot_hz = float(plot_hz)
         self.verbose = verbose
-        self.scenario_module = scenario_io
-        self.faults_module = faults_core
-        self.recording_module = recording_io
         self.start_q = None
+        self.scenario = None
         self.sim = sim if sim is not None else self._build_sim()
+        # read once, before the loop owns the simulation (the UI threads read snapshots only)
         self.calibration = self.sim.calibration
         self.v_far = float(self.sim.physics.v_far)
-        self.injector = self.monitor = None
-        if self.sim.fault_monitor is None:
-            self.injector, self.monitor = self.faults_module.install_faults(self.sim)
-        elif self.sim.fault_monitor is not None:
-            self.injector, self.monitor = self.sim.fault_injector, self.sim.fault_monitor
+        self._q0 = self.sim.q.copy()
+        self.initial_strategy = self.sim.config.strategy
+        self._estimate = self.sim.config.estimate  # then followed through the loop's "estimate" events
+        self.faults = FaultService(self, self.sim)
         self.arbiter = InputArbiter(token=self.token, auto_driver=self.token is None,
                                     slider_timeout_s=SLIDER_TIMEOUT_S)
-        self.gui_limiter = KeyedLimiter(*GUI_RATE)
-        self.panel_builds = KeyedLimiter(*PANEL_BUILDS)
-        self._flood_window: dict[int, list] = {}  # client id -> [window start [s], messages]
-        self.kicked = 0
-        self.messages_counted = 0  #: GUI/camera/gizmo messages received from all clients
-        self.gui_edits: dict[str, float] = {}  #: GUI element uuid -> time [s] of the driver's last edit
-        self.origins_refused = 0
-        self._sync_requested = threading.Event()
-        self._jobs: queue.Queue = queue.Queue(maxsize=8)
-        self._jobs_thread: threading.Thread | None = None
+        self.policy = DriverPolicy(self.arbiter)
         self.arbiter.set_frame(self.sim.config.twist_frame)  # from now on the arbiter owns the frame
-        self.initial_strategy = self.sim.config.strategy  # read before the loop owns the simulation
         self.loop = ControlLoop(self.sim, rate_hz=1.0 / self.sim.config.dt, input_source=self.arbiter)
-        self.history = PlotHistory(self.sim.robot.n, self.sim.skin.count)
-        self.obstacles: list[Obstacle] = [o.copy() for o in self.sim.obstacles]
-        self.initial_obstacles: list[Obstacle] = [o.copy() for o in self.sim.obstacles]  # for Reset scene
+        self.history = PlotHistory(self.sim.robot.n, self.sim.skin.count, window_s=PLOT_HISTORY_S)
+        self.editor = ObstacleEditor(self, self.sim.obstacles)
+        self.recordings = RecordingService(self, Path(recordings_dir))
         self.server = None
         self.input_server = None
         self.spacemouse = None
         self.scene: SceneView | None = None
+        self.filter_view: FilterView | None = None
         self.panels: dict[int, ClientPanel] = {}
         self._panels_lock = threading.RLock()
+        self._sync_requested = threading.Event()
+        self._jobs: queue.Queue = queue.Queue(maxsize=8)
+        self._jobs_thread: threading.Thread | None = None
         self._events: list = []
         self._events_lock = threading.Lock()
-        self._moves: dict[str, tuple] = {}
-        self._moves_lock = threading.Lock()
-        self._moves_posted = False
         self._ui_thread: threading.Thread | None = None
         self._stop = threading.Event()
-        self._obstacle_counter = 0
-        self._spawn_lock = threading.Lock()
-        self._spawn_clearance = None  # the Console's own ClearanceModel, for spawn_position
-        self._driver_lock = threading.Lock()
-        self._last_driver = None
         self.ui_stats: dict = {"scene_hz": 0.0, "scene_update_ms": 0.0}
         self.errors: list[str] = []
-        self.recorder = None
-        self.replay = None
+        self.saved_recording: Path | None = None
         self._started = False
 
     # --- construction ---------------------------------------------------------------------------------------
     def _build_sim(self) -> Simulation:
         if self.scenario_path is not None:
-            sc = self.scenario_module.load_scenario(self.scenario_path)
+            sc = scenario_io.load_scenario(self.scenario_path)
             if self.rate:
                 sc.config = replace(sc.config, dt=1.0 / float(self.rate))
             self.start_q = None if sc.start_pose is None else tuple(float(v) for v in sc.start_pose)
             self.scenario = sc
-            return self.scenario_module.build_simulation(sc)
-        self.scenario = None
+            return scenario_io.build_simulation(sc)
         changes = {"dt": 1.0 / float(self.rate)} if self.rate else {}
         return Simulation.default(**changes)
 
-    @staticmethod
-    def arbiter_key(client_id: int) -> str:
-        return f"viser-{client_id}"
+    # --- the services' state under the names tests and tools know -------------------------------------------
+    arbiter_key = staticmethod(arbiter_key)
 
+    @property
+    def obstacles(self) -> list[Obstacle]:
+        """The obstacles as the loop last reported them (:class:`~.services.obstacles.ObstacleEditor`)."""
+        return self.editor.obstacles
+
+    @property
+    def recorder(self):
+        return self.recordings.recorder
+
+    @property
+    def replay(self):
+        return self.recordings.replay
+
+    @property
+    def recording(self) -> bool:
+        return self.recordings.recording
+
+    @property
+    def recordings_dir(self) -> Path:
+        return self.recordings.folder
+
+    def recording_path(self, name: str, for_writing: bool = False) -> Path:
+        return self.recordings.path(name, for_writing)
+
+    @property
+    def injector(self):
+        return self.faults.injector
+
+    @property
+    def monitor(self):
+        return self.faults.monitor
+
+    @property
+    def faults_available(self) -> bool:
+        return self.faults.available
+
+    @property
+    def gui_limiter(self):
+        return self.policy.gui_limiter
+
+    @property
+    def gui_edits(self) -> dict[str, float]:
+        return self.policy.gui_edits
+
+    @property
+    def kicked(self) -> int:
+        return self.policy.kicked
+
+    @property
+    def messages_counted(self) -> int:
+        return self.policy.messages_counted
+
+    @property
+    def origins_refused(self) -> int:
+        return self.policy.origins_refused
+
+    def start_configuration(self) -> np.ndarray:
+        """The joint configuration the simulation had when the console was built (before any step)."""
+        return self._q0.copy()
+
+    # --- addresses ------------------------------------------------------------------------------------------
     @property
     def port(self) -> int:
         return self.server.get_port()
 
     @property
     def url_host(self) -> str:
-        if self.host in _WILDCARD:
+        if self.host in WILDCARD:
             return "127.0.0.1"
         return f"[{self.host}]" if ":" in self.host and not self.host.startswith("[") else self.host
 
@@ -242,7 +266,7 @@ class Console:
     def public_host(self) -> str:
         """The host name browsers use for the embedded input page: the bind address, or on a wildcard bind
         this machine's LAN address (so that remote browsers reach it too)."""
-        if self.host in _WILDCARD:
+        if self.host in WILDCARD:
             if not hasattr(self, "_lan"):
                 self._lan = lan_address()
             return self._lan
@@ -273,9 +297,8 @@ class Console:
         try:
             self.server = viser.ViserServer(host=self.host, port=self.requested_port, verbose=self.verbose)
             port = self.server.get_port()
-            origins = {f"http://127.0.0.1:{port}", f"http://localhost:{port}"}
-            origins.add(f"http://{self.public_host}:{port}")
-            self.allowed_origins = {o.lower() for o in origins} | {f"http://[::1]:{port}"}
+            origins = {f"http://127.0.0.1:{port}", f"http://localhost:{port}", f"http://{self.public_host}:{port}"}
+            self.policy.attach(self.server, origins)
             self.input_server = InputServer(self.arbiter, host=self.host, port=self.input_port,
                                             allowed_origins=sorted(origins), open_redirect=self.url,
                                             cookie_name=COOKIE_NAME, **CONSOLE_LIMITS).start()
@@ -285,12 +308,12 @@ class Console:
             self._build_scene()
             self.loop.subscribe(self._on_snapshot)
             if self.record_path is not None:
-                self.start_recording(self.record_path)
+                self.recordings.start(self.record_path)
             import viser._messages as viser_messages
 
             for cls in (viser_messages.GuiUpdateMessage, viser_messages.ViewerCameraMessage,
                         viser_messages.TransformControlsUpdateMessage, viser_messages.GuiButtonHoldMessage):
-                self.server._websock_server.register_handler(cls, self._count_message)
+                self.server._websock_server.register_handler(cls, self.policy.count_message)
             self.server.on_client_connect(self._on_connect)
             self.server.on_client_disconnect(self._on_disconnect)
             self._ui_thread = threading.Thread(target=self._ui_run, name="whap-console-ui", daemon=True)
@@ -321,22 +344,22 @@ class Console:
         self.scene = SceneView(s, self.sim.robot, self.sim.skin, self.calibration, self.v_far,
                                sim_joint_names=self.sim.robot.joint_names)
         self.scene.build()
-        self.scene.on_drag = self._on_drag
+        self.scene.on_drag = self.editor.on_drag
         self.scene.on_pick = self._on_pick
         self.filter_view = FilterView(self.scene)
         self.filter_view.build()
         self.scene.set_obstacles(self.obstacles)
-        self.scene.update(self.sim.q, None)
+        self.scene.update(self._q0, None)
 
     def initial_camera(self) -> tuple[np.ndarray, np.ndarray]:
         """``(position, look_at)`` [m]: the scenario's ``[camera]``; else, for a scenario, a camera that fits the
         arm and every obstacle (:func:`~whap_console.console.camera.fit_camera`); else the built-in scene's view
         from the side the forearm's sensed inner face and the default pipe are seen from."""
-        sc = getattr(self, "scenario", None)
+        sc = self.scenario
         if sc is not None and getattr(sc, "camera", None) is not None:
             return np.asarray(sc.camera[0], float), np.asarray(sc.camera[1], float)
         if sc is not None:
-            return camera_mod.fit_camera(self.sim.robot, self.sim.q, self.sim.obstacles)
+            return camera_mod.fit_camera(self.sim.robot, self._q0, self.editor.initial)
         return camera_mod.DEFAULT_POSITION.copy(), camera_mod.DEFAULT_LOOK_AT.copy()
 
     def stop(self) -> None:
@@ -350,8 +373,8 @@ class Console:
             self._jobs_thread.join(3.0)
             self._jobs_thread = None
         self.loop.stop()
-        saved = self.stop_recording()
-        self.saved_recording = saved if saved is not None else getattr(self, "saved_recording", None)
+        saved = self.recordings.stop()
+        self.saved_recording = saved if saved is not None else self.saved_recording
         if self.spacemouse is not None:
             self.spacemouse.stop()
             self.spacemouse = None
@@ -369,86 +392,24 @@ class Console:
         self.stop()
 
     # --- clients --------------------------------------------------------------------------------------------
-    def _handshake_headers(self, client_id: int):
-        """The websockets handshake headers of a viser client (viser keeps the connection in
-        ``_websock_server._live_connections``); None if it is gone."""
-        conn = getattr(self.server._websock_server, "_live_connections", {}).get(client_id)
-        return None if conn is None else conn.request.headers
-
-    def origin_allowed(self, origin: str | None) -> bool:
-        """A browser page may open the GUI socket only from this console's own origin; a client sending no
-        Origin (not a browser) is let in to view."""
-        return origin is None or origin.strip().rstrip("/").lower() in self.allowed_origins
-
-    def _disconnect_client(self, client_id: int, reason: str, abort: bool = False) -> None:
-        """Close a viser client's websocket (code 1008), or with ``abort`` drop its TCP connection at once
-        (what it already sent is discarded unread: the only way to stop paying for a flood)."""
-        conn = getattr(self.server._websock_server, "_live_connections", {}).get(client_id)
-        if conn is None:
-            return
-        if abort:
-            self.server._event_loop.call_soon_threadsafe(conn.transport.abort)
-        else:
-            asyncio.run_coroutine_threadsafe(conn.close(1008, reason), self.server._event_loop)
-
-    def _count_message(self, client_id: int, message) -> None:
-        """viser's event loop, for every GUI/camera/gizmo message of every client (before any callback): cut
-        off a client that floods (see the module docstring)."""
-        now = time.monotonic()
-        self.messages_counted += 1
-        uuid = getattr(message, "uuid", None)
-        if uuid is not None and type(message).__name__ == "GuiUpdateMessage" \
-                and self.arbiter.is_driver(self.arbiter_key(client_id)):
-            # the driver's edit, marked before viser applies it: the UI thread's mirror leaves it alone
-            if len(self.gui_edits) > 4096:
-                self.gui_edits.clear()
-            self.gui_edits[uuid] = now
-        w = self._flood_window.get(client_id)
-        if w is None or now - w[0] > 1.0:
-            if w is None and len(self._flood_window) > 1024:
-                self._flood_window.clear()
-            w = self._flood_window[client_id] = [now, 0]
-        w[1] += 1
-        if w[1] == GUI_KICK_PER_S + 1:
-            self.kicked += 1
-            self._disconnect_client(client_id, "too many messages", abort=True)
-
-    def _cookie_token(self, headers) -> str | None:
-        """The launch token carried by the handshake's cookie, if it is the right one."""
-        if headers is None or not self.arbiter.token_required:
-            return None
-        for raw in headers.get_all("Cookie"):
-            try:
-                jar = SimpleCookie(raw)
-            except CookieError:
-                continue
-            morsel = jar.get(COOKIE_NAME)
-            if morsel is not None and self.arbiter.check_token(morsel.value):
-                return morsel.value
-        return None
-
     def _on_connect(self, client) -> None:
         if self._stop.is_set():
             return
-        headers = self._handshake_headers(client.client_id)
-        origins = headers.get_all("Origin") if headers is not None else []
-        if len(origins) > 1 or not self.origin_allowed(origins[0] if origins else None):
-            self.origins_refused += 1
-            self._disconnect_client(client.client_id, "origin not allowed")
-            return
-        if not self.panel_builds.allow("all"):
-            self._disconnect_client(client.client_id, "too many connections, try again")  # browsers retry
+        admitted, headers = self.policy.admit(client.client_id)
+        if not admitted:
             return
         with contextlib.suppress(Exception):
             client.camera.up_direction = (0.0, 0.0, 1.0)
-        cookie_token = self._cookie_token(headers)
+        cookie_token = self.policy.cookie_token(headers)
         panel = ClientPanel(self, client, cookie_token=cookie_token)  # lists itself in self.panels
         if cookie_token is not None and self.arbiter.driver is None:
             self.arbiter.take_control(panel.key, cookie_token)  # the browser that opened the printed link drives
         self.sync_panels()
 
     def _on_disconnect(self, client) -> None:
-        self._flood_window.pop(client.client_id, None)
+        self.policy.forget(client.client_id)
+        if self.scene is not None:
+            self.scene.forget_client(client.client_id)
         with self._panels_lock:
             panel = self.panels.pop(client.client_id, None)
         if panel is not None:
@@ -461,6 +422,19 @@ class Console:
     def _panel_list(self) -> list[ClientPanel]:
         with self._panels_lock:
             return [p for p in self.panels.values() if p.ready and not p.removed]
+
+    def panel_of(self, key: str) -> ClientPanel | None:
+        """The panel of the browser the arbiter calls ``key`` (``viser-<id>``), or None."""
+        return next((p for p in self._panel_list() if p.key == key), None)
+
+    def notify(self, key: str, title: str, body: str, color: str = "blue") -> bool:
+        """A notification in the tab of the browser the arbiter calls ``key`` — the hook for the input side's
+        notices (e.g. "another browser took control", issue 17). False when that browser has no panel."""
+        p = self.panel_of(key)
+        if p is None:
+            return False
+        p.notify(title, body, color)
+        return True
 
     def request_sync(self) -> None:
         """Ask the UI thread to mirror the state into every panel soon (GUI callbacks never sync inline)."""
@@ -497,7 +471,7 @@ class Console:
 
     def driver_panel(self) -> ClientPanel | None:
         driver = self.arbiter.driver
-        return next((p for p in self._panel_list() if p.key == driver), None)
+        return None if driver is None else self.panel_of(driver)
 
     def update_gizmo(self) -> None:
         """The one gizmo: in the driver's browser, on the driver's selected obstacle (none while replaying or
@@ -509,13 +483,13 @@ class Console:
             if p is None:
                 self.scene.set_gizmo(None, None)
             else:
-                self.scene.set_gizmo(p.client, p._selected, bool(p.rotate_cb.value))
+                self.scene.set_gizmo(p.client, p.selected, p.obstacles_widget.rotate)
         except Exception as exc:  # the driver's browser just left
             self._error(f"gizmo: {exc}")
 
     def _on_pick(self, client_id: int, kind: str, name: str, index: int | None) -> None:
         """A click in the 3-D view (viser's thread pool): an obstacle selects it in that browser's panel, a
-        sensor disk shows its name, reading and estimate there."""
+        sensor disk shows its name, reading and estimate there and highlights it (3-D and plot line)."""
         with self._panels_lock:
             panel = self.panels.get(client_id)
         if panel is None or not panel.ready:
@@ -525,6 +499,21 @@ class Console:
             self.update_gizmo()
         elif kind == "sensor" and index is not None:
             panel.show_pick(self.sensor_readout(index))
+            self.highlight(panel, index)
+
+    def highlight(self, panel: ClientPanel, index: int | None) -> None:
+        """Highlight sensor ``index`` (None: none) in ``panel``'s browser: a ring around its disk in that
+        browser's 3-D view and ★ on its readings line (the sensor is kept on a line). Any browser may do this:
+        it changes what that browser shows, not the simulation."""
+        if index is not None and not 0 <= int(index) < self.sim.skin.count:
+            return
+        index = None if index is None else int(index)
+        panel.set_highlight(index)
+        if self.scene is not None:
+            try:
+                self.scene.set_highlight(panel.client, index)
+            except Exception as exc:  # the browser just left
+                self._error(f"highlight: {exc}")
 
     def sensor_readout(self, index: int) -> str:
         """Markdown: sensor ``index``'s name, link, reading [V] and distance estimate (Eq. 9 inverted) [mm]."""
@@ -552,286 +541,35 @@ class Console:
         snap = self.loop.latest()
         return snap.strategy if snap is not None else self.initial_strategy
 
+    def current_estimate(self) -> str:
+        """The distance estimate in use (``single`` / ``fusion``), as the loop last reported it."""
+        return self._estimate
+
     def may_drive(self, client_id: int | None) -> bool:
-        return client_id is not None and self.arbiter.is_driver(self.arbiter_key(client_id)) and self.replay is None
+        return self.policy.is_driver(client_id) and self.replay is None
 
-    # --- obstacles ------------------------------------------------------------------------------------------
-    def _on_drag(self, name: str, client_id, phase: str, wxyz: np.ndarray, position: np.ndarray) -> bool:
-        """A gizmo moved (viser event loop). Accepted from the driver only; coalesced into one loop command."""
-        if not self.may_drive(client_id):
-            return False
-        try:  # a NaN or non-unit quaternion, or a position far out, never reaches the loop
-            wxyz, position = validated_pose(wxyz, position)
-        except ConfigError:
-            return False
-        with self._moves_lock:
-            self._moves[name] = (tuple(float(v) for v in position), rotation_from_wxyz(wxyz))
-            post = not self._moves_posted
-            self._moves_posted = True
-        if post:
-            self.loop.post(Call(self._apply_moves, "obstacle drag"))
-        return True
-
-    def _apply_moves(self, loop: ControlLoop) -> None:
-        """Loop thread: apply the latest pose of every dragged obstacle."""
-        with self._moves_lock:
-            moves, self._moves = self._moves, {}
-            self._moves_posted = False
-        for name, (pos, rot) in moves.items():
-            if any(o.name == name for o in loop.sim.obstacles):
-                kind = next(o.kind for o in loop.sim.obstacles if o.name == name)
-                UpdateObstacle(name, position_in_world=pos,
-                               rotation_obstacle_to_world=None if kind == "sphere" else rot).apply(loop)
-
+    # --- what the panels ask for ------------------------------------------------------------------------------
     def reset_scene(self) -> None:
-        """Obstacles back to the scenario's (the arm stays where it is)."""
-        obstacles = [o.copy() for o in self.initial_obstacles]
-        self.loop.post(Call(lambda loop: loop.sim.set_obstacles([o.copy() for o in obstacles]), "reset scene"))
+        self.editor.reset_scene()
 
-    def play_fig6(self, key: str, speed: float = 0.200) -> None:
-        """Stage the paper's Fig. 6 experiment for the driver ``key``: home pose, the Fig. 6 pipe
-        (:func:`~whap_console.sim.scenes.fig6_pipe`), the tool-frame waist-rotation twist
-        (:func:`~whap_console.sim.scenes.waist_rotation_twist`) at ``speed`` [m/s] on the sliders, strategy
-        ``whap`` (Eq. 14), motion on, plots reset. The arm slows inside d_max and rests near d_min."""
-        from whap_console.sim import scenes
-
-        robot = self.sim.robot
-        twist = scenes.waist_rotation_twist(robot, speed)
-        pipe = scenes.fig6_pipe(robot, self.sim.skin)
-        arb = self.arbiter
-        if not arb.is_driver(key):
-            return
-        op = self.loop.operator
-        scale = np.array([op.v_max] * 3 + [op.w_max] * 3)
-        if np.any(np.abs(twist) > scale):  # the maximum speeds cannot express it: make room
-            op_v = max(op.v_max, float(np.max(np.abs(twist[:3]))))
-            op_w = max(op.w_max, float(np.max(np.abs(twist[3:]))))
-        else:
-            op_v, op_w = op.v_max, op.w_max
-        fraction = twist / np.array([op_v] * 3 + [op_w] * 3)
-        arb.set_active_source("sliders", key)
-        arb.set_frame("tool", key)
-
-        def fn(loop: ControlLoop) -> None:
-            sim = loop.sim
-            loop.operator.enabled = False
-            sim.reset(robot.home.copy())
-            sim.set_obstacles([pipe])
-            sim.set_strategy("whap")
-            sim.set_twist_frame("tool")
-            loop.operator.speed_scale = 1.0
-            loop.operator.v_max, loop.operator.w_max = op_v, op_w
-            loop.operator.slider_fraction = fraction.copy()
-            self.history.clear()
-            loop.operator.enabled = True
-
-        self.loop.post(Call(fn, "play fig6"))
-        arb.post_sliders(key, tuple(float(v) for v in fraction))
-        p = self.driver_panel()
-        if p is not None:
-            for s_, v in zip(p.sliders, fraction, strict=False):
-                s_.value = round(float(v), 2)
-            p._touch(p.enable_cb)
+    def play_fig6(self, key: str, speed: float = FIG6_SPEED) -> bool:
+        """Stage the paper's Fig. 6 experiment for the driver ``key`` (:func:`~.services.fig6.stage_fig6`)."""
+        return stage_fig6(self, key, speed)
 
     def new_obstacle(self, label: str, camera: tuple | None = None) -> Obstacle:
-        """A new obstacle of GUI kind ``label`` (pipe, sphere, box, plate) with a unique name, in front of the
-        ``camera`` ``(position, look_at)`` [m] of the browser that asked (default: the initial camera), clear of
-        the arm by more than d_max and not hidden behind it (:func:`~whap_console.console.camera.spawn_position`)."""
-        names = {o.name for o in self.obstacles}
-        while True:
-            self._obstacle_counter += 1
-            name = f"{label}{self._obstacle_counter}"
-            if name not in names:
-                break
-        cam_pos, look = camera if camera is not None else self.initial_camera()
-        cam_pos, look = np.asarray(cam_pos, float), np.asarray(look, float)
-        facing = cam_pos - look
-        facing[2] = 0.0
-        facing = facing / np.linalg.norm(facing) if np.linalg.norm(facing) > 1e-6 else np.array([-1.0, 0.0, 0.0])
-        if label == "pipe":
-            o = Obstacle.cylinder(name, (0.0, 0.0, 0.0), (0.0, 0.0, 1.0), 0.03, 0.4)
-        elif label == "sphere":
-            o = Obstacle.sphere(name, (0.0, 0.0, 0.0), 0.06)
-        elif label == "box":
-            o = Obstacle.box(name, (0.0, 0.0, 0.0), (0.15, 0.15, 0.15))
-        else:
-            o = Obstacle.plate(name, (0.0, 0.0, 0.0), tuple(facing), 0.4, 0.4, 0.01)
-        with self._spawn_lock:
-            if self._spawn_clearance is None:
-                from whap_console.core.clearance import ClearanceModel
-
-                self._spawn_clearance = ClearanceModel(self.sim.robot)
-            snap = self.loop.latest()
-            q = snap.q if snap is not None else self.sim.q
-            o.position_in_world = camera_mod.spawn_position(
-                self.sim.robot, q, self._spawn_clearance, cam_pos, look, camera_mod.obstacle_radius(o),
-                self.calibration.d_max, self.obstacles)
-        return o
+        return self.editor.new_obstacle(label, camera)
 
     def download_scenario(self, client) -> None:
-        mod = self.scenario_module
-
-        def fn(loop: ControlLoop) -> None:
-            sc = mod.scenario_from_simulation(loop.sim, name="saved", description="saved from whap-console")
-            text = mod.scenario_to_toml(sc)
-            client.send_file_download("whap_scene.toml", text.encode("utf-8"))
-
-        self.loop.post(Call(fn, "download scenario"))
-
-    # --- faults ---------------------------------------------------------------------------------------------
-    @property
-    def faults_available(self) -> bool:
-        return self.injector is not None and self.monitor is not None
+        self.editor.download_scenario(client)
 
     def post_fault_action(self, action: str, index: int, kind: str, value: float) -> None:
-        inj, mon = self.injector, self.monitor
-        if inj is None or mon is None:
-            return
-
-        def fn(loop: ControlLoop) -> None:
-            if action == "inject":
-                inj.inject(index, kind, value if kind == "offset" else None)
-            elif action == "clear":
-                inj.clear(index)
-                mon.clear(index)
-            elif action == "bypass":
-                mon.bypass(index)
-            elif action == "unbypass":
-                mon.unbypass(index)
-
-        self.loop.post(Call(fn, f"fault {action}"))
-
-    # --- recording / replay -----------------------------------------------------------------------------------
-    @property
-    def recording(self) -> bool:
-        return self.recorder is not None
+        self.faults.post_action(action, index, kind, value)
 
     def start_recording(self, path) -> None:
-        """Start recording to ``path`` (the Recorder is created in the loop thread, where the simulation lives;
-        :meth:`_on_snapshot` appends every step)."""
-        mod = self.recording_module
-        path = Path(path)
-        done = threading.Event()
-        err: list = []
-
-        def fn(loop: ControlLoop) -> None:
-            try:
-                self.recorder = mod.Recorder(path, loop.sim, getattr(self, "scenario", None))
-            except Exception as exc:  # e.g. the folder does not exist
-                err.append(exc)
-            finally:
-                done.set()
-
-        if self.loop._thread is None:  # not running yet (--record at start-up): create it here
-            fn(self.loop)
-        else:
-            self.loop.post(Call(fn, "start recording"))
-            done.wait(2.0)
-        if err:
-            raise err[0]
+        self.recordings.start(path)
 
     def stop_recording(self) -> Path | None:
-        rec, self.recorder = self.recorder, None
-        if rec is None:
-            return None
-        try:
-            return rec.close()
-        except Exception as exc:
-            self._error(f"recorder: {exc}")
-            return None
-
-    def toggle_recording(self, panel) -> None:
-        if self.recording:
-            path = self.stop_recording()
-            if path is not None:
-                panel.notify("Recording saved", str(path), "green")
-                try:
-                    panel.client.send_file_download(Path(path).name, Path(path).read_bytes())
-                except Exception as exc:
-                    self._error(f"download: {exc}")
-        else:
-            text = panel.replay_path.value.strip() or time.strftime("whap-%Y%m%d-%H%M%S.whaprec")
-            try:
-                path = self.recording_path(text, for_writing=True)
-                self.start_recording(path)
-                panel.notify("Recording", f"to {path.name} in the recordings folder", "blue")
-            except RecordingPathError as exc:
-                panel.notify("Cannot record", str(exc), "red")
-            except Exception as exc:
-                panel.notify("Cannot record", f"{text}: {type(exc).__name__}", "red")
-        self.request_sync()
-
-    def recording_path(self, name: str, for_writing: bool = False) -> Path:
-        """The file a recording name from the GUI stands for: a plain file name inside :attr:`recordings_dir`
-        (no folders, no ``..``, not hidden; ``.whaprec`` added when missing). Reading: it must exist inside
-        the folder after resolving symlinks. Writing: it must not exist yet (nothing is overwritten). Every
-        refusal of a name for reading says the same, so the GUI cannot tell which files exist elsewhere.
-
-        Raises:
-            RecordingPathError: one message for reading (missing and forbidden alike), a precise one for writing.
-        """
-        name = str(name).strip()
-        if not name.endswith(".whaprec"):
-            name += ".whaprec"
-        folder = self.recordings_dir
-        missing = RecordingPathError(f"no recording named {name!r} in the recordings folder")
-        plain = (name not in (".whaprec",) and not name.startswith(".") and "/" not in name and "\\" not in name
-                 and "\x00" not in name and len(name) <= 200 and name.isprintable())
-        if not plain:
-            raise missing if not for_writing else RecordingPathError(
-                "a recording name is a plain file name (no folders), saved in the recordings folder")
-        path = folder / name
-        if for_writing:
-            folder.mkdir(parents=True, exist_ok=True)
-            if path.exists() or path.is_symlink():
-                raise RecordingPathError(f"{name!r} exists in the recordings folder; choose another name")
-            if path.resolve().parent != folder.resolve():
-                raise RecordingPathError("the recordings folder is not a plain folder")
-            return path
-        try:
-            real, root = path.resolve(strict=True), folder.resolve(strict=True)
-        except (OSError, RuntimeError):
-            raise missing from None
-        if real.parent != root or not real.is_file():
-            raise missing
-        return real
-
-    def open_replay(self, path: str, panel) -> None:
-        """Replay a recording: the loop pauses, the scene and plots follow the recording."""
-        try:
-            rec = self.recording_module.load_recording(self.recording_path(path))
-        except RecordingPathError as exc:
-            panel.notify("Cannot open recording", str(exc), "red")
-            return
-        except Exception as exc:
-            panel.notify("Cannot open recording", f"{Path(path).name}: {exc}", "red")
-            return
-        if rec.frames == 0:
-            panel.notify("Empty recording", path, "yellow")
-            return
-        self.loop.post(SetEnabled(False))  # leaving replay must not start the arm moving
-        self.loop.pause(True)
-        self.replay = Replay(self.recording_module.ReplayCursor(rec), rec, self.sim.skin.count)
-        self.request_sync()
-
-    def replay_play(self, playing: bool) -> None:
-        r = self.replay
-        if r is not None:
-            r.cursor.play() if playing else r.cursor.pause()
-
-    def replay_seek(self, t: float) -> None:
-        r = self.replay
-        if r is not None:
-            r.cursor.seek_time(t)
-
-    def close_replay(self) -> None:
-        if self.replay is None:
-            return
-        self.replay = None
-        self.scene.set_obstacles(self.obstacles)
-        self.history.clear()
-        self.loop.pause(False)
-        self.request_sync()
+        return self.recordings.stop()
 
     # --- loop thread ----------------------------------------------------------------------------------------
     def _on_snapshot(self, snap) -> None:
@@ -841,13 +579,7 @@ class Console:
         if snap.events:
             with self._events_lock:
                 self._events.extend(snap.events)
-        rec = self.recorder
-        if rec is not None:
-            try:
-                rec.append(snap)
-            except Exception as exc:
-                self.recorder = None
-                self._error(f"recorder stopped: {exc}")
+        self.recordings.on_snapshot(snap)
 
     # --- UI thread ------------------------------------------------------------------------------------------
     def _error(self, text: str) -> None:
@@ -903,34 +635,19 @@ class Console:
     def _process_events(self) -> None:
         with self._events_lock:
             events, self._events = self._events, []
-        obstacles = None
         for ev in events:
-            if ev and ev[0] == "obstacles":
-                obstacles = ev[1]
-        if obstacles is not None:
-            self.obstacles = [o.copy() for o in obstacles]
+            if ev and ev[0] == "estimate":
+                self._estimate = str(ev[1])
+        if self.editor.apply_events(events):
             self.scene.set_obstacles(self.obstacles)
             for p in self._panel_list():
                 p.refresh_obstacles()
 
-    @staticmethod
-    def _fault_masks(snap, m: int) -> tuple[np.ndarray, np.ndarray]:
-        faulted = np.zeros(m, bool)
-        bypassed = np.zeros(m, bool)
-        for f in snap.faults or ():
-            i = int(f[0])
-            if 0 <= i < m:
-                if len(f) >= 3 and f[2]:
-                    bypassed[i] = True
-                else:
-                    faulted[i] = True
-        return faulted, bypassed
-
     def _update_scene(self, snap) -> None:
-        faulted, bypassed = self._fault_masks(snap, self.sim.skin.count)
+        faulted, bypassed = self.faults.masks(snap, self.sim.skin.count)
         self.scene.update(snap.q, snap.readings, faulted, bypassed, snap.closest_points)
         self.scene.set_contact(getattr(snap, "contact", None))
-        fv = getattr(self, "filter_view", None)
+        fv = self.filter_view
         if fv is not None and (fv.visible or fv._shown):
             fv.update(snap, self.scene._last_rgb, self.calibration.d_max)
             fv._shown = fv.visible
@@ -951,21 +668,17 @@ class Console:
         status = op.input_status
         speed = float(np.linalg.norm(snap.qd_applied))
         lines.append(f"**Motion** {'ENABLED' if op.enabled else 'off'} · input {self.arbiter.active_source}: "
-                     f"{status} · frame {self.arbiter.frame} · {snap.strategy} · |q̇| {speed:.2f} rad/s · "
-                     f"t {snap.t:.1f} s")
+                     f"{status} · frame {self.arbiter.frame} · {snap.strategy} · estimate "
+                     f"{self.current_estimate()} · |q̇| {speed:.2f} rad/s · t {snap.t:.1f} s")
         warn = []
         if snap.near_singular:
             warn.append("near singularity")
         if np.any(snap.at_limit):
             names = [self.sim.robot.joint_names[j] for j in np.flatnonzero(snap.at_limit)]
             warn.append("joint limit " + ", ".join(names))
-        if snap.faults:
-            items = []
-            for f in snap.faults:
-                name = self.sim.skin.names[int(f[0])] if 0 <= int(f[0]) < self.sim.skin.count else str(f[0])
-                kind = f[1] if len(f) > 1 else "fault"
-                items.append(f"{name} ({kind}{', BYPASSED' if len(f) > 2 and f[2] else ''})")
-            warn.append("sensor fault " + ", ".join(items))
+        fault = self.faults.warning(snap)
+        if fault:
+            warn.append(fault)
         if status in ("input lost", "rearm deadman", "rearm sliders", "no input"):
             hint = {"rearm sliders": " (move a slider to resume)", "rearm deadman": " (release and press the deadman)"}
             if self.arbiter.active_source == "sliders" and status in ("input lost", "no input"):
@@ -981,73 +694,16 @@ class Console:
             lines.append("no warnings")
         return "  \n".join(lines)
 
-    def _fault_text(self, snap) -> str:
-        if snap is None or not snap.faults:
-            injected = self.injector.active if self.injector is not None else {}
-            if injected:
-                return "Injected: " + ", ".join(f"{self.sim.skin.names[i]} {k}" for i, (k, _) in injected.items())
-            return "No faults."
-        rows = []
-        for f in snap.faults:
-            i = int(f[0])
-            rows.append(f"- {self.sim.skin.names[i]}: {f[1] if len(f) > 1 else 'fault'}"
-                        f"{' — **bypassed** (ignored!)' if len(f) > 2 and f[2] else ' — fail-safe (d_min)'}")
-        return "\n".join(rows)
-
     def _update_panels(self, snap) -> None:
         text = self.status_text(snap)
-        fault_text = self._fault_text(snap) if self.faults_available else None
+        fault_text = self.faults.text(snap) if self.faults.available else None
         replay = self.replay
-        arrays = replay.plot_arrays(self.calibration) if replay is not None else self.history.arrays()
-        version = None if replay is not None else self.history.version
         for p in self._panel_list():
             try:
                 p.update_status(text, fault_text, getattr(snap, "contact", None))
-                p.update_plots(arrays, version)
+                p.update_plots(self.history, replay)
             except Exception as exc:
                 self._error(f"panel update: {exc}")
-
-
-class Replay:
-    """Console-side replay state: a :class:`whap_console.io.recording.ReplayCursor` advanced by the UI thread."""
-
-    def __init__(self, cursor, recording, m: int):
-        self.cursor = cursor
-        self.recording = recording
-        self.m = m
-        self._last_wall: float | None = None
-
-    def advance(self, now: float, scene) -> None:
-        if self._last_wall is not None:
-            self.cursor.advance(now - self._last_wall)
-        self._last_wall = now
-        if self.cursor.obstacles_changed():
-            scene.set_obstacles(self.cursor.obstacles())
-
-    def current(self):
-        return self.cursor.snapshot()
-
-    @property
-    def time(self) -> float:
-        return self.cursor.time
-
-    def describe(self) -> str:
-        c = self.cursor
-        name = self.recording.path.name if self.recording.path is not None else "recording"
-        return (f"{name}: {c.time:.2f} / {self.recording.duration:.2f} s, "
-                f"{'playing' if c.playing else 'paused'}")
-
-    def plot_arrays(self, calibration, window_s: float = 8.0, rate_hz: float = 25.0) -> dict:
-        rec, i = self.recording, self.cursor.index
-        a = rec.arrays
-        step = max(1, int(round(1.0 / (rate_hz * rec.dt))))
-        lo = max(0, i - int(window_s / rec.dt))
-        idx = np.arange(lo, i + 1)[::-1][::step][::-1]
-        readings = a["readings"][idx]
-        cal = rec.calibration()
-        return dict(t=rec.elapsed()[idx], readings=readings, gain=a["gain"][idx], qd_ref=a["qd_ref"][idx],
-                    qd_f=a["qd_filtered"][idx], clearance=a["clearance"][idx] * 1000.0,
-                    nearest=np.min(cal.distance_estimate(readings), axis=1) * 1000.0)
 
 
 # --- CLI entry ------------------------------------------------------------------------------------------------
@@ -1090,7 +746,7 @@ def run_console(host: str = "127.0.0.1", port: int = 8080, input_port: int = 0, 
         else:
             print(f"whap-console: {scene} — open {console.url}  (no token: the first browser drives; Ctrl-C stops)",
                   flush=True)
-        if host in _WILDCARD:
+        if host in WILDCARD:
             print(f"whap-console: from other machines: "
                   f"{console.open_url(console.public_host) if token else f'http://{console.public_host}:{console.port}'}",
                   flush=True)

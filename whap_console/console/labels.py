@@ -37,6 +37,25 @@ STRATEGY_LABELS = {
 }
 
 
+#: code name -> readable label of the distance estimates (``SimConfig.estimate``, issue 15 §2)
+ESTIMATE_LABELS = {
+    "single": "single sensor, Eq. 9 (paper)",
+    "fusion": "neighbour fusion (beyond the paper)",
+}
+ESTIMATE_HINT = ("How the controller turns readings into distances: `single` — each sensor's own Eq. 9 estimate "
+                 "(the paper's); `fusion` — the neighbour-fusion estimate of the obstacle's gap to the face, never "
+                 "farther than `single` (core/fusion.py).")
+
+
+def estimate_label(code: str) -> str:
+    return ESTIMATE_LABELS.get(code, code)
+
+
+def estimate_code(label: str) -> str:
+    """The estimate code name of a selector label (or of a code name)."""
+    return next((code for code, text in ESTIMATE_LABELS.items() if label == text), label)
+
+
 def pose_label(code: str) -> str:
     return POSE_LABELS.get(code, code)
 

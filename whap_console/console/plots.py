@@ -8,8 +8,15 @@
   the ``d_min`` / ``d_max`` lines.
 
 :class:`PlotHistory` is filled by the control loop's snapshot subscriber (cheap: a few array copies into ring
-buffers, decimated to at most ``max_rate_hz``); :class:`PlotPanel` holds one browser's uPlot handles and is
-refreshed from :meth:`PlotHistory.arrays` by the console's UI thread.
+buffers, decimated to at most ``max_rate_hz``; the console keeps 60 s); :class:`PlotPanel` holds one browser's
+uPlot handles and is refreshed from :meth:`PlotHistory.window` by the console's UI thread: the last
+:data:`VIEW_S` seconds, or, when that browser paused its plots, the :data:`VIEW_S` seconds before the time it
+scrubbed to (the loop keeps running; see :class:`~whap_console.console.widgets.plots.PlotsWidget`).
+
+Highlight: viser's uPlot element reports no clicks (``GuiUplotHandle`` has no callbacks in viser 1.1), so a
+line is highlighted from the buttons next to the plot, or by clicking its sensor's disk in 3-D; the highlighted
+sensor is kept on a line (:func:`most_active` ``pinned``) and marked ★ in the line names. Its 3-D ring is
+:meth:`~whap_console.console.scene.SceneView.set_highlight`.
 """
 
 from __future__ import annotations
@@ -21,6 +28,7 @@ import numpy as np
 from whap_console.console import colors
 
 N_ACTIVE = 4  # sensors in the readings plot
+VIEW_S = 8.0  #: [s] of history a plot shows
 
 
 class PlotHistory:
@@ -73,6 +81,28 @@ class PlotHistory:
             self._last_t = t
             self.version += 1
 
+    @property
+    def window_s(self) -> float:
+        return self.size * self.min_dt
+
+    def latest_t(self) -> float | None:
+        """Simulated time [s] of the newest sample, or None when empty."""
+        with self._lock:
+            return None if self.count == 0 else float(self.t[(self.pos - 1) % self.size])
+
+    def window(self, end_t: float | None = None, span_s: float = VIEW_S) -> dict[str, np.ndarray] | None:
+        """The samples with ``end_t - span_s < t <= end_t`` (``end_t`` None: the newest sample's time), as
+        :meth:`arrays`; None when there are none."""
+        a = self.arrays()
+        if a is None:
+            return None
+        t = a["t"]
+        end = float(t[-1]) if end_t is None else float(end_t)
+        keep = (t > end - span_s) & (t <= end + 1e-9)
+        if not np.any(keep):
+            return None
+        return {k: v[keep] for k, v in a.items()}
+
     def arrays(self) -> dict[str, np.ndarray] | None:
         """Chronological copies of the buffers (``None`` when empty)."""
         with self._lock:
@@ -90,13 +120,14 @@ ACTIVE_DROP = 0.010  # [V] a sensor whose reading fell this far below v_far in t
 
 
 def most_active(readings: np.ndarray, v_far: float, previous: list[int] | None, k: int = N_ACTIVE,
-                active_drop: float = ACTIVE_DROP) -> list[int]:
+                active_drop: float = ACTIVE_DROP, pinned: int | None = None) -> list[int]:
     """The sensor plotted on each of the ``k`` lines (#1..#k), from the window of readings ``(T, m)`` [V].
 
     Stable assignment: a line keeps its sensor while that sensor stays active (its largest drop below
     ``v_far`` over the window exceeds ``active_drop``); only lines whose sensor went quiet take the most
     active sensors not yet plotted. With nothing active the lines keep their sensors (no reshuffle at rest).
-    Line ``j`` is ``out[j]``: the order is the lines' order, not sorted."""
+    Line ``j`` is ``out[j]``: the order is the lines' order, not sorted. ``pinned`` (a highlighted sensor) is
+    always on a line: its own if it has one, else the line of the least active sensor."""
     drop = v_far - np.min(readings, axis=0)
     k = min(k, drop.size)
     prev = [int(i) for i in (previous or [])][:k]
@@ -109,6 +140,9 @@ def most_active(readings: np.ndarray, v_far: float, previous: list[int] | None, 
     for j in range(k):
         if not keep[j] and candidates:
             out[j] = candidates.pop(0)
+    if pinned is not None and 0 <= pinned < drop.size and k > 0 and pinned not in out:
+        j = min(range(k), key=lambda j: drop[out[j]])
+        out[j] = int(pinned)
     return out
 
 
@@ -134,6 +168,7 @@ class PlotPanel:
         self.c_max, self.c_min, self.v_far = np.asarray(c_max), np.asarray(c_min), float(v_far)
         self.d_min, self.d_max = d_min, d_max
         self.active: list[int] = list(range(min(N_ACTIVE, len(sensor_names))))
+        self.highlighted: int | None = None
         n = len(joint_names)
         empty = np.zeros(2)
         legend = {"show": True, "live": False}
@@ -176,9 +211,21 @@ class PlotPanel:
         self._last_version = -1
 
     def _names_text(self) -> str:
-        return "<small>" + " · ".join(
-            f'<span style="color:{colors.SERIES[k % 8]}">■</span> #{k + 1} <b>{self.sensor_names[i]}</b>'
-            for k, i in enumerate(self.active)) + "</small>"
+        def name(k: int, i: int) -> str:
+            text = f'<span style="color:{colors.SERIES[k % 8]}">■</span> #{k + 1} <b>{self.sensor_names[i]}</b>'
+            if i == self.highlighted:
+                text = f'<span style="background:{colors.HIGHLIGHT_HEX}33;outline:2px solid {colors.HIGHLIGHT_HEX}">' \
+                       f"★ {text}</span>"
+            return text
+
+        return "<small>" + " · ".join(name(k, i) for k, i in enumerate(self.active)) + "</small>"
+
+    def set_highlight(self, index: int | None) -> None:
+        """Highlight sensor ``index`` (None: none): it is kept on a line and marked ★ (applied at the next
+        :meth:`update`)."""
+        if index != self.highlighted:
+            self.highlighted = index
+            self._last_version = -1
 
     def _reading_series(self) -> tuple:
         out = [{"label": "t"}]
@@ -193,10 +240,12 @@ class PlotPanel:
             return
         self._last_version = version if version is not None else self._last_version
         t = a["t"]
-        active = most_active(a["readings"], self.v_far, self.active, len(self.active))
-        if active != self.active:
-            self.active = active
-            self.reading_names.content = self._names_text()
+        active = most_active(a["readings"], self.v_far, self.active, len(self.active), pinned=self.highlighted)
+        names = self._names_text() if active == self.active else None
+        self.active = active
+        text = self._names_text() if names is None else names
+        if self.reading_names.content != text:
+            self.reading_names.content = text
         ones = np.ones_like(t)
         self.readings.data = (t, *[a["readings"][:, i] for i in self.active],
                               ones * float(np.mean(self.c_max[self.active])),

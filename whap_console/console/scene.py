@@ -110,6 +110,18 @@ def sensor_geometry(disc_diameter: float, ring_inner_diameter: float, ring_width
     return v.astype(np.float32), np.concatenate([disc, ring]).astype(np.uint32)
 
 
+def annulus_geometry(r_in: float, r_out: float, segments: int = DISC_SEGMENTS) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices and faces of a flat ring ``r_in`` < r < ``r_out`` [m] in the local xy plane (the highlight)."""
+    a = np.linspace(0.0, 2 * np.pi, segments, endpoint=False)
+    c, s = np.cos(a), np.sin(a)
+    v = np.concatenate([np.stack([r_in * c, r_in * s, np.zeros(segments)], axis=1),
+                        np.stack([r_out * c, r_out * s, np.zeros(segments)], axis=1)])
+    i = np.arange(segments)
+    j = (i + 1) % segments
+    f = np.concatenate([np.stack([i, segments + i, segments + j], axis=1), np.stack([i, segments + j, j], axis=1)])
+    return v.astype(np.float32), f.astype(np.uint32)
+
+
 def obstacle_geometry(obstacle: Obstacle) -> tuple[np.ndarray, np.ndarray]:
     """Vertices and faces of an obstacle in its own frame (cylinder axis = local z, plate normal = local z)."""
     import trimesh
@@ -218,6 +230,7 @@ class SceneView:
         #: sensor disk ("sensor", the sensor's name, its skin index)
         self.on_pick: Callable[[int, str, str, int | None], None] | None = None
         self._gizmo: dict | None = None
+        self._highlights: dict[int, tuple[int, object]] = {}  # client id -> (sensor index, ring handle)
         self.updates = 0
 
     # --- building ----------------------------------------------------------------------------------------------
@@ -309,6 +322,41 @@ class SceneView:
                 if line.visible != bool(show):
                     line.visible = bool(show)
             self.updates += 1
+
+    # --- the highlighted sensor (per browser) -------------------------------------------------------------------
+    def set_highlight(self, client, index: int | None) -> None:
+        """Ring sensor ``index`` (None: no ring) in ``client``'s own scene: a flat ring around its disk, under its
+        link's frame, so it follows the arm with no per-step update. Other browsers keep their own."""
+        with self._lock:
+            cid = client.client_id
+            old = self._highlights.get(cid)
+            if old is not None and old[0] == index:
+                return
+            if old is not None:
+                self._highlights.pop(cid, None)
+                with contextlib.suppress(Exception):  # the browser has gone
+                    old[1].remove()
+            if index is None:
+                return
+            link = self.skin.link_names[index]
+            nrm = self.skin.normal_in_link[index]
+            r_out = self.skin.ring_inner_diameter / 2 + self.skin.ring_width
+            v, f = annulus_geometry(r_out + 0.004, r_out + 0.010)
+            handle = client.scene.add_mesh_simple(
+                f"/robot/{link}/highlight", v, f, color=colors.HIGHLIGHT, side="double",
+                wxyz=wxyz_z_along(nrm[None, :])[0], position=self.skin.position_in_link[index] + 3 * SENSOR_LIFT * nrm,
+                flat_shading=True, cast_shadow=False, receive_shadow=False)
+            self._highlights[cid] = (int(index), handle)
+
+    def highlight_of(self, client_id: int) -> int | None:
+        """The sensor ringed in ``client_id``'s scene, or None."""
+        with self._lock:
+            h = self._highlights.get(client_id)
+            return None if h is None else h[0]
+
+    def forget_client(self, client_id: int) -> None:
+        with self._lock:
+            self._highlights.pop(client_id, None)
 
     # --- obstacles ---------------------------------------------------------------------------------------------
     def set_obstacles(self, obstacles: list[Obstacle]) -> None:

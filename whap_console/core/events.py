@@ -8,7 +8,7 @@ working — with the payload readable by name (:data:`EVENT_FIELDS`)::
     SceneEvent("fault", 3, "dead", 1.25).sensor == 3
 
 Kinds: scene changes applied by :class:`~whap_console.sim.simulation.Simulation` (``reset``, ``obstacles``,
-``strategy``, ``frame``, ``set_q``), fault injections and operator actions on the fault monitor
+``strategy``, ``estimate``, ``frame``, ``set_q``), fault injections and operator actions on the fault monitor
 (:mod:`whap_console.core.faults`), detections (``fault``) and the per-step warning ``near_singular``.
 Unknown kinds are allowed (an extension's events); their payload is read by position.
 """
@@ -22,6 +22,7 @@ EVENT_FIELDS: dict[str, tuple[str, ...]] = {
     "reset": ("q", "seed"),  # q: (n,) [rad] as a list; seed: int
     "obstacles": ("obstacles",),  # list[Obstacle]
     "strategy": ("strategy",),  # str
+    "estimate": ("estimate",),  # "single" | "fusion"
     "frame": ("frame",),  # "world" | "tool"
     "set_q": ("q",),  # (n,) [rad] as a list
     "near_singular": ("detail",),  # None

@@ -17,7 +17,7 @@ import queue
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -34,8 +34,7 @@ class OperatorState:
     speed_scale: float = 1.0
     v_max: float = 0.25  # [m/s] at full deflection
     w_max: float = 0.5  # [rad/s] at full deflection
-    slider_fraction: np.ndarray = field(default_factory=lambda: np.zeros(6))
-    input_status: str = "sliders"
+    input_status: str = "no input"
 
     def twist(self, fraction: np.ndarray) -> np.ndarray:
         if not self.enabled:
@@ -43,6 +42,45 @@ class OperatorState:
         f = np.clip(np.nan_to_num(np.asarray(fraction, float), nan=0.0, posinf=0.0, neginf=0.0), -1.0, 1.0)
         scale = np.array([self.v_max] * 3 + [self.w_max] * 3) * float(np.clip(self.speed_scale, 0.0, 1.0))
         return f * scale
+
+
+@dataclass(frozen=True)
+class HeldOutput:
+    """What :meth:`HeldTwist.current` reports (the fields the loop reads from an input source)."""
+
+    twist_fraction: np.ndarray
+    status: str = "driving"
+    driver_epoch: int | None = None
+    frame: str | None = None
+
+
+class HeldTwist:
+    """A headless input source: one twist fraction ``(6,)`` in [-1, 1] held until :meth:`set` or :meth:`stop`
+    (scripts, tests, recordings made without the console). Thread-safe. The console's source is its input
+    arbiter instead; both own the operator's fraction, so the loop has no slider state of its own.
+
+    Args:
+        fraction: the held fraction of ``[v_max·3, ω_max·3]`` (default zero).
+        frame: the twist frame to apply (``"world"`` / ``"tool"``), or None to leave the simulation's.
+    """
+
+    def __init__(self, fraction=(0.0,) * 6, frame: str | None = None):
+        self._lock = threading.Lock()
+        self.frame = frame
+        self.set(fraction)
+
+    def set(self, fraction) -> None:
+        f = np.asarray(fraction, float).reshape(6)
+        with self._lock:
+            self._fraction = np.clip(np.nan_to_num(f, nan=0.0, posinf=0.0, neginf=0.0), -1.0, 1.0)
+
+    def stop(self) -> None:
+        self.set(np.zeros(6))
+
+    def current(self, now: float | None = None) -> HeldOutput:
+        with self._lock:
+            f = self._fraction.copy()
+        return HeldOutput(f, "driving" if np.any(f) else "holding zero", None, self.frame)
 
 
 # --- commands ------------------------------------------------------------------------------------
@@ -63,17 +101,6 @@ class SetEnabled:
                 loop.stale_enables += 1
                 return
         loop.operator.enabled = bool(self.enabled)
-
-
-@dataclass
-class SetSliderTwist:
-    """The six GUI sliders, as fractions of the maximum speed, ``(6,)`` in [-1, 1]."""
-
-    fraction: tuple
-
-    def apply(self, loop: ControlLoop) -> None:
-        f = np.asarray(self.fraction, float).reshape(6)
-        loop.operator.slider_fraction = np.clip(np.nan_to_num(f), -1.0, 1.0)
 
 
 @dataclass
@@ -106,7 +133,6 @@ class Stop:
     source: str = ""
 
     def apply(self, loop: ControlLoop) -> None:
-        loop.operator.slider_fraction = np.zeros(6)
         if loop.input is not None and hasattr(loop.input, "stop"):
             loop.input.stop()
         loop.stop_log.append((self.received_s, time.monotonic(), self.source))
@@ -130,6 +156,16 @@ class SetStrategy:
 
 
 @dataclass
+class SetEstimate:
+    """The distance estimate, ``"single"`` (the paper's) or ``"fusion"`` (:meth:`Simulation.set_estimate`)."""
+
+    name: str
+
+    def apply(self, loop: ControlLoop) -> None:
+        loop.sim.set_estimate(self.name)
+
+
+@dataclass
 class SetPose:
     q: tuple
 
@@ -143,7 +179,6 @@ class ResetSim:
 
     def apply(self, loop: ControlLoop) -> None:
         loop.sim.reset(None if self.q is None else np.asarray(self.q, float))
-        loop.operator.slider_fraction = np.zeros(6)
 
 
 @dataclass
@@ -252,10 +287,10 @@ class ControlLoop:
     Args:
         sim: the simulation (owned by the loop from now on).
         rate_hz: control rate (default ``1/sim.config.dt``); the simulation's ``dt`` is the period.
-        input_source: optional object with ``current(now: float)`` returning an output with ``twist_fraction``
-            (6,), ``status`` and ``driver_epoch`` (the input arbiter), or only ``current_twist_fraction(now) ->
-            (fraction (6,), status)``; when it reports the status ``"sliders"`` the loop's own slider fraction
-            (:class:`SetSliderTwist`) is used (headless use without an arbiter).
+        input_source: the one owner of the operator's twist fraction: an object with ``current(now: float)``
+            returning an output with ``twist_fraction`` (6,), ``status``, ``driver_epoch`` and ``frame`` (the
+            console's input arbiter, or :class:`HeldTwist` headless); optionally ``stop()`` (:class:`Stop`).
+            Without one the twist is zero (status ``"no input"``).
     """
 
     def __init__(self, sim: Simulation, rate_hz: float | None = None, input_source=None):
@@ -346,21 +381,14 @@ class ControlLoop:
         driver never inherits the previous driver's Enable motion: the driver change and motion off are one
         step of this thread, not a later UI poll.
         """
-        fraction = self.operator.slider_fraction
-        status = "sliders"
+        fraction, status = np.zeros(6), "no input"
         if self.input is not None:
-            current = getattr(self.input, "current", None)
-            if current is not None:
-                out = current(time.monotonic())
-                fraction_in, status = out.twist_fraction, out.status
-                self.observe_driver_epoch(getattr(out, "driver_epoch", None))
-                frame = getattr(out, "frame", None)  # the arbiter owns the twist frame; the loop applies it
-                if frame is not None and frame != self.sim.config.twist_frame:
-                    self.sim.set_twist_frame(frame)
-            else:
-                fraction_in, status = self.input.current_twist_fraction(time.monotonic())
-            if status != "sliders":
-                fraction = fraction_in
+            out = self.input.current(time.monotonic())
+            fraction, status = out.twist_fraction, out.status
+            self.observe_driver_epoch(getattr(out, "driver_epoch", None))
+            frame = getattr(out, "frame", None)  # the input source owns the twist frame; the loop applies it
+            if frame is not None and frame != self.sim.config.twist_frame:
+                self.sim.set_twist_frame(frame)
         self.operator.input_status = status
         return self.operator.twist(fraction)
 

@@ -336,6 +336,16 @@ class Simulation:
         self.config.strategy = name
         self._scene_events.append(SceneEvent("strategy", name))
 
+    def set_estimate(self, name: str) -> None:
+        """Switch the distance estimate (``SimConfig.estimate``): ``"single"`` (the paper's Eq. 9 per sensor) or
+        ``"fusion"`` (beyond the paper, :class:`~whap_console.core.fusion.NeighbourFusion`)."""
+        if name not in ESTIMATES:
+            raise ConfigError(None, "estimate", f"got {name!r}", " | ".join(ESTIMATES))
+        self.controller.fusion = (NeighbourFusion(self.skin, self.physics, self.calibration)
+                                  if name == "fusion" else None)
+        self.config.estimate = name
+        self._scene_events.append(SceneEvent("estimate", name))
+
     def set_twist_frame(self, frame: str) -> None:
         if frame not in ("world", "tool"):
             raise ConfigError(None, "twist_frame", f"got {frame!r}", "world | tool")

@@ -30,6 +30,7 @@ EVENT_HANDLERS: dict[str, Callable] = {
     "reset": lambda sim, q, seed: sim.reset(np.asarray(q, dtype=float), seed),
     "obstacles": lambda sim, obstacles: sim.set_obstacles(list(obstacles)),
     "strategy": lambda sim, name: sim.set_strategy(name),
+    "estimate": lambda sim, name: sim.set_estimate(name),
     "frame": lambda sim, frame: sim.set_twist_frame(frame),
     "set_q": lambda sim, q: sim.set_q(np.asarray(q, dtype=float)),
     "contact_ack": lambda sim, link=None, obstacle=None: sim.acknowledge_contact(),  # the protective stop's release
