@@ -15,7 +15,9 @@ from whap_console.core.obstacles import Obstacle
 #: the console's hand-picked view of the built-in scene (the forearm's sensed inner face and the pipe) [m]
 DEFAULT_POSITION = np.array([-0.45, 1.25, 1.45])
 DEFAULT_LOOK_AT = np.array([0.30, -0.10, 0.80])
-FOV = np.deg2rad(50.0)  # [rad] vertical field of view assumed for the fit (viser's default is about 50°)
+#: [rad] vertical field of view: the console's initial camera uses it (viser's default is 75°), and so does the fit.
+#: At the default view it makes one pixel of gizmo drag ~1.5 mm of obstacle motion (75°: ~2.5 mm).
+FOV = np.deg2rad(50.0)
 
 
 def obstacle_radius(o: Obstacle) -> float:

@@ -7,8 +7,9 @@ and plots, the recorder). Snapshot subscribers run in the loop thread and must b
 themselves).
 
 The operator twist: ``twist = fraction ⊙ [v_max·3, ω_max·3] · speed_scale`` where ``fraction`` ``(6,)`` in
-[-1, 1] comes from the active input source (see :mod:`whap_console.console.input`), and motion is zero unless
-**Enable motion** is on.
+[-1, 1] comes from the loop's one input source — the console's input arbiter
+(:mod:`whap_console.console.input`), or headless :class:`HeldTwist` — and motion is zero unless **Enable motion**
+is on (and without a source).
 """
 
 from __future__ import annotations
