@@ -35,8 +35,8 @@ OBSTACLE_COLORS = {"cylinder": (112, 118, 128), "sphere": (135, 112, 98), "box":
                    "plate": (110, 120, 132)}
 OBSTACLE_SELECTED = (178, 186, 200)  # lighter steel (blue is taken by "far" sensors)
 CLEARANCE_LINE = (255, 40, 40)
-HIGHLIGHT = (0, 60, 255)  #: the highlighted sensor's ring (3-D) and plot name
-HIGHLIGHT_HEX = "#003cff"
+HIGHLIGHT = (15, 15, 15)  #: the highlighted sensor's ring (3-D) and plot name: black, apart from every reading colour
+HIGHLIGHT_HEX = "#0f0f0f"
 CONTACT = (255, 0, 110)  # link and obstacle in contact (the protective stop); distinct from the sensor ramp's reds
 SERIES = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#17becf")
 
