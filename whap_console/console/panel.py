@@ -24,7 +24,9 @@ from __future__ import annotations
 import contextlib
 import threading
 import time
-from typing import TYPE_CHECKING
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -48,6 +50,15 @@ __all__ = ["AXIS_LABELS", "EDIT_GRACE_S", "POSES", "ROLE_DRIVER", "ROLE_VIEWER",
 EDIT_GRACE_S = 1.5  # [s] a control the user just changed is not overwritten by the mirrored state
 
 
+@dataclass(frozen=True)
+class PendingValue:
+    """A value update the GUI budget deferred: applied later by the UI thread with the element's value then."""
+
+    fn: Callable[[Any], None]
+    event: Any
+    driver_only: bool
+
+
 class ClientPanel:
     """The GUI of one connected browser. Created by :class:`~whap_console.console.app.Console` on connect.
 
@@ -61,7 +72,7 @@ class ClientPanel:
         self.cookie_token = cookie_token  # the launch token this browser proved through its cookie, if any
         self._last_refusal = 0.0
         self._force_sync = False
-        self._pending: dict[int, tuple] = {}  # value updates deferred by the GUI budget
+        self._pending: dict[int, PendingValue] = {}  # value updates deferred by the GUI budget
         self.client = client
         self.client_id = client.client_id
         self.key = app.arbiter_key(client.client_id)
@@ -223,7 +234,7 @@ class ClientPanel:
                 # over budget: dropped now; a value (not a click) is applied later by the UI thread with
                 # whatever the element holds then, so the latest slider position is never lost
                 if not getattr(event.target, "_impl", None) or not event.target._impl.is_button:
-                    self._pending[id(event.target)] = (fn, event, driver_only)
+                    self._pending[id(event.target)] = PendingValue(fn, event, driver_only)
                     self.app.request_sync()
                 return
             if driver_only and not self._driver_only(event):
@@ -241,13 +252,13 @@ class ClientPanel:
         while self._pending:
             try:
                 key = next(iter(self._pending))
-                fn, event, driver_only = self._pending.pop(key)
+                pending = self._pending.pop(key)
             except (StopIteration, KeyError, RuntimeError):
                 return
-            if driver_only and not self.is_driver:
+            if pending.driver_only and not self.is_driver:
                 continue
             try:
-                fn(event)
+                pending.fn(pending.event)
             except Exception as exc:
                 self.app._error(f"gui callback: {type(exc).__name__}: {exc}")
 
