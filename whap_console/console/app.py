@@ -336,9 +336,9 @@ class Console:
         position, look_at = self.initial_camera()
         s.initial_camera.position = tuple(float(v) for v in position)
         s.initial_camera.look_at = tuple(float(v) for v in look_at)
-        # 50° instead of viser's 75°: the fit below assumes it, and at the default view a pixel of gizmo drag
-        # moves an obstacle ~1.5 mm instead of ~2.5 mm (tests/test_console_readable_browser.py measures it)
-        s.initial_camera.fov = float(camera_mod.FOV)
+        # viser's default 75° fov is kept: at the default view a pixel of gizmo drag moves an obstacle ~2.5 mm
+        # (tests/test_console_drag_browser.py measures it); 50° gives ~1.5 mm but the larger on-screen arm starves
+        # software-rendered browsers (SwiftShader): the embedded page's heartbeat stalls and the sliders re-arm
         try:  # controls docked left, plots docked right (ClientPanel), the 3-D view in between
             s.gui.main_panel.dock_left()
             s.gui.main_panel.set_width(330)

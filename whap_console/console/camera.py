@@ -15,8 +15,7 @@ from whap_console.core.obstacles import Obstacle
 #: the console's hand-picked view of the built-in scene (the forearm's sensed inner face and the pipe) [m]
 DEFAULT_POSITION = np.array([-0.45, 1.25, 1.45])
 DEFAULT_LOOK_AT = np.array([0.30, -0.10, 0.80])
-#: [rad] vertical field of view: the console's initial camera uses it (viser's default is 75°), and so does the fit.
-#: At the default view it makes one pixel of gizmo drag ~1.5 mm of obstacle motion (75°: ~2.5 mm).
+#: [rad] vertical field of view assumed by the fit (narrower than viser's 75°: a fitted scene keeps a margin)
 FOV = np.deg2rad(50.0)
 
 
