@@ -15,7 +15,8 @@ from whap_console.core.obstacles import Obstacle
 #: the console's hand-picked view of the built-in scene (the forearm's sensed inner face and the pipe) [m]
 DEFAULT_POSITION = np.array([-0.45, 1.25, 1.45])
 DEFAULT_LOOK_AT = np.array([0.30, -0.10, 0.80])
-FOV = np.deg2rad(50.0)  # [rad] vertical field of view assumed for the fit (viser's default is about 50°)
+#: [rad] vertical field of view assumed by the fit (narrower than viser's 75°: a fitted scene keeps a margin)
+FOV = np.deg2rad(50.0)
 
 
 def obstacle_radius(o: Obstacle) -> float:
