@@ -8,6 +8,7 @@ exact shapes. A negative distance is a penetration depth.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import coal
@@ -78,17 +79,48 @@ class ClearanceModel:
         self.geom_link = [robot.model.frames[go.parentFrame].name for go in self.geom_model.geometryObjects]
         self.links = list(dict.fromkeys(self.geom_link))
         self._link_row = np.array([self.links.index(l) for l in self.geom_link])
+        self._link_row_list = [int(r) for r in self._link_row]
         self._request = coal.DistanceRequest()
         self._request.enable_signed_distance = True
+        self._geometries = [go.geometry for go in self.geom_model.geometryObjects]  # (boost copies per access)
         self._obstacles: list[Obstacle] = []
         self._shapes: list = []
         self._placements: list = []
+        self._scene_model = self.geom_model
+        self._scene_data = self.geom_data
 
     def set_obstacles(self, obstacles: list[Obstacle]) -> None:
         self._obstacles = list(obstacles)
         self._shapes = [obstacle_shape(o) for o in self._obstacles]
         self._placements = [coal.Transform3s(o.rotation_obstacle_to_world, o.position_in_world)
                             for o in self._obstacles]
+        self._build_scene()
+
+    def _build_scene(self) -> None:
+        """The robot's geometry plus the obstacles (fixed to the universe) with one collision pair per robot
+        geometry × obstacle, pair ``g · K + k``, so that :meth:`compute` runs every pair in pinocchio's C++ loop
+        (``computeDistances``). Each pair's request is this model's own (signed distance, no cached GJK guess:
+        the same call as ``coal.distance(geometry, placement, shape, placement, request, result)``, bit for bit,
+        ``tests/test_clearance_fast.py``)."""
+        scene = self.geom_model.copy()
+        ng = self.geom_model.ngeoms
+        for k, (o, shape) in enumerate(zip(self._obstacles, self._shapes, strict=True)):
+            placement = pin.SE3(np.array(o.rotation_obstacle_to_world, dtype=float),
+                                np.array(o.position_in_world, dtype=float))
+            scene.addGeometryObject(pin.GeometryObject(f"__obstacle_{k}", 0, 0, placement, shape))
+        nk = len(self._obstacles)
+        for g in range(ng):
+            for k in range(nk):
+                scene.addCollisionPair(pin.CollisionPair(g, ng + k))
+        data = pin.GeometryData(scene)
+        with warnings.catch_warnings():  # coal 3 deprecates the flag, but pinocchio's requests still set it
+            warnings.simplefilter("ignore", DeprecationWarning)
+            for req in data.distanceRequests:
+                req.enable_signed_distance = self._request.enable_signed_distance
+                req.gjk_initial_guess = self._request.gjk_initial_guess
+                req.enable_cached_gjk_guess = False
+        self._scene_model = scene
+        self._scene_data = data
 
     def _place(self, kin) -> None:
         """The collision geometry at ``kin`` (a :class:`~whap_console.core.kinematics.KinematicState` or a
@@ -100,20 +132,58 @@ class ClearanceModel:
         kin.update_geometry_placements(self.geom_model, self.geom_data)
 
     def compute(self, kin) -> ClearanceResult:
-        """Distances at the kinematic state ``kin`` (or at a configuration ``q`` ``(n,)``)."""
+        """Distances at the kinematic state ``kin`` (or at a configuration ``q`` ``(n,)``).
+
+        Every robot geometry × obstacle pair in one ``pin.computeDistances`` call (C++), then per link and
+        obstacle the smallest distance and its nearest points; the same numbers as :meth:`compute_reference`,
+        the plain loop over ``coal.distance``, bit for bit."""
+        if kin is None:
+            raise TypeError("a KinematicState or a configuration q is required (the robot model has no pose)")
+        if not isinstance(kin, KinematicState):
+            kin = self.robot.kinematics(kin)
+        nl, nk = len(self.links), len(self._obstacles)
+        dist = np.full((nl, nk), np.inf)
+        p_link = np.zeros((nl, nk, 3))
+        p_obs = np.zeros((nl, nk, 3))
+        if nk == 0:
+            return ClearanceResult(self.links, dist, p_link, p_obs)
+        kin.update_geometry_placements(self._scene_model, self._scene_data)
+        pin.computeDistances(self._scene_model, self._scene_data)
+        results = self._scene_data.distanceResults
+        best = [[-1] * nk for _ in range(nl)]
+        p = 0
+        for row in self._link_row_list:
+            drow = dist[row]
+            brow = best[row]
+            for k in range(nk):
+                d = results[p].min_distance
+                if d < drow[k]:
+                    drow[k] = d
+                    brow[k] = p
+                p += 1
+        for row in range(nl):
+            for k, p in enumerate(best[row]):
+                if p >= 0:
+                    r = results[p]
+                    p_link[row, k] = r.getNearestPoint1()
+                    p_obs[row, k] = r.getNearestPoint2()
+        return ClearanceResult(self.links, dist, p_link, p_obs)
+
+    def compute_reference(self, kin) -> ClearanceResult:
+        """:meth:`compute` as a plain Python loop over ``coal.distance`` (the readable reference; tests)."""
         self._place(kin)
         nl, nk = len(self.links), len(self._obstacles)
         dist = np.full((nl, nk), np.inf)
         p_link = np.zeros((nl, nk, 3))
         p_obs = np.zeros((nl, nk, 3))
         res = coal.DistanceResult()
-        for g, go in enumerate(self.geom_model.geometryObjects):
+        for g, geometry in enumerate(self._geometries):
             m = self.geom_data.oMg[g]
             tf = coal.Transform3s(m.rotation, m.translation)
             row = self._link_row[g]
             for k, (shape, place) in enumerate(zip(self._shapes, self._placements, strict=False)):
                 res.clear()
-                d = coal.distance(go.geometry, tf, shape, place, self._request, res)
+                d = coal.distance(geometry, tf, shape, place, self._request, res)
                 if d < dist[row, k]:
                     dist[row, k] = d
                     p_link[row, k] = res.getNearestPoint1()
