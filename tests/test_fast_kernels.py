@@ -1,8 +1,12 @@
-"""The compiled kernels of the control step (``core/fast_kernels.py``) against the numpy reference.
+"""The compiled kernels (``core/fast_kernels.py``) against the numpy reference.
 
-Every comparison is exact (``np.array_equal``): the kernels keep the numpy path's arithmetic, so a simulation
-with them is bit for bit the one without them. Random inputs cover far, near and past-d_min readings, mixed
-signs and tiny Jacobian entries; a whole simulated approach is compared step by step.
+The control step's kernels (Eq. 10–14, the joint-limit clamp) and ``pinv`` keep the numpy path's arithmetic:
+those comparisons are exact (``np.array_equal``), so a controller with them is bit for bit the one without
+them. Random inputs cover far, near and past-d_min readings, mixed signs and tiny Jacobian entries; a whole
+simulated approach is compared step by step. The fused sensor model (``whap_readings``) sums left to right and
+takes libm's ``exp``/``tanh`` where numpy uses BLAS products and SIMD functions: it is compared to round-off
+(1e-12 V on readings of ~1–3 V), and stress episodes — whose results are rounded to 1 µm — replay identically
+with and without it.
 """
 
 from __future__ import annotations
@@ -12,7 +16,7 @@ import types
 import numpy as np
 import pytest
 
-from whap_console.core import differential_ik, fast_kernels, whap_filter
+from whap_console.core import differential_ik, fast_kernels, sensor_physics, whap_filter
 from whap_console.core.differential_ik import limit_joint_velocity
 from whap_console.core.whap_filter import whap_filter_eq14
 
@@ -21,17 +25,26 @@ pytestmark = pytest.mark.skipif(not fast_kernels.AVAILABLE, reason="numba not in
 _NUMPY_ONLY = types.SimpleNamespace(AVAILABLE=False)
 
 
-@pytest.fixture
-def numpy_reference(monkeypatch):
-    """A context in which the numpy reference runs (the kernels look unavailable)."""
-
+def _reference(monkeypatch, modules):
     def run(fn, *args, **kwargs):
         with monkeypatch.context() as mp:
-            mp.setattr(whap_filter, "_kernels", _NUMPY_ONLY)
-            mp.setattr(differential_ik, "_kernels", _NUMPY_ONLY)
+            for module in modules:
+                mp.setattr(module, "_kernels", _NUMPY_ONLY)
             return fn(*args, **kwargs)
 
     return run
+
+
+@pytest.fixture
+def numpy_reference(monkeypatch):
+    """A context in which the numpy reference runs everywhere (the kernels look unavailable)."""
+    return _reference(monkeypatch, (whap_filter, differential_ik, sensor_physics))
+
+
+@pytest.fixture
+def numpy_control(monkeypatch):
+    """A context in which the control step's numpy reference runs (the sensor model keeps its kernel)."""
+    return _reference(monkeypatch, (whap_filter, differential_ik))
 
 
 def _random_case(rng, m, n):
@@ -115,9 +128,9 @@ def _approach(steps: int = 120):
     return [sim.step([0.0, 0.3, 0.0, 0.0, 0.0, 0.0]) for _ in range(steps)]
 
 
-def test_a_simulated_approach_is_bit_for_bit_the_numpy_one(numpy_reference):
+def test_a_simulated_approach_is_bit_for_bit_the_numpy_one(numpy_control):
     fast = _approach()
-    ref = numpy_reference(_approach)
+    ref = numpy_control(_approach)
     assert min(s.gain.min() for s in fast) < 1.0  # the filter did act
     for a, b in zip(fast, ref, strict=True):
         for f in ("q", "qd_ref", "qd_filtered", "gain_pos", "gain_neg", "readings", "distance_estimate",
@@ -135,3 +148,107 @@ def test_stress_episodes_replay_bit_for_bit_with_the_numpy_reference(numpy_refer
         fast = replay_episode(0, index, sim=sim)
         ref = numpy_reference(replay_episode, 0, index, sim=sim)
         assert fast == ref, index
+
+
+def test_with_every_kernel_a_simulated_approach_is_the_numpy_one_to_round_off(numpy_reference):
+    fast = _approach()
+    ref = numpy_reference(_approach)
+    assert min(s.gain.min() for s in fast) < 1.0
+    worst = 0.0
+    for a, b in zip(fast, ref, strict=True):
+        np.testing.assert_allclose(a.readings, b.readings, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(a.sensor_distance, b.sensor_distance, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(a.q, b.q, rtol=0, atol=1e-10)
+        worst = max(worst, float(np.abs(a.q - b.q).max()))
+        assert abs(a.clearance - b.clearance) < 1e-10
+    assert worst < 1e-10
+
+
+def _random_scene(rng, pos):
+    from whap_console.core.obstacles import Obstacle
+
+    obs = []
+    for k in range(int(rng.integers(1, 4))):
+        c = pos[rng.integers(pos.shape[0])] + rng.normal(0.0, 0.12, 3)
+        kind = int(rng.integers(4))
+        if kind == 0:
+            obs.append(Obstacle.sphere(f"o{k}", c, rng.uniform(0.01, 0.1)))
+        elif kind == 1:
+            obs.append(Obstacle.cylinder(f"o{k}", c, rng.normal(size=3), rng.uniform(0.004, 0.06),
+                                         rng.uniform(0.1, 1.0)))
+        elif kind == 2:
+            obs.append(Obstacle.box(f"o{k}", c, rng.uniform(0.03, 0.3, 3)))
+        else:
+            obs.append(Obstacle.plate(f"o{k}", c, rng.normal(size=3)))
+    return obs
+
+
+def test_sensor_kernel_equals_the_numpy_model_to_round_off():
+    from whap_console.core.obstacles import Obstacle, ObstacleArrays, distance_details
+    from whap_console.core.robot_model import RobotModel
+    from whap_console.core.sensor_physics import SensorPhysics, SensorPhysicsParams
+    from whap_console.core.sensor_skin import load_skin
+
+    robot, skin = RobotModel.puma560(), load_skin()
+    rng = np.random.default_rng(3)
+    inside = touching = 0
+    for params in (SensorPhysicsParams(), SensorPhysicsParams(decay_exponent=3.0, footprint_growth=0.3)):
+        physics = SensorPhysics(params)
+        for trial in range(150):
+            pos, nrm = skin.world_poses(robot.kinematics(robot.home + rng.normal(0.0, 0.5, robot.n)))
+            obs = _random_scene(rng, pos)
+            if trial % 10 == 0:  # a sensor inside an obstacle (at a box's centre), one at a sphere's centre
+                obs.append(Obstacle.box("in", pos[0], [0.05, 0.05, 0.05]))
+                obs.append(Obstacle.sphere("centre", pos[2], 0.03))
+            if trial % 10 == 5:  # sensors exactly on the faces and edges of a box, and inside it
+                pos = np.array([[0.5, 0.1, 0.2], [0.5, 0.5, -0.1], [0.0, 0.0, -0.25], [0.2, -0.1, 0.3],
+                                [0.9, 0.1, 0.0]])
+                nrm = rng.normal(size=(5, 3))
+                nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+                obs = [Obstacle.box("unit", [0.0, 0.0, 0.0], [1.0, 1.0, 0.5])] + obs[:1]
+            arrays = ObstacleArrays.pack(obs)
+            ref = physics.noiseless_readings(pos, nrm, arrays)
+            det = distance_details(pos, arrays)
+            ref_d = det.distance.min(axis=0)
+            inside += int(det.any_inside)
+            touching += int((det.distance_sq < 1e-18).any())
+            v, d = physics.readings_and_distance(pos, nrm, arrays, None)
+            np.testing.assert_allclose(v, ref, rtol=0, atol=1e-12)
+            np.testing.assert_allclose(d, ref_d, rtol=0, atol=1e-14)
+            # the noise: the same draw as readings()
+            a = physics.readings_and_distance(pos, nrm, arrays, np.random.default_rng(5), 0.003)[0]
+            b = physics.readings(pos, nrm, arrays, np.random.default_rng(5), 0.003)
+            np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)
+    assert inside and touching
+
+
+def test_sensor_kernel_leaves_other_models_and_empty_scenes_to_numpy():
+    from whap_console.core.ideal_sensor import IdealRangeSensor
+    from whap_console.core.obstacles import Obstacle, ObstacleArrays
+    from whap_console.core.sensor_physics import SensorPhysics
+
+    pos = np.array([[0.0, 0.0, 0.0], [0.1, 0.0, 0.0]])
+    nrm = np.array([[0.0, 0.0, 1.0], [0.0, 0.0, 1.0]])
+    empty = ObstacleArrays.pack([])
+    v, d = SensorPhysics().readings_and_distance(pos, nrm, empty, None)
+    assert np.array_equal(v, np.full(2, SensorPhysics().v_far)) and np.all(np.isinf(d))
+    ideal = IdealRangeSensor()
+    arrays = ObstacleArrays.pack([Obstacle.sphere("s", [0.0, 0.0, 0.1], 0.02)])
+    v, d = ideal.readings_and_distance(pos, nrm, arrays, None)
+    assert np.array_equal(v, ideal.noiseless_readings(pos, nrm, arrays))
+    assert d[0] == pytest.approx(0.08)
+
+
+def test_pinv_is_numpys_bit_for_bit():
+    rng = np.random.default_rng(0)
+    for shape in ((3, 6), (6, 6), (6, 3), (3, 7), (1, 6)):
+        for t in range(300):
+            a = rng.normal(size=shape)
+            if t % 5 == 0:
+                a[0] = 2.0 * a[-1]  # rank deficient
+            if t % 7 == 0:
+                a[:, 0] *= 1e-9
+            assert np.array_equal(fast_kernels.pinv(a, 1e-6), np.linalg.pinv(a, rcond=1e-6)), shape
+    assert np.array_equal(fast_kernels.pinv(np.zeros((3, 6)), 1e-6), np.linalg.pinv(np.zeros((3, 6)), rcond=1e-6))
+    ints = np.arange(6).reshape(2, 3)
+    assert np.array_equal(fast_kernels.pinv(ints, 1e-6), np.linalg.pinv(ints, rcond=1e-6))

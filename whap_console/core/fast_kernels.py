@@ -21,6 +21,7 @@ from __future__ import annotations
 import time
 
 import numpy as np
+from numpy.linalg import _umath_linalg
 
 try:  # numba is a dependency (pyproject); without it the numpy reference runs everywhere
     import numba as _numba
@@ -195,6 +196,205 @@ def limit_velocity(qd, q, q_lower, q_upper, qd_max, dt, zero_non_finite):
     for j in range(n):
         out[j] = _minimum(_maximum(out[j], -qd_max[j]), qd_max[j])
     return out, limited, scale
+
+# --- the sensor model (sensor_physics.SensorPhysics.shielding + noiseless_readings), fused -------------------
+_AXIS_GROUP = np.array([[0, 0, 0], [0, 0, 1], [0, 1, 2], [0, 1, 2]], dtype=np.int64)  # obstacles.AXIS_GROUP
+_GROUP_USED = np.array([[1, 0, 0], [1, 1, 0], [1, 1, 1], [1, 1, 1]], dtype=np.int64)
+_FIRST_AXIS = np.array([[0, 0, 0], [0, 2, 0], [0, 1, 2], [0, 1, 2]], dtype=np.int64)
+_BIG = 1e30  # obstacles._BIG: the half size of an unused group
+
+
+@_jit
+def _whap_distance_pass(pos, rot, opos, kind, half_sizes, local, closest, dist_sq, inside, face):
+    """The exact distance of :func:`whap_console.core.obstacles.distance_details` per obstacle ``k`` and point
+    ``i``: ``local (K, 3, m)`` the point in the obstacle frame, ``closest (K, 3, m)`` its closest surface point,
+    ``dist_sq (K, m)``, ``inside (K, m)``, ``face (K, m)`` (the group of the largest ``|p_g| − H_g``).
+    Returns whether any point is inside."""
+    k_count = rot.shape[0]
+    m = pos.shape[0]
+    any_inside = False
+    norm = np.empty(3)
+    half = np.empty(3)
+    scale = np.empty(3)
+    for k in range(k_count):
+        kc = kind[k]
+        for g in range(3):
+            half[g] = half_sizes[k, g] if _GROUP_USED[kc, g] else _BIG
+        c0 = rot[k, 0, 0] * opos[k, 0] + rot[k, 1, 0] * opos[k, 1] + rot[k, 2, 0] * opos[k, 2]
+        c1 = rot[k, 0, 1] * opos[k, 0] + rot[k, 1, 1] * opos[k, 1] + rot[k, 2, 1] * opos[k, 2]
+        c2 = rot[k, 0, 2] * opos[k, 0] + rot[k, 1, 2] * opos[k, 1] + rot[k, 2, 2] * opos[k, 2]
+        for i in range(m):
+            px, py, pz = pos[i, 0], pos[i, 1], pos[i, 2]
+            l0 = (rot[k, 0, 0] * px + rot[k, 1, 0] * py + rot[k, 2, 0] * pz) - c0
+            l1 = (rot[k, 0, 1] * px + rot[k, 1, 1] * py + rot[k, 2, 1] * pz) - c1
+            l2 = (rot[k, 0, 2] * px + rot[k, 1, 2] * py + rot[k, 2, 2] * pz) - c2
+            local[k, 0, i] = l0
+            local[k, 1, i] = l1
+            local[k, 2, i] = l2
+            norm[0] = 0.0
+            norm[1] = 0.0
+            norm[2] = 0.0
+            norm[_AXIS_GROUP[kc, 0]] += l0 * l0
+            norm[_AXIS_GROUP[kc, 1]] += l1 * l1
+            norm[_AXIS_GROUP[kc, 2]] += l2 * l2
+            best = 0
+            for g in range(3):
+                norm[g] = np.sqrt(norm[g])
+                scale[g] = half[g] / _maximum(norm[g], half[g])
+                if norm[g] - half[g] > norm[best] - half[best]:
+                    best = g
+            face[k, i] = best
+            dsq = 0.0
+            for a in range(3):
+                la = local[k, a, i]
+                ca = la * scale[_AXIS_GROUP[kc, a]]
+                closest[k, a, i] = ca
+                o = ca - la
+                dsq += o * o
+            if dsq == 0.0:  # inside or on the surface: onto the nearest face
+                any_inside = True
+                inside[k, i] = True
+                scale[best] = half[best] / _maximum(norm[best], 1e-12)
+                dsq = 0.0
+                for a in range(3):
+                    la = local[k, a, i]
+                    ca = la * scale[_AXIS_GROUP[kc, a]]
+                    if norm[best] <= 1e-12 and _AXIS_GROUP[kc, a] == best:  # at the group's centre
+                        ca = half[best] if a == _FIRST_AXIS[kc, best] else 0.0
+                    closest[k, a, i] = ca
+                    o = ca - la
+                    dsq += o * o
+            else:
+                inside[k, i] = False
+            dist_sq[k, i] = dsq
+    return any_inside
+
+
+@_jit
+def whap_readings(pos, nrm, rot, opos, kind, half_sizes, extent, round_radius, round_select, consts,
+                  readings, distance):
+    """Noiseless WHAP readings ``(m,)`` [V] into ``readings`` and the true signed distance of each sensor
+    centre to the nearest obstacle ``(m,)`` [m] into ``distance``: the formulas of
+    :meth:`whap_console.core.sensor_physics.SensorPhysics.shielding` (``s_ik = A(d) · G(ρ, h) · Φ``) and
+    :meth:`~whap_console.core.sensor_physics.SensorPhysics.noiseless_readings`
+    (``V_i = v_bias − full_scale · (1 − Π_k (1 − s_ik))``), one loop over obstacles × sensors.
+
+    ``consts``: ``(far_share, near_share, inv_d_half_sq, half_p, neg_inv_near, w0_sq, kappa_sq,
+    neg_half_inv_gamma_sq, neg_inv_rear, v_bias, full_scale)``; ``extent (K, 3)``, ``round_radius (K,)``,
+    ``round_select (K,)``: the coverage constants of ``sensor_physics._coverage_constants``.
+
+    Equal to the numpy reference to round-off, not bit for bit: the reference sums its 3-vectors in BLAS
+    products and takes numpy's SIMD ``exp``/``tanh``, this loop sums left to right and takes libm's
+    (``tests/test_fast_kernels.py`` bounds the difference).
+    """
+    k_count = rot.shape[0]
+    m = pos.shape[0]
+    local = np.empty((k_count, 3, m))
+    closest = np.empty((k_count, 3, m))
+    dist_sq = np.empty((k_count, m))
+    inside = np.empty((k_count, m), dtype=np.bool_)
+    face = np.empty((k_count, m), dtype=np.int64)
+    any_inside = _whap_distance_pass(pos, rot, opos, kind, half_sizes, local, closest, dist_sq, inside, face)
+    touching_possible = False
+    if any_inside:
+        for k in range(k_count):
+            for i in range(m):
+                if dist_sq[k, i] < 1e-18:
+                    touching_possible = True
+    far_share, near_share, inv_d_half_sq, half_p = consts[0], consts[1], consts[2], consts[3]
+    neg_inv_near, w0_sq, kappa_sq, neg_half_inv_gamma_sq = consts[4], consts[5], consts[6], consts[7]
+    neg_inv_rear, v_bias, full_scale = consts[8], consts[9], consts[10]
+    for i in range(m):
+        readings[i] = 1.0
+        distance[i] = np.inf
+    lat = np.empty(3)
+    for k in range(k_count):
+        kc = kind[k]
+        r = rot[k]
+        for i in range(m):
+            nx, ny, nz = nrm[i, 0], nrm[i, 1], nrm[i, 2]
+            dsq = dist_sq[k, i]
+            d = np.sqrt(dsq)
+            if inside[k, i]:
+                d = -d
+            if d < distance[i] or distance[i] != distance[i]:
+                distance[i] = d
+            o0 = closest[k, 0, i] - local[k, 0, i]
+            o1 = closest[k, 1, i] - local[k, 1, i]
+            o2 = closest[k, 2, i] - local[k, 2, i]
+            n0 = r[0, 0] * nx + r[1, 0] * ny + r[2, 0] * nz
+            n1 = r[0, 1] * nx + r[1, 1] * ny + r[2, 1] * nz
+            n2 = r[0, 2] * nx + r[1, 2] * ny + r[2, 2] * nz
+            height = o0 * n0 + o1 * n1 + o2 * n2
+            dpos_sq = dsq
+            if inside[k, i]:
+                dpos_sq = 0.0
+                height = 0.0
+            lateral_sq = _maximum(dpos_sq - height * height, 0.0)
+            w_sq = dpos_sq * kappa_sq + w0_sq
+            g = np.exp(lateral_sq * (neg_half_inv_gamma_sq / w_sq) - _maximum(height * neg_inv_rear, 0.0))
+            x = dpos_sq * inv_d_half_sq
+            if half_p == 1.0:
+                xp = x
+            elif half_p == 2.0:
+                xp = x * x
+            elif half_p == 3.0:
+                xp = x * x * x
+            elif half_p == 4.0:
+                x2 = x * x
+                xp = x2 * x2
+            else:
+                xp = x ** half_p
+            amp = far_share / (1.0 + xp) + near_share * np.exp(np.sqrt(dpos_sq) * neg_inv_near)
+            inv_w = 1.0 / np.sqrt(w_sq)
+            oo0, oo1, oo2 = o0 * o0, o1 * o1, o2 * o2
+            if touching_possible:
+                f = 0.5 / _maximum(dsq, 1e-18)
+                lat[0] = 0.5 - oo0 * f
+                lat[1] = 0.5 - oo1 * f
+                lat[2] = 0.5 - oo2 * f
+                if dsq < 1e-18:
+                    for a in range(3):
+                        lat[a] = 0.0 if _AXIS_GROUP[kc, a] == face[k, i] else 0.5
+            else:
+                f = 0.5 / dsq
+                lat[0] = 0.5 - oo0 * f
+                lat[1] = 0.5 - oo1 * f
+                lat[2] = 0.5 - oo2 * f
+            cov = 1.0
+            for a in range(3):
+                e = extent[k, a] * inv_w
+                c = closest[k, a, i] * inv_w
+                edge = 1.0 - lat[a] * ((2.0 - np.tanh(e - c)) - np.tanh(e + c))
+                cov = edge if a == 0 else cov * edge
+            t = np.tanh(round_radius[k] * inv_w)
+            b = 1.0 - round_select[k] * lat[2]
+            cov = cov * (t * (1.0 - b * (1.0 - t)))
+            s = amp * g * cov
+            readings[i] = readings[i] * (1.0 - s) if k else 1.0 - s
+    for i in range(m):
+        readings[i] = (v_bias - full_scale) + full_scale * readings[i]
+    return readings, distance
+
+
+
+def pinv(a: np.ndarray, rcond: float) -> np.ndarray:
+    """``np.linalg.pinv(a, rcond=rcond)`` for a real 2-D float64 ``a`` ``(r, c)``, with numpy's own arithmetic —
+    its LAPACK gufunc for the thin SVD, the same cutoff ``rcond · σ_max``, the same reciprocal and the same
+    products ``Vᵀ (σ⁺ Uᵀ)`` — without its wrapper layers (errstate, dispatch, type promotion: ~10 µs of a
+    12 µs call at 3 × 6). Bit for bit ``np.linalg.pinv`` (``tests/test_fast_kernels.py``); anything else (other
+    dtypes, stacks, empty arrays, an SVD that did not converge) goes to ``np.linalg.pinv`` itself."""
+    if type(a) is not np.ndarray or a.dtype != np.float64 or a.ndim != 2 or a.size == 0:
+        return np.linalg.pinv(a, rcond=rcond)
+    with np.errstate(invalid="ignore"):  # non-convergence fills NaN: then numpy's pinv raises as it would
+        u, s, vt = _umath_linalg.svd_s(a, signature="d->ddd")
+    if s[0] != s[0]:
+        return np.linalg.pinv(a, rcond=rcond)
+    cutoff = np.asarray(rcond, dtype=float) * s.max()
+    large = s > cutoff
+    s = np.divide(1, s, where=large, out=s)
+    s[~large] = 0
+    return np.matmul(vt.T, np.multiply(s[:, None], u.T))
 
 
 def warm_up() -> float:

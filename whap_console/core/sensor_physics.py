@@ -124,6 +124,30 @@ def _coverage_constants(obstacles: ObstacleArrays):
     return extent[:, :, None], round_radius[:, None], select
 
 
+def _coverage_flat(obstacles: ObstacleArrays):
+    """:func:`_coverage_constants` as contiguous ``(K, 3)``, ``(K,)``, ``(K,)`` arrays (the compiled kernel's)."""
+    extent, round_radius, select = _coverage_constants(obstacles)
+    return (np.ascontiguousarray(extent[:, :, 0]), np.ascontiguousarray(round_radius[:, 0], dtype=float),
+            np.ascontiguousarray(select[:, 0], dtype=float))
+
+
+def _kind_i64(obstacles: ObstacleArrays) -> np.ndarray:
+    return np.ascontiguousarray(obstacles.kind_code, dtype=np.int64)
+
+
+_kernels = None
+
+
+def _fast_kernels():
+    """:mod:`whap_console.core.fast_kernels`, imported on first use (numba takes ~1 s to import)."""
+    global _kernels
+    if _kernels is None:
+        from whap_console.core import fast_kernels
+
+        _kernels = fast_kernels
+    return _kernels
+
+
 def _power(exponent: float):
     """``x ** exponent`` for ``x >= 0``, by multiplications for the small integer exponents."""
     if exponent == 1.0:
@@ -289,6 +313,9 @@ class SensorPhysics:
         self._neg_half_inv_gamma_sq = -0.5 / p.directivity_width ** 2
         self._neg_inv_rear = -1.0 / p.rear_cutoff_length
         self._pow_half_p = _power(0.5 * p.decay_exponent)
+        self._kernel_consts = np.array([self._far_share, self._near_share, self._inv_d_half_sq,
+                                        0.5 * p.decay_exponent, self._neg_inv_near, self._w0_sq, self._kappa_sq,
+                                        self._neg_half_inv_gamma_sq, self._neg_inv_rear, p.v_bias, p.full_scale])
 
     @property
     def v_far(self) -> float:
@@ -381,7 +408,43 @@ class SensorPhysics:
             rng: the noise source (same seed → identical readings); ``None`` → no noise.
             noise_rms: [V]; ``None`` → ``params.noise_rms``.
         """
-        v = self.noiseless_readings(position_in_world, normal_in_world, obstacles)
+        return self._add_noise(self.noiseless_readings(position_in_world, normal_in_world, obstacles), rng,
+                               noise_rms)
+
+    def readings_and_distance(self, position_in_world: np.ndarray, normal_in_world: np.ndarray,
+                              obstacles: ObstacleArrays, rng: np.random.Generator | None,
+                              noise_rms: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`readings` ``(m,)`` [V] and the true signed distance of each sensor centre to the nearest
+        obstacle ``(m,)`` [m] (``inf`` without obstacles) — the simulation's sensing step, in one pass.
+
+        Beyond the readable form above (a speed path): for this model with numba installed, the distance
+        pass and the shielding run fused in one compiled loop
+        (:func:`whap_console.core.fast_kernels.whap_readings`), equal to :meth:`readings` to round-off (its
+        sums and ``exp``/``tanh`` are libm's and left to right where numpy's are BLAS products and SIMD
+        functions); the noise is the same draw from ``rng``. Otherwise (another model, no numba) it is
+        :meth:`readings` and the minimum of the memoised distance pass.
+        """
+        kernels = _fast_kernels()
+        if type(self) is SensorPhysics and kernels.AVAILABLE and obstacles.count \
+                and obstacles.kind_code.shape[0] == obstacles.position_in_world.shape[0]:
+            pos = np.ascontiguousarray(position_in_world, dtype=float)
+            nrm = np.ascontiguousarray(normal_in_world, dtype=float)
+            m = pos.shape[0]
+            extent, round_radius, round_select = obstacles.derived("whap_coverage_flat", _coverage_flat)
+            v = np.empty(m)
+            true_d = np.empty(m)
+            kernels.whap_readings(pos, nrm, obstacles.rotation_obstacle_to_world, obstacles.position_in_world,
+                                  obstacles.derived("kind_code_i64", _kind_i64), obstacles.half_sizes, extent,
+                                  round_radius, round_select, self._kernel_consts, v, true_d)
+            return self._add_noise(v, rng, noise_rms), true_d
+        v = self.readings(position_in_world, normal_in_world, obstacles, rng, noise_rms)
+        if obstacles.count:
+            true_d = distance_details(position_in_world, obstacles).distance.min(axis=0)
+        else:
+            true_d = np.full(np.asarray(position_in_world).shape[0], np.inf)
+        return v, true_d
+
+    def _add_noise(self, v: np.ndarray, rng, noise_rms) -> np.ndarray:
         if rng is None:
             return v
         sigma = self.params.noise_rms if noise_rms is None else float(noise_rms)

@@ -365,7 +365,12 @@ class Simulation:
         """Readings at the current pose: (noisy [V] (m,), sensor positions (m,3), normals (m,3),
         true sensor distances [m] (m,))."""
         pos, nrm = self.skin.world_poses(self.kinematics())
-        readings = self.physics.readings(pos, nrm, self._obstacle_arrays, self.rng, self.config.noise_rms)
+        physics = self.physics
+        if hasattr(physics, "readings_and_distance"):  # one pass for the readings and the true distances
+            readings, true_d = physics.readings_and_distance(pos, nrm, self._obstacle_arrays, self.rng,
+                                                             self.config.noise_rms)
+            return readings, pos, nrm, true_d
+        readings = physics.readings(pos, nrm, self._obstacle_arrays, self.rng, self.config.noise_rms)
         if self._obstacle_arrays.count:  # the sensor model's own distance pass (memoised), not a second one
             true_d = distance_details(pos, self._obstacle_arrays).distance.min(axis=0)
         else:

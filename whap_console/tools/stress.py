@@ -59,6 +59,7 @@ import numpy as np
 
 from whap_console.core.constants import PIPE_RADIUS
 from whap_console.core.errors import ConfigError
+from whap_console.core.fast_kernels import pinv
 from whap_console.core.obstacles import Obstacle, rotation_with_z_along
 from whap_console.core.paths import output_directory
 from whap_console.core.strategies.registry import strategy_names
@@ -285,7 +286,7 @@ def _point_jacobian_world(kin, link: str, point_in_link: np.ndarray) -> np.ndarr
 def _aim_twist(kin, aim: Aim) -> np.ndarray:
     """The world twist whose joint motion (Eq. 4) moves the aimed point along its direction at its speed."""
     jp = _point_jacobian_world(kin, aim.link, aim.point_in_link)
-    qd = np.linalg.pinv(jp, rcond=1e-6) @ (aim.direction_in_world * aim.speed)
+    qd = pinv(jp, rcond=1e-6) @ (aim.direction_in_world * aim.speed)  # np.linalg.pinv's arithmetic, bit for bit
     return kin.ee_jacobian("world") @ qd
 
 
