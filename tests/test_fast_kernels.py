@@ -16,7 +16,7 @@ import types
 import numpy as np
 import pytest
 
-from whap_console.core import differential_ik, fast_kernels, sensor_physics, whap_filter
+from whap_console.core import control_step, differential_ik, fast_kernels, sensor_physics, whap_filter
 from whap_console.core.differential_ik import limit_joint_velocity
 from whap_console.core.whap_filter import whap_filter_eq14
 
@@ -38,13 +38,13 @@ def _reference(monkeypatch, modules):
 @pytest.fixture
 def numpy_reference(monkeypatch):
     """A context in which the numpy reference runs everywhere (the kernels look unavailable)."""
-    return _reference(monkeypatch, (whap_filter, differential_ik, sensor_physics))
+    return _reference(monkeypatch, (whap_filter, differential_ik, control_step, sensor_physics))
 
 
 @pytest.fixture
 def numpy_control(monkeypatch):
     """A context in which the control step's numpy reference runs (the sensor model keeps its kernel)."""
-    return _reference(monkeypatch, (whap_filter, differential_ik))
+    return _reference(monkeypatch, (whap_filter, differential_ik, control_step))
 
 
 def _random_case(rng, m, n):
@@ -252,3 +252,41 @@ def test_pinv_is_numpys_bit_for_bit():
     assert np.array_equal(fast_kernels.pinv(np.zeros((3, 6)), 1e-6), np.linalg.pinv(np.zeros((3, 6)), rcond=1e-6))
     ints = np.arange(6).reshape(2, 3)
     assert np.array_equal(fast_kernels.pinv(ints, 1e-6), np.linalg.pinv(ints, rcond=1e-6))
+
+
+def test_ik_kernel_is_reference_joint_velocity_bit_for_bit():
+    from whap_console.core.control_step import Controller
+    from whap_console.core.differential_ik import reference_joint_velocity
+    from whap_console.core.robot_model import RobotModel
+    from whap_console.core.sensor_physics import SensorPhysics, calibrate
+    from whap_console.core.sensor_skin import load_skin
+
+    robot, skin = RobotModel.puma560(), load_skin()
+    ctrl = Controller(robot, skin, calibrate(SensorPhysics(), skin.count), "whap")
+    rng = np.random.default_rng(11)
+    damped = limited = 0
+    for trial in range(400):
+        q = np.clip(robot.home + rng.normal(0.0, 1.0, robot.n), robot.q_lower, robot.q_upper)
+        if trial % 4 == 0:  # at a joint limit
+            j = int(rng.integers(robot.n))
+            q[j] = robot.q_upper[j] if trial % 8 == 0 else robot.q_lower[j]
+        if trial % 5 == 0:  # at or near a singularity (elbow stretched, wrist aligned)
+            q[2], q[4] = rng.normal(0.0, 1e-3), rng.normal(0.0, 1e-3)
+        kin = robot.kinematics(q)
+        jac = kin.ee_jacobian("world" if trial % 2 else "tool")
+        twist = rng.normal(0.0, 0.3, 6) * (rng.random(6) < 0.8)
+        if trial % 9 == 0:
+            twist = twist * 50.0  # past the speed limits
+        fast = ctrl._reference_velocity(jac, twist, q)
+        ref = reference_joint_velocity(jac, twist, q=q, q_lower=robot.q_lower, q_upper=robot.q_upper,
+                                       qd_max=robot.qd_max, dt=ctrl.dt, check=False)
+        assert np.array_equal(fast.qd, ref.qd), trial
+        assert np.array_equal(fast.limited_joints, ref.limited_joints), trial
+        for f in ("damping", "manipulability", "scaled_by", "near_singular"):
+            assert getattr(fast, f) == getattr(ref, f), (trial, f)
+            assert type(getattr(fast, f)) is type(getattr(ref, f)), (trial, f)
+        damped += ref.damping > 0.0
+        limited += bool(ref.limited_joints.any()) + (ref.scaled_by < 1.0)
+    assert damped and limited
+    bad = ctrl._reference_velocity(jac, np.full(6, np.nan), q)  # non-finite: the numpy path decides
+    assert bad.qd.shape == (robot.n,)

@@ -22,6 +22,11 @@ from whap_console.core.strategies.base import ControlContext, StrategyOutput
 from whap_console.core.strategies.registry import DEFAULT_STRATEGY, make_strategy
 
 
+_kernels = None  # whap_console.core.fast_kernels, imported when the first Controller is built (numba: ~1 s)
+_SIGMA_THRESHOLD = reference_joint_velocity.__kwdefaults__["sigma_threshold"]  # Eq. 4's damping onset σ
+_LAMBDA_MAX = reference_joint_velocity.__kwdefaults__["lambda_max"]  # λ_max at an exact singularity
+
+
 @dataclass
 class ControlOutput:
     """One cycle's result. ``n`` joints, ``m`` sensors.
@@ -78,6 +83,9 @@ class Controller:
         from whap_console.core import fast_kernels
 
         fast_kernels.ensure_warm()  # load (or, on a cold cache, compile) the kernels now, not in the first step
+        global _kernels
+        if _kernels is None:
+            _kernels = fast_kernels
 
     def set_strategy(self, strategy) -> None:
         if isinstance(strategy, str):
@@ -97,13 +105,13 @@ class Controller:
         if kin is None:
             kin = robot.kinematics(q)
         jac_ee = kin.ee_jacobian(self.twist_frame)
-        ik = reference_joint_velocity(jac_ee, twist, q=q, q_lower=robot.q_lower, q_upper=robot.q_upper,
-                                      qd_max=robot.qd_max, dt=self.dt, check=False)
+        twist = np.asarray(twist, float)
+        ik = self._reference_velocity(jac_ee, twist, q)
         J = self.sensor_jacobian.compute(kin, self._J)
         if valid is None:
             valid = self._all_valid
         normals = self.skin.normals_in_world(kin)
-        ctx = ControlContext(q=q, twist=np.asarray(twist, float), qd_ref=ik.qd, jacobian_ee=jac_ee,
+        ctx = ControlContext(q=q, twist=twist, qd_ref=ik.qd, jacobian_ee=jac_ee,
                              sensor_jacobian=J, readings=readings, c_max=self.calibration.c_max,
                              c_min=self.calibration.c_min, d_min=self.calibration.d_min,
                              d_max=self.calibration.d_max,
@@ -116,6 +124,25 @@ class Controller:
         qd_f = self._enforce_limits(q, out.qd_filtered)
         return ControlOutput(ik.qd, qd_f, out.gain_pos, out.gain_neg, ik, J, ctx.distance_estimate, normals,
                              out.info)
+
+    def _reference_velocity(self, jac_ee: np.ndarray, twist: np.ndarray, q: np.ndarray) -> IkResult:
+        """Eq. 4 with damping and limits (:func:`~whap_console.core.differential_ik.reference_joint_velocity`);
+        through the fused compiled kernel (:func:`whap_console.core.fast_kernels.reference_velocity`, bit for
+        bit the same) when numba is there and the arrays are plain float64 vectors of the right size."""
+        robot = self.robot
+        kernels = _kernels
+        if kernels.AVAILABLE and type(q) is np.ndarray and q.dtype == np.float64 and q.shape == (robot.n,) \
+                and twist.dtype == np.float64 and twist.shape == (jac_ee.shape[0],):
+            try:
+                qd, lam2, manip, scale, limited, near = kernels.reference_velocity(
+                    jac_ee, twist, q, robot.q_lower, robot.q_upper, robot.qd_max, self.dt, _SIGMA_THRESHOLD,
+                    _LAMBDA_MAX)
+            except Exception:  # numba's SVD refuses non-finite input or did not converge: the numpy path decides
+                pass
+            else:
+                return IkResult(qd, lam2, manip, scale, limited, near)
+        return reference_joint_velocity(jac_ee, twist, q=q, q_lower=robot.q_lower, q_upper=robot.q_upper,
+                                        qd_max=robot.qd_max, dt=self.dt, check=False)
 
     def _enforce_limits(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
         """Whatever the strategy said: finite, within speed limits (direction kept), no step past a limit."""

@@ -397,6 +397,38 @@ def pinv(a: np.ndarray, rcond: float) -> np.ndarray:
     return np.matmul(vt.T, np.multiply(s[:, None], u.T))
 
 
+@_jit
+def reference_velocity(J, x, q, q_lower, q_upper, qd_max, dt, sigma_threshold, lambda_max):
+    """Eq. 4 with damping near singularities and the joint limits, as
+    :func:`~whap_console.core.differential_ik.reference_joint_velocity` (``weights=None``): the thin SVD
+    ``J_e = U Σ Vᵀ`` (LAPACK's dgesdd, the routine scipy's wrapper calls), ``λ²`` from ``σ_min``
+    (:func:`~whap_console.core.differential_ik.damping_from_sigma`), ``q̇ = V diag(σ/(σ² + λ²)) Uᵀ ẋ_e`` (BLAS
+    products, as numpy's), then :func:`limit_velocity`. Bit for bit the numpy path
+    (``tests/test_fast_kernels.py``).
+
+    Returns ``(q̇ (n,), λ², manipulability, scale, limited (n,), near_singular)``.
+    """
+    U, s, Vt = np.linalg.svd(J, full_matrices=False)
+    manipulability = 1.0
+    for v in s:
+        manipulability = manipulability * v
+    sigma_min = s[s.shape[0] - 1]
+    if sigma_threshold <= 0.0 or sigma_min >= sigma_threshold:
+        lam2 = 0.0
+    else:
+        lam2 = (1.0 - (sigma_min / sigma_threshold) ** 2) * lambda_max ** 2
+    rows, cols = J.shape
+    s0 = s[0]
+    tol = max(rows, cols) * 2.220446049250313e-16 * (s0 if s0 > 0.0 else 1.0)
+    f = np.zeros_like(s)
+    for i in range(s.shape[0]):
+        if s[i] > tol:
+            f[i] = s[i] / (s[i] * s[i] + lam2)
+    qd = Vt.T @ (f * (U.T @ x))
+    out, limited, scale = limit_velocity(qd, q, q_lower, q_upper, qd_max, dt, False)
+    return out, lam2, manipulability, scale, limited, sigma_min < sigma_threshold
+
+
 def warm_up() -> float:
     """Compile (first run) or load from the cache (later runs) every kernel; returns the seconds it took."""
     t0 = time.perf_counter()
@@ -408,6 +440,11 @@ def warm_up() -> float:
     eq14_prepare(J, v, v, 1e-9, False, out)
     eq14_core(out, out @ v, v * 0.5, v, v, v, 1e-12)
     limit_velocity(v, v * 0.0, -v, v, v, 0.01, True)
+    jac = np.eye(6)
+    reference_velocity(jac, np.ones(6), np.zeros(6), -np.ones(6), np.ones(6), np.ones(6), 0.01, 0.04, 0.05)
+    pos = np.zeros((1, 3))
+    whap_readings(pos, pos + 1.0, np.eye(3)[None], pos + 0.5, np.zeros(1, np.int64), pos + 0.1, pos + 0.1,
+                  np.ones(1), np.zeros(1), np.ones(11), np.empty(1), np.empty(1))
     return time.perf_counter() - t0
 
 

@@ -38,7 +38,7 @@ class KinematicState:
         q: ``(n,)`` the configuration [rad] ([m] for a prismatic joint), the state's own copy.
     """
 
-    __slots__ = ("robot", "q", "_data", "_omf", "_placements", "_local_jacobians")
+    __slots__ = ("robot", "q", "_data", "_omf", "_placements", "_local_jacobians", "memo")
 
     def __init__(self, robot, q: np.ndarray, data):
         self.robot = robot
@@ -47,6 +47,7 @@ class KinematicState:
         self._omf = data.oMf  # pinocchio builds this wrapper anew on every attribute access
         self._placements: dict[str, tuple[np.ndarray, np.ndarray]] = {}
         self._local_jacobians: dict[str, np.ndarray] = {}
+        self.memo: dict = {}  # what others derive from this state once (a skin's world poses), by their key
 
     def __del__(self):
         try:

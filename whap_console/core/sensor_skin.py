@@ -78,16 +78,34 @@ class SensorSkin:
 
     def world_poses(self, kin) -> tuple[np.ndarray, np.ndarray]:
         """Sensor centres ``(m, 3)`` [m] and outward normals ``(m, 3)`` in the world frame at the kinematic
-        state ``kin`` (:meth:`RobotModel.kinematics(q) <whap_console.core.robot_model.RobotModel.kinematics>`).
+        state ``kin`` (:meth:`RobotModel.kinematics(q) <whap_console.core.robot_model.RobotModel.kinematics>`),
+        computed once per state and skin and then memoised on the state: treat them as read-only.
         """
+        memo = getattr(kin, "memo", None)
+        if memo is not None:  # memoised on the state (the sensor model and the controller share it)
+            poses = memo.get(id(self))
+            if poses is not None and poses[0] is self:
+                return poses[1], poses[2]
         pos = np.empty((self.count, 3))
         for link, idx in self.indices_by_link.items():
             rot, trans = kin.rotation_translation(link)
             pos[idx] = self.position_in_link[idx] @ rot.T + trans
-        return pos, self.normals_in_world(kin)
+        nrm = self._normals(kin)
+        if memo is not None:
+            memo[id(self)] = (self, pos, nrm)
+        return pos, nrm
 
     def normals_in_world(self, kin) -> np.ndarray:
-        """Outward unit normals ``(m, 3)`` in the world frame at the kinematic state ``kin``."""
+        """Outward unit normals ``(m, 3)`` in the world frame at the kinematic state ``kin`` (memoised on the
+        state with :meth:`world_poses`: treat as read-only)."""
+        memo = getattr(kin, "memo", None)
+        if memo is not None:
+            poses = memo.get(id(self))
+            if poses is not None and poses[0] is self:
+                return poses[2]
+        return self._normals(kin)
+
+    def _normals(self, kin) -> np.ndarray:
         nrm = np.empty((self.count, 3))
         for link, idx in self.indices_by_link.items():
             rot, _ = kin.rotation_translation(link)
