@@ -239,11 +239,13 @@ def test_sensor_kernel_leaves_other_models_and_empty_scenes_to_numpy():
     assert d[0] == pytest.approx(0.08)
 
 
-def test_pinv_is_numpys_bit_for_bit():
+@pytest.mark.parametrize("compiled", [True, False])
+def test_pinv_is_numpys_bit_for_bit(compiled, monkeypatch):
+    monkeypatch.setattr(fast_kernels, "AVAILABLE", compiled)
     rng = np.random.default_rng(0)
     for shape in ((3, 6), (6, 6), (6, 3), (3, 7), (1, 6)):
-        for t in range(300):
-            a = rng.normal(size=shape)
+        for t in range(600):
+            a = rng.normal(size=shape) * 10.0 ** rng.uniform(-3, 3)
             if t % 5 == 0:
                 a[0] = 2.0 * a[-1]  # rank deficient
             if t % 7 == 0:
@@ -252,6 +254,8 @@ def test_pinv_is_numpys_bit_for_bit():
     assert np.array_equal(fast_kernels.pinv(np.zeros((3, 6)), 1e-6), np.linalg.pinv(np.zeros((3, 6)), rcond=1e-6))
     ints = np.arange(6).reshape(2, 3)
     assert np.array_equal(fast_kernels.pinv(ints, 1e-6), np.linalg.pinv(ints, rcond=1e-6))
+    with pytest.raises(np.linalg.LinAlgError):
+        fast_kernels.pinv(np.full((3, 6), np.nan), 1e-6)
 
 
 def test_ik_kernel_is_reference_joint_velocity_bit_for_bit():

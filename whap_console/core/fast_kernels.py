@@ -378,14 +378,29 @@ def whap_readings(pos, nrm, rot, opos, kind, half_sizes, extent, round_radius, r
 
 
 
+@_jit
+def _pinv(a, rcond):
+    u, s, vt = np.linalg.svd(a, full_matrices=False)  # LAPACK dgesdd, thin
+    cutoff = rcond * s.max()
+    for i in range(s.shape[0]):
+        s[i] = 1.0 / s[i] if s[i] > cutoff else 0.0
+    return vt.T @ (s.reshape(-1, 1) * u.T)
+
+
 def pinv(a: np.ndarray, rcond: float) -> np.ndarray:
-    """``np.linalg.pinv(a, rcond=rcond)`` for a real 2-D float64 ``a`` ``(r, c)``, with numpy's own arithmetic —
-    its LAPACK gufunc for the thin SVD, the same cutoff ``rcond · σ_max``, the same reciprocal and the same
-    products ``Vᵀ (σ⁺ Uᵀ)`` — without its wrapper layers (errstate, dispatch, type promotion: ~10 µs of a
-    12 µs call at 3 × 6). Bit for bit ``np.linalg.pinv`` (``tests/test_fast_kernels.py``); anything else (other
-    dtypes, stacks, empty arrays, an SVD that did not converge) goes to ``np.linalg.pinv`` itself."""
+    """``np.linalg.pinv(a, rcond=rcond)`` for a real 2-D float64 ``a`` ``(r, c)``, with numpy's arithmetic — the
+    thin SVD (LAPACK's dgesdd), the cutoff ``rcond · σ_max``, the reciprocals and the products ``Vᵀ (σ⁺ Uᵀ)``
+    — without its wrapper layers (errstate, dispatch, type promotion: most of a 12 µs call at 3 × 6): compiled
+    when numba is there, else numpy's own gufunc called directly. Bit for bit ``np.linalg.pinv``
+    (``tests/test_fast_kernels.py``); anything else (other dtypes, stacks, empty arrays, an SVD that did not
+    converge or non-finite input) goes to ``np.linalg.pinv`` itself."""
     if type(a) is not np.ndarray or a.dtype != np.float64 or a.ndim != 2 or a.size == 0:
         return np.linalg.pinv(a, rcond=rcond)
+    if AVAILABLE:
+        try:
+            return _pinv(a, float(rcond))
+        except Exception:  # non-finite input or no convergence: numpy says what happens
+            return np.linalg.pinv(a, rcond=rcond)
     with np.errstate(invalid="ignore"):  # non-convergence fills NaN: then numpy's pinv raises as it would
         u, s, vt = _umath_linalg.svd_s(a, signature="d->ddd")
     if s[0] != s[0]:
@@ -442,6 +457,7 @@ def warm_up() -> float:
     limit_velocity(v, v * 0.0, -v, v, v, 0.01, True)
     jac = np.eye(6)
     reference_velocity(jac, np.ones(6), np.zeros(6), -np.ones(6), np.ones(6), np.ones(6), 0.01, 0.04, 0.05)
+    pinv(np.ones((3, 6)), 1e-6)
     pos = np.zeros((1, 3))
     whap_readings(pos, pos + 1.0, np.eye(3)[None], pos + 0.5, np.zeros(1, np.int64), pos + 0.1, pos + 0.1,
                   np.ones(1), np.zeros(1), np.ones(11), np.empty(1), np.empty(1))

@@ -357,8 +357,10 @@ class Simulation:
         step (after the joints move, for the clearance) and reused by the next step's sensors and controller.
         Recomputed whenever ``q`` has changed since (``reset``, ``set_q``, a restored state)."""
         kin = getattr(self, "_kin", None)
-        if kin is None or not np.array_equal(kin.q, self.q):
-            kin = self._kin = self.robot.kinematics(self.q)
+        q = self.q
+        # the same test as np.array_equal(kin.q, q) for the finite configurations the simulation keeps, cheaper
+        if kin is None or kin.q.shape != q.shape or kin.q.tobytes() != q.tobytes():
+            kin = self._kin = self.robot.kinematics(q)
         return kin
 
     def sense(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -391,36 +393,46 @@ class Simulation:
             readings = self.fault_injector.apply(readings, self.t, self.rng)
         if self.fault_monitor is not None:
             readings, valid, faults, ev = self.fault_monitor.update(readings, self.q, self.t, self.calibration)
+            valid = valid.copy()  # the monitor's own array
             events += ev
-        out = self.controller.step(self.q, twist, readings, valid, kin=self.kinematics())
+        kin = self.kinematics()
+        out = self.controller.step(self.q, twist, readings, valid, kin=kin)
         self._pipeline.append(out.qd_filtered.copy())
         qd_applied = self._pipeline.popleft()
         if self.contact is not None:  # protective stop latched: the arm does not move
             qd_applied = np.zeros_like(qd_applied)
         q_before = self.q
         robot = self.robot
-        q_next = np.clip(self.q + qd_applied * dt, robot.q_lower, robot.q_upper)
-        qd_applied = (q_next - self.q) / dt
+        # np.clip's values (NaN-propagating min/max), without its wrapper
+        q_next = np.minimum(np.maximum(q_before + qd_applied * dt, robot.q_lower), robot.q_upper)
+        qd_applied = (q_next - q_before) / dt
         self.q = q_next
         self.t = round((self.step_index + 1) * dt, 12)
         self.step_index += 1
-        clr = self.clearance_model.compute(self.kinematics())
-        pair = clr.nearest_pair()
+        kin = self._kin = self.robot.kinematics(q_next)  # the new q: for the ground truth and the next step
+        clr = self.clearance_model.compute(kin)
+        dist = clr.distance
         closest = None
-        if pair is not None:
+        if dist.size:
+            pair = divmod(int(dist.argmin()), dist.shape[1])  # clr.nearest_pair()
             closest = np.stack([clr.point_on_link[pair], clr.point_on_obstacle[pair]])
-        at_limit = (self.q <= robot.q_lower + 1e-9) | (self.q >= robot.q_upper - 1e-9)
+            clearance = float(dist.min())  # clr.minimum()
+            clearance_by_link = dist.min(axis=1)
+        else:
+            clearance = float("inf")
+            clearance_by_link = np.full(len(clr.links), np.inf)
+        at_limit = (q_next <= robot.q_lower + 1e-9) | (q_next >= robot.q_upper - 1e-9)
         gain = np.where(out.qd_ref >= 0, out.gain_pos, out.gain_neg)
         if out.ik.near_singular:
             events.append(SceneEvent("near_singular", None))
         self._check_contact(clr, q_before, events)
         snap = Snapshot(
-            t=self.t, step=self.step_index, q=self.q.copy(), qd_ref=out.qd_ref.copy(),
+            t=self.t, step=self.step_index, q=q_next.copy(), qd_ref=out.qd_ref.copy(),
             qd_filtered=out.qd_filtered.copy(), qd_applied=qd_applied, twist=twist.copy(),
-            readings=np.array(readings, dtype=float), valid=valid.copy(), gain_pos=np.array(out.gain_pos),
+            readings=np.array(readings, dtype=float), valid=valid, gain_pos=np.array(out.gain_pos),
             gain_neg=np.array(out.gain_neg), gain=gain, sensor_distance=true_d,
-            distance_estimate=np.array(out.distance_estimate), clearance=clr.minimum(),
-            clearance_by_link=clr.distance.min(axis=1) if clr.distance.size else np.full(len(clr.links), np.inf),
+            distance_estimate=np.array(out.distance_estimate), clearance=clearance,
+            clearance_by_link=clearance_by_link,
             closest_points=closest, manipulability=out.ik.manipulability, damping=out.ik.damping,
             near_singular=bool(out.ik.near_singular), at_limit=at_limit, strategy=self.config.strategy,
             faults=faults, events=events, contact=self.contact)
