@@ -49,6 +49,12 @@ def test_compute_equals_the_coal_loop_bit_for_bit(model):
             np.testing.assert_array_equal(fast.point_on_link, ref.point_on_link)
             np.testing.assert_array_equal(fast.point_on_obstacle, ref.point_on_obstacle)
             touching += int((ref.distance <= 0.0).any())
+            few = model.compute(kin, points="touching")
+            np.testing.assert_array_equal(few.distance, ref.distance)
+            i, k = np.unravel_index(int(ref.distance.argmin()), ref.distance.shape)
+            for a, b in [(i, k)] + list(zip(*np.nonzero(ref.distance <= 0.0), strict=True)):
+                np.testing.assert_array_equal(few.point_on_link[a, b], ref.point_on_link[a, b])
+                np.testing.assert_array_equal(few.point_on_obstacle[a, b], ref.point_on_obstacle[a, b])
     assert touching > 0  # penetrations (signed distances) were among the cases
 
 

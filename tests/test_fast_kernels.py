@@ -294,3 +294,23 @@ def test_ik_kernel_is_reference_joint_velocity_bit_for_bit():
     assert damped and limited
     bad = ctrl._reference_velocity(jac, np.full(6, np.nan), q)  # non-finite: the numpy path decides
     assert bad.qd.shape == (robot.n,)
+
+
+def test_sensing_from_link_placements_equals_world_poses_and_the_numpy_model():
+    from whap_console.core.obstacles import ObstacleArrays, distance_details
+    from whap_console.core.robot_model import RobotModel
+    from whap_console.core.sensor_physics import SensorPhysics
+    from whap_console.core.sensor_skin import load_skin
+
+    robot, skin, physics = RobotModel.puma560(), load_skin(), SensorPhysics()
+    rng = np.random.default_rng(4)
+    for _ in range(100):
+        kin = robot.kinematics(robot.home + rng.normal(0.0, 0.5, robot.n))
+        pos, nrm = skin.world_poses(kin)
+        arrays = ObstacleArrays.pack(_random_scene(rng, pos))
+        v, d = physics.sense(skin, kin, arrays, None)
+        np.testing.assert_allclose(v, physics.noiseless_readings(pos, nrm, arrays), rtol=0, atol=1e-12)
+        np.testing.assert_allclose(d, distance_details(pos, arrays).distance.min(axis=0), rtol=0, atol=1e-14)
+        a = physics.sense(skin, kin, arrays, np.random.default_rng(9), 0.003)[0]
+        b = physics.readings(pos, nrm, arrays, np.random.default_rng(9), 0.003)
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)

@@ -131,12 +131,16 @@ class ClearanceModel:
             kin = self.robot.kinematics(kin)
         kin.update_geometry_placements(self.geom_model, self.geom_data)
 
-    def compute(self, kin) -> ClearanceResult:
+    def compute(self, kin, points: str = "all") -> ClearanceResult:
         """Distances at the kinematic state ``kin`` (or at a configuration ``q`` ``(n,)``).
 
         Every robot geometry × obstacle pair in one ``pin.computeDistances`` call (C++), then per link and
         obstacle the smallest distance and its nearest points; the same numbers as :meth:`compute_reference`,
-        the plain loop over ``coal.distance``, bit for bit."""
+        the plain loop over ``coal.distance``, bit for bit.
+
+        ``points``: ``"all"`` — the nearest points of every link × obstacle pair; ``"touching"`` — only those of
+        the nearest pair and of the pairs at or below zero clearance (what the simulation's closest points and
+        its protective stop read), the others stay 0 (a speed path: each point read costs a boost call)."""
         if kin is None:
             raise TypeError("a KinematicState or a configuration q is required (the robot model has no pose)")
         if not isinstance(kin, KinematicState):
@@ -161,12 +165,17 @@ class ClearanceModel:
                     drow[k] = d
                     brow[k] = p
                 p += 1
-        for row in range(nl):
-            for k, p in enumerate(best[row]):
-                if p >= 0:
-                    r = results[p]
-                    p_link[row, k] = r.getNearestPoint1()
-                    p_obs[row, k] = r.getNearestPoint2()
+        if points == "all":
+            wanted = [(row, k) for row in range(nl) for k in range(nk)]
+        else:
+            i = int(dist.argmin())
+            wanted = [divmod(i, nk)] + [(int(a), int(b)) for a, b in zip(*np.nonzero(dist <= 0.0), strict=True)]
+        for row, k in wanted:
+            p = best[row][k]
+            if p >= 0:
+                r = results[p]
+                p_link[row, k] = r.getNearestPoint1()
+                p_obs[row, k] = r.getNearestPoint2()
         return ClearanceResult(self.links, dist, p_link, p_obs)
 
     def compute_reference(self, kin) -> ClearanceResult:

@@ -377,6 +377,27 @@ def whap_readings(pos, nrm, rot, opos, kind, half_sizes, extent, round_radius, r
     return readings, distance
 
 
+@_jit
+def whap_readings_on_links(link_index, position_in_link, normal_in_link, link_rotation, link_translation, rot,
+                           opos, kind, half_sizes, extent, round_radius, round_select, consts, readings, distance):
+    """:func:`whap_readings` with the sensor poses computed here from their links' placements: sensor ``i`` on
+    link ``link_index[i]`` sits at ``R p_i + t`` facing ``R a_i`` (``link_rotation (L, 3, 3)``,
+    ``link_translation (L, 3)``; :meth:`~whap_console.core.sensor_skin.SensorSkin.world_poses` to round-off)."""
+    m = position_in_link.shape[0]
+    pos = np.empty((m, 3))
+    nrm = np.empty((m, 3))
+    for i in range(m):
+        r = link_rotation[link_index[i]]
+        t = link_translation[link_index[i]]
+        p0, p1, p2 = position_in_link[i, 0], position_in_link[i, 1], position_in_link[i, 2]
+        a0, a1, a2 = normal_in_link[i, 0], normal_in_link[i, 1], normal_in_link[i, 2]
+        for j in range(3):
+            pos[i, j] = (r[j, 0] * p0 + r[j, 1] * p1 + r[j, 2] * p2) + t[j]
+            nrm[i, j] = r[j, 0] * a0 + r[j, 1] * a1 + r[j, 2] * a2
+    return whap_readings(pos, nrm, rot, opos, kind, half_sizes, extent, round_radius, round_select, consts,
+                         readings, distance)
+
+
 
 @_jit
 def _pinv(a, rcond):
@@ -461,6 +482,9 @@ def warm_up() -> float:
     pos = np.zeros((1, 3))
     whap_readings(pos, pos + 1.0, np.eye(3)[None], pos + 0.5, np.zeros(1, np.int64), pos + 0.1, pos + 0.1,
                   np.ones(1), np.zeros(1), np.ones(11), np.empty(1), np.empty(1))
+    whap_readings_on_links(np.zeros(1, np.int64), pos, pos + 1.0, np.eye(3)[None], pos, np.eye(3)[None],
+                           pos + 0.5, np.zeros(1, np.int64), pos + 0.1, pos + 0.1, np.ones(1), np.zeros(1),
+                           np.ones(11), np.empty(1), np.empty(1))
     return time.perf_counter() - t0
 
 

@@ -90,18 +90,23 @@ class KinematicState:
         return jac
 
     def ee_jacobian(self, frame: str = "world") -> np.ndarray:
-        """``(6, n)`` J_e of Eq. 1 for the tool frame.
+        """``(6, n)`` J_e of Eq. 1 for the tool frame (memoised: treat as read-only).
 
         ``frame="world"``: velocity of the tool point and angular velocity, both in world axes;
         ``frame="tool"``: both in the tool frame's own axes.
         """
+        key = ("ee_jacobian", frame)
+        jac = self.memo.get(key)
+        if jac is not None:  # memoised (the operator of a campaign and the controller ask for it in one step)
+            return jac
         if frame == "world":
             ref = pin.LOCAL_WORLD_ALIGNED
         elif frame == "tool":
             ref = pin.LOCAL
         else:
             raise ConfigError(None, "frame", f"unknown twist frame '{frame}'", "world | tool")
-        return pin.getFrameJacobian(self.robot.model, self._data, self.robot.tool_frame_id, ref)
+        jac = self.memo[key] = pin.getFrameJacobian(self.robot.model, self._data, self.robot.tool_frame_id, ref)
+        return jac
 
     # --- collision geometry -------------------------------------------------------------------------------
     def update_geometry_placements(self, geom_model, geom_data) -> None:

@@ -444,6 +444,32 @@ class SensorPhysics:
             true_d = np.full(np.asarray(position_in_world).shape[0], np.inf)
         return v, true_d
 
+    def sense(self, skin, kin, obstacles: ObstacleArrays, rng: np.random.Generator | None,
+              noise_rms: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`readings_and_distance` for the sensors of ``skin`` at the kinematic state ``kin``: readings
+        ``(m,)`` [V] and true distances ``(m,)`` [m]. On the compiled path the sensor poses are computed inside
+        the kernel from the links' placements (:func:`whap_console.core.fast_kernels.whap_readings_on_links`,
+        :meth:`SensorSkin.world_poses <whap_console.core.sensor_skin.SensorSkin.world_poses>` to round-off)."""
+        kernels = _fast_kernels()
+        if type(self) is SensorPhysics and kernels.AVAILABLE and obstacles.count \
+                and obstacles.kind_code.shape[0] == obstacles.position_in_world.shape[0]:
+            links = skin.links
+            rts = [kin.rotation_translation(link) for link in links]
+            link_rotation = np.array([rt[0] for rt in rts])
+            link_translation = np.array([rt[1] for rt in rts])
+            m = skin.count
+            extent, round_radius, round_select = obstacles.derived("whap_coverage_flat", _coverage_flat)
+            v = np.empty(m)
+            true_d = np.empty(m)
+            kernels.whap_readings_on_links(
+                skin.link_index, skin.position_in_link, skin.normal_in_link, link_rotation, link_translation,
+                obstacles.rotation_obstacle_to_world, obstacles.position_in_world,
+                obstacles.derived("kind_code_i64", _kind_i64), obstacles.half_sizes, extent, round_radius,
+                round_select, self._kernel_consts, v, true_d)
+            return self._add_noise(v, rng, noise_rms), true_d
+        pos, nrm = skin.world_poses(kin)
+        return self.readings_and_distance(pos, nrm, obstacles, rng, noise_rms)
+
     def _add_noise(self, v: np.ndarray, rng, noise_rms) -> np.ndarray:
         if rng is None:
             return v

@@ -55,12 +55,15 @@ class SensorSkin:
     ring_width: float = RING_WIDTH
     source: str | None = None
     links: list[str] = field(init=False)
+    link_index: np.ndarray = field(init=False, repr=False)
     indices_by_link: dict[str, np.ndarray | slice] = field(init=False)
 
     def __post_init__(self) -> None:
         self.position_in_link = np.asarray(self.position_in_link, dtype=float).reshape(-1, 3)
         self.normal_in_link = np.asarray(self.normal_in_link, dtype=float).reshape(-1, 3)
         self.links = list(dict.fromkeys(self.link_names))
+        #: ``(m,)`` index of each sensor's link in :attr:`links` (the compiled sensor model's)
+        self.link_index = np.array([self.links.index(n) for n in self.link_names], dtype=np.int64)
         self.indices_by_link = {}
         for l in self.links:
             idx = np.array([i for i, n in enumerate(self.link_names) if n == l], dtype=int)

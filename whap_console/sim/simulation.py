@@ -384,7 +384,11 @@ class Simulation:
         if not np.all(np.isfinite(twist)):
             twist = np.zeros(6)
         dt = self.config.dt
-        readings, _, _, true_d = self.sense()
+        if hasattr(self.physics, "sense"):  # readings and true distances in one pass (a compiled kernel)
+            readings, true_d = self.physics.sense(self.skin, self.kinematics(), self._obstacle_arrays, self.rng,
+                                                  self.config.noise_rms)
+        else:
+            readings, _, _, true_d = self.sense()
         events: list = self._scene_events
         self._scene_events = []
         valid = np.ones(self.skin.count, dtype=bool)
@@ -410,12 +414,14 @@ class Simulation:
         self.t = round((self.step_index + 1) * dt, 12)
         self.step_index += 1
         kin = self._kin = self.robot.kinematics(q_next)  # the new q: for the ground truth and the next step
-        clr = self.clearance_model.compute(kin)
+        clr = self.clearance_model.compute(kin, points="touching")  # the points _check_contact and closest use
         dist = clr.distance
         closest = None
         if dist.size:
             pair = divmod(int(dist.argmin()), dist.shape[1])  # clr.nearest_pair()
-            closest = np.stack([clr.point_on_link[pair], clr.point_on_obstacle[pair]])
+            closest = np.empty((2, 3))  # np.stack([point on the link, point on the obstacle])
+            closest[0] = clr.point_on_link[pair]
+            closest[1] = clr.point_on_obstacle[pair]
             clearance = float(dist.min())  # clr.minimum()
             clearance_by_link = dist.min(axis=1)
         else:
