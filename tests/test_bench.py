@@ -12,8 +12,8 @@ import pytest
 from whap_console.sim.loop import LoopStats
 from whap_console.tools import bench
 
-STAGES = {"sensor_model", "kinematics", "sensor_jacobian", "inverse_kinematics", "filter", "fusion", "control_step",
-          "sim_step"}
+STAGES = {"sensor_model", "sensor_model_numpy", "kinematics", "sensor_jacobian", "inverse_kinematics", "filter",
+          "fusion", "control_step", "sim_step", "clearance"}
 
 
 def _check_report(rep: dict) -> None:

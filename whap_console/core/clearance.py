@@ -88,6 +88,7 @@ class ClearanceModel:
         self._placements: list = []
         self._scene_model = self.geom_model
         self._scene_data = self.geom_data
+        self._scene_results: list = []
 
     def set_obstacles(self, obstacles: list[Obstacle]) -> None:
         self._obstacles = list(obstacles)
@@ -121,6 +122,9 @@ class ClearanceModel:
                 req.enable_cached_gjk_guess = False
         self._scene_model = scene
         self._scene_data = data
+        # element proxies of data.distanceResults, fetched once: they read the live entries that computeDistances
+        # overwrites (indexing the vector anew costs ~0.8 µs per pair and step)
+        self._scene_results = list(data.distanceResults)
 
     def _place(self, kin) -> None:
         """The collision geometry at ``kin`` (a :class:`~whap_console.core.kinematics.KinematicState` or a
@@ -153,18 +157,21 @@ class ClearanceModel:
             return ClearanceResult(self.links, dist, p_link, p_obs)
         kin.update_geometry_placements(self._scene_model, self._scene_data)
         pin.computeDistances(self._scene_model, self._scene_data)
-        results = self._scene_data.distanceResults
+        results = self._scene_results
+        values = [r.min_distance for r in results]
         best = [[-1] * nk for _ in range(nl)]
+        mins = [[np.inf] * nk for _ in range(nl)]
         p = 0
         for row in self._link_row_list:
-            drow = dist[row]
+            mrow = mins[row]
             brow = best[row]
             for k in range(nk):
-                d = results[p].min_distance
-                if d < drow[k]:
-                    drow[k] = d
+                d = values[p]
+                if d < mrow[k]:
+                    mrow[k] = d
                     brow[k] = p
                 p += 1
+        dist = np.array(mins)
         if points == "all":
             wanted = [(row, k) for row in range(nl) for k in range(nk)]
         else:

@@ -147,4 +147,8 @@ class Controller:
     def _enforce_limits(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
         """Whatever the strategy said: finite, within speed limits (direction kept), no step past a limit."""
         robot = self.robot
+        kernels = _kernels
+        if kernels.AVAILABLE and type(qd) is np.ndarray and qd.dtype == np.float64 and qd.shape == q.shape \
+                and type(q) is np.ndarray and q.dtype == np.float64:  # the robot's limits are float64 (n,)
+            return kernels.limit_velocity(qd, q, robot.q_lower, robot.q_upper, robot.qd_max, self.dt, True)[0]
         return limit_joint_velocity_fast(qd, q, robot.q_lower, robot.q_upper, robot.qd_max, self.dt, True)[0]

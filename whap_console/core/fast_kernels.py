@@ -95,13 +95,16 @@ def eq14_core(Js, zd_ref, c, c_max, dc, qd, snap):
     ``[0, 1]`` in the commanded direction (1 in the other). If no sensor is both nearer than ``d_max`` and
     approaching, ``q̇_f = q̇_r`` exactly.
 
-    Returns ``(qd_f, gain_pos, gain_neg, e_pos, e_neg, act_pos, act_neg, e_c, k_diag, zd_f)``.
+    Returns ``(per_joint (5, n), active (2, n), per_sensor (4, m))``: rows ``(qd_f, gain_pos, gain_neg, e_pos,
+    e_neg)``, ``(act_pos, act_neg)`` and ``(e_c, k_diag, zd_f, ·)`` (three blocks instead of ten arrays: each
+    array handed back to Python costs about as much as a row view).
     """
     m, n = Js.shape
-    e_c = np.empty(m)
-    k_diag = np.empty(m)
-    zd_f = np.empty(m)
-    ke = np.empty(m)
+    per_sensor = np.empty((4, m))  # one block per result kind: fewer arrays to hand back to Python
+    e_c = per_sensor[0]
+    k_diag = per_sensor[1]
+    zd_f = per_sensor[2]
+    ke = per_sensor[3]
     any_row = False
     for i in range(m):
         e = _minimum(_maximum(c_max[i] - c[i], 0.0), dc[i])
@@ -113,17 +116,23 @@ def eq14_core(Js, zd_ref, c, c_max, dc, qd, snap):
         if ke[i] > 0.0:
             any_row = True
         zd_f[i] = zp * _minimum(_maximum(1.0 - e / dc[i], 0.0), 1.0)
-    qd_f = np.empty(n)
-    gain_pos = np.ones(n)
-    gain_neg = np.ones(n)
-    e_pos = np.zeros(n)
-    e_neg = np.zeros(n)
-    act_pos = np.full(n, -1, dtype=np.int64)
-    act_neg = np.full(n, -1, dtype=np.int64)
+    per_joint = np.empty((5, n))
+    qd_f = per_joint[0]
+    gain_pos = per_joint[1]
+    gain_neg = per_joint[2]
+    e_pos = per_joint[3]
+    e_neg = per_joint[4]
+    gain_pos[:] = 1.0
+    gain_neg[:] = 1.0
+    e_pos[:] = 0.0
+    e_neg[:] = 0.0
+    active = np.full((2, n), -1, dtype=np.int64)
+    act_pos = active[0]
+    act_neg = active[1]
     if not any_row:
         for j in range(n):
             qd_f[j] = qd[j]
-        return qd_f, gain_pos, gain_neg, e_pos, e_neg, act_pos, act_neg, e_c, k_diag, zd_f
+        return per_joint, active, per_sensor
     for j in range(n):
         best_p = 0.0
         best_n = 0.0
@@ -158,7 +167,7 @@ def eq14_core(Js, zd_ref, c, c_max, dc, qd, snap):
                 gain_pos[j] = ratio
             else:
                 gain_neg[j] = ratio
-    return qd_f, gain_pos, gain_neg, e_pos, e_neg, act_pos, act_neg, e_c, k_diag, zd_f
+    return per_joint, active, per_sensor
 
 
 @_jit

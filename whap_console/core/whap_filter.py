@@ -243,8 +243,10 @@ def _eq14_compiled(J, c, cmax, cmin, qd, valid, eps: float, check: bool) -> Whap
     if not kernels.eq14_prepare(J, c, qd, float(eps), bool(check), Js):
         return None
     zd_ref = Js @ qd  # Eq. 5, numpy's product (see fast_kernels)
-    qd_f, gp, gn, e_pos, e_neg, act_pos, act_neg, e_c, k_diag, zd_f = kernels.eq14_core(
-        Js, zd_ref, c, cmax, dc, qd, _SNAP)
+    per_joint, active, per_sensor = kernels.eq14_core(Js, zd_ref, c, cmax, dc, qd, _SNAP)
+    qd_f, gp, gn, e_pos, e_neg = per_joint
+    act_pos, act_neg = active
+    e_c, k_diag, zd_f = per_sensor[0], per_sensor[1], per_sensor[2]
     return WhapFilterResult(qd_filtered=qd_f, gain_pos=gp, gain_neg=gn, e_q_pos=e_pos, e_q_neg=e_neg,
                             active_sensor_pos=act_pos, active_sensor_neg=act_neg, e_c=e_c, k_diag=k_diag,
                             zd_ref=zd_ref, zd_filtered=zd_f)

@@ -2,17 +2,24 @@
 
 Stages (all per cycle, µs):
 
-* ``sensor_model`` — the simulated WHAP readings for every sensor × obstacle (the world, not the controller);
+* ``sensor_model`` — the simulation's sensing step: sensor poses at the kinematic state, the simulated WHAP
+  readings for every sensor × obstacle with noise, and the true sensor distances (the world, not the
+  controller; :meth:`SensorPhysics.sense <whap_console.core.sensor_physics.SensorPhysics.sense>`, compiled);
+* ``sensor_model_numpy`` — the same readings from the readable numpy model
+  (:meth:`SensorPhysics.readings <whap_console.core.sensor_physics.SensorPhysics.readings>`, poses given);
 * ``kinematics`` — pinocchio FK + all joint Jacobians (:meth:`RobotModel.kinematics`);
 * ``sensor_jacobian`` — Eq. 15–16, J (m, n);
-* ``inverse_kinematics`` — Eq. 4 with damping and limits;
+* ``inverse_kinematics`` — Eq. 4 with damping and limits, as the controller runs it (compiled);
 * ``filter`` — the WHAP filter, Eq. 10–14;
 * ``fusion`` — the neighbour-fusion estimate (beyond the paper, :mod:`whap_console.core.fusion`): readings →
   corrected readings, run before the filter when ``SimConfig.estimate = "fusion"`` (the synthetic skins: face
   pairs only, see the comment in :func:`_run_case`);
 * ``control_step`` — what a real controller runs each cycle, from readings to q̇_f (kinematics at a new q,
   sensor Jacobians, filter, inverse Jacobian), i.e. :meth:`Controller.step`;
-* ``sim_step`` — control step plus the sensor model (no ground-truth clearance);
+* ``sim_step`` — control step plus the sensor model at a new ``q``, as :meth:`Simulation.step` runs them (no
+  ground-truth clearance);
+* ``clearance`` — the ground truth of one period: every link × obstacle distance with coal
+  (:meth:`ClearanceModel.compute <whap_console.core.clearance.ClearanceModel.compute>`, the simulation's call);
 * ``control_step_qp_damper`` (49 sensors only) — the same control step with the QP velocity damper, on readings
   taken with the arm moved 35 mm toward the pipe so that its damper rows bind and Clarabel runs
   (``qp_damper_status`` in the JSON says what it did).
@@ -37,6 +44,7 @@ import time
 
 import numpy as np
 
+from whap_console.core.clearance import ClearanceModel
 from whap_console.core.constants import DEFAULT_NOISE_RMS
 from whap_console.core.control_step import Controller
 from whap_console.core.differential_ik import reference_joint_velocity
@@ -141,7 +149,8 @@ def _run_case(robot, base, physics, factor: int, n_obs: int, quick: bool) -> lis
     rounds = (5 if quick else 41) if factor <= 10 else (3 if quick else 15)
     block = 300.0 if quick else 2000.0
     cal = calibrate(physics, m)
-    obs_arr = ObstacleArrays.pack(_obstacles(robot, base, n_obs))
+    obstacles = _obstacles(robot, base, n_obs)
+    obs_arr = ObstacleArrays.pack(obstacles)
     q = robot.home.copy()
     state = robot.kinematics(q)
     pos, nrm = skin.world_poses(state)
@@ -171,8 +180,7 @@ def _run_case(robot, base, physics, factor: int, n_obs: int, quick: bool) -> lis
     def sim_step(ctrl=ctrl, skin=skin, obs_arr=obs_arr, rng=rng):  # one kinematic state per step
         k[0] ^= 1
         s = robot.kinematics(q_alt[k[0]])
-        p, n = skin.world_poses(s)
-        r = physics.readings(p, n, obs_arr, rng, DEFAULT_NOISE_RMS)
+        r, _ = physics.sense(skin, s, obs_arr, rng, DEFAULT_NOISE_RMS)
         ctrl.step(q_alt[k[0]], twist, r, kin=s)
 
     def sensor_jacobian(state=state, sj=sj, jac=jac):
@@ -180,17 +188,20 @@ def _run_case(robot, base, physics, factor: int, n_obs: int, quick: bool) -> lis
         state._local_jacobians.clear()
         sj.compute(state, jac)
 
+    clearance = ClearanceModel(robot)
+    clearance.set_obstacles(obstacles)
+
     stages = {
-        "sensor_model": lambda: physics.readings(pos, nrm, obs_arr, rng, DEFAULT_NOISE_RMS),
+        "sensor_model": lambda: physics.sense(skin, state, obs_arr, rng, DEFAULT_NOISE_RMS),
+        "sensor_model_numpy": lambda: physics.readings(pos, nrm, obs_arr, rng, DEFAULT_NOISE_RMS),
         "kinematics": kin,
         "sensor_jacobian": sensor_jacobian,
-        "inverse_kinematics": lambda: reference_joint_velocity(
-            jac_ee, twist, q=q, q_lower=robot.q_lower, q_upper=robot.q_upper, qd_max=robot.qd_max, dt=0.01,
-            check=False),
+        "inverse_kinematics": lambda: ctrl._reference_velocity(jac_ee, twist, q),  # the controller's Eq. 4
         "filter": lambda: whap_filter_eq14(jac, readings, cal.c_max, cal.c_min, qd_ref),
         "fusion": lambda: fusion.readings(readings),
         "control_step": control_step,
         "sim_step": sim_step,
+        "clearance": lambda: clearance.compute(state, points="touching"),
     }
     extra = {}
     if factor == 1:
