@@ -37,9 +37,9 @@ def test_compute_equals_the_coal_loop_bit_for_bit(model):
     rng = np.random.default_rng(7)
     robot = model.robot
     touching = 0
-    for trial in range(60):
+    for _ in range(60):
         model.set_obstacles(_random_obstacles(rng, int(rng.integers(1, 5))))
-        for _ in range(5):
+        for _pose in range(5):
             q = np.clip(robot.home + rng.normal(0.0, 0.8, robot.n), robot.q_lower, robot.q_upper)
             kin = robot.kinematics(q)
             fast = model.compute(kin)

@@ -21,7 +21,6 @@ from whap_console.core.sensor_jacobian import SensorJacobian
 from whap_console.core.strategies.base import ControlContext, StrategyOutput
 from whap_console.core.strategies.registry import DEFAULT_STRATEGY, make_strategy
 
-
 _kernels = None  # whap_console.core.fast_kernels, imported when the first Controller is built (numba: ~1 s)
 _SIGMA_THRESHOLD = reference_joint_velocity.__kwdefaults__["sigma_threshold"]  # Eq. 4's damping onset σ
 _LAMBDA_MAX = reference_joint_velocity.__kwdefaults__["lambda_max"]  # λ_max at an exact singularity
