@@ -5,8 +5,8 @@ those comparisons are exact (``np.array_equal``), so a controller with them is b
 them. Random inputs cover far, near and past-d_min readings, mixed signs and tiny Jacobian entries; a whole
 simulated approach is compared step by step. The fused sensor model (``whap_readings``) sums left to right and
 takes libm's ``exp``/``tanh`` where numpy uses BLAS products and SIMD functions: it is compared to round-off
-(1e-12 V on readings of ~1–3 V), and stress episodes — whose results are rounded to 1 µm — replay identically
-with and without it.
+(1e-12 V on readings of ~1–3 V), and the simulation runs it only when asked (``compiled_sensor_model``): over
+a 1,000-episode stress campaign the round-off grew into different outcomes in 7 episodes.
 """
 
 from __future__ import annotations
@@ -150,8 +150,25 @@ def test_stress_episodes_replay_bit_for_bit_with_the_numpy_reference(numpy_refer
         assert fast == ref, index
 
 
-def test_with_every_kernel_a_simulated_approach_is_the_numpy_one_to_round_off(numpy_reference):
+def test_by_default_a_simulation_is_bit_for_bit_the_all_numpy_one(numpy_reference):
     fast = _approach()
+    ref = numpy_reference(_approach)
+    for a, b in zip(fast, ref, strict=True):
+        for f in ("q", "qd_ref", "qd_filtered", "readings", "sensor_distance"):
+            assert np.array_equal(getattr(a, f), getattr(b, f)), (a.step, f)
+        assert a.clearance == b.clearance
+
+
+def _approach_compiled_sensor(steps: int = 120):
+    from whap_console.sim.simulation import Simulation
+
+    sim = Simulation.default()
+    sim.compiled_sensor_model = True
+    return [sim.step([0.0, 0.3, 0.0, 0.0, 0.0, 0.0]) for _ in range(steps)]
+
+
+def test_with_the_compiled_sensor_model_a_simulated_approach_is_the_numpy_one_to_round_off(numpy_reference):
+    fast = _approach_compiled_sensor()
     ref = numpy_reference(_approach)
     assert min(s.gain.min() for s in fast) < 1.0
     worst = 0.0

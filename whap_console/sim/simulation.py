@@ -204,6 +204,13 @@ class Simulation:
         print(snap.q, snap.clearance)
     """
 
+    #: Sense with the compiled sensor model (:meth:`SensorPhysics.sense
+    #: <whap_console.core.sensor_physics.SensorPhysics.sense>`, ~5× cheaper than the numpy model) instead of the
+    #: numpy one. Off by default: it equals the numpy model only to round-off (~1e-14 V), and a closed loop can
+    #: grow that — measured over the 1,000-episode stress campaign, 7 episodes end differently (a contact a few
+    #: periods earlier, a minimum clearance some µm to mm apart), so the campaign report would change.
+    compiled_sensor_model: bool = False
+
     def __init__(self, config: SimConfig | None = None, obstacles: list[Obstacle] | None = None,
                  q0: np.ndarray | None = None, robot: RobotModel | None = None, skin=None,
                  physics: SensorModel | None = None):
@@ -367,12 +374,7 @@ class Simulation:
         """Readings at the current pose: (noisy [V] (m,), sensor positions (m,3), normals (m,3),
         true sensor distances [m] (m,))."""
         pos, nrm = self.skin.world_poses(self.kinematics())
-        physics = self.physics
-        if hasattr(physics, "readings_and_distance"):  # one pass for the readings and the true distances
-            readings, true_d = physics.readings_and_distance(pos, nrm, self._obstacle_arrays, self.rng,
-                                                             self.config.noise_rms)
-            return readings, pos, nrm, true_d
-        readings = physics.readings(pos, nrm, self._obstacle_arrays, self.rng, self.config.noise_rms)
+        readings = self.physics.readings(pos, nrm, self._obstacle_arrays, self.rng, self.config.noise_rms)
         if self._obstacle_arrays.count:  # the sensor model's own distance pass (memoised), not a second one
             true_d = distance_details(pos, self._obstacle_arrays).distance.min(axis=0)
         else:
@@ -384,10 +386,10 @@ class Simulation:
         if not np.all(np.isfinite(twist)):
             twist = np.zeros(6)
         dt = self.config.dt
-        if hasattr(self.physics, "sense"):  # readings and true distances in one pass (a compiled kernel)
+        if self.compiled_sensor_model and hasattr(self.physics, "sense"):  # opt-in: the compiled kernel
             readings, true_d = self.physics.sense(self.skin, self.kinematics(), self._obstacle_arrays, self.rng,
                                                   self.config.noise_rms)
-        else:
+        else:  # the numpy model: the readings bit for bit the readable reference
             readings, _, _, true_d = self.sense()
         events: list = self._scene_events
         self._scene_events = []
