@@ -55,12 +55,15 @@ class SensorSkin:
     ring_width: float = RING_WIDTH
     source: str | None = None
     links: list[str] = field(init=False)
+    link_index: np.ndarray = field(init=False, repr=False)
     indices_by_link: dict[str, np.ndarray | slice] = field(init=False)
 
     def __post_init__(self) -> None:
         self.position_in_link = np.asarray(self.position_in_link, dtype=float).reshape(-1, 3)
         self.normal_in_link = np.asarray(self.normal_in_link, dtype=float).reshape(-1, 3)
         self.links = list(dict.fromkeys(self.link_names))
+        #: ``(m,)`` index of each sensor's link in :attr:`links` (the compiled sensor model's)
+        self.link_index = np.array([self.links.index(n) for n in self.link_names], dtype=np.int64)
         self.indices_by_link = {}
         for l in self.links:
             idx = np.array([i for i, n in enumerate(self.link_names) if n == l], dtype=int)
@@ -78,16 +81,34 @@ class SensorSkin:
 
     def world_poses(self, kin) -> tuple[np.ndarray, np.ndarray]:
         """Sensor centres ``(m, 3)`` [m] and outward normals ``(m, 3)`` in the world frame at the kinematic
-        state ``kin`` (:meth:`RobotModel.kinematics(q) <whap_console.core.robot_model.RobotModel.kinematics>`).
+        state ``kin`` (:meth:`RobotModel.kinematics(q) <whap_console.core.robot_model.RobotModel.kinematics>`),
+        computed once per state and skin and then memoised on the state: treat them as read-only.
         """
+        memo = getattr(kin, "memo", None)
+        if memo is not None:  # memoised on the state (the sensor model and the controller share it)
+            poses = memo.get(id(self))
+            if poses is not None and poses[0] is self:
+                return poses[1], poses[2]
         pos = np.empty((self.count, 3))
         for link, idx in self.indices_by_link.items():
             rot, trans = kin.rotation_translation(link)
             pos[idx] = self.position_in_link[idx] @ rot.T + trans
-        return pos, self.normals_in_world(kin)
+        nrm = self._normals(kin)
+        if memo is not None:
+            memo[id(self)] = (self, pos, nrm)
+        return pos, nrm
 
     def normals_in_world(self, kin) -> np.ndarray:
-        """Outward unit normals ``(m, 3)`` in the world frame at the kinematic state ``kin``."""
+        """Outward unit normals ``(m, 3)`` in the world frame at the kinematic state ``kin`` (memoised on the
+        state with :meth:`world_poses`: treat as read-only)."""
+        memo = getattr(kin, "memo", None)
+        if memo is not None:
+            poses = memo.get(id(self))
+            if poses is not None and poses[0] is self:
+                return poses[2]
+        return self._normals(kin)
+
+    def _normals(self, kin) -> np.ndarray:
         nrm = np.empty((self.count, 3))
         for link, idx in self.indices_by_link.items():
             rot, _ = kin.rotation_translation(link)
