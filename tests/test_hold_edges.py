@@ -69,9 +69,9 @@ def test_nothing_seen_is_d_far_and_the_row_is_the_velocity_across_the_edge(sim, 
 
 
 def test_zero_command_stays_zero_and_the_default_uses_edge_points(sim):
-    assert getattr(make_strategy("whap_hold"), "needs_edge_points", False)
-    assert not getattr(make_strategy("whap_hold_no_edges"), "needs_edge_points", False)
-    s = Simulation.default(strategy="whap_hold")
+    assert getattr(make_strategy("whap_hold_edges"), "needs_edge_points", False)
+    assert not getattr(make_strategy("whap_hold"), "needs_edge_points", False)
+    s = Simulation.default(strategy="whap_hold_edges")
     s.reset(s.robot.home, seed=0)
     for _ in range(20):
         snap = s.step(np.zeros(6))
@@ -91,9 +91,9 @@ def test_the_elbow_end_stops_short_of_the_pipe_beside_it():
     """hold_both_sides_forearm_home_tool_vx-: without edge points whap_hold meets pipe_outer with the upper arm's
     rounded elbow end (its nearest sensor reading ~70 mm at contact, 0.94 s in); with the edge points it stops
     before and rests (the full 20 s are the slow test below)."""
-    plain = _case("whap_hold_no_edges", "home", "tool", "vx-", 4.0)
+    plain = _case("whap_hold", "home", "tool", "vx-", 4.0)
     assert plain["contact_link"] == "link2" and plain["contact_cause"].startswith("sensing") and plain["contact_t"] < 2
-    edges = _case("whap_hold", "home", "tool", "vx-", 4.0)
+    edges = _case("whap_hold_edges", "home", "tool", "vx-", 4.0)
     assert edges["contact_link"] is None and edges["min_sensed_clearance_mm"] > 10.0, edges
     assert edges["settled"], edges
 
@@ -136,7 +136,7 @@ FIXED = [
 @pytest.mark.slow
 @pytest.mark.parametrize("scene,pose,frame,axis", FIXED)
 def test_edge_points_remove_the_sensing_contacts(scene, pose, frame, axis):
-    s = _SIMS.get(scene) or _SIMS.setdefault(scene, cmp.hold_simulation(scene, "whap_hold"))
+    s = _SIMS.get(scene) or _SIMS.setdefault(scene, cmp.hold_simulation(scene, "whap_hold_edges"))
     r = cmp.run_hold_case(s, scene, pose, frame, axis[:-1], 1 if axis[-1] == "+" else -1)
     assert r["contact_link"] not in ("link2", "link3"), r
     assert r["settled"], r
