@@ -3,6 +3,13 @@
 // Every SEND_MS (about 100 Hz) it sends, over ws://<this host:port>/ws:
 //   {"type":"gamepad","seq","id","mapping","axes":[<=16],"buttons":[<=32]}  while a pad is connected
 //   {"type":"keyboard","seq","keys":[codes]}                               while this page has focus
+//   {"type":"page","hidden","focused","gamepad"}                          when one of these changes
+// The send loop is clocked by the heartbeat worker's {tick} messages, not by a timer of this page and not by
+// requestAnimationFrame: a cross-origin iframe scrolled out of view gets its timers throttled (Chromium: 1 Hz).
+// The server sends Origin-Agent-Cluster, so Chromium gives this page its own process: embedded in the console,
+// it no longer shares a main thread with software-rendered WebGL (which held it to ~2 Hz, issue 17).
+// This page only shows the device, its live axes and what the console does with them: Take control, the input
+// source and STOP are the console panel's (one set of controls).
 // and, from the heartbeat worker (heartbeat.js, its own thread and websocket) at 50 Hz whatever the devices do:
 //   {"type":"heartbeat","seq"}   the page is alive: the console's sliders count only while the driver's page
 //                                 beats (a frozen browser, a sleeping laptop: silence > 200 ms stops the arm).
@@ -18,6 +25,7 @@
   const SEND_MS = 10;               // ~100 Hz: stays above the required 50 Hz even when timers are throttled
   const BEAT_MS = 20;               // 50 Hz heartbeat (the server needs >= 20 Hz: its timeout is 200 ms)
   const PING_MS = 100;              // page -> heartbeat worker
+  const DRAW_MS = 40;               // display refresh
   const MAX_BUFFERED = 8192;        // bytes queued in the socket: above this, drop frames instead of queueing stale ones
   const params = new URLSearchParams(location.search);
   const token = params.get("token");
@@ -27,8 +35,9 @@
   const st = {
     ws: null, connected: false, config: null, status: null, role: "viewer",
     seq: 0, keys: new Set(), running: true, timer: null, beatTimer: null, beats: 0, worker: null, reconnectMs: 250,
-    sentTimes: [], sent: 0, pad: null, lastError: "",
+    sentTimes: [], sent: 0, pad: null, lastError: "", lastTick: 0, ticks: 0, pageState: "", lastPing: 0,
   };
+  const embedded = (() => { try { return window.top !== window.self; } catch (e) { return true; } })();
   const $ = (id) => document.getElementById(id);
 
   // ------------------------------------------------------------------ websocket
@@ -50,6 +59,7 @@
       st.connected = true; st.reconnectMs = 250;
       setPill("conn", "connected", "on");
       send({ type: "hello", token: token || null });
+      st.pageState = "";   // report the page state afresh on this socket
     };
     ws.onmessage = (ev) => {
       let m;
@@ -104,10 +114,26 @@
     return { id: printable(p.id, 128), mapping: printable(p.mapping, 32), axes, buttons };
   }
 
+  function pageState() {           // why input may stop: tell the server on every change
+    const s = { type: "page", hidden: !!document.hidden, focused: document.hasFocus(), gamepad: !!st.pad };
+    const key = JSON.stringify(s);
+    if (key !== st.pageState && send(s)) st.pageState = key;
+  }
+
+  function onTick() {               // from the worker's clock: coalesce a burst queued while this thread was busy
+    const now = performance.now();
+    if (now - st.lastTick < SEND_MS / 2) return;
+    st.lastTick = now;
+    st.ticks++;
+    if (st.worker !== null && now - st.lastPing >= PING_MS) { st.lastPing = now; st.worker.postMessage(0); }
+    tick();
+  }
+
   function tick() {
     if (!st.running) return;
     const p = firstPad();
     st.pad = p ? padSample(p) : null;
+    if (st.config) pageState();
     let sent = false;
     if (st.pad) {
       sent = send({ type: "gamepad", seq: st.seq++, id: st.pad.id, mapping: st.pad.mapping,
@@ -123,7 +149,8 @@
       st.sentTimes.push(now);
       while (st.sentTimes.length && now - st.sentTimes[0] > 1000) st.sentTimes.shift();
     }
-    draw();
+    const t = performance.now();
+    if (t - (st.lastDraw || 0) >= DRAW_MS) { st.lastDraw = t; draw(); }   // the display at ~25 Hz is plenty
   }
 
   function beat() {                 // fallback without a worker
@@ -135,17 +162,22 @@
     if (st.worker !== null) { st.worker.postMessage({ start: true }); return true; }
     if (typeof Worker === "undefined") return false;
     try { st.worker = new Worker("heartbeat.js"); } catch (e) { return false; }
-    st.worker.onmessage = (e) => { if (e.data && e.data.beats) st.beats = e.data.beats; };
-    st.worker.postMessage({ url: wsUrl() });
+    st.worker.onmessage = (e) => {
+      if (!e.data) return;
+      if (e.data.tick !== undefined) onTick();
+      if (e.data.beats) st.beats = e.data.beats;
+    };
+    st.worker.postMessage({ url: wsUrl(), clock: SEND_MS });
     return true;
   }
 
   function startLoop() {
     st.running = true;
-    if (st.timer === null) st.timer = setInterval(tick, SEND_MS);
     if (st.beatTimer === null) {
-      st.beatTimer = startWorker() ? setInterval(() => st.worker.postMessage(0), PING_MS)
-                                   : setInterval(beat, BEAT_MS);
+      // with a worker: its ticks clock the send loop (and ping it); the page's own timer only pings it (a page
+      // that hangs stops pinging: the worker stops beating). Without one: this page's timers do everything.
+      if (startWorker()) st.beatTimer = setInterval(() => st.worker.postMessage(0), PING_MS);
+      else { st.beatTimer = setInterval(beat, BEAT_MS); st.timer = setInterval(tick, SEND_MS); }
     }
   }
 
@@ -177,12 +209,28 @@
   window.addEventListener("blur", () => st.keys.clear());
   document.addEventListener("visibilitychange", () => { if (document.hidden) st.keys.clear(); });
 
-  // ------------------------------------------------------------------ controls
-  function wire() {
-    $("take").addEventListener("click", () => send({ type: "take_control", token: token || null }));
-    $("release").addEventListener("click", () => send({ type: "release_control" }));
-    $("stop").addEventListener("click", () => send({ type: "stop" }));
-    $("source").addEventListener("change", (e) => send({ type: "select_source", source: e.target.value }));
+  // ------------------------------------------------------------------ page state
+  window.addEventListener("focus", pageState);
+  window.addEventListener("blur", pageState);
+  document.addEventListener("visibilitychange", pageState);
+
+  // ------------------------------------------------------------------ the way back to the controls
+  function controlsHint() {
+    const el = $("controls");
+    if (!el || !st.config || el.dataset.done) return;
+    el.dataset.done = "1";
+    const stop = `pad button ${st.config.stop_button}` + (st.config.stop_key ? ` or key ${st.config.stop_key.replace(/^Key/, "")}` : "");
+    if (embedded) {
+      el.textContent = `Take control, input source and STOP are in the console panel above (Control, Motion). Stop also: ${stop}.`;
+    } else {
+      el.textContent = `Take control, input source and STOP are in the console: `;
+      const a = document.createElement("a");
+      a.textContent = "open the console";
+      a.href = st.config.console_url || "/";
+      a.target = "_top";
+      a.rel = "noopener";
+      el.append(a, document.createTextNode(`. Stop also: ${stop}.`));
+    }
   }
 
   // ------------------------------------------------------------------ display
@@ -229,14 +277,28 @@
   function draw() {
     const cfg = st.config, s = st.status;
     setPill("role", st.role, st.role === "driver" ? "on" : "");
+    controlsHint();
     if (s) {
       const cls = s.status === "driving" ? "on" : (s.status === "input lost" || s.status === "stopped") ? "bad" : "warn";
       setPill("status", `${s.source}: ${s.status}`, cls);
       setPill("frame", s.frame, "");
-      const sel = $("source");
-      if (document.activeElement !== sel && sel.value !== s.source) sel.value = s.source;
       bars($("twist"), TWIST);
       setBars($("twist"), s.twist);
+      // the stream rate as the server measures it, against what its watchdog needs
+      if (s.rate_hz !== null && s.rate_hz !== undefined) {
+        const low = s.needs_hz > 0 && s.rate_hz < s.needs_hz;
+        setPill("srv-rate", `${Math.round(s.rate_hz)} Hz (watchdog needs ≥ ${Math.round(s.needs_hz)} Hz)`, low ? "bad" : "on");
+      } else {
+        setPill("srv-rate", "not driving", "off");
+      }
+      $("lost").hidden = !s.lost_reason;
+      $("lost").textContent = s.lost_reason ? `input lost: ${s.lost_reason}` : "";
+      const tk = s.takeover;
+      $("takeover").hidden = !(tk && (tk.asked || tk.asking));
+      if (tk && tk.asked) $("takeover").textContent = `Another browser asks to drive: press “Keep control” in the panel within ${tk.remaining_s.toFixed(1)} s, or Release.`;
+      else if (tk && tk.asking) $("takeover").textContent = `Asked the driver: you drive in ${tk.remaining_s.toFixed(1)} s unless they keep control.`;
+    } else {
+      setPill("srv-rate", "-", "off");
     }
     const dm = padDeadman() || keyDeadman();
     setPill("deadman", dm ? "held" : "released", dm ? "on" : "off");
@@ -271,7 +333,7 @@
       $("axes").textContent = ""; $("buttons").textContent = "";
     }
     $("keys").textContent = st.keys.size ? Array.from(st.keys).join(" ") : (document.hasFocus() ? "-" : "(page not focused)");
-    $("rate").textContent = `${st.sentTimes.length} Hz sent`;
+    $("rate").textContent = `this page sends ${st.sentTimes.length} Hz`;
     if (s) $("counts").textContent = `frames ${s.frames}, rejected ${s.rejected}`;
   }
 
@@ -280,6 +342,8 @@
     stop: stopLoop,
     start: startLoop,
     get sent() { return st.sent; },
+    get ticks() { return st.ticks; },
+    get sendRate() { return st.sentTimes.length; },
     get beats() { return st.beats; },
     get connected() { return st.connected; },
     get config() { return st.config; },
@@ -287,7 +351,6 @@
   };
 
   function init() {
-    wire();
     connect();
     startLoop();
   }

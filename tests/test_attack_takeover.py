@@ -1,9 +1,12 @@
 """Issue 13 item 4: a takeover does not inherit Enable motion.
 
-The driver (a viser browser) has Enable motion on; a client of the input page alone takes control, selects
-the keyboard and holds the deadman + a jog key at 100 Hz from the first frame on. Before the fix the console
-turned motion off only at its next 0.25 s UI check and the arm moved up to 7 degrees in 3 of 5 trials; now the
-loop switches motion off in the very cycle that sees the new driver, so not one step moves.
+The driver (a viser browser) has Enable motion on; a client of the input page alone asks to take control,
+selects the keyboard (over and over: a viewer's choice is refused until its takeover completes) and holds the
+deadman + a jog key at 100 Hz from the first frame on. The takeover etiquette (issue 17) makes the request wait
+for the driver's answer; nobody answers, so it completes at the deadline (shortened here to 0.3 s).
+Before the fix the console turned motion off only at its next 0.25 s UI check and the arm moved up to 7 degrees
+in 3 of 5 trials; now the loop switches motion off in the very cycle that sees the new driver, so not one step
+moves.
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ TRIALS = 5
 
 def test_takeover_by_an_input_page_never_moves_the_arm():
     c = Console(port=0).start()
+    c.arbiter.takeover_grace_s = 0.3  # nobody answers: the takeover completes 0.3 s after each request
     steps: list[tuple[float, float, str]] = []  # (server time [s], |q̇ applied|, the input's status this step)
     c.loop.subscribe(lambda s: steps.append((time.monotonic(), float(np.linalg.norm(s.qd_applied)),
                                              c.loop.operator.input_status)))
@@ -51,16 +55,18 @@ def test_takeover_by_an_input_page_never_moves_the_arm():
 
                 def stream(ws=ws, stop=stop):
                     seq = 0
-                    released = True
                     while not stop.is_set():
-                        keys = [] if released else ["ShiftLeft", "KeyW"]
-                        released = False  # one released frame, then held: a deadman press edge
+                        # released (asking for the keyboard source: refused until the takeover completes), then
+                        # held from the first frame the arbiter takes as the driver's: a deadman press edge
+                        mine = c.arbiter.active_source == "keyboard" and c.arbiter.driver not in (None, "viser-0")
+                        if not mine and seq % 5 == 0:
+                            ws.send(json.dumps({"type": "select_source", "source": "keyboard"}))
+                        keys = ["ShiftLeft", "KeyW"] if mine else []
                         ws.send(json.dumps({"type": "keyboard", "seq": seq, "keys": keys}))
                         seq += 1
                         time.sleep(0.01)
 
                 ws.send(json.dumps({"type": "take_control"}))
-                ws.send(json.dumps({"type": "select_source", "source": "keyboard"}))
                 th = threading.Thread(target=stream, daemon=True)
                 th.start()
                 wait_for(lambda epoch=epoch: c.arbiter.current().driver_epoch != epoch, 10, "the takeover")

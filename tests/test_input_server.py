@@ -228,7 +228,8 @@ def test_token_instead_of_origin():
                 m = json.loads(ws.recv(timeout=2))
                 if m["type"] == "reply":
                     break
-            assert m == {"type": "reply", "request": "take_control", "ok": False}
+            assert m == {"type": "reply", "request": "take_control", "ok": False,
+                         "result": "refused: wrong or missing token"}
 
 
 def test_viewer_connection_cannot_drive(server):
@@ -327,3 +328,75 @@ def test_stop_leaves_no_threads_and_frees_port():
     srv.stop()  # idempotent
     assert not [t for t in threading.enumerate() if t.ident not in before]
     assert arb.clients() == []
+
+
+def test_page_is_its_own_agent_cluster(server):
+    """Origin-Agent-Cluster: Chromium gives the embedded page its own process (issue 17: a shared main thread
+    with the console's software WebGL held the page's send loop to ~2 Hz)."""
+    with urllib.request.urlopen(f"http://127.0.0.1:{server.port}/") as r:
+        assert r.headers["Origin-Agent-Cluster"] == "?1"
+
+
+def _status(ws, cond, timeout=60.0):
+    """The first status message from the server that satisfies ``cond``."""
+    t_end = time.monotonic() + timeout
+    while time.monotonic() < t_end:
+        m = json.loads(ws.recv(timeout=t_end - time.monotonic()))
+        if m.get("type") == "status" and cond(m):
+            return m
+    raise AssertionError("no such status message")
+
+
+def test_status_carries_rate_need_and_why_input_is_lost(server):
+    arb = server.arbiter
+    with ws_connect(server) as ws:
+        make_driver(server, ws)
+        arb.set_active_source("keyboard")
+        ws.send(json.dumps({"type": "page", "hidden": False, "focused": False, "gamepad": False}))
+        ws.send(json.dumps({"type": "keyboard", "seq": 0, "keys": []}))
+        m = _status(ws, lambda m: m["status"] == "input lost")
+        assert m["needs_hz"] == 10.0 and m["rate_hz"] is not None
+        assert "lost the keyboard focus" in m["lost_reason"] and "no messages for" in m["lost_reason"]
+        ws.send(json.dumps({"type": "page", "hidden": True, "focused": False, "gamepad": False}))
+        m = _status(ws, lambda m: "hidden" in (m["lost_reason"] or ""))
+        # streaming again at ~100 Hz: the measured rate climbs above what the watchdog needs
+        stop = threading.Event()
+
+        def stream():
+            seq = 1
+            while not stop.is_set():
+                ws.send(json.dumps({"type": "keyboard", "seq": seq, "keys": []}))
+                seq += 1
+                time.sleep(0.01)
+
+        th = threading.Thread(target=stream, daemon=True)
+        th.start()
+        try:
+            m = _status(ws, lambda m: m["lost_reason"] is None and m["rate_hz"] > m["needs_hz"])
+            assert m["status"] == "deadman released"
+        finally:
+            stop.set()
+            th.join(2.0)
+
+
+def test_take_control_over_the_socket_waits_for_the_driver(server):
+    """A scripted client's take_control goes through the takeover etiquette: the driver is asked first."""
+    arb = server.arbiter
+    arb.takeover_grace_s = 60.0
+    asked = []
+    arb.on_takeover_request = lambda d, r: asked.append((d, r))
+    with ws_connect(server) as drv, ws_connect(server) as other:
+        make_driver(server, drv)
+        driver = arb.driver
+        other.send(json.dumps({"type": "take_control"}))
+        t_end = time.monotonic() + 60
+        while True:
+            m = json.loads(other.recv(timeout=max(0.1, t_end - time.monotonic())))
+            if m["type"] == "reply":
+                break
+        assert m == {"type": "reply", "request": "take_control", "ok": False, "result": "pending"}
+        assert len(asked) == 1 and asked[0][0] == driver and arb.driver == driver
+        m = _status(drv, lambda m: m["takeover"] is not None)
+        assert m["takeover"]["asked"] and not m["takeover"]["asking"] and m["takeover"]["remaining_s"] > 0
+        assert arb.keep_control(driver)
+        assert arb.driver == driver

@@ -227,3 +227,17 @@ def test_fuzz_mutated_valid_frames():
             else:
                 s.insert(i, rng.choice(alphabet))
         _check("".join(s))
+
+
+def test_page_state_frame():
+    from whap_console.console.input.validation import PageStateFrame
+
+    f = parse_frame(json.dumps({"type": "page", "hidden": True, "focused": False, "gamepad": True}))
+    assert f == PageStateFrame(hidden=True, focused=False, gamepad=True)
+    for bad, reason in [({"hidden": 1, "focused": False, "gamepad": False}, "wrong_type"),
+                        ({"hidden": False, "focused": "yes", "gamepad": False}, "wrong_type"),
+                        ({"hidden": False, "focused": False}, "missing_field"),
+                        ({"hidden": False, "focused": False, "gamepad": False, "x": 1}, "unknown_field")]:
+        with pytest.raises(InputRejected) as ei:
+            parse_frame(json.dumps({"type": "page", **bad}))
+        assert ei.value.reason == reason

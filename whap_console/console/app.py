@@ -69,7 +69,7 @@ import numpy as np
 
 from whap_console.console import camera as camera_mod
 from whap_console.console.ghost import FilterView
-from whap_console.console.input import InputArbiter, InputServer, SpaceMouseSource
+from whap_console.console.input import InputArbiter, InputServer, SpaceMouseSource, input_status_line
 from whap_console.console.input.input_server import CONSOLE_LIMITS
 from whap_console.console.input.limits import KeyedLimiter
 from whap_console.console.panel import ClientPanel, clearance_status_lines
@@ -167,6 +167,8 @@ class Console:
             self.injector, self.monitor = self.sim.fault_injector, self.sim.fault_monitor
         self.arbiter = InputArbiter(token=self.token, auto_driver=self.token is None,
                                     slider_timeout_s=SLIDER_TIMEOUT_S)
+        self.arbiter.on_takeover_request = self.on_takeover_request  # issue 17: the driver's tab is told
+        self.arbiter.on_takeover_resolved = self.on_takeover_resolved
         self.gui_limiter = KeyedLimiter(*GUI_RATE)
         self.panel_builds = KeyedLimiter(*PANEL_BUILDS)
         self._flood_window: dict[int, list] = {}  # client id -> [window start [s], messages]
@@ -494,6 +496,33 @@ class Console:
             except Exception as exc:  # a browser that just left
                 self._error(f"panel sync: {exc}")
         self.update_gizmo()
+
+    # --- takeover etiquette (the arbiter decides; these only tell the browsers) ------------------------------
+    def notify_client(self, key: str, title: str, body: str, color: str = "blue", seconds: float = 4.0) -> bool:
+        """A notification in the tab of arbiter client ``key`` (a browser's panel); False when it has none."""
+        p = next((p for p in self._panel_list() if p.key == key), None)
+        if p is None:
+            return False
+        p.notify(title, body, color, auto_close_s=seconds)
+        return True
+
+    def on_takeover_request(self, driver_id, requester_id) -> None:
+        """The arbiter's callback: ``requester_id`` asked to drive; tell the driver how to answer."""
+        grace = self.arbiter.takeover_grace_s
+        self.notify_client(driver_id, "Another browser asks to drive",
+                           f"It takes control in {grace:.0f} s. Press “Keep control” (top of the panel) to keep "
+                           "driving, or “Release control” to hand over now.", "orange", grace)
+        self.request_sync()
+
+    def on_takeover_resolved(self, driver_id, requester_id, outcome: str) -> None:
+        """The arbiter's callback: the takeover request ended (``outcome``, see the arbiter)."""
+        if outcome in ("timeout", "released", "driver_left"):
+            self.notify_client(driver_id, "Control taken", "Another browser drives now; you view.", "yellow")
+            self.notify_client(requester_id, "Driving", "You drive now. Switch “Enable motion” on to move.", "green")
+        elif outcome == "refused":
+            self.notify_client(driver_id, "You kept control", "The other browser was refused.", "green")
+            self.notify_client(requester_id, "Refused", "The driver kept control.", "red")
+        self.request_sync()
 
     def driver_panel(self) -> ClientPanel | None:
         driver = self.arbiter.driver
@@ -950,9 +979,10 @@ class Console:
         op = self.loop.operator
         status = op.input_status
         speed = float(np.linalg.norm(snap.qd_applied))
-        lines.append(f"**Motion** {'ENABLED' if op.enabled else 'off'} · input {self.arbiter.active_source}: "
-                     f"{status} · frame {self.arbiter.frame} · {snap.strategy} · |q̇| {speed:.2f} rad/s · "
-                     f"t {snap.t:.1f} s")
+        now = self.arbiter.clock()
+        lines.append(f"**Motion** {'ENABLED' if op.enabled else 'off'} · input "
+                     f"{input_status_line(self.arbiter.current(now), now)} · frame {self.arbiter.frame} · "
+                     f"{snap.strategy} · |q̇| {speed:.2f} rad/s · t {snap.t:.1f} s")
         warn = []
         if snap.near_singular:
             warn.append("near singularity")

@@ -138,7 +138,8 @@ class ClientPanel:
             self._force_sync = True
         self.app.request_sync()
 
-    def notify(self, title: str, body: str, color: str = "blue", throttle: bool = False) -> None:
+    def notify(self, title: str, body: str, color: str = "blue", throttle: bool = False,
+               auto_close_s: float = 4.0) -> None:
         """A notification in this browser; with ``throttle`` at most one per second (refusals under a flood)."""
         if throttle:
             now = time.monotonic()
@@ -146,13 +147,16 @@ class ClientPanel:
                 return
             self._last_refusal = now
         with contextlib.suppress(Exception):  # the browser may have gone
-            self.client.add_notification(title, body, auto_close_seconds=4.0, color=color)
+            self.client.add_notification(title, body, auto_close_seconds=auto_close_s, color=color)
 
     # --- building ----------------------------------------------------------------------------------------
     def build(self) -> None:
         app, gui = self.app, self.client.gui
         op = app.loop.operator
         self.banner_md = gui.add_markdown("", order=0)  # "view only" for viewers (sync)
+        # the driver's answer to a takeover request (issue 17), shown only while one is pending (sync)
+        self.keep_btn = gui.add_button("Keep control", color="orange", visible=False, order=0.5,
+                                       hint="Another browser asked to drive: keep driving (it may ask again later).")
         with gui.add_folder("Status", order=1):
             self.status_md = gui.add_markdown("starting…")
             self.ack_btn = gui.add_button("Acknowledge contact", color="red", visible=False,
@@ -312,15 +316,23 @@ class ClientPanel:
         def take(event) -> None:
             if self.is_driver:
                 return
-            ok = arb.take_control(self.key, self.token_text.value or self.cookie_token)
-            if ok:
+            result = arb.request_control(self.key, self.token_text.value or self.cookie_token)
+            if result == "driving":
                 self.notify("Driving", "You drive now. Switch “Enable motion” on to move.", "green")
+            elif result == "pending":
+                self.notify("Asked the driver", f"You drive in {arb.takeover_grace_s:.0f} s unless the driver "
+                            "keeps control.", "blue", auto_close_s=arb.takeover_grace_s)
             else:
-                self.notify("Refused", "Wrong or missing token." if arb.token_required else "Not connected.",
-                            "red", throttle=True)
+                self.notify("Refused", result.removeprefix("refused: ").capitalize() + ".", "red", throttle=True)
             app.request_sync()
 
         on(self.take_btn.on_click, take, driver_only=False)
+
+        def keep(event) -> None:
+            arb.keep_control(self.key)
+            app.request_sync()
+
+        on(self.keep_btn.on_click, keep)
 
         def acknowledge(event) -> None:
             loop.post(AcknowledgeContact())
@@ -606,6 +618,10 @@ class ClientPanel:
                 self.banner_md.content = banner
             if self.banner_md.visible != bool(banner):
                 self.banner_md.visible = bool(banner)
+            tk = arb.takeover
+            asked = tk is not None and role == ROLE_DRIVER and tk.driver == self.key
+            if self.keep_btn.visible != asked:
+                self.keep_btn.visible = asked
             def mirror(handle, value, differs) -> None:
                 if differs and not self._recently_edited(handle):
                     handle.value = value

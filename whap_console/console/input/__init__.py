@@ -12,7 +12,13 @@ Typical wiring::
     twist = out.twist_fraction * max_speeds              # (6,), zero unless out.status == "driving"
 """
 
-from whap_console.console.input.arbiter import SOURCES, ArbiterOutput, InputArbiter
+from whap_console.console.input.arbiter import (
+    SOURCES,
+    ArbiterOutput,
+    InputArbiter,
+    TakeoverRequest,
+    input_status_line,
+)
 from whap_console.console.input.input_server import InputServer
 from whap_console.console.input.spacemouse import SpaceMouseSource
 from whap_console.console.input.validation import FrameValidator, InputRejected, parse_frame
@@ -29,7 +35,8 @@ from whap_console.io.mapping import (
 )
 
 __all__ = [
-    "ArbiterOutput", "InputArbiter", "SOURCES", "InputServer", "GamepadMapping", "KeyboardMapping", "TwistCommand",
+    "ArbiterOutput", "InputArbiter", "SOURCES", "TakeoverRequest", "input_status_line", "InputServer",
+    "GamepadMapping", "KeyboardMapping", "TwistCommand",
     "default_mapping", "default_keyboard_mapping", "load_mapping", "load_keyboard_mapping", "load_mappings",
     "SpaceMouseSource", "FrameValidator", "InputRejected", "parse_frame", "InputWatchdog",
 ]

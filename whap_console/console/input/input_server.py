@@ -35,8 +35,17 @@ a page trying to reconnect meanwhile: fail-safe); token attempts in the query at
 (the arbiter limits ``take_control`` attempts too).
 
 Server -> page messages: ``{"type": "config", ...}`` once (mapping facts the page needs: deadman button, keys to
-send), ``{"type": "status", ...}`` every ``status_interval_s`` (role, source, status, frame, twist), and
-``{"type": "reply", "request": ..., "ok": bool}`` for control requests.
+send, the console's URL), ``{"type": "status", ...}`` every ``status_interval_s`` (role, source, status, frame,
+twist; for the driver's page the measured stream rate ``rate_hz`` against ``needs_hz`` and ``lost_reason``; a
+pending takeover), and ``{"type": "reply", "request": ..., "ok": bool}`` for control requests (scripted
+clients: ``take_control`` goes through :meth:`InputArbiter.request_control`, ``"result"`` says ``"driving"``,
+``"pending"`` or why it was refused; the page itself has no control buttons, the console panel has them).
+
+The page is served with ``Origin-Agent-Cluster: ?1``: Chromium then runs the embedded page in its own renderer
+process. Without it the iframe (same site as the console, another port) shares the console page's main thread,
+which software-rendered WebGL (SwiftShader) blocks for hundreds of ms per frame: the page's 10 ms timer fired
+at 2 Hz and the keyboard/gamepad watchdog (100 ms) read "input lost" while keys were held (issue 17; measured in
+``tests/test_input_rate_browser.py``).
 """
 
 from __future__ import annotations
@@ -71,6 +80,7 @@ from whap_console.console.input.validation import (
     HelloFrame,
     InputRejected,
     KeyboardFrame,
+    PageStateFrame,
     ReleaseControlFrame,
     SelectSourceFrame,
     StopFrame,
@@ -452,6 +462,7 @@ class InputServer:
             ("X-Content-Type-Options", "nosniff"),
             ("Referrer-Policy", "no-referrer"),
             ("Content-Security-Policy", csp),
+            ("Origin-Agent-Cluster", "?1"),
             ("Connection", "close"),
         ])
         with self._lock:
@@ -523,18 +534,25 @@ class InputServer:
             "token_required": self.arbiter.token_required, "mapping": g.name,
             "deadman_button": g.deadman_button, "toggle_frame_button": g.toggle_frame_button,
             "stop_button": g.stop_button, "deadman_keys": list(k.deadman_keys), "keys": sorted(k.keys_used()),
-            "sources": ["gamepad", "keyboard", "sliders", "spacemouse"], "send_hz": 60,
-            "timeout_ms": round(self.arbiter.timeout_s * 1000),
+            "sources": ["gamepad", "keyboard", "sliders", "spacemouse"], "send_hz": 100,
+            "timeout_ms": round(self.arbiter.timeout_s * 1000), "stop_key": k.stop_key,
+            "console_url": self.open_redirect,
         }
 
     def _status_message(self, conn: _Conn) -> dict:
         out = self.arbiter.current()
         with self._lock:
             frames, rejected = conn.frames, conn.rejected
+        tk, me = out.takeover, conn.client_id
         return {
-            "type": "status", "role": self.arbiter.role(conn.client_id), "driver_present": out.driver is not None,
+            "type": "status", "role": self.arbiter.role(me), "driver_present": out.driver is not None,
             "source": out.source, "status": out.status, "frame": out.frame,
             "twist": [round(float(x), 4) for x in out.twist_fraction], "frames": frames, "rejected": rejected,
+            "rate_hz": round(out.rate_hz, 1) if out.driver == me else None, "needs_hz": round(out.needs_hz, 1),
+            "lost_reason": out.lost_reason if out.driver == me else None,
+            "takeover": None if tk is None else {
+                "asked": tk.driver == me, "asking": tk.requester == me,
+                "remaining_s": round(tk.remaining_s(self.arbiter.clock()), 1)},
         }
 
     async def _status_loop(self, ws: ServerConnection, conn: _Conn) -> None:
@@ -569,9 +587,11 @@ class InputServer:
         elif isinstance(frame, HelloFrame):
             if frame.token is not None:
                 conn.token = frame.token
-        elif isinstance(frame, TakeControlFrame):
-            ok = self.arbiter.take_control(cid, frame.token if frame.token is not None else conn.token)
-            return {"type": "reply", "request": "take_control", "ok": ok}
+        elif isinstance(frame, PageStateFrame):
+            self.arbiter.page_state(cid, frame.hidden, frame.focused, frame.gamepad, now=now)
+        elif isinstance(frame, TakeControlFrame):  # scripted clients: the page has no such button (the panel has)
+            result = self.arbiter.request_control(cid, frame.token if frame.token is not None else conn.token)
+            return {"type": "reply", "request": "take_control", "ok": result == "driving", "result": result}
         elif isinstance(frame, ReleaseControlFrame):
             return {"type": "reply", "request": "release_control", "ok": self.arbiter.release_control(cid)}
         elif isinstance(frame, SelectSourceFrame):

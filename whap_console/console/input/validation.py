@@ -13,6 +13,8 @@ passed on. Accepted frame types (extra fields are rejected too)::
     {"type": "select_source",  "source": "sliders" | "gamepad" | "keyboard" | "spacemouse"}
     {"type": "stop"}
     {"type": "heartbeat",      "seq": int (optional)}     the page is alive (>= 20 Hz, slider liveness)
+    {"type": "page",           "hidden": bool, "focused": bool, "gamepad": bool}   the page's state, on change
+                                                           (to say why input is lost)
 
 Ranges: every axis in ``[-1, 1]``, every button value in ``[0, 1]``, all finite (``NaN``/``Infinity`` literals
 and overflowing numbers such as ``1e999`` are rejected); ``seq`` in ``[0, 2**53]``; key strings are
@@ -122,8 +124,17 @@ class HeartbeatFrame:
     seq: int | None = None
 
 
+@dataclass(frozen=True)
+class PageStateFrame:
+    """The input page's state: ``document.hidden``, ``document.hasFocus()``, a gamepad connected."""
+
+    hidden: bool
+    focused: bool
+    gamepad: bool
+
+
 Frame = (HelloFrame | GamepadFrame | KeyboardFrame | TakeControlFrame | ReleaseControlFrame | SelectSourceFrame
-         | StopFrame | HeartbeatFrame)
+         | StopFrame | HeartbeatFrame | PageStateFrame)
 
 
 class _NonFinite(Exception):
@@ -218,6 +229,7 @@ _FIELDS: dict[str, tuple[frozenset, frozenset]] = {  # type -> (required, option
     "select_source": (frozenset({"source"}), frozenset()),
     "stop": (frozenset(), frozenset()),
     "heartbeat": (frozenset(), frozenset({"seq"})),
+    "page": (frozenset({"hidden", "focused", "gamepad"}), frozenset()),
 }
 
 
@@ -292,6 +304,11 @@ def parse_frame(data: Any, max_bytes: int = MAX_FRAME_BYTES) -> Frame:
         return ReleaseControlFrame()
     if t == "heartbeat":
         return HeartbeatFrame(seq=_seq(obj) if "seq" in obj else None)
+    if t == "page":
+        for k in ("hidden", "focused", "gamepad"):
+            if not isinstance(obj[k], bool):
+                raise InputRejected("wrong_type", f"{k} must be true or false")
+        return PageStateFrame(hidden=obj["hidden"], focused=obj["focused"], gamepad=obj["gamepad"])
     return StopFrame()
 
 
