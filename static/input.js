@@ -66,7 +66,10 @@
       try { m = JSON.parse(ev.data); } catch (e) { return; }
       if (!m || typeof m !== "object") return;
       if (m.type === "config") { st.config = m; st.role = m.role; }
-      else if (m.type === "status") { st.status = m; st.role = m.role; }
+      else if (m.type === "status") {
+        st.status = m; st.role = m.role;
+        if (!st.running) draw();    // the send loop (which draws) is paused: show what the server says anyway
+      }
       else if (m.type === "reply" && !m.ok) { st.lastError = `${m.request} refused`; }
       else if (m.type === "reply") { st.lastError = ""; }
     };
@@ -220,13 +223,13 @@
     if (!el || !st.config || el.dataset.done) return;
     el.dataset.done = "1";
     const stop = `pad button ${st.config.stop_button}` + (st.config.stop_key ? ` or key ${st.config.stop_key.replace(/^Key/, "")}` : "");
-    if (embedded) {
-      el.textContent = `Take control, input source and STOP are in the console panel above (Control, Motion). Stop also: ${stop}.`;
+    if (embedded || !st.config.console_url) {
+      el.textContent = `Take control, input source and STOP are in the console panel${embedded ? " above (Control, Motion)" : ""}. Stop also: ${stop}.`;
     } else {
       el.textContent = `Take control, input source and STOP are in the console: `;
       const a = document.createElement("a");
       a.textContent = "open the console";
-      a.href = st.config.console_url || "/";
+      a.href = st.config.console_url;
       a.target = "_top";
       a.rel = "noopener";
       el.append(a, document.createTextNode(`. Stop also: ${stop}.`));
@@ -286,7 +289,7 @@
       setBars($("twist"), s.twist);
       // the stream rate as the server measures it, against what its watchdog needs
       if (s.rate_hz !== null && s.rate_hz !== undefined) {
-        const low = s.needs_hz > 0 && s.rate_hz < s.needs_hz;
+        const low = (s.needs_hz > 0 && s.rate_hz < s.needs_hz) || !!s.lost_reason;
         setPill("srv-rate", `${Math.round(s.rate_hz)} Hz (watchdog needs ≥ ${Math.round(s.needs_hz)} Hz)`, low ? "bad" : "on");
       } else {
         setPill("srv-rate", "not driving", "off");
@@ -334,7 +337,7 @@
     }
     $("keys").textContent = st.keys.size ? Array.from(st.keys).join(" ") : (document.hasFocus() ? "-" : "(page not focused)");
     $("rate").textContent = `this page sends ${st.sentTimes.length} Hz`;
-    if (s) $("counts").textContent = `frames ${s.frames}, rejected ${s.rejected}`;
+    if (s) $("counts").textContent = ` · received ${s.frames}, rejected ${s.rejected}`;
   }
 
   // Test / debugging hook: stop() halts streaming (the socket stays open, so the server's watchdog must act).

@@ -218,20 +218,29 @@ def test_stream_rate_at_least_50hz(setup):
 
 @pytest.mark.slow  # browser; the fast lane keeps the gamepad test
 @pytest.mark.browser
-def test_keyboard_jog_and_take_control_button(setup):
+def test_keyboard_jog_stop_key_and_no_control_buttons(setup):
+    """The page has no Take control / Release / source / STOP of its own (the console panel's are the one set):
+    it says where they are, shows the stream rate the server measures and why input is lost."""
     arb, srv, page = setup
-    page.click("#take")                          # the page itself asks to drive (no token configured)
-    assert wait_for(lambda: arb.driver == "viser-1")
-    page.select_option("#source", "keyboard")
-    assert wait_for(lambda: arb.active_source == "keyboard")
+    for sel in ("#take", "#release", "#source", "#stop", "button", "select"):
+        assert page.locator(sel).count() == 0, sel
+    assert wait_for(lambda: "in the console" in page.inner_text("#controls"))
+    assert "Take control, input source and STOP are in the console" in page.inner_text("#controls")
+    assert "key X" in page.inner_text("#controls")       # the keyboard's stop key, for whoever drives
+    assert arb.take_control("viser-1")
+    arb.set_active_source("keyboard", "viser-1")
     page.click("#pad")                           # focus the page
     page.keyboard.down("w")
-    time.sleep(0.1)
+    assert wait_for(lambda: arb.current().status == "deadman released")
     assert not arb.current().moving              # no deadman yet
     page.keyboard.down("Shift")
     assert wait_for(lambda: arb.current().twist_fraction[0] > 0)
     tw = arb.current().twist_fraction
     assert tw[0] == pytest.approx(0.5) and np.all(tw[1:] == 0)
+    # the measured rate, on the server's clock, and on the page against what the watchdog needs
+    assert wait_for(lambda: arb.current().rate_hz >= 50)
+    assert wait_for(lambda: "(watchdog needs ≥ 10 Hz)" in page.inner_text("#srv-rate"))
+    assert int(page.inner_text("#srv-rate").split()[0]) >= 10, page.inner_text("#srv-rate")
     page.keyboard.up("Shift")
     assert wait_for(lambda: not arb.current().moving)
     page.keyboard.up("w")
@@ -241,8 +250,18 @@ def test_keyboard_jog_and_take_control_button(setup):
     assert arb.current().moving and arb.current().twist_fraction[1] == pytest.approx(0.5)
     page.keyboard.up("a")
     page.keyboard.up("Space")
-    page.click("#stop")
+    page.keyboard.down("x")                      # the keyboard's stop key latches a stop
     assert wait_for(lambda: arb.current().status == "stopped")
+    page.keyboard.up("x")
+    page.keyboard.down("Shift")                  # a deadman press clears the stop
+    assert wait_for(lambda: arb.current().status == "driving")
+    page.keyboard.up("Shift")
+    # the stream falls silent: the server says why input is lost, and so does the page
+    page.evaluate("window.__whapInput.stop()")    # silence with the socket open
+    assert wait_for(lambda: arb.current().lost_reason is not None
+                    and "no messages for" in arb.current().lost_reason)
+    assert wait_for(lambda: "no messages for" in page.inner_text("#lost"))
+    page.screenshot(path=str(ARTIFACTS / "input_page_lost.png"), full_page=True)
 
 
 @pytest.mark.slow  # browser; the fast lane keeps the gamepad test

@@ -208,6 +208,7 @@ class InputServer:
         self._handshakes = None if handshake_rate is None else KeyedLimiter(*handshake_rate, clock=arbiter.clock)
         self._token_attempts = KeyedLimiter(*token_rate, clock=arbiter.clock)
         self.open_redirect = open_redirect
+        self.origin_agent_cluster = True  #: serve the page as its own agent cluster (module docstring)
         self.cookie_name = cookie_name
         self._lock = threading.Lock()
         self._conns: dict[int, _Conn] = {}
@@ -462,9 +463,10 @@ class InputServer:
             ("X-Content-Type-Options", "nosniff"),
             ("Referrer-Policy", "no-referrer"),
             ("Content-Security-Policy", csp),
-            ("Origin-Agent-Cluster", "?1"),
             ("Connection", "close"),
         ])
+        if self.origin_agent_cluster:
+            headers["Origin-Agent-Cluster"] = "?1"
         with self._lock:
             self._http_served[name] += 1
         return Response(200, "OK", headers, body)

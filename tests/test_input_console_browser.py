@@ -1,0 +1,165 @@
+"""Issue 17, input page, in the whole console on headless Chromium with software WebGL (SwiftShader), the
+gamepad mocked through ``Navigator.prototype.getGamepads`` (init script: every frame, the iframe included).
+
+* The embedded page streams fast enough for its watchdog: before the fix it shared the console page's main
+  thread, which SwiftShader blocks for hundreds of ms per frame, and sent 1-2 Hz ("keyboard: input lost" while
+  keys were held). The rate is measured on the server's clock; the run without ``Origin-Agent-Cluster`` (the
+  page back in the console's process) is measured and printed for comparison.
+* The takeover etiquette as two browsers see it: B's *Take control* shows A a notification and a *Keep control*
+  button; A keeps control; B asks again and A says nothing: B drives, not before 3 s on the server's clock.
+
+Artifacts: ``tests/artifacts/console_input_rate.png``, ``console_takeover_asked.png``.
+"""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+from support import ARTIFACTS, WEBGL_ARGS, chromium_path, poll, wait_for
+from test_input_browser import FAKE_PAD
+
+from whap_console.console.app import Console
+
+pytestmark = [pytest.mark.browser, pytest.mark.slow]
+
+
+def _launch(pw):
+    return pw.chromium.launch(executable_path=chromium_path(), headless=True, args=WEBGL_ARGS)
+
+
+def _open(browser, url, width=1400, height=900):
+    ctx = browser.new_context(viewport={"width": width, "height": height})
+    ctx.add_init_script(FAKE_PAD)
+    page = ctx.new_page()
+    page.goto(url)
+    page.wait_for_selector("canvas", timeout=120000)
+    return ctx, page
+
+
+def _server_rate(c: Console, source: str, seconds: float = 2.0) -> float:
+    """Frames of ``source`` from the driver per second of the server's clock over ``seconds``."""
+    wd = c.arbiter.watchdog(source)
+    n0, t0 = wd.frames, c.arbiter.clock()
+    time.sleep(seconds)
+    return (wd.frames - n0) / (c.arbiter.clock() - t0)
+
+
+def _input_frame(page):
+    return next(f for f in page.frames if "link=" in f.url)
+
+
+def test_embedded_page_streams_fast_enough_for_its_watchdog():
+    from playwright.sync_api import sync_playwright
+
+    ARTIFACTS.mkdir(exist_ok=True)
+    c = Console(port=0).start()
+    try:
+        with sync_playwright() as pw:
+            browser = _launch(pw)
+            try:
+                rates = {}
+                for oac in (False, True):  # the page in the console's process (before the fix), then its own
+                    c.input_server.origin_agent_cluster = oac
+                    ctx, page = _open(browser, c.url)
+                    key = wait_for(lambda: c.arbiter.driver, 60, "the browser to drive")
+                    c.arbiter.set_active_source("gamepad", key)
+                    wait_for(lambda: c.arbiter.watchdog("gamepad").frames > 0, 120, "the embedded page's frames")
+                    rates[oac] = _server_rate(c, "gamepad")
+                    if not oac:
+                        ctx.close()
+                        wait_for(lambda: c.arbiter.driver is None, 60, "the first browser to leave")
+                print(f"\nembedded input page, gamepad frames at the server: {rates[False]:.1f} Hz in the console's "
+                      f"process, {rates[True]:.1f} Hz with Origin-Agent-Cluster (its own process); the watchdog "
+                      f"needs >= {1 / c.arbiter.timeout_s:.0f} Hz")
+                assert rates[True] >= 2 / c.arbiter.timeout_s, rates  # twice what the 100 ms watchdog needs
+
+                # the original symptom: keys held in the embedded page, keyboard source, no "input lost"
+                c.arbiter.set_active_source("keyboard", key)
+                child = _input_frame(page)
+                page.locator("iframe").scroll_into_view_if_needed(timeout=60000)
+                child.locator("#pad").click(timeout=120000)
+                page.keyboard.down("w")
+                time.sleep(0.2)
+                page.keyboard.down("Shift")
+                wait_for(lambda: c.arbiter.current().status == "driving", 60, "driving from the keyboard")
+                wd = c.arbiter.watchdog("keyboard")
+                # the page keeps up: the server measures at least what the watchdog needs while the keys are held
+                # (a clean multi-second window is not asserted: on a machine loaded 15x over its 2 cores the
+                # server process itself is descheduled for up to a second; the losses are printed)
+                losses, t0 = wd.losses, c.arbiter.clock()
+                wait_for(lambda: (o := c.arbiter.current()).status == "driving" and o.rate_hz >= o.needs_hz
+                         and o, 60, "the keyboard stream at the watchdog's rate")
+                kb_rate = _server_rate(c, "keyboard")
+                kb_losses, kb_window = wd.losses - losses, c.arbiter.clock() - t0
+                assert kb_rate >= 2 / c.arbiter.timeout_s, kb_rate
+                # the panel's status and the page show the rate against what the watchdog needs
+                wait_for(lambda: "(watchdog needs ≥ 10 Hz)" in next(iter(c.panels.values())).status_md.content, 30,
+                         "the rate in the panel's status")
+                status = next(iter(c.panels.values())).status_md.content
+                assert "input keyboard: " in status, status
+                wait_for(lambda: "(watchdog needs ≥ 10 Hz)" in child.inner_text("#srv-rate"), 30, "the page's rate")
+                print(f"keyboard held in the embedded page: {kb_rate:.0f} Hz at the server, {kb_losses} watchdog "
+                      f"losses in {kb_window:.1f} s; page: {child.inner_text('#srv-rate')!r}; panel: "
+                      f"{next(ln for ln in status.splitlines() if 'watchdog needs' in ln)!r}")
+                page.mouse.move(660, 450)
+                page.screenshot(path=str(ARTIFACTS / "console_input_rate.png"))
+                page.keyboard.up("Shift")
+                page.keyboard.up("w")
+                assert not c.errors, c.errors
+            finally:
+                browser.close()
+    finally:
+        c.stop()
+
+
+def test_takeover_in_two_browsers():
+    from playwright.sync_api import sync_playwright
+
+    ARTIFACTS.mkdir(exist_ok=True)
+    c = Console(port=0).start()
+    changes: list[tuple[float, object]] = []  # (server time [s], driver) whenever a loop step sees a new one
+    c.loop.subscribe(lambda s: (not changes or changes[-1][1] != c.arbiter.driver)
+                     and changes.append((time.monotonic(), c.arbiter.driver)))
+    try:
+        with sync_playwright() as pw:
+            browser = _launch(pw)
+            try:
+                _, a = _open(browser, c.url, 1100, 800)
+                driver_a = wait_for(lambda: c.arbiter.driver, 60, "A to drive")
+                _, b = _open(browser, c.url, 1100, 800)
+                wait_for(lambda: len(c.panels) == 2, 60, "B's panel")
+                # 1. B asks, A keeps control (a long window: a loaded machine may take seconds to show it)
+                c.arbiter.takeover_grace_s = 60.0
+                b.get_by_role("button", name="Take control").click()
+                wait_for(lambda: c.arbiter.takeover is not None, 60, "B's request")
+                a.get_by_text("Another browser asks to drive").first.wait_for(timeout=60000)
+                keep = a.get_by_role("button", name="Keep control")
+                keep.wait_for(timeout=60000)
+                a.screenshot(path=str(ARTIFACTS / "console_takeover_asked.png"))
+                keep.click()
+                wait_for(lambda: c.arbiter.takeover is None, 60, "A's answer")
+                assert c.arbiter.driver == driver_a
+                b.get_by_text("The driver kept control.").first.wait_for(timeout=60000)
+                # 2. B asks again after the 3 s hold-off; A says nothing: B drives 3 s later (server clock)
+                c.arbiter.takeover_grace_s = 3.0
+
+                def ask() -> bool:
+                    b.get_by_role("button", name="Take control").click()
+                    return poll(lambda: c.arbiter.takeover is not None, 1.0)
+
+                wait_for(ask, 60, "B's second request", step=0.5)
+                tk = c.arbiter.takeover
+                assert tk.deadline_s - tk.requested_s == 3.0
+                t_change = wait_for(lambda: next((t for t, d in changes if d == tk.requester), None), 60,
+                                    "the takeover to complete")
+                assert t_change >= tk.deadline_s
+                a.get_by_text("Control taken").first.wait_for(timeout=60000)
+                b.get_by_text("You are driving.").first.wait_for(timeout=60000)
+                print(f"\ntakeover in Chromium: completed {1000 * (t_change - tk.deadline_s):.1f} ms after the "
+                      "3 s deadline (server clock)")
+                assert not c.errors, c.errors
+            finally:
+                browser.close()
+    finally:
+        c.stop()
