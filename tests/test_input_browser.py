@@ -312,3 +312,71 @@ def test_page_works_inside_an_iframe_from_another_local_port(browser):
         httpd.server_close()
         th.join()
         srv.stop()
+
+
+@pytest.mark.slow  # browser, and Chromium only throttles a hidden frame after ~10 s
+@pytest.mark.browser
+def test_page_scrolled_out_of_view_keeps_streaming():
+    """Issue 17: in the console the input page sits at the end of the panel, usually scrolled out of view, and
+    Chromium throttles the timers of a cross-origin iframe out of view to 1 Hz. The page's send loop runs on its
+    worker's clock, so it keeps streaming; a timer of the page itself is measured beside it for comparison.
+    Playwright switches that throttling off by default: it is switched back on here, as in a user's browser."""
+    import http.server
+    import threading
+
+    from playwright.sync_api import sync_playwright
+
+    chromium = chromium_path()
+    arb = InputArbiter()
+    srv = InputServer(arb).start()
+    key = arb.connect("viser-3")
+    arb.take_control("viser-3")
+    arb.set_active_source("gamepad")
+    html = (f"<!DOCTYPE html><html><body><div style='height:3000px'>console panel</div>"
+            f"{srv.iframe_html(link=key)}</body></html>").encode()
+
+    class Parent(http.server.BaseHTTPRequestHandler):
+        def do_GET(self):  # noqa: N802
+            self.send_response(200)
+            self.send_header("Content-Type", "text/html")
+            self.send_header("Content-Length", str(len(html)))
+            self.end_headers()
+            self.wfile.write(html)
+
+        def log_message(self, *a):
+            pass
+
+    httpd = http.server.ThreadingHTTPServer(("127.0.0.1", 0), Parent)
+    th = threading.Thread(target=httpd.serve_forever, daemon=True)
+    th.start()
+    probe = """() => new Promise(res => {
+      let n = 0; const t0 = performance.now(); const id = setInterval(() => n++, 10);
+      setTimeout(() => { clearInterval(id); res(n / ((performance.now() - t0) / 1000)); }, 3000); })"""
+    try:
+        with sync_playwright() as p:
+            b = p.chromium.launch(executable_path=chromium, args=CHROMIUM_ARGS, headless=True, ignore_default_args=[
+                "--disable-background-timer-throttling", "--disable-renderer-backgrounding",
+                "--disable-backgrounding-occluded-windows"])
+            try:
+                ctx = b.new_context(viewport={"width": 800, "height": 600})
+                ctx.add_init_script(FAKE_PAD)
+                page = ctx.new_page()
+                page.goto(f"http://127.0.0.1:{httpd.server_address[1]}/")
+                wd = arb.watchdog("gamepad")
+                assert wait_for(lambda: wd.frames > 0)
+                child = next(f for f in page.frames if "link=" in f.url)
+                time.sleep(11)  # Chromium throttles a frame that stayed hidden for 10 s
+                page_timer_hz = child.evaluate(probe)  # a timer of the page itself, out of view
+                n0, t0 = wd.frames, arb.clock()
+                time.sleep(2.0)
+                rate = (wd.frames - n0) / (arb.clock() - t0)
+                print(f"\ninput page out of view: its own 10 ms timer {page_timer_hz:.1f} Hz, the worker-clocked "
+                      f"gamepad stream {rate:.1f} Hz at the server (watchdog needs >= {1 / arb.timeout_s:.0f} Hz)")
+                assert rate >= 2 / arb.timeout_s, rate
+            finally:
+                b.close()
+    finally:
+        httpd.shutdown()
+        httpd.server_close()
+        th.join()
+        srv.stop()
