@@ -164,8 +164,15 @@ class _Stream:
 
 
 def _rate(receipts: deque, now: float) -> float:
-    """[1/s] receipts within the last ``RATE_WINDOW_S`` before ``now``."""
-    return sum(1 for t in receipts if 0.0 <= now - t < RATE_WINDOW_S) / RATE_WINDOW_S
+    """[1/s] receipts within the last ``RATE_WINDOW_S`` before ``now`` (receipts are in time order: only the
+    newest ones are visited)."""
+    n = 0
+    for t in reversed(receipts):
+        if now - t >= RATE_WINDOW_S:
+            break
+        if t <= now:
+            n += 1
+    return n / RATE_WINDOW_S
 
 
 def _finite_fraction(v) -> np.ndarray | None:
