@@ -124,11 +124,21 @@ def test_gamepad_deadman_signs_and_watchdog(setup):
               ({3: 0.0, 2: -1.0}, {}, 5, +1),      # right stick left -> +wz
               ({2: 0.0}, {7: 1}, 2, +1),           # RT               -> +vz
               ({}, {7: 0, 6: 1}, 2, -1)]           # LT               -> -vz
+    def rearmed(cond):
+        """``cond`` once moving; a frame late by > 100 ms on a loaded machine disarms the watchdog (by design):
+        then the deadman is released and pressed again, as an operator would, and ``cond`` awaited afresh."""
+        def check() -> bool:
+            if arb.current().status == "rearm deadman":
+                pad(page, buttons={DEADMAN: 0})
+                support.poll(lambda: arb.current().status == "deadman released", 2.0)
+                pad(page, buttons={DEADMAN: 1})
+            return support.poll(cond, 1.0)
+        return wait_for(check, step=0.05)
+
     for axes, buttons, k, sign in checks:
         pad(page, axes=axes, buttons=buttons)
-        assert wait_for(lambda k=k, sign=sign: np.sign(arb.current().twist_fraction[k]) == sign
-                        and np.count_nonzero(arb.current().twist_fraction) == 1), (axes, buttons,
-                                                                                     arb.current())
+        assert rearmed(lambda k=k, sign=sign: np.sign(arb.current().twist_fraction[k]) == sign
+                       and np.count_nonzero(arb.current().twist_fraction) == 1), (axes, buttons, arb.current())
     pad(page, buttons={6: 0})
     pad(page, axes={1: -1.0})
 
