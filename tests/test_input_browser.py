@@ -124,11 +124,21 @@ def test_gamepad_deadman_signs_and_watchdog(setup):
               ({3: 0.0, 2: -1.0}, {}, 5, +1),      # right stick left -> +wz
               ({2: 0.0}, {7: 1}, 2, +1),           # RT               -> +vz
               ({}, {7: 0, 6: 1}, 2, -1)]           # LT               -> -vz
+    def rearmed(cond):
+        """``cond`` once moving; a frame late by > 100 ms on a loaded machine disarms the watchdog (by design):
+        then the deadman is released and pressed again, as an operator would, and ``cond`` awaited afresh."""
+        def check() -> bool:
+            if arb.current().status == "rearm deadman":
+                pad(page, buttons={DEADMAN: 0})
+                support.poll(lambda: arb.current().status == "deadman released", 2.0)
+                pad(page, buttons={DEADMAN: 1})
+            return support.poll(cond, 1.0)
+        return wait_for(check, step=0.05)
+
     for axes, buttons, k, sign in checks:
         pad(page, axes=axes, buttons=buttons)
-        assert wait_for(lambda k=k, sign=sign: np.sign(arb.current().twist_fraction[k]) == sign
-                        and np.count_nonzero(arb.current().twist_fraction) == 1), (axes, buttons,
-                                                                                     arb.current())
+        assert rearmed(lambda k=k, sign=sign: np.sign(arb.current().twist_fraction[k]) == sign
+                       and np.count_nonzero(arb.current().twist_fraction) == 1), (axes, buttons, arb.current())
     pad(page, buttons={6: 0})
     pad(page, axes={1: -1.0})
 
@@ -218,20 +228,29 @@ def test_stream_rate_at_least_50hz(setup):
 
 @pytest.mark.slow  # browser; the fast lane keeps the gamepad test
 @pytest.mark.browser
-def test_keyboard_jog_and_take_control_button(setup):
+def test_keyboard_jog_stop_key_and_no_control_buttons(setup):
+    """The page has no Take control / Release / source / STOP of its own (the console panel's are the one set):
+    it says where they are, shows the stream rate the server measures and why input is lost."""
     arb, srv, page = setup
-    page.click("#take")                          # the page itself asks to drive (no token configured)
-    assert wait_for(lambda: arb.driver == "viser-1")
-    page.select_option("#source", "keyboard")
-    assert wait_for(lambda: arb.active_source == "keyboard")
+    for sel in ("#take", "#release", "#source", "#stop", "button", "select"):
+        assert page.locator(sel).count() == 0, sel
+    assert wait_for(lambda: "in the console" in page.inner_text("#controls"))
+    assert "Take control, input source and STOP are in the console" in page.inner_text("#controls")
+    assert "key X" in page.inner_text("#controls")       # the keyboard's stop key, for whoever drives
+    assert arb.take_control("viser-1")
+    arb.set_active_source("keyboard", "viser-1")
     page.click("#pad")                           # focus the page
     page.keyboard.down("w")
-    time.sleep(0.1)
+    assert wait_for(lambda: arb.current().status == "deadman released")
     assert not arb.current().moving              # no deadman yet
     page.keyboard.down("Shift")
     assert wait_for(lambda: arb.current().twist_fraction[0] > 0)
     tw = arb.current().twist_fraction
     assert tw[0] == pytest.approx(0.5) and np.all(tw[1:] == 0)
+    # the measured rate, on the server's clock, and on the page against what the watchdog needs
+    assert wait_for(lambda: arb.current().rate_hz >= 50)
+    assert wait_for(lambda: "(watchdog needs ≥ 10 Hz)" in page.inner_text("#srv-rate"))
+    assert int(page.inner_text("#srv-rate").split()[0]) >= 10, page.inner_text("#srv-rate")
     page.keyboard.up("Shift")
     assert wait_for(lambda: not arb.current().moving)
     page.keyboard.up("w")
@@ -241,8 +260,18 @@ def test_keyboard_jog_and_take_control_button(setup):
     assert arb.current().moving and arb.current().twist_fraction[1] == pytest.approx(0.5)
     page.keyboard.up("a")
     page.keyboard.up("Space")
-    page.click("#stop")
+    page.keyboard.down("x")                      # the keyboard's stop key latches a stop
     assert wait_for(lambda: arb.current().status == "stopped")
+    page.keyboard.up("x")
+    page.keyboard.down("Shift")                  # a deadman press clears the stop
+    assert wait_for(lambda: arb.current().status == "driving")
+    page.keyboard.up("Shift")
+    # the stream falls silent: the server says why input is lost, and so does the page
+    page.evaluate("window.__whapInput.stop()")    # silence with the socket open
+    assert wait_for(lambda: arb.current().lost_reason is not None
+                    and "no messages for" in arb.current().lost_reason)
+    assert wait_for(lambda: "no messages for" in page.inner_text("#lost"))
+    page.screenshot(path=str(ARTIFACTS / "input_page_lost.png"), full_page=True)
 
 
 @pytest.mark.slow  # browser; the fast lane keeps the gamepad test
@@ -289,6 +318,74 @@ def test_page_works_inside_an_iframe_from_another_local_port(browser):
         assert srv.stats()["refused_handshakes"] == {}
     finally:
         ctx.close()
+        httpd.shutdown()
+        httpd.server_close()
+        th.join()
+        srv.stop()
+
+
+@pytest.mark.slow  # browser, and Chromium only throttles a hidden frame after ~10 s
+@pytest.mark.browser
+def test_page_scrolled_out_of_view_keeps_streaming():
+    """Issue 17: in the console the input page sits at the end of the panel, usually scrolled out of view, and
+    Chromium throttles the timers of a cross-origin iframe out of view to 1 Hz. The page's send loop runs on its
+    worker's clock, so it keeps streaming; a timer of the page itself is measured beside it for comparison.
+    Playwright switches that throttling off by default: it is switched back on here, as in a user's browser."""
+    import http.server
+    import threading
+
+    from playwright.sync_api import sync_playwright
+
+    chromium = chromium_path()
+    arb = InputArbiter()
+    srv = InputServer(arb).start()
+    key = arb.connect("viser-3")
+    arb.take_control("viser-3")
+    arb.set_active_source("gamepad")
+    html = (f"<!DOCTYPE html><html><body><div style='height:3000px'>console panel</div>"
+            f"{srv.iframe_html(link=key)}</body></html>").encode()
+
+    class Parent(http.server.BaseHTTPRequestHandler):
+        def do_GET(self):  # noqa: N802
+            self.send_response(200)
+            self.send_header("Content-Type", "text/html")
+            self.send_header("Content-Length", str(len(html)))
+            self.end_headers()
+            self.wfile.write(html)
+
+        def log_message(self, *a):
+            pass
+
+    httpd = http.server.ThreadingHTTPServer(("127.0.0.1", 0), Parent)
+    th = threading.Thread(target=httpd.serve_forever, daemon=True)
+    th.start()
+    probe = """() => new Promise(res => {
+      let n = 0; const t0 = performance.now(); const id = setInterval(() => n++, 10);
+      setTimeout(() => { clearInterval(id); res(n / ((performance.now() - t0) / 1000)); }, 3000); })"""
+    try:
+        with sync_playwright() as p:
+            b = p.chromium.launch(executable_path=chromium, args=CHROMIUM_ARGS, headless=True, ignore_default_args=[
+                "--disable-background-timer-throttling", "--disable-renderer-backgrounding",
+                "--disable-backgrounding-occluded-windows"])
+            try:
+                ctx = b.new_context(viewport={"width": 800, "height": 600})
+                ctx.add_init_script(FAKE_PAD)
+                page = ctx.new_page()
+                page.goto(f"http://127.0.0.1:{httpd.server_address[1]}/")
+                wd = arb.watchdog("gamepad")
+                assert wait_for(lambda: wd.frames > 0)
+                child = next(f for f in page.frames if "link=" in f.url)
+                time.sleep(11)  # Chromium throttles a frame that stayed hidden for 10 s
+                page_timer_hz = child.evaluate(probe)  # a timer of the page itself, out of view
+                n0, t0 = wd.frames, arb.clock()
+                time.sleep(2.0)
+                rate = (wd.frames - n0) / (arb.clock() - t0)
+                print(f"\ninput page out of view: its own 10 ms timer {page_timer_hz:.1f} Hz, the worker-clocked "
+                      f"gamepad stream {rate:.1f} Hz at the server (watchdog needs >= {1 / arb.timeout_s:.0f} Hz)")
+                assert rate >= 2 / arb.timeout_s, rate
+            finally:
+                b.close()
+    finally:
         httpd.shutdown()
         httpd.server_close()
         th.join()

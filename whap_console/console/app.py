@@ -73,7 +73,7 @@ import numpy as np
 
 from whap_console.console import camera as camera_mod
 from whap_console.console.ghost import FilterView
-from whap_console.console.input import InputArbiter, InputServer, SpaceMouseSource
+from whap_console.console.input import InputArbiter, InputServer, SpaceMouseSource, input_status_line
 from whap_console.console.input.input_server import CONSOLE_LIMITS
 from whap_console.console.panel import ClientPanel, clearance_status_lines
 from whap_console.console.plots import PlotHistory
@@ -147,6 +147,8 @@ class Console:
         self.faults = FaultService(self, self.sim)
         self.arbiter = InputArbiter(token=self.token, auto_driver=self.token is None,
                                     slider_timeout_s=SLIDER_TIMEOUT_S)
+        self.arbiter.on_takeover_request = self.on_takeover_request  # issue 17: the driver's tab is told
+        self.arbiter.on_takeover_resolved = self.on_takeover_resolved
         self.policy = DriverPolicy(self.arbiter)
         self.arbiter.set_frame(self.sim.config.twist_frame)  # from now on the arbiter owns the frame
         self.loop = ControlLoop(self.sim, rate_hz=1.0 / self.sim.config.dt, input_source=self.arbiter)
@@ -430,14 +432,33 @@ class Console:
         """The panel of the browser the arbiter calls ``key`` (``viser-<id>``), or None."""
         return next((p for p in self._panel_list() if p.key == key), None)
 
-    def notify(self, key: str, title: str, body: str, color: str = "blue") -> bool:
+    def notify(self, key: str, title: str, body: str, color: str = "blue", seconds: float = 4.0) -> bool:
         """A notification in the tab of the browser the arbiter calls ``key`` — the hook for the input side's
-        notices (e.g. "another browser took control", issue 17). False when that browser has no panel."""
+        notices (e.g. "another browser asks to drive", issue 17). False when that browser has no panel."""
         p = self.panel_of(key)
         if p is None:
             return False
-        p.notify(title, body, color)
+        p.notify(title, body, color, auto_close_s=seconds)
         return True
+
+    # --- takeover etiquette (the arbiter decides; these only tell the browsers) ------------------------------
+    def on_takeover_request(self, driver_id, requester_id) -> None:
+        """The arbiter's callback: ``requester_id`` asked to drive; tell the driver how to answer."""
+        grace = self.arbiter.takeover_grace_s
+        self.notify(driver_id, "Another browser asks to drive",
+                    f"It takes control in {grace:.0f} s. Press “Keep control” (top of the panel) to keep "
+                    "driving, or “Release control” to hand over now.", "orange", grace)
+        self.request_sync()
+
+    def on_takeover_resolved(self, driver_id, requester_id, outcome: str) -> None:
+        """The arbiter's callback: the takeover request ended (``outcome``, see the arbiter)."""
+        if outcome in ("timeout", "released", "driver_left"):
+            self.notify(driver_id, "Control taken", "Another browser drives now; you view.", "yellow")
+            self.notify(requester_id, "Driving", "You drive now. Switch “Enable motion” on to move.", "green")
+        elif outcome == "refused":
+            self.notify(driver_id, "You kept control", "The other browser was refused.", "green")
+            self.notify(requester_id, "Refused", "The driver kept control.", "red")
+        self.request_sync()
 
     def request_sync(self) -> None:
         """Ask the UI thread to mirror the state into every panel soon (GUI callbacks never sync inline)."""
@@ -670,8 +691,9 @@ class Console:
         op = self.loop.operator
         status = op.input_status
         speed = float(np.linalg.norm(snap.qd_applied))
-        lines.append(f"**Motion** {'ENABLED' if op.enabled else 'off'} · input {self.arbiter.active_source}: "
-                     f"{status} · frame {self.arbiter.frame} · {snap.strategy} · estimate "
+        now = self.arbiter.clock()
+        lines.append(f"**Motion** {'ENABLED' if op.enabled else 'off'} · input "
+                     f"{input_status_line(self.arbiter.current(now), now)} · frame {self.arbiter.frame} · {snap.strategy} · estimate "
                      f"{self.current_estimate()} · |q̇| {speed:.2f} rad/s · t {snap.t:.1f} s")
         warn = []
         if snap.near_singular:

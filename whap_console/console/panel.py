@@ -181,7 +181,8 @@ class ClientPanel:
             self._force_sync = True
         self.app.request_sync()
 
-    def notify(self, title: str, body: str, color: str = "blue", throttle: bool = False) -> None:
+    def notify(self, title: str, body: str, color: str = "blue", throttle: bool = False,
+               auto_close_s: float = 4.0) -> None:
         """A notification in this browser's tab; with ``throttle`` at most one per second (refusals under a
         flood). The app's :meth:`Console.notify` reaches it by arbiter key."""
         if throttle:
@@ -190,7 +191,7 @@ class ClientPanel:
                 return
             self._last_refusal = now
         with contextlib.suppress(Exception):  # the browser may have gone
-            self.client.add_notification(title, body, auto_close_seconds=4.0, color=color)
+            self.client.add_notification(title, body, auto_close_seconds=auto_close_s, color=color)
 
     # --- building ----------------------------------------------------------------------------------------
     def build(self) -> None:

@@ -11,6 +11,9 @@ class ControlWidget(Widget):
     def build(self, gui) -> None:
         arb = self.app.arbiter
         self.banner_md = gui.add_markdown("", order=0)  # "view only" for viewers (sync)
+        # the driver's answer to a takeover request (issue 17), shown only while one is pending (sync)
+        self.keep_btn = gui.add_button("Keep control", color="orange", visible=False, order=0.5,
+                                       hint="Another browser asked to drive: keep driving (it may ask again later).")
         with gui.add_folder("Control", order=2):
             self.role_md = gui.add_markdown("")
             self.token_text = gui.add_text("Token", "", visible=arb.token_required,
@@ -27,14 +30,23 @@ class ControlWidget(Widget):
         def take(event) -> None:
             if p.is_driver:
                 return
-            if arb.take_control(p.key, self.token_text.value or p.cookie_token):
+            result = arb.request_control(p.key, self.token_text.value or p.cookie_token)
+            if result == "driving":
                 p.notify("Driving", "You drive now. Switch “Enable motion” on to move.", "green")
+            elif result == "pending":
+                p.notify("Asked the driver", f"You drive in {arb.takeover_grace_s:.0f} s unless the driver "
+                         "keeps control.", "blue", auto_close_s=arb.takeover_grace_s)
             else:
-                p.notify("Refused", "Wrong or missing token." if arb.token_required else "Not connected.",
-                         "red", throttle=True)
+                p.notify("Refused", result.removeprefix("refused: ").capitalize() + ".", "red", throttle=True)
             app.request_sync()
 
         on(self.take_btn.on_click, take, driver_only=False)
+
+        def keep(event) -> None:
+            arb.keep_control(p.key)
+            app.request_sync()
+
+        on(self.keep_btn.on_click, keep)
 
         def release(event) -> None:
             arb.release_control(p.key)
@@ -72,4 +84,8 @@ class ControlWidget(Widget):
             self.banner_md.content = banner
         if self.banner_md.visible != bool(banner):
             self.banner_md.visible = bool(banner)
+        tk = arb.takeover
+        asked = tk is not None and role == ROLE_DRIVER and tk.driver == self.panel.key
+        if self.keep_btn.visible != asked:
+            self.keep_btn.visible = asked
         self.mirror(self.source_dd, arb.active_source, self.source_dd.value != arb.active_source)
