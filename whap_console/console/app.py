@@ -693,8 +693,8 @@ class Console:
         speed = float(np.linalg.norm(snap.qd_applied))
         now = self.arbiter.clock()
         lines.append(f"**Motion** {'ENABLED' if op.enabled else 'off'} · input "
-                     f"{input_status_line(self.arbiter.current(now), now)} · frame {self.arbiter.frame} · {snap.strategy} · estimate "
-                     f"{self.current_estimate()} · |q̇| {speed:.2f} rad/s · t {snap.t:.1f} s")
+                     f"{input_status_line(self.arbiter.current(now), now)} · frame {self.arbiter.frame} · "
+                     f"{snap.strategy} · estimate {self.current_estimate()} · |q̇| {speed:.2f} rad/s · t {snap.t:.1f} s")
         warn = []
         if snap.near_singular:
             warn.append("near singularity")
