@@ -136,7 +136,9 @@ def scenario_setups() -> dict[str, Callable[[str], ScenarioRun]]:
     def redundant(urdf):
         def make(strategy):
             sim = pipe_at(0.040, strategy, urdf)
-            diagonal = _tool_twist_world_to_tool(sim, np.array([0.15, 0.15, 0, 0, 0, 0]))
+            # a world diagonal partly into the Fig. 6 pipe (on the default skin's inner-face back row, where the
+            # world −x, +y diagonal drives the forearm toward it; the first layout's front row took +x, +y)
+            diagonal = _tool_twist_world_to_tool(sim, np.array([-0.15, 0.15, 0, 0, 0, 0]))
             return ScenarioRun(sim, diagonal, 60, "redundant")
         return make
 
