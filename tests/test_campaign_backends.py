@@ -120,6 +120,7 @@ def test_cli_ray_joins_a_running_cluster_and_reports_progress_through_the_driver
     """``--ray-address auto`` joins this module's Ray instance; the bar is the driver's, labelled ray."""
     root, _ = local_runs
     r = subprocess.run([sys.executable, "-m", "whap_console.cli", "stress", "--episodes", "4", "--seed", "5",
+                        "--operator", "adversarial",
                         "--strategies", "whap,none", "--batch-size", "1", "--backend", "ray", "--ray-address",
                         "auto", "--out", str(tmp_path)], capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr

@@ -23,7 +23,8 @@ UNITS = EPISODES // BATCH
 
 def _cli(out: Path, *extra: str) -> list[str]:
     return [sys.executable, "-m", "whap_console.cli", "stress", "--episodes", str(EPISODES), "--batch-size",
-            str(BATCH), "--workers", str(WORKERS), "--seed", str(SEED), "--out", str(out), *extra]
+            str(BATCH), "--workers", str(WORKERS), "--seed", str(SEED), "--operator", "adversarial", "--out",
+            str(out), *extra]  # the Python API's operator (the reference below); the CLI's default is console
 
 
 def _units_on_disk(out: Path) -> set[int]:

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from test_strategies_baselines import D_MIN, make_ctx
 
+from whap_console.core.paths import PUMA560_SKIN_GRID
 from whap_console.core.strategies.edge_guard import TANGENTIAL_TIME, WhapEdgeGuard
 from whap_console.core.strategies.whap import WhapEq14
 from whap_console.sim.simulation import SimConfig, Simulation
@@ -87,8 +88,10 @@ def test_the_controller_hands_the_tangential_jacobian_only_to_a_strategy_that_as
 @pytest.mark.slow  # replays a campaign episode
 def test_it_removes_an_edge_sweep_contact_of_the_campaign():
     """Episode (0, 502) with ideal range sensors and the coverage-aware calibration: Eq. 14 blocks the waist,
-    but q2 moves the upper arm's face in its own plane and sweeps its edge into the ball; the guard stops it."""
-    plain = replay_episode(0, 502, "whap", sensor="ideal", calibration="coverage")
-    guarded = replay_episode(0, 502, "whap_edge_guard", sensor="ideal", calibration="coverage")
+    but q2 moves the upper arm's face in its own plane and sweeps its edge into the ball; the guard stops it. The
+    episode was found on the first (grid) layout, which it replays on."""
+    grid = str(PUMA560_SKIN_GRID)
+    plain = replay_episode(0, 502, "whap", sensor="ideal", calibration="coverage", skin=grid)
+    guarded = replay_episode(0, 502, "whap_edge_guard", sensor="ideal", calibration="coverage", skin=grid)
     assert plain["contact"] is not None and "link2" in plain["contact"]["links"]
     assert guarded["contact"] is None and guarded["min_clearance_sensed"] > 0.003
