@@ -55,17 +55,24 @@ def _playwright_or_skip():
 
 
 @pytest.fixture(scope="module")
-def browser():
+def pw():
+    """The module's one Playwright (a second ``sync_playwright()`` in the same thread refuses to start)."""
     sync_playwright, chromium = _playwright_or_skip()
     with sync_playwright() as p:
-        try:
-            b = p.chromium.launch(executable_path=chromium, args=CHROMIUM_ARGS, headless=True)
-        except Exception as e:  # pragma: no cover - broken browser install
-            if os.environ.get("CI") == "true":
-                raise
-            pytest.skip(f"chromium does not start: {e}")
-        yield b
-        b.close()
+        p.chromium_executable = chromium
+        yield p
+
+
+@pytest.fixture(scope="module")
+def browser(pw):
+    try:
+        b = pw.chromium.launch(executable_path=pw.chromium_executable, args=CHROMIUM_ARGS, headless=True)
+    except Exception as e:  # pragma: no cover - broken browser install
+        if os.environ.get("CI") == "true":
+            raise
+        pytest.skip(f"chromium does not start: {e}")
+    yield b
+    b.close()
 
 
 @pytest.fixture
@@ -326,7 +333,7 @@ def test_page_works_inside_an_iframe_from_another_local_port(browser):
 
 @pytest.mark.slow  # browser, and Chromium only throttles a hidden frame after ~10 s
 @pytest.mark.browser
-def test_page_scrolled_out_of_view_keeps_streaming():
+def test_page_scrolled_out_of_view_keeps_streaming(pw):
     """Issue 17: in the console the input page sits at the end of the panel, usually scrolled out of view, and
     Chromium throttles the timers of a cross-origin iframe out of view to 1 Hz. The page's send loop runs on its
     worker's clock, so it keeps streaming; a timer of the page itself is measured beside it for comparison.
@@ -334,9 +341,7 @@ def test_page_scrolled_out_of_view_keeps_streaming():
     import http.server
     import threading
 
-    from playwright.sync_api import sync_playwright
-
-    chromium = chromium_path()
+    chromium = pw.chromium_executable
     arb = InputArbiter()
     srv = InputServer(arb).start()
     key = arb.connect("viser-3")
@@ -363,28 +368,28 @@ def test_page_scrolled_out_of_view_keeps_streaming():
       let n = 0; const t0 = performance.now(); const id = setInterval(() => n++, 10);
       setTimeout(() => { clearInterval(id); res(n / ((performance.now() - t0) / 1000)); }, 3000); })"""
     try:
-        with sync_playwright() as p:
-            b = p.chromium.launch(executable_path=chromium, args=CHROMIUM_ARGS, headless=True, ignore_default_args=[
-                "--disable-background-timer-throttling", "--disable-renderer-backgrounding",
-                "--disable-backgrounding-occluded-windows"])
-            try:
-                ctx = b.new_context(viewport={"width": 800, "height": 600})
-                ctx.add_init_script(FAKE_PAD)
-                page = ctx.new_page()
-                page.goto(f"http://127.0.0.1:{httpd.server_address[1]}/")
-                wd = arb.watchdog("gamepad")
-                assert wait_for(lambda: wd.frames > 0)
-                child = next(f for f in page.frames if "link=" in f.url)
-                time.sleep(11)  # Chromium throttles a frame that stayed hidden for 10 s
-                page_timer_hz = child.evaluate(probe)  # a timer of the page itself, out of view
-                n0, t0 = wd.frames, arb.clock()
-                time.sleep(2.0)
-                rate = (wd.frames - n0) / (arb.clock() - t0)
-                print(f"\ninput page out of view: its own 10 ms timer {page_timer_hz:.1f} Hz, the worker-clocked "
-                      f"gamepad stream {rate:.1f} Hz at the server (watchdog needs >= {1 / arb.timeout_s:.0f} Hz)")
-                assert rate >= 2 / arb.timeout_s, rate
-            finally:
-                b.close()
+        # the module's Playwright, a browser of its own with Chromium's timer throttling on
+        b = pw.chromium.launch(executable_path=chromium, args=CHROMIUM_ARGS, headless=True, ignore_default_args=[
+            "--disable-background-timer-throttling", "--disable-renderer-backgrounding",
+            "--disable-backgrounding-occluded-windows"])
+        try:
+            ctx = b.new_context(viewport={"width": 800, "height": 600})
+            ctx.add_init_script(FAKE_PAD)
+            page = ctx.new_page()
+            page.goto(f"http://127.0.0.1:{httpd.server_address[1]}/")
+            wd = arb.watchdog("gamepad")
+            assert wait_for(lambda: wd.frames > 0)
+            child = next(f for f in page.frames if "link=" in f.url)
+            time.sleep(11)  # Chromium throttles a frame that stayed hidden for 10 s
+            page_timer_hz = child.evaluate(probe)  # a timer of the page itself, out of view
+            n0, t0 = wd.frames, arb.clock()
+            time.sleep(2.0)
+            rate = (wd.frames - n0) / (arb.clock() - t0)
+            print(f"\ninput page out of view: its own 10 ms timer {page_timer_hz:.1f} Hz, the worker-clocked "
+                  f"gamepad stream {rate:.1f} Hz at the server (watchdog needs >= {1 / arb.timeout_s:.0f} Hz)")
+            assert rate >= 2 / arb.timeout_s, rate
+        finally:
+            b.close()
     finally:
         httpd.shutdown()
         httpd.server_close()
