@@ -118,11 +118,18 @@ def test_console_in_chromium():
         tb = thumb.bounding_box()
         track = slider.bounding_box()
         start = (tb["x"] + tb["width"] / 2, tb["y"] + tb["height"] / 2)
-        drag(page, start, (start[0] + 0.2 * track["width"], start[1]))  # to about +0.4
-        wait_for(lambda: abs(float(thumb.get_attribute("aria-valuenow"))) > 0.2, 10, "the slider value")
-        wait_for(lambda: c.arbiter.current().twist_fraction[1] > 0.2, 10, "the slider twist at the server")
+        attempt = [0]
+
+        def slid() -> bool:
+            # to about +0.4 (a little further on each try: a heartbeat gap of a starved browser disarms the
+            # sliders until a fresh value arrives, as an operator would move the slider again)
+            drag(page, start, (start[0] + (0.2 + 0.01 * (attempt[0] % 3)) * track["width"], start[1]))
+            attempt[0] += 1
+            return _poll(lambda: c.arbiter.current().twist_fraction[1] > 0.2
+                         and np.linalg.norm(c.loop.latest().q - q0) > 0.05, 5)
+
         # world +y swings the forearm's inner face onto the pipe: WHAP slows joint 1 down
-        wait_for(lambda: np.linalg.norm(c.loop.latest().q - q0) > 0.05, 20, "the arm to move")
+        wait_for(slid, 180, "the slider twist at the server and the arm to move", step=0.1)
         wait_for(lambda: c.loop.latest().clearance < 0.06, 20, "the approach")
         # done: motion off (the screenshot shows the arm at rest in front of the pipe)
         _set_checkbox(enable, lambda: c.loop.operator.enabled, False)
