@@ -239,15 +239,18 @@ def input_flood(hostport: str, rate: float, seconds: float, origin: str) -> dict
 
 def keyboard_stream(url: str, seconds: float) -> dict:
     """A driver's input page in its own process: 100 Hz keyboard frames on ``url`` (ws://…/ws?link=…), deadman
-    held after one released frame, W and S alternating each second."""
+    held after one released frame, W and S alternating each second, and the deadman released for one frame at
+    each change (as a hand does): a gap of a starved process longer than the watchdog's timeout disarms the
+    deadman, and only a release and re-press re-arms it (``watchdog.py``), as it would for an operator."""
     hostport = url.split("/")[2]
     ws = connect(url, origin=f"http://{hostport}", open_timeout=10, max_queue=None)
     print("ready", flush=True)
-    seq, t0 = 0, time.monotonic()
+    seq, t0, prev = 0, time.monotonic(), None
     while time.monotonic() - t0 < seconds:
         key = "KeyW" if int(time.monotonic() - t0) % 2 == 0 else "KeyS"
-        ws.send(json.dumps({"type": "keyboard", "seq": seq, "keys": ["ShiftLeft", key] if seq > 0 else []}))
-        seq += 1
+        held = seq > 0 and key == prev
+        ws.send(json.dumps({"type": "keyboard", "seq": seq, "keys": ["ShiftLeft", key] if held else []}))
+        seq, prev = seq + 1, key
         time.sleep(0.01)
     ws.close()
     return {"sent": seq}

@@ -125,3 +125,15 @@ def poll(cond, seconds: float, step: float = 0.02) -> bool:
             return True
         time.sleep(step)
     return bool(cond())
+
+
+def steps_read_after(loop, t: float, n: int, timeout: float = 30.0, after_seq: int = -1) -> list:
+    """Wait until the control ``loop`` logged ``n`` steps that read their input after ``t`` (``time.monotonic``
+    [s], the server clock) and return them (:class:`~whap_console.sim.loop.StepStamp`, oldest first). Counts the
+    loop's own steps, so a starved loop makes this wait longer, never makes it pass early."""
+
+    def found():
+        log = [s for s in loop.step_log(after_seq) if s.input_read_s is not None and s.input_read_s > t]
+        return log if len(log) >= n else None
+
+    return wait_for(found, timeout, f"{n} control steps that read their input after t={t:.3f} s")

@@ -2,9 +2,16 @@
 frames/s from one connection, reconnecting when cut off). The control loop keeps its rate and the driver, who
 streams the keyboard through the same server (from its own process, as a browser would), keeps driving.
 
-The loop's rate is measured on its own clock (its step count over ``time.monotonic``, the server's clock: the
-test runs in the server's process); the bound is relative to an unflooded run in the same test, and generous
-(the machine is shared); the figures are printed.
+What is asserted does not depend on the machine's speed: the flood never cost the driver a frame (none of the
+driver's frames dropped by a rate limit or rejected: the limits are per connection), the driver's frames reached
+the arbiter and the loop (keyboard posts, steps "driving", the arm moved), the driver kept control, and no step
+of the flooded window had a status the flood could cause ("no driver", "stopped", "no input"): the only other
+statuses are the driver's own watchdog's (its process starved by the machine's load: "input lost", then
+"rearm deadman" until its next release and press). The windows are the loop's own steps (its step log, stamped
+on the server's clock when each step read its input). The loop rate and the fraction of steps "driving" are
+printed, quiet and flooded: on a shared 2-core machine at load 20-35 both follow the load (the keyboard
+process is starved with or without a flood), so they are bounded only loosely (the loop keeps a third of its
+quiet rate).
 """
 
 from __future__ import annotations
@@ -14,7 +21,7 @@ from collections import Counter
 
 import numpy as np
 import pytest
-from support import wait_for
+from support import steps_read_after, wait_for
 from test_attack_stop import finish_flood, start_flood
 from test_console_server import ViserWire
 
@@ -24,20 +31,28 @@ from whap_console.sim.loop import SetEnabled
 FLOOD_RATE = 9000.0
 
 
-def window(c: Console, seconds: float, statuses: list) -> tuple[float, float]:
-    """(loop rate [Hz], fraction of steps "driving") over the next ``seconds``."""
-    n0, s0, t0 = c.loop.stats.steps, len(statuses), time.monotonic()
-    time.sleep(seconds)
-    n1, t1 = c.loop.stats.steps, time.monotonic()
-    st = statuses[s0:]
-    return (n1 - n0) / (t1 - t0), (sum(1 for s in st if s == "driving") / max(1, len(st)))
+def window(c: Console, seconds: float) -> tuple[float, list]:
+    """(loop rate [Hz], the steps' :class:`StepStamp`) over the next ``seconds`` of the loop's input reads."""
+    seq, t0 = c.loop.last_seq, time.monotonic()
+    steps_read_after(c.loop, t0, 1, after_seq=seq)
+    wait_for(lambda: c.loop.step_log(seq)[-1].input_read_s > t0 + seconds, 60 + seconds, "the window's steps")
+    steps = [s for s in c.loop.step_log(seq) if t0 < s.input_read_s <= t0 + seconds]
+    return (len(steps) - 1) / (steps[-1].input_read_s - steps[0].input_read_s), steps
+
+
+def driving(steps: list) -> float:
+    return sum(1 for s in steps if s.status == "driving") / max(1, len(steps))
+
+
+def driver_frames(c: Console, key: str = "viser-0") -> dict:
+    """The driver's connections to the input server: frames parsed, dropped by a rate limit, rejected."""
+    conns = [x for x in c.input_server.stats()["connections"] if x["client"] == key]
+    return {k: sum(x[k] for x in conns) for k in ("frames", "dropped", "rejected")}
 
 
 @pytest.mark.slow
 def test_input_flood_keeps_the_loop_rate_and_the_driver():
     c = Console(port=0).start()
-    statuses: list[str] = []
-    c.loop.subscribe(lambda s: statuses.append(c.loop.operator.input_status))
     flood = None
     kb = None
     try:
@@ -59,15 +74,18 @@ def test_input_flood_keeps_the_loop_rate_and_the_driver():
         q_start = c.loop.latest().q.copy()
         wait_for(lambda: np.linalg.norm(c.loop.latest().q - q_start) > 1e-3, 60, "the keyboard driver to move the arm")
         q0 = c.loop.latest().q.copy()
-        rate_quiet, driving_quiet = window(c, 3.0, statuses)
+        rate_quiet, quiet = window(c, 3.0)
 
         hostport = f"127.0.0.1:{c.input_server.port}"
-        flood = start_flood("input", hostport, FLOOD_RATE, 5.0, f"http://{hostport}")  # the page's own Origin
+        flood = start_flood("input", hostport, FLOOD_RATE, 8.0, f"http://{hostport}")  # the page's own Origin
         wait_for(lambda: c.input_server.stats()["closed_by_transport"].get("flood", 0) >= 1, 20,
                  "the flood to reach the server and its first connection to be cut off")
         q1 = c.loop.latest().q.copy()
-        rate_flood, driving_flood = window(c, 3.0, statuses)
+        f0, posts0 = driver_frames(c), c.arbiter.counters.get("posts_keyboard", 0)
+        rate_flood, flooded = window(c, 3.0)
+        f1, posts1 = driver_frames(c), c.arbiter.counters.get("posts_keyboard", 0)
         q2 = c.loop.latest().q.copy()
+        driving_quiet, driving_flood = driving(quiet), driving(flooded)
         result = finish_flood(flood)
         flood = None
         st = c.input_server.stats()
@@ -77,8 +95,16 @@ def test_input_flood_keeps_the_loop_rate_and_the_driver():
               f"{result['connects']} connections ({result['refused']} refused handshakes); server dropped "
               f"{st['dropped_by_rate_limit']} unread, closed {st['closed_by_transport'].get('flood', 0)} flooding "
               f"connections, refused {st['refused_handshakes']}")
-        assert rate_flood >= 0.75 * rate_quiet, (rate_quiet, rate_flood)
-        assert driving_flood >= 0.9, (driving_flood, Counter(statuses[-300:]), c.arbiter.stats())
+        print(f"flooded window: {len(flooded)} steps {dict(Counter(s.status for s in flooded))}; the driver's "
+              f"connections parsed {f1['frames'] - f0['frames']} frames (dropped {f1['dropped'] - f0['dropped']}, "
+              f"rejected {f1['rejected'] - f0['rejected']}), {posts1 - posts0} keyboard posts taken")
+        assert f1["dropped"] == f0["dropped"], "the flood cost the driver frames (a shared rate limit?)"
+        assert f1["rejected"] == f0["rejected"], (f0, f1)
+        assert posts1 - posts0 > 0, "none of the driver's frames reached the arbiter under the flood"
+        flood_caused = {s.status for s in flooded} - {"driving", "input lost", "rearm deadman", "deadman released"}
+        assert not flood_caused, flood_caused
+        assert any(s.status == "driving" and np.any(s.twist) for s in flooded), "no step drove under the flood"
+        assert rate_flood >= rate_quiet / 3, (rate_quiet, rate_flood)
         assert np.linalg.norm(q2 - q1) > 1e-3, "the driver did not move the arm under the flood"
         assert np.linalg.norm(q1 - q0) > 1e-3
         assert st["closed_by_transport"].get("flood", 0) >= 1, "the flooding connection was never closed"

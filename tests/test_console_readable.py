@@ -251,27 +251,48 @@ def test_reset_scene_puts_the_scenario_obstacles_back(console):
 
 
 def test_play_fig6_ends_at_rest_25_to_40_mm_from_the_pipe(console):
+    """Waits on the loop's own step log (:meth:`ControlLoop.step_log`), not for wall time: the run is over when
+    the arm has rested for 50 steps *while driving* (status "driving", the Fig. 6 twist applied). On a loaded
+    machine the driver's page heartbeat (a thread of this test) can pause longer than SLIDER_TIMEOUT_S: the
+    console then zeroes the sliders (by design) and the arm rests wherever it was (42 mm, 115 mm were seen);
+    the test re-sends the Fig. 6 slider value then, as an operator reading "rearm sliders" would."""
+    from whap_console.console.services.fig6 import fig6_plan
+
     c = console
-    samples: list[tuple] = []
-    c.loop.subscribe(lambda s: samples.append((s.t, float(np.linalg.norm(s.qd_applied)), s.clearance,
-                                               s.strategy)))
+    clearance: dict[int, tuple[float, str]] = {}  # loop seq -> (true clearance [m], strategy), in the loop thread
+    c.loop.subscribe(lambda s: clearance.__setitem__(c.loop.last_seq, (s.clearance, s.strategy)))
     w = _driver(c)
+    seq0 = c.loop.last_seq
     w.click(w.find_gui("Play Fig. 6", "GuiButtonMessage"))
     wait_for(lambda: c.loop.operator.enabled and c.sim.config.strategy == "whap", 5, "the staged experiment")
     assert c.history.count < 100  # the plots were reset (the console ran ~1 s before: < 4 s of 25 Hz samples)
-    n0 = len(samples)
+    # the run: from the step that read its input after the staging (a reset to home, so its t restarts)
+    staged = wait_for(lambda: next((s for s in c.loop.step_log(seq0) if s.t < 0.05 and s.status == "driving"),
+                                   None), 30, "the first step of the staged run")
+    fraction = tuple(float(v) for v in fig6_plan(c.sim.robot, c.loop.operator.v_max, c.loop.operator.w_max).fraction)
+    rearms = 0
 
     def at_rest():
-        run = samples[n0:]
-        return len(run) > 150 and run[-1][0] > 1.0 and max(s[1] for s in run[-50:]) < 1e-3  # [rad/s]
+        nonlocal rearms
+        run = c.loop.step_log(staged.seq - 1)
+        if run[-1].status in ("rearm sliders",):  # the page paused (load); an operator moves the slider again
+            rearms += c.arbiter.post_sliders("viser-0", fraction)
+        tail = run[-50:]
+        return len(run) > 150 and run[-1].t > 1.0 and all(s.status == "driving" and np.any(s.twist) for s in tail) \
+            and max(s.qd_applied_norm for s in tail) < 1e-3  # [rad/s]
 
-    wait_for(at_rest, 60, "the arm to come to rest", step=0.1)
-    run = [s for s in samples[n0:] if s[3] == "whap"]
-    speeds = np.array([s[1] for s in run])
-    clearance = np.array([s[2] for s in run])
+    wait_for(at_rest, 120, "the arm to come to rest while driving", step=0.1)
+    run = c.loop.step_log(staged.seq - 1)
+    snap = c.loop.latest()
+    speeds = np.array([s.qd_applied_norm for s in run])
+    statuses = sorted({s.status for s in run})
+    print(f"\nPlay Fig. 6: {len(run)} steps, {run[-1].t:.2f} s simulated, statuses {statuses}, {rearms} re-arms; "
+          f"rests {snap.clearance * 1000:.1f} mm from the pipe")
+    gaps = np.array([clearance[s.seq][0] for s in run if s.seq in clearance])
     assert speeds.max() > 0.1, "never moved"
-    assert 0.025 <= clearance[-1] <= 0.040, f"rests {clearance[-1] * 1000:.1f} mm from the pipe"
-    assert clearance.min() >= 0.025, f"came {clearance.min() * 1000:.1f} mm close"
+    assert snap.strategy == "whap" and {clearance[s.seq][1] for s in run if s.seq in clearance} == {"whap"}
+    assert 0.025 <= snap.clearance <= 0.040, f"rests {snap.clearance * 1000:.1f} mm from the pipe"
+    assert len(gaps) >= len(run) - 1 and gaps.min() >= 0.025, f"came {gaps.min() * 1000:.1f} mm close"
     assert c.sim.config.twist_frame == "tool"
     assert [o.name for o in c.sim.obstacles] == ["pipe"]
     w.close()

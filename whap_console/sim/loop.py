@@ -14,9 +14,11 @@ is on (and without a source).
 
 from __future__ import annotations
 
+import itertools
 import queue
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -244,6 +246,35 @@ class Call:
 
 
 # --- the loop ------------------------------------------------------------------------------------
+STEP_LOG_LEN = 6000  #: steps kept in :attr:`ControlLoop.step_log` (60 s at the 100 Hz default)
+
+
+@dataclass(frozen=True)
+class StepStamp:
+    """What one control step read and applied, stamped where it happened (the loop thread; beyond the paper:
+    a test and diagnosis aid, so that a safety property is checked on the loop's own clock, not on a
+    subscriber's clock after publication).
+
+    Attributes:
+        seq: the loop's own count of steps (never reset, unlike ``step``); step: the snapshot's step index;
+            t: simulation time after the step [s] (both restart at a reset).
+        input_read_s: ``time.monotonic()`` [s] (the server clock, the arbiter's) at which this step read its input
+            source, the ``now`` passed to ``current(now)``; None without an input source.
+        status: the input source's status at that read (``"driving"``, ``"input lost"``, ...).
+        twist: ``(6,)`` the operator twist this step fed to the simulation [m/s, rad/s] (zero unless driving
+            with motion enabled).
+        qd_applied_norm: ``|q̇ applied|`` of the step [rad/s].
+    """
+
+    seq: int
+    step: int
+    t: float
+    input_read_s: float | None
+    status: str
+    twist: np.ndarray
+    qd_applied_norm: float
+
+
 @dataclass
 class LoopStats:
     """The control loop's own statistics (its clock: ``time.perf_counter``).
@@ -314,6 +345,9 @@ class ControlLoop:
         self._latest: Snapshot | None = None
         self._lock = threading.Lock()
         self.stats = LoopStats()
+        self._step_log: deque[StepStamp] = deque(maxlen=STEP_LOG_LEN)
+        self._input_read_s: float | None = None
+        self._seq = -1
         self._times: list[float] = []
         self.errors: list[str] = []
         self.max_commands = 200  #: ordinary commands applied per cycle at most
@@ -335,6 +369,21 @@ class ControlLoop:
     def latest(self) -> Snapshot | None:
         with self._lock:
             return self._latest
+
+    def step_log(self, after_seq: int = -1) -> list[StepStamp]:
+        """The :class:`StepStamp` of every kept step (the last :data:`STEP_LOG_LEN`) whose ``seq`` is greater than
+        ``after_seq``, oldest first (a copy)."""
+        with self._lock:
+            if not self._step_log:
+                return []
+            skip = max(0, after_seq + 1 - self._step_log[0].seq)  # seq is contiguous in the log
+            return list(itertools.islice(self._step_log, skip, None))
+
+    @property
+    def last_seq(self) -> int:
+        """The ``seq`` of the last logged step (-1 before the first)."""
+        with self._lock:
+            return self._step_log[-1].seq if self._step_log else -1
 
     def pause(self, paused: bool) -> None:
         """While paused the loop applies commands but does not step (e.g. during replay)."""
@@ -384,8 +433,10 @@ class ControlLoop:
         step of this thread, not a later UI poll.
         """
         fraction, status = np.zeros(6), "no input"
+        self._input_read_s = None
         if self.input is not None:
-            out = self.input.current(time.monotonic())
+            self._input_read_s = now = time.monotonic()  # stamped for the step log: when this step read its input
+            out = self.input.current(now)
             fraction, status = out.twist_fraction, out.status
             self.observe_driver_epoch(getattr(out, "driver_epoch", None))
             frame = getattr(out, "frame", None)  # the input source owns the twist frame; the loop applies it
@@ -433,9 +484,14 @@ class ControlLoop:
         self.drain_commands()
         if self._paused.is_set():
             return None
-        snap = self.sim.step(self.operator_twist())
+        twist = self.operator_twist()
+        snap = self.sim.step(twist)
+        self._seq += 1
+        stamp = StepStamp(self._seq, snap.step, snap.t, self._input_read_s, self.operator.input_status,
+                          np.array(twist, float), float(np.linalg.norm(snap.qd_applied)))
         with self._lock:
             self._latest = snap
+            self._step_log.append(stamp)
         for fn in list(self._subscribers):
             try:
                 fn(snap)
