@@ -68,11 +68,13 @@ def drive(c: Console, w: ViserWire, token: str | None) -> list[str]:
         w.click(w.find_gui("Take control", "GuiButtonMessage"))
     wait_for(lambda: c.arbiter.driver == "viser-0", 10, "the driver")
     sliders = [w.find_gui(lbl, "GuiSliderMessage") for lbl in ("vx", "vy", "vz", "ωx", "ωy", "ωz")]
-    w.set_value(w.find_gui("Enable motion", "GuiCheckboxMessage"), True)
-    wait_for(lambda: c.loop.operator.enabled, 10, "motion enabled")
-    w.set_value(sliders[1], 0.5)
-    wait_for(lambda: c.arbiter.current().status == "driving" and c.arbiter.current().twist_fraction[1] > 0.4, 10,
-             "driving")
+    enable = w.find_gui("Enable motion", "GuiCheckboxMessage")
+    # each re-sent until it holds, as an operator would: on a loaded machine a panel build or a heartbeat pause of
+    # this test process can undo the first one
+    wait_for(lambda: c.loop.operator.enabled or w.set_value(enable, True), 60, "motion enabled", step=0.25)
+    tries = iter(range(10_000))
+    wait_for(lambda: (c.arbiter.current().status == "driving" and c.arbiter.current().twist_fraction[1] > 0.4)
+             or w.set_value(sliders[1], 0.5 + 0.001 * (next(tries) % 10)), 60, "driving", step=0.25)
     return sliders
 
 
@@ -106,9 +108,12 @@ def test_stop_within_200ms_under_a_gui_flood(token, label):
             after = steps_read_after(c.loop, applied, 10, after_seq=c.loop.last_seq - 1)
             assert not [st for st in after if np.any(st.twist)], "a step after the STOP applied a twist"
             assert all(st.qd_applied_norm == 0.0 for st in after), "the arm moved after STOP"
-            if k < N_STOPS - 1:  # resume for the next STOP: a fresh slider value
-                w.set_value(sliders[1], 0.3 + 0.05 * k)
-                wait_for(lambda: c.arbiter.current().status == "driving", 10, "driving again")
+            if k < N_STOPS - 1:  # resume for the next STOP: a fresh slider value (again, as an operator would,
+                # when a heartbeat pause of this loaded test process disarmed the sliders meanwhile)
+                tries = iter(range(1000))
+                wait_for(lambda k=k, tries=tries: c.arbiter.current().status == "driving"
+                         or w.set_value(sliders[1], 0.3 + 0.05 * k + 0.001 * (next(tries) % 10)), 60,
+                         "driving again", step=0.25)
         seen = c.messages_counted - n1
         window = time.monotonic() - t_flood
         kicked = c.kicked - kicked1

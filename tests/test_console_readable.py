@@ -260,22 +260,30 @@ def test_play_fig6_ends_at_rest_25_to_40_mm_from_the_pipe(console):
 
     c = console
     clearance: dict[int, tuple[float, str]] = {}  # loop seq -> (true clearance [m], strategy), in the loop thread
-    c.loop.subscribe(lambda s: clearance.__setitem__(c.loop.last_seq, (s.clearance, s.strategy)))
+    resets: list[int] = []  # loop seq of the steps right after a reset (the staging's)
+
+    def record(s) -> None:
+        seq = c.loop.last_seq
+        clearance[seq] = (s.clearance, s.strategy)
+        if any(e[0] == "reset" for e in s.events):
+            resets.append(seq)
+
+    c.loop.subscribe(record)
     w = _driver(c)
     seq0 = c.loop.last_seq
     w.click(w.find_gui("Play Fig. 6", "GuiButtonMessage"))
     wait_for(lambda: c.loop.operator.enabled and c.sim.config.strategy == "whap", 5, "the staged experiment")
     assert c.history.count < 100  # the plots were reset (the console ran ~1 s before: < 4 s of 25 Hz samples)
-    # the run: from the step that read its input after the staging (a reset to home, so its t restarts)
-    staged = wait_for(lambda: next((s for s in c.loop.step_log(seq0) if s.t < 0.05 and s.status == "driving"),
-                                   None), 30, "the first step of the staged run")
+    # the run: from the first step after the staging's reset to home
+    first = wait_for(lambda: next((q for q in resets if q > seq0), None), 30, "the first step of the staged run")
+    staged = c.loop.step_log(first - 1)[0]
     fraction = tuple(float(v) for v in fig6_plan(c.sim.robot, c.loop.operator.v_max, c.loop.operator.w_max).fraction)
     rearms = 0
 
     def at_rest():
         nonlocal rearms
         run = c.loop.step_log(staged.seq - 1)
-        if run[-1].status in ("rearm sliders",):  # the page paused (load); an operator moves the slider again
+        if run[-1].status == "rearm sliders":  # the page paused (load); an operator moves the slider again
             rearms += c.arbiter.post_sliders("viser-0", fraction)
         tail = run[-50:]
         return len(run) > 150 and run[-1].t > 1.0 and all(s.status == "driving" and np.any(s.twist) for s in tail) \
