@@ -298,9 +298,9 @@ def test_play_fig6_ends_at_rest_25_to_40_mm_from_the_pipe(console):
           f"rests {snap.clearance * 1000:.1f} mm from the pipe")
     gaps = np.array([clearance[s.seq][0] for s in run if s.seq in clearance])
     assert speeds.max() > 0.1, "never moved"
-    assert snap.strategy == "whap" and {clearance[s.seq][1] for s in run if s.seq in clearance} == {"whap"}
     assert 0.025 <= snap.clearance <= 0.040, f"rests {snap.clearance * 1000:.1f} mm from the pipe"
     assert len(gaps) >= len(run) - 1 and gaps.min() >= 0.025, f"came {gaps.min() * 1000:.1f} mm close"
+    assert snap.strategy == "whap" and {clearance[s.seq][1] for s in run if s.seq in clearance} == {"whap"}
     assert c.sim.config.twist_frame == "tool"
     assert [o.name for o in c.sim.obstacles] == ["pipe"]
     w.close()
