@@ -79,6 +79,15 @@ def open_console_page(browser, url: str, viewport: dict | None = None):
     return page
 
 
+def close_notices(page) -> None:
+    """Close viser's notifications (its "software WebGL" notice would cover part of the view)."""
+    try:
+        for _ in range(3):
+            page.locator(".mantine-Notification-closeButton").first.click(timeout=1000)
+    except Exception:
+        pass
+
+
 @contextmanager
 def console_in_chromium(**console_args):
     """A started :class:`~whap_console.console.app.Console` (free port) and a headless Chromium page on it:

@@ -7,18 +7,10 @@ import time
 
 import numpy as np
 import pytest
-from support import ARTIFACTS, WEBGL_ARGS, chromium_path, poll, wait_for
+from support import ARTIFACTS, WEBGL_ARGS, chromium_path, close_notices, poll, wait_for
 from test_console_browser import drag, project
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
-
-
-def _close_notices(page) -> None:
-    try:  # viser's "software WebGL" notice would cover part of the view
-        for _ in range(3):
-            page.locator(".mantine-Notification-closeButton").first.click(timeout=1000)
-    except Exception:
-        pass
 
 
 def test_gizmo_drag_resolution_at_the_default_zoom_in_chromium():
@@ -53,7 +45,7 @@ def test_gizmo_drag_resolution_at_the_default_zoom_in_chromium():
                 wait_for(lambda: c.scene.gizmo is not None and c.scene.gizmo[0] == driver_id, 20, "the gizmo")
                 wait_for(lambda: client.camera.image_height > 0 and c.scene.updates > 0, 60, "the first frames")
                 time.sleep(2.0)
-                _close_notices(page)
+                close_notices(page)
                 box = page.locator("canvas").first.bounding_box()
                 cam = client.camera
                 pipe = c.sim.obstacles[0]

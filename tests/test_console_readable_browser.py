@@ -9,18 +9,10 @@ import time
 
 import numpy as np
 import pytest
-from support import ARTIFACTS, console_in_chromium, open_console_page, wait_for
+from support import ARTIFACTS, close_notices, console_in_chromium, open_console_page, wait_for
 from test_console_browser import drag, project
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
-
-
-def _close_notices(page) -> None:
-    try:  # viser's "software WebGL" notice would cover part of the view
-        for _ in range(3):
-            page.locator(".mantine-Notification-closeButton").first.click(timeout=1000)
-    except Exception:
-        pass
 
 
 def test_viewer_banner_click_select_sensor_readout_and_refused_drag_in_chromium():
@@ -33,7 +25,7 @@ def test_viewer_banner_click_select_sensor_readout_and_refused_drag_in_chromium(
         client = c.panels[driver_id].client
         wait_for(lambda: c.scene.gizmo is not None and c.scene.gizmo[0] == driver_id, 20, "the gizmo")
         time.sleep(2.0)  # first frames (SwiftShader is slow)
-        _close_notices(page)
+        close_notices(page)
         box = page.locator("canvas").first.bounding_box()
         cam = client.camera
 
@@ -88,7 +80,7 @@ def test_viewer_banner_click_select_sensor_readout_and_refused_drag_in_chromium(
         wait_for(lambda: len(c.panels) == 2, 20, "the viewer's panel")
         assert c.scene.gizmo[0] == driver_id  # the gizmo stays with the driver
         time.sleep(2.0)
-        _close_notices(viewer)
+        close_notices(viewer)
         viewer.mouse.move(700, 880)
         viewer.screenshot(path=str(ARTIFACTS / "readable_viewer.png"))
         assert not c.errors, c.errors

@@ -192,15 +192,21 @@ def _point_in_link(kin, link: str, point_in_world: np.ndarray) -> np.ndarray:
     return rot.T @ (point_in_world - trans)
 
 
-def _draw(rng: np.random.Generator, robot, skin, scenario: str) -> tuple:
-    """One attempt: (q0, obstacles, kinds, segments, target sensor, gap, details)."""
+def _draw_start(rng: np.random.Generator, robot, skin) -> tuple:
+    """The draws every episode kind starts with, in this order: the start pose ``q0`` (home + N(0, 1)·spread,
+    clipped to the limits), the target sensor ``i`` and the gap [m]; returns ``(q0, kin, pos, nrm, i, link, gap)``
+    with the skin's world poses at ``q0``."""
     spread = START_SPREAD if robot.n == START_SPREAD.size else np.full(robot.n, 0.2)
     q0 = np.clip(robot.home + rng.normal(0.0, 1.0, size=robot.n) * spread, robot.q_lower, robot.q_upper)
     kin = robot.kinematics(q0)
     pos, nrm = skin.world_poses(kin)
     i = int(rng.integers(skin.count))
-    link = skin.link_names[i]
-    gap = float(rng.uniform(*GAP_RANGE))
+    return q0, kin, pos, nrm, i, skin.link_names[i], float(rng.uniform(*GAP_RANGE))
+
+
+def _draw(rng: np.random.Generator, robot, skin, scenario: str) -> tuple:
+    """One attempt: (q0, obstacles, kinds, segments, target sensor, gap, details)."""
+    q0, kin, pos, nrm, i, link, gap = _draw_start(rng, robot, skin)
     p, n = pos[i], nrm[i]
     details: dict = {}
     obstacles: list[Obstacle] = []
@@ -541,13 +547,7 @@ def _draw_console(rng: np.random.Generator, robot, skin, kind: str) -> tuple:
     One obstacle in front of a random sensor of a sensed face (gap :data:`GAP_RANGE`, its contact point anywhere
     within :data:`LATERAL_RANGE` of that sensor's axis in the face plane), the operator of ``kind`` in the world
     or the tool frame (even odds)."""
-    spread = START_SPREAD if robot.n == START_SPREAD.size else np.full(robot.n, 0.2)
-    q0 = np.clip(robot.home + rng.normal(0.0, 1.0, size=robot.n) * spread, robot.q_lower, robot.q_upper)
-    kin = robot.kinematics(q0)
-    pos, nrm = skin.world_poses(kin)
-    i = int(rng.integers(skin.count))
-    link = skin.link_names[i]
-    gap = float(rng.uniform(*GAP_RANGE))
+    q0, kin, pos, nrm, i, link, gap = _draw_start(rng, robot, skin)
     n = nrm[i]
     t1, t2 = _basis(n)
     rho, phi = LATERAL_RANGE * math.sqrt(rng.random()), rng.uniform(0.0, 2.0 * math.pi)
