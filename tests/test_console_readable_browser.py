@@ -1,6 +1,6 @@
 """Issue 17 in a real browser (headless Debian Chromium, SwiftShader WebGL, playwright): the viewer's "view only"
 banner and its missing gizmo, selection by clicking an obstacle, the sensor read-out by clicking a disk, a
-refused gizmo drag snapping back. Saves ``tests/artifacts/readable_driver.png`` and ``readable_viewer.png``.
+refused gizmo drag snapping back, the Play Fig. 6 button ending at rest. Saves ``tests/artifacts/readable_driver.png`` and ``readable_viewer.png``.
 Slow (SwiftShader renders the whole console twice)."""
 
 from __future__ import annotations
@@ -83,4 +83,47 @@ def test_viewer_banner_click_select_sensor_readout_and_refused_drag_in_chromium(
         close_notices(viewer)
         viewer.mouse.move(700, 880)
         viewer.screenshot(path=str(ARTIFACTS / "readable_viewer.png"))
+        assert not c.errors, c.errors
+
+
+def test_play_fig6_button_in_chromium_ends_at_rest_25_to_40_mm_from_the_pipe():
+    """Issue 17: a newcomer clicks **Play Fig. 6** in the browser; the console stages the paper's experiment and
+    the arm rests 25–40 mm from the pipe. Waits on the loop's own step log, not for wall time; a heartbeat gap
+    of the loaded browser disarms the sliders (by design) and the test re-sends the Fig. 6 slider value then, as
+    an operator reading "rearm sliders" would (see test_console_readable's headless twin)."""
+    from whap_console.console.services.fig6 import fig6_plan
+
+    with console_in_chromium() as (c, browser, page):
+        wait_for(lambda: c.arbiter.driver is not None and c.panels and all(
+            p.ready for p in c.panels.values()), 60, "the browser to drive")
+        close_notices(page)
+        resets: list[int] = []
+        c.loop.subscribe(lambda s: resets.append(c.loop.last_seq) if any(e[0] == "reset" for e in s.events)
+                         else None)
+        seq0 = c.loop.last_seq
+        button = page.get_by_role("button", name="Play Fig. 6")
+        if not button.is_visible():  # its folder may be collapsed
+            page.get_by_text("Pose & strategy").first.click()
+        button.scroll_into_view_if_needed()
+        button.click()
+        wait_for(lambda: c.loop.operator.enabled and c.sim.config.strategy == "whap", 60, "the staged experiment")
+        first = wait_for(lambda: next((q for q in resets if q > seq0), None), 60, "the first step of the staged run")
+        staged = c.loop.step_log(first - 1)[0]
+        fraction = tuple(float(v) for v in fig6_plan(c.sim.robot, c.loop.operator.v_max,
+                                                     c.loop.operator.w_max).fraction)
+
+        def at_rest() -> bool:
+            run = c.loop.step_log(staged.seq - 1)
+            if run[-1].status == "rearm sliders":
+                c.arbiter.post_sliders(c.arbiter.driver, fraction)
+            tail = run[-50:]
+            return len(run) > 150 and all(s.status == "driving" and np.any(s.twist) for s in tail) \
+                and max(s.qd_applied_norm for s in tail) < 1e-3  # [rad/s]
+
+        wait_for(at_rest, 180, "the arm to come to rest while driving", step=0.1)
+        snap = c.loop.latest()
+        page.screenshot(path=str(ARTIFACTS / "readable_fig6.png"))
+        print(f"\nPlay Fig. 6 in Chromium: rests {snap.clearance * 1000:.1f} mm from the pipe")
+        assert 0.025 <= snap.clearance <= 0.040, f"rests {snap.clearance * 1000:.1f} mm from the pipe"
+        assert snap.strategy == "whap" and c.sim.config.twist_frame == "tool"
         assert not c.errors, c.errors
