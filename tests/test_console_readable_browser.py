@@ -1,6 +1,7 @@
 """Issue 17 in a real browser (headless Debian Chromium, SwiftShader WebGL, playwright): the viewer's "view only"
 banner and its missing gizmo, selection by clicking an obstacle, the sensor read-out by clicking a disk, a
-refused gizmo drag snapping back, the Play Fig. 6 button ending at rest. Saves ``tests/artifacts/readable_driver.png`` and ``readable_viewer.png``.
+refused gizmo drag snapping back, the Play Fig. 6 button ending at rest. Saves
+``tests/artifacts/readable_driver.png``, ``readable_viewer.png`` and ``readable_fig6.png``.
 Slow (SwiftShader renders the whole console twice)."""
 
 from __future__ import annotations
