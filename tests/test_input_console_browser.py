@@ -46,7 +46,12 @@ def _server_rate(c: Console, source: str, seconds: float = 2.0) -> float:
 
 
 def _input_frame(page):
-    return next(f for f in page.frames if "link=" in f.url)
+    """The embedded input page's frame, once it is there (the panel may rebuild its iframe while the page loads;
+    its folder is opened if a rebuild left it closed)."""
+    if not any("link=" in f.url for f in page.frames):
+        page.get_by_text("Gamepad / keyboard page").first.click()
+    return wait_for(lambda: next((f for f in page.frames if "link=" in f.url and not f.is_detached()), None), 60,
+                    "the embedded input page's frame")
 
 
 def test_embedded_page_streams_fast_enough_for_its_watchdog():
