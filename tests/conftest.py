@@ -7,6 +7,13 @@ import pytest
 IN_CI = os.environ.get("CI", "").lower() == "true"
 
 
+def pytest_configure(config):
+    """The fast lane (``-m "not slow"``): fewer hypothesis examples per property (``support.examples``)."""
+    import support
+
+    support.FAST_LANE = "not slow" in (config.getoption("markexpr") or "")
+
+
 @pytest.hookimpl(hookwrapper=True)
 def pytest_runtest_makereport(item, call):
     outcome = yield

@@ -21,6 +21,16 @@ CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networki
 WEBGL_ARGS = CHROMIUM_ARGS + ["--use-gl=swiftshader", "--enable-unsafe-swiftshader", "--disable-dev-shm-usage"]
 
 
+#: the fast lane (``pytest -m "not slow"``, set in conftest.py) runs each property with a quarter of its examples
+#: (at least 20); the full suite — what CI runs — runs them all
+FAST_LANE = False
+
+
+def examples(n: int) -> int:
+    """Hypothesis ``max_examples`` for a property with ``n`` examples in the full suite."""
+    return max(20, n // 4) if FAST_LANE else n
+
+
 def chromium_path() -> str:
     """The system Chromium, or skip (a failure under CI=true: tests/conftest.py turns skips into failures)."""
     try:

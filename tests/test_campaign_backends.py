@@ -86,7 +86,7 @@ def test_parquet_is_readable_with_pyarrow_alone_and_matches_the_report(local_run
     assert min(whap) == report["strategies"]["whap"]["min_clearance_sensed"]
 
 
-def test_without_ray_the_backend_names_the_extra_in_one_line(tmp_path):
+def test_without_ray_the_backend_names_the_extra_in_one_line(tmp_path, monkeypatch):
     shim = tmp_path / "shim"
     shim.mkdir()
     (shim / "sitecustomize.py").write_text("import sys\nsys.modules['ray'] = None  # `import ray` fails\n")
@@ -94,12 +94,18 @@ def test_without_ray_the_backend_names_the_extra_in_one_line(tmp_path):
     check = subprocess.run([sys.executable, "-c", "import ray"], capture_output=True, text=True, env=env,
                            timeout=60)
     assert check.returncode != 0  # the shim works: ray cannot be imported
+    # the real command once, in a fresh interpreter without ray ...
+    r = subprocess.run([sys.executable, "-m", "whap_console.cli", "stress", "--episodes", "1", "--out",
+                        str(tmp_path / "o"), "--backend", "ray"], capture_output=True, text=True, env=env, timeout=120)
+    results = [(["stress"], r)]
+    # ... and every campaign command in this process with `import ray` failing the same way
+    monkeypatch.setitem(sys.modules, "ray", None)
     for cmd in (["stress", "--episodes", "1"], ["compare"], ["coverage"]):
-        r = subprocess.run([sys.executable, "-m", "whap_console.cli", *cmd, "--out", str(tmp_path / "o"),
-                            "--backend", "ray"], capture_output=True, text=True, env=env, timeout=120)
+        results.append((cmd, cli(*cmd, "--out", tmp_path / "o", "--backend", "ray")))
+    for cmd, r in results:
         assert r.returncode == 2, (cmd, r.stderr)
         lines = [l for l in r.stderr.splitlines() if l.strip()]
-        assert len(lines) == 1 and "whap-console[cluster]" in lines[0], r.stderr
+        assert len(lines) == 1 and "whap-console[cluster]" in lines[0], (cmd, r.stderr)
         assert "Traceback" not in r.stderr
 
 

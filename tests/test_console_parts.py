@@ -223,8 +223,15 @@ def test_highlight_from_the_plot_buttons_and_from_a_sensor_click(console):
     assert not c.errors, c.errors
 
 
-def test_pause_freezes_the_plots_while_the_loop_runs_and_the_slider_scrubs(console):
-    c = console
+def test_pause_freezes_the_plots_while_the_loop_runs_and_the_slider_scrubs():
+    c = Console(port=0, real_time_factor=4.0).start()  # 5 s of simulated history in ~1.3 s
+    try:
+        _pause_and_scrub(c)
+    finally:
+        c.stop()
+
+
+def _pause_and_scrub(c):
     w = _driver(c)
     p = c.panels[0]
     wait_for(lambda: c.history.latest_t() is not None and c.history.latest_t() > 5.0, 60, "5 s of history")
@@ -302,3 +309,22 @@ def test_notify_reaches_one_browser_by_arbiter_key(console):
     wait_for(lambda: any(m.get("type") == "NotificationShowMessage" and m["props"]["title"] == "Take-over"
                          for m in w.messages if isinstance(m.get("props"), dict)), 10, "the notification")
     w.close()
+
+
+def test_real_time_factor_sets_the_loop_period_and_is_shown_in_the_status():
+    from whap_console.core.errors import ConfigError
+
+    c = Console(port=0, real_time_factor=4.0)
+    assert c.loop.period == pytest.approx(c.sim.config.dt / 4.0)  # 4 simulated periods per wall period
+    assert "(4× real time)" in c.status_text(None)
+    assert "real time" not in Console(port=0).status_text(None)
+    for bad in (0.0, -1.0, 51.0):
+        with pytest.raises(ConfigError, match="real_time_factor"):
+            Console(port=0, real_time_factor=bad)
+
+
+def test_real_time_factor_on_the_command_line_is_checked_in_one_line():
+    from support import cli
+
+    r = cli("console", "--real-time-factor", "0")
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "(0, 50]" in r.stderr, r.stderr

@@ -64,6 +64,20 @@ def console():
         c.stop()
 
 
+#: tests of simulated-time behaviour run the loop this many times faster than the wall clock (the loop's own
+#: stamps carry the simulated time; on a loaded machine the loop just runs as fast as it can)
+FAST = 4.0
+
+
+@pytest.fixture
+def fast_console():
+    c = Console(port=0, real_time_factor=FAST).start()
+    try:
+        yield c
+    finally:
+        c.stop()
+
+
 def test_one_gizmo_for_the_driver_on_the_selected_obstacle_and_a_view_only_banner(console):
     c = console
     w = _driver(c)
@@ -105,7 +119,9 @@ def test_one_gizmo_for_the_driver_on_the_selected_obstacle_and_a_view_only_banne
                   and m["props"].get("order") == 0]
     assert not any("VIEW ONLY" in t for t in _markdown(w, w_tops[-1]))
     # take-over: the gizmo moves to the new driver's scene, the old driver gets the banner
-    v.click(v.find_gui("Take control", "GuiButtonMessage"))
+    v.click(v.find_gui("Take control", "GuiButtonMessage"))  # a request (issue 17's etiquette) ...
+    wait_for(lambda: c.arbiter.takeover is not None, 5, "the take-over request")
+    w.click(w.find_gui("Release control", "GuiButtonMessage"))  # ... the driver hands over at once
     wait_for(lambda: c.arbiter.driver == "viser-1", 5, "the take-over")
     wait_for(lambda: c.scene.gizmo is not None and c.scene.gizmo[0] == 1, 5, "the gizmo with the new driver")
     wait_for(lambda: _messages(v, "TransformControlsMessage"), 5, "the gizmo in the new driver's browser")
@@ -250,7 +266,7 @@ def test_reset_scene_puts_the_scenario_obstacles_back(console):
     w.close()
 
 
-def test_play_fig6_ends_at_rest_25_to_40_mm_from_the_pipe(console):
+def test_play_fig6_ends_at_rest_25_to_40_mm_from_the_pipe(fast_console):
     """Waits on the loop's own step log (:meth:`ControlLoop.step_log`), not for wall time: the run is over when
     the arm has rested for 50 steps *while driving* (status "driving", the Fig. 6 twist applied). On a loaded
     machine the driver's page heartbeat (a thread of this test) can pause longer than SLIDER_TIMEOUT_S: the
@@ -258,7 +274,7 @@ def test_play_fig6_ends_at_rest_25_to_40_mm_from_the_pipe(console):
     the test re-sends the Fig. 6 slider value then, as an operator reading "rearm sliders" would."""
     from whap_console.console.services.fig6 import fig6_plan
 
-    c = console
+    c = fast_console
     clearance: dict[int, tuple[float, str]] = {}  # loop seq -> (true clearance [m], strategy), in the loop thread
     resets: list[int] = []  # loop seq of the steps right after a reset (the staging's)
 
@@ -273,7 +289,6 @@ def test_play_fig6_ends_at_rest_25_to_40_mm_from_the_pipe(console):
     seq0 = c.loop.last_seq
     w.click(w.find_gui("Play Fig. 6", "GuiButtonMessage"))
     wait_for(lambda: c.loop.operator.enabled and c.sim.config.strategy == "whap", 5, "the staged experiment")
-    assert c.history.count < 100  # the plots were reset (the console ran ~1 s before: < 4 s of 25 Hz samples)
     # the run: from the first step after the staging's reset to home
     first = wait_for(lambda: next((q for q in resets if q > seq0), None), 30, "the first step of the staged run")
     staged = c.loop.step_log(first - 1)[0]
@@ -297,6 +312,8 @@ def test_play_fig6_ends_at_rest_25_to_40_mm_from_the_pipe(console):
     print(f"\nPlay Fig. 6: {len(run)} steps, {run[-1].t:.2f} s simulated, statuses {statuses}, {rearms} re-arms; "
           f"rests {snap.clearance * 1000:.1f} mm from the pipe")
     gaps = np.array([clearance[s.seq][0] for s in run if s.seq in clearance])
+    hist = c.history.arrays()  # the plots were reset by the staging: they hold the staged run only
+    assert hist["t"][0] <= run[0].t + 0.1 and np.all(np.diff(hist["t"]) > 0)
     assert speeds.max() > 0.1, "never moved"
     assert 0.025 <= snap.clearance <= 0.040, f"rests {snap.clearance * 1000:.1f} mm from the pipe"
     assert len(gaps) >= len(run) - 1 and gaps.min() >= 0.025, f"came {gaps.min() * 1000:.1f} mm close"

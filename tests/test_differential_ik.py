@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from support import examples
 
 from whap_console.core.differential_ik import (
     IkInputError,
@@ -16,7 +17,7 @@ from whap_console.core.differential_ik import (
 )
 from whap_console.core.errors import WhapError
 
-SETTINGS = settings(max_examples=120, deadline=None)
+SETTINGS = settings(max_examples=examples(120), deadline=None)
 seeds = st.integers(0, 2**32 - 1)
 
 

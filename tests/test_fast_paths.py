@@ -16,6 +16,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
+from support import examples
 
 from whap_console.core import whap_filter as wf
 from whap_console.core.control_step import Controller
@@ -24,7 +25,7 @@ from whap_console.core.robot_model import RobotModel
 from whap_console.core.sensor_physics import SensorPhysics, _power, calibrate
 from whap_console.core.sensor_skin import SensorSkin, load_skin
 
-SETTINGS = settings(max_examples=120, deadline=None)
+SETTINGS = settings(max_examples=examples(120), deadline=None)
 ROBOT = RobotModel.puma560()
 SKIN = load_skin()
 
@@ -149,7 +150,7 @@ def controller():
     return Controller(ROBOT, SKIN, calibrate(SensorPhysics(), SKIN.count), "whap")
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=examples(60), deadline=None)
 @given(hnp.arrays(float, ROBOT.n, elements=st.floats(-1.0, 1.0)),
        hnp.arrays(float, 6, elements=st.floats(-0.3, 0.3)),
        st.floats(0.0, 1.0))

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from support import examples
 
 from whap_console.core.strategies.base import ControlContext
 from whap_console.core.strategies.hold import WhapHold, approach_scale
@@ -43,7 +44,7 @@ def test_it_is_the_default():
     assert make_strategy("whap").name == "whap"  # the paper's literal Eq. 14 stays available
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=examples(300), deadline=None)
 @given(_cases())
 def test_never_more_than_eq14_per_joint_and_never_a_faster_approach(case):
     J, readings, qd_ref, jac_ee, twist = case
@@ -57,7 +58,7 @@ def test_never_more_than_eq14_per_joint_and_never_a_faster_approach(case):
     assert np.all((out.gain_pos >= 0) & (out.gain_pos <= 1) & (out.gain_neg >= 0) & (out.gain_neg <= 1))
 
 
-@settings(max_examples=100, deadline=None)
+@settings(max_examples=examples(100), deadline=None)
 @given(_cases())
 def test_zero_command_gives_zero(case):
     J, readings, _, jac_ee, _ = case
@@ -65,7 +66,7 @@ def test_zero_command_gives_zero(case):
     assert np.array_equal(out.qd_filtered, np.zeros(6))
 
 
-@settings(max_examples=100, deadline=None)
+@settings(max_examples=examples(100), deadline=None)
 @given(_cases())
 def test_nothing_near_is_the_reference_exactly(case):
     J, _, qd_ref, jac_ee, twist = case

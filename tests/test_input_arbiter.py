@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from support import examples
 
 from whap_console.console.input.arbiter import InputArbiter
 from whap_console.console.input.watchdog import InputWatchdog
@@ -324,7 +325,7 @@ OPS = st.sampled_from(["pA", "pA0", "pB", "pB0", "stopA", "takeA", "takeB", "dro
                        "wait_short", "wait_long", "kA"])
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=examples(300), deadline=None)
 @given(st.lists(OPS, min_size=1, max_size=40))
 def test_safety_invariant_random_sequences(ops):
     """Whenever the twist is non-zero: a driver exists, the active stream's last frame is at most 100 ms old,

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from support import examples
 
 from whap_console.core.errors import ConfigError
 from whap_console.io.mapping import (
@@ -68,7 +69,7 @@ def test_non_finite_shapes_to_zero():
         assert shape_value(v, 0.1, 0.3) == 0.0
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=examples(300), deadline=None)
 @given(x=st.floats(-1, 1), y=st.floats(-1, 1), d=st.floats(0, 0.9), e=st.floats(0, 1))
 def test_shape_is_odd_monotonic_bounded(x, y, d, e):
     fx, fy = shape_value(x, d, e), shape_value(y, d, e)
@@ -78,7 +79,7 @@ def test_shape_is_odd_monotonic_bounded(x, y, d, e):
         assert fx <= fy + 1e-12
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=examples(200), deadline=None)
 @given(axes=st.lists(st.floats(allow_nan=True, allow_infinity=True), max_size=20),
        buttons=st.lists(st.floats(allow_nan=True, allow_infinity=True), max_size=40))
 def test_apply_output_always_bounded(axes, buttons):

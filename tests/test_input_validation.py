@@ -9,6 +9,7 @@ import random
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from support import examples
 
 from whap_console.console.input.validation import (
     MAX_AXES,
@@ -174,13 +175,13 @@ def _check(data) -> None:
 
 
 @pytest.mark.slow  # long fuzz; the fast lane keeps the bytes and mutation fuzzers
-@settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=examples(400), deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.text(max_size=300))
 def test_fuzz_random_text(s):
     _check(s)
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=examples(200), deadline=None)
 @given(st.binary(max_size=300))
 def test_fuzz_random_bytes(b):
     with pytest.raises(InputRejected):
@@ -195,7 +196,7 @@ JSON_VALUES = st.recursive(JSON_SCALARS, lambda c: st.lists(c, max_size=6) | st.
 FIELD_NAMES = st.sampled_from(["seq", "id", "axes", "buttons", "mapping", "keys", "token", "source", "t", "type"])
 
 
-@settings(max_examples=250, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=examples(250), deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(t=st.sampled_from(["gamepad", "keyboard", "hello", "take_control", "select_source", "stop", "x"]),
        fields=st.dictionaries(FIELD_NAMES, JSON_VALUES, max_size=6),
        axes=st.lists(st.floats(allow_nan=True, allow_infinity=True) | st.integers(-3, 3) | st.booleans(), max_size=20),

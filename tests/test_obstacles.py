@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from support import examples
 
 from whap_console.core.errors import ConfigError
 from whap_console.core.obstacles import (
@@ -206,7 +207,7 @@ def test_mixed_kinds_match_single_kind_evaluation():
         np.testing.assert_allclose(c[:, k], ck[:, 0], atol=1e-12)
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=examples(60), deadline=None)
 @given(kind=st.sampled_from(["sphere", "cylinder", "box", "plate"]), seed=st.integers(0, 2 ** 31 - 1))
 def test_property_closest_point_is_on_surface_and_nearest(kind, seed):
     rng = np.random.default_rng(seed)

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from support import examples
 
 from whap_console.core.errors import ConfigError
 from whap_console.core.obstacles import Obstacle, ObstacleArrays
@@ -234,7 +235,7 @@ def obstacles(draw):
     return Obstacle.plate("p", pos, axis, draw(_size) * 3, draw(_size) * 3, 0.005)
 
 
-@settings(max_examples=150, deadline=None)
+@settings(max_examples=examples(150), deadline=None)
 @given(base=st.lists(obstacles(), min_size=0, max_size=4), extra=obstacles(), seed=st.integers(0, 1000))
 def test_adding_an_obstacle_never_makes_anything_look_farther(base, extra, seed):
     p, n = skin(49, seed)

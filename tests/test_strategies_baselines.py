@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from support import examples
 
 from whap_console.core.strategies.base import ControlContext
 from whap_console.core.strategies.ls_repulsion import LeastSquaresRepulsion, null_space_basis
@@ -322,7 +323,7 @@ def test_eq3_on_a_redundant_arm_tracks_the_twist_and_moves_the_point_away(ref):
 # --- contract properties for every strategy ---------------------------------------------------------------
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=examples(40), deadline=None)
 @given(
     seed=st.integers(0, 2**32 - 1),
     n=st.sampled_from([6, 7]),

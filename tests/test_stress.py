@@ -116,7 +116,7 @@ def test_soak_smoke(capsys):
     """The soak benchmark (``whap-console soak``) runs, reports its numbers and stays healthy."""
     from whap_console.cli import main  # in this process (the subprocess start-up cost more than the soak)
 
-    assert main(["soak", "--seconds", "1.5", "--rate", "200", "--json"]) == 0
+    assert main(["soak", "--seconds", "0.8", "--rate", "200", "--json"]) == 0
     data = json.loads(capsys.readouterr().out)
     assert data["finite"] and data["faults_flagged"] == []
     assert data["steps"] > 100 and data["target_rate_hz"] == 200

@@ -7,6 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
+from support import examples
 
 from whap_console.core.errors import WhapError
 from whap_console.core.whap_filter import (
@@ -17,7 +18,7 @@ from whap_console.core.whap_filter import (
 )
 
 FILTERS = [whap_filter_eq14, whap_filter_eq8]
-SETTINGS = settings(max_examples=150, deadline=None)
+SETTINGS = settings(max_examples=examples(150), deadline=None)
 
 C_MAX, C_MIN = 5.0, 2.0  # [V]: reading at d_max and at d_min
 

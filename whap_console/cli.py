@@ -41,6 +41,7 @@ _positive_float = _number(float, lambda v: 0 < v < float("inf"), "a positive num
 _port = _number(int, lambda v: 0 <= v <= 65535, "a port number 0-65535")
 _seed = _number(int, lambda v: 0 <= v < 2 ** 63, "an integer seed 0 … 2**63-1")
 _workers = _number(int, lambda v: 1 <= v <= 4096, "a worker count 1 … 4096")
+_real_time_factor = _number(float, lambda v: 0.0 < v <= 50.0, "a factor in (0, 50]")
 _rate = _number(float, lambda v: 1.0 <= v <= 100000.0, "a rate in [1, 100000] Hz")
 _soak_seconds = _number(float, lambda v: 0 < v <= 7 * 86400, "a duration in (0, 604800] s")
 _grid = _number(float, lambda v: 0.001 <= v <= 0.1,
@@ -270,6 +271,8 @@ def _add_console_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--record", type=Path, default=None, help="record the session to this file")
     p.add_argument("--rate", type=_rate, default=None,
                    help="control rate [Hz], 1 … 100000 (default from scenario: 100)")
+    p.add_argument("--real-time-factor", type=_real_time_factor, default=1.0,
+                   help="simulated seconds per wall-clock second, (0, 50] (default 1: real time)")
 
 
 def _add_backend_args(p: argparse.ArgumentParser, workers: bool = True) -> None:
@@ -430,7 +433,7 @@ def _dispatch(args) -> int:
 
         return run_console(host=args.host, port=args.port, input_port=args.input_port, token=args.token,
                            scenario=args.scenario, record=args.record, rate=args.rate, no_token=args.no_token,
-                           recordings=args.recordings)
+                           recordings=args.recordings, real_time_factor=args.real_time_factor)
     if cmd == "info":
         return _info(args)
     if getattr(args, "quiet", False):

@@ -93,16 +93,18 @@ from whap_console.console.services.faults import FaultService
 from whap_console.console.services.fig6 import FIG6_SPEED, stage_fig6
 from whap_console.console.services.obstacles import ObstacleEditor
 from whap_console.console.services.recording import RecordingPathError, RecordingService
+from whap_console.core.errors import ConfigError
 from whap_console.core.obstacles import Obstacle
 from whap_console.io import scenario as scenario_io
 from whap_console.sim.loop import ControlLoop
 from whap_console.sim.simulation import Simulation
 
 __all__ = ["COOKIE_NAME", "GUI_KICK_PER_S", "GUI_RATE", "PANEL_BUILDS", "SLIDER_TIMEOUT_S", "Console",
-           "RecordingPathError", "is_loopback", "lan_address", "run_console"]
+           "MAX_REAL_TIME_FACTOR", "RecordingPathError", "is_loopback", "lan_address", "run_console"]
 
 SLIDER_TIMEOUT_S = 0.2  #: [s] the driver's page heartbeat may be silent this long before the sliders stop
 PLOT_HISTORY_S = 60.0  #: [s] of plotted signals kept (Pause + the time slider scrub them)
+MAX_REAL_TIME_FACTOR = 50.0  #: the fastest the console's loop may be asked to run against the wall clock
 
 
 class Console:
@@ -114,7 +116,10 @@ class Console:
         token: secret needed to take control (recommended when binding beyond loopback).
         scenario: scenario TOML file (:mod:`whap_console.io.scenario`), else the built-in PUMA + pipe scene.
         record: record the session to this file (:mod:`whap_console.io.recording`).
-        rate: control rate [Hz] (default: the scenario's, else 100 Hz).
+        rate: control rate [Hz] (default: the scenario's, else 100 Hz): the simulation's period is ``1/rate``.
+        real_time_factor: simulated seconds per wall-clock second (default 1: real time, as the operator's
+            hand needs). Above 1 the loop steps faster than the wall clock (demos, sim-time tests), below 1 slower
+            (a slow-motion look at an approach); the simulated period and every result stay the same.
         sim: an already built :class:`Simulation` (tests); overrides ``scenario``.
         scene_hz, plot_hz: UI refresh rates [Hz].
         recordings_dir: the one folder GUI recordings are written to and replayed from (default
@@ -124,7 +129,11 @@ class Console:
     def __init__(self, host: str = "127.0.0.1", port: int = 8080, input_port: int = 0, token: str | None = None,
                  scenario: str | Path | None = None, record: str | Path | None = None, rate: float | None = None,
                  sim: Simulation | None = None, scene_hz: float = 40.0, plot_hz: float = 10.0,
-                 verbose: bool = False, recordings_dir: str | Path = "recordings"):
+                 verbose: bool = False, recordings_dir: str | Path = "recordings", real_time_factor: float = 1.0):
+        if not 0.0 < float(real_time_factor) <= MAX_REAL_TIME_FACTOR:
+            raise ConfigError(None, "real_time_factor", f"{real_time_factor!r} is out of range",
+                              f"a number in (0, {MAX_REAL_TIME_FACTOR:g}]")
+        self.real_time_factor = float(real_time_factor)
         self.host = host
         self.requested_port = int(port)
         self.input_port = int(input_port)
@@ -151,7 +160,8 @@ class Console:
         self.arbiter.on_takeover_resolved = self.on_takeover_resolved
         self.policy = DriverPolicy(self.arbiter)
         self.arbiter.set_frame(self.sim.config.twist_frame)  # from now on the arbiter owns the frame
-        self.loop = ControlLoop(self.sim, rate_hz=1.0 / self.sim.config.dt, input_source=self.arbiter)
+        self.loop = ControlLoop(self.sim, rate_hz=self.real_time_factor / self.sim.config.dt,
+                                input_source=self.arbiter)
         self.history = PlotHistory(self.sim.robot.n, self.sim.skin.count, window_s=PLOT_HISTORY_S)
         self.editor = ObstacleEditor(self, self.sim.obstacles)
         self.recordings = RecordingService(self, Path(recordings_dir))
@@ -681,7 +691,8 @@ class Console:
         lines = []
         if self.replay is not None:
             lines.append(f"**REPLAY** {self.replay.describe()}")
-        lines.append(f"**Control** {st.rate_hz:.0f} Hz · step {st.step_time_median_ms:.2f} ms "
+        rtf = "" if self.real_time_factor == 1.0 else f" ({self.real_time_factor:g}× real time)"
+        lines.append(f"**Control** {st.rate_hz:.0f} Hz{rtf} · step {st.step_time_median_ms:.2f} ms "
                      f"(max {st.step_time_max_ms:.1f}) · overruns {st.overruns_per_s:.1f}/s")
         if snap is None:
             lines.append("waiting for the first step…")
@@ -734,7 +745,7 @@ class Console:
 # --- CLI entry ------------------------------------------------------------------------------------------------
 def run_console(host: str = "127.0.0.1", port: int = 8080, input_port: int = 0, token: str | None = None,
                 scenario=None, record=None, rate: float | None = None, no_token: bool = False,
-                recordings: str | Path = "recordings") -> int:
+                recordings: str | Path = "recordings", real_time_factor: float = 1.0) -> int:
     """Start the console, print its address, block until Ctrl-C (or SIGTERM), stop cleanly, return 0.
 
     Driving needs a token, as in Jupyter: ``token`` (``--token``) or else a fresh one per launch, printed in
@@ -749,7 +760,7 @@ def run_console(host: str = "127.0.0.1", port: int = 8080, input_port: int = 0, 
                          + ("" if token else "; anyone who can reach it may drive the arm — drop --no-token")
                          + "\n")
     console = Console(host=host, port=port, input_port=input_port, token=token, scenario=scenario, record=record,
-                      rate=rate, recordings_dir=recordings)
+                      rate=rate, recordings_dir=recordings, real_time_factor=real_time_factor)
     stop = threading.Event()
 
     def on_signal(signum, frame) -> None:
