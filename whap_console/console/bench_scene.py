@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -51,14 +52,19 @@ def median_scene_update_us(repeats: int = 2000) -> dict:
 
 
 def cpu_of_running_console(seconds: float = 10.0, rate: float = 100.0, browser: bool = True,
-                           moving: bool = True) -> dict:
+                           moving: bool = True, nice_browser: bool = False) -> dict:
     """CPU use [% of one core] of this process running a full console at ``rate`` Hz, optionally with one
     headless Chromium connected (playwright + /usr/bin/chromium; its own CPU is not counted).
 
     ``moving``: the driver moves the tool up and down (vz = ±30 % of full speed, reversed every second) so
     that every scene update carries new link poses and colours; otherwise the arm rests.
-    Measured from /proc/self/stat utime+stime deltas (no psutil)."""
+    ``nice_browser``: run Chromium at ``nice 19`` — on this 2-core machine its software WebGL (SwiftShader) would
+    otherwise compete with the console for the cores, which a browser on the operator's own machine does not.
+    Measured from /proc/self/stat utime+stime deltas (no psutil); overruns are counted within the window.
+    """
     import os
+    import stat
+    import tempfile
 
     from whap_console.console.app import Console
 
@@ -75,7 +81,13 @@ def cpu_of_running_console(seconds: float = 10.0, rate: float = 100.0, browser: 
             from playwright.sync_api import sync_playwright
 
             pw = sync_playwright().start()
-            browser_obj = pw.chromium.launch(executable_path="/usr/bin/chromium", headless=True, args=[
+            exe = "/usr/bin/chromium"
+            if nice_browser:
+                wrapper = Path(tempfile.mkdtemp()) / "chromium-nice"
+                wrapper.write_text(f'#!/bin/sh\nexec nice -n 19 {exe} "$@"\n')
+                wrapper.chmod(wrapper.stat().st_mode | stat.S_IXUSR)
+                exe = str(wrapper)
+            browser_obj = pw.chromium.launch(executable_path=exe, headless=True, args=[
                 "--no-sandbox", "--disable-gpu", "--use-gl=swiftshader", "--enable-unsafe-swiftshader",
                 "--disable-background-networking", "--disable-component-update", "--disable-sync",
                 "--no-first-run"])
@@ -96,6 +108,7 @@ def cpu_of_running_console(seconds: float = 10.0, rate: float = 100.0, browser: 
             console.arbiter.post_sliders(driver, (0.0, 0.0, 0.3, 0.0, 0.0, 0.0))
             time.sleep(0.5)
         c0, w0, s0 = cpu_s(), time.perf_counter(), console.loop.stats.steps
+        o0 = console.loop.stats.overruns
         l0, u0 = console.ui_stats.get("loop_thread_cpu_s", 0.0), console.ui_stats.get("ui_thread_cpu_s", 0.0)
         t_end = w0 + seconds
         while time.perf_counter() < t_end:
@@ -110,7 +123,9 @@ def cpu_of_running_console(seconds: float = 10.0, rate: float = 100.0, browser: 
                 "loop_thread_percent": 100.0 * (l1 - l0) / wall, "ui_thread_percent": 100.0 * (u1 - u0) / wall,
                 "other_threads_percent": 100.0 * ((c1 - c0) - (l1 - l0) - (u1 - u0)) / wall,
                 "scene_updates_hz": console.ui_stats.get("scene_hz", 0.0), "browser": browser, "moving": moving,
-                "overruns": console.loop.stats.overruns,
+                "seconds": wall, "overruns": console.loop.stats.overruns - o0,
+                "overruns_per_minute": 60.0 * (console.loop.stats.overruns - o0) / wall,
+                "nice_browser": nice_browser, "load_average": list(os.getloadavg()),
                 "step_time_median_ms": console.loop.stats.step_time_median_ms}
     finally:
         if browser_obj is not None:
@@ -124,7 +139,9 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     out = median_scene_update_us()
     if "--cpu" in argv:
-        out.update(cpu_of_running_console(browser="--no-browser" not in argv, moving="--idle" not in argv))
+        seconds = float(argv[argv.index("--seconds") + 1]) if "--seconds" in argv else 10.0
+        out.update(cpu_of_running_console(seconds=seconds, browser="--no-browser" not in argv,
+                                          moving="--idle" not in argv, nice_browser="--nice-browser" in argv))
     print(json.dumps(out, indent=2))
     return 0
 
