@@ -328,3 +328,17 @@ def test_real_time_factor_on_the_command_line_is_checked_in_one_line():
 
     r = cli("console", "--real-time-factor", "0")
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "(0, 50]" in r.stderr, r.stderr
+
+
+def test_a_running_console_lowers_the_thread_switch_interval_and_stop_restores_it():
+    import sys
+
+    from whap_console.console.app import SWITCH_INTERVAL_S
+
+    before = sys.getswitchinterval()
+    c = Console(port=0).start()
+    try:
+        assert sys.getswitchinterval() == pytest.approx(min(SWITCH_INTERVAL_S, before))
+    finally:
+        c.stop()
+    assert sys.getswitchinterval() == pytest.approx(before)

@@ -104,6 +104,10 @@ __all__ = ["COOKIE_NAME", "GUI_KICK_PER_S", "GUI_RATE", "PANEL_BUILDS", "SLIDER_
 
 SLIDER_TIMEOUT_S = 0.2  #: [s] the driver's page heartbeat may be silent this long before the sliders stop
 PLOT_HISTORY_S = 60.0  #: [s] of plotted signals kept (Pause + the time slider scrub them)
+#: [s] the interpreter's thread switch interval while a console runs (Python's default is 5 ms): the control
+#: loop's thread, woken for its period, waits at most this long for the GIL while the UI or viser's event-loop
+#: thread encodes a scene update (measured: fewer overruns, see ``python -m whap_console.console.bench_scene``)
+SWITCH_INTERVAL_S = 0.0005
 MAX_REAL_TIME_FACTOR = 50.0  #: the fastest the console's loop may be asked to run against the wall clock
 
 
@@ -183,6 +187,7 @@ class Console:
         self.errors: list[str] = []
         self.saved_recording: Path | None = None
         self._started = False
+        self._switch_interval: float | None = None  # the interpreter's, while start() has lowered it
 
     # --- construction ---------------------------------------------------------------------------------------
     def _build_sim(self) -> Simulation:
@@ -332,6 +337,9 @@ class Console:
             self._ui_thread.start()
             self._jobs_thread = threading.Thread(target=self._jobs_run, name="whap-console-jobs", daemon=True)
             self._jobs_thread.start()
+            if self._switch_interval is None:
+                self._switch_interval = sys.getswitchinterval()
+                sys.setswitchinterval(min(SWITCH_INTERVAL_S, self._switch_interval))
             self.loop.start()
         except BaseException:
             self.stop()
@@ -398,6 +406,9 @@ class Console:
             self.input_server = None
         if self.server is not None:
             self.server.stop()
+        if self._switch_interval is not None:
+            sys.setswitchinterval(self._switch_interval)
+            self._switch_interval = None
         self._started = False
 
     def __enter__(self) -> Console:
