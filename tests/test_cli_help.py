@@ -150,3 +150,12 @@ def test_building_the_parser_imports_no_registry():
             " if m in sys.modules]; print(heavy)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"
+
+
+def test_python_dash_m_whap_console_is_the_command():
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-m", "whap_console", "console", "--real-time-factor", "99"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "--real-time-factor" in r.stderr and "Traceback" not in r.stderr, r.stderr
