@@ -76,6 +76,7 @@ weaker than on-centre at every distance, and monotone), ``ℓ_b`` 4 mm, ``noise_
 from __future__ import annotations
 
 import math
+import threading
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
@@ -85,7 +86,7 @@ import numpy as np
 
 from whap_console.core.constants import D_MAX, D_MIN, DEFAULT_NOISE_RMS, PIPE_RADIUS
 from whap_console.core.errors import ConfigError
-from whap_console.core.obstacles import KIND_CODE, Obstacle, ObstacleArrays, distance_details
+from whap_console.core.obstacles import KIND_CODE, Obstacle, ObstacleArrays, _distance_groups, distance_details
 
 PIPE60_RADIUS = PIPE_RADIUS  #: [m] the paper's 60 mm diameter steel pipe (Fig. 3, Fig. 6)
 PIPE60_LENGTH = 1.0  #: [m] long compared with the field footprint
@@ -131,11 +132,31 @@ def _coverage_flat(obstacles: ObstacleArrays):
             np.ascontiguousarray(select[:, 0], dtype=float))
 
 
+def _fast_groups(obstacles: ObstacleArrays):
+    """The distance pass's group constants for :mod:`~whap_console.core.fast_sensor_kernels`: ``AXIS_GROUP`` rows
+    ``(K, 3)`` int64 and the half size per group ``(K, 3)`` [m] (unused groups: huge), contiguous."""
+    _, _, half, axis_group = _distance_groups(obstacles)
+    return (np.ascontiguousarray(axis_group, dtype=np.int64),
+            np.ascontiguousarray(half[:, :, 0], dtype=float))
+
+
 def _kind_i64(obstacles: ObstacleArrays) -> np.ndarray:
     return np.ascontiguousarray(obstacles.kind_code, dtype=np.int64)
 
 
 _kernels = None
+_sensor_kernels = None
+_sensor_kernels_warm = False
+
+
+def _fast_sensor_kernels():
+    """:mod:`whap_console.core.fast_sensor_kernels`, imported on first use (numba takes ~1 s to import)."""
+    global _sensor_kernels
+    if _sensor_kernels is None:
+        from whap_console.core import fast_sensor_kernels
+
+        _sensor_kernels = fast_sensor_kernels
+    return _sensor_kernels
 
 
 def _fast_kernels():
@@ -316,6 +337,9 @@ class SensorPhysics:
         self._kernel_consts = np.array([self._far_share, self._near_share, self._inv_d_half_sq,
                                         0.5 * p.decay_exponent, self._neg_inv_near, self._w0_sq, self._kappa_sq,
                                         self._neg_half_inv_gamma_sq, self._neg_inv_rear, p.v_bias, p.full_scale])
+        # fast_sensor_kernels reproduces _power's multiplications only
+        self._half_p_multiplies = 0.5 * p.decay_exponent in (1.0, 2.0, 3.0, 4.0)
+        self._workspaces: dict = {}  # (thread, K, m) -> fast_sensor_kernels.Workspace
 
     @property
     def v_far(self) -> float:
@@ -410,6 +434,77 @@ class SensorPhysics:
         """
         return self._add_noise(self.noiseless_readings(position_in_world, normal_in_world, obstacles), rng,
                                noise_rms)
+
+    def measure(self, position_in_world: np.ndarray, normal_in_world: np.ndarray, obstacles: ObstacleArrays,
+                rng: np.random.Generator | None, noise_rms: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """The simulation's sensing step: :meth:`readings` ``(m,)`` [V] and the true signed distance of each
+        sensor centre to the nearest obstacle ``(m,)`` [m] (``inf`` without obstacles), **bit for bit** the
+        readable form (:meth:`noiseless_readings`, then the noise, and the minimum over obstacles of
+        :func:`~whap_console.core.obstacles.distance_details`).
+
+        Beyond the paper (a speed path, ~5× cheaper at 49 sensors × 4 obstacles): for this model, the same
+        numpy products, one ``np.exp`` and one ``np.tanh`` call over all sensor × obstacle pairs and two
+        compiled loops that do the rest of the arithmetic in the reference's order
+        (:mod:`whap_console.core.fast_sensor_kernels`, which says why that is exact). It falls back to the
+        readable form where the loops do not apply (a sensor centre inside an obstacle, an exponent ``p``
+        other than 2, 4, 6 or 8, another model, numba missing); the noise is the same draw from ``rng``.
+        """
+        pos = np.asarray(position_in_world, dtype=float)
+        nrm = np.asarray(normal_in_world, dtype=float)
+        fast = self._measure_compiled(pos, nrm, obstacles)
+        if fast is not None:
+            v, true_d = fast
+            return self._add_noise(v, rng, noise_rms), true_d
+        v = self.readings(pos, nrm, obstacles, rng, noise_rms)
+        if obstacles.count:
+            true_d = distance_details(pos, obstacles).distance.min(axis=0)
+        else:
+            true_d = np.full(pos.shape[0], np.inf)
+        return v, true_d
+
+    @staticmethod
+    def warm_up() -> None:
+        """Load (or, the first time on a machine, compile) :meth:`measure`'s kernels now, once per process, so
+        that a simulation's first step does not pay for it (the :class:`~whap_console.sim.simulation.Simulation`
+        calls it when it is built)."""
+        global _sensor_kernels_warm
+        if not _sensor_kernels_warm:
+            _fast_sensor_kernels().warm_up()
+            _sensor_kernels_warm = True
+
+    def _measure_compiled(self, pos: np.ndarray, nrm: np.ndarray, obstacles: ObstacleArrays):
+        """Noiseless readings and true distances by :mod:`~whap_console.core.fast_sensor_kernels`, or None where
+        it does not apply (then the reference runs)."""
+        k = obstacles.count
+        fsk = _sensor_kernels or _fast_sensor_kernels()
+        if not (k and fsk.AVAILABLE and type(self) is SensorPhysics and self._half_p_multiplies) \
+                or obstacles.position_in_world.shape[0] != k or pos.ndim != 2 or pos.shape[1] != 3 \
+                or nrm.shape != pos.shape:
+            return None
+        m = pos.shape[0]
+        # numpy's products, the same expressions on the same arrays as in distance_details and shielding
+        rot = obstacles.rotation_obstacle_to_world
+        rot_t = rot.transpose(0, 2, 1)
+        rot_flat_t = rot_t.reshape(3 * k, 3)
+        local_rot = (rot_flat_t @ pos.T).reshape(k, 3, m)
+        obstacle_rot = (rot_t @ obstacles.position_in_world[:, :, None]).reshape(k, 3)
+        normal_rot = (rot_flat_t @ nrm.T).reshape(k, 3, m)
+        axis_group, group_half = obstacles.derived("fast_sensor_groups", _fast_groups)
+        extent, round_radius, round_select = obstacles.derived("whap_coverage_flat", _coverage_flat)
+        key = (threading.get_ident(), k, m)
+        ws = self._workspaces.get(key)
+        if ws is None:
+            ws = self._workspaces[key] = fsk.Workspace(k, m)
+        consts = self._kernel_consts
+        if not fsk.stage_arguments(local_rot, obstacle_rot, normal_rot, axis_group, group_half, extent,
+                                    round_radius, consts, ws.d_sq, ws.lat, ws.far, ws.exp_buf, ws.tanh_buf):
+            return None  # a sensor centre inside or on an obstacle: the reference's nearest-face branch
+        np.exp(ws.exp_buf, out=ws.exp_buf)
+        np.tanh(ws.tanh_buf, out=ws.tanh_buf)
+        v = np.empty(m)
+        true_d = np.empty(m)
+        fsk.stage_readings(ws.d_sq, ws.lat, ws.far, ws.exp_buf, ws.tanh_buf, round_select, consts, v, true_d)
+        return v, true_d
 
     def readings_and_distance(self, position_in_world: np.ndarray, normal_in_world: np.ndarray,
                               obstacles: ObstacleArrays, rng: np.random.Generator | None,

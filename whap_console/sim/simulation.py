@@ -36,6 +36,7 @@ from whap_console.core.robot_model import RobotModel
 from whap_console.core.sensor_physics import (
     SENSOR_MODELS,
     SensorModel,
+    SensorPhysics,
     SensorPhysicsParams,
     calibrate,
     make_sensor_model,
@@ -219,6 +220,8 @@ class Simulation:
         self.robot = robot or RobotModel(self.config.urdf)
         self.skin = skin or load_skin(self.config.skin)
         self.physics = self._sensor_model(physics)
+        if type(self.physics) is SensorPhysics:  # its measure() kernels, loaded before the first step
+            self.physics.warm_up()
         self.clearance_model = ClearanceModel(self.robot)
         self.skin.check_on_surface(self.robot, self.clearance_model)
         offset = None
@@ -385,6 +388,10 @@ class Simulation:
         """Readings at the current pose: (noisy [V] (m,), sensor positions (m,3), normals (m,3),
         true sensor distances [m] (m,))."""
         pos, nrm = self.skin.world_poses(self.kinematics())
+        measure = getattr(self.physics, "measure", None)
+        if measure is not None:  # SensorPhysics.measure: bit for bit the lines below, compiled where it applies
+            readings, true_d = measure(pos, nrm, self._obstacle_arrays, self.rng, self.config.noise_rms)
+            return readings, pos, nrm, true_d
         readings = self.physics.readings(pos, nrm, self._obstacle_arrays, self.rng, self.config.noise_rms)
         if self._obstacle_arrays.count:  # the sensor model's own distance pass (memoised), not a second one
             true_d = distance_details(pos, self._obstacle_arrays).distance.min(axis=0)

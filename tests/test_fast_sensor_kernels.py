@@ -1,0 +1,149 @@
+"""The compiled sensor model (``SensorPhysics.measure``, core/fast_sensor_kernels.py) is bit for bit the numpy
+reference (``noiseless_readings`` + noise, ``distance_details(...).distance.min(axis=0)``), and the facts its
+exactness rests on hold on this machine: numpy's SIMD ``exp``/``tanh`` give an element the same value wherever it
+sits in a contiguous buffer, and the reference's 3-term BLAS sums (products with 0/1 matrices) add left to right."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from whap_console.core import fast_sensor_kernels
+from whap_console.core.ideal_sensor import IdealRangeSensor
+from whap_console.core.obstacles import _GROUP_MATRIX, Obstacle, ObstacleArrays, distance_details
+from whap_console.core.sensor_physics import SensorPhysics, SensorPhysicsParams
+
+pytestmark = pytest.mark.skipif(not fast_sensor_kernels.AVAILABLE, reason="numba is not installed")
+
+
+def _random_obstacles(rng, k: int) -> list[Obstacle]:
+    out = []
+    for j in range(k):
+        kind = rng.choice(["sphere", "cylinder", "box", "plate"])
+        p = rng.uniform(-0.5, 0.5, 3)
+        if kind == "sphere":
+            out.append(Obstacle.sphere(f"o{j}", p, rng.uniform(0.01, 0.2)))
+        elif kind == "cylinder":
+            out.append(Obstacle.cylinder(f"o{j}", p, rng.standard_normal(3), rng.uniform(0.005, 0.1),
+                                         rng.uniform(0.1, 1.0)))
+        elif kind == "box":
+            rot = Rotation.random(random_state=int(rng.integers(1 << 30))).as_matrix()
+            out.append(Obstacle.box(f"o{j}", p, rng.uniform(0.05, 0.5, 3), rot))
+        else:
+            out.append(Obstacle.plate(f"o{j}", p, rng.standard_normal(3), *rng.uniform(0.1, 1.0, 2),
+                                      rng.uniform(0.003, 0.02)))
+    return out
+
+
+def _random_sensors(rng, m: int):
+    pos = rng.uniform(-0.7, 0.7, (m, 3))
+    nrm = rng.standard_normal((m, 3))
+    return pos, nrm / np.linalg.norm(nrm, axis=1)[:, None]
+
+
+def _reference(physics, pos, nrm, arrays, rng, noise):
+    v = physics.readings(pos, nrm, arrays, rng, noise)
+    d = distance_details(pos, arrays).distance.min(axis=0) if arrays.count else np.full(pos.shape[0], np.inf)
+    return v, d
+
+
+def test_numpy_exp_and_tanh_do_not_depend_on_the_position_in_the_buffer():
+    rng = np.random.default_rng(1)
+    x = np.concatenate([rng.uniform(-40.0, 1.0, 997), rng.uniform(-1e-3, 1e-3, 50), [0.0, -0.0, np.inf, -np.inf]])
+    tx = np.concatenate([rng.uniform(-30.0, 30.0, 997), rng.uniform(-1e-3, 1e-3, 50), [0.0, np.inf, -np.inf, 1.0]])
+    for f, v in ((np.exp, x), (np.tanh, tx)):
+        whole = f(v)
+        for shift in (1, 2, 3, 5, 7, 8, 13):  # other SIMD lane and tail positions
+            buf = np.empty(v.shape[0] + shift)
+            buf[shift:] = v
+            f(buf, out=buf)
+            assert np.array_equal(buf[shift:], whole)
+        single = np.array([f(v[i:i + 1])[0] for i in range(v.shape[0])])
+        assert np.array_equal(single, whole)
+        assert np.array_equal(f(v[::-1].copy())[::-1], whole)
+
+
+def test_the_references_three_term_blas_sums_add_left_to_right():
+    rng = np.random.default_rng(2)
+    ones = np.ones((1, 3))
+    group_t = np.ascontiguousarray(_GROUP_MATRIX[[0, 1, 2, 3]].transpose(0, 2, 1))  # sphere, cylinder, box, plate
+    for _ in range(50):
+        x = rng.standard_normal((4, 3, 49)) * 10.0 ** rng.uniform(-4, 3, (4, 3, 49))
+        assert np.array_equal((ones @ x)[:, 0, :], (x[:, 0] + x[:, 1]) + x[:, 2])
+        sq = x * x
+        g = group_t @ sq
+        assert np.array_equal(g[0, 0], (sq[0, 0] + sq[0, 1]) + sq[0, 2])  # sphere: one group of 3
+        assert np.array_equal(g[1, 0], sq[1, 0] + sq[1, 1])  # cylinder: radial, axial
+        assert np.array_equal(g[1, 1], sq[1, 2])
+        assert np.array_equal(g[2], sq[2])
+
+
+def test_measure_is_bit_for_bit_the_numpy_reference_on_random_scenes():
+    rng = np.random.default_rng(3)
+    physics = SensorPhysics()
+    compiled = 0
+    for _ in range(300):
+        arrays = ObstacleArrays.pack(_random_obstacles(rng, int(rng.integers(1, 6))))
+        pos, nrm = _random_sensors(rng, int(rng.integers(1, 80)))
+        seed = int(rng.integers(1 << 30))
+        want = _reference(physics, pos, nrm, arrays, np.random.default_rng(seed), 0.003)
+        compiled += physics._measure_compiled(pos, nrm, arrays) is not None
+        got = physics.measure(pos, nrm, arrays, np.random.default_rng(seed), 0.003)
+        assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
+        assert np.array_equal(physics.measure(pos, nrm, arrays, None)[0], physics.noiseless_readings(pos, nrm, arrays))
+    assert compiled > 150  # most scenes took the compiled path (the others have a sensor inside an obstacle)
+
+
+def test_measure_near_contact_and_far_away_is_the_reference():
+    """Sensors a few nm to 10 m from the surface (the knee, the tails of exp/tanh), on and off the axes."""
+    physics = SensorPhysics()
+    pipe = Obstacle.cylinder("pipe", [0.0, 0.0, 0.03], [0.0, 1.0, 0.0], 0.03, 1.0)
+    plate = Obstacle.plate("plate", [0.1, 0.2, 0.4], [0.3, 0.1, 1.0], 0.5, 0.4, 0.01)
+    ball = Obstacle.sphere("ball", [-0.2, 0.0, 0.1], 0.05)
+    arrays = ObstacleArrays.pack([pipe, plate, ball])
+    gaps = np.concatenate([[1e-9, 1e-6, 1e-3], np.linspace(0.005, 0.4, 40), [1.0, 3.0, 10.0]])
+    for lateral in (0.0, 0.025, 0.05, 0.49, 0.5, 0.51):
+        pos = np.column_stack([np.full(gaps.shape, lateral), np.zeros_like(gaps), -gaps])
+        nrm = np.tile([0.0, 0.0, 1.0], (gaps.shape[0], 1))
+        assert physics._measure_compiled(pos, nrm, arrays) is not None
+        got = physics.measure(pos, nrm, arrays, None)
+        want = _reference(physics, pos, nrm, arrays, None, None)
+        assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
+
+
+def test_measure_falls_back_to_the_reference_where_the_kernels_do_not_apply():
+    rng = np.random.default_rng(4)
+    arrays = ObstacleArrays.pack([Obstacle.box("box", [0.0, 0.0, 0.0], [0.4, 0.4, 0.4])])
+    pos, nrm = _random_sensors(rng, 30)
+    pos = np.abs(pos) + 0.25  # outside the box ...
+    pos[3] = [0.05, 0.0, 0.0]  # inside the box
+    physics = SensorPhysics()
+    assert physics._measure_compiled(pos, nrm, arrays) is None
+    odd = SensorPhysics(SensorPhysicsParams(decay_exponent=3.0))  # np.power in the reference
+    ideal = IdealRangeSensor()
+    empty = ObstacleArrays.pack([])
+    pos[3] = [1.0, 1.0, 1.0]
+    for model, arr in ((physics, arrays), (odd, arrays), (ideal, arrays), (physics, empty)):
+        got = model.measure(pos, nrm, arr, np.random.default_rng(7), 0.003)
+        want = _reference(model, pos, nrm, arr, np.random.default_rng(7), 0.003)
+        assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
+    assert odd._measure_compiled(pos, nrm, arrays) is None
+    assert physics._measure_compiled(pos, nrm, arrays) is not None
+
+
+def test_a_simulated_approach_senses_bit_for_bit_as_the_reference():
+    from whap_console.sim.simulation import Simulation
+
+    sim = Simulation.default()
+    twist = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.4])
+    for _ in range(60):
+        state = sim.rng.bit_generator.state
+        pos, nrm = sim.skin.world_poses(sim.kinematics())
+        readings, _, _, true_d = sim.sense()
+        rng = np.random.default_rng()
+        rng.bit_generator.state = state
+        want = _reference(sim.physics, pos, nrm, sim._obstacle_arrays, rng, sim.config.noise_rms)
+        assert np.array_equal(readings, want[0]) and np.array_equal(true_d, want[1])
+        sim.rng.bit_generator.state = state  # the step draws the same noise again
+        sim.step(twist)

@@ -1,0 +1,214 @@
+"""The simulated WHAP sensor model, compiled and **bit for bit** the numpy reference (beyond the paper: speed).
+
+:meth:`SensorPhysics.noiseless_readings <whap_console.core.sensor_physics.SensorPhysics.noiseless_readings>`
+(the readable form of the model, with :func:`whap_console.core.obstacles.distance_details`) costs ~70 µs at
+49 sensors × 4 obstacles, almost all of it the Python overhead of ~60 small numpy calls. The older compiled
+kernel (:func:`whap_console.core.fast_kernels.whap_readings`) is ~5× cheaper but equal only to ~1e-14 V, which
+a closed loop grows into different campaign outcomes. This module keeps numpy's rounding exactly:
+
+* **numpy's products stay numpy's.** The rotations into the obstacles' frames, ``R^T p`` and ``R^T n``, are
+  OpenBLAS products (FMA, the kernel's own order); they are computed by the same numpy expressions as in the
+  reference, on the same arrays, before the kernels run (:func:`rotated_inputs`).
+* **numpy's transcendental functions stay numpy's.** numpy's ``exp``/``tanh`` are SIMD implementations
+  that round differently from libm's. :func:`stage_arguments` writes every argument of an ``exp`` (2 per
+  sensor × obstacle) and of a ``tanh`` (7) into two contiguous buffers; one ``np.exp(buf, out=buf)`` and one
+  ``np.tanh(buf, out=buf)`` then evaluate them all (numpy's SIMD result does not depend on an element's
+  position in the buffer: ``tests/test_fast_sensor_kernels.py`` checks it), and :func:`stage_readings`
+  finishes.
+* **The rest is IEEE arithmetic in the reference's order**: +, −, ×, ÷ and √ round the same in a loop as in
+  a ufunc (numba does not contract ``a*b + c`` into an FMA without ``fastmath``). The reference's sums over
+  3 axes are BLAS products with 0/1 matrices (``group_matrix_t @ (local*local)``, ``ones_row @ offset_sq``):
+  every product is exact, so only the order of the additions matters, and OpenBLAS adds left to right
+  (``(x0 + x1) + x2``; tested on random inputs, and the whole model is tested equal to the reference).
+  ``np.multiply.reduce(·, axis=0)`` over obstacles is sequential in ``k``.
+
+Not covered (the caller falls back to the reference, which is then exact by construction): a sensor centre
+inside or on an obstacle (``|d| = 0``, the reference's nearest-face branch), a decay exponent ``p`` whose
+half is not 1, 2, 3 or 4 (the reference calls ``np.power``), no obstacles, numba missing.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+try:  # numba is a dependency (pyproject); without it the numpy reference runs everywhere
+    import numba as _numba
+except ImportError:  # pragma: no cover - exercised only where numba is missing
+    _numba = None
+
+AVAILABLE = _numba is not None
+
+#: indices of :func:`kernel_constants`
+FAR_SHARE, NEAR_SHARE, INV_D_HALF_SQ, HALF_P, NEG_INV_NEAR, W0_SQ, KAPPA_SQ, NEG_HALF_INV_GAMMA_SQ, \
+    NEG_INV_REAR, V_BIAS, FULL_SCALE = range(11)
+EXP_ROWS = 2  #: exp arguments per sensor × obstacle: directivity G, near-field amplitude
+TANH_ROWS = 7  #: tanh arguments: (e − c) per axis, (e + c) per axis, the round factor's r/w
+
+
+def _jit(fn):
+    if _numba is None:
+        return fn
+    return _numba.njit(cache=True, nogil=True)(fn)
+
+
+@_jit
+def _maximum(a, b):
+    return a if (a >= b or a != a) else b  # np.maximum, NaN-propagating
+
+
+@_jit
+def _power_half_p(x, half_p):
+    """``_power(half_p)`` of :mod:`sensor_physics` for its multiplication cases (1, 2, 3, 4)."""
+    if half_p == 1.0:
+        return x
+    if half_p == 2.0:
+        return x * x
+    if half_p == 3.0:
+        return x * x * x
+    x2 = x * x
+    return x2 * x2
+
+
+@_jit
+def stage_arguments(local_rot, obstacle_rot, normal_rot, axis_group, group_half, extent, round_radius,
+                    consts, d_sq, lat, far, exp_args, tanh_args):
+    """The exact distance pass and every argument of an ``exp``/``tanh`` of the model, per obstacle ``k`` and
+    sensor ``i``, in the reference's arithmetic order.
+
+    Args:
+        local_rot: ``(K, 3, m)`` ``(R^T stacked) @ p^T`` reshaped — numpy's product [m].
+        obstacle_rot: ``(K, 3)`` ``R^T c`` of each obstacle's centre — numpy's product [m].
+        normal_rot: ``(K, 3, m)`` ``R^T n`` — numpy's product.
+        axis_group: ``(K, 3)`` int64, the group of each local axis (:data:`obstacles.AXIS_GROUP`).
+        group_half: ``(K, 3)`` half size of each group [m] (unused groups: huge).
+        extent: ``(K, 3)`` straight-edged half-extent per axis [m] (``inf`` where none).
+        round_radius: ``(K,)`` round cross-section radius [m] (``inf``: none).
+        consts: the model's constants (:data:`FAR_SHARE` …).
+        d_sq: out ``(K, m)`` squared distance [m²]; lat: out ``(K, 3, m)`` ``(1 − u_a²)/2``;
+        far: out ``(K, m)`` the far-field amplitude term; exp_args: out ``(2, K, m)``; tanh_args: out ``(7, K, m)``.
+
+    Returns:
+        False if some sensor centre is inside or on an obstacle (``d_sq == 0``: outputs incomplete, use the
+        reference), else True.
+    """
+    nk, _, m = local_rot.shape
+    far_share = consts[FAR_SHARE]
+    inv_d_half_sq = consts[INV_D_HALF_SQ]
+    half_p = consts[HALF_P]
+    neg_inv_near = consts[NEG_INV_NEAR]
+    w0_sq = consts[W0_SQ]
+    kappa_sq = consts[KAPPA_SQ]
+    neg_half_inv_gamma_sq = consts[NEG_HALF_INV_GAMMA_SQ]
+    neg_inv_rear = consts[NEG_INV_REAR]
+    local = np.empty(3)
+    norm_sq = np.empty(3)
+    scale = np.empty(3)
+    closest = np.empty(3)
+    offset = np.empty(3)
+    offset_sq = np.empty(3)
+    for k in range(nk):
+        g0 = axis_group[k, 0]
+        g1 = axis_group[k, 1]
+        g2 = axis_group[k, 2]
+        for i in range(m):
+            for a in range(3):
+                local[a] = local_rot[k, a, i] - obstacle_rot[k, a]
+            # group norms: a 0/1 product, the squares added left to right over the axes
+            for g in range(3):
+                s = 0.0
+                for a in range(3):
+                    if axis_group[k, a] == g:
+                        s = s + local[a] * local[a]
+                norm_sq[g] = s
+            for g in range(3):
+                h = group_half[k, g]
+                scale[g] = h / _maximum(np.sqrt(norm_sq[g]), h)
+            closest[0] = local[0] * scale[g0]
+            closest[1] = local[1] * scale[g1]
+            closest[2] = local[2] * scale[g2]
+            for a in range(3):
+                offset[a] = closest[a] - local[a]
+                offset_sq[a] = offset[a] * offset[a]
+            dsq = (offset_sq[0] + offset_sq[1]) + offset_sq[2]
+            if dsq == 0.0:
+                return False
+            d_sq[k, i] = dsq
+            height = (offset[0] * normal_rot[k, 0, i] + offset[1] * normal_rot[k, 1, i]) \
+                + offset[2] * normal_rot[k, 2, i]
+            lateral_sq = _maximum(dsq - height * height, 0.0)
+            w_sq = dsq * kappa_sq + w0_sq
+            exp_args[0, k, i] = lateral_sq * (neg_half_inv_gamma_sq / w_sq) - _maximum(height * neg_inv_rear, 0.0)
+            far[k, i] = far_share / (1.0 + _power_half_p(dsq * inv_d_half_sq, half_p))
+            exp_args[1, k, i] = np.sqrt(dsq) * neg_inv_near
+            inv_w = 1.0 / np.sqrt(w_sq)
+            half_inv_d_sq = 0.5 / dsq
+            for a in range(3):
+                lat[k, a, i] = 0.5 - offset_sq[a] * half_inv_d_sq
+                e = extent[k, a] * inv_w
+                c = closest[a] * inv_w
+                tanh_args[a, k, i] = e - c
+                tanh_args[3 + a, k, i] = e + c
+            tanh_args[6, k, i] = round_radius[k] * inv_w
+    return True
+
+
+@_jit
+def stage_readings(d_sq, lat, far, exp_values, tanh_values, round_select, consts, readings, true_distance):
+    """The shielding ``s = A·G·Φ`` from the evaluated ``exp``/``tanh`` buffers, the product over obstacles and
+    the noiseless readings ``V = (v_bias − full_scale) + full_scale · Π_k (1 − s_k)`` [V] ``(m,)``; and each
+    sensor's true distance ``min_k d`` [m] ``(m,)``. Arguments as :func:`stage_arguments` (its outputs), with
+    ``exp_values``/``tanh_values`` the buffers after ``np.exp``/``np.tanh`` and ``round_select`` ``(K,)``."""
+    nk, m = d_sq.shape
+    near_share = consts[NEAR_SHARE]
+    base = consts[V_BIAS] - consts[FULL_SCALE]
+    full_scale = consts[FULL_SCALE]
+    for i in range(m):
+        unshielded = 1.0
+        dmin = np.inf
+        for k in range(nk):
+            amp = far[k, i] + near_share * exp_values[1, k, i]
+            g = exp_values[0, k, i]
+            e0 = 1.0 - lat[k, 0, i] * ((2.0 - tanh_values[0, k, i]) - tanh_values[3, k, i])
+            e1 = 1.0 - lat[k, 1, i] * ((2.0 - tanh_values[1, k, i]) - tanh_values[4, k, i])
+            e2 = 1.0 - lat[k, 2, i] * ((2.0 - tanh_values[2, k, i]) - tanh_values[5, k, i])
+            t = tanh_values[6, k, i]
+            b = 1.0 - round_select[k] * lat[k, 2, i]
+            cov = ((e0 * e1) * e2) * (t * (1.0 - b * (1.0 - t)))
+            s = (amp * g) * cov
+            if k == 0:
+                unshielded = 1.0 - s
+            else:
+                unshielded = unshielded * (1.0 - s)
+            d = np.sqrt(d_sq[k, i])
+            if d < dmin or d != d:
+                dmin = d
+        readings[i] = base + full_scale * unshielded
+        true_distance[i] = dmin
+
+
+class Workspace:
+    """Preallocated buffers of one ``(K, m)`` problem size (reused every step)."""
+
+    __slots__ = ("shape", "d_sq", "lat", "far", "exp_buf", "tanh_buf")
+
+    def __init__(self, k: int, m: int):
+        self.shape = (k, m)
+        self.d_sq = np.empty((k, m))
+        self.lat = np.empty((k, 3, m))
+        self.far = np.empty((k, m))
+        self.exp_buf = np.empty((EXP_ROWS, k, m))
+        self.tanh_buf = np.empty((TANH_ROWS, k, m))
+
+
+def warm_up() -> None:
+    """Compile (first run) or load from the on-disk cache every kernel of this module."""
+    if not AVAILABLE:
+        return
+    ws = Workspace(1, 1)
+    consts = np.array([0.55, 0.45, 100.0, 2.0, -140.0, 2e-4, 0.36, -0.5, -250.0, 3.0, 2.05])
+    local = np.full((1, 3, 1), 0.5)
+    stage_arguments(local, np.zeros((1, 3)), np.ones((1, 3, 1)), np.array([[0, 1, 2]], dtype=np.int64),
+                    np.full((1, 3), 0.1), np.full((1, 3), 0.1), np.full(1, np.inf), consts, ws.d_sq, ws.lat,
+                    ws.far, ws.exp_buf, ws.tanh_buf)
+    stage_readings(ws.d_sq, ws.lat, ws.far, ws.exp_buf, ws.tanh_buf, np.zeros(1), consts, np.empty(1),
+                   np.empty(1))
