@@ -80,6 +80,15 @@ class ClearanceModel:
         self.links = list(dict.fromkeys(self.geom_link))
         self._link_row = np.array([self.links.index(l) for l in self.geom_link])
         self._link_row_list = [int(r) for r in self._link_row]
+        # the geometries of one link are consecutive (pinocchio adds them link by link): per-link minima are then
+        # one np.minimum.reduceat over the rows of (geometry, obstacle) distances
+        rows = self._link_row
+        self._link_slices = None
+        if rows.size and np.all(np.diff(rows) >= 0) and np.array_equal(np.unique(rows), np.arange(len(self.links))):
+            starts = np.flatnonzero(np.r_[True, rows[1:] != rows[:-1]])
+            ends = np.r_[starts[1:], rows.size]
+            self._link_starts = starts
+            self._link_slices = [(int(a), int(b)) for a, b in zip(starts, ends, strict=True)]
         self._request = coal.DistanceRequest()
         self._request.enable_signed_distance = True
         self._geometries = [go.geometry for go in self.geom_model.geometryObjects]  # (boost copies per access)
@@ -158,6 +167,10 @@ class ClearanceModel:
         kin.update_geometry_placements(self._scene_model, self._scene_data)
         pin.computeDistances(self._scene_model, self._scene_data)
         results = self._scene_results
+        if self._link_slices is not None:
+            values = np.array([r.min_distance for r in results])
+            if not np.isnan(values).any():
+                return self._reduce(values.reshape(-1, nk), points, p_link, p_obs)
         values = [r.min_distance for r in results]
         best = [[-1] * nk for _ in range(nl)]
         mins = [[np.inf] * nk for _ in range(nl)]
@@ -181,6 +194,28 @@ class ClearanceModel:
             p = best[row][k]
             if p >= 0:
                 r = results[p]
+                p_link[row, k] = r.getNearestPoint1()
+                p_obs[row, k] = r.getNearestPoint2()
+        return ClearanceResult(self.links, dist, p_link, p_obs)
+
+    def _reduce(self, values: np.ndarray, points: str, p_link: np.ndarray, p_obs: np.ndarray) -> ClearanceResult:
+        """:meth:`compute`'s per-link reduction of the pair distances ``values`` ``(G, K)`` [m] (no NaN) with numpy:
+        the same minima as its loop (``np.minimum`` keeps the first of equal values, as the loop's strict ``<``)
+        and, for the pairs whose points are read, the same geometry (the first that reaches the minimum)."""
+        dist = np.minimum.reduceat(values, self._link_starts, axis=0)
+        nk = values.shape[1]
+        if points == "all":
+            wanted = [(row, k) for row in range(dist.shape[0]) for k in range(nk)]
+        else:
+            wanted = [divmod(int(dist.argmin()), nk)]
+            if dist.min() <= 0.0:
+                wanted += [(int(a), int(b)) for a, b in zip(*np.nonzero(dist <= 0.0), strict=True)]
+        results = self._scene_results
+        slices = self._link_slices
+        for row, k in wanted:
+            if dist[row, k] < np.inf:  # the loop reads a pair only if some distance beat inf
+                start, end = slices[row]
+                r = results[(start + int(values[start:end, k].argmin())) * nk + k]
                 p_link[row, k] = r.getNearestPoint1()
                 p_obs[row, k] = r.getNearestPoint2()
         return ClearanceResult(self.links, dist, p_link, p_obs)

@@ -223,6 +223,9 @@ class Simulation:
         if type(self.physics) is SensorPhysics:  # its measure() kernels, loaded before the first step
             self.physics.warm_up()
         self.clearance_model = ClearanceModel(self.robot)
+        # Snapshot.at_limit's bounds (the robot model is read-only)
+        self._near_lower = self.robot.q_lower + 1e-9
+        self._near_upper = self.robot.q_upper - 1e-9
         self.skin.check_on_surface(self.robot, self.clearance_model)
         offset = None
         if self.config.calibration == "coverage":
@@ -401,7 +404,7 @@ class Simulation:
 
     def step(self, twist) -> Snapshot:
         twist = np.asarray(twist, dtype=float).reshape(6)
-        if not np.all(np.isfinite(twist)):
+        if not np.isfinite(twist).all():
             twist = np.zeros(6)
         dt = self.config.dt
         if self.compiled_sensor_model and hasattr(self.physics, "sense"):  # opt-in: the compiled kernel
@@ -438,20 +441,23 @@ class Simulation:
         dist = clr.distance
         closest = None
         if dist.size:
-            pair = divmod(int(dist.argmin()), dist.shape[1])  # clr.nearest_pair()
+            nearest = int(dist.argmin())
+            pair = divmod(nearest, dist.shape[1])  # clr.nearest_pair()
             closest = np.empty((2, 3))  # np.stack([point on the link, point on the obstacle])
             closest[0] = clr.point_on_link[pair]
             closest[1] = clr.point_on_obstacle[pair]
-            clearance = float(dist.min())  # clr.minimum()
-            clearance_by_link = dist.min(axis=1)
+            clearance = float(dist.flat[nearest])  # clr.minimum(): the first minimum (NaN if any, as min)
+            # min over one obstacle's column is that column
+            clearance_by_link = dist.min(axis=1) if dist.shape[1] > 1 else dist[:, 0].copy()
         else:
             clearance = float("inf")
             clearance_by_link = np.full(len(clr.links), np.inf)
-        at_limit = (q_next <= robot.q_lower + 1e-9) | (q_next >= robot.q_upper - 1e-9)
+        at_limit = (q_next <= self._near_lower) | (q_next >= self._near_upper)
         gain = np.where(out.qd_ref >= 0, out.gain_pos, out.gain_neg)
         if out.ik.near_singular:
             events.append(SceneEvent("near_singular", None))
-        self._check_contact(clr, q_before, events)
+        if self.contact is None and dist.size and (self._tolerated or not clearance > 0.0):
+            self._check_contact(clr, q_before, events)  # (nothing to latch while every pair is clear)
         snap = Snapshot(
             t=self.t, step=self.step_index, q=q_next.copy(), qd_ref=out.qd_ref.copy(),
             qd_filtered=out.qd_filtered.copy(), qd_applied=qd_applied, twist=twist.copy(),
