@@ -147,3 +147,21 @@ def test_a_simulated_approach_senses_bit_for_bit_as_the_reference():
         assert np.array_equal(readings, want[0]) and np.array_equal(true_d, want[1])
         sim.rng.bit_generator.state = state  # the step draws the same noise again
         sim.step(twist)
+
+
+def test_measure_follows_obstacles_moved_in_place():
+    """The products of the obstacle poses are kept between calls only while the poses are bit for bit the same."""
+    rng = np.random.default_rng(5)
+    physics = SensorPhysics()
+    arrays = ObstacleArrays.pack(_random_obstacles(rng, 3))
+    pos, nrm = _random_sensors(rng, 49)
+    pos = pos * 0.2 + 1.2  # away from the obstacles
+    for step in range(6):
+        if step % 2:
+            arrays.position_in_world[1] += 0.01 * step
+        else:
+            arrays.rotation_obstacle_to_world[2] = Rotation.random(random_state=step).as_matrix()
+        got = physics.measure(pos, nrm, arrays, None)
+        want = _reference(physics, pos, nrm, arrays, None, None)
+        assert physics._measure_compiled(pos, nrm, arrays) is not None
+        assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])

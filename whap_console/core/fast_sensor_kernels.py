@@ -69,9 +69,32 @@ def _power_half_p(x, half_p):
     return x2 * x2
 
 
+#: columns of :func:`obstacle_table`
+T_HALF, T_EXTENT, T_ROUND_RADIUS, T_ROUND_SELECT, T_GROUP = 0, 3, 6, 7, 8
+#: rows (of ``K·m`` values each) of a :class:`Workspace`'s buffer: the exp and tanh arguments first (each block
+#: contiguous, for one numpy call), then the squared distance, the far-field term and ``lat`` per axis
+W_EXP, W_TANH, W_DSQ, W_FAR, W_LAT, W_ROWS = 0, EXP_ROWS, EXP_ROWS + TANH_ROWS, EXP_ROWS + TANH_ROWS + 1, \
+    EXP_ROWS + TANH_ROWS + 2, EXP_ROWS + TANH_ROWS + 5
+
+
+def obstacle_table(axis_group: np.ndarray, group_half: np.ndarray, extent: np.ndarray, round_radius: np.ndarray,
+                   round_select: np.ndarray) -> np.ndarray:
+    """``(K, 11)`` the per-obstacle constants in one array: half size per distance group ``[0:3]`` [m] (unused
+    groups: huge), straight-edged half-extent per local axis ``[3:6]`` [m] (``inf``: none), the round
+    cross-section's radius ``[6]`` [m] and selector ``[7]`` (see ``sensor_physics._coverage_constants``), the
+    group of each local axis ``[8:11]`` (small integers, exact as floats)."""
+    k = axis_group.shape[0]
+    out = np.empty((k, 11))
+    out[:, T_HALF:T_HALF + 3] = group_half
+    out[:, T_EXTENT:T_EXTENT + 3] = extent
+    out[:, T_ROUND_RADIUS] = round_radius
+    out[:, T_ROUND_SELECT] = round_select
+    out[:, T_GROUP:T_GROUP + 3] = axis_group
+    return out
+
+
 @_jit
-def stage_arguments(local_rot, obstacle_rot, normal_rot, axis_group, group_half, extent, round_radius,
-                    consts, d_sq, lat, far, exp_args, tanh_args):
+def stage_arguments(local_rot, obstacle_rot, normal_rot, table, consts, work):
     """The exact distance pass and every argument of an ``exp``/``tanh`` of the model, per obstacle ``k`` and
     sensor ``i``, in the reference's arithmetic order.
 
@@ -79,16 +102,13 @@ def stage_arguments(local_rot, obstacle_rot, normal_rot, axis_group, group_half,
         local_rot: ``(K, 3, m)`` ``(R^T stacked) @ p^T`` reshaped — numpy's product [m].
         obstacle_rot: ``(K, 3)`` ``R^T c`` of each obstacle's centre — numpy's product [m].
         normal_rot: ``(K, 3, m)`` ``R^T n`` — numpy's product.
-        axis_group: ``(K, 3)`` int64, the group of each local axis (:data:`obstacles.AXIS_GROUP`).
-        group_half: ``(K, 3)`` half size of each group [m] (unused groups: huge).
-        extent: ``(K, 3)`` straight-edged half-extent per axis [m] (``inf`` where none).
-        round_radius: ``(K,)`` round cross-section radius [m] (``inf``: none).
+        table: ``(K, 11)`` :func:`obstacle_table`.
         consts: the model's constants (:data:`FAR_SHARE` …).
-        d_sq: out ``(K, m)`` squared distance [m²]; lat: out ``(K, 3, m)`` ``(1 − u_a²)/2``;
-        far: out ``(K, m)`` the far-field amplitude term; exp_args: out ``(2, K, m)``; tanh_args: out ``(7, K, m)``.
+        work: ``(W_ROWS, K, m)`` out: the exp arguments (directivity G, near-field amplitude), the tanh
+            arguments ((e − c), (e + c) per axis, r/w), ``d²`` [m²], the far-field amplitude term, ``(1 − u_a²)/2``.
 
     Returns:
-        False if some sensor centre is inside or on an obstacle (``d_sq == 0``: outputs incomplete, use the
+        False if some sensor centre is inside or on an obstacle (``d² == 0``: outputs incomplete, use the
         reference), else True.
     """
     nk, _, m = local_rot.shape
@@ -106,10 +126,14 @@ def stage_arguments(local_rot, obstacle_rot, normal_rot, axis_group, group_half,
     closest = np.empty(3)
     offset = np.empty(3)
     offset_sq = np.empty(3)
+    group = np.empty(3, dtype=np.int64)
     for k in range(nk):
-        g0 = axis_group[k, 0]
-        g1 = axis_group[k, 1]
-        g2 = axis_group[k, 2]
+        for a in range(3):
+            group[a] = int(table[k, T_GROUP + a])
+        g0 = group[0]
+        g1 = group[1]
+        g2 = group[2]
+        round_radius = table[k, T_ROUND_RADIUS]
         for i in range(m):
             for a in range(3):
                 local[a] = local_rot[k, a, i] - obstacle_rot[k, a]
@@ -117,11 +141,11 @@ def stage_arguments(local_rot, obstacle_rot, normal_rot, axis_group, group_half,
             for g in range(3):
                 s = 0.0
                 for a in range(3):
-                    if axis_group[k, a] == g:
+                    if group[a] == g:
                         s = s + local[a] * local[a]
                 norm_sq[g] = s
             for g in range(3):
-                h = group_half[k, g]
+                h = table[k, T_HALF + g]
                 scale[g] = h / _maximum(np.sqrt(norm_sq[g]), h)
             closest[0] = local[0] * scale[g0]
             closest[1] = local[1] * scale[g1]
@@ -132,33 +156,33 @@ def stage_arguments(local_rot, obstacle_rot, normal_rot, axis_group, group_half,
             dsq = (offset_sq[0] + offset_sq[1]) + offset_sq[2]
             if dsq == 0.0:
                 return False
-            d_sq[k, i] = dsq
+            work[W_DSQ, k, i] = dsq
             height = (offset[0] * normal_rot[k, 0, i] + offset[1] * normal_rot[k, 1, i]) \
                 + offset[2] * normal_rot[k, 2, i]
             lateral_sq = _maximum(dsq - height * height, 0.0)
             w_sq = dsq * kappa_sq + w0_sq
-            exp_args[0, k, i] = lateral_sq * (neg_half_inv_gamma_sq / w_sq) - _maximum(height * neg_inv_rear, 0.0)
-            far[k, i] = far_share / (1.0 + _power_half_p(dsq * inv_d_half_sq, half_p))
-            exp_args[1, k, i] = np.sqrt(dsq) * neg_inv_near
+            work[W_EXP, k, i] = lateral_sq * (neg_half_inv_gamma_sq / w_sq) - _maximum(height * neg_inv_rear, 0.0)
+            work[W_FAR, k, i] = far_share / (1.0 + _power_half_p(dsq * inv_d_half_sq, half_p))
+            work[W_EXP + 1, k, i] = np.sqrt(dsq) * neg_inv_near
             inv_w = 1.0 / np.sqrt(w_sq)
             half_inv_d_sq = 0.5 / dsq
             for a in range(3):
-                lat[k, a, i] = 0.5 - offset_sq[a] * half_inv_d_sq
-                e = extent[k, a] * inv_w
+                work[W_LAT + a, k, i] = 0.5 - offset_sq[a] * half_inv_d_sq
+                e = table[k, T_EXTENT + a] * inv_w
                 c = closest[a] * inv_w
-                tanh_args[a, k, i] = e - c
-                tanh_args[3 + a, k, i] = e + c
-            tanh_args[6, k, i] = round_radius[k] * inv_w
+                work[W_TANH + a, k, i] = e - c
+                work[W_TANH + 3 + a, k, i] = e + c
+            work[W_TANH + 6, k, i] = round_radius * inv_w
     return True
 
 
 @_jit
-def stage_readings(d_sq, lat, far, exp_values, tanh_values, round_select, consts, readings, true_distance):
-    """The shielding ``s = A·G·Φ`` from the evaluated ``exp``/``tanh`` buffers, the product over obstacles and
-    the noiseless readings ``V = (v_bias − full_scale) + full_scale · Π_k (1 − s_k)`` [V] ``(m,)``; and each
-    sensor's true distance ``min_k d`` [m] ``(m,)``. Arguments as :func:`stage_arguments` (its outputs), with
-    ``exp_values``/``tanh_values`` the buffers after ``np.exp``/``np.tanh`` and ``round_select`` ``(K,)``."""
-    nk, m = d_sq.shape
+def stage_readings(table, consts, work, readings, true_distance):
+    """The shielding ``s = A·G·Φ`` from the evaluated ``exp``/``tanh`` rows of ``work`` (after
+    :func:`stage_arguments`, ``np.exp`` and ``np.tanh``), the product over obstacles and the noiseless readings
+    ``V = (v_bias − full_scale) + full_scale · Π_k (1 − s_k)`` [V] ``(m,)``; and each sensor's true distance
+    ``min_k d`` [m] ``(m,)``."""
+    _, nk, m = work.shape
     near_share = consts[NEAR_SHARE]
     base = consts[V_BIAS] - consts[FULL_SCALE]
     full_scale = consts[FULL_SCALE]
@@ -166,20 +190,21 @@ def stage_readings(d_sq, lat, far, exp_values, tanh_values, round_select, consts
         unshielded = 1.0
         dmin = np.inf
         for k in range(nk):
-            amp = far[k, i] + near_share * exp_values[1, k, i]
-            g = exp_values[0, k, i]
-            e0 = 1.0 - lat[k, 0, i] * ((2.0 - tanh_values[0, k, i]) - tanh_values[3, k, i])
-            e1 = 1.0 - lat[k, 1, i] * ((2.0 - tanh_values[1, k, i]) - tanh_values[4, k, i])
-            e2 = 1.0 - lat[k, 2, i] * ((2.0 - tanh_values[2, k, i]) - tanh_values[5, k, i])
-            t = tanh_values[6, k, i]
-            b = 1.0 - round_select[k] * lat[k, 2, i]
+            amp = work[W_FAR, k, i] + near_share * work[W_EXP + 1, k, i]
+            g = work[W_EXP, k, i]
+            lat2 = work[W_LAT + 2, k, i]
+            e0 = 1.0 - work[W_LAT, k, i] * ((2.0 - work[W_TANH, k, i]) - work[W_TANH + 3, k, i])
+            e1 = 1.0 - work[W_LAT + 1, k, i] * ((2.0 - work[W_TANH + 1, k, i]) - work[W_TANH + 4, k, i])
+            e2 = 1.0 - lat2 * ((2.0 - work[W_TANH + 2, k, i]) - work[W_TANH + 5, k, i])
+            t = work[W_TANH + 6, k, i]
+            b = 1.0 - table[k, T_ROUND_SELECT] * lat2
             cov = ((e0 * e1) * e2) * (t * (1.0 - b * (1.0 - t)))
             s = (amp * g) * cov
             if k == 0:
                 unshielded = 1.0 - s
             else:
                 unshielded = unshielded * (1.0 - s)
-            d = np.sqrt(d_sq[k, i])
+            d = np.sqrt(work[W_DSQ, k, i])
             if d < dmin or d != d:
                 dmin = d
         readings[i] = base + full_scale * unshielded
@@ -187,17 +212,16 @@ def stage_readings(d_sq, lat, far, exp_values, tanh_values, round_select, consts
 
 
 class Workspace:
-    """Preallocated buffers of one ``(K, m)`` problem size (reused every step)."""
+    """The preallocated buffer of one ``(K, m)`` problem size (reused every step): ``work`` ``(W_ROWS, K, m)``
+    and its contiguous ``exp`` ``(2, K, m)`` and ``tanh`` ``(7, K, m)`` blocks."""
 
-    __slots__ = ("shape", "d_sq", "lat", "far", "exp_buf", "tanh_buf")
+    __slots__ = ("shape", "work", "exp", "tanh")
 
     def __init__(self, k: int, m: int):
         self.shape = (k, m)
-        self.d_sq = np.empty((k, m))
-        self.lat = np.empty((k, 3, m))
-        self.far = np.empty((k, m))
-        self.exp_buf = np.empty((EXP_ROWS, k, m))
-        self.tanh_buf = np.empty((TANH_ROWS, k, m))
+        self.work = np.empty((W_ROWS, k, m))
+        self.exp = self.work[W_EXP:W_EXP + EXP_ROWS]
+        self.tanh = self.work[W_TANH:W_TANH + TANH_ROWS]
 
 
 def warm_up() -> None:
@@ -206,9 +230,7 @@ def warm_up() -> None:
         return
     ws = Workspace(1, 1)
     consts = np.array([0.55, 0.45, 100.0, 2.0, -140.0, 2e-4, 0.36, -0.5, -250.0, 3.0, 2.05])
-    local = np.full((1, 3, 1), 0.5)
-    stage_arguments(local, np.zeros((1, 3)), np.ones((1, 3, 1)), np.array([[0, 1, 2]], dtype=np.int64),
-                    np.full((1, 3), 0.1), np.full((1, 3), 0.1), np.full(1, np.inf), consts, ws.d_sq, ws.lat,
-                    ws.far, ws.exp_buf, ws.tanh_buf)
-    stage_readings(ws.d_sq, ws.lat, ws.far, ws.exp_buf, ws.tanh_buf, np.zeros(1), consts, np.empty(1),
-                   np.empty(1))
+    table = obstacle_table(np.array([[0, 1, 2]]), np.full((1, 3), 0.1), np.full((1, 3), 0.1), np.full(1, np.inf),
+                           np.zeros(1))
+    stage_arguments(np.full((1, 3, 1), 0.5), np.zeros((1, 3)), np.ones((1, 3, 1)), table, consts, ws.work)
+    stage_readings(table, consts, ws.work, np.empty(1), np.empty(1))

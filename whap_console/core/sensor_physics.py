@@ -132,12 +132,12 @@ def _coverage_flat(obstacles: ObstacleArrays):
             np.ascontiguousarray(select[:, 0], dtype=float))
 
 
-def _fast_groups(obstacles: ObstacleArrays):
-    """The distance pass's group constants for :mod:`~whap_console.core.fast_sensor_kernels`: ``AXIS_GROUP`` rows
-    ``(K, 3)`` int64 and the half size per group ``(K, 3)`` [m] (unused groups: huge), contiguous."""
+def _fast_sensor_table(obstacles: ObstacleArrays) -> np.ndarray:
+    """The per-obstacle constants of the distance pass and of Φ as one ``(K, 11)`` array
+    (:func:`whap_console.core.fast_sensor_kernels.obstacle_table`)."""
     _, _, half, axis_group = _distance_groups(obstacles)
-    return (np.ascontiguousarray(axis_group, dtype=np.int64),
-            np.ascontiguousarray(half[:, :, 0], dtype=float))
+    extent, round_radius, round_select = _coverage_flat(obstacles)
+    return _fast_sensor_kernels().obstacle_table(axis_group, half[:, :, 0], extent, round_radius, round_select)
 
 
 def _kind_i64(obstacles: ObstacleArrays) -> np.ndarray:
@@ -482,28 +482,34 @@ class SensorPhysics:
                 or nrm.shape != pos.shape:
             return None
         m = pos.shape[0]
-        # numpy's products, the same expressions on the same arrays as in distance_details and shielding
+        # numpy's products, the same expressions on the same arrays as in distance_details and shielding; those
+        # of the obstacle poses alone are kept while the poses stay bit for bit the same
         rot = obstacles.rotation_obstacle_to_world
-        rot_t = rot.transpose(0, 2, 1)
-        rot_flat_t = rot_t.reshape(3 * k, 3)
+        opos = obstacles.position_in_world
+        pose_key = (rot.tobytes(), opos.tobytes())
+        cached = obstacles.__dict__.get("_fast_sensor_pose")
+        if cached is not None and cached[0] == pose_key:
+            rot_flat_t, obstacle_rot = cached[1], cached[2]
+        else:
+            rot_t = rot.transpose(0, 2, 1)
+            rot_flat_t = rot_t.reshape(3 * k, 3)
+            obstacle_rot = (rot_t @ opos[:, :, None]).reshape(k, 3)
+            obstacles.__dict__["_fast_sensor_pose"] = (pose_key, rot_flat_t, obstacle_rot)
         local_rot = (rot_flat_t @ pos.T).reshape(k, 3, m)
-        obstacle_rot = (rot_t @ obstacles.position_in_world[:, :, None]).reshape(k, 3)
         normal_rot = (rot_flat_t @ nrm.T).reshape(k, 3, m)
-        axis_group, group_half = obstacles.derived("fast_sensor_groups", _fast_groups)
-        extent, round_radius, round_select = obstacles.derived("whap_coverage_flat", _coverage_flat)
+        table = obstacles.derived("fast_sensor_table", _fast_sensor_table)
         key = (threading.get_ident(), k, m)
         ws = self._workspaces.get(key)
         if ws is None:
             ws = self._workspaces[key] = fsk.Workspace(k, m)
         consts = self._kernel_consts
-        if not fsk.stage_arguments(local_rot, obstacle_rot, normal_rot, axis_group, group_half, extent,
-                                    round_radius, consts, ws.d_sq, ws.lat, ws.far, ws.exp_buf, ws.tanh_buf):
+        if not fsk.stage_arguments(local_rot, obstacle_rot, normal_rot, table, consts, ws.work):
             return None  # a sensor centre inside or on an obstacle: the reference's nearest-face branch
-        np.exp(ws.exp_buf, out=ws.exp_buf)
-        np.tanh(ws.tanh_buf, out=ws.tanh_buf)
+        np.exp(ws.exp, out=ws.exp)
+        np.tanh(ws.tanh, out=ws.tanh)
         v = np.empty(m)
         true_d = np.empty(m)
-        fsk.stage_readings(ws.d_sq, ws.lat, ws.far, ws.exp_buf, ws.tanh_buf, round_select, consts, v, true_d)
+        fsk.stage_readings(table, consts, ws.work, v, true_d)
         return v, true_d
 
     def readings_and_distance(self, position_in_world: np.ndarray, normal_in_world: np.ndarray,
