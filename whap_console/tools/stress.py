@@ -325,18 +325,24 @@ def _generate_console(seed: int, index: int, robot, skin, clearance_model, scena
 
 
 # --- the operator ------------------------------------------------------------------------------------
-def _point_jacobian_world(kin, link: str, point_in_link: np.ndarray) -> np.ndarray:
-    """``(3, n)``: world velocity of a point fixed on ``link`` per unit q̇ at the kinematic state ``kin``."""
+def _skew(p: np.ndarray) -> np.ndarray:
+    """``(3, 3)`` the cross-product matrix of ``p`` (``[p]× v = p × v``)."""
+    return np.array([[0.0, -p[2], p[1]], [p[2], 0.0, -p[0]], [-p[1], p[0], 0.0]])
+
+
+def _point_jacobian_world(kin, link: str, point_in_link: np.ndarray, skew: np.ndarray | None = None) -> np.ndarray:
+    """``(3, n)``: world velocity of a point fixed on ``link`` per unit q̇ at the kinematic state ``kin``
+    (``skew``: ``_skew(point_in_link)`` if the caller keeps it)."""
     jac = kin.link_jacobian_local(link)
-    p = point_in_link
-    skew = np.array([[0.0, -p[2], p[1]], [p[2], 0.0, -p[0]], [-p[1], p[0], 0.0]])
+    if skew is None:
+        skew = _skew(point_in_link)
     rot, _ = kin.rotation_translation(link)
     return rot @ (jac[:3] - skew @ jac[3:])
 
 
-def _aim_twist(kin, aim: Aim) -> np.ndarray:
+def _aim_twist(kin, aim: Aim, skew: np.ndarray | None = None) -> np.ndarray:
     """The world twist whose joint motion (Eq. 4) moves the aimed point along its direction at its speed."""
-    jp = _point_jacobian_world(kin, aim.link, aim.point_in_link)
+    jp = _point_jacobian_world(kin, aim.link, aim.point_in_link, skew)
     qd = pinv(jp, rcond=1e-6) @ (aim.direction_in_world * aim.speed)  # np.linalg.pinv's arithmetic, bit for bit
     return kin.ee_jacobian("world") @ qd
 
@@ -349,6 +355,7 @@ class Operator:
         self.segments = segments
         self._current = -1
         self._held: np.ndarray | None = None
+        self._skew: np.ndarray | None = None  # of the current segment's aimed point
 
     def twist(self, step: int, kin) -> np.ndarray:
         k = self._current
@@ -357,12 +364,14 @@ class Operator:
         if k != self._current:
             self._current = k
             self._held = None
+            aim = self.segments[k].aim
+            self._skew = None if aim is None else _skew(aim.point_in_link)
         seg = self.segments[k]
         if seg.aim is None:
             return seg.twist
         if seg.aim.hold and self._held is not None:
             return self._held
-        tw = _aim_twist(kin, seg.aim)
+        tw = _aim_twist(kin, seg.aim, self._skew)
         if seg.aim.hold:
             self._held = tw
         return tw
@@ -407,6 +416,9 @@ def console_limits() -> np.ndarray:
     return np.array([CONSOLE_V_MAX] * 3 + [CONSOLE_W_MAX] * 3)
 
 
+_CONSOLE_LIMITS = console_limits()  # read-only use: the divisor of _aim_fraction
+
+
 def obstacle_class(obstacle: Obstacle) -> str:
     """``"in"`` if ``obstacle`` is in the detection envelope, else ``"out"``.
 
@@ -445,13 +457,13 @@ class ConsoleDrive:
     walk: np.ndarray | None = None
 
 
-def _aim_fraction(kin, aim: Aim, frame: str, deflection: float) -> np.ndarray:
+def _aim_fraction(kin, aim: Aim, frame: str, deflection: float, skew: np.ndarray | None = None) -> np.ndarray:
     """``(6,)`` slider fractions whose twist (in ``frame``) moves the aimed point along its direction, scaled so
     that the largest fraction is ``deflection`` (the twist stays within the console's limits)."""
-    jp = _point_jacobian_world(kin, aim.link, aim.point_in_link)
-    qd = np.linalg.pinv(jp, rcond=1e-6) @ aim.direction_in_world
-    f = (kin.ee_jacobian(frame) @ qd) / console_limits()
-    top = float(np.max(np.abs(f)))
+    jp = _point_jacobian_world(kin, aim.link, aim.point_in_link, skew)
+    qd = pinv(jp, rcond=1e-6) @ aim.direction_in_world  # np.linalg.pinv's arithmetic, bit for bit
+    f = (kin.ee_jacobian(frame) @ qd) / _CONSOLE_LIMITS
+    top = float(np.abs(f).max())
     return f * (deflection / top) if top > 1e-12 else np.zeros(6)
 
 
@@ -501,17 +513,20 @@ class ConsoleOperator:
     def __init__(self, drive: ConsoleDrive):
         self.drive = drive
         self.limits = console_limits()
+        self._closed_loop = drive.kind in ("straight", "grazing") and drive.closed_loop
+        self._skew = _skew(drive.aim.point_in_link) if self._closed_loop else None
 
     def fraction(self, step: int, kin) -> np.ndarray:
         d = self.drive
         if d.kind == "random":
             return d.walk[min(step, len(d.walk) - 1)]
-        if d.kind in ("straight", "grazing") and d.closed_loop:
-            return _aim_fraction(kin, d.aim, d.frame, d.deflection)
+        if self._closed_loop:
+            return _aim_fraction(kin, d.aim, d.frame, d.deflection, self._skew)
         return d.fraction
 
     def twist(self, step: int, kin) -> np.ndarray:
-        return np.clip(self.fraction(step, kin), -1.0, 1.0) * self.limits
+        # np.clip(f, -1, 1)'s values (NaN-propagating max/min), without its wrapper
+        return np.minimum(np.maximum(self.fraction(step, kin), -1.0), 1.0) * self.limits
 
 
 def _place_console(rng: np.random.Generator, kind: str, p: np.ndarray, n: np.ndarray, gap: float) -> Obstacle:
