@@ -2,9 +2,11 @@
 
 Stages (all per cycle, µs):
 
-* ``sensor_model`` — the simulated WHAP readings for every sensor × obstacle with noise, the numpy model the
-  simulation runs (:meth:`SensorPhysics.readings <whap_console.core.sensor_physics.SensorPhysics.readings>`,
-  poses given; the world, not the controller);
+* ``sensor_model`` — the simulated WHAP readings for every sensor × obstacle with noise and the true sensor
+  distances, as the simulation senses (:meth:`SensorPhysics.measure
+  <whap_console.core.sensor_physics.SensorPhysics.measure>`, bit for bit the numpy model; poses given; the world,
+  not the controller); ``sensor_model_numpy`` — the readable numpy model itself (:meth:`SensorPhysics.readings
+  <whap_console.core.sensor_physics.SensorPhysics.readings>`);
 * ``sensor_model_compiled`` — the compiled sensing step, poses from the link placements, readings and true
   distances (:meth:`SensorPhysics.sense <whap_console.core.sensor_physics.SensorPhysics.sense>`; equal to the
   numpy model to round-off only, so the simulation runs it only when ``Simulation.compiled_sensor_model``);
@@ -17,8 +19,8 @@ Stages (all per cycle, µs):
   pairs only, see the comment in :func:`_run_case`);
 * ``control_step`` — what a real controller runs each cycle, from readings to q̇_f (kinematics at a new q,
   sensor Jacobians, filter, inverse Jacobian), i.e. :meth:`Controller.step`;
-* ``sim_step`` — control step plus the (numpy) sensor model at a new ``q``, as :meth:`Simulation.step` runs
-  them (no ground-truth clearance);
+* ``sim_step`` — control step plus the sensor model (``measure``) and the skin's world poses at a new ``q``, as
+  :meth:`Simulation.step` runs them (no ground-truth clearance);
 * ``clearance`` — the ground truth of one period: every link × obstacle distance with coal
   (:meth:`ClearanceModel.compute <whap_console.core.clearance.ClearanceModel.compute>`, the simulation's call);
 * ``control_step_qp_damper`` (49 sensors only) — the same control step with the QP velocity damper, on readings
@@ -185,7 +187,7 @@ def _run_case(robot, base, physics, factor: int, n_obs: int, quick: bool) -> lis
         k[0] ^= 1
         s = robot.kinematics(q_alt[k[0]])
         p, n = skin.world_poses(s)
-        r = physics.readings(p, n, obs_arr, rng, DEFAULT_NOISE_RMS)
+        r, _ = physics.measure(p, n, obs_arr, rng, DEFAULT_NOISE_RMS)
         ctrl.step(q_alt[k[0]], twist, r, kin=s)
 
     def sensor_jacobian(state=state, sj=sj, jac=jac):
@@ -197,7 +199,8 @@ def _run_case(robot, base, physics, factor: int, n_obs: int, quick: bool) -> lis
     clearance.set_obstacles(obstacles)
 
     stages = {
-        "sensor_model": lambda: physics.readings(pos, nrm, obs_arr, rng, DEFAULT_NOISE_RMS),
+        "sensor_model": lambda: physics.measure(pos, nrm, obs_arr, rng, DEFAULT_NOISE_RMS),
+        "sensor_model_numpy": lambda: physics.readings(pos, nrm, obs_arr, rng, DEFAULT_NOISE_RMS),
         "sensor_model_compiled": lambda: physics.sense(skin, state, obs_arr, rng, DEFAULT_NOISE_RMS),
         "kinematics": kin,
         "sensor_jacobian": sensor_jacobian,
