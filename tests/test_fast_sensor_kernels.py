@@ -165,3 +165,29 @@ def test_measure_follows_obstacles_moved_in_place():
         want = _reference(physics, pos, nrm, arrays, None, None)
         assert physics._measure_compiled(pos, nrm, arrays) is not None
         assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
+
+
+def test_world_poses_are_bit_for_bit_the_per_link_products():
+    """SensorSkin.world_poses stacks each link's positions and normals into one matmul call (two BLAS products of
+    the same shapes); the result is that of ``position_in_link[idx] @ R.T + t`` and ``normal_in_link[idx] @ R.T``."""
+    from whap_console.core.paths import PUMA560_SKIN, PUMA560_SKIN_GRID
+    from whap_console.core.robot_model import RobotModel
+    from whap_console.core.sensor_skin import SensorSkin, load_skin
+
+    robot = RobotModel.puma560()
+    rng = np.random.default_rng(6)
+    skins = [load_skin(PUMA560_SKIN), load_skin(PUMA560_SKIN_GRID)]
+    base = skins[0]
+    order = rng.permutation(base.count)  # links interleaved: index arrays, the per-product path
+    skins.append(SensorSkin([base.names[i] for i in order], [base.link_names[i] for i in order],
+                            base.position_in_link[order], base.normal_in_link[order]))
+    for sk in skins:
+        for _ in range(40):
+            q = np.clip(robot.home + rng.normal(0.0, 1.0, robot.n), robot.q_lower, robot.q_upper)
+            kin = robot.kinematics(q)
+            pos, nrm = sk.world_poses(kin)
+            for link, idx in sk.indices_by_link.items():
+                rot, trans = kin.rotation_translation(link)
+                assert np.array_equal(pos[idx], sk.position_in_link[idx] @ rot.T + trans)
+                assert np.array_equal(nrm[idx], sk.normal_in_link[idx] @ rot.T)
+            assert np.array_equal(sk.normals_in_world(robot.kinematics(q)), nrm)

@@ -70,6 +70,20 @@ class SensorSkin:
             # contiguous groups index as slices (views, several times faster on the hot path)
             contiguous = idx.size and np.array_equal(idx, np.arange(idx[0], idx[-1] + 1))
             self.indices_by_link[l] = slice(int(idx[0]), int(idx[-1]) + 1) if contiguous else idx
+        self._stacked = None  # world_poses' per-link stacks, built on first use (_stacked_in_link)
+
+    def _stacked_in_link(self):
+        """Per link ``(name, slice, (2, m_l, 3) positions and normals in the link)`` when every link's sensors are
+        one slice (world_poses' fast path), else None; rebuilt if ``position_in_link`` or ``normal_in_link`` is
+        reassigned (the arrays themselves are read-only by convention, like the rest of the skin)."""
+        st = self._stacked
+        if st is None or st[0] is not self.position_in_link or st[1] is not self.normal_in_link:
+            per_link = None
+            if all(isinstance(ix, slice) for ix in self.indices_by_link.values()):
+                per_link = [(l, ix, np.stack([self.position_in_link[ix], self.normal_in_link[ix]]))
+                            for l, ix in self.indices_by_link.items()]
+            st = self._stacked = (self.position_in_link, self.normal_in_link, per_link)
+        return st[2]
 
     @property
     def count(self) -> int:
@@ -89,11 +103,22 @@ class SensorSkin:
             poses = memo.get(id(self))
             if poses is not None and poses[0] is self:
                 return poses[1], poses[2]
-        pos = np.empty((self.count, 3))
-        for link, idx in self.indices_by_link.items():
-            rot, trans = kin.rotation_translation(link)
-            pos[idx] = self.position_in_link[idx] @ rot.T + trans
-        nrm = self._normals(kin)
+        stacked = self._stacked_in_link()
+        if stacked is not None:  # each link's sensors in one slice: both products of a link in one call
+            both = np.empty((2, self.count, 3))
+            for link, idx, in_link in stacked:
+                rot, trans = kin.rotation_translation(link)
+                # a stack of two (m_l, 3) @ (3, 3) products, each the BLAS call of the lines below, bit for bit
+                out = both[:, idx, :]
+                np.matmul(in_link, rot.T[None], out=out)
+                out[0] += trans
+            pos, nrm = both[0], both[1]
+        else:
+            pos = np.empty((self.count, 3))
+            for link, idx in self.indices_by_link.items():
+                rot, trans = kin.rotation_translation(link)
+                pos[idx] = self.position_in_link[idx] @ rot.T + trans
+            nrm = self._normals(kin)
         if memo is not None:
             memo[id(self)] = (self, pos, nrm)
         return pos, nrm
