@@ -191,3 +191,31 @@ def test_world_poses_are_bit_for_bit_the_per_link_products():
                 assert np.array_equal(pos[idx], sk.position_in_link[idx] @ rot.T + trans)
                 assert np.array_equal(nrm[idx], sk.normal_in_link[idx] @ rot.T)
             assert np.array_equal(sk.normals_in_world(robot.kinematics(q)), nrm)
+
+
+def test_measure_with_the_stacked_poses_is_the_reference():
+    """``measure(..., stacked=skin.stacked_world_poses(kin))``: both rotations in one matmul call, bit for bit."""
+    from whap_console.core.robot_model import RobotModel
+    from whap_console.core.sensor_skin import load_skin
+
+    robot = RobotModel.puma560()
+    skin = load_skin()
+    physics = SensorPhysics()
+    rng = np.random.default_rng(8)
+    compiled = 0
+    for _ in range(60):
+        q = np.clip(robot.home + rng.normal(0.0, 0.7, robot.n), robot.q_lower, robot.q_upper)
+        kin = robot.kinematics(q)
+        pos, nrm = skin.world_poses(kin)
+        stacked = skin.stacked_world_poses(kin)
+        assert stacked is not None and stacked[0] is not None
+        assert np.shares_memory(stacked, pos) and np.array_equal(stacked[0], pos) and np.array_equal(stacked[1], nrm)
+        centre = pos[int(rng.integers(skin.count))] + rng.normal(0.0, 0.15, 3)
+        arrays = ObstacleArrays.pack(_random_obstacles(rng, int(rng.integers(1, 5))))
+        arrays.position_in_world[0] = centre
+        seed = int(rng.integers(1 << 30))
+        got = physics.measure(pos, nrm, arrays, np.random.default_rng(seed), 0.003, stacked)
+        want = _reference(physics, pos, nrm, arrays, np.random.default_rng(seed), 0.003)
+        assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
+        compiled += physics._measure_compiled(pos, nrm, arrays, stacked) is not None
+    assert compiled > 30

@@ -436,7 +436,8 @@ class SensorPhysics:
                                noise_rms)
 
     def measure(self, position_in_world: np.ndarray, normal_in_world: np.ndarray, obstacles: ObstacleArrays,
-                rng: np.random.Generator | None, noise_rms: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+                rng: np.random.Generator | None, noise_rms: float | None = None,
+                stacked: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """The simulation's sensing step: :meth:`readings` ``(m,)`` [V] and the true signed distance of each
         sensor centre to the nearest obstacle ``(m,)`` [m] (``inf`` without obstacles), **bit for bit** the
         readable form (:meth:`noiseless_readings`, then the noise, and the minimum over obstacles of
@@ -448,10 +449,15 @@ class SensorPhysics:
         (:mod:`whap_console.core.fast_sensor_kernels`, which says why that is exact). It falls back to the
         readable form where the loops do not apply (a sensor centre inside an obstacle, an exponent ``p``
         other than 2, 4, 6 or 8, another model, numba missing); the noise is the same draw from ``rng``.
+
+        ``stacked``: optionally ``(2, m, 3)``, the positions and normals as one array whose ``[0]`` and ``[1]``
+        *are* ``position_in_world`` and ``normal_in_world``
+        (:meth:`~whap_console.core.sensor_skin.SensorSkin.stacked_world_poses`): both rotations into the obstacle
+        frames are then one matmul call (the same two BLAS products).
         """
         pos = np.asarray(position_in_world, dtype=float)
         nrm = np.asarray(normal_in_world, dtype=float)
-        fast = self._measure_compiled(pos, nrm, obstacles)
+        fast = self._measure_compiled(pos, nrm, obstacles, stacked)
         if fast is not None:
             v, true_d = fast
             return self._add_noise(v, rng, noise_rms), true_d
@@ -472,7 +478,7 @@ class SensorPhysics:
             _fast_sensor_kernels().warm_up()
             _sensor_kernels_warm = True
 
-    def _measure_compiled(self, pos: np.ndarray, nrm: np.ndarray, obstacles: ObstacleArrays):
+    def _measure_compiled(self, pos: np.ndarray, nrm: np.ndarray, obstacles: ObstacleArrays, stacked=None):
         """Noiseless readings and true distances by :mod:`~whap_console.core.fast_sensor_kernels`, or None where
         it does not apply (then the reference runs)."""
         k = obstacles.count
@@ -495,8 +501,13 @@ class SensorPhysics:
             rot_flat_t = rot_t.reshape(3 * k, 3)
             obstacle_rot = (rot_t @ opos[:, :, None]).reshape(k, 3)
             obstacles.__dict__["_fast_sensor_pose"] = (pose_key, rot_flat_t, obstacle_rot)
-        local_rot = (rot_flat_t @ pos.T).reshape(k, 3, m)
-        normal_rot = (rot_flat_t @ nrm.T).reshape(k, 3, m)
+        if stacked is not None:  # (2, m, 3): the products with pos.T and nrm.T in one call
+            both = np.matmul(rot_flat_t, stacked.transpose(0, 2, 1))
+            local_rot = both[0].reshape(k, 3, m)
+            normal_rot = both[1].reshape(k, 3, m)
+        else:
+            local_rot = (rot_flat_t @ pos.T).reshape(k, 3, m)
+            normal_rot = (rot_flat_t @ nrm.T).reshape(k, 3, m)
         table = obstacles.derived("fast_sensor_table", _fast_sensor_table)
         key = (threading.get_ident(), k, m)
         ws = self._workspaces.get(key)

@@ -114,14 +114,23 @@ class SensorSkin:
                 out[0] += trans
             pos, nrm = both[0], both[1]
         else:
+            both = None
             pos = np.empty((self.count, 3))
             for link, idx in self.indices_by_link.items():
                 rot, trans = kin.rotation_translation(link)
                 pos[idx] = self.position_in_link[idx] @ rot.T + trans
             nrm = self._normals(kin)
         if memo is not None:
-            memo[id(self)] = (self, pos, nrm)
+            memo[id(self)] = (self, pos, nrm, both)
         return pos, nrm
+
+    def stacked_world_poses(self, kin) -> np.ndarray | None:
+        """``(2, m, 3)``: :meth:`world_poses`' positions ``[0]`` [m] and normals ``[1]`` at ``kin`` as the one array
+        they are views of, if :meth:`world_poses` was called at ``kin`` and made them so (else None). Read-only."""
+        poses = kin.memo.get(id(self)) if getattr(kin, "memo", None) is not None else None
+        if poses is not None and poses[0] is self:
+            return poses[3]
+        return None
 
     def normals_in_world(self, kin) -> np.ndarray:
         """Outward unit normals ``(m, 3)`` in the world frame at the kinematic state ``kin`` (memoised on the

@@ -390,10 +390,12 @@ class Simulation:
     def sense(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Readings at the current pose: (noisy [V] (m,), sensor positions (m,3), normals (m,3),
         true sensor distances [m] (m,))."""
-        pos, nrm = self.skin.world_poses(self.kinematics())
+        kin = self.kinematics()
+        pos, nrm = self.skin.world_poses(kin)
         measure = getattr(self.physics, "measure", None)
         if measure is not None:  # SensorPhysics.measure: bit for bit the lines below, compiled where it applies
-            readings, true_d = measure(pos, nrm, self._obstacle_arrays, self.rng, self.config.noise_rms)
+            readings, true_d = measure(pos, nrm, self._obstacle_arrays, self.rng, self.config.noise_rms,
+                                       self.skin.stacked_world_poses(kin))
             return readings, pos, nrm, true_d
         readings = self.physics.readings(pos, nrm, self._obstacle_arrays, self.rng, self.config.noise_rms)
         if self._obstacle_arrays.count:  # the sensor model's own distance pass (memoised), not a second one
