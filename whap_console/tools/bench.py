@@ -160,6 +160,7 @@ def _run_case(robot, base, physics, factor: int, n_obs: int, quick: bool) -> lis
     q = robot.home.copy()
     state = robot.kinematics(q)
     pos, nrm = skin.world_poses(state)
+    stacked = skin.stacked_world_poses(state)  # the simulation's sensing passes it (one matmul for both)
     readings = physics.noiseless_readings(pos, nrm, obs_arr)
     ctrl = Controller(robot, skin, cal, "whap")
     # the synthetic skins' random offsets give every edge pair its own layer (a build cost, not a per-cycle
@@ -187,7 +188,7 @@ def _run_case(robot, base, physics, factor: int, n_obs: int, quick: bool) -> lis
         k[0] ^= 1
         s = robot.kinematics(q_alt[k[0]])
         p, n = skin.world_poses(s)
-        r, _ = physics.measure(p, n, obs_arr, rng, DEFAULT_NOISE_RMS)
+        r, _ = physics.measure(p, n, obs_arr, rng, DEFAULT_NOISE_RMS, skin.stacked_world_poses(s))
         ctrl.step(q_alt[k[0]], twist, r, kin=s)
 
     def sensor_jacobian(state=state, sj=sj, jac=jac):
@@ -199,7 +200,7 @@ def _run_case(robot, base, physics, factor: int, n_obs: int, quick: bool) -> lis
     clearance.set_obstacles(obstacles)
 
     stages = {
-        "sensor_model": lambda: physics.measure(pos, nrm, obs_arr, rng, DEFAULT_NOISE_RMS),
+        "sensor_model": lambda: physics.measure(pos, nrm, obs_arr, rng, DEFAULT_NOISE_RMS, stacked),
         "sensor_model_numpy": lambda: physics.readings(pos, nrm, obs_arr, rng, DEFAULT_NOISE_RMS),
         "sensor_model_compiled": lambda: physics.sense(skin, state, obs_arr, rng, DEFAULT_NOISE_RMS),
         "kinematics": kin,
