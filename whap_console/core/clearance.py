@@ -159,18 +159,19 @@ class ClearanceModel:
         if not isinstance(kin, KinematicState):
             kin = self.robot.kinematics(kin)
         nl, nk = len(self.links), len(self._obstacles)
-        dist = np.full((nl, nk), np.inf)
-        p_link = np.zeros((nl, nk, 3))
-        p_obs = np.zeros((nl, nk, 3))
         if nk == 0:
-            return ClearanceResult(self.links, dist, p_link, p_obs)
+            return ClearanceResult(self.links, np.full((nl, 0), np.inf), np.zeros((nl, 0, 3)), np.zeros((nl, 0, 3)))
         kin.update_geometry_placements(self._scene_model, self._scene_data)
         pin.computeDistances(self._scene_model, self._scene_data)
         results = self._scene_results
         if self._link_slices is not None:
             values = np.array([r.min_distance for r in results])
-            if not np.isnan(values).any():
-                return self._reduce(values.reshape(-1, nk), points, p_link, p_obs)
+            smallest = values.min()
+            if smallest == smallest:  # no NaN (NaN propagates into the minimum)
+                return self._reduce(values.reshape(-1, nk), smallest, points)
+        dist = np.full((nl, nk), np.inf)
+        p_link = np.zeros((nl, nk, 3))
+        p_obs = np.zeros((nl, nk, 3))
         values = [r.min_distance for r in results]
         best = [[-1] * nk for _ in range(nl)]
         mins = [[np.inf] * nk for _ in range(nl)]
@@ -198,24 +199,28 @@ class ClearanceModel:
                 p_obs[row, k] = r.getNearestPoint2()
         return ClearanceResult(self.links, dist, p_link, p_obs)
 
-    def _reduce(self, values: np.ndarray, points: str, p_link: np.ndarray, p_obs: np.ndarray) -> ClearanceResult:
-        """:meth:`compute`'s per-link reduction of the pair distances ``values`` ``(G, K)`` [m] (no NaN) with numpy:
-        the same minima as its loop (``np.minimum`` keeps the first of equal values, as the loop's strict ``<``)
-        and, for the pairs whose points are read, the same geometry (the first that reaches the minimum)."""
+    def _reduce(self, values: np.ndarray, smallest: float, points: str) -> ClearanceResult:
+        """:meth:`compute`'s per-link reduction of the pair distances ``values`` ``(G, K)`` [m] (no NaN; ``smallest``
+        their minimum) with numpy: the same minima as its loop (``np.minimum`` keeps the first of equal values, as
+        the loop's strict ``<``) and, for the pairs whose points are read, the same geometry (the first that
+        reaches the minimum)."""
         dist = np.minimum.reduceat(values, self._link_starts, axis=0)
-        nk = values.shape[1]
+        nl, nk = dist.shape
+        p_link = np.zeros((nl, nk, 3))
+        p_obs = np.zeros((nl, nk, 3))
         if points == "all":
-            wanted = [(row, k) for row in range(dist.shape[0]) for k in range(nk)]
+            wanted = [(row, k) for row in range(nl) for k in range(nk)]
         else:
             wanted = [divmod(int(dist.argmin()), nk)]
-            if dist.min() <= 0.0:
+            if smallest <= 0.0:
                 wanted += [(int(a), int(b)) for a, b in zip(*np.nonzero(dist <= 0.0), strict=True)]
         results = self._scene_results
         slices = self._link_slices
         for row, k in wanted:
-            if dist[row, k] < np.inf:  # the loop reads a pair only if some distance beat inf
-                start, end = slices[row]
-                r = results[(start + int(values[start:end, k].argmin())) * nk + k]
+            start, end = slices[row]
+            g = start if end - start == 1 else start + int(values[start:end, k].argmin())
+            if values[g, k] < np.inf:  # the loop reads a pair only if some distance beat inf
+                r = results[g * nk + k]
                 p_link[row, k] = r.getNearestPoint1()
                 p_obs[row, k] = r.getNearestPoint2()
         return ClearanceResult(self.links, dist, p_link, p_obs)
