@@ -120,45 +120,67 @@ def stage_arguments(local_rot, obstacle_rot, normal_rot, table, consts, work):
     kappa_sq = consts[KAPPA_SQ]
     neg_half_inv_gamma_sq = consts[NEG_HALF_INV_GAMMA_SQ]
     neg_inv_rear = consts[NEG_INV_REAR]
-    local = np.empty(3)
-    norm_sq = np.empty(3)
-    scale = np.empty(3)
-    closest = np.empty(3)
-    offset = np.empty(3)
-    offset_sq = np.empty(3)
-    group = np.empty(3, dtype=np.int64)
     for k in range(nk):
-        for a in range(3):
-            group[a] = int(table[k, T_GROUP + a])
-        g0 = group[0]
-        g1 = group[1]
-        g2 = group[2]
+        g0 = int(table[k, T_GROUP])
+        g1 = int(table[k, T_GROUP + 1])
+        g2 = int(table[k, T_GROUP + 2])
+        h0 = table[k, T_HALF]
+        h1 = table[k, T_HALF + 1]
+        h2 = table[k, T_HALF + 2]
+        ext0 = table[k, T_EXTENT]
+        ext1 = table[k, T_EXTENT + 1]
+        ext2 = table[k, T_EXTENT + 2]
         round_radius = table[k, T_ROUND_RADIUS]
+        o0 = obstacle_rot[k, 0]
+        o1 = obstacle_rot[k, 1]
+        o2 = obstacle_rot[k, 2]
         for i in range(m):
-            for a in range(3):
-                local[a] = local_rot[k, a, i] - obstacle_rot[k, a]
-            # group norms: a 0/1 product, the squares added left to right over the axes
-            for g in range(3):
-                s = 0.0
-                for a in range(3):
-                    if group[a] == g:
-                        s = s + local[a] * local[a]
-                norm_sq[g] = s
-            for g in range(3):
-                h = table[k, T_HALF + g]
-                scale[g] = h / _maximum(np.sqrt(norm_sq[g]), h)
-            closest[0] = local[0] * scale[g0]
-            closest[1] = local[1] * scale[g1]
-            closest[2] = local[2] * scale[g2]
-            for a in range(3):
-                offset[a] = closest[a] - local[a]
-                offset_sq[a] = offset[a] * offset[a]
-            dsq = (offset_sq[0] + offset_sq[1]) + offset_sq[2]
+            x0 = local_rot[k, 0, i] - o0
+            x1 = local_rot[k, 1, i] - o1
+            x2 = local_rot[k, 2, i] - o2
+            s0 = x0 * x0
+            s1 = x1 * x1
+            s2 = x2 * x2
+            # group norms: a 0/1 product, the squares added left to right over the axes (0 + s is s exactly)
+            q0 = 0.0
+            q1 = 0.0
+            q2 = 0.0
+            if g0 == 0:
+                q0 = q0 + s0
+            elif g0 == 1:
+                q1 = q1 + s0
+            else:
+                q2 = q2 + s0
+            if g1 == 0:
+                q0 = q0 + s1
+            elif g1 == 1:
+                q1 = q1 + s1
+            else:
+                q2 = q2 + s1
+            if g2 == 0:
+                q0 = q0 + s2
+            elif g2 == 1:
+                q1 = q1 + s2
+            else:
+                q2 = q2 + s2
+            c0 = h0 / _maximum(np.sqrt(q0), h0)
+            c1 = h1 / _maximum(np.sqrt(q1), h1)
+            c2 = h2 / _maximum(np.sqrt(q2), h2)
+            # closest point: each axis scaled by its group's factor
+            y0 = x0 * (c0 if g0 == 0 else (c1 if g0 == 1 else c2))
+            y1 = x1 * (c0 if g1 == 0 else (c1 if g1 == 1 else c2))
+            y2 = x2 * (c0 if g2 == 0 else (c1 if g2 == 1 else c2))
+            f0 = y0 - x0
+            f1 = y1 - x1
+            f2 = y2 - x2
+            fs0 = f0 * f0
+            fs1 = f1 * f1
+            fs2 = f2 * f2
+            dsq = (fs0 + fs1) + fs2
             if dsq == 0.0:
                 return False
             work[W_DSQ, k, i] = dsq
-            height = (offset[0] * normal_rot[k, 0, i] + offset[1] * normal_rot[k, 1, i]) \
-                + offset[2] * normal_rot[k, 2, i]
+            height = (f0 * normal_rot[k, 0, i] + f1 * normal_rot[k, 1, i]) + f2 * normal_rot[k, 2, i]
             lateral_sq = _maximum(dsq - height * height, 0.0)
             w_sq = dsq * kappa_sq + w0_sq
             work[W_EXP, k, i] = lateral_sq * (neg_half_inv_gamma_sq / w_sq) - _maximum(height * neg_inv_rear, 0.0)
@@ -166,12 +188,21 @@ def stage_arguments(local_rot, obstacle_rot, normal_rot, table, consts, work):
             work[W_EXP + 1, k, i] = np.sqrt(dsq) * neg_inv_near
             inv_w = 1.0 / np.sqrt(w_sq)
             half_inv_d_sq = 0.5 / dsq
-            for a in range(3):
-                work[W_LAT + a, k, i] = 0.5 - offset_sq[a] * half_inv_d_sq
-                e = table[k, T_EXTENT + a] * inv_w
-                c = closest[a] * inv_w
-                work[W_TANH + a, k, i] = e - c
-                work[W_TANH + 3 + a, k, i] = e + c
+            work[W_LAT, k, i] = 0.5 - fs0 * half_inv_d_sq
+            work[W_LAT + 1, k, i] = 0.5 - fs1 * half_inv_d_sq
+            work[W_LAT + 2, k, i] = 0.5 - fs2 * half_inv_d_sq
+            e = ext0 * inv_w
+            c = y0 * inv_w
+            work[W_TANH, k, i] = e - c
+            work[W_TANH + 3, k, i] = e + c
+            e = ext1 * inv_w
+            c = y1 * inv_w
+            work[W_TANH + 1, k, i] = e - c
+            work[W_TANH + 4, k, i] = e + c
+            e = ext2 * inv_w
+            c = y2 * inv_w
+            work[W_TANH + 2, k, i] = e - c
+            work[W_TANH + 5, k, i] = e + c
             work[W_TANH + 6, k, i] = round_radius * inv_w
     return True
 
