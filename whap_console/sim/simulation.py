@@ -226,6 +226,7 @@ class Simulation:
         # Snapshot.at_limit's bounds (the robot model is read-only)
         self._near_lower = self.robot.q_lower + 1e-9
         self._near_upper = self.robot.q_upper - 1e-9
+        self._all_valid = np.ones(self.skin.count, dtype=bool)
         self.skin.check_on_surface(self.robot, self.clearance_model)
         offset = None
         if self.config.calibration == "coverage":
@@ -416,7 +417,7 @@ class Simulation:
             readings, _, _, true_d = self.sense()
         events: list = self._scene_events
         self._scene_events = []
-        valid = np.ones(self.skin.count, dtype=bool)
+        valid = self._all_valid.copy()  # np.ones(m, bool)
         faults: list = []
         if self.fault_injector is not None:
             readings = self.fault_injector.apply(readings, self.t, self.rng)
@@ -433,8 +434,12 @@ class Simulation:
         q_before = self.q
         robot = self.robot
         # np.clip's values (NaN-propagating min/max), without its wrapper
-        q_next = np.minimum(np.maximum(q_before + qd_applied * dt, robot.q_lower), robot.q_upper)
-        qd_applied = (q_next - q_before) / dt
+        q_next = qd_applied * dt
+        np.add(q_before, q_next, out=q_next)
+        np.maximum(q_next, robot.q_lower, out=q_next)
+        np.minimum(q_next, robot.q_upper, out=q_next)
+        qd_applied = q_next - q_before
+        qd_applied /= dt
         self.q = q_next
         self.t = round((self.step_index + 1) * dt, 12)
         self.step_index += 1
