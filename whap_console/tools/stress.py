@@ -702,12 +702,13 @@ def run_episode(sim: Simulation, episode: Episode, strategy: str, steps: int = E
         snap = sim.step(operator.twist(k, sim.kinematics()))
         clr = snap.clearance_by_link
         np.minimum(min_by_link, clr, out=min_by_link)
+        smallest = snap.clearance  # clr.min(): the same minimum over every link × obstacle pair
         if constant:  # a constant command and a static scene: at rest for REST_SECONDS, nothing changes any more
-            resting = resting + 1 if float(np.max(np.abs(snap.qd_applied))) < REST_SPEED else 0
-            if resting >= rest_steps and clr.min() > 0.0:
+            resting = resting + 1 if float(np.abs(snap.qd_applied).max()) < REST_SPEED else 0
+            if resting >= rest_steps and smallest > 0.0:
                 end = "rest"
                 break
-        if clr.min() <= 0.0:
+        if smallest <= 0.0:
             hit = [links[j] for j in np.flatnonzero(clr <= 0.0)]
             contact = {"step": snap.step, "links": hit, "sensed": bool(any(l in sensed_links for l in hit)),
                        "unsensed": bool(any(l not in sensed_links for l in hit))}
