@@ -62,6 +62,8 @@ def test_numpy_exp_and_tanh_do_not_depend_on_the_position_in_the_buffer():
         single = np.array([f(v[i:i + 1])[0] for i in range(v.shape[0])])
         assert np.array_equal(single, whole)
         assert np.array_equal(f(v[::-1].copy())[::-1], whole)
+    for n in (1, 3, 8, 17, 49, 343):  # the kernels skip tanh(inf) = 1 (an infinite extent's factor of Φ is 1)
+        assert np.all(np.tanh(np.full(n, np.inf)) == 1.0)
 
 
 def test_the_references_three_term_blas_sums_add_left_to_right():

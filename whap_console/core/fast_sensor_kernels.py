@@ -41,8 +41,6 @@ AVAILABLE = _numba is not None
 #: indices of :func:`kernel_constants`
 FAR_SHARE, NEAR_SHARE, INV_D_HALF_SQ, HALF_P, NEG_INV_NEAR, W0_SQ, KAPPA_SQ, NEG_HALF_INV_GAMMA_SQ, \
     NEG_INV_REAR, V_BIAS, FULL_SCALE = range(11)
-EXP_ROWS = 2  #: exp arguments per sensor × obstacle: directivity G, near-field amplitude
-TANH_ROWS = 7  #: tanh arguments: (e − c) per axis, (e + c) per axis, the round factor's r/w
 
 
 def _jit(fn):
@@ -70,48 +68,77 @@ def _power_half_p(x, half_p):
 
 
 #: columns of :func:`obstacle_table`
-T_HALF, T_EXTENT, T_ROUND_RADIUS, T_ROUND_SELECT, T_GROUP = 0, 3, 6, 7, 8
-#: rows (of ``K·m`` values each) of a :class:`Workspace`'s buffer: the exp and tanh arguments first (each block
-#: contiguous, for one numpy call), then the squared distance, the far-field term and ``lat`` per axis
-W_EXP, W_TANH, W_DSQ, W_FAR, W_LAT, W_ROWS = 0, EXP_ROWS, EXP_ROWS + TANH_ROWS, EXP_ROWS + TANH_ROWS + 1, \
-    EXP_ROWS + TANH_ROWS + 2, EXP_ROWS + TANH_ROWS + 5
+T_HALF, T_EXTENT, T_ROUND_RADIUS, T_ROUND_SELECT, T_GROUP, T_EDGED, T_ROUND, T_TANH_SLOT, T_COLUMNS = \
+    0, 3, 6, 7, 8, 11, 14, 15, 16
 
 
 def obstacle_table(axis_group: np.ndarray, group_half: np.ndarray, extent: np.ndarray, round_radius: np.ndarray,
                    round_select: np.ndarray) -> np.ndarray:
-    """``(K, 11)`` the per-obstacle constants in one array: half size per distance group ``[0:3]`` [m] (unused
+    """``(K, 16)`` the per-obstacle constants in one array: half size per distance group ``[0:3]`` [m] (unused
     groups: huge), straight-edged half-extent per local axis ``[3:6]`` [m] (``inf``: none), the round
     cross-section's radius ``[6]`` [m] and selector ``[7]`` (see ``sensor_physics._coverage_constants``), the
-    group of each local axis ``[8:11]`` (small integers, exact as floats)."""
+    group of each local axis ``[8:11]``; then which tanh arguments exist: per axis 1 if its extent is finite
+    ``[11:14]``, 1 if the round radius is ``[14]``, and the obstacle's first tanh slot ``[15]`` (small integers,
+    exact as floats). An infinite extent or radius makes the reference's ``tanh`` exactly 1 and its factor of Φ
+    exactly 1 (``1 − lat·((2 − 1) − 1)``, ``1·(1 − b·0)``): those arguments are not evaluated."""
     k = axis_group.shape[0]
-    out = np.empty((k, 11))
+    out = np.empty((k, T_COLUMNS))
     out[:, T_HALF:T_HALF + 3] = group_half
     out[:, T_EXTENT:T_EXTENT + 3] = extent
     out[:, T_ROUND_RADIUS] = round_radius
     out[:, T_ROUND_SELECT] = round_select
     out[:, T_GROUP:T_GROUP + 3] = axis_group
+    edged = np.isfinite(extent)
+    rounded = np.isfinite(round_radius)
+    out[:, T_EDGED:T_EDGED + 3] = edged
+    out[:, T_ROUND] = rounded
+    slots = 2 * edged.sum(axis=1) + rounded
+    out[:, T_TANH_SLOT] = np.concatenate([[0], np.cumsum(slots)[:-1]])
     return out
 
 
+def tanh_slots(table: np.ndarray) -> int:
+    """How many tanh arguments per sensor the obstacles of ``table`` have (the tanh block is that × m)."""
+    return int(2 * table[:, T_EDGED:T_EDGED + 3].sum() + table[:, T_ROUND].sum())
+
+
 @_jit
-def stage_arguments(local_rot, obstacle_rot, normal_rot, table, consts, work):
+def _layout(table, m):
+    """Offsets in a :class:`Workspace` buffer: exp ``(2, K, m)``, tanh ``(S, m)``, d² ``(K, m)``, far ``(K, m)``,
+    lat ``(3, K, m)``."""
+    nk = table.shape[0]
+    n_tanh = 0
+    for k in range(nk):
+        n_tanh += int(2.0 * (table[k, T_EDGED] + table[k, T_EDGED + 1] + table[k, T_EDGED + 2])
+                      + table[k, T_ROUND])
+    tanh0 = 2 * nk * m
+    dsq0 = tanh0 + n_tanh * m
+    far0 = dsq0 + nk * m
+    lat0 = far0 + nk * m
+    return tanh0, dsq0, far0, lat0
+
+
+@_jit
+def stage_arguments(rotated, obstacle_rot, table, consts, work):
     """The exact distance pass and every argument of an ``exp``/``tanh`` of the model, per obstacle ``k`` and
     sensor ``i``, in the reference's arithmetic order.
 
     Args:
-        local_rot: ``(K, 3, m)`` ``(R^T stacked) @ p^T`` reshaped — numpy's product [m].
+        rotated: ``(2, 3K, m)`` ``(R^T stacked) @ p^T`` and ``(R^T stacked) @ n^T`` — numpy's products.
         obstacle_rot: ``(K, 3)`` ``R^T c`` of each obstacle's centre — numpy's product [m].
-        normal_rot: ``(K, 3, m)`` ``R^T n`` — numpy's product.
-        table: ``(K, 11)`` :func:`obstacle_table`.
+        table: ``(K, 16)`` :func:`obstacle_table`.
         consts: the model's constants (:data:`FAR_SHARE` …).
-        work: ``(W_ROWS, K, m)`` out: the exp arguments (directivity G, near-field amplitude), the tanh
-            arguments ((e − c), (e + c) per axis, r/w), ``d²`` [m²], the far-field amplitude term, ``(1 − u_a²)/2``.
+        work: out, flat, the layout of :class:`Workspace`: the exp arguments ``(2, K, m)`` (directivity G,
+            near-field amplitude), the tanh arguments ``(S, m)`` (per obstacle, for each edged axis ``e − c`` and
+            ``e + c``, then ``r/w``), ``d²`` ``(K, m)`` [m²], the far-field amplitude term ``(K, m)`` and
+            ``(1 − u_a²)/2`` ``(3, K, m)``.
 
     Returns:
         False if some sensor centre is inside or on an obstacle (``d² == 0``: outputs incomplete, use the
         reference), else True.
     """
-    nk, _, m = local_rot.shape
+    nk = obstacle_rot.shape[0]
+    m = rotated.shape[2]
     far_share = consts[FAR_SHARE]
     inv_d_half_sq = consts[INV_D_HALF_SQ]
     half_p = consts[HALF_P]
@@ -120,6 +147,9 @@ def stage_arguments(local_rot, obstacle_rot, normal_rot, table, consts, work):
     kappa_sq = consts[KAPPA_SQ]
     neg_half_inv_gamma_sq = consts[NEG_HALF_INV_GAMMA_SQ]
     neg_inv_rear = consts[NEG_INV_REAR]
+    tanh0, dsq0, far0, lat0 = _layout(table, m)
+    exp1 = nk * m
+    km = nk * m
     for k in range(nk):
         g0 = int(table[k, T_GROUP])
         g1 = int(table[k, T_GROUP + 1])
@@ -130,14 +160,20 @@ def stage_arguments(local_rot, obstacle_rot, normal_rot, table, consts, work):
         ext0 = table[k, T_EXTENT]
         ext1 = table[k, T_EXTENT + 1]
         ext2 = table[k, T_EXTENT + 2]
+        edged0 = table[k, T_EDGED] > 0.0
+        edged1 = table[k, T_EDGED + 1] > 0.0
+        edged2 = table[k, T_EDGED + 2] > 0.0
+        rounded = table[k, T_ROUND] > 0.0
+        slot0 = tanh0 + int(table[k, T_TANH_SLOT]) * m
         round_radius = table[k, T_ROUND_RADIUS]
         o0 = obstacle_rot[k, 0]
         o1 = obstacle_rot[k, 1]
         o2 = obstacle_rot[k, 2]
+        row = 3 * k
         for i in range(m):
-            x0 = local_rot[k, 0, i] - o0
-            x1 = local_rot[k, 1, i] - o1
-            x2 = local_rot[k, 2, i] - o2
+            x0 = rotated[0, row, i] - o0
+            x1 = rotated[0, row + 1, i] - o1
+            x2 = rotated[0, row + 2, i] - o2
             s0 = x0 * x0
             s1 = x1 * x1
             s2 = x2 * x2
@@ -179,41 +215,54 @@ def stage_arguments(local_rot, obstacle_rot, normal_rot, table, consts, work):
             dsq = (fs0 + fs1) + fs2
             if dsq == 0.0:
                 return False
-            work[W_DSQ, k, i] = dsq
-            height = (f0 * normal_rot[k, 0, i] + f1 * normal_rot[k, 1, i]) + f2 * normal_rot[k, 2, i]
+            j = k * m + i
+            work[dsq0 + j] = dsq
+            height = (f0 * rotated[1, row, i] + f1 * rotated[1, row + 1, i]) + f2 * rotated[1, row + 2, i]
             lateral_sq = _maximum(dsq - height * height, 0.0)
             w_sq = dsq * kappa_sq + w0_sq
-            work[W_EXP, k, i] = lateral_sq * (neg_half_inv_gamma_sq / w_sq) - _maximum(height * neg_inv_rear, 0.0)
-            work[W_FAR, k, i] = far_share / (1.0 + _power_half_p(dsq * inv_d_half_sq, half_p))
-            work[W_EXP + 1, k, i] = np.sqrt(dsq) * neg_inv_near
+            work[j] = lateral_sq * (neg_half_inv_gamma_sq / w_sq) - _maximum(height * neg_inv_rear, 0.0)
+            work[far0 + j] = far_share / (1.0 + _power_half_p(dsq * inv_d_half_sq, half_p))
+            work[exp1 + j] = np.sqrt(dsq) * neg_inv_near
             inv_w = 1.0 / np.sqrt(w_sq)
             half_inv_d_sq = 0.5 / dsq
-            work[W_LAT, k, i] = 0.5 - fs0 * half_inv_d_sq
-            work[W_LAT + 1, k, i] = 0.5 - fs1 * half_inv_d_sq
-            work[W_LAT + 2, k, i] = 0.5 - fs2 * half_inv_d_sq
-            e = ext0 * inv_w
-            c = y0 * inv_w
-            work[W_TANH, k, i] = e - c
-            work[W_TANH + 3, k, i] = e + c
-            e = ext1 * inv_w
-            c = y1 * inv_w
-            work[W_TANH + 1, k, i] = e - c
-            work[W_TANH + 4, k, i] = e + c
-            e = ext2 * inv_w
-            c = y2 * inv_w
-            work[W_TANH + 2, k, i] = e - c
-            work[W_TANH + 5, k, i] = e + c
-            work[W_TANH + 6, k, i] = round_radius * inv_w
+            work[lat0 + j] = 0.5 - fs0 * half_inv_d_sq
+            work[lat0 + km + j] = 0.5 - fs1 * half_inv_d_sq
+            work[lat0 + 2 * km + j] = 0.5 - fs2 * half_inv_d_sq
+            t = slot0 + i
+            if edged0:
+                e = ext0 * inv_w
+                c = y0 * inv_w
+                work[t] = e - c
+                work[t + m] = e + c
+                t += 2 * m
+            if edged1:
+                e = ext1 * inv_w
+                c = y1 * inv_w
+                work[t] = e - c
+                work[t + m] = e + c
+                t += 2 * m
+            if edged2:
+                e = ext2 * inv_w
+                c = y2 * inv_w
+                work[t] = e - c
+                work[t + m] = e + c
+                t += 2 * m
+            if rounded:
+                work[t] = round_radius * inv_w
     return True
 
 
 @_jit
-def stage_readings(table, consts, work, readings, true_distance):
-    """The shielding ``s = A·G·Φ`` from the evaluated ``exp``/``tanh`` rows of ``work`` (after
+def stage_readings(table, consts, work, out):
+    """The shielding ``s = A·G·Φ`` from the evaluated ``exp``/``tanh`` blocks of ``work`` (after
     :func:`stage_arguments`, ``np.exp`` and ``np.tanh``), the product over obstacles and the noiseless readings
-    ``V = (v_bias − full_scale) + full_scale · Π_k (1 − s_k)`` [V] ``(m,)``; and each sensor's true distance
-    ``min_k d`` [m] ``(m,)``."""
-    _, nk, m = work.shape
+    ``V = (v_bias − full_scale) + full_scale · Π_k (1 − s_k)`` [V] ``out[0]`` ``(m,)``; and each sensor's true
+    distance ``min_k d`` [m] ``out[1]`` ``(m,)``. A factor of Φ without a tanh argument (an infinite extent or
+    radius) is the reference's exact 1."""
+    nk = table.shape[0]
+    m = out.shape[1]
+    tanh0, dsq0, far0, lat0 = _layout(table, m)
+    km = nk * m
     near_share = consts[NEAR_SHARE]
     base = consts[V_BIAS] - consts[FULL_SCALE]
     full_scale = consts[FULL_SCALE]
@@ -221,47 +270,61 @@ def stage_readings(table, consts, work, readings, true_distance):
         unshielded = 1.0
         dmin = np.inf
         for k in range(nk):
-            amp = work[W_FAR, k, i] + near_share * work[W_EXP + 1, k, i]
-            g = work[W_EXP, k, i]
-            lat2 = work[W_LAT + 2, k, i]
-            e0 = 1.0 - work[W_LAT, k, i] * ((2.0 - work[W_TANH, k, i]) - work[W_TANH + 3, k, i])
-            e1 = 1.0 - work[W_LAT + 1, k, i] * ((2.0 - work[W_TANH + 1, k, i]) - work[W_TANH + 4, k, i])
-            e2 = 1.0 - lat2 * ((2.0 - work[W_TANH + 2, k, i]) - work[W_TANH + 5, k, i])
-            t = work[W_TANH + 6, k, i]
-            b = 1.0 - table[k, T_ROUND_SELECT] * lat2
-            cov = ((e0 * e1) * e2) * (t * (1.0 - b * (1.0 - t)))
+            j = k * m + i
+            amp = work[far0 + j] + near_share * work[km + j]
+            g = work[j]
+            lat2 = work[lat0 + 2 * km + j]
+            t = tanh0 + int(table[k, T_TANH_SLOT]) * m + i
+            e0 = 1.0
+            e1 = 1.0
+            e2 = 1.0
+            if table[k, T_EDGED] > 0.0:
+                e0 = 1.0 - work[lat0 + j] * ((2.0 - work[t]) - work[t + m])
+                t += 2 * m
+            if table[k, T_EDGED + 1] > 0.0:
+                e1 = 1.0 - work[lat0 + km + j] * ((2.0 - work[t]) - work[t + m])
+                t += 2 * m
+            if table[k, T_EDGED + 2] > 0.0:
+                e2 = 1.0 - lat2 * ((2.0 - work[t]) - work[t + m])
+                t += 2 * m
+            round_term = 1.0
+            if table[k, T_ROUND] > 0.0:
+                tr = work[t]
+                b = 1.0 - table[k, T_ROUND_SELECT] * lat2
+                round_term = tr * (1.0 - b * (1.0 - tr))
+            cov = ((e0 * e1) * e2) * round_term
             s = (amp * g) * cov
             if k == 0:
                 unshielded = 1.0 - s
             else:
                 unshielded = unshielded * (1.0 - s)
-            d = np.sqrt(work[W_DSQ, k, i])
+            d = np.sqrt(work[dsq0 + j])
             if d < dmin or d != d:
                 dmin = d
-        readings[i] = base + full_scale * unshielded
-        true_distance[i] = dmin
+        out[0, i] = base + full_scale * unshielded
+        out[1, i] = dmin
 
 
 class Workspace:
-    """The preallocated buffer of one ``(K, m)`` problem size (reused every step): ``work`` ``(W_ROWS, K, m)``
-    and its contiguous ``exp`` ``(2, K, m)`` and ``tanh`` ``(7, K, m)`` blocks."""
+    """The preallocated flat buffer of one problem size (``K`` obstacles with ``S`` tanh arguments per sensor,
+    ``m`` sensors; reused every step) and its contiguous ``exp`` ``(2·K·m)`` and ``tanh`` ``(S·m)`` blocks."""
 
     __slots__ = ("shape", "work", "exp", "tanh")
 
-    def __init__(self, k: int, m: int):
-        self.shape = (k, m)
-        self.work = np.empty((W_ROWS, k, m))
-        self.exp = self.work[W_EXP:W_EXP + EXP_ROWS]
-        self.tanh = self.work[W_TANH:W_TANH + TANH_ROWS]
+    def __init__(self, k: int, s: int, m: int):
+        self.shape = (k, s, m)
+        self.work = np.empty((7 * k + s) * m)
+        self.exp = self.work[:2 * k * m]
+        self.tanh = self.work[2 * k * m:(2 * k + s) * m]
 
 
 def warm_up() -> None:
     """Compile (first run) or load from the on-disk cache every kernel of this module."""
     if not AVAILABLE:
         return
-    ws = Workspace(1, 1)
     consts = np.array([0.55, 0.45, 100.0, 2.0, -140.0, 2e-4, 0.36, -0.5, -250.0, 3.0, 2.05])
     table = obstacle_table(np.array([[0, 1, 2]]), np.full((1, 3), 0.1), np.full((1, 3), 0.1), np.full(1, np.inf),
                            np.zeros(1))
-    stage_arguments(np.full((1, 3, 1), 0.5), np.zeros((1, 3)), np.ones((1, 3, 1)), table, consts, ws.work)
-    stage_readings(table, consts, ws.work, np.empty(1), np.empty(1))
+    ws = Workspace(1, tanh_slots(table), 1)
+    stage_arguments(np.full((2, 3, 1), 0.5), np.zeros((1, 3)), table, consts, ws.work)
+    stage_readings(table, consts, ws.work, np.empty((2, 1)))

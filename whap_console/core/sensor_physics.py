@@ -133,11 +133,13 @@ def _coverage_flat(obstacles: ObstacleArrays):
 
 
 def _fast_sensor_table(obstacles: ObstacleArrays) -> np.ndarray:
-    """The per-obstacle constants of the distance pass and of Φ as one ``(K, 11)`` array
-    (:func:`whap_console.core.fast_sensor_kernels.obstacle_table`)."""
+    """The per-obstacle constants of the distance pass and of Φ as one ``(K, 16)`` array
+    (:func:`whap_console.core.fast_sensor_kernels.obstacle_table`) and its number of tanh arguments per sensor."""
     _, _, half, axis_group = _distance_groups(obstacles)
     extent, round_radius, round_select = _coverage_flat(obstacles)
-    return _fast_sensor_kernels().obstacle_table(axis_group, half[:, :, 0], extent, round_radius, round_select)
+    fsk = _fast_sensor_kernels()
+    table = fsk.obstacle_table(axis_group, half[:, :, 0], extent, round_radius, round_select)
+    return table, fsk.tanh_slots(table)
 
 
 def _kind_i64(obstacles: ObstacleArrays) -> np.ndarray:
@@ -339,7 +341,7 @@ class SensorPhysics:
                                         self._neg_half_inv_gamma_sq, self._neg_inv_rear, p.v_bias, p.full_scale])
         # fast_sensor_kernels reproduces _power's multiplications only
         self._half_p_multiplies = 0.5 * p.decay_exponent in (1.0, 2.0, 3.0, 4.0)
-        self._workspaces: dict = {}  # (thread, K, m) -> fast_sensor_kernels.Workspace
+        self._workspaces: dict = {}  # (thread, K, tanh slots, m) -> fast_sensor_kernels.Workspace
 
     @property
     def v_far(self) -> float:
@@ -502,26 +504,24 @@ class SensorPhysics:
             obstacle_rot = (rot_t @ opos[:, :, None]).reshape(k, 3)
             obstacles.__dict__["_fast_sensor_pose"] = (pose_key, rot_flat_t, obstacle_rot)
         if stacked is not None:  # (2, m, 3): the products with pos.T and nrm.T in one call
-            both = np.matmul(rot_flat_t, stacked.transpose(0, 2, 1))
-            local_rot = both[0].reshape(k, 3, m)
-            normal_rot = both[1].reshape(k, 3, m)
+            rotated = np.matmul(rot_flat_t, stacked.transpose(0, 2, 1))
         else:
-            local_rot = (rot_flat_t @ pos.T).reshape(k, 3, m)
-            normal_rot = (rot_flat_t @ nrm.T).reshape(k, 3, m)
-        table = obstacles.derived("fast_sensor_table", _fast_sensor_table)
-        key = (threading.get_ident(), k, m)
+            rotated = np.empty((2, 3 * k, m))
+            rotated[0] = rot_flat_t @ pos.T
+            rotated[1] = rot_flat_t @ nrm.T
+        table, n_tanh = obstacles.derived("fast_sensor_table", _fast_sensor_table)
+        key = (threading.get_ident(), k, n_tanh, m)
         ws = self._workspaces.get(key)
         if ws is None:
-            ws = self._workspaces[key] = fsk.Workspace(k, m)
+            ws = self._workspaces[key] = fsk.Workspace(k, n_tanh, m)
         consts = self._kernel_consts
-        if not fsk.stage_arguments(local_rot, obstacle_rot, normal_rot, table, consts, ws.work):
+        if not fsk.stage_arguments(rotated, obstacle_rot, table, consts, ws.work):
             return None  # a sensor centre inside or on an obstacle: the reference's nearest-face branch
         np.exp(ws.exp, out=ws.exp)
         np.tanh(ws.tanh, out=ws.tanh)
-        v = np.empty(m)
-        true_d = np.empty(m)
-        fsk.stage_readings(table, consts, ws.work, v, true_d)
-        return v, true_d
+        out = np.empty((2, m))
+        fsk.stage_readings(table, consts, ws.work, out)
+        return out[0], out[1]
 
     def readings_and_distance(self, position_in_world: np.ndarray, normal_in_world: np.ndarray,
                               obstacles: ObstacleArrays, rng: np.random.Generator | None,
