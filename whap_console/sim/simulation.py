@@ -205,11 +205,12 @@ class Simulation:
         print(snap.q, snap.clearance)
     """
 
-    #: Sense with the compiled sensor model (:meth:`SensorPhysics.sense
-    #: <whap_console.core.sensor_physics.SensorPhysics.sense>`, ~5× cheaper than the numpy model) instead of the
-    #: numpy one. Off by default: it equals the numpy model only to round-off (~1e-14 V), and a closed loop can
-    #: grow that — measured over the 1,000-episode stress campaign, 7 episodes end differently (a contact a few
-    #: periods earlier, a minimum clearance some µm to mm apart), so the campaign report would change.
+    #: Sense with the fused compiled sensor kernel (:meth:`SensorPhysics.sense
+    #: <whap_console.core.sensor_physics.SensorPhysics.sense>`, libm's exp/tanh and left-to-right sums) instead of
+    #: :meth:`SensorPhysics.measure <whap_console.core.sensor_physics.SensorPhysics.measure>`. Off by default: it
+    #: equals the numpy model only to round-off (~1e-14 V), and a closed loop can grow that — over the
+    #: 1,000-episode stress campaign, 7 episodes end differently — while ``measure`` (the default) is bit for bit
+    #: the numpy model and costs only ~2 µs more at 49 sensors × 4 obstacles.
     compiled_sensor_model: bool = False
 
     def __init__(self, config: SimConfig | None = None, obstacles: list[Obstacle] | None = None,
