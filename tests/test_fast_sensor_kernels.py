@@ -221,3 +221,9 @@ def test_measure_with_the_stacked_poses_is_the_reference():
         assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
         compiled += physics._measure_compiled(pos, nrm, arrays, stacked) is not None
     assert compiled > 30
+
+
+def test_the_self_check_finds_the_compiled_sensing_exact_here():
+    """SensorPhysics.warm_up checks the kernels against the numpy model on a fixed scene; on a machine whose numpy
+    or BLAS rounded otherwise it would switch measure() to the numpy model (and this test would say so)."""
+    assert SensorPhysics.compiled_sensing_is_exact()

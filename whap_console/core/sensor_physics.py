@@ -149,6 +149,33 @@ def _kind_i64(obstacles: ObstacleArrays) -> np.ndarray:
 _kernels = None
 _sensor_kernels = None
 _sensor_kernels_warm = False
+_sensor_kernels_exact = False  # set by SensorPhysics.warm_up: numba is there and the self-check passed
+
+
+def _kernels_reproduce_the_reference() -> bool:
+    """The self-check behind :meth:`SensorPhysics.measure`'s compiled path: on a fixed scene (every obstacle
+    kind, 4 × 64 sensor × obstacle pairs at all distances and angles) the compiled readings and distances equal
+    the numpy model's bit for bit. Its exactness rests on how this machine's numpy and BLAS round (SIMD
+    ``exp``/``tanh`` independent of an element's position, 3-term BLAS sums with 0/1 matrices added left to right;
+    :mod:`~whap_console.core.fast_sensor_kernels`); where they round otherwise, the check fails and the numpy
+    model runs."""
+    rng = np.random.default_rng(20260)
+    rot = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+    rot = rot * np.sign(np.linalg.det(rot))
+    obstacles = ObstacleArrays.pack([
+        Obstacle.sphere("s", [0.3, 0.0, 0.1], 0.06),
+        Obstacle.cylinder("c", [0.0, 0.3, 0.2], [0.2, 0.5, 1.0], 0.03, 0.6),
+        Obstacle.box("b", [-0.3, 0.0, 0.0], [0.2, 0.3, 0.1], rot),
+        Obstacle.plate("p", [0.0, -0.35, 0.1], [0.3, -1.0, 0.2], 0.5, 0.4, 0.01)])
+    pos = rng.uniform(-0.5, 0.5, (64, 3))
+    nrm = rng.normal(size=(64, 3))
+    nrm /= np.linalg.norm(nrm, axis=1)[:, None]
+    physics = SensorPhysics()
+    got = physics._measure_compiled_unchecked(pos, nrm, obstacles, None)
+    if got is None:
+        return False
+    want = physics.noiseless_readings(pos, nrm, obstacles), distance_details(pos, obstacles).distance.min(axis=0)
+    return bool(np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1]))
 
 
 def _fast_sensor_kernels():
@@ -450,7 +477,8 @@ class SensorPhysics:
         compiled loops that do the rest of the arithmetic in the reference's order
         (:mod:`whap_console.core.fast_sensor_kernels`, which says why that is exact). It falls back to the
         readable form where the loops do not apply (a sensor centre inside an obstacle, an exponent ``p``
-        other than 2, 4, 6 or 8, another model, numba missing); the noise is the same draw from ``rng``.
+        other than 2, 4, 6 or 8, another model, numba missing, or a machine whose numpy/BLAS rounding fails the
+        self-check of :meth:`warm_up`); the noise is the same draw from ``rng``.
 
         ``stacked``: optionally ``(2, m, 3)``, the positions and normals as one array whose ``[0]`` and ``[1]``
         *are* ``position_in_world`` and ``normal_in_world``
@@ -475,16 +503,33 @@ class SensorPhysics:
         """Load (or, the first time on a machine, compile) :meth:`measure`'s kernels now, once per process, so
         that a simulation's first step does not pay for it (the :class:`~whap_console.sim.simulation.Simulation`
         calls it when it is built)."""
-        global _sensor_kernels_warm
+        global _sensor_kernels_warm, _sensor_kernels_exact
         if not _sensor_kernels_warm:
-            _fast_sensor_kernels().warm_up()
             _sensor_kernels_warm = True
+            fsk = _fast_sensor_kernels()
+            if fsk.AVAILABLE:
+                fsk.warm_up()
+                _sensor_kernels_exact = _kernels_reproduce_the_reference()
+
+    @staticmethod
+    def compiled_sensing_is_exact() -> bool:
+        """Whether :meth:`measure` runs its compiled path in this process: numba is there and the self-check at
+        :meth:`warm_up` found it bit for bit the numpy model on this machine's numpy and BLAS."""
+        SensorPhysics.warm_up()
+        return _sensor_kernels_exact
 
     def _measure_compiled(self, pos: np.ndarray, nrm: np.ndarray, obstacles: ObstacleArrays, stacked=None):
         """Noiseless readings and true distances by :mod:`~whap_console.core.fast_sensor_kernels`, or None where
         it does not apply (then the reference runs)."""
+        if not _sensor_kernels_warm:
+            SensorPhysics.warm_up()
+        if not _sensor_kernels_exact:
+            return None
+        return self._measure_compiled_unchecked(pos, nrm, obstacles, stacked)
+
+    def _measure_compiled_unchecked(self, pos: np.ndarray, nrm: np.ndarray, obstacles: ObstacleArrays, stacked):
         k = obstacles.count
-        fsk = _sensor_kernels or _fast_sensor_kernels()
+        fsk = _fast_sensor_kernels()
         if not (k and fsk.AVAILABLE and type(self) is SensorPhysics and self._half_p_multiplies) \
                 or obstacles.position_in_world.shape[0] != k or pos.ndim != 2 or pos.shape[1] != 3 \
                 or nrm.shape != pos.shape:
