@@ -227,3 +227,36 @@ def test_the_self_check_finds_the_compiled_sensing_exact_here():
     """SensorPhysics.warm_up checks the kernels against the numpy model on a fixed scene; on a machine whose numpy
     or BLAS rounded otherwise it would switch measure() to the numpy model (and this test would say so)."""
     assert SensorPhysics.compiled_sensing_is_exact()
+
+
+def _campaign(operator: str, episodes: int, estimate: str = "single") -> list[dict]:
+    from whap_console.tools import stress
+
+    job = stress.StressJob(seed=0, strategies=("whap",), operator=operator, estimate=estimate)
+    return job.run((0, episodes))
+
+
+def _campaign_with_the_numpy_model(monkeypatch, operator: str, episodes: int, estimate: str = "single"):
+    from whap_console.core import sensor_physics
+
+    SensorPhysics.warm_up()
+    with monkeypatch.context() as mp:
+        mp.setattr(sensor_physics, "_sensor_kernels_exact", False)  # measure() runs the readable numpy model
+        assert SensorPhysics()._measure_compiled(np.zeros((1, 3)), np.ones((1, 3)), ObstacleArrays.pack(
+            [Obstacle.sphere("s", [1.0, 1.0, 1.0], 0.1)])) is None
+        return _campaign(operator, episodes, estimate)
+
+
+@pytest.mark.parametrize("operator, episodes", [("adversarial", 12), ("console", 3)])
+def test_a_stress_campaign_is_the_same_with_the_compiled_sensing(monkeypatch, operator, episodes):
+    """End to end: every episode record of a stress campaign (contacts, steps, minimum clearances to 1 µm) is
+    the same whether measure() runs its kernels or the numpy model."""
+    assert _campaign(operator, episodes) == _campaign_with_the_numpy_model(monkeypatch, operator, episodes)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("operator, episodes, estimate", [("adversarial", 150, "single"), ("console", 40, "single"),
+                                                          ("adversarial", 60, "fusion")])
+def test_a_long_stress_campaign_is_the_same_with_the_compiled_sensing(monkeypatch, operator, episodes, estimate):
+    assert _campaign(operator, episodes, estimate) == _campaign_with_the_numpy_model(monkeypatch, operator,
+                                                                                    episodes, estimate)
