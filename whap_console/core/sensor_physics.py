@@ -76,6 +76,7 @@ weaker than on-centre at every distance, and monotone), ``ℓ_b`` 4 mm, ``noise_
 from __future__ import annotations
 
 import math
+import threading
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
@@ -85,7 +86,7 @@ import numpy as np
 
 from whap_console.core.constants import D_MAX, D_MIN, DEFAULT_NOISE_RMS, PIPE_RADIUS
 from whap_console.core.errors import ConfigError
-from whap_console.core.obstacles import KIND_CODE, Obstacle, ObstacleArrays, distance_details
+from whap_console.core.obstacles import KIND_CODE, Obstacle, ObstacleArrays, _distance_groups, distance_details
 
 PIPE60_RADIUS = PIPE_RADIUS  #: [m] the paper's 60 mm diameter steel pipe (Fig. 3, Fig. 6)
 PIPE60_LENGTH = 1.0  #: [m] long compared with the field footprint
@@ -131,11 +132,60 @@ def _coverage_flat(obstacles: ObstacleArrays):
             np.ascontiguousarray(select[:, 0], dtype=float))
 
 
+def _fast_sensor_table(obstacles: ObstacleArrays) -> np.ndarray:
+    """The per-obstacle constants of the distance pass and of Φ as one ``(K, 16)`` array
+    (:func:`whap_console.core.fast_sensor_kernels.obstacle_table`) and its number of tanh arguments per sensor."""
+    _, _, half, axis_group = _distance_groups(obstacles)
+    extent, round_radius, round_select = _coverage_flat(obstacles)
+    fsk = _fast_sensor_kernels()
+    table = fsk.obstacle_table(axis_group, half[:, :, 0], extent, round_radius, round_select)
+    return table, fsk.tanh_slots(table)
+
+
 def _kind_i64(obstacles: ObstacleArrays) -> np.ndarray:
     return np.ascontiguousarray(obstacles.kind_code, dtype=np.int64)
 
 
 _kernels = None
+_sensor_kernels = None
+_sensor_kernels_warm = False
+_sensor_kernels_exact = False  # set by SensorPhysics.warm_up: numba is there and the self-check passed
+
+
+def _kernels_reproduce_the_reference() -> bool:
+    """The self-check behind :meth:`SensorPhysics.measure`'s compiled path: on a fixed scene (every obstacle
+    kind, 4 × 64 sensor × obstacle pairs at all distances and angles) the compiled readings and distances equal
+    the numpy model's bit for bit. Its exactness rests on how this machine's numpy and BLAS round (SIMD
+    ``exp``/``tanh`` independent of an element's position, 3-term BLAS sums with 0/1 matrices added left to right;
+    :mod:`~whap_console.core.fast_sensor_kernels`); where they round otherwise, the check fails and the numpy
+    model runs."""
+    rng = np.random.default_rng(20260)
+    rot = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+    rot = rot * np.sign(np.linalg.det(rot))
+    obstacles = ObstacleArrays.pack([
+        Obstacle.sphere("s", [0.3, 0.0, 0.1], 0.06),
+        Obstacle.cylinder("c", [0.0, 0.3, 0.2], [0.2, 0.5, 1.0], 0.03, 0.6),
+        Obstacle.box("b", [-0.3, 0.0, 0.0], [0.2, 0.3, 0.1], rot),
+        Obstacle.plate("p", [0.0, -0.35, 0.1], [0.3, -1.0, 0.2], 0.5, 0.4, 0.01)])
+    pos = rng.uniform(-0.5, 0.5, (64, 3))
+    nrm = rng.normal(size=(64, 3))
+    nrm /= np.linalg.norm(nrm, axis=1)[:, None]
+    physics = SensorPhysics()
+    got = physics._measure_compiled_unchecked(pos, nrm, obstacles, None)
+    if got is None:
+        return False
+    want = physics.noiseless_readings(pos, nrm, obstacles), distance_details(pos, obstacles).distance.min(axis=0)
+    return bool(np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1]))
+
+
+def _fast_sensor_kernels():
+    """:mod:`whap_console.core.fast_sensor_kernels`, imported on first use (numba takes ~1 s to import)."""
+    global _sensor_kernels
+    if _sensor_kernels is None:
+        from whap_console.core import fast_sensor_kernels
+
+        _sensor_kernels = fast_sensor_kernels
+    return _sensor_kernels
 
 
 def _fast_kernels():
@@ -316,6 +366,9 @@ class SensorPhysics:
         self._kernel_consts = np.array([self._far_share, self._near_share, self._inv_d_half_sq,
                                         0.5 * p.decay_exponent, self._neg_inv_near, self._w0_sq, self._kappa_sq,
                                         self._neg_half_inv_gamma_sq, self._neg_inv_rear, p.v_bias, p.full_scale])
+        # fast_sensor_kernels reproduces _power's multiplications only
+        self._half_p_multiplies = 0.5 * p.decay_exponent in (1.0, 2.0, 3.0, 4.0)
+        self._workspaces: dict = {}  # (thread, K, tanh slots, m) -> fast_sensor_kernels.Workspace
 
     @property
     def v_far(self) -> float:
@@ -410,6 +463,110 @@ class SensorPhysics:
         """
         return self._add_noise(self.noiseless_readings(position_in_world, normal_in_world, obstacles), rng,
                                noise_rms)
+
+    def measure(self, position_in_world: np.ndarray, normal_in_world: np.ndarray, obstacles: ObstacleArrays,
+                rng: np.random.Generator | None, noise_rms: float | None = None,
+                stacked: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """The simulation's sensing step: :meth:`readings` ``(m,)`` [V] and the true signed distance of each
+        sensor centre to the nearest obstacle ``(m,)`` [m] (``inf`` without obstacles), **bit for bit** the
+        readable form (:meth:`noiseless_readings`, then the noise, and the minimum over obstacles of
+        :func:`~whap_console.core.obstacles.distance_details`).
+
+        Beyond the paper (a speed path, ~5× cheaper at 49 sensors × 4 obstacles): for this model, the same
+        numpy products, one ``np.exp`` and one ``np.tanh`` call over all sensor × obstacle pairs and two
+        compiled loops that do the rest of the arithmetic in the reference's order
+        (:mod:`whap_console.core.fast_sensor_kernels`, which says why that is exact). It falls back to the
+        readable form where the loops do not apply (a sensor centre inside an obstacle, an exponent ``p``
+        other than 2, 4, 6 or 8, another model, numba missing, or a machine whose numpy/BLAS rounding fails the
+        self-check of :meth:`warm_up`); the noise is the same draw from ``rng``.
+
+        ``stacked``: optionally ``(2, m, 3)``, the positions and normals as one array whose ``[0]`` and ``[1]``
+        *are* ``position_in_world`` and ``normal_in_world``
+        (:meth:`~whap_console.core.sensor_skin.SensorSkin.stacked_world_poses`): both rotations into the obstacle
+        frames are then one matmul call (the same two BLAS products).
+        """
+        pos = np.asarray(position_in_world, dtype=float)
+        nrm = np.asarray(normal_in_world, dtype=float)
+        fast = self._measure_compiled(pos, nrm, obstacles, stacked)
+        if fast is not None:
+            v, true_d = fast
+            return self._add_noise(v, rng, noise_rms), true_d
+        v = self.readings(pos, nrm, obstacles, rng, noise_rms)
+        if obstacles.count:
+            true_d = distance_details(pos, obstacles).distance.min(axis=0)
+        else:
+            true_d = np.full(pos.shape[0], np.inf)
+        return v, true_d
+
+    @staticmethod
+    def warm_up() -> None:
+        """Load (or, the first time on a machine, compile) :meth:`measure`'s kernels now, once per process, so
+        that a simulation's first step does not pay for it (the :class:`~whap_console.sim.simulation.Simulation`
+        calls it when it is built)."""
+        global _sensor_kernels_warm, _sensor_kernels_exact
+        if not _sensor_kernels_warm:
+            _sensor_kernels_warm = True
+            fsk = _fast_sensor_kernels()
+            if fsk.AVAILABLE:
+                fsk.warm_up()
+                _sensor_kernels_exact = _kernels_reproduce_the_reference()
+
+    @staticmethod
+    def compiled_sensing_is_exact() -> bool:
+        """Whether :meth:`measure` runs its compiled path in this process: numba is there and the self-check at
+        :meth:`warm_up` found it bit for bit the numpy model on this machine's numpy and BLAS."""
+        SensorPhysics.warm_up()
+        return _sensor_kernels_exact
+
+    def _measure_compiled(self, pos: np.ndarray, nrm: np.ndarray, obstacles: ObstacleArrays, stacked=None):
+        """Noiseless readings and true distances by :mod:`~whap_console.core.fast_sensor_kernels`, or None where
+        it does not apply (then the reference runs)."""
+        if not _sensor_kernels_warm:
+            SensorPhysics.warm_up()
+        if not _sensor_kernels_exact:
+            return None
+        return self._measure_compiled_unchecked(pos, nrm, obstacles, stacked)
+
+    def _measure_compiled_unchecked(self, pos: np.ndarray, nrm: np.ndarray, obstacles: ObstacleArrays, stacked):
+        k = obstacles.count
+        fsk = _fast_sensor_kernels()
+        if not (k and fsk.AVAILABLE and type(self) is SensorPhysics and self._half_p_multiplies) \
+                or obstacles.position_in_world.shape[0] != k or pos.ndim != 2 or pos.shape[1] != 3 \
+                or nrm.shape != pos.shape:
+            return None
+        m = pos.shape[0]
+        # numpy's products, the same expressions on the same arrays as in distance_details and shielding; those
+        # of the obstacle poses alone are kept while the poses stay bit for bit the same
+        rot = obstacles.rotation_obstacle_to_world
+        opos = obstacles.position_in_world
+        pose_key = (rot.tobytes(), opos.tobytes())
+        cached = obstacles.__dict__.get("_fast_sensor_pose")
+        if cached is not None and cached[0] == pose_key:
+            rot_flat_t, obstacle_rot = cached[1], cached[2]
+        else:
+            rot_t = rot.transpose(0, 2, 1)
+            rot_flat_t = rot_t.reshape(3 * k, 3)
+            obstacle_rot = (rot_t @ opos[:, :, None]).reshape(k, 3)
+            obstacles.__dict__["_fast_sensor_pose"] = (pose_key, rot_flat_t, obstacle_rot)
+        if stacked is not None:  # (2, m, 3): the products with pos.T and nrm.T in one call
+            rotated = np.matmul(rot_flat_t, stacked.transpose(0, 2, 1))
+        else:
+            rotated = np.empty((2, 3 * k, m))
+            rotated[0] = rot_flat_t @ pos.T
+            rotated[1] = rot_flat_t @ nrm.T
+        table, n_tanh = obstacles.derived("fast_sensor_table", _fast_sensor_table)
+        key = (threading.get_ident(), k, n_tanh, m)
+        ws = self._workspaces.get(key)
+        if ws is None:
+            ws = self._workspaces[key] = fsk.Workspace(k, n_tanh, m)
+        consts = self._kernel_consts
+        if not fsk.stage_arguments(rotated, obstacle_rot, table, consts, ws.work):
+            return None  # a sensor centre inside or on an obstacle: the reference's nearest-face branch
+        np.exp(ws.exp, out=ws.exp)
+        np.tanh(ws.tanh, out=ws.tanh)
+        out = np.empty((2, m))
+        fsk.stage_readings(table, consts, ws.work, out)
+        return out[0], out[1]
 
     def readings_and_distance(self, position_in_world: np.ndarray, normal_in_world: np.ndarray,
                               obstacles: ObstacleArrays, rng: np.random.Generator | None,

@@ -36,6 +36,7 @@ from whap_console.core.robot_model import RobotModel
 from whap_console.core.sensor_physics import (
     SENSOR_MODELS,
     SensorModel,
+    SensorPhysics,
     SensorPhysicsParams,
     calibrate,
     make_sensor_model,
@@ -204,11 +205,12 @@ class Simulation:
         print(snap.q, snap.clearance)
     """
 
-    #: Sense with the compiled sensor model (:meth:`SensorPhysics.sense
-    #: <whap_console.core.sensor_physics.SensorPhysics.sense>`, ~5× cheaper than the numpy model) instead of the
-    #: numpy one. Off by default: it equals the numpy model only to round-off (~1e-14 V), and a closed loop can
-    #: grow that — measured over the 1,000-episode stress campaign, 7 episodes end differently (a contact a few
-    #: periods earlier, a minimum clearance some µm to mm apart), so the campaign report would change.
+    #: Sense with the fused compiled sensor kernel (:meth:`SensorPhysics.sense
+    #: <whap_console.core.sensor_physics.SensorPhysics.sense>`, libm's exp/tanh and left-to-right sums) instead of
+    #: :meth:`SensorPhysics.measure <whap_console.core.sensor_physics.SensorPhysics.measure>`. Off by default: it
+    #: equals the numpy model only to round-off (~1e-14 V), and a closed loop can grow that — over the
+    #: 1,000-episode stress campaign, 7 episodes end differently — while ``measure`` (the default) is bit for bit
+    #: the numpy model and costs only ~2 µs more at 49 sensors × 4 obstacles.
     compiled_sensor_model: bool = False
 
     def __init__(self, config: SimConfig | None = None, obstacles: list[Obstacle] | None = None,
@@ -219,7 +221,13 @@ class Simulation:
         self.robot = robot or RobotModel(self.config.urdf)
         self.skin = skin or load_skin(self.config.skin)
         self.physics = self._sensor_model(physics)
+        if type(self.physics) is SensorPhysics:  # its measure() kernels, loaded before the first step
+            self.physics.warm_up()
         self.clearance_model = ClearanceModel(self.robot)
+        # Snapshot.at_limit's bounds (the robot model is read-only)
+        self._near_lower = self.robot.q_lower + 1e-9
+        self._near_upper = self.robot.q_upper - 1e-9
+        self._all_valid = np.ones(self.skin.count, dtype=bool)
         self.skin.check_on_surface(self.robot, self.clearance_model)
         offset = None
         if self.config.calibration == "coverage":
@@ -384,7 +392,13 @@ class Simulation:
     def sense(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Readings at the current pose: (noisy [V] (m,), sensor positions (m,3), normals (m,3),
         true sensor distances [m] (m,))."""
-        pos, nrm = self.skin.world_poses(self.kinematics())
+        kin = self.kinematics()
+        pos, nrm = self.skin.world_poses(kin)
+        measure = getattr(self.physics, "measure", None)
+        if measure is not None:  # SensorPhysics.measure: bit for bit the lines below, compiled where it applies
+            readings, true_d = measure(pos, nrm, self._obstacle_arrays, self.rng, self.config.noise_rms,
+                                       self.skin.stacked_world_poses(kin))
+            return readings, pos, nrm, true_d
         readings = self.physics.readings(pos, nrm, self._obstacle_arrays, self.rng, self.config.noise_rms)
         if self._obstacle_arrays.count:  # the sensor model's own distance pass (memoised), not a second one
             true_d = distance_details(pos, self._obstacle_arrays).distance.min(axis=0)
@@ -394,7 +408,7 @@ class Simulation:
 
     def step(self, twist) -> Snapshot:
         twist = np.asarray(twist, dtype=float).reshape(6)
-        if not np.all(np.isfinite(twist)):
+        if not np.isfinite(twist).all():
             twist = np.zeros(6)
         dt = self.config.dt
         if self.compiled_sensor_model and hasattr(self.physics, "sense"):  # opt-in: the compiled kernel
@@ -404,7 +418,7 @@ class Simulation:
             readings, _, _, true_d = self.sense()
         events: list = self._scene_events
         self._scene_events = []
-        valid = np.ones(self.skin.count, dtype=bool)
+        valid = self._all_valid.copy()  # np.ones(m, bool)
         faults: list = []
         if self.fault_injector is not None:
             readings = self.fault_injector.apply(readings, self.t, self.rng)
@@ -421,8 +435,12 @@ class Simulation:
         q_before = self.q
         robot = self.robot
         # np.clip's values (NaN-propagating min/max), without its wrapper
-        q_next = np.minimum(np.maximum(q_before + qd_applied * dt, robot.q_lower), robot.q_upper)
-        qd_applied = (q_next - q_before) / dt
+        q_next = qd_applied * dt
+        np.add(q_before, q_next, out=q_next)
+        np.maximum(q_next, robot.q_lower, out=q_next)
+        np.minimum(q_next, robot.q_upper, out=q_next)
+        qd_applied = q_next - q_before
+        qd_applied /= dt
         self.q = q_next
         self.t = round((self.step_index + 1) * dt, 12)
         self.step_index += 1
@@ -431,20 +449,23 @@ class Simulation:
         dist = clr.distance
         closest = None
         if dist.size:
-            pair = divmod(int(dist.argmin()), dist.shape[1])  # clr.nearest_pair()
+            nearest = int(dist.argmin())
+            pair = divmod(nearest, dist.shape[1])  # clr.nearest_pair()
             closest = np.empty((2, 3))  # np.stack([point on the link, point on the obstacle])
             closest[0] = clr.point_on_link[pair]
             closest[1] = clr.point_on_obstacle[pair]
-            clearance = float(dist.min())  # clr.minimum()
-            clearance_by_link = dist.min(axis=1)
+            clearance = float(dist.flat[nearest])  # clr.minimum(): the first minimum (NaN if any, as min)
+            # min over one obstacle's column is that column
+            clearance_by_link = dist.min(axis=1) if dist.shape[1] > 1 else dist[:, 0].copy()
         else:
             clearance = float("inf")
             clearance_by_link = np.full(len(clr.links), np.inf)
-        at_limit = (q_next <= robot.q_lower + 1e-9) | (q_next >= robot.q_upper - 1e-9)
+        at_limit = (q_next <= self._near_lower) | (q_next >= self._near_upper)
         gain = np.where(out.qd_ref >= 0, out.gain_pos, out.gain_neg)
         if out.ik.near_singular:
             events.append(SceneEvent("near_singular", None))
-        self._check_contact(clr, q_before, events)
+        if self.contact is None and dist.size and (self._tolerated or not clearance > 0.0):
+            self._check_contact(clr, q_before, events)  # (nothing to latch while every pair is clear)
         snap = Snapshot(
             t=self.t, step=self.step_index, q=q_next.copy(), qd_ref=out.qd_ref.copy(),
             qd_filtered=out.qd_filtered.copy(), qd_applied=qd_applied, twist=twist.copy(),
