@@ -19,9 +19,14 @@ from whap_console.core.differential_ik import IkResult, limit_joint_velocity_fas
 from whap_console.core.kinematics import KinematicState
 from whap_console.core.sensor_jacobian import SensorJacobian
 from whap_console.core.strategies.base import ControlContext, StrategyOutput
+from whap_console.core.strategies.hold import _TINY
 from whap_console.core.strategies.registry import DEFAULT_STRATEGY, make_strategy
+from whap_console.core.whap_filter import _SNAP, JACOBIAN_EPS
 
 _kernels = None  # whap_console.core.fast_kernels, imported when the first Controller is built (numba: ~1 s)
+_FK = None  # the same module, for the fused output's layout (tests swap _kernels for a numpy-only stand-in)
+_HEADER = 0  # fast_kernels.FUSED_HEADER, set with _kernels
+_FUSED_KINDS = {"eq14": 0, "eq14_direction": 1}  # fast_kernels.FUSED_EQ14, FUSED_EQ14_DIRECTION
 _SIGMA_THRESHOLD = reference_joint_velocity.__kwdefaults__["sigma_threshold"]  # Eq. 4's damping onset σ
 _LAMBDA_MAX = reference_joint_velocity.__kwdefaults__["lambda_max"]  # λ_max at an exact singularity
 
@@ -49,6 +54,100 @@ class ControlOutput:
     distance_estimate: np.ndarray
     normal_in_world: np.ndarray
     strategy_info: dict = field(default_factory=dict)
+
+
+class FusedControlOutput:
+    """A :class:`ControlOutput` of the fused compiled step, built on access (beyond the paper: bookkeeping only).
+
+    The kernel (:func:`whap_console.core.fast_kernels.control_step`) hands back one fresh flat array per cycle;
+    each attribute is a view of it (or, for the normals and the diagnostics, computed from it) made on first
+    access, so a cycle pays only for what its caller reads. Nothing is shared with the controller or a later
+    cycle: an output kept across steps stays as it was. Same attributes, shapes and dtypes as
+    :class:`ControlOutput` (``tests/test_fused_step.py`` compares them bit for bit).
+    """
+
+    __slots__ = ("_r", "_n", "_m", "_kin", "_skin", "_info_kind", "_views")
+
+    def __init__(self, result: np.ndarray, n: int, m: int, kin: KinematicState, skin, info_kind: int):
+        self._r = result
+        self._n = n
+        self._m = m
+        self._kin = kin
+        self._skin = skin
+        self._info_kind = info_kind
+        self._views: dict = {}
+
+    def _row(self, k: int) -> np.ndarray:
+        v = self._views.get(k)
+        if v is None:
+            a = _HEADER + k * self._n
+            v = self._views[k] = self._r[a:a + self._n]
+        return v
+
+    @property
+    def qd_ref(self) -> np.ndarray:
+        return self._row(0)
+
+    @property
+    def qd_filtered(self) -> np.ndarray:
+        return self._row(1)
+
+    @property
+    def gain_pos(self) -> np.ndarray:
+        return self._row(2)
+
+    @property
+    def gain_neg(self) -> np.ndarray:
+        return self._row(3)
+
+    @property
+    def ik(self) -> IkResult:
+        ik = self._views.get("ik")
+        if ik is None:
+            r = self._r
+            ik = self._views["ik"] = IkResult(self.qd_ref, float(r[_FK.FUSED_DAMPING]),
+                                              float(r[_FK.FUSED_MANIPULABILITY]),
+                                              float(r[_FK.FUSED_SCALE]), self._row(8) != 0.0,
+                                              bool(r[_FK.FUSED_NEAR_SINGULAR]))
+        return ik
+
+    @property
+    def distance_estimate(self) -> np.ndarray:
+        v = self._views.get("d")
+        if v is None:
+            a = _HEADER + 9 * self._n
+            v = self._views["d"] = self._r[a:a + self._m]
+        return v
+
+    @property
+    def sensor_jacobian(self) -> np.ndarray:
+        v = self._views.get("J")
+        if v is None:
+            a = _HEADER + 9 * self._n + self._m
+            v = self._views["J"] = self._r[a:].reshape(self._m, self._n)
+        return v
+
+    @property
+    def normal_in_world(self) -> np.ndarray:
+        v = self._views.get("nrm")
+        if v is None:
+            v = self._views["nrm"] = self._skin.normals_in_world(self._kin)
+        return v
+
+    @property
+    def strategy_info(self) -> dict:
+        info = self._views.get("info")
+        if info is None:
+            info = {"active_sensor_pos": self._row(6).astype(np.int64),
+                    "active_sensor_neg": self._row(7).astype(np.int64),
+                    "e_q_pos": self._row(4), "e_q_neg": self._row(5)}
+            if self._info_kind == _FK.FUSED_EQ14_DIRECTION:
+                info["direction_cos"] = float(self._r[_FK.FUSED_KAPPA])
+            self._views["info"] = info
+        return info
+
+    def __repr__(self) -> str:
+        return f"FusedControlOutput(qd_filtered={self.qd_filtered!r})"
 
 
 class Controller:
@@ -84,13 +183,63 @@ class Controller:
         self.noise_rms = None
         self.clearance_model = None
         self.edge_points = None
+        self._fused_setup(robot, skin, calibration)
         self.set_strategy(strategy)
         from whap_console.core import fast_kernels
 
         fast_kernels.ensure_warm()  # load (or, on a cold cache, compile) the kernels now, not in the first step
-        global _kernels
+        global _kernels, _FK, _HEADER
         if _kernels is None:
-            _kernels = fast_kernels
+            _kernels = _FK = fast_kernels
+            _HEADER = fast_kernels.FUSED_HEADER
+        params = np.zeros(fast_kernels.FUSED_PARAMS)
+        params[fast_kernels.P_DT] = self.dt
+        params[fast_kernels.P_SIGMA] = _SIGMA_THRESHOLD
+        params[fast_kernels.P_LAMBDA] = _LAMBDA_MAX
+        params[fast_kernels.P_EPS] = JACOBIAN_EPS
+        params[fast_kernels.P_SNAP] = _SNAP
+        params[fast_kernels.P_D_MIN] = calibration.d_min
+        params[fast_kernels.P_D_FAR] = calibration.d_far
+        params[fast_kernels.P_TINY] = _TINY
+        params[fast_kernels.P_W:fast_kernels.P_W + 3] = 1.0
+        params[fast_kernels.P_COS_FULL] = np.nan  # set from the strategy's declaration
+        self._fused_param_buffer = params
+
+    def _fused_setup(self, robot, skin, calibration) -> None:
+        """The fused step's constants (beyond the paper: the same numbers, laid out for one compiled call)."""
+        links, rows, index = [], [], []
+        for link, (idx, jcl) in self.sensor_jacobian.rows_by_link.items():
+            links.append(link)
+            rows.append(jcl)
+            index.append(np.arange(skin.count)[idx])
+        self._fused_links = tuple(links)
+        self._fused_rows = np.ascontiguousarray(np.vstack(rows)) if rows else np.empty((0, 6))
+        self._fused_index = np.concatenate(index).astype(np.int64) if index else np.empty(0, np.int64)
+        self._fused_start = np.cumsum([0] + [len(i) for i in index]).astype(np.int64)
+        c_max, c_min = calibration.c_max, calibration.c_min
+        self._fused_sensor = np.ascontiguousarray(np.vstack([c_max, c_min, c_max - c_min, calibration._slope]))
+        self._fused_limits = np.ascontiguousarray(np.vstack([robot.q_lower, robot.q_upper, robot.qd_max]))
+        self._fused_Js = np.empty((skin.count, robot.n))
+        self._fused_for = None  # the strategy object _fused_kind was read from
+        self._fused_kind = -1
+
+    def _fused_params(self, strategy) -> int:
+        """The fused kernel's kind for ``strategy`` (-1: the generic path), from its ``fused_path()``
+        declaration, read when the controller first steps with this strategy object (``set_strategy`` or a
+        plain assignment to ``self.strategy``); its parameters go into the kernel's parameter buffer."""
+        declare = getattr(strategy, "fused_path", None)
+        fp = declare() if declare is not None else None
+        self._fused_for = strategy
+        self._fused_kind = kind = -1
+        if fp is None or getattr(strategy, "needs_edge_points", False) \
+                or getattr(strategy, "needs_tangential_jacobian", False):
+            return kind
+        kind = _FUSED_KINDS.get(fp.kind, -1)
+        params = self._fused_param_buffer
+        params[_FK.P_COS_FULL] = fp.cos_full
+        params[_FK.P_W + 3:_FK.P_W + 6] = fp.rotation_length
+        self._fused_kind = kind
+        return kind
 
     def set_strategy(self, strategy) -> None:
         if isinstance(strategy, str):
@@ -131,6 +280,13 @@ class Controller:
             kin = robot.kinematics(q)
         jac_ee = kin.ee_jacobian(self.twist_frame)
         twist = np.asarray(twist, float)
+        if _kernels.AVAILABLE:  # a strategy that declares the fused compiled path: one call, if it takes the case
+            strategy = self.strategy
+            kind = self._fused_kind if strategy is self._fused_for else self._fused_params(strategy)
+            if kind >= 0:
+                out = self._fused_step(kind, q, twist, readings, valid, kin, jac_ee)
+                if out is not None:
+                    return out
         ik = self._reference_velocity(jac_ee, twist, q)
         J = self.sensor_jacobian.compute(kin, self._J)
         if valid is None:
@@ -151,6 +307,30 @@ class Controller:
         qd_f = self._enforce_limits(q, out.qd_filtered)
         return ControlOutput(ik.qd, qd_f, out.gain_pos, out.gain_neg, ik, J, ctx.distance_estimate, normals,
                              out.info)
+
+    def _fused_step(self, kind: int, q, twist, readings, valid, kin, jac_ee):
+        """The cycle in one compiled call (:func:`whap_console.core.fast_kernels.control_step`) for a strategy that
+        declares it; None where the kernel does not take the inputs or the strategy's rule leaves its common
+        case (the generic path then runs, and decides exactly as without the kernel)."""
+        f64 = np.float64
+        m, n = self._fused_Js.shape
+        if valid is None:
+            valid = self._all_valid
+        if not m or type(q) is not np.ndarray or q.dtype != f64 or q.shape != (n,) or twist.dtype != f64 \
+                or twist.shape != (jac_ee.shape[0],) or type(readings) is not np.ndarray or readings.dtype != f64 \
+                or readings.shape != (m,) or type(valid) is not np.ndarray or valid.dtype != np.bool_ \
+                or valid.shape != (m,):
+            return None
+        jacobians = tuple([kin.link_jacobian_local(link) for link in self._fused_links])
+        try:
+            r = _kernels.control_step(jac_ee, jacobians, self._fused_rows, self._fused_index, self._fused_start,
+                                      readings, valid, q, twist, self._fused_sensor, self._fused_limits,
+                                      self._fused_param_buffer, kind, self._fused_Js)
+        except Exception:  # numba's SVD refuses non-finite input or did not converge: the numpy path decides
+            return None
+        if r[0] != 0.0:  # FUSED_OK
+            return None
+        return FusedControlOutput(r, n, m, kin, self.skin, kind)
 
     def _reference_velocity(self, jac_ee: np.ndarray, twist: np.ndarray, q: np.ndarray) -> IkResult:
         """Eq. 4 with damping and limits (:func:`~whap_console.core.differential_ik.reference_joint_velocity`);

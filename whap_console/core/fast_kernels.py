@@ -474,6 +474,149 @@ def reference_velocity(J, x, q, q_lower, q_upper, qd_max, dt, sigma_threshold, l
     return out, lam2, manipulability, scale, limited, sigma_min < sigma_threshold
 
 
+# --- the fused control step (Controller.step for the strategies that declare it) ---------------------------
+#: layout of the fused step's flat result (see :func:`control_step`)
+FUSED_STATUS, FUSED_DAMPING, FUSED_MANIPULABILITY, FUSED_SCALE, FUSED_NEAR_SINGULAR, FUSED_KAPPA = 0, 1, 2, 3, 4, 5
+FUSED_HEADER = 8
+#: per-joint rows after the header, ``n`` values each
+FUSED_JOINT_ROWS = ("qd_ref", "qd_filtered", "gain_pos", "gain_neg", "e_q_pos", "e_q_neg", "active_sensor_pos",
+                    "active_sensor_neg", "limited")
+#: status values: the fused result stands / the generic path must decide (input it does not take, or the
+#: strategy's own rule leaves the fast case)
+FUSED_OK, FUSED_GENERIC = 0.0, 1.0
+#: kernel kinds a strategy may declare (:class:`~whap_console.core.strategies.base.FusedPath`)
+FUSED_EQ14, FUSED_EQ14_DIRECTION = 0, 1
+#: indices into the fused step's float parameters
+P_DT, P_SIGMA, P_LAMBDA, P_EPS, P_SNAP, P_D_MIN, P_D_FAR, P_COS_FULL, P_TINY, P_W = 0, 1, 2, 3, 4, 5, 6, 7, 8, 9
+FUSED_PARAMS = P_W + 6
+
+
+@_jit
+def control_step(jac_ee, link_jacobians, rows_in_link, row_index, link_start, readings, valid, q, twist, sensor_consts,
+                 joint_limits, params, kind, Js):
+    """One control cycle in one call (beyond the paper: the same equations, fused), ``m`` sensors, ``n`` joints:
+
+    1. Eq. 4 (:func:`reference_velocity`: damped SVD inverse of ``J_e`` ``(6, n)``, joint limits) → ``q̇_r``;
+    2. Eq. 15–16 per link ``l``: ``J[rows of l] = J_cl J_ql`` — ``rows_in_link (m, 6)`` the constant ``J_cl``
+       rows grouped by link (``link_start (L + 1,)``), ``link_jacobians`` the ``L`` ``(6, n)`` ``J_ql`` (frame
+       LOCAL), ``row_index (m,)`` where each grouped row goes in sensor order;
+    3. Eq. 9 inverted: the distance estimate ``d_i = d_min + (c_i − c_min,i)·slope_i`` clipped to ``[0, d_far]``;
+    4. Eq. 5 and Eq. 10–14 (:func:`eq14_core` on ``J`` with ``|J_ij| < eps`` and the rows of untrusted sensors
+       (``valid`` False) zeroed, and ``ż_r = J q̇_r``) → ``q̇_14``;
+    5. ``kind`` :data:`FUSED_EQ14_DIRECTION` (strategy ``whap_hold``): the direction cosine κ of the executed
+       twist ``L J_e q̇_14`` against the command ``L ẋ_e`` (``L`` = ``params[P_W:]``); κ < κ_1 leaves the case
+       to the strategy itself (status :data:`FUSED_GENERIC`);
+    6. the controller's final clamp (:func:`limit_velocity`, non-finite → 0) → ``q̇_f``.
+
+    Every matrix product is a BLAS call (numba's ``np.dot``), as numpy's ``@`` in the reference, so the result
+    is bit for bit the numpy path's (``tests/test_fused_step.py``). Inputs it does not take — a non-finite
+    ``q``, twist or trusted reading — give status :data:`FUSED_GENERIC` at once.
+
+    ``sensor_consts (4, m)``: ``c_max, c_min, c_max − c_min, slope`` [V, V, V, m/V]; ``joint_limits (3, n)``:
+    ``q_lower, q_upper, qd_max``; ``params``: see ``P_*``; ``Js (m, n)``: scratch for the masked ``J``.
+
+    Returns one fresh flat float64 array: the header (``FUSED_*`` scalars), the per-joint rows
+    :data:`FUSED_JOINT_ROWS` (indices and flags as floats), the distance estimate ``(m,)`` and ``J`` ``(m, n)``
+    (row-major, unmasked).
+    """
+    m = readings.shape[0]
+    n = q.shape[0]
+    base = FUSED_HEADER + 9 * n
+    out = np.zeros(base + m + m * n)
+    for j in range(n):
+        if not np.isfinite(q[j]):
+            out[FUSED_STATUS] = FUSED_GENERIC
+            return out
+    for j in range(twist.shape[0]):
+        if not np.isfinite(twist[j]):
+            out[FUSED_STATUS] = FUSED_GENERIC
+            return out
+    all_valid = True
+    for i in range(m):
+        if valid[i]:
+            if not np.isfinite(readings[i]):
+                out[FUSED_STATUS] = FUSED_GENERIC
+                return out
+        else:
+            all_valid = False
+    dt = params[P_DT]
+    q_lower = joint_limits[0]
+    q_upper = joint_limits[1]
+    qd_max = joint_limits[2]
+    # 1. Eq. 4
+    qd_ref, lam2, manip, scale, limited, near = reference_velocity(jac_ee, twist, q, q_lower, q_upper, qd_max, dt,
+                                                                   params[P_SIGMA], params[P_LAMBDA])
+    # 2. Eq. 15-16, J (m, n) into the result
+    J = out[base + m:].reshape((m, n))
+    for link in range(len(link_jacobians)):
+        s, e = link_start[link], link_start[link + 1]
+        block = np.dot(rows_in_link[s:e], link_jacobians[link])
+        for r in range(e - s):
+            dst = row_index[s + r]
+            for j in range(n):
+                J[dst, j] = block[r, j]
+    # 3. Eq. 9 inverted
+    c_max = sensor_consts[0]
+    c_min = sensor_consts[1]
+    dc = sensor_consts[2]
+    slope = sensor_consts[3]
+    d_min, d_far = params[P_D_MIN], params[P_D_FAR]
+    for i in range(m):
+        d = d_min + (readings[i] - c_min[i]) * slope[i]
+        out[base + i] = _minimum(_maximum(d, 0.0), d_far)
+    # 4. Eq. 5, 10-14
+    eps = params[P_EPS]
+    for i in range(m):
+        ok = valid[i]
+        for j in range(n):
+            v = J[i, j]
+            Js[i, j] = v if (ok and abs(v) >= eps) else 0.0
+    zd_ref = np.dot(Js, qd_ref)
+    if all_valid:
+        c_used = readings
+    else:  # an untrusted row limits nothing: e_ic = 0 (its J row is 0 too, so K_ii = 0)
+        c_used = readings.copy()
+        for i in range(m):
+            if not valid[i]:
+                c_used[i] = c_max[i]
+    per_joint, active, _ = eq14_core(Js, zd_ref, c_used, c_max, dc, qd_ref, params[P_SNAP])
+    qd14 = per_joint[0]
+    # 5. whap_hold's test: does Eq. 14's answer still execute the commanded direction?
+    kappa = 1.0
+    if kind == FUSED_EQ14_DIRECTION:
+        w = params[P_W:P_W + jac_ee.shape[0]]
+        done = w * np.dot(jac_ee, qd14)
+        want = w * twist
+        nd = np.sqrt(np.dot(done, done))
+        nw = np.sqrt(np.dot(want, want))
+        tiny = params[P_TINY]
+        if not (nd <= tiny or nw <= tiny):
+            kappa = np.dot(done, want) / (nd * nw)
+        if not kappa >= params[P_COS_FULL]:
+            out[FUSED_STATUS] = FUSED_GENERIC
+            return out
+    # 6. the controller's clamp
+    qd_f, _, _ = limit_velocity(qd14, q, q_lower, q_upper, qd_max, dt, True)
+    out[FUSED_STATUS] = FUSED_OK
+    out[FUSED_DAMPING] = lam2
+    out[FUSED_MANIPULABILITY] = manip
+    out[FUSED_SCALE] = scale
+    out[FUSED_NEAR_SINGULAR] = 1.0 if near else 0.0
+    out[FUSED_KAPPA] = kappa
+    h = FUSED_HEADER
+    for j in range(n):
+        out[h + j] = qd_ref[j]
+        out[h + n + j] = qd_f[j]
+        out[h + 2 * n + j] = per_joint[1, j]
+        out[h + 3 * n + j] = per_joint[2, j]
+        out[h + 4 * n + j] = per_joint[3, j]
+        out[h + 5 * n + j] = per_joint[4, j]
+        out[h + 6 * n + j] = active[0, j]
+        out[h + 7 * n + j] = active[1, j]
+        out[h + 8 * n + j] = 1.0 if limited[j] else 0.0
+    return out
+
+
 def warm_up() -> float:
     """Compile (first run) or load from the cache (later runs) every kernel; returns the seconds it took."""
     t0 = time.perf_counter()
@@ -488,6 +631,12 @@ def warm_up() -> float:
     jac = np.eye(6)
     reference_velocity(jac, np.ones(6), np.zeros(6), -np.ones(6), np.ones(6), np.ones(6), 0.01, 0.04, 0.05)
     pinv(np.ones((3, 6)), 1e-6)
+    params = np.zeros(FUSED_PARAMS)
+    params[P_DT], params[P_SIGMA], params[P_LAMBDA], params[P_D_FAR], params[P_W:] = 0.01, 0.04, 0.05, 1.0, 1.0
+    for kind in (FUSED_EQ14, FUSED_EQ14_DIRECTION):  # the skin on two links (the PUMA's), every sensor valid
+        control_step(jac, (jac.copy(), jac.copy()), np.ones((2, 6)), np.arange(2), np.arange(3), np.ones(2),
+                     np.ones(2, np.bool_), np.zeros(6), np.ones(6), np.ones((4, 2)), np.ones((3, 6)), params, kind,
+                     np.empty((2, 6)))
     pos = np.zeros((1, 3))
     whap_readings(pos, pos + 1.0, np.eye(3)[None], pos + 0.5, np.zeros(1, np.int64), pos + 0.1, pos + 0.1,
                   np.ones(1), np.zeros(1), np.ones(11), np.empty(1), np.empty(1))

@@ -17,7 +17,7 @@ itself when there are none; call :func:`~whap_console.core.whap_filter.whap_filt
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 import numpy as np
 
@@ -100,8 +100,32 @@ class StrategyOutput:
     info: dict = field(default_factory=dict)
 
 
+class FusedPath(NamedTuple):
+    """A strategy's declaration that the controller may run its common case in the fused compiled step
+    (:func:`whap_console.core.fast_kernels.control_step`, beyond the paper: the same equations in one call).
+
+    Attributes:
+        kind: ``"eq14"`` — the strategy *is* Eq. 14 on the context (strategy ``whap``); ``"eq14_direction"`` —
+            Eq. 14's answer whenever the direction cosine κ of the executed twist against the command is
+            ≥ ``cos_full`` (strategy ``whap_hold``'s first branch), the strategy itself otherwise.
+        rotation_length: ``ℓ`` [m] of the direction cosine's weighting ``diag(1, 1, 1, ℓ, ℓ, ℓ)``.
+        cos_full: κ_1.
+    """
+
+    kind: str
+    rotation_length: float = 0.0
+    cos_full: float = 0.0
+
+
 class Strategy(Protocol):
-    """An avoidance strategy. ``name`` is its registry key (e.g. ``"whap"``)."""
+    """An avoidance strategy. ``name`` is its registry key (e.g. ``"whap"``).
+
+    Optional: ``fused_path() -> FusedPath | None`` — the fused compiled path for its common case (the controller
+    then skips the context and calls the strategy only where the declaration says so). A declaration must give
+    exactly what ``__call__`` returns, bit for bit (``tests/test_fused_step.py``); a subclass that overrides
+    ``__call__`` gets None unless it declares again. Without it the controller builds the context and calls
+    the strategy every cycle (the generic path).
+    """
 
     name: str
 

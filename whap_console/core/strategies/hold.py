@@ -53,7 +53,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.optimize import lsq_linear
 
-from whap_console.core.strategies.base import ControlContext, StrategyOutput
+from whap_console.core.strategies.base import ControlContext, FusedPath, StrategyOutput
 from whap_console.core.strategies.whap import _output
 from whap_console.core.whap_filter import _gains, whap_filter_eq14
 
@@ -178,6 +178,13 @@ class WhapHold:
         self.cos_stop = float(cos_stop)
         self.cos_full = float(cos_full)
         self.needs_edge_points = bool(edge_points)
+
+    def fused_path(self) -> FusedPath | None:
+        """The first branch (Eq. 14's answer when κ ≥ κ_1) in the fused compiled step; None with edge points or
+        for a subclass with its own call. Keep it in step with ``__call__``'s first branch."""
+        if self.needs_edge_points or type(self).__call__ is not WhapHold.__call__:
+            return None
+        return FusedPath("eq14_direction", self.rotation_length, self.cos_full)
 
     def __call__(self, ctx: ControlContext) -> StrategyOutput:
         valid = None if bool(ctx.valid.all()) else ctx.valid

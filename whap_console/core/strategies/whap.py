@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from whap_console.core.differential_ik import reference_joint_velocity
-from whap_console.core.strategies.base import ControlContext, StrategyOutput
+from whap_console.core.strategies.base import ControlContext, FusedPath, StrategyOutput
 from whap_console.core.whap_filter import filter_gain, whap_filter_eq8, whap_filter_eq14
 
 
@@ -29,6 +29,13 @@ class WhapEq14:
         r = whap_filter_eq14(ctx.sensor_jacobian, ctx.readings, ctx.c_max, ctx.c_min, ctx.qd_ref,
                              None if all_valid else ctx.valid, check=False)
         return _output(r)
+
+    def fused_path(self) -> FusedPath | None:
+        """Eq. 14 is all of it: the fused compiled step may run it (None for a subclass with its own call)."""
+        return _EQ14 if type(self).__call__ is WhapEq14.__call__ else None
+
+
+_EQ14 = FusedPath("eq14")
 
 
 class WhapEq8:

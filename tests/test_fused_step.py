@@ -1,0 +1,112 @@
+"""The fused compiled control step (``fast_kernels.control_step``, declared by ``whap`` and ``whap_hold``) against
+the numpy reference, bit for bit.
+
+The reference is the controller with every kernel switched off (``_kernels`` replaced by a numpy-only stand-in
+in ``control_step``, ``whap_filter`` and ``differential_ik``): the readable implementation of Eq. 4, 9, 10–16.
+Random cases cover configurations inside and at the joint limits, the named poses and near-singular ones
+(wrist q5 ≈ 0, stretched elbow), both twist frames, readings beyond d_max, in the band and past d_min, partial
+valid masks, fusion-corrected readings; each output field is compared with ``np.array_equal``.
+"""
+
+from __future__ import annotations
+
+import types
+
+import numpy as np
+import pytest
+
+from whap_console.core import control_step, differential_ik, fast_kernels, whap_filter
+from whap_console.core.control_step import Controller, ControlOutput, FusedControlOutput
+from whap_console.core.robot_model import RobotModel
+from whap_console.core.sensor_physics import SensorPhysics, calibrate
+from whap_console.core.sensor_skin import load_skin
+
+pytestmark = pytest.mark.skipif(not fast_kernels.AVAILABLE, reason="numba not installed")
+
+ROBOT = RobotModel.puma560()
+SKIN = load_skin()
+CAL = calibrate(SensorPhysics(), SKIN.count)
+_NUMPY_ONLY = types.SimpleNamespace(AVAILABLE=False)
+CASES = 400
+
+
+@pytest.fixture
+def numpy_reference(monkeypatch):
+    def run(fn, *args, **kwargs):
+        with monkeypatch.context() as mp:
+            for module in (whap_filter, differential_ik, control_step):
+                mp.setattr(module, "_kernels", _NUMPY_ONLY)
+            return fn(*args, **kwargs)
+
+    return run
+
+
+def _poses(rng):
+    named = [np.asarray(p, float) for p in ROBOT.named_poses.values()]
+    q = named[int(rng.integers(len(named)))].copy() if rng.random() < 0.3 \
+        else rng.uniform(ROBOT.q_lower, ROBOT.q_upper)
+    r = rng.random()
+    if r < 0.15:
+        q[4] = rng.choice([0.0, 1e-4, -3e-3])  # wrist singular / near-singular
+    elif r < 0.25:
+        q[2] = -np.pi / 2 + rng.normal(scale=1e-3)  # elbow stretched
+    elif r < 0.35:
+        k = int(rng.integers(ROBOT.n))
+        q[k] = ROBOT.q_lower[k] if rng.random() < 0.5 else ROBOT.q_upper[k]  # at a limit
+    return np.clip(q, ROBOT.q_lower, ROBOT.q_upper)
+
+
+def _case(rng):
+    q = _poses(rng)
+    twist = rng.normal(scale=[0.2, 0.2, 0.2, 0.5, 0.5, 0.5])
+    twist[rng.random(6) < 0.3] = 0.0
+    if rng.random() < 0.1:
+        twist[:] = 0.0
+    span = CAL.c_max - CAL.c_min
+    depth = rng.uniform(-0.5, 1.3, SKIN.count)  # < 0 beyond d_max, 0..1 in the band, > 1 past d_min
+    depth[rng.random(SKIN.count) < 0.6] = -1.0
+    readings = CAL.c_max - depth * span
+    valid = None
+    u = rng.random()
+    if u < 0.3:
+        valid = rng.random(SKIN.count) > 0.2
+    elif u < 0.5:
+        valid = np.ones(SKIN.count, bool)
+    return q, twist, readings, valid
+
+
+def _assert_same(a, b):
+    for f in ("qd_ref", "qd_filtered", "gain_pos", "gain_neg", "sensor_jacobian", "distance_estimate",
+              "normal_in_world"):
+        x, y = getattr(a, f), getattr(b, f)
+        assert x.dtype == y.dtype and x.shape == y.shape, f
+        assert np.array_equal(x, y), f
+    for f in ("damping", "manipulability", "scaled_by", "near_singular"):
+        assert getattr(a.ik, f) == getattr(b.ik, f), f
+    assert np.array_equal(a.ik.qd, b.ik.qd) and np.array_equal(a.ik.limited_joints, b.ik.limited_joints)
+    assert a.ik.limited_joints.dtype == b.ik.limited_joints.dtype
+    assert a.strategy_info.keys() == b.strategy_info.keys()
+    for k, v in a.strategy_info.items():
+        w = b.strategy_info[k]
+        if isinstance(v, np.ndarray):
+            assert v.dtype == w.dtype and np.array_equal(v, w), k
+        else:
+            assert v == w, k
+
+
+@pytest.mark.parametrize("strategy", ["whap", "whap_hold"])
+@pytest.mark.parametrize("frame", ["world", "tool"])
+def test_fused_step_is_the_numpy_reference_bit_for_bit(numpy_reference, strategy, frame):
+    rng = np.random.default_rng(16 + len(strategy) + len(frame))
+    fused_ctrl = Controller(ROBOT, SKIN, CAL, strategy, twist_frame=frame)
+    ref_ctrl = Controller(ROBOT, SKIN, CAL, strategy, twist_frame=frame)
+    fused_count = 0
+    for _ in range(CASES):
+        q, twist, readings, valid = _case(rng)
+        a = fused_ctrl.step(q, twist, readings, valid)
+        b = numpy_reference(ref_ctrl.step, q, twist, readings, valid)
+        assert type(b) is ControlOutput
+        fused_count += type(a) is FusedControlOutput
+        _assert_same(a, b)
+    # the fused path did run: every case for whap; whap_hold hands its off-command cases (κ < κ_1) to itself
+    assert fused_count == CASES if strategy == "whap" else fused_count > CASES // 3
