@@ -13,7 +13,11 @@ from whap_console.sim.loop import LoopStats
 from whap_console.tools import bench
 
 STAGES = {"sensor_model", "sensor_model_compiled", "kinematics", "sensor_jacobian", "inverse_kinematics", "filter",
-          "fusion", "control_step", "sim_step", "clearance"}
+          "fusion", "control_step", "control_step_whap_hold", "control_step_whap_hold_away", "sim_step",
+          "clearance"}
+
+
+FUSED_STAGES = {"control_step", "control_step_whap_hold", "control_step_whap_hold_away"}
 
 
 def _check_report(rep: dict) -> None:
@@ -26,6 +30,13 @@ def _check_report(rep: dict) -> None:
         assert stages == (STAGES | {"control_step_qp_damper"} if key[0] == 49 else STAGES)
     for c in cases:
         assert isinstance(c["median_us"], float) and c["median_us"] > 0.0
+        # the share of fused control steps at the bench's readings: on the control steps, and only there
+        assert ("fused_share" in c) == (c["stage"] in FUSED_STAGES)
+        if "fused_share" in c:
+            assert 0.0 <= c["fused_share"] <= 1.0
+    if rep["kernels"] == "numba":  # Eq. 14 (and whap_hold moving away, κ = 1) always take the fused path
+        assert all(c["fused_share"] == 1.0 for c in cases if c["stage"] in ("control_step",
+                                                                           "control_step_whap_hold_away"))
     at = {c["stage"]: c["median_us"] for c in cases if (c["sensors"], c["obstacles"]) == (49, 4)}
     assert set(rep["ratios"]) == set(bench.TARGETS)
     for name, r in rep["ratios"].items():

@@ -26,7 +26,8 @@ from whap_console.core.whap_filter import _SNAP, JACOBIAN_EPS
 _kernels = None  # whap_console.core.fast_kernels, imported when the first Controller is built (numba: ~1 s)
 _FK = None  # the same module, for the fused output's layout (tests swap _kernels for a numpy-only stand-in)
 _HEADER = 0  # fast_kernels.FUSED_HEADER, set with _kernels
-_FUSED_KINDS = {"eq14": 0, "eq14_direction": 1}  # fast_kernels.FUSED_EQ14, FUSED_EQ14_DIRECTION
+_FUSED_KINDS = {"eq14": 0, "eq14_direction": 1}
+_F64, _BOOL, _TWIST = np.dtype(np.float64), np.dtype(np.bool_), (6,)  # fast_kernels.FUSED_EQ14, FUSED_EQ14_DIRECTION
 _SIGMA_THRESHOLD = reference_joint_velocity.__kwdefaults__["sigma_threshold"]  # Eq. 4's damping onset σ
 _LAMBDA_MAX = reference_joint_velocity.__kwdefaults__["lambda_max"]  # λ_max at an exact singularity
 
@@ -213,6 +214,7 @@ class Controller:
             rows.append(jcl)
             index.append(np.arange(skin.count)[idx])
         self._fused_links = tuple(links)
+        self._fused_frames = tuple(robot.frame_id(link) for link in links)
         self._fused_rows = np.ascontiguousarray(np.vstack(rows)) if rows else np.empty((0, 6))
         self._fused_index = np.concatenate(index).astype(np.int64) if index else np.empty(0, np.int64)
         self._fused_start = np.cumsum([0] + [len(i) for i in index]).astype(np.int64)
@@ -220,6 +222,8 @@ class Controller:
         self._fused_sensor = np.ascontiguousarray(np.vstack([c_max, c_min, c_max - c_min, calibration._slope]))
         self._fused_limits = np.ascontiguousarray(np.vstack([robot.q_lower, robot.q_upper, robot.qd_max]))
         self._fused_Js = np.empty((skin.count, robot.n))
+        self._fused_valid = np.ones(skin.count, dtype=bool)  # writable, as the simulation's masks (one signature)
+        self._fused_n, self._fused_m = (robot.n,), (skin.count,)
         self._fused_for = None  # the strategy object _fused_kind was read from
         self._fused_kind = -1
 
@@ -312,16 +316,16 @@ class Controller:
         """The cycle in one compiled call (:func:`whap_console.core.fast_kernels.control_step`) for a strategy that
         declares it; None where the kernel does not take the inputs or the strategy's rule leaves its common
         case (the generic path then runs, and decides exactly as without the kernel)."""
-        f64 = np.float64
-        m, n = self._fused_Js.shape
         if valid is None:
-            valid = self._all_valid
-        if not m or type(q) is not np.ndarray or q.dtype != f64 or q.shape != (n,) or twist.dtype != f64 \
-                or twist.shape != (jac_ee.shape[0],) or type(readings) is not np.ndarray or readings.dtype != f64 \
-                or readings.shape != (m,) or type(valid) is not np.ndarray or valid.dtype != np.bool_ \
-                or valid.shape != (m,):
+            valid = self._fused_valid
+        elif not (type(valid) is np.ndarray and valid.dtype is _BOOL and valid.shape == self._fused_m):
             return None
-        jacobians = tuple([kin.link_jacobian_local(link) for link in self._fused_links])
+        # plain float64 arrays of the right sizes only (a dtype that is merely equal takes the generic path)
+        if not (type(q) is np.ndarray and q.dtype is _F64 and q.shape == self._fused_n and twist.dtype is _F64
+                and twist.shape == _TWIST and type(readings) is np.ndarray and readings.dtype is _F64
+                and readings.shape == self._fused_m and jac_ee.shape[0] == 6 and self._fused_links):
+            return None
+        jacobians = kin.link_jacobians_local(self._fused_links, self._fused_frames)
         try:
             r = _kernels.control_step(jac_ee, jacobians, self._fused_rows, self._fused_index, self._fused_start,
                                       readings, valid, q, twist, self._fused_sensor, self._fused_limits,
@@ -330,6 +334,7 @@ class Controller:
             return None
         if r[0] != 0.0:  # FUSED_OK
             return None
+        n, m = self._fused_n[0], self._fused_m[0]
         return FusedControlOutput(r, n, m, kin, self.skin, kind)
 
     def _reference_velocity(self, jac_ee: np.ndarray, twist: np.ndarray, q: np.ndarray) -> IkResult:

@@ -21,6 +21,8 @@ import pinocchio as pin
 
 from whap_console.core.errors import ConfigError, ModelError
 
+_frame_jacobian, _LOCAL = pin.getFrameJacobian, pin.LOCAL
+
 #: spare pinocchio Data buffers kept per model (a step keeps one or two states alive at a time)
 _SPARE_LIMIT = 8
 
@@ -88,6 +90,17 @@ class KinematicState:
             jac = self._local_jacobians[link] = pin.getFrameJacobian(self.robot.model, self._data,
                                                                      self.robot.frame_id(link), pin.LOCAL)
         return jac
+
+    def link_jacobians_local(self, links: tuple, frame_ids: tuple) -> tuple:
+        """:meth:`link_jacobian_local` of several links at once, ``frame_ids`` their frames (the fused control
+        step's call: one Python layer less per link); memoised alike."""
+        memo = self._local_jacobians
+        if memo:  # some are there already: one by one, sharing them
+            return tuple([self.link_jacobian_local(link) for link in links])
+        model, data = self.robot.model, self._data
+        jacs = tuple([_frame_jacobian(model, data, f, _LOCAL) for f in frame_ids])
+        memo.update(zip(links, jacs))
+        return jacs
 
     def ee_jacobian(self, frame: str = "world") -> np.ndarray:
         """``(6, n)`` J_e of Eq. 1 for the tool frame (memoised: treat as read-only).

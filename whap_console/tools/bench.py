@@ -16,7 +16,14 @@ Stages (all per cycle, µs):
   corrected readings, run before the filter when ``SimConfig.estimate = "fusion"`` (the synthetic skins: face
   pairs only, see the comment in :func:`_run_case`);
 * ``control_step`` — what a real controller runs each cycle, from readings to q̇_f (kinematics at a new q,
-  sensor Jacobians, filter, inverse Jacobian), i.e. :meth:`Controller.step`;
+  sensor Jacobians, filter, inverse Jacobian), i.e. :meth:`Controller.step`, with the paper's strategy ``whap``
+  (the fused compiled step, :func:`whap_console.core.fast_kernels.control_step`);
+* ``control_step_whap_hold`` — the same with the default strategy ``whap_hold``: fused while Eq. 14's answer
+  still goes the commanded way (κ ≥ κ_1), its own tracking branch (scipy's ``lsq_linear``) otherwise — at the
+  bench's pose it is the latter: Eq. 14 halves the waist while the wrist keeps compensating (κ ≈ 0.52);
+  ``fused_share`` in the JSON says which share of the steps ran fused;
+* ``control_step_whap_hold_away`` — ``whap_hold`` at the same readings with the twist reversed (away from the
+  pipe, Eq. 14 leaves it whole, κ = 1): the cost of its fused branch, for comparison (no target);
 * ``sim_step`` — control step plus the (numpy) sensor model at a new ``q``, as :meth:`Simulation.step` runs
   them (no ground-truth clearance);
 * ``clearance`` — the ground truth of one period: every link × obstacle distance with coal
@@ -47,7 +54,7 @@ import numpy as np
 
 from whap_console.core.clearance import ClearanceModel
 from whap_console.core.constants import DEFAULT_NOISE_RMS
-from whap_console.core.control_step import Controller
+from whap_console.core.control_step import Controller, FusedControlOutput
 from whap_console.core.differential_ik import reference_joint_velocity
 from whap_console.core.fusion import NeighbourFusion
 from whap_console.core.obstacles import Obstacle, ObstacleArrays
@@ -101,6 +108,7 @@ def _obstacles(robot, skin, count: int) -> list[Obstacle]:
 #: ratio targets of issue 16 (within one run): (numerator stage, denominator stage, bound, sense)
 TARGETS = {
     "control_step_per_kinematics": ("control_step", "kinematics", 10.0, "<="),
+    "control_step_whap_hold_per_kinematics": ("control_step_whap_hold", "kinematics", 10.0, "<="),
     "sim_step_per_kinematics": ("sim_step", "kinematics", 25.0, "<="),
     "qp_damper_per_whap_control_step": ("control_step_qp_damper", "control_step", 4.0, ">="),
 }
@@ -160,6 +168,7 @@ def _run_case(robot, base, physics, factor: int, n_obs: int, quick: bool) -> lis
     pos, nrm = skin.world_poses(state)
     readings = physics.noiseless_readings(pos, nrm, obs_arr)
     ctrl = Controller(robot, skin, cal, "whap")
+    hold = Controller(robot, skin, cal, "whap_hold")
     # the synthetic skins' random offsets give every edge pair its own layer (a build cost, not a per-cycle
     # one: the cycle looks an edge pair up like any other pair), so there the face pairs only
     fusion = NeighbourFusion(skin, physics, cal, edges=factor == 1)
@@ -177,7 +186,7 @@ def _run_case(robot, base, physics, factor: int, n_obs: int, quick: bool) -> lis
         k[0] ^= 1
         robot.kinematics(q_alt[k[0]])
 
-    def control_step(ctrl=ctrl, readings=readings):
+    def control_step(ctrl=ctrl, readings=readings, twist=twist):
         k[0] ^= 1
         ctrl.step(q_alt[k[0]], twist, readings)
 
@@ -205,16 +214,25 @@ def _run_case(robot, base, physics, factor: int, n_obs: int, quick: bool) -> lis
         "filter": lambda: whap_filter_eq14(jac, readings, cal.c_max, cal.c_min, qd_ref),
         "fusion": lambda: fusion.readings(readings),
         "control_step": control_step,
+        "control_step_whap_hold": lambda: control_step(hold),
+        "control_step_whap_hold_away": lambda: control_step(hold, twist=-twist),
         "sim_step": sim_step,
         "clearance": lambda: clearance.compute(state, points="touching"),
     }
+    # which share of the control steps ran fused at the bench's readings (the rest: the generic path)
+    fused = {stage: float(np.mean([type(c.step(x, sign * twist, readings)) is FusedControlOutput for x in q_alt]))
+             for stage, c, sign in (("control_step", ctrl, 1.0), ("control_step_whap_hold", hold, 1.0),
+                                    ("control_step_whap_hold_away", hold, -1.0))}
     extra = {}
     if factor == 1:
         qp, qp_readings, status = _qp_case(robot, skin, cal, physics, obs_arr, twist)
         stages["control_step_qp_damper"] = lambda: control_step(qp, qp_readings)
         extra["qp_damper_status"] = status
     for stage, us in _time_blocks(stages, rounds, block).items():
-        out.append(dict(sensors=m, obstacles=n_obs, stage=stage, median_us=round(us, 2), **extra))
+        row = dict(sensors=m, obstacles=n_obs, stage=stage, median_us=round(us, 2), **extra)
+        if stage in fused:
+            row["fused_share"] = fused[stage]
+        out.append(row)
     return out
 
 
@@ -310,4 +328,8 @@ def run_bench(as_json: bool = False, quick: bool = False) -> int:
     print(f"  control_step slope from 490 up      {sl['us_per_sensor'] * 1000:8.2f} ns/sensor, intercept "
           f"{sl['intercept_us']} µs, max relative residual {sl['max_relative_residual']}")
     print(f"  qp_damper at the bench pose: {rep['qp_damper_status']}")
+    shares = {c["stage"]: c["fused_share"] for c in cases
+              if "fused_share" in c and c["sensors"] == 49 and c["obstacles"] == 4}
+    print("  fused control step at the bench's readings: "
+          + ", ".join(f"{stage} {share:.0%}" for stage, share in shares.items()))
     return 0
