@@ -80,16 +80,17 @@ def _assert_same(a, b):
               "normal_in_world"):
         x, y = getattr(a, f), getattr(b, f)
         assert x.dtype == y.dtype and x.shape == y.shape, f
-        assert np.array_equal(x, y), f
+        assert np.array_equal(x, y, equal_nan=True), f  # NaN: a NaN reading's estimate, in both
     for f in ("damping", "manipulability", "scaled_by", "near_singular"):
         assert getattr(a.ik, f) == getattr(b.ik, f), f
-    assert np.array_equal(a.ik.qd, b.ik.qd) and np.array_equal(a.ik.limited_joints, b.ik.limited_joints)
+    assert np.array_equal(a.ik.qd, b.ik.qd, equal_nan=True)
+    assert np.array_equal(a.ik.limited_joints, b.ik.limited_joints)
     assert a.ik.limited_joints.dtype == b.ik.limited_joints.dtype
     assert a.strategy_info.keys() == b.strategy_info.keys()
     for k, v in a.strategy_info.items():
         w = b.strategy_info[k]
         if isinstance(v, np.ndarray):
-            assert v.dtype == w.dtype and np.array_equal(v, w), k
+            assert v.dtype == w.dtype and np.array_equal(v, w, equal_nan=v.dtype.kind == "f"), k
         else:
             assert v == w, k
 
@@ -110,3 +111,68 @@ def test_fused_step_is_the_numpy_reference_bit_for_bit(numpy_reference, strategy
         _assert_same(a, b)
     # the fused path did run: every case for whap; whap_hold hands its off-command cases (κ < κ_1) to itself
     assert fused_count == CASES if strategy == "whap" else fused_count > CASES // 3
+
+
+def test_thin_svd_is_numpys_svd_bit_for_bit_and_leaves_its_input():
+    """The fused step's SVD (LAPACK's dgesdd with a workspace queried once) against ``np.linalg.svd``, which
+    calls the same routine; shapes of a 6-, 7- and 3-joint arm, rank-deficient and Fortran-ordered inputs."""
+    rng = np.random.default_rng(4)
+    for n in (6, 7, 3):
+        work, ints = fast_kernels.svd_workspace(6, n)
+        for _ in range(200):
+            a = rng.normal(size=(6, n))
+            if rng.random() < 0.2:
+                a[:, 0] = 0.0
+            if rng.random() < 0.3:
+                a = np.asfortranarray(a)
+            before = a.copy()
+            u, s, vt, info = fast_kernels.thin_svd(a, work, ints)
+            U, S, VT = np.linalg.svd(a, full_matrices=False)
+            assert info == 0 and np.array_equal(a, before)
+            assert np.array_equal(u, U) and np.array_equal(s, S) and np.array_equal(vt, VT)
+
+
+def test_the_fused_step_leaves_what_it_does_not_take_to_the_generic_path(numpy_reference):
+    """Non-finite readings of trusted sensors, a non-finite q or twist, other dtypes, and whap_hold off its
+    command: the generic path runs and gives the reference's answer; a subclass with its own call is not fused."""
+    from whap_console.core.strategies.whap import WhapEq14
+
+    ctrl = Controller(ROBOT, SKIN, CAL, "whap")
+    ref = Controller(ROBOT, SKIN, CAL, "whap")
+    q = ROBOT.home.copy()
+    twist = np.array([0.0, 0.2, 0.0, 0.0, 0.0, 0.0])
+    readings = CAL.c_max - 0.5 * (CAL.c_max - CAL.c_min)
+    assert type(ctrl.step(q, twist, readings)) is FusedControlOutput
+    bad = readings.copy()
+    bad[3] = np.nan
+    for args in ((q, twist, bad), (q, twist, readings.astype(np.float32)), (q, twist * np.nan, readings)):
+        a = ctrl.step(*args)
+        assert type(a) is ControlOutput
+        _assert_same(a, numpy_reference(ref.step, *args))
+    masked = np.ones(SKIN.count, bool)
+    masked[3] = False  # the NaN sensor untrusted: the fused path takes it and ignores the row
+    a = ctrl.step(q, twist, bad, masked)
+    assert type(a) is FusedControlOutput
+    _assert_same(a, numpy_reference(ref.step, q, twist, bad, masked))
+
+    class Spy(WhapEq14):
+        def __call__(self, ctx):
+            return super().__call__(ctx)
+
+    ctrl.strategy = Spy()  # a plain assignment, as tests and tools do
+    assert type(ctrl.step(q, twist, readings)) is ControlOutput
+
+
+def test_outputs_kept_across_steps_are_not_overwritten():
+    ctrl = Controller(ROBOT, SKIN, CAL, "whap")
+    rng = np.random.default_rng(2)
+    kept, copies = [], []
+    for _ in range(5):
+        q, twist, readings, valid = _case(rng)
+        out = ctrl.step(q, twist, readings, valid)
+        kept.append(out)
+        copies.append({f: np.array(getattr(out, f)) for f in ("qd_ref", "qd_filtered", "gain_pos", "gain_neg",
+                                                              "sensor_jacobian", "distance_estimate")})
+    for out, c in zip(kept, copies, strict=True):
+        for f, v in c.items():
+            assert np.array_equal(getattr(out, f), v), f

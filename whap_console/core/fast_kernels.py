@@ -30,6 +30,18 @@ except ImportError:  # pragma: no cover - exercised only where numba is missing
 
 AVAILABLE = _numba is not None
 
+if AVAILABLE:  # LAPACK's dgesdd (scipy's, the library numba's own np.linalg.svd calls), with the caller's workspace
+    import llvmlite.binding as _llvm
+    from numba import types as _nt
+    from numba.extending import get_cython_function_address as _cython_address
+
+    # a named symbol, not a pointer constant: compiled code that calls it stays cacheable across processes
+    _llvm.add_symbol("whap_console_dgesdd", _cython_address("scipy.linalg.cython_lapack", "dgesdd"))
+    _i32p, _f64p = _nt.CPointer(_nt.int32), _nt.CPointer(_nt.float64)
+    _dgesdd = _nt.ExternalFunction("whap_console_dgesdd", _nt.void(
+        _nt.CPointer(_nt.int8), _i32p, _i32p, _f64p, _i32p, _f64p, _f64p, _i32p, _f64p, _i32p, _f64p, _i32p, _i32p,
+        _i32p))
+
 
 def _jit(fn):
     if _numba is None:
@@ -454,6 +466,47 @@ def reference_velocity(J, x, q, q_lower, q_upper, qd_max, dt, sigma_threshold, l
     Returns ``(q̇ (n,), λ², manipulability, scale, limited (n,), near_singular)``.
     """
     U, s, Vt = np.linalg.svd(J, full_matrices=False)
+    return _damped_solve_limited(J, U, s, Vt, x, q, q_lower, q_upper, qd_max, dt, sigma_threshold, lambda_max)
+
+
+def svd_workspace(rows: int, cols: int) -> tuple[np.ndarray, np.ndarray]:
+    """The workspace of :func:`thin_svd` for a ``(rows, cols)`` matrix: ``(work (lwork,), ints (8 + 8k,) int32)``
+    with LAPACK's own optimal ``lwork`` (the query numba's ``np.linalg.svd`` makes on every call)."""
+    from scipy.linalg.lapack import dgesdd_lwork
+
+    lwork, info = dgesdd_lwork(rows, cols, compute_uv=1, full_matrices=0)
+    if info != 0:
+        raise ValueError(f"dgesdd workspace query failed (info {info})")
+    return np.empty(max(int(lwork), 1)), np.zeros(8 + 8 * min(rows, cols), dtype=np.int32)
+
+
+@_jit
+def thin_svd(a, work, ints):
+    """``np.linalg.svd(a, full_matrices=False)`` for a finite ``(r, c)`` float64 ``a``: the same LAPACK dgesdd
+    call (``JOBZ = 'S'``, ``a`` copied in Fortran order, ``U``/``Vᵀ`` Fortran-ordered, the optimal ``lwork``),
+    bit for bit, without the per-call workspace query and allocations (``work``, ``ints`` from
+    :func:`svd_workspace`). Returns ``(U (r, k), σ (k,), Vᵀ (k, c), info)``; ``info ≠ 0``: no convergence."""
+    m, n = a.shape
+    k = min(m, n)
+    acpy = np.empty((n, m)).T  # Fortran order; LAPACK overwrites it
+    for i in range(m):
+        for j in range(n):
+            acpy[i, j] = a[i, j]
+    s = np.empty(k)
+    u = np.empty((k, m)).T
+    vt = np.empty((n, k)).T
+    jobz = np.empty(1, dtype=np.int8)
+    jobz[0] = 83  # 'S'
+    ints[0], ints[1], ints[2], ints[3], ints[4], ints[5], ints[6] = m, n, m, m, k, work.shape[0], 0
+    _dgesdd(jobz.ctypes, ints[0:].ctypes, ints[1:].ctypes, acpy.ctypes, ints[2:].ctypes, s.ctypes, u.ctypes,
+            ints[3:].ctypes, vt.ctypes, ints[4:].ctypes, work.ctypes, ints[5:].ctypes, ints[8:].ctypes,
+            ints[6:].ctypes)
+    return u, s, vt, ints[6]
+
+
+@_jit
+def _damped_solve_limited(J, U, s, Vt, x, q, q_lower, q_upper, qd_max, dt, sigma_threshold, lambda_max):
+    """:func:`reference_velocity` from the SVD ``J = U Σ Vᵀ``."""
     manipulability = 1.0
     for v in s:
         manipulability = manipulability * v
@@ -493,7 +546,7 @@ FUSED_PARAMS = P_W + 6
 
 @_jit
 def control_step(jac_ee, link_jacobians, rows_in_link, row_index, link_start, readings, valid, q, twist, sensor_consts,
-                 joint_limits, params, kind, Js):
+                 joint_limits, params, kind, Js, svd_work, svd_ints):
     """One control cycle in one call (beyond the paper: the same equations, fused), ``m`` sensors, ``n`` joints:
 
     1. Eq. 4 (:func:`reference_velocity`: damped SVD inverse of ``J_e`` ``(6, n)``, joint limits) → ``q̇_r``;
@@ -513,7 +566,8 @@ def control_step(jac_ee, link_jacobians, rows_in_link, row_index, link_start, re
     ``q``, twist or trusted reading — give status :data:`FUSED_GENERIC` at once.
 
     ``sensor_consts (4, m)``: ``c_max, c_min, c_max − c_min, slope`` [V, V, V, m/V]; ``joint_limits (3, n)``:
-    ``q_lower, q_upper, qd_max``; ``params``: see ``P_*``; ``Js (m, n)``: scratch for the masked ``J``.
+    ``q_lower, q_upper, qd_max``; ``params``: see ``P_*``; ``Js (m, n)``: scratch for the masked ``J``;
+    ``svd_work``, ``svd_ints``: :func:`svd_workspace` ``(6, n)``.
 
     Returns one fresh flat float64 array: the header (``FUSED_*`` scalars), the per-joint rows
     :data:`FUSED_JOINT_ROWS` (indices and flags as floats), the distance estimate ``(m,)`` and ``J`` ``(m, n)``
@@ -543,9 +597,18 @@ def control_step(jac_ee, link_jacobians, rows_in_link, row_index, link_start, re
     q_lower = joint_limits[0]
     q_upper = joint_limits[1]
     qd_max = joint_limits[2]
-    # 1. Eq. 4
-    qd_ref, lam2, manip, scale, limited, near = reference_velocity(jac_ee, twist, q, q_lower, q_upper, qd_max, dt,
-                                                                   params[P_SIGMA], params[P_LAMBDA])
+    # 1. Eq. 4 (reference_velocity, with the SVD's workspace handed in)
+    for i in range(jac_ee.shape[0]):
+        for j in range(n):
+            if not np.isfinite(jac_ee[i, j]):
+                out[FUSED_STATUS] = FUSED_GENERIC
+                return out
+    U, sv, Vt, info = thin_svd(jac_ee, svd_work, svd_ints)
+    if info != 0:  # no convergence: numpy's path says what happens
+        out[FUSED_STATUS] = FUSED_GENERIC
+        return out
+    qd_ref, lam2, manip, scale, limited, near = _damped_solve_limited(jac_ee, U, sv, Vt, twist, q, q_lower, q_upper,
+                                                                      qd_max, dt, params[P_SIGMA], params[P_LAMBDA])
     # 2. Eq. 15-16, J (m, n) into the result
     J = out[base + m:].reshape((m, n))
     for link in range(len(link_jacobians)):
@@ -636,7 +699,7 @@ def warm_up() -> float:
     for kind in (FUSED_EQ14, FUSED_EQ14_DIRECTION):  # the skin on two links (the PUMA's), every sensor valid
         control_step(jac, (jac.copy(), jac.copy()), np.ones((2, 6)), np.arange(2), np.arange(3), np.ones(2),
                      np.ones(2, np.bool_), np.zeros(6), np.ones(6), np.ones((4, 2)), np.ones((3, 6)), params, kind,
-                     np.empty((2, 6)))
+                     np.empty((2, 6)), *svd_workspace(6, 6))
     pos = np.zeros((1, 3))
     whap_readings(pos, pos + 1.0, np.eye(3)[None], pos + 0.5, np.zeros(1, np.int64), pos + 0.1, pos + 0.1,
                   np.ones(1), np.zeros(1), np.ones(11), np.empty(1), np.empty(1))
