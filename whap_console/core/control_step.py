@@ -206,6 +206,8 @@ class Controller:
         params[fast_kernels.P_COS_FULL] = np.nan  # set from the strategy's declaration
         self._fused_param_buffer = params
         self._svd_work, self._svd_ints = fast_kernels.svd_workspace(6, robot.n)  # Eq. 4's J_e is (6, n)
+        self._fused_constants = (self._fused_rows, self._fused_index, self._fused_start, self._fused_sensor,
+                                 self._fused_limits, params, self._fused_Js, self._svd_work, self._svd_ints)
 
     def _fused_setup(self, robot, skin, calibration) -> None:
         """The fused step's constants (beyond the paper: the same numbers, laid out for one compiled call)."""
@@ -328,10 +330,7 @@ class Controller:
             return None
         jacobians = kin.link_jacobians_local(self._fused_links, self._fused_frames)
         try:
-            r = _kernels.control_step(jac_ee, jacobians, self._fused_rows, self._fused_index, self._fused_start,
-                                      readings, valid, q, twist, self._fused_sensor, self._fused_limits,
-                                      self._fused_param_buffer, kind, self._fused_Js, self._svd_work,
-                                      self._svd_ints)
+            r = _kernels.control_step(jac_ee, jacobians, readings, valid, q, twist, kind, *self._fused_constants)
         except Exception:  # numba's SVD refuses non-finite input or did not converge: the numpy path decides
             return None
         if r[0] != 0.0:  # FUSED_OK

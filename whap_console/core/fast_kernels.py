@@ -545,8 +545,8 @@ FUSED_PARAMS = P_W + 6
 
 
 @_jit
-def control_step(jac_ee, link_jacobians, rows_in_link, row_index, link_start, readings, valid, q, twist, sensor_consts,
-                 joint_limits, params, kind, Js, svd_work, svd_ints):
+def control_step(jac_ee, link_jacobians, readings, valid, q, twist, kind, rows_in_link, row_index, link_start,
+                 sensor_consts, joint_limits, params, Js, svd_work, svd_ints):
     """One control cycle in one call (beyond the paper: the same equations, fused), ``m`` sensors, ``n`` joints:
 
     1. Eq. 4 (:func:`reference_velocity`: damped SVD inverse of ``J_e`` ``(6, n)``, joint limits) → ``q̇_r``;
@@ -561,7 +561,8 @@ def control_step(jac_ee, link_jacobians, rows_in_link, row_index, link_start, re
        to the strategy itself (status :data:`FUSED_GENERIC`);
     6. the controller's final clamp (:func:`limit_velocity`, non-finite → 0) → ``q̇_f``.
 
-    Every matrix product is a BLAS call (numba's ``np.dot``), as numpy's ``@`` in the reference, so the result
+    The per-cycle inputs come first, then the controller's constants (``rows_in_link`` … ``svd_ints``, one tuple
+    on the Python side). Every matrix product is a BLAS call (numba's ``np.dot``), as numpy's ``@`` in the reference, so the result
     is bit for bit the numpy path's (``tests/test_fused_step.py``). Inputs it does not take — a non-finite
     ``q``, twist or trusted reading — give status :data:`FUSED_GENERIC` at once.
 
@@ -697,8 +698,8 @@ def warm_up() -> float:
     params = np.zeros(FUSED_PARAMS)
     params[P_DT], params[P_SIGMA], params[P_LAMBDA], params[P_D_FAR], params[P_W:] = 0.01, 0.04, 0.05, 1.0, 1.0
     for kind in (FUSED_EQ14, FUSED_EQ14_DIRECTION):  # the skin on two links (the PUMA's), every sensor valid
-        control_step(jac, (jac.copy(), jac.copy()), np.ones((2, 6)), np.arange(2), np.arange(3), np.ones(2),
-                     np.ones(2, np.bool_), np.zeros(6), np.ones(6), np.ones((4, 2)), np.ones((3, 6)), params, kind,
+        control_step(jac, (jac.copy(), jac.copy()), np.ones(2), np.ones(2, np.bool_), np.zeros(6), np.ones(6), kind,
+                     np.ones((2, 6)), np.arange(2), np.arange(3), np.ones((4, 2)), np.ones((3, 6)), params,
                      np.empty((2, 6)), *svd_workspace(6, 6))
     pos = np.zeros((1, 3))
     whap_readings(pos, pos + 1.0, np.eye(3)[None], pos + 0.5, np.zeros(1, np.int64), pos + 0.1, pos + 0.1,
