@@ -176,3 +176,16 @@ def test_outputs_kept_across_steps_are_not_overwritten():
     for out, c in zip(kept, copies, strict=True):
         for f, v in c.items():
             assert np.array_equal(getattr(out, f), v), f
+
+
+def test_a_new_period_reaches_the_fused_kernel(numpy_reference):
+    ctrl = Controller(ROBOT, SKIN, CAL, "whap")
+    ref = Controller(ROBOT, SKIN, CAL, "whap")
+    q = ROBOT.q_upper - 1e-3  # at the limits: the position clamp depends on dt
+    twist = np.array([0.1, 0.2, -0.1, 0.3, 0.2, 0.1])
+    readings = CAL.c_max + 0.1
+    for dt in (0.01, 0.001):
+        ctrl.dt = ref.dt = dt
+        a = ctrl.step(q, twist, readings)
+        assert type(a) is FusedControlOutput
+        _assert_same(a, numpy_reference(ref.step, q, twist, readings))

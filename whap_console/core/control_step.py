@@ -209,6 +209,18 @@ class Controller:
         self._fused_constants = (self._fused_rows, self._fused_index, self._fused_start, self._fused_sensor,
                                  self._fused_limits, params, self._fused_Js, self._svd_work, self._svd_ints)
 
+    @property
+    def dt(self) -> float:
+        """Control period [s] (a new value reaches the fused kernel's parameters too)."""
+        return self._dt
+
+    @dt.setter
+    def dt(self, value: float) -> None:
+        self._dt = float(value)
+        params = getattr(self, "_fused_param_buffer", None)
+        if params is not None:
+            params[_FK.P_DT] = self._dt
+
     def _fused_setup(self, robot, skin, calibration) -> None:
         """The fused step's constants (beyond the paper: the same numbers, laid out for one compiled call)."""
         links, rows, index = [], [], []
