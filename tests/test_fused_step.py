@@ -95,11 +95,20 @@ def _assert_same(a, b):
             assert v == w, k
 
 
+@pytest.mark.parametrize("products", ["loop", "blas"])
 @pytest.mark.parametrize("strategy", ["whap", "whap_hold"])
 @pytest.mark.parametrize("frame", ["world", "tool"])
-def test_fused_step_is_the_numpy_reference_bit_for_bit(numpy_reference, strategy, frame):
+def test_fused_step_is_the_numpy_reference_bit_for_bit(numpy_reference, strategy, frame, products):
+    """Eq. 15's products by the kernel's own loop (where this machine's BLAS sums in its order, checked once
+    per process) or by BLAS itself: either way the reference's bits."""
     rng = np.random.default_rng(16 + len(strategy) + len(frame))
     fused_ctrl = Controller(ROBOT, SKIN, CAL, strategy, twist_frame=frame)
+    if products == "blas":
+        fused_ctrl._fused_param_buffer[fast_kernels.P_LOOP_PRODUCTS] = 0.0
+    elif not fast_kernels.loop_products_match_numpy([(27, ROBOT.n), (22, ROBOT.n)]):
+        pytest.skip("this machine's BLAS does not sum (k, 6) @ (6, n) in the loop's order: the kernel calls BLAS")
+    else:
+        assert fused_ctrl._fused_param_buffer[fast_kernels.P_LOOP_PRODUCTS] == 1.0
     ref_ctrl = Controller(ROBOT, SKIN, CAL, strategy, twist_frame=frame)
     fused_count = 0
     for _ in range(CASES):
@@ -176,6 +185,18 @@ def test_outputs_kept_across_steps_are_not_overwritten():
     for out, c in zip(kept, copies, strict=True):
         for f, v in c.items():
             assert np.array_equal(getattr(out, f), v), f
+
+
+def test_the_loop_products_are_checked_per_shape():
+    """A single row goes another way through OpenBLAS than the loop here: the check must see it per shape
+    (the skin's links with k ≥ 2 sensors match, which the fused path then uses)."""
+    ok = fast_kernels.loop_products_match_numpy
+    assert ok([]) is True
+    if ok([(27, 6), (22, 6)]):
+        ctrl = Controller(ROBOT, SKIN, CAL, "whap")
+        assert ctrl._fused_param_buffer[fast_kernels.P_LOOP_PRODUCTS] == 1.0
+    results = {k: ok([(k, 6)]) for k in (1, 2, 27)}
+    assert ok([(1, 6), (27, 6)]) == (results[1] and results[27])
 
 
 def test_a_new_period_reaches_the_fused_kernel(numpy_reference):

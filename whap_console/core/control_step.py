@@ -67,85 +67,104 @@ class FusedControlOutput:
     :class:`ControlOutput` (``tests/test_fused_step.py`` compares them bit for bit).
     """
 
-    __slots__ = ("_r", "_n", "_m", "_kin", "_skin", "_info_kind", "_views")
+    __slots__ = ("_r", "_kin", "_ctrl", "_kind", "_qd_ref", "_qd_f", "_gp", "_gn", "_ik", "_d", "_J", "_nrm",
+                 "_info")
 
-    def __init__(self, result: np.ndarray, n: int, m: int, kin: KinematicState, skin, info_kind: int):
-        self._r = result
-        self._n = n
-        self._m = m
+    def __init__(self, result: np.ndarray, kin: KinematicState, controller: Controller, kind: int):
+        self._r = result  # the kernel's flat result (fast_kernels.control_step)
         self._kin = kin
-        self._skin = skin
-        self._info_kind = info_kind
-        self._views: dict = {}
+        self._ctrl = controller  # for n, m and the skin (constants)
+        self._kind = kind
 
     def _row(self, k: int) -> np.ndarray:
-        v = self._views.get(k)
-        if v is None:
-            a = _HEADER + k * self._n
-            v = self._views[k] = self._r[a:a + self._n]
-        return v
+        n = self._ctrl._fused_n[0]
+        a = _HEADER + k * n
+        return self._r[a:a + n]
 
+    # each view is made on first access and kept (a missing slot raises AttributeError until then)
     @property
     def qd_ref(self) -> np.ndarray:
-        return self._row(0)
+        try:
+            return self._qd_ref
+        except AttributeError:
+            self._qd_ref = v = self._row(0)
+            return v
 
     @property
     def qd_filtered(self) -> np.ndarray:
-        return self._row(1)
+        try:
+            return self._qd_f
+        except AttributeError:
+            self._qd_f = v = self._row(1)
+            return v
 
     @property
     def gain_pos(self) -> np.ndarray:
-        return self._row(2)
+        try:
+            return self._gp
+        except AttributeError:
+            self._gp = v = self._row(2)
+            return v
 
     @property
     def gain_neg(self) -> np.ndarray:
-        return self._row(3)
+        try:
+            return self._gn
+        except AttributeError:
+            self._gn = v = self._row(3)
+            return v
 
     @property
     def ik(self) -> IkResult:
-        ik = self._views.get("ik")
-        if ik is None:
+        try:
+            return self._ik
+        except AttributeError:
             r = self._r
-            ik = self._views["ik"] = IkResult(self.qd_ref, float(r[_FK.FUSED_DAMPING]),
-                                              float(r[_FK.FUSED_MANIPULABILITY]),
-                                              float(r[_FK.FUSED_SCALE]), self._row(8) != 0.0,
-                                              bool(r[_FK.FUSED_NEAR_SINGULAR]))
-        return ik
+            self._ik = ik = IkResult(self.qd_ref, float(r[_FK.FUSED_DAMPING]), float(r[_FK.FUSED_MANIPULABILITY]),
+                                     float(r[_FK.FUSED_SCALE]), self._row(8) != 0.0,
+                                     bool(r[_FK.FUSED_NEAR_SINGULAR]))
+            return ik
 
     @property
     def distance_estimate(self) -> np.ndarray:
-        v = self._views.get("d")
-        if v is None:
-            a = _HEADER + 9 * self._n
-            v = self._views["d"] = self._r[a:a + self._m]
-        return v
+        try:
+            return self._d
+        except AttributeError:
+            n, m = self._ctrl._fused_n[0], self._ctrl._fused_m[0]
+            a = _HEADER + 9 * n
+            self._d = v = self._r[a:a + m]
+            return v
 
     @property
     def sensor_jacobian(self) -> np.ndarray:
-        v = self._views.get("J")
-        if v is None:
-            a = _HEADER + 9 * self._n + self._m
-            v = self._views["J"] = self._r[a:].reshape(self._m, self._n)
-        return v
+        try:
+            return self._J
+        except AttributeError:
+            n, m = self._ctrl._fused_n[0], self._ctrl._fused_m[0]
+            a = _HEADER + 9 * n + m
+            self._J = v = self._r[a:].reshape(m, n)
+            return v
 
     @property
     def normal_in_world(self) -> np.ndarray:
-        v = self._views.get("nrm")
-        if v is None:
-            v = self._views["nrm"] = self._skin.normals_in_world(self._kin)
-        return v
+        try:
+            return self._nrm
+        except AttributeError:
+            self._nrm = v = self._ctrl.skin.normals_in_world(self._kin)
+            return v
 
     @property
     def strategy_info(self) -> dict:
-        info = self._views.get("info")
-        if info is None:
+        try:
+            return self._info
+        except AttributeError:
             info = {"active_sensor_pos": self._row(6).astype(np.int64),
                     "active_sensor_neg": self._row(7).astype(np.int64),
                     "e_q_pos": self._row(4), "e_q_neg": self._row(5)}
-            if self._info_kind == _FK.FUSED_EQ14_DIRECTION:
+            if self._kind == _FK.FUSED_EQ14_DIRECTION:
                 info["direction_cos"] = float(self._r[_FK.FUSED_KAPPA])
-            self._views["info"] = info
-        return info
+            self._info = info
+            return info
 
     def __repr__(self) -> str:
         return f"FusedControlOutput(qd_filtered={self.qd_filtered!r})"
@@ -204,6 +223,8 @@ class Controller:
         params[fast_kernels.P_TINY] = _TINY
         params[fast_kernels.P_W:fast_kernels.P_W + 3] = 1.0
         params[fast_kernels.P_COS_FULL] = np.nan  # set from the strategy's declaration
+        shapes = [(int(b - a), robot.n) for a, b in zip(self._fused_start[:-1], self._fused_start[1:], strict=True)]
+        params[fast_kernels.P_LOOP_PRODUCTS] = 1.0 if fast_kernels.loop_products_match_numpy(shapes) else 0.0
         self._fused_param_buffer = params
         self._svd_work, self._svd_ints = fast_kernels.svd_workspace(6, robot.n)  # Eq. 4's J_e is (6, n)
         self._fused_constants = (self._fused_rows, self._fused_index, self._fused_start, self._fused_sensor,
@@ -250,7 +271,7 @@ class Controller:
         fp = declare() if declare is not None else None
         self._fused_for = strategy
         self._fused_kind = kind = -1
-        if fp is None or getattr(strategy, "needs_edge_points", False) \
+        if fp is None or not self._fused_links or getattr(strategy, "needs_edge_points", False) \
                 or getattr(strategy, "needs_tangential_jacobian", False):
             return kind
         kind = _FUSED_KINDS.get(fp.kind, -1)
@@ -298,14 +319,24 @@ class Controller:
         if kin is None:
             kin = robot.kinematics(q)
         jac_ee = kin.ee_jacobian(self.twist_frame)
-        twist = np.asarray(twist, float)
+        if type(twist) is not np.ndarray or twist.dtype is not _F64:
+            twist = np.asarray(twist, float)
         if _kernels.AVAILABLE:  # a strategy that declares the fused compiled path: one call, if it takes the case
             strategy = self.strategy
             kind = self._fused_kind if strategy is self._fused_for else self._fused_params(strategy)
-            if kind >= 0:
-                out = self._fused_step(kind, q, twist, readings, valid, kin, jac_ee)
-                if out is not None:
-                    return out
+            # plain float64 / bool arrays only (a dtype that is merely equal takes the generic path); the kernel
+            # checks the sizes itself
+            if kind >= 0 and type(q) is np.ndarray and q.dtype is _F64 and type(readings) is np.ndarray \
+                    and readings.dtype is _F64 and (valid is None or (type(valid) is np.ndarray
+                                                                      and valid.dtype is _BOOL)):
+                try:
+                    r = _kernels.control_step(jac_ee, kin.link_jacobians_local(self._fused_links, self._fused_frames),
+                                              readings, self._fused_valid if valid is None else valid, q, twist,
+                                              kind, *self._fused_constants)
+                except Exception:  # numba's dispatch refused the types, or no compiled kernel: the numpy path
+                    r = None
+                if r is not None and r[0] == 0.0:  # FUSED_OK, else the generic path decides
+                    return FusedControlOutput(r, kin, self, kind)
         ik = self._reference_velocity(jac_ee, twist, q)
         J = self.sensor_jacobian.compute(kin, self._J)
         if valid is None:
@@ -326,29 +357,6 @@ class Controller:
         qd_f = self._enforce_limits(q, out.qd_filtered)
         return ControlOutput(ik.qd, qd_f, out.gain_pos, out.gain_neg, ik, J, ctx.distance_estimate, normals,
                              out.info)
-
-    def _fused_step(self, kind: int, q, twist, readings, valid, kin, jac_ee):
-        """The cycle in one compiled call (:func:`whap_console.core.fast_kernels.control_step`) for a strategy that
-        declares it; None where the kernel does not take the inputs or the strategy's rule leaves its common
-        case (the generic path then runs, and decides exactly as without the kernel)."""
-        if valid is None:
-            valid = self._fused_valid
-        elif not (type(valid) is np.ndarray and valid.dtype is _BOOL and valid.shape == self._fused_m):
-            return None
-        # plain float64 arrays of the right sizes only (a dtype that is merely equal takes the generic path)
-        if not (type(q) is np.ndarray and q.dtype is _F64 and q.shape == self._fused_n and twist.dtype is _F64
-                and twist.shape == _TWIST and type(readings) is np.ndarray and readings.dtype is _F64
-                and readings.shape == self._fused_m and jac_ee.shape[0] == 6 and self._fused_links):
-            return None
-        jacobians = kin.link_jacobians_local(self._fused_links, self._fused_frames)
-        try:
-            r = _kernels.control_step(jac_ee, jacobians, readings, valid, q, twist, kind, *self._fused_constants)
-        except Exception:  # numba's SVD refuses non-finite input or did not converge: the numpy path decides
-            return None
-        if r[0] != 0.0:  # FUSED_OK
-            return None
-        n, m = self._fused_n[0], self._fused_m[0]
-        return FusedControlOutput(r, n, m, kin, self.skin, kind)
 
     def _reference_velocity(self, jac_ee: np.ndarray, twist: np.ndarray, q: np.ndarray) -> IkResult:
         """Eq. 4 with damping and limits (:func:`~whap_console.core.differential_ik.reference_joint_velocity`);

@@ -541,7 +541,57 @@ FUSED_OK, FUSED_GENERIC = 0.0, 1.0
 FUSED_EQ14, FUSED_EQ14_DIRECTION = 0, 1
 #: indices into the fused step's float parameters
 P_DT, P_SIGMA, P_LAMBDA, P_EPS, P_SNAP, P_D_MIN, P_D_FAR, P_COS_FULL, P_TINY, P_W = 0, 1, 2, 3, 4, 5, 6, 7, 8, 9
-FUSED_PARAMS = P_W + 6
+P_LOOP_PRODUCTS = P_W + 6  # 1.0: Eq. 15's products by _rows_times_jacobian (equal to numpy's here), 0.0: BLAS
+FUSED_PARAMS = P_LOOP_PRODUCTS + 1
+
+_loop_products_ok: dict = {}  # (k, n) -> the loop gives numpy's bits on this machine
+
+
+def loop_products_match_numpy(shapes, trials: int = 100) -> bool:
+    """Whether :func:`_rows_times_jacobian` gives numpy's ``(k, 6) @ (6, n)`` bit for bit on this machine for
+    every ``(k, n)`` of ``shapes`` (its BLAS's dgemm kernel sums in that order — measured here for k ≥ 2; a
+    single row goes another way), on seeded random blocks with zero, tiny and large entries; once per shape
+    and process."""
+    ok = True
+    for k, n in shapes:
+        key = (int(k), int(n))
+        hit = _loop_products_ok.get(key)
+        if hit is None:
+            rng = np.random.default_rng(15)
+            hit = True
+            for _ in range(trials):
+                rows = rng.normal(scale=rng.choice([1e-3, 1.0, 50.0]), size=key[:1] + (6,))
+                jql = rng.normal(size=(6, key[1])) * (rng.random((6, key[1])) > 0.2)
+                out = np.empty(key)
+                _rows_times_jacobian(rows, 0, key[0], jql, np.arange(key[0]), out)
+                if not np.array_equal(out, rows @ jql):
+                    hit = False
+                    break
+            _loop_products_ok[key] = hit
+        ok = ok and hit
+    return ok
+
+
+def _jit_fma(fn):
+    if _numba is None:
+        return fn
+    return _numba.njit(cache=True, nogil=True, fastmath={"contract"})(fn)
+
+
+@_jit_fma
+def _rows_times_jacobian(rows, s, e, jql, row_index, J):
+    """``J[row_index[r]] = rows[r] @ jql`` for ``r`` in ``[s, e)`` (Eq. 15 for one link: ``J_cl`` rows ``(·, 6)``
+    times ``J_ql`` ``(6, n)``), each entry one fused multiply-add chain over the 6 twist components — the order
+    OpenBLAS's dgemm kernels sum in, so the same bits as numpy's ``@`` where :func:`loop_products_match_numpy`
+    says so (the fused step checks it once per process and otherwise calls BLAS itself)."""
+    n = jql.shape[1]
+    for r in range(s, e):
+        dst = row_index[r]
+        for j in range(n):
+            acc = 0.0
+            for k in range(6):
+                acc += rows[r, k] * jql[k, j]
+            J[dst, j] = acc
 
 
 @_jit
@@ -563,8 +613,9 @@ def control_step(jac_ee, link_jacobians, readings, valid, q, twist, kind, rows_i
 
     The per-cycle inputs come first, then the controller's constants (``rows_in_link`` … ``svd_ints``, one tuple
     on the Python side). Every matrix product is a BLAS call (numba's ``np.dot``), as numpy's ``@`` in the reference, so the result
-    is bit for bit the numpy path's (``tests/test_fused_step.py``). Inputs it does not take — a non-finite
-    ``q``, twist or trusted reading — give status :data:`FUSED_GENERIC` at once.
+    is bit for bit the numpy path's (``tests/test_fused_step.py``). Inputs it does not take — sizes that are
+    not the controller's, a non-finite ``q``, twist or trusted reading, an SVD that does not converge — give
+    status :data:`FUSED_GENERIC`.
 
     ``sensor_consts (4, m)``: ``c_max, c_min, c_max − c_min, slope`` [V, V, V, m/V]; ``joint_limits (3, n)``:
     ``q_lower, q_upper, qd_max``; ``params``: see ``P_*``; ``Js (m, n)``: scratch for the masked ``J``;
@@ -574,10 +625,16 @@ def control_step(jac_ee, link_jacobians, readings, valid, q, twist, kind, rows_i
     :data:`FUSED_JOINT_ROWS` (indices and flags as floats), the distance estimate ``(m,)`` and ``J`` ``(m, n)``
     (row-major, unmasked).
     """
-    m = readings.shape[0]
-    n = q.shape[0]
+    m, n = Js.shape
     base = FUSED_HEADER + 9 * n
     out = np.zeros(base + m + m * n)
+    sizes_ok = readings.shape[0] == m and valid.shape[0] == m and q.shape[0] == n and twist.shape[0] == 6 \
+        and jac_ee.shape[0] == 6 and jac_ee.shape[1] == n and joint_limits.shape[1] == n
+    for link in range(len(link_jacobians)):
+        sizes_ok = sizes_ok and link_jacobians[link].shape[0] == 6 and link_jacobians[link].shape[1] == n
+    if not sizes_ok:  # not the controller's robot and skin: the generic path says what happens
+        out[FUSED_STATUS] = FUSED_GENERIC
+        return out
     for j in range(n):
         if not np.isfinite(q[j]):
             out[FUSED_STATUS] = FUSED_GENERIC
@@ -614,11 +671,14 @@ def control_step(jac_ee, link_jacobians, readings, valid, q, twist, kind, rows_i
     J = out[base + m:].reshape((m, n))
     for link in range(len(link_jacobians)):
         s, e = link_start[link], link_start[link + 1]
-        block = np.dot(rows_in_link[s:e], link_jacobians[link])
-        for r in range(e - s):
-            dst = row_index[s + r]
-            for j in range(n):
-                J[dst, j] = block[r, j]
+        if params[P_LOOP_PRODUCTS] != 0.0:  # checked equal to numpy's product on this machine
+            _rows_times_jacobian(rows_in_link, s, e, link_jacobians[link], row_index, J)
+        else:
+            block = np.dot(rows_in_link[s:e], link_jacobians[link])
+            for r in range(e - s):
+                dst = row_index[s + r]
+                for j in range(n):
+                    J[dst, j] = block[r, j]
     # 3. Eq. 9 inverted
     c_max = sensor_consts[0]
     c_min = sensor_consts[1]
@@ -695,6 +755,7 @@ def warm_up() -> float:
     jac = np.eye(6)
     reference_velocity(jac, np.ones(6), np.zeros(6), -np.ones(6), np.ones(6), np.ones(6), 0.01, 0.04, 0.05)
     pinv(np.ones((3, 6)), 1e-6)
+    loop_products_match_numpy([(2, 6)], trials=1)
     params = np.zeros(FUSED_PARAMS)
     params[P_DT], params[P_SIGMA], params[P_LAMBDA], params[P_D_FAR], params[P_W:] = 0.01, 0.04, 0.05, 1.0, 1.0
     for kind in (FUSED_EQ14, FUSED_EQ14_DIRECTION):  # the skin on two links (the PUMA's), every sensor valid
