@@ -225,10 +225,10 @@ class Controller:
         params[fast_kernels.P_COS_FULL] = np.nan  # set from the strategy's declaration
         shapes = [(int(b - a), robot.n) for a, b in zip(self._fused_start[:-1], self._fused_start[1:], strict=True)]
         params[fast_kernels.P_LOOP_PRODUCTS] = 1.0 if fast_kernels.loop_products_match_numpy(shapes) else 0.0
-        self._fused_param_buffer = params
-        self._svd_work, self._svd_ints = fast_kernels.svd_workspace(6, robot.n)  # Eq. 4's J_e is (6, n)
-        self._fused_constants = (self._fused_rows, self._fused_index, self._fused_start, self._fused_sensor,
-                                 self._fused_limits, params, self._fused_Js, self._svd_work, self._svd_ints)
+        self._fused_constants = fast_kernels.pack_fused_constants(self._fused_rows, self._fused_index,
+                                                                  self._fused_start, self._fused_sensor,
+                                                                  self._fused_limits, params)
+        self._fused_param_buffer = self._fused_constants[0][:fast_kernels.FUSED_PARAMS]  # a view: dt, strategy
 
     @property
     def dt(self) -> float:
@@ -257,7 +257,6 @@ class Controller:
         c_max, c_min = calibration.c_max, calibration.c_min
         self._fused_sensor = np.ascontiguousarray(np.vstack([c_max, c_min, c_max - c_min, calibration._slope]))
         self._fused_limits = np.ascontiguousarray(np.vstack([robot.q_lower, robot.q_upper, robot.qd_max]))
-        self._fused_Js = np.empty((skin.count, robot.n))
         self._fused_valid = np.ones(skin.count, dtype=bool)  # writable, as the simulation's masks (one signature)
         self._fused_n, self._fused_m = (robot.n,), (skin.count,)
         self._fused_for = None  # the strategy object _fused_kind was read from

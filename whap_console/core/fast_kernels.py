@@ -480,28 +480,56 @@ def svd_workspace(rows: int, cols: int) -> tuple[np.ndarray, np.ndarray]:
     return np.empty(max(int(lwork), 1)), np.zeros(8 + 8 * min(rows, cols), dtype=np.int32)
 
 
+def pack_fused_constants(rows_in_link, row_index, link_start, sensor_consts, joint_limits, params):
+    """The three constant arrays of :func:`control_step` for ``m`` sensors on ``L`` links and ``n`` joints:
+    ``(consts float64, ints int32, scratch float64)``; ``consts[:FUSED_PARAMS]`` is the parameter block (a view
+    the caller may update: ``P_DT``, ``P_COS_FULL``, ``P_W``…)."""
+    m, n = sensor_consts.shape[1], joint_limits.shape[1]
+    consts = np.concatenate([np.asarray(params, float).ravel(), np.asarray(joint_limits, float).ravel(),
+                             np.asarray(sensor_consts, float).ravel(), np.asarray(rows_in_link, float).ravel()])
+    work, svd_ints = svd_workspace(6, n)
+    k = min(6, n)
+    head = np.zeros(16, dtype=np.int32)
+    head[8], head[9], head[10], head[11] = m, n, len(link_start) - 1, work.shape[0]
+    ints = np.concatenate([head, np.asarray(link_start, np.int32), np.asarray(row_index, np.int32),
+                           np.zeros(8 * k, np.int32)])
+    scratch = np.zeros(m * n + work.shape[0] + 6 * n + k + 6 * k + k * n)
+    return consts, ints, scratch
+
+
 @_jit
 def thin_svd(a, work, ints):
     """``np.linalg.svd(a, full_matrices=False)`` for a finite ``(r, c)`` float64 ``a``: the same LAPACK dgesdd
     call (``JOBZ = 'S'``, ``a`` copied in Fortran order, ``U``/``Vᵀ`` Fortran-ordered, the optimal ``lwork``),
-    bit for bit, without the per-call workspace query and allocations (``work``, ``ints`` from
-    :func:`svd_workspace`). Returns ``(U (r, k), σ (k,), Vᵀ (k, c), info)``; ``info ≠ 0``: no convergence."""
+    bit for bit, without the per-call workspace query (``work``, ``ints`` from :func:`svd_workspace`). Returns
+    ``(U (r, k), σ (k,), Vᵀ (k, c), info)``; ``info ≠ 0``: no convergence."""
     m, n = a.shape
     k = min(m, n)
-    acpy = np.empty((n, m)).T  # Fortran order; LAPACK overwrites it
-    for i in range(m):
-        for j in range(n):
-            acpy[i, j] = a[i, j]
+    acpy = np.empty((n, m)).T
     s = np.empty(k)
     u = np.empty((k, m)).T
     vt = np.empty((n, k)).T
+    info = _thin_svd_into(a, acpy, s, u, vt, work, ints[:8], ints[8:])
+    return u, s, vt, info
+
+
+@_jit
+def _thin_svd_into(a, acpy, s, u, vt, work, lapack_ints, iwork):
+    """:func:`thin_svd` into the caller's arrays: ``acpy`` ``(r, c)``, ``u`` ``(r, k)``, ``vt`` ``(k, c)`` Fortran
+    ordered, ``s`` ``(k,)``, ``work`` ``(lwork,)``, ``lapack_ints`` (8,) and ``iwork`` (8k,) int32; returns info."""
+    m, n = a.shape
+    k = min(m, n)
+    for i in range(m):  # LAPACK overwrites its input: a copy, in Fortran order
+        for j in range(n):
+            acpy[i, j] = a[i, j]
     jobz = np.empty(1, dtype=np.int8)
     jobz[0] = 83  # 'S'
-    ints[0], ints[1], ints[2], ints[3], ints[4], ints[5], ints[6] = m, n, m, m, k, work.shape[0], 0
-    _dgesdd(jobz.ctypes, ints[0:].ctypes, ints[1:].ctypes, acpy.ctypes, ints[2:].ctypes, s.ctypes, u.ctypes,
-            ints[3:].ctypes, vt.ctypes, ints[4:].ctypes, work.ctypes, ints[5:].ctypes, ints[8:].ctypes,
-            ints[6:].ctypes)
-    return u, s, vt, ints[6]
+    lapack_ints[0], lapack_ints[1], lapack_ints[2], lapack_ints[3] = m, n, m, m
+    lapack_ints[4], lapack_ints[5], lapack_ints[6] = k, work.shape[0], 0
+    _dgesdd(jobz.ctypes, lapack_ints[0:].ctypes, lapack_ints[1:].ctypes, acpy.ctypes, lapack_ints[2:].ctypes,
+            s.ctypes, u.ctypes, lapack_ints[3:].ctypes, vt.ctypes, lapack_ints[4:].ctypes, work.ctypes,
+            lapack_ints[5:].ctypes, iwork.ctypes, lapack_ints[6:].ctypes)
+    return lapack_ints[6]
 
 
 @_jit
@@ -595,8 +623,7 @@ def _rows_times_jacobian(rows, s, e, jql, row_index, J):
 
 
 @_jit
-def control_step(jac_ee, link_jacobians, readings, valid, q, twist, kind, rows_in_link, row_index, link_start,
-                 sensor_consts, joint_limits, params, Js, svd_work, svd_ints):
+def control_step(jac_ee, link_jacobians, readings, valid, q, twist, kind, consts, ints, scratch):
     """One control cycle in one call (beyond the paper: the same equations, fused), ``m`` sensors, ``n`` joints:
 
     1. Eq. 4 (:func:`reference_velocity`: damped SVD inverse of ``J_e`` ``(6, n)``, joint limits) → ``q̇_r``;
@@ -611,25 +638,29 @@ def control_step(jac_ee, link_jacobians, readings, valid, q, twist, kind, rows_i
        to the strategy itself (status :data:`FUSED_GENERIC`);
     6. the controller's final clamp (:func:`limit_velocity`, non-finite → 0) → ``q̇_f``.
 
-    The per-cycle inputs come first, then the controller's constants (``rows_in_link`` … ``svd_ints``, one tuple
-    on the Python side). Every matrix product is a BLAS call (numba's ``np.dot``), as numpy's ``@`` in the reference, so the result
+    The per-cycle inputs come first, then the controller's constants and scratch in three arrays
+    (:func:`pack_fused_constants`: fewer arguments, a cheaper call). Every matrix product is a BLAS call (numba's ``np.dot``), as numpy's ``@`` in the reference, so the result
     is bit for bit the numpy path's (``tests/test_fused_step.py``). Inputs it does not take — sizes that are
     not the controller's, a non-finite ``q``, twist or trusted reading, an SVD that does not converge — give
     status :data:`FUSED_GENERIC`.
 
-    ``sensor_consts (4, m)``: ``c_max, c_min, c_max − c_min, slope`` [V, V, V, m/V]; ``joint_limits (3, n)``:
-    ``q_lower, q_upper, qd_max``; ``params``: see ``P_*``; ``Js (m, n)``: scratch for the masked ``J``;
-    ``svd_work``, ``svd_ints``: :func:`svd_workspace` ``(6, n)``.
+    Inside ``consts``: ``params`` (see ``P_*``), ``joint_limits (3, n)`` (``q_lower, q_upper, qd_max``),
+    ``sensor_consts (4, m)`` (``c_max, c_min, c_max − c_min, slope`` [V, V, V, m/V]) and ``rows_in_link``; in
+    ``ints``: LAPACK's scalars, ``m, n, L, lwork``, ``link_start``, ``row_index``, dgesdd's ``iwork``; in
+    ``scratch``: the masked ``J`` ``(m, n)`` and the SVD's workspace and results.
 
     Returns one fresh flat float64 array: the header (``FUSED_*`` scalars), the per-joint rows
     :data:`FUSED_JOINT_ROWS` (indices and flags as floats), the distance estimate ``(m,)`` and ``J`` ``(m, n)``
     (row-major, unmasked).
     """
-    m, n = Js.shape
+    m, n, n_links, lwork = np.intp(ints[8]), np.intp(ints[9]), np.intp(ints[10]), np.intp(ints[11])
     base = FUSED_HEADER + 9 * n
     out = np.zeros(base + m + m * n)
+    k = min(6, n)
     sizes_ok = readings.shape[0] == m and valid.shape[0] == m and q.shape[0] == n and twist.shape[0] == 6 \
-        and jac_ee.shape[0] == 6 and jac_ee.shape[1] == n and joint_limits.shape[1] == n
+        and jac_ee.shape[0] == 6 and jac_ee.shape[1] == n and len(link_jacobians) == n_links \
+        and consts.shape[0] == FUSED_PARAMS + 3 * n + 10 * m and ints.shape[0] == 16 + n_links + 1 + m + 8 * k \
+        and scratch.shape[0] == m * n + lwork + 6 * n + k + 6 * k + k * n
     for link in range(len(link_jacobians)):
         sizes_ok = sizes_ok and link_jacobians[link].shape[0] == 6 and link_jacobians[link].shape[1] == n
     if not sizes_ok:  # not the controller's robot and skin: the generic path says what happens
@@ -651,6 +682,28 @@ def control_step(jac_ee, link_jacobians, readings, valid, q, twist, kind, rows_i
                 return out
         else:
             all_valid = False
+    # the controller's constants (pack_fused_constants)
+    params = consts[:FUSED_PARAMS]
+    o = FUSED_PARAMS
+    joint_limits = consts[o:o + 3 * n].reshape((3, n))
+    o += 3 * n
+    sensor_consts = consts[o:o + 4 * m].reshape((4, m))
+    o += 4 * m
+    rows_in_link = consts[o:o + 6 * m].reshape((m, 6))
+    link_start = ints[16:17 + n_links]
+    row_index = ints[17 + n_links:17 + n_links + m]
+    iwork = ints[17 + n_links + m:]
+    Js = scratch[:m * n].reshape((m, n))
+    o = m * n
+    svd_work = scratch[o:o + lwork]
+    o += lwork
+    acpy = scratch[o:o + 6 * n].reshape((n, 6)).T
+    o += 6 * n
+    sv = scratch[o:o + k]
+    o += k
+    U = scratch[o:o + 6 * k].reshape((k, 6)).T
+    o += 6 * k
+    Vt = scratch[o:o + k * n].reshape((n, k)).T
     dt = params[P_DT]
     q_lower = joint_limits[0]
     q_upper = joint_limits[1]
@@ -661,7 +714,7 @@ def control_step(jac_ee, link_jacobians, readings, valid, q, twist, kind, rows_i
             if not np.isfinite(jac_ee[i, j]):
                 out[FUSED_STATUS] = FUSED_GENERIC
                 return out
-    U, sv, Vt, info = thin_svd(jac_ee, svd_work, svd_ints)
+    info = _thin_svd_into(jac_ee, acpy, sv, U, Vt, svd_work, ints[:8], iwork)
     if info != 0:  # no convergence: numpy's path says what happens
         out[FUSED_STATUS] = FUSED_GENERIC
         return out
@@ -758,10 +811,10 @@ def warm_up() -> float:
     loop_products_match_numpy([(2, 6)], trials=1)
     params = np.zeros(FUSED_PARAMS)
     params[P_DT], params[P_SIGMA], params[P_LAMBDA], params[P_D_FAR], params[P_W:] = 0.01, 0.04, 0.05, 1.0, 1.0
+    packed = pack_fused_constants(np.ones((2, 6)), np.arange(2), np.arange(3), np.ones((4, 2)), np.ones((3, 6)), params)
     for kind in (FUSED_EQ14, FUSED_EQ14_DIRECTION):  # the skin on two links (the PUMA's), every sensor valid
         control_step(jac, (jac.copy(), jac.copy()), np.ones(2), np.ones(2, np.bool_), np.zeros(6), np.ones(6), kind,
-                     np.ones((2, 6)), np.arange(2), np.arange(3), np.ones((4, 2)), np.ones((3, 6)), params,
-                     np.empty((2, 6)), *svd_workspace(6, 6))
+                     *packed)
     pos = np.zeros((1, 3))
     whap_readings(pos, pos + 1.0, np.eye(3)[None], pos + 0.5, np.zeros(1, np.int64), pos + 0.1, pos + 0.1,
                   np.ones(1), np.zeros(1), np.ones(11), np.empty(1), np.empty(1))
