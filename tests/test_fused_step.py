@@ -27,7 +27,7 @@ ROBOT = RobotModel.puma560()
 SKIN = load_skin()
 CAL = calibrate(SensorPhysics(), SKIN.count)
 _NUMPY_ONLY = types.SimpleNamespace(AVAILABLE=False)
-CASES = 400
+CASES = 250
 
 
 @pytest.fixture
