@@ -19,9 +19,15 @@ from whap_console.core.differential_ik import IkResult, limit_joint_velocity_fas
 from whap_console.core.kinematics import KinematicState
 from whap_console.core.sensor_jacobian import SensorJacobian
 from whap_console.core.strategies.base import ControlContext, StrategyOutput
+from whap_console.core.strategies.hold import _TINY
 from whap_console.core.strategies.registry import DEFAULT_STRATEGY, make_strategy
+from whap_console.core.whap_filter import _SNAP, JACOBIAN_EPS
 
 _kernels = None  # whap_console.core.fast_kernels, imported when the first Controller is built (numba: ~1 s)
+_FK = None  # the same module, for the fused output's layout (tests swap _kernels for a numpy-only stand-in)
+_HEADER = 0  # fast_kernels.FUSED_HEADER, set with _kernels
+_FUSED_KINDS = {"eq14": 0, "eq14_direction": 1}
+_F64, _BOOL, _TWIST = np.dtype(np.float64), np.dtype(np.bool_), (6,)  # fast_kernels.FUSED_EQ14, FUSED_EQ14_DIRECTION
 _SIGMA_THRESHOLD = reference_joint_velocity.__kwdefaults__["sigma_threshold"]  # Eq. 4's damping onset σ
 _LAMBDA_MAX = reference_joint_velocity.__kwdefaults__["lambda_max"]  # λ_max at an exact singularity
 
@@ -49,6 +55,119 @@ class ControlOutput:
     distance_estimate: np.ndarray
     normal_in_world: np.ndarray
     strategy_info: dict = field(default_factory=dict)
+
+
+class FusedControlOutput:
+    """A :class:`ControlOutput` of the fused compiled step, built on access (beyond the paper: bookkeeping only).
+
+    The kernel (:func:`whap_console.core.fast_kernels.control_step`) hands back one fresh flat array per cycle;
+    each attribute is a view of it (or, for the normals and the diagnostics, computed from it) made on first
+    access, so a cycle pays only for what its caller reads. Nothing is shared with the controller or a later
+    cycle: an output kept across steps stays as it was. Same attributes, shapes and dtypes as
+    :class:`ControlOutput` (``tests/test_fused_step.py`` compares them bit for bit).
+    """
+
+    __slots__ = ("_r", "_kin", "_ctrl", "_kind", "_qd_ref", "_qd_f", "_gp", "_gn", "_ik", "_d", "_J", "_nrm",
+                 "_info")
+
+    def __init__(self, result: np.ndarray, kin: KinematicState, controller: Controller, kind: int):
+        self._r = result  # the kernel's flat result (fast_kernels.control_step)
+        self._kin = kin
+        self._ctrl = controller  # for n, m and the skin (constants)
+        self._kind = kind
+
+    def _row(self, k: int) -> np.ndarray:
+        n = self._ctrl._fused_n[0]
+        a = _HEADER + k * n
+        return self._r[a:a + n]
+
+    # each view is made on first access and kept (a missing slot raises AttributeError until then)
+    @property
+    def qd_ref(self) -> np.ndarray:
+        try:
+            return self._qd_ref
+        except AttributeError:
+            self._qd_ref = v = self._row(0)
+            return v
+
+    @property
+    def qd_filtered(self) -> np.ndarray:
+        try:
+            return self._qd_f
+        except AttributeError:
+            self._qd_f = v = self._row(1)
+            return v
+
+    @property
+    def gain_pos(self) -> np.ndarray:
+        try:
+            return self._gp
+        except AttributeError:
+            self._gp = v = self._row(2)
+            return v
+
+    @property
+    def gain_neg(self) -> np.ndarray:
+        try:
+            return self._gn
+        except AttributeError:
+            self._gn = v = self._row(3)
+            return v
+
+    @property
+    def ik(self) -> IkResult:
+        try:
+            return self._ik
+        except AttributeError:
+            r = self._r
+            self._ik = ik = IkResult(self.qd_ref, float(r[_FK.FUSED_DAMPING]), float(r[_FK.FUSED_MANIPULABILITY]),
+                                     float(r[_FK.FUSED_SCALE]), self._row(8) != 0.0,
+                                     bool(r[_FK.FUSED_NEAR_SINGULAR]))
+            return ik
+
+    @property
+    def distance_estimate(self) -> np.ndarray:
+        try:
+            return self._d
+        except AttributeError:
+            n, m = self._ctrl._fused_n[0], self._ctrl._fused_m[0]
+            a = _HEADER + 9 * n
+            self._d = v = self._r[a:a + m]
+            return v
+
+    @property
+    def sensor_jacobian(self) -> np.ndarray:
+        try:
+            return self._J
+        except AttributeError:
+            n, m = self._ctrl._fused_n[0], self._ctrl._fused_m[0]
+            a = _HEADER + 9 * n + m
+            self._J = v = self._r[a:].reshape(m, n)
+            return v
+
+    @property
+    def normal_in_world(self) -> np.ndarray:
+        try:
+            return self._nrm
+        except AttributeError:
+            self._nrm = v = self._ctrl.skin.normals_in_world(self._kin)
+            return v
+
+    @property
+    def strategy_info(self) -> dict:
+        try:
+            return self._info
+        except AttributeError:
+            info = {"active_sensor_pos": self._row(6).astype(np.int64),
+                    "active_sensor_neg": self._row(7).astype(np.int64),
+                    "e_q_pos": self._row(4), "e_q_neg": self._row(5)}
+            if self._kind == _FK.FUSED_EQ14_DIRECTION:
+                info["direction_cos"] = float(self._r[_FK.FUSED_KAPPA])
+            self._info = info
+            return info
+
+    def __repr__(self) -> str:
+        return f"FusedControlOutput(qd_filtered={self.qd_filtered!r})"
 
 
 class Controller:
@@ -84,13 +203,82 @@ class Controller:
         self.noise_rms = None
         self.clearance_model = None
         self.edge_points = None
+        self._fused_setup(robot, skin, calibration)
         self.set_strategy(strategy)
         from whap_console.core import fast_kernels
 
         fast_kernels.ensure_warm()  # load (or, on a cold cache, compile) the kernels now, not in the first step
-        global _kernels
+        global _kernels, _FK, _HEADER
         if _kernels is None:
-            _kernels = fast_kernels
+            _kernels = _FK = fast_kernels
+            _HEADER = fast_kernels.FUSED_HEADER
+        params = np.zeros(fast_kernels.FUSED_PARAMS)
+        params[fast_kernels.P_DT] = self.dt
+        params[fast_kernels.P_SIGMA] = _SIGMA_THRESHOLD
+        params[fast_kernels.P_LAMBDA] = _LAMBDA_MAX
+        params[fast_kernels.P_EPS] = JACOBIAN_EPS
+        params[fast_kernels.P_SNAP] = _SNAP
+        params[fast_kernels.P_D_MIN] = calibration.d_min
+        params[fast_kernels.P_D_FAR] = calibration.d_far
+        params[fast_kernels.P_TINY] = _TINY
+        params[fast_kernels.P_W:fast_kernels.P_W + 3] = 1.0
+        params[fast_kernels.P_COS_FULL] = np.nan  # set from the strategy's declaration
+        shapes = [(int(b - a), robot.n) for a, b in zip(self._fused_start[:-1], self._fused_start[1:], strict=True)]
+        params[fast_kernels.P_LOOP_PRODUCTS] = 1.0 if fast_kernels.loop_products_match_numpy(shapes) else 0.0
+        self._fused_constants = fast_kernels.pack_fused_constants(self._fused_rows, self._fused_index,
+                                                                  self._fused_start, self._fused_sensor,
+                                                                  self._fused_limits, params)
+        self._fused_param_buffer = self._fused_constants[0][:fast_kernels.FUSED_PARAMS]  # a view: dt, strategy
+
+    @property
+    def dt(self) -> float:
+        """Control period [s] (a new value reaches the fused kernel's parameters too)."""
+        return self._dt
+
+    @dt.setter
+    def dt(self, value: float) -> None:
+        self._dt = float(value)
+        params = getattr(self, "_fused_param_buffer", None)
+        if params is not None:
+            params[_FK.P_DT] = self._dt
+
+    def _fused_setup(self, robot, skin, calibration) -> None:
+        """The fused step's constants (beyond the paper: the same numbers, laid out for one compiled call)."""
+        links, rows, index = [], [], []
+        for link, (idx, jcl) in self.sensor_jacobian.rows_by_link.items():
+            links.append(link)
+            rows.append(jcl)
+            index.append(np.arange(skin.count)[idx])
+        self._fused_links = tuple(links)
+        self._fused_frames = tuple(robot.frame_id(link) for link in links)
+        self._fused_rows = np.ascontiguousarray(np.vstack(rows)) if rows else np.empty((0, 6))
+        self._fused_index = np.concatenate(index).astype(np.int64) if index else np.empty(0, np.int64)
+        self._fused_start = np.cumsum([0] + [len(i) for i in index]).astype(np.int64)
+        c_max, c_min = calibration.c_max, calibration.c_min
+        self._fused_sensor = np.ascontiguousarray(np.vstack([c_max, c_min, c_max - c_min, calibration._slope]))
+        self._fused_limits = np.ascontiguousarray(np.vstack([robot.q_lower, robot.q_upper, robot.qd_max]))
+        self._fused_valid = np.ones(skin.count, dtype=bool)  # writable, as the simulation's masks (one signature)
+        self._fused_n, self._fused_m = (robot.n,), (skin.count,)
+        self._fused_for = None  # the strategy object _fused_kind was read from
+        self._fused_kind = -1
+
+    def _fused_params(self, strategy) -> int:
+        """The fused kernel's kind for ``strategy`` (-1: the generic path), from its ``fused_path()``
+        declaration, read when the controller first steps with this strategy object (``set_strategy`` or a
+        plain assignment to ``self.strategy``); its parameters go into the kernel's parameter buffer."""
+        declare = getattr(strategy, "fused_path", None)
+        fp = declare() if declare is not None else None
+        self._fused_for = strategy
+        self._fused_kind = kind = -1
+        if fp is None or not self._fused_links or getattr(strategy, "needs_edge_points", False) \
+                or getattr(strategy, "needs_tangential_jacobian", False):
+            return kind
+        kind = _FUSED_KINDS.get(fp.kind, -1)
+        params = self._fused_param_buffer
+        params[_FK.P_COS_FULL] = fp.cos_full
+        params[_FK.P_W + 3:_FK.P_W + 6] = fp.rotation_length
+        self._fused_kind = kind
+        return kind
 
     def set_strategy(self, strategy) -> None:
         if isinstance(strategy, str):
@@ -130,7 +318,24 @@ class Controller:
         if kin is None:
             kin = robot.kinematics(q)
         jac_ee = kin.ee_jacobian(self.twist_frame)
-        twist = np.asarray(twist, float)
+        if type(twist) is not np.ndarray or twist.dtype is not _F64:
+            twist = np.asarray(twist, float)
+        if _kernels.AVAILABLE:  # a strategy that declares the fused compiled path: one call, if it takes the case
+            strategy = self.strategy
+            kind = self._fused_kind if strategy is self._fused_for else self._fused_params(strategy)
+            # plain float64 / bool arrays only (a dtype that is merely equal takes the generic path); the kernel
+            # checks the sizes itself
+            if kind >= 0 and type(q) is np.ndarray and q.dtype is _F64 and type(readings) is np.ndarray \
+                    and readings.dtype is _F64 and (valid is None or (type(valid) is np.ndarray
+                                                                      and valid.dtype is _BOOL)):
+                try:
+                    r = _kernels.control_step(jac_ee, kin.link_jacobians_local(self._fused_links, self._fused_frames),
+                                              readings, self._fused_valid if valid is None else valid, q, twist,
+                                              kind, *self._fused_constants)
+                except Exception:  # numba's dispatch refused the types, or no compiled kernel: the numpy path
+                    r = None
+                if r is not None and r[0] == 0.0:  # FUSED_OK, else the generic path decides
+                    return FusedControlOutput(r, kin, self, kind)
         ik = self._reference_velocity(jac_ee, twist, q)
         J = self.sensor_jacobian.compute(kin, self._J)
         if valid is None:

@@ -30,6 +30,18 @@ except ImportError:  # pragma: no cover - exercised only where numba is missing
 
 AVAILABLE = _numba is not None
 
+if AVAILABLE:  # LAPACK's dgesdd (scipy's, the library numba's own np.linalg.svd calls), with the caller's workspace
+    import llvmlite.binding as _llvm
+    from numba import types as _nt
+    from numba.extending import get_cython_function_address as _cython_address
+
+    # a named symbol, not a pointer constant: compiled code that calls it stays cacheable across processes
+    _llvm.add_symbol("whap_console_dgesdd", _cython_address("scipy.linalg.cython_lapack", "dgesdd"))
+    _i32p, _f64p = _nt.CPointer(_nt.int32), _nt.CPointer(_nt.float64)
+    _dgesdd = _nt.ExternalFunction("whap_console_dgesdd", _nt.void(
+        _nt.CPointer(_nt.int8), _i32p, _i32p, _f64p, _i32p, _f64p, _f64p, _i32p, _f64p, _i32p, _f64p, _i32p, _i32p,
+        _i32p))
+
 
 def _jit(fn):
     if _numba is None:
@@ -454,6 +466,75 @@ def reference_velocity(J, x, q, q_lower, q_upper, qd_max, dt, sigma_threshold, l
     Returns ``(q̇ (n,), λ², manipulability, scale, limited (n,), near_singular)``.
     """
     U, s, Vt = np.linalg.svd(J, full_matrices=False)
+    return _damped_solve_limited(J, U, s, Vt, x, q, q_lower, q_upper, qd_max, dt, sigma_threshold, lambda_max)
+
+
+def svd_workspace(rows: int, cols: int) -> tuple[np.ndarray, np.ndarray]:
+    """The workspace of :func:`thin_svd` for a ``(rows, cols)`` matrix: ``(work (lwork,), ints (8 + 8k,) int32)``
+    with LAPACK's own optimal ``lwork`` (the query numba's ``np.linalg.svd`` makes on every call)."""
+    from scipy.linalg.lapack import dgesdd_lwork
+
+    lwork, info = dgesdd_lwork(rows, cols, compute_uv=1, full_matrices=0)
+    if info != 0:
+        raise ValueError(f"dgesdd workspace query failed (info {info})")
+    return np.empty(max(int(lwork), 1)), np.zeros(8 + 8 * min(rows, cols), dtype=np.int32)
+
+
+def pack_fused_constants(rows_in_link, row_index, link_start, sensor_consts, joint_limits, params):
+    """The three constant arrays of :func:`control_step` for ``m`` sensors on ``L`` links and ``n`` joints:
+    ``(consts float64, ints int32, scratch float64)``; ``consts[:FUSED_PARAMS]`` is the parameter block (a view
+    the caller may update: ``P_DT``, ``P_COS_FULL``, ``P_W``…)."""
+    m, n = sensor_consts.shape[1], joint_limits.shape[1]
+    consts = np.concatenate([np.asarray(params, float).ravel(), np.asarray(joint_limits, float).ravel(),
+                             np.asarray(sensor_consts, float).ravel(), np.asarray(rows_in_link, float).ravel()])
+    work, svd_ints = svd_workspace(6, n)
+    k = min(6, n)
+    head = np.zeros(16, dtype=np.int32)
+    head[8], head[9], head[10], head[11] = m, n, len(link_start) - 1, work.shape[0]
+    ints = np.concatenate([head, np.asarray(link_start, np.int32), np.asarray(row_index, np.int32),
+                           np.zeros(8 * k, np.int32)])
+    scratch = np.zeros(m * n + work.shape[0] + 6 * n + k + 6 * k + k * n)
+    return consts, ints, scratch
+
+
+@_jit
+def thin_svd(a, work, ints):
+    """``np.linalg.svd(a, full_matrices=False)`` for a finite ``(r, c)`` float64 ``a``: the same LAPACK dgesdd
+    call (``JOBZ = 'S'``, ``a`` copied in Fortran order, ``U``/``Vᵀ`` Fortran-ordered, the optimal ``lwork``),
+    bit for bit, without the per-call workspace query (``work``, ``ints`` from :func:`svd_workspace`). Returns
+    ``(U (r, k), σ (k,), Vᵀ (k, c), info)``; ``info ≠ 0``: no convergence."""
+    m, n = a.shape
+    k = min(m, n)
+    acpy = np.empty((n, m)).T
+    s = np.empty(k)
+    u = np.empty((k, m)).T
+    vt = np.empty((n, k)).T
+    info = _thin_svd_into(a, acpy, s, u, vt, work, ints[:8], ints[8:])
+    return u, s, vt, info
+
+
+@_jit
+def _thin_svd_into(a, acpy, s, u, vt, work, lapack_ints, iwork):
+    """:func:`thin_svd` into the caller's arrays: ``acpy`` ``(r, c)``, ``u`` ``(r, k)``, ``vt`` ``(k, c)`` Fortran
+    ordered, ``s`` ``(k,)``, ``work`` ``(lwork,)``, ``lapack_ints`` (8,) and ``iwork`` (8k,) int32; returns info."""
+    m, n = a.shape
+    k = min(m, n)
+    for i in range(m):  # LAPACK overwrites its input: a copy, in Fortran order
+        for j in range(n):
+            acpy[i, j] = a[i, j]
+    jobz = np.empty(1, dtype=np.int8)
+    jobz[0] = 83  # 'S'
+    lapack_ints[0], lapack_ints[1], lapack_ints[2], lapack_ints[3] = m, n, m, m
+    lapack_ints[4], lapack_ints[5], lapack_ints[6] = k, work.shape[0], 0
+    _dgesdd(jobz.ctypes, lapack_ints[0:].ctypes, lapack_ints[1:].ctypes, acpy.ctypes, lapack_ints[2:].ctypes,
+            s.ctypes, u.ctypes, lapack_ints[3:].ctypes, vt.ctypes, lapack_ints[4:].ctypes, work.ctypes,
+            lapack_ints[5:].ctypes, iwork.ctypes, lapack_ints[6:].ctypes)
+    return lapack_ints[6]
+
+
+@_jit
+def _damped_solve_limited(J, U, s, Vt, x, q, q_lower, q_upper, qd_max, dt, sigma_threshold, lambda_max):
+    """:func:`reference_velocity` from the SVD ``J = U Σ Vᵀ``."""
     manipulability = 1.0
     for v in s:
         manipulability = manipulability * v
@@ -474,6 +555,245 @@ def reference_velocity(J, x, q, q_lower, q_upper, qd_max, dt, sigma_threshold, l
     return out, lam2, manipulability, scale, limited, sigma_min < sigma_threshold
 
 
+# --- the fused control step (Controller.step for the strategies that declare it) ---------------------------
+#: layout of the fused step's flat result (see :func:`control_step`)
+FUSED_STATUS, FUSED_DAMPING, FUSED_MANIPULABILITY, FUSED_SCALE, FUSED_NEAR_SINGULAR, FUSED_KAPPA = 0, 1, 2, 3, 4, 5
+FUSED_HEADER = 8
+#: per-joint rows after the header, ``n`` values each
+FUSED_JOINT_ROWS = ("qd_ref", "qd_filtered", "gain_pos", "gain_neg", "e_q_pos", "e_q_neg", "active_sensor_pos",
+                    "active_sensor_neg", "limited")
+#: status values: the fused result stands / the generic path must decide (input it does not take, or the
+#: strategy's own rule leaves the fast case)
+FUSED_OK, FUSED_GENERIC = 0.0, 1.0
+#: kernel kinds a strategy may declare (:class:`~whap_console.core.strategies.base.FusedPath`)
+FUSED_EQ14, FUSED_EQ14_DIRECTION = 0, 1
+#: indices into the fused step's float parameters
+P_DT, P_SIGMA, P_LAMBDA, P_EPS, P_SNAP, P_D_MIN, P_D_FAR, P_COS_FULL, P_TINY, P_W = 0, 1, 2, 3, 4, 5, 6, 7, 8, 9
+P_LOOP_PRODUCTS = P_W + 6  # 1.0: Eq. 15's products by _rows_times_jacobian (equal to numpy's here), 0.0: BLAS
+FUSED_PARAMS = P_LOOP_PRODUCTS + 1
+
+_loop_products_ok: dict = {}  # (k, n) -> the loop gives numpy's bits on this machine
+
+
+def loop_products_match_numpy(shapes, trials: int = 100) -> bool:
+    """Whether :func:`_rows_times_jacobian` gives numpy's ``(k, 6) @ (6, n)`` bit for bit on this machine for
+    every ``(k, n)`` of ``shapes`` (its BLAS's dgemm kernel sums in that order — measured here for k ≥ 2; a
+    single row goes another way), on seeded random blocks with zero, tiny and large entries; once per shape
+    and process."""
+    ok = True
+    for k, n in shapes:
+        key = (int(k), int(n))
+        hit = _loop_products_ok.get(key)
+        if hit is None:
+            rng = np.random.default_rng(15)
+            hit = True
+            for _ in range(trials):
+                rows = rng.normal(scale=rng.choice([1e-3, 1.0, 50.0]), size=key[:1] + (6,))
+                jql = rng.normal(size=(6, key[1])) * (rng.random((6, key[1])) > 0.2)
+                out = np.empty(key)
+                _rows_times_jacobian(rows, 0, key[0], jql, np.arange(key[0]), out)
+                if not np.array_equal(out, rows @ jql):
+                    hit = False
+                    break
+            _loop_products_ok[key] = hit
+        ok = ok and hit
+    return ok
+
+
+def _jit_fma(fn):
+    if _numba is None:
+        return fn
+    return _numba.njit(cache=True, nogil=True, fastmath={"contract"})(fn)
+
+
+@_jit_fma
+def _rows_times_jacobian(rows, s, e, jql, row_index, J):
+    """``J[row_index[r]] = rows[r] @ jql`` for ``r`` in ``[s, e)`` (Eq. 15 for one link: ``J_cl`` rows ``(·, 6)``
+    times ``J_ql`` ``(6, n)``), each entry one fused multiply-add chain over the 6 twist components — the order
+    OpenBLAS's dgemm kernels sum in, so the same bits as numpy's ``@`` where :func:`loop_products_match_numpy`
+    says so (the fused step checks it once per process and otherwise calls BLAS itself)."""
+    n = jql.shape[1]
+    for r in range(s, e):
+        dst = row_index[r]
+        for j in range(n):
+            acc = 0.0
+            for k in range(6):
+                acc += rows[r, k] * jql[k, j]
+            J[dst, j] = acc
+
+
+@_jit
+def control_step(jac_ee, link_jacobians, readings, valid, q, twist, kind, consts, ints, scratch):
+    """One control cycle in one call (beyond the paper: the same equations, fused), ``m`` sensors, ``n`` joints:
+
+    1. Eq. 4 (:func:`reference_velocity`: damped SVD inverse of ``J_e`` ``(6, n)``, joint limits) → ``q̇_r``;
+    2. Eq. 15–16 per link ``l``: ``J[rows of l] = J_cl J_ql`` — ``rows_in_link (m, 6)`` the constant ``J_cl``
+       rows grouped by link (``link_start (L + 1,)``), ``link_jacobians`` the ``L`` ``(6, n)`` ``J_ql`` (frame
+       LOCAL), ``row_index (m,)`` where each grouped row goes in sensor order;
+    3. Eq. 9 inverted: the distance estimate ``d_i = d_min + (c_i − c_min,i)·slope_i`` clipped to ``[0, d_far]``;
+    4. Eq. 5 and Eq. 10–14 (:func:`eq14_core` on ``J`` with ``|J_ij| < eps`` and the rows of untrusted sensors
+       (``valid`` False) zeroed, and ``ż_r = J q̇_r``) → ``q̇_14``;
+    5. ``kind`` :data:`FUSED_EQ14_DIRECTION` (strategy ``whap_hold``): the direction cosine κ of the executed
+       twist ``L J_e q̇_14`` against the command ``L ẋ_e`` (``L`` = ``params[P_W:]``); κ < κ_1 leaves the case
+       to the strategy itself (status :data:`FUSED_GENERIC`);
+    6. the controller's final clamp (:func:`limit_velocity`, non-finite → 0) → ``q̇_f``.
+
+    The per-cycle inputs come first, then the controller's constants and scratch in three arrays
+    (:func:`pack_fused_constants`: fewer arguments, a cheaper call). Every matrix product is a BLAS call
+    (numba's ``np.dot``), as numpy's ``@`` in the reference, so the result is bit for bit the numpy path's (``tests/test_fused_step.py``). Inputs it does not take — sizes that are
+    not the controller's, a non-finite ``q``, twist or trusted reading, an SVD that does not converge — give
+    status :data:`FUSED_GENERIC`.
+
+    Inside ``consts``: ``params`` (see ``P_*``), ``joint_limits (3, n)`` (``q_lower, q_upper, qd_max``),
+    ``sensor_consts (4, m)`` (``c_max, c_min, c_max − c_min, slope`` [V, V, V, m/V]) and ``rows_in_link``; in
+    ``ints``: LAPACK's scalars, ``m, n, L, lwork``, ``link_start``, ``row_index``, dgesdd's ``iwork``; in
+    ``scratch``: the masked ``J`` ``(m, n)`` and the SVD's workspace and results.
+
+    Returns one fresh flat float64 array: the header (``FUSED_*`` scalars), the per-joint rows
+    :data:`FUSED_JOINT_ROWS` (indices and flags as floats), the distance estimate ``(m,)`` and ``J`` ``(m, n)``
+    (row-major, unmasked).
+    """
+    m, n, n_links, lwork = np.intp(ints[8]), np.intp(ints[9]), np.intp(ints[10]), np.intp(ints[11])
+    base = FUSED_HEADER + 9 * n
+    out = np.zeros(base + m + m * n)
+    k = min(6, n)
+    sizes_ok = readings.shape[0] == m and valid.shape[0] == m and q.shape[0] == n and twist.shape[0] == 6 \
+        and jac_ee.shape[0] == 6 and jac_ee.shape[1] == n and len(link_jacobians) == n_links \
+        and consts.shape[0] == FUSED_PARAMS + 3 * n + 10 * m and ints.shape[0] == 16 + n_links + 1 + m + 8 * k \
+        and scratch.shape[0] == m * n + lwork + 6 * n + k + 6 * k + k * n
+    for link in range(len(link_jacobians)):
+        sizes_ok = sizes_ok and link_jacobians[link].shape[0] == 6 and link_jacobians[link].shape[1] == n
+    if not sizes_ok:  # not the controller's robot and skin: the generic path says what happens
+        out[FUSED_STATUS] = FUSED_GENERIC
+        return out
+    for j in range(n):
+        if not np.isfinite(q[j]):
+            out[FUSED_STATUS] = FUSED_GENERIC
+            return out
+    for j in range(twist.shape[0]):
+        if not np.isfinite(twist[j]):
+            out[FUSED_STATUS] = FUSED_GENERIC
+            return out
+    all_valid = True
+    for i in range(m):
+        if valid[i]:
+            if not np.isfinite(readings[i]):
+                out[FUSED_STATUS] = FUSED_GENERIC
+                return out
+        else:
+            all_valid = False
+    # the controller's constants (pack_fused_constants)
+    params = consts[:FUSED_PARAMS]
+    o = FUSED_PARAMS
+    joint_limits = consts[o:o + 3 * n].reshape((3, n))
+    o += 3 * n
+    sensor_consts = consts[o:o + 4 * m].reshape((4, m))
+    o += 4 * m
+    rows_in_link = consts[o:o + 6 * m].reshape((m, 6))
+    link_start = ints[16:17 + n_links]
+    row_index = ints[17 + n_links:17 + n_links + m]
+    iwork = ints[17 + n_links + m:]
+    Js = scratch[:m * n].reshape((m, n))
+    o = m * n
+    svd_work = scratch[o:o + lwork]
+    o += lwork
+    acpy = scratch[o:o + 6 * n].reshape((n, 6)).T
+    o += 6 * n
+    sv = scratch[o:o + k]
+    o += k
+    U = scratch[o:o + 6 * k].reshape((k, 6)).T
+    o += 6 * k
+    Vt = scratch[o:o + k * n].reshape((n, k)).T
+    dt = params[P_DT]
+    q_lower = joint_limits[0]
+    q_upper = joint_limits[1]
+    qd_max = joint_limits[2]
+    # 1. Eq. 4 (reference_velocity, with the SVD's workspace handed in)
+    for i in range(jac_ee.shape[0]):
+        for j in range(n):
+            if not np.isfinite(jac_ee[i, j]):
+                out[FUSED_STATUS] = FUSED_GENERIC
+                return out
+    info = _thin_svd_into(jac_ee, acpy, sv, U, Vt, svd_work, ints[:8], iwork)
+    if info != 0:  # no convergence: numpy's path says what happens
+        out[FUSED_STATUS] = FUSED_GENERIC
+        return out
+    qd_ref, lam2, manip, scale, limited, near = _damped_solve_limited(jac_ee, U, sv, Vt, twist, q, q_lower, q_upper,
+                                                                      qd_max, dt, params[P_SIGMA], params[P_LAMBDA])
+    # 2. Eq. 15-16, J (m, n) into the result
+    J = out[base + m:].reshape((m, n))
+    for link in range(len(link_jacobians)):
+        s, e = link_start[link], link_start[link + 1]
+        if params[P_LOOP_PRODUCTS] != 0.0:  # checked equal to numpy's product on this machine
+            _rows_times_jacobian(rows_in_link, s, e, link_jacobians[link], row_index, J)
+        else:
+            block = np.dot(rows_in_link[s:e], link_jacobians[link])
+            for r in range(e - s):
+                dst = row_index[s + r]
+                for j in range(n):
+                    J[dst, j] = block[r, j]
+    # 3. Eq. 9 inverted
+    c_max = sensor_consts[0]
+    c_min = sensor_consts[1]
+    dc = sensor_consts[2]
+    slope = sensor_consts[3]
+    d_min, d_far = params[P_D_MIN], params[P_D_FAR]
+    for i in range(m):
+        d = d_min + (readings[i] - c_min[i]) * slope[i]
+        out[base + i] = _minimum(_maximum(d, 0.0), d_far)
+    # 4. Eq. 5, 10-14
+    eps = params[P_EPS]
+    for i in range(m):
+        ok = valid[i]
+        for j in range(n):
+            v = J[i, j]
+            Js[i, j] = v if (ok and abs(v) >= eps) else 0.0
+    zd_ref = np.dot(Js, qd_ref)
+    if all_valid:
+        c_used = readings
+    else:  # an untrusted row limits nothing: e_ic = 0 (its J row is 0 too, so K_ii = 0)
+        c_used = readings.copy()
+        for i in range(m):
+            if not valid[i]:
+                c_used[i] = c_max[i]
+    per_joint, active, _ = eq14_core(Js, zd_ref, c_used, c_max, dc, qd_ref, params[P_SNAP])
+    qd14 = per_joint[0]
+    # 5. whap_hold's test: does Eq. 14's answer still execute the commanded direction?
+    kappa = 1.0
+    if kind == FUSED_EQ14_DIRECTION:
+        w = params[P_W:P_W + jac_ee.shape[0]]
+        done = w * np.dot(jac_ee, qd14)
+        want = w * twist
+        nd = np.sqrt(np.dot(done, done))
+        nw = np.sqrt(np.dot(want, want))
+        tiny = params[P_TINY]
+        if not (nd <= tiny or nw <= tiny):
+            kappa = np.dot(done, want) / (nd * nw)
+        if not kappa >= params[P_COS_FULL]:
+            out[FUSED_STATUS] = FUSED_GENERIC
+            return out
+    # 6. the controller's clamp
+    qd_f, _, _ = limit_velocity(qd14, q, q_lower, q_upper, qd_max, dt, True)
+    out[FUSED_STATUS] = FUSED_OK
+    out[FUSED_DAMPING] = lam2
+    out[FUSED_MANIPULABILITY] = manip
+    out[FUSED_SCALE] = scale
+    out[FUSED_NEAR_SINGULAR] = 1.0 if near else 0.0
+    out[FUSED_KAPPA] = kappa
+    h = FUSED_HEADER
+    for j in range(n):
+        out[h + j] = qd_ref[j]
+        out[h + n + j] = qd_f[j]
+        out[h + 2 * n + j] = per_joint[1, j]
+        out[h + 3 * n + j] = per_joint[2, j]
+        out[h + 4 * n + j] = per_joint[3, j]
+        out[h + 5 * n + j] = per_joint[4, j]
+        out[h + 6 * n + j] = active[0, j]
+        out[h + 7 * n + j] = active[1, j]
+        out[h + 8 * n + j] = 1.0 if limited[j] else 0.0
+    return out
+
+
 def warm_up() -> float:
     """Compile (first run) or load from the cache (later runs) every kernel; returns the seconds it took."""
     t0 = time.perf_counter()
@@ -488,6 +808,13 @@ def warm_up() -> float:
     jac = np.eye(6)
     reference_velocity(jac, np.ones(6), np.zeros(6), -np.ones(6), np.ones(6), np.ones(6), 0.01, 0.04, 0.05)
     pinv(np.ones((3, 6)), 1e-6)
+    loop_products_match_numpy([(2, 6)], trials=1)
+    params = np.zeros(FUSED_PARAMS)
+    params[P_DT], params[P_SIGMA], params[P_LAMBDA], params[P_D_FAR], params[P_W:] = 0.01, 0.04, 0.05, 1.0, 1.0
+    packed = pack_fused_constants(np.ones((2, 6)), np.arange(2), np.arange(3), np.ones((4, 2)), np.ones((3, 6)), params)
+    for kind in (FUSED_EQ14, FUSED_EQ14_DIRECTION):  # the skin on two links (the PUMA's), every sensor valid
+        control_step(jac, (jac.copy(), jac.copy()), np.ones(2), np.ones(2, np.bool_), np.zeros(6), np.ones(6), kind,
+                     *packed)
     pos = np.zeros((1, 3))
     whap_readings(pos, pos + 1.0, np.eye(3)[None], pos + 0.5, np.zeros(1, np.int64), pos + 0.1, pos + 0.1,
                   np.ones(1), np.zeros(1), np.ones(11), np.empty(1), np.empty(1))
