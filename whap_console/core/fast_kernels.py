@@ -640,7 +640,8 @@ def control_step(jac_ee, link_jacobians, readings, valid, q, twist, kind, consts
 
     The per-cycle inputs come first, then the controller's constants and scratch in three arrays
     (:func:`pack_fused_constants`: fewer arguments, a cheaper call). Every matrix product is a BLAS call
-    (numba's ``np.dot``), as numpy's ``@`` in the reference, so the result is bit for bit the numpy path's (``tests/test_fused_step.py``). Inputs it does not take — sizes that are
+    (numba's ``np.dot``), as numpy's ``@`` in the reference, so the result is bit for bit the numpy path's
+    (``tests/test_fused_step.py``). Inputs it does not take — sizes that are
     not the controller's, a non-finite ``q``, twist or trusted reading, an SVD that does not converge — give
     status :data:`FUSED_GENERIC`.
 
