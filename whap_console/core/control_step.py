@@ -96,6 +96,8 @@ class Controller:
         if isinstance(strategy, str):
             strategy = make_strategy(strategy, self.calibration.d_min, self.calibration.d_max)
         self.strategy = strategy
+        if getattr(self.edge_points, "veto", None) != getattr(strategy, "edge_rule", "model"):
+            self.edge_points = None  # built for another edge rule
         if getattr(strategy, "needs_edge_points", False) and self.sensor_model is not None:
             self._edge_points()
 
@@ -114,7 +116,8 @@ class Controller:
             model = self.sensor_model if self.sensor_model is not None else SensorPhysics()
             noise = self.noise_rms if self.noise_rms is not None else model.params.noise_rms
             self.edge_points = EdgePointGuard.cached(self.skin, self.robot, model, noise, self.clearance_model,
-                                                     self.calibration.d_min)
+                                                     self.calibration.d_min,
+                                                     veto=getattr(self.strategy, "edge_rule", "model"))
         return self.edge_points
 
     def step(self, q: np.ndarray, twist: np.ndarray, readings: np.ndarray, valid: np.ndarray | None = None,
@@ -125,6 +128,7 @@ class Controller:
         already (the simulation computed it for the sensors); otherwise it is computed here, once.
         """
         robot = self.robot
+        raw_readings = readings
         if self.fusion is not None:  # SimConfig.estimate = "fusion": the neighbour-fusion distance estimate
             readings = self.fusion.readings(readings)
         if kin is None:
@@ -145,6 +149,7 @@ class Controller:
                              q_lower=robot.q_lower, q_upper=robot.q_upper, limited=ik.limited_joints)
         if getattr(self.strategy, "needs_edge_points", False):
             ctx.kin, ctx.edge_points, ctx.d_far = kin, self._edge_points(), self.calibration.d_far
+            ctx.raw_readings = raw_readings
         if getattr(self.strategy, "needs_tangential_jacobian", False):
             ctx.tangential_jacobian = self.sensor_jacobian.compute_tangential(kin, self._J_tangential)
         out: StrategyOutput = self.strategy(ctx)

@@ -53,9 +53,11 @@ class ControlContext:
             computed only for a strategy whose ``needs_tangential_jacobian`` is True, else None.
         limited: ``(n,)`` bool, True where the differential IK's joint-position clamp cut ``q̇_r`` (the joint is
             at a limit), or None when unknown.
-        kin, edge_points, d_far: for a strategy whose ``needs_edge_points`` is True (else None): the
-            :class:`~whap_console.core.kinematics.KinematicState` at ``q``, the skin's
-            :class:`~whap_console.core.strategies.edge_points.EdgePointGuard` and the estimate's ceiling [m].
+        kin, edge_points, d_far, raw_readings: for a strategy whose ``needs_edge_points`` is True (else None):
+            the :class:`~whap_console.core.kinematics.KinematicState` at ``q``, the skin's
+            :class:`~whap_console.core.strategies.edge_points.EdgePointGuard`, the estimate's ceiling [m] and the
+            sensors' own readings ``(m,)`` [V] before the neighbour fusion's correction (``readings`` is
+            corrected under ``SimConfig.estimate = "fusion"``; the edge points' model is of the sensors' own).
     """
 
     q: np.ndarray
@@ -80,6 +82,7 @@ class ControlContext:
     kin: object | None = None
     edge_points: object | None = None
     d_far: float | None = None
+    raw_readings: np.ndarray | None = None
 
 
 @dataclass

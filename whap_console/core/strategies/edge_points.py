@@ -73,22 +73,101 @@ WATCHED_COS = math.cos(math.radians(30.0))  #: an edge whose ``u`` is within 30�
 WATCHED_DISTANCE = 0.15  #: [m] ... within this distance is watched by that sensor (a convex edge of two faces)
 WITNESS_STEP = 0.02  #: [m] the witness lies at least this far inward (along −u) of the edge sensor
 VETO_RATIO = 0.35  #: the witness's signal ``v_far − c`` at least this share of the edge sensor's: over the face
+CHECK_RADIUS = 0.25  #: [m] the model veto checks every sensor of the point's link within this distance of it
+CHECK_ELEVATIONS_DEG = (0.0, 10.0, 20.0, 30.0)  #: φ of the model rule's placements (one Eq. 14 row each)
+REFUTE_CHI2 = NOISE_SIGMAS ** 2  #: Σ (excess/σ)² over the check sensors above this refutes a placement
+MODEL_GRID_END = 0.10  #: [m] the model rule's distances (its rows act below the edge rows' d_max; see hold.py)
+FIT_STEP = 0.02  #: [m] the model veto's pipe axis sampled this often for the fit beside the link
+FIT_TOL = 0.001  #: [m] a pipe axis sample nearer than PIPE_RADIUS − this to the link enters it
+FIT_DISTANCES = (0.0, 0.01, 0.02, 0.035, 0.05, 0.075, 0.1, 0.15)  #: [m] coarse distances of the fit
+VETO_RULES = ("model", "witness")  #: the over-the-face test: the sensor model's own response (default) or a witness
 
 _CACHE: dict = {}
 
 
-def _placements(p: np.ndarray, u: np.ndarray, n: np.ndarray, distances: np.ndarray) -> ObstacleArrays:
+try:  # numba is a dependency (pyproject); without it the vectorised numpy form runs
+    import numba as _numba
+except ImportError:  # pragma: no cover - exercised only where numba is missing
+    _numba = None
+
+
+def _first_consistent_py(strongest, weakest, chk_idx, use, readings, rows, n_elev, n_dist, inv_sigma, chi2, out):
+    """For each row ``k`` (edge point ``rows[k]``) and elevation ``e``: the first distance index whose placement
+    is consistent (:meth:`EdgePointGuard.consistent`), ``-1`` if none; written to ``out`` ``(r, E)``. Sensors in
+    the order of ``chk_idx`` (nearest first), so a refuted placement is usually left after one or two sensors."""
+    S = chk_idx.shape[1]
+    for k in range(rows.shape[0]):
+        g = rows[k]
+        for e in range(n_elev):
+            out[k, e] = -1
+            for d in range(n_dist):
+                o = e * n_dist + d
+                chi = 0.0
+                for j in range(S):
+                    if not use[k, j]:
+                        continue
+                    x = readings[chk_idx[g, j]]
+                    v = strongest[g, o, j] - x
+                    w = x - weakest[g, o, j]
+                    if w > v:
+                        v = w
+                    if v > 0.0:
+                        v *= inv_sigma
+                        chi += v * v
+                        if chi > chi2:
+                            break
+                if chi <= chi2:
+                    out[k, e] = d
+                    break
+    return out
+
+
+_first_consistent = (_numba.njit(cache=True, nogil=True)(_first_consistent_py) if _numba is not None
+                     else _first_consistent_py)
+
+
+def _placements(p: np.ndarray, u: np.ndarray, n: np.ndarray, distances: np.ndarray,
+                elevations_deg=ELEVATIONS_DEG, half_lengths: np.ndarray | None = None) -> ObstacleArrays:
     """The calibration pipe beside the edge at every distance of ``distances`` ``(D,)`` [m] and elevation of
-    :data:`ELEVATIONS_DEG`, its axis along the edge (``t = n × u``), packed ``(len(ELEVATIONS_DEG) · D)``."""
+    ``elevations_deg`` (``E``), its axis along the edge (``t = n × u``), packed ``(E · D)`` (elevation-major).
+    ``half_lengths``: ``(E, D)`` [m] each placement's half-length (default ``PIPE_LENGTH / 2``)."""
     t = np.cross(n, u)
     template = Obstacle.cylinder("edge_cal", p, t, PIPE_RADIUS, PIPE_LENGTH)
-    phi = np.radians(np.asarray(ELEVATIONS_DEG))
+    phi = np.radians(np.asarray(elevations_deg))
     w = np.cos(phi)[:, None] * u + np.sin(phi)[:, None] * n  # (E, 3)
     pos = (p + (distances[None, :, None] + PIPE_RADIUS) * w[:, None, :]).reshape(-1, 3)
     k = pos.shape[0]
+    half = np.repeat(template.half_sizes()[None], k, axis=0)
+    if half_lengths is not None:
+        half[:, 1] = np.asarray(half_lengths, float).reshape(-1)
     return ObstacleArrays(np.full(k, KIND_CODE["cylinder"], dtype=int), pos,
-                          np.repeat(template.rotation_obstacle_to_world[None], k, axis=0),
-                          np.repeat(template.half_sizes()[None], k, axis=0))
+                          np.repeat(template.rotation_obstacle_to_world[None], k, axis=0), half)
+
+
+def _fitting_half_lengths(clearance_model, kin, link: str, rot: np.ndarray, trans: np.ndarray, p: np.ndarray,
+                          u: np.ndarray, n: np.ndarray, distances: np.ndarray, elevations_deg) -> np.ndarray:
+    """``(E, D)`` [m]: the half-length of the longest calibration pipe, centred at each placement of
+    :func:`_placements`, that stays out of the link ``link``'s collision geometry (its axis sampled every
+    :data:`FIT_STEP` and kept :data:`PIPE_RADIUS` from the link), at most ``PIPE_LENGTH / 2``. A straight pipe
+    along the edge's tangent runs into the link where its outline turns concave (and, at a corner, across the
+    link): such a placement is not an obstacle beside the edge, and its readings would explain anything.
+    Computed on a coarse distance grid (:data:`FIT_DISTANCES`) and used for every distance at or above each."""
+    t = np.cross(n, u)
+    phi = np.radians(np.asarray(elevations_deg))
+    w = np.cos(phi)[:, None] * u + np.sin(phi)[:, None] * n  # (E, 3)
+    s = np.arange(-0.5 * PIPE_LENGTH, 0.5 * PIPE_LENGTH + 1e-9, FIT_STEP)  # (A,)
+    coarse = np.asarray(FIT_DISTANCES)
+    centres = p + (coarse[None, :, None] + PIPE_RADIUS) * w[:, None, :]  # (E, C, 3) in the link frame
+    axis_pts = centres[:, :, None, :] + s[None, None, :, None] * t  # (E, C, A, 3)
+    world = axis_pts.reshape(-1, 3) @ rot.T + trans
+    col = clearance_model.links.index(link)
+    d = clearance_model.point_distances(world, kin)[:, col].reshape(len(phi), coarse.size, s.size)
+    inside = d < PIPE_RADIUS - FIT_TOL
+    abs_s = np.broadcast_to(np.abs(s), inside.shape)
+    first = np.where(inside, abs_s, np.inf).min(axis=2)  # (E, C): nearest sample along the axis that enters
+    half_c = np.clip(first - 0.5 * FIT_STEP, FIT_STEP, 0.5 * PIPE_LENGTH)
+    which = np.clip(np.searchsorted(coarse, distances, side="right") - 1, 0, coarse.size - 1)  # (D,)
+    return half_c[:, which]
 
 
 def _readings(sensor_model, positions: np.ndarray, normals: np.ndarray, obstacles: ObstacleArrays) -> np.ndarray:
@@ -117,8 +196,13 @@ class EdgePointGuard:
             ``p`` (its envelope within 5σ of ``v_far``): a sensor that sees nothing proves ``d ≥`` this.
     """
 
-    def __init__(self, skin, robot, sensor_model, noise_rms: float, clearance_model=None, d_min: float = D_MIN):
+    def __init__(self, skin, robot, sensor_model, noise_rms: float, clearance_model=None, d_min: float = D_MIN,
+                 veto: str = "model"):
         from whap_console.core.skin_faces import face_edge_points
+
+        if veto not in VETO_RULES:
+            raise ValueError(f"veto must be one of {VETO_RULES}, not {veto!r}")
+        self.veto = veto
 
 
         pts = face_edge_points(skin, robot, clearance_model)
@@ -174,8 +258,59 @@ class EdgePointGuard:
                 self.blind_distance[g, j] = self.distances[int(np.argmax(blind))] if blind.any() else GRID_END
             useless = self.blind_distance[g, :near.size] < d_min  # it may not see the pipe before d_min here
             self.sensors[g, :near.size][useless] = -1
+        # the model rule's tables (module docstring): every sensor of the link within CHECK_RADIUS, the noiseless
+        # reading each in-envelope extreme gives it at every placement beside the edge (CHECK_ELEVATIONS_DEG ×
+        # model_distances): the long calibration pipe fitted beside the link (the strongest), a ball of its
+        # radius (the weakest)
+        self.model_distances = np.arange(0.0, MODEL_GRID_END + 0.5 * GRID_STEP, GRID_STEP)
+        Dm, E = self.model_distances.size, len(CHECK_ELEVATIONS_DEG)
+        S = 1
+        check_lists = []
+        for g in range(P):
+            same = np.flatnonzero(links == self.points.link_names[g])  # every sensor of the link, any face
+            dist = np.linalg.norm(skin.position_in_link[same] - self.points.position_in_link[g], axis=1)
+            order = np.argsort(dist, kind="stable")
+            check_lists.append(same[order][dist[order] <= CHECK_RADIUS])
+            S = max(S, check_lists[-1].size)
+        self.check_sensors = -np.ones((P, S), dtype=int)
+        self.strongest = np.zeros((P, E * Dm, S), dtype=np.float32)  # (P, O, S) [V], O elevation-major
+        self.weakest = np.full((P, E * Dm, S), np.float32(v_far + 1.0), dtype=np.float32)
+        self.placement_half_length = np.full((P, E, Dm), 0.5 * PIPE_LENGTH)
+        if self.veto == "model":
+            if clearance_model is None:
+                from whap_console.core.clearance import ClearanceModel
+
+                clearance_model = ClearanceModel(robot)
+            kin = robot.kinematics(robot.home)
+            for g, chk in enumerate(check_lists):
+                if chk.size == 0:
+                    continue
+                p, u, n = (self.points.position_in_link[g], self.points.outward_in_link[g],
+                           self.points.normal_in_link[g])
+                rot, trans = kin.rotation_translation(self.points.link_names[g])
+                half = _fitting_half_lengths(clearance_model, kin, self.points.link_names[g], rot, trans, p, u, n,
+                                             self.model_distances, CHECK_ELEVATIONS_DEG)
+                self.placement_half_length[g] = half
+                pipe = _placements(p, u, n, self.model_distances, CHECK_ELEVATIONS_DEG, half)
+                k = pipe.kind_code.shape[0]
+                ball = ObstacleArrays(np.full(k, KIND_CODE["sphere"], dtype=int), pipe.position_in_world,
+                                      np.repeat(np.eye(3)[None], k, axis=0),
+                                      np.tile(np.array([PIPE_RADIUS, 0.0, 0.0]), (k, 1)))
+                sp, sn = skin.position_in_link[chk], skin.normal_in_link[chk]
+                self.check_sensors[g, :chk.size] = chk
+                self.strongest[g, :, :chk.size] = _readings(sensor_model, sp, sn, pipe)
+                self.weakest[g, :, :chk.size] = _readings(sensor_model, sp, sn, ball)
+        self._chk_has = self.check_sensors >= 0
+        self._chk_idx = np.where(self._chk_has, self.check_sensors, 0)
+        phi = np.radians(np.asarray(CHECK_ELEVATIONS_DEG))
+        w = (np.cos(phi)[None, :, None] * self.points.outward_in_link[:, None, :]
+             + np.sin(phi)[None, :, None] * self.points.normal_in_link[:, None, :])  # (P, E, 3)
+        self.direction_in_link = w  #: (P, E, 3) the direction of each elevation's placements, in the link frame
+        self.rows_by_point_elevation = np.stack(
+            [sensor_rows_in_link(self.points.position_in_link, w[:, e]) for e in range(E)], axis=1)  # (P, E, 6)
         self.v_far = v_far
         self.margin = margin
+        self.sigma = max(float(noise_rms), 1e-6)
         self._has = self.sensors >= 0
         self._idx = np.where(self._has, self.sensors, 0)
         self.rows_by_point = sensor_rows_in_link(self.points.position_in_link, self.points.outward_in_link)
@@ -184,18 +319,19 @@ class EdgePointGuard:
 
     @classmethod
     def cached(cls, skin, robot, sensor_model, noise_rms: float, clearance_model=None,
-               d_min: float = D_MIN) -> EdgePointGuard:
-        """One guard per (skin, robot, sensor model, noise) in this process (construction takes ~1–2 s)."""
+               d_min: float = D_MIN, veto: str = "model") -> EdgePointGuard:
+        """One guard per (skin, robot, sensor model, noise, veto rule) in this process (construction takes a few
+        seconds)."""
         desc = sensor_model.describe() if hasattr(sensor_model, "describe") else repr(sensor_model)
         key = (str(robot.urdf_path), skin.position_in_link.tobytes(), skin.normal_in_link.tobytes(),
-               tuple(skin.link_names), repr(desc), float(noise_rms), float(d_min))
+               tuple(skin.link_names), repr(desc), float(noise_rms), float(d_min), veto)
         guard = _CACHE.get(key)
         if guard is None:
             if clearance_model is None:
                 from whap_console.core.clearance import ClearanceModel
 
                 clearance_model = ClearanceModel(robot)
-            guard = _CACHE[key] = cls(skin, robot, sensor_model, noise_rms, clearance_model, d_min)
+            guard = _CACHE[key] = cls(skin, robot, sensor_model, noise_rms, clearance_model, d_min, veto)
         return guard
 
     @property
@@ -205,6 +341,8 @@ class EdgePointGuard:
     def estimate(self, readings: np.ndarray, valid: np.ndarray | None, d_far: float) -> np.ndarray:
         """``(P,)`` [m] each edge point's conservative distance from the readings ``(m,)`` [V] (module docstring);
         ``d_far`` where none of its sensors sees anything. Invalid sensors are ignored."""
+        if self.veto == "model":
+            return self._estimate_model(readings, valid, d_far)
         c = readings[self._idx]  # (P, K)
         use = self._has if valid is None else self._has & valid[self._idx]
         seen = use & (c < self.seen_below)
@@ -229,6 +367,55 @@ class EdgePointGuard:
             ok_w &= valid[np.maximum(w, 0)] & valid[s1]
         over_face = ok_w & (sig1 > self.margin) & (sigw >= VETO_RATIO * sig1)
         out[rows] = np.where(over_face, float(d_far), est)
+        return out
+
+    def _estimate_model(self, readings: np.ndarray, valid: np.ndarray | None, d_far: float) -> np.ndarray:
+        """``(P,)`` the model rule's estimate: the smallest over the elevations of :meth:`estimate_by_elevation`."""
+        return self.estimate_by_elevation(readings, valid, d_far).min(axis=1)
+
+    def estimate_by_elevation(self, readings: np.ndarray, valid: np.ndarray | None, d_far: float) -> np.ndarray:
+        """``(P, E)`` [m], the model rule (module docstring): per edge point and elevation φ of
+        :data:`CHECK_ELEVATIONS_DEG`, the nearest distance (up to :data:`MODEL_GRID_END`) at which an obstacle
+        beside the edge in the direction ``cos φ u + sin φ n`` explains every reading of the point's link within
+        :data:`CHECK_RADIUS` (:meth:`consistent`); ``d_far`` where none of the point's own near sensors sees
+        anything, or where nothing there explains what the sensors see (then what they see is not beside the
+        edge: over a face, where the real sensors' rows of Eq. 14 hold it)."""
+        out = np.full((self.count, len(CHECK_ELEVATIONS_DEG)), float(d_far))
+        c_near = readings[self._idx]
+        use_near = self._has if valid is None else self._has & valid[self._idx]
+        rows = np.flatnonzero(np.any(use_near & (c_near < self.seen_below), axis=1))
+        if rows.size == 0:
+            return out
+        use = self._chk_has[rows] if valid is None else self._chk_has[rows] & valid[self._chk_idx[rows]]
+        first = np.empty((rows.size, len(CHECK_ELEVATIONS_DEG)), dtype=np.int64)
+        _first_consistent(self.strongest, self.weakest, self._chk_idx, use, np.asarray(readings, np.float64),
+                          rows.astype(np.int64), len(CHECK_ELEVATIONS_DEG), self.model_distances.size,
+                          1.0 / self.sigma, float(REFUTE_CHI2), first)
+        out[rows] = np.where(first >= 0, self.model_distances[np.maximum(first, 0)], float(d_far))
+        return out
+
+    def consistent(self, c: np.ndarray, use: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        """``(r, E, Dm)``: which placements beside edge points ``rows`` explain the readings ``c`` ``(r, S)`` [V]
+        of their check sensors (``use`` ``(r, S)``: trusted). Each sensor's reading should lie between what the
+        long calibration pipe along the edge (fitted beside the link) gives there — the strongest an in-envelope
+        obstacle there gives — and what a ball of the pipe's radius gives (the weakest); its excess outside that
+        interval, in noise σ, is summed in squares over the sensors, and a placement whose sum exceeds
+        :data:`REFUTE_CHI2` (one sensor 5σ outside, or several a little) is refuted."""
+        cc = c.astype(np.float32)[:, None, :]
+        over = np.maximum(np.maximum(self.strongest[rows] - cc, cc - self.weakest[rows]), np.float32(0.0))
+        over = np.where(use[:, None, :], over, np.float32(0.0)) * np.float32(1.0 / self.sigma)
+        ok = np.einsum("ros,ros->ro", over, over) <= REFUTE_CHI2
+        return ok.reshape(rows.size, len(CHECK_ELEVATIONS_DEG), self.model_distances.size)
+
+    def rows_by_elevation(self, kin, points: np.ndarray, elevations: np.ndarray) -> np.ndarray:
+        """``(k, n)`` Eq. 15–16 rows of edge points ``points`` ``(k,)``, each along its elevation's direction
+        ``cos φ u + sin φ n`` (``elevations`` ``(k,)`` indices into :data:`CHECK_ELEVATIONS_DEG`)."""
+        out = np.empty((points.size, kin.robot.n))
+        links = self._link_of[points]
+        for li in np.unique(links):
+            sel = links == li
+            out[sel] = self.rows_by_point_elevation[points[sel], elevations[sel]] @ kin.link_jacobian_local(
+                self._links[li])
         return out
 
     def rows(self, kin, points: np.ndarray) -> np.ndarray:

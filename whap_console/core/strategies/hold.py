@@ -145,13 +145,23 @@ def with_edge_rows(ctx: ControlContext, valid: np.ndarray | None):
     guard = ctx.edge_points
     if guard is None or ctx.kin is None:
         return ctx.sensor_jacobian, ctx.readings, ctx.c_max, ctx.c_min, None
-    est = guard.estimate(ctx.readings, valid, ctx.d_far if ctx.d_far is not None else 1.0)
-    act = np.flatnonzero(est < ctx.d_max)
-    if act.size == 0:
-        return ctx.sensor_jacobian, ctx.readings, ctx.c_max, ctx.c_min, None
+    d_far = ctx.d_far if ctx.d_far is not None else 1.0
+    own = ctx.raw_readings if ctx.raw_readings is not None else ctx.readings
+    if getattr(guard, "veto", "witness") == "model":  # one row per (edge point, elevation) that explains it
+        est_pe = guard.estimate_by_elevation(own, valid, d_far)  # (P, E)
+        act, elev = np.nonzero(est_pe < ctx.d_max)
+        if act.size == 0:
+            return ctx.sensor_jacobian, ctx.readings, ctx.c_max, ctx.c_min, None
+        est, extra_rows = est_pe[act, elev], guard.rows_by_elevation(ctx.kin, act, elev)
+    else:
+        est = guard.estimate(own, valid, d_far)
+        act = np.flatnonzero(est < ctx.d_max)
+        if act.size == 0:
+            return ctx.sensor_jacobian, ctx.readings, ctx.c_max, ctx.c_min, None
+        est, extra_rows = est[act], guard.rows(ctx.kin, act)
     span = ctx.d_max - ctx.d_min
-    J = np.vstack([ctx.sensor_jacobian, guard.rows(ctx.kin, act)])
-    c = np.concatenate([ctx.readings, (est[act] - ctx.d_min) / span])
+    J = np.vstack([ctx.sensor_jacobian, extra_rows])
+    c = np.concatenate([ctx.readings, (est - ctx.d_min) / span])
     c_max = np.concatenate([ctx.c_max, np.ones(act.size)])
     c_min = np.concatenate([ctx.c_min, np.zeros(act.size)])
     return J, c, c_max, c_min, act
@@ -173,11 +183,12 @@ class WhapHold:
     label = "WHAP, held command tracked within Eq. 14's bounds (beyond the paper)"
 
     def __init__(self, rotation_length: float = ROTATION_LENGTH, cos_stop: float = COS_STOP,
-                 cos_full: float = COS_FULL, edge_points: bool = True):
+                 cos_full: float = COS_FULL, edge_points: bool = True, edge_rule: str = "model"):
         self.rotation_length = float(rotation_length)
         self.cos_stop = float(cos_stop)
         self.cos_full = float(cos_full)
         self.needs_edge_points = bool(edge_points)
+        self.edge_rule = str(edge_rule)  # the edge points' over-the-face rule (edge_points.VETO_RULES)
 
     def __call__(self, ctx: ControlContext) -> StrategyOutput:
         valid = None if bool(ctx.valid.all()) else ctx.valid

@@ -18,10 +18,13 @@ DEFAULT_STRATEGY = "whap_hold"
 
 #: name -> (human label, factory taking (d_min, d_max))
 STRATEGIES: dict[str, tuple[str, object]] = {
-    "whap_hold": ("WHAP, held command tracked within Eq. 14's bounds (beyond the paper; default)",
-                  lambda d_min, d_max: WhapHold(edge_points=False)),
-    "whap_hold_edges": ("WHAP, held command tracked within Eq. 14's bounds, with edge points (beyond the paper; "
-                        "opt-in)", lambda d_min, d_max: WhapHold(edge_points=True)),
+    "whap_hold": ("WHAP, held command tracked within Eq. 14's bounds, with the edge guard (beyond the paper; "
+                  "default)", lambda d_min, d_max: WhapHold(edge_points=True, edge_rule="model")),
+    "whap_hold_no_edges": ("WHAP, held command tracked within Eq. 14's bounds, no edge guard (beyond the paper)",
+                           lambda d_min, d_max: WhapHold(edge_points=False)),
+    "whap_hold_edges_witness": ("WHAP hold with the first edge points' witness veto (beyond the paper; "
+                                "for comparison)", lambda d_min, d_max: WhapHold(edge_points=True,
+                                                                                  edge_rule="witness")),
     "whap": ("WHAP filter (Eq. 14)", lambda d_min, d_max: WhapEq14()),
     "whap_eq8": ("WHAP conservative (Eq. 8)", lambda d_min, d_max: WhapEq8()),
     "whap_eq17": ("WHAP weighted pseudo-inverse (Eq. 17)", lambda d_min, d_max: WhapEq17()),
