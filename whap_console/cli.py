@@ -460,7 +460,7 @@ def _dispatch(args) -> int:
             compare.run_hold(args.out, strategies=args.strategies, scenes=args.scenes,
                              poses=tuple(args.poses or compare.HOLD_POSES),
                              frames=tuple(args.frames or compare.HOLD_FRAMES),
-                             axes=tuple(args.axes or compare.HOLD_AXES))
+                             axes=tuple(args.axes or compare.HOLD_AXES), workers=args.workers or 1)
             return 0
         run_compare(args.out, strategies=args.strategies, backend=args.backend,
                     workers=args.workers or (1 if args.backend == "local" else None),

@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -455,28 +456,72 @@ def hold_cases(scenes=None, poses=HOLD_POSES, frames=HOLD_FRAMES, axes=HOLD_AXES
                         yield scene, pose, frame, axis, sign
 
 
+def _run_hold_chunk(chunk: list[tuple], seconds: float) -> list[dict]:
+    """One worker's share of :func:`run_hold`: ``(strategy, scene, pose, frame, axis, sign)`` cases, in order."""
+    sims: dict[tuple[str, str], Simulation] = {}
+    rows = []
+    for strategy, scene, pose, frame, axis, sign in chunk:
+        sim = sims.get((scene, strategy))
+        if sim is None:
+            sim = sims[(scene, strategy)] = hold_simulation(scene, strategy)
+        rows.append(run_hold_case(sim, scene, pose, frame, axis, sign, seconds))
+    return rows
+
+
 def run_hold(out_dir: Path | None = None, strategies: list[str] | None = None, scenes=None, poses=HOLD_POSES,
              frames=HOLD_FRAMES, axes=HOLD_AXES, seconds: float = HOLD_SECONDS,
-             progress: Callable[[str], None] | None = print) -> list[dict]:
-    """The ``hold_*`` family; writes ``hold.csv``, ``hold.json`` and ``hold.md`` (summary first) to ``out_dir``."""
+             progress: Callable[[str], None] | None = print, workers: int | None = 1) -> list[dict]:
+    """The ``hold_*`` family; writes ``hold.csv``, ``hold.json`` and ``hold.md`` (summary first) to ``out_dir``.
+
+    ``workers``: local processes (``None``: every core); the cases are dealt out round-robin, each worker keeps
+    one simulation per (scene, strategy), and the rows come back in the family's order (the same as with 1)."""
     from whap_console.core.strategies.registry import DEFAULT_STRATEGY
 
     strategies = strategies or [DEFAULT_STRATEGY]
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers <= 0):
+        from whap_console.core.errors import ConfigError
+
+        raise ConfigError(None, "--workers", f"got {workers!r}", "a positive integer")
+    cases = [(strategy, *case) for case in hold_cases(scenes, poses, frames, axes) for strategy in strategies]
+    if cases:  # fail fast on a bad scene or pose (a ConfigError here, not in a worker)
+        from whap_console.core.errors import ConfigError
+
+        known = hold_scene_names()
+        for scene in dict.fromkeys(c[1] for c in cases):
+            if scene not in known:
+                raise ConfigError(None, "scene", f"unknown scene '{scene}'", " | ".join(known))
+        sim = hold_simulation(cases[0][1], cases[0][0])
+        for pose in poses:
+            if pose not in sim.robot.named_poses:
+                raise ConfigError(None, "--poses", f"unknown pose '{pose}'", " | ".join(sim.robot.named_poses))
+    workers = min(workers or os.cpu_count() or 1, max(len(cases), 1))
+    bar = Progress(len(cases), "compare hold", unit="case", enabled=progress is not None)
     rows: list[dict] = []
-    sims: dict[tuple[str, str], Simulation] = {}
-    cases = list(hold_cases(scenes, poses, frames, axes))
-    bar = Progress(len(cases) * len(strategies), "compare hold", unit="case", enabled=progress is not None)
-    for scene, pose, frame, axis, sign in cases:
-        for strategy in strategies:
+
+    def report(r):
+        rows.append(r)
+        if progress and (not r["passed"] or r["contact_link"]):
+            progress(f"hold_{r['scene']}_{r['pose']}_{r['frame']}_{r['axis']} {r['strategy']}: contact "
+                     f"{r['contact_link']} {r['contact_obstacle']} end {r['end_state']} "
+                     f"(mean |q̇| {r['end_mean_qd_max']:.2g})")
+        bar.update(1, contacts=sum(bool(x["contact_link"]) for x in rows))
+
+    if workers <= 1:
+        sims: dict[tuple[str, str], Simulation] = {}
+        for strategy, scene, pose, frame, axis, sign in cases:
             sim = sims.get((scene, strategy))
             if sim is None:
                 sim = sims[(scene, strategy)] = hold_simulation(scene, strategy)
-            r = run_hold_case(sim, scene, pose, frame, axis, sign, seconds)
-            rows.append(r)
-            if progress and (not r["passed"] or r["contact_link"]):
-                progress(f"hold_{scene}_{pose}_{frame}_{r['axis']} {strategy}: contact {r['contact_link']} "
-                         f"{r['contact_obstacle']} end {r['end_state']} (mean |q̇| {r['end_mean_qd_max']:.2g})")
-            bar.update(1, contacts=sum(bool(x["contact_link"]) for x in rows))
+            report(run_hold_case(sim, scene, pose, frame, axis, sign, seconds))
+    else:
+        from concurrent.futures import ProcessPoolExecutor
+
+        # round-robin in small slices, so every worker gets a mix of scenes and the bar moves
+        slices = [cases[i:i + 4] for i in range(0, len(cases), 4)]
+        with ProcessPoolExecutor(max_workers=workers) as pool:
+            for part in pool.map(_run_hold_chunk, slices, [seconds] * len(slices)):
+                for r in part:
+                    report(r)
     bar.close()
     if out_dir is not None:
         write_hold_report(rows, out_dir)
