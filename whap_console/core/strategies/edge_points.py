@@ -15,40 +15,50 @@ approach vector, the point's velocity from the link Jacobian). An edge across wh
 looks (its normal within 30° of ``u``, within :data:`WATCHED_DISTANCE`: the convex edge between two sensed faces)
 gets none: Eq. 14 has it.
 
-**Its distance** is a lower bound from the readings of the :data:`K_SENSORS` nearest sensors of the point's own
-face, through the sensor model's off-axis response (the paper's bench calibration, §3 Fig. 3, extended to the
-edge geometry; computed once per skin): the calibration object — the 60 mm pipe, :data:`PIPE_LENGTH` long, its
-axis along the edge — is placed with its nearest surface at distance ``d`` from the edge point, in directions
-``cos φ u + sin φ n`` (``φ`` in :data:`ELEVATIONS_DEG`: level with the face to 30° over it); ``R_s(d)`` is the
-*highest* (farthest-looking) reading sensor ``s`` gives over those placements at any distance up to ``d`` (a
-non-decreasing envelope). A reading ``c_s`` then proves ``d ≥ min{d : R_s(d) ≥ c_s}`` (the grid point below it).
-A reading within 5σ of ``v_far`` (``noise_rms``; at 3σ one of 49 sensors crosses it in 6 % of the periods)
-says nothing (as the paper's sensor says nothing beyond ``d_max``); a sensor that sees nothing proves the pipe
-farther than where its envelope drops 5σ below ``v_far``,
-and a sensor whose envelope stays within 5σ of ``v_far`` closer than ``d_min`` is not used for that point. The
-edge point's estimate is the largest of these bounds when at least one of its sensors sees something, else
-``d_far``.
+**Its distance — the model rule** (``veto="model"``, the default; computed once per skin from the sensor
+model, layout-independent): the point's bound is the nearest placement of an obstacle *beside the edge* that
+explains what the sensors read. A placement is the calibration object of Eq. 9 — the 60 mm pipe — with its
+nearest surface ``d`` from the edge point in the direction ``cos φ u + sin φ n`` (``φ`` in
+:data:`CHECK_ELEVATIONS_DEG`: level with the face to 30° over it; ``d`` every 2.5 mm up to
+:data:`MODEL_GRID_END`). For every sensor of the point's link within :data:`CHECK_RADIUS` (any face) the
+sensor model gives two readings per placement: the *strongest* an in-envelope obstacle there gives it — the
+pipe lying along the edge, :data:`PIPE_LENGTH` long or as long as fits beside the link
+(:func:`_fitting_half_lengths`: a straight pipe along the tangent of a concave outline runs into the link, and
+its readings would explain anything) — and the *weakest* — a ball of the pipe's radius. A reading outside that
+interval is an excess (in noise σ, :attr:`EdgePointGuard.sigma`); a placement whose summed squared excess over
+the sensors exceeds :data:`REFUTE_CHI2` (one sensor 5σ off, or several a little) is refuted. The point's estimate
+is the smallest ``d`` over the placements not refuted; ``d_far`` when none of its own near sensors sees anything
+(a reading 5σ below ``v_far``), or when every placement is refuted: what the sensors see is then not beside the
+edge — it is over a face, where the real sensors' rows of Eq. 14 hold it (the escape and the slide along the
+pipe stay free: ``compare``'s ``escape_inside_dmin`` 1.00, ``slide_along_pipe`` 0.90), and the bound, which
+assumed it beside the edge, is not trusted. Both extremes agree on the far sensors that see nothing: a
+placement that the sensors beside it would see, but do not, is refuted too. The search runs as a compiled loop
+(:func:`_first_consistent`, the vectorised :meth:`EdgePointGuard.consistent` is its reference), sensors nearest
+first, so a refuted placement is usually left after one or two sensors.
 
-**The witness veto** (one obstacle per neighbourhood, as :mod:`~whap_console.core.fusion` assumes): a pipe *over*
-the face near its edge reads at the edge sensor like one beside the edge, but it also reaches the edge sensor's
-inward neighbour (the witness, at least :data:`WITNESS_STEP` further along ``−u``) about as well — a pipe beside
-the edge leaves the witness far weaker (traced: witness/edge signal ``v_far − c`` 0.15–0.32 beside the upper
-arm's elbow end, 0.38–1.0 with the pipe over the forearm's face). Where the witness's signal is at least
-:data:`VETO_RATIO` of the edge sensor's, the obstacle is over the face — the real sensors' rows of Eq. 14 hold it,
-and motion of the edge along the face (sliding) stays free — and the edge point gets ``d_far``.
+This replaces the first rule's witness (``veto="witness"``, strategy ``whap_hold_edges_witness``, kept for
+comparison): there, a reading ``c_s`` of the :data:`K_SENSORS` nearest sensors of the point's own face proved
+``d ≥ min{d : R_s(d) ≥ c_s}`` through the pipe's farthest-looking envelope ``R_s``, and the obstacle was taken
+as over the face when the edge sensor's inward neighbour (the witness, :data:`WITNESS_STEP` further along
+``−u``) saw at least :data:`VETO_RATIO` of the edge sensor's signal. On the optimised layout the witness is
+missing or weak at the forearm's inner face (``compare``'s escape 0.00, slide 0.003); the model rule needs no
+particular neighbour: every sensor near the point tests the hypothesis, on the point's face or another.
 
 **Its row in the filter**: the estimate becomes a reading of Eq. 9 with a unit span (``c = (d̂ − d_min)/(d_max −
-d_min)``, ``c_max = 1``, ``c_min = 0``) appended to the real sensors' rows of Eq. 14: the edge point slows from
-``d_max`` and stops at ``d_min`` when its own motion across the edge approaches, exactly as a real sensor does.
-Only edge points whose estimate is below ``d_max`` get a row (a handful, near an obstacle).
+d_min)``, ``c_max = 1``, ``c_min = 0``) appended to the real sensors' rows of Eq. 14 along ``u``: the edge point
+slows from ``d_max`` and stops at ``d_min`` when its own motion across the edge approaches, exactly as a real
+sensor does. Only edge points whose estimate is below ``d_max`` get a row (a handful, near an obstacle). The row
+is along ``u`` (level with the face) whatever the elevation that explained the readings: the face's own
+motion along its normal (the paper's Fig. 6 approach) is the real sensors' business and keeps Fig. 6 exactly
+(onset, zero and rest as with Eq. 14).
 
-What it is not: conservative for other obstacle shapes than the calibration pipe (a thin rod or a small ball is
-seen later, as by the paper's sensors), nor under noise larger than 5σ; and where a sensor's envelope stays within
-5σ of ``v_far`` closer than ``d_min`` (an edge point too far from every sensor) it cannot stop the point in time
-— :attr:`EdgePointGuard.blind_distance` lists that per point. The witness veto trusts one obstacle per
-neighbourhood: a second obstacle beside the edge while one lies over the face is hidden by it; a face edge whose
-sensors have no inward neighbour (a single row across ``u``) cannot be vetoed, and an obstacle over the face near
-such an edge slows the edge's motion along the face too.
+What it is not: conservative for other obstacle shapes than the in-envelope class (a thin rod, a ball under
+100 mm is seen later, as by the paper's sensors), nor under noise larger than the test allows. It assumes one
+obstacle per neighbourhood (:data:`CHECK_RADIUS`, as :mod:`~whap_console.core.fusion` does): a second obstacle
+beside the edge while one lies over the face near it is explained away by the first. A large flat obstacle
+(a wall) beside the edge reads stronger than the long pipe at the far sensors, so it may be taken as over the
+face. Where the sensors barely see the space beside an edge (a faint reading at all of them), a near placement
+there is not refuted and the point slows its motion across the edge: the guard errs toward stopping early.
 """
 
 from __future__ import annotations
@@ -302,12 +312,6 @@ class EdgePointGuard:
                 self.weakest[g, :, :chk.size] = _readings(sensor_model, sp, sn, ball)
         self._chk_has = self.check_sensors >= 0
         self._chk_idx = np.where(self._chk_has, self.check_sensors, 0)
-        phi = np.radians(np.asarray(CHECK_ELEVATIONS_DEG))
-        w = (np.cos(phi)[None, :, None] * self.points.outward_in_link[:, None, :]
-             + np.sin(phi)[None, :, None] * self.points.normal_in_link[:, None, :])  # (P, E, 3)
-        self.direction_in_link = w  #: (P, E, 3) the direction of each elevation's placements, in the link frame
-        self.rows_by_point_elevation = np.stack(
-            [sensor_rows_in_link(self.points.position_in_link, w[:, e]) for e in range(E)], axis=1)  # (P, E, 6)
         self.v_far = v_far
         self.margin = margin
         self.sigma = max(float(noise_rms), 1e-6)
@@ -406,17 +410,6 @@ class EdgePointGuard:
         over = np.where(use[:, None, :], over, np.float32(0.0)) * np.float32(1.0 / self.sigma)
         ok = np.einsum("ros,ros->ro", over, over) <= REFUTE_CHI2
         return ok.reshape(rows.size, len(CHECK_ELEVATIONS_DEG), self.model_distances.size)
-
-    def rows_by_elevation(self, kin, points: np.ndarray, elevations: np.ndarray) -> np.ndarray:
-        """``(k, n)`` Eq. 15–16 rows of edge points ``points`` ``(k,)``, each along its elevation's direction
-        ``cos φ u + sin φ n`` (``elevations`` ``(k,)`` indices into :data:`CHECK_ELEVATIONS_DEG`)."""
-        out = np.empty((points.size, kin.robot.n))
-        links = self._link_of[points]
-        for li in np.unique(links):
-            sel = links == li
-            out[sel] = self.rows_by_point_elevation[points[sel], elevations[sel]] @ kin.link_jacobian_local(
-                self._links[li])
-        return out
 
     def rows(self, kin, points: np.ndarray) -> np.ndarray:
         """``(len(points), n)`` Eq. 15–16 rows of the edge points ``points``: each point's velocity across its

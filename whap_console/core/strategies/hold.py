@@ -147,18 +147,11 @@ def with_edge_rows(ctx: ControlContext, valid: np.ndarray | None):
         return ctx.sensor_jacobian, ctx.readings, ctx.c_max, ctx.c_min, None
     d_far = ctx.d_far if ctx.d_far is not None else 1.0
     own = ctx.raw_readings if ctx.raw_readings is not None else ctx.readings
-    if getattr(guard, "veto", "witness") == "model":  # one row per (edge point, elevation) that explains it
-        est_pe = guard.estimate_by_elevation(own, valid, d_far)  # (P, E)
-        act, elev = np.nonzero(est_pe < ctx.d_max)
-        if act.size == 0:
-            return ctx.sensor_jacobian, ctx.readings, ctx.c_max, ctx.c_min, None
-        est, extra_rows = est_pe[act, elev], guard.rows_by_elevation(ctx.kin, act, elev)
-    else:
-        est = guard.estimate(own, valid, d_far)
-        act = np.flatnonzero(est < ctx.d_max)
-        if act.size == 0:
-            return ctx.sensor_jacobian, ctx.readings, ctx.c_max, ctx.c_min, None
-        est, extra_rows = est[act], guard.rows(ctx.kin, act)
+    est = guard.estimate(own, valid, d_far)
+    act = np.flatnonzero(est < ctx.d_max)
+    if act.size == 0:
+        return ctx.sensor_jacobian, ctx.readings, ctx.c_max, ctx.c_min, None
+    est, extra_rows = est[act], guard.rows(ctx.kin, act)
     span = ctx.d_max - ctx.d_min
     J = np.vstack([ctx.sensor_jacobian, extra_rows])
     c = np.concatenate([ctx.readings, (est - ctx.d_min) / span])
