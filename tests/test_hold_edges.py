@@ -1,10 +1,13 @@
-"""Edge points (``whap_hold``, beyond the paper): virtual sensors on the bare edges of the sensed faces with a
-conservative distance from the nearest real sensors' readings through the sensor model's off-axis response.
+"""The edge guard of the default ``whap_hold`` (beyond the paper): virtual sensors on the bare edges of the sensed
+faces whose distance is the nearest obstacle beside the edge that explains the link's readings through the
+sensor model (the model rule, ``core/strategies/edge_points.py``).
 
 What is proved here: the geometry (points on each face's outline, in its plane, pointing off it), the estimate
-(nothing seen → ``d_far``; the row is the point's velocity across the edge), that it leaves ``q̇_r = 0`` at rest,
-that the default ``whap_hold`` does not use it, and that it stops the upper arm's elbow end short of
-``pipe_outer`` in the ``hold_*`` cases where ``whap_hold`` touches it (sensing-caused contacts of issue 12)."""
+(nothing seen → ``d_far``; a pipe beside an edge → at most its true distance; a pipe over the face → not claimed
+by the edge points that cannot explain it), that the compiled search is the vectorised reference, that it
+leaves ``q̇_r = 0`` at rest, that the default uses it, that the first rule's witness blocks the escape on this
+layout while the model rule does not, and that it stops the upper arm's elbow end short of ``pipe_outer`` in
+the ``hold_*`` cases where the hold strategy without it touches (sensing-caused contacts of issue 12)."""
 
 from __future__ import annotations
 
@@ -12,9 +15,11 @@ import numpy as np
 import pytest
 
 import whap_console.tools.compare as cmp
+from whap_console.core.constants import PIPE_RADIUS
 from whap_console.core.skin_faces import face_edge_points, find_faces
+from whap_console.core.strategies import edge_points as ep
 from whap_console.core.strategies.edge_points import EdgePointGuard
-from whap_console.core.strategies.registry import make_strategy
+from whap_console.core.strategies.registry import DEFAULT_STRATEGY, make_strategy
 from whap_console.sim.simulation import Simulation
 
 
@@ -50,6 +55,18 @@ def test_edge_points_lie_on_each_face_outline_pointing_off_it(sim):
         assert np.linalg.norm(rel, axis=1).min() > 0.5 * np.linalg.norm(face.sensor_uv, axis=1).min()
 
 
+def test_the_upper_arms_elbow_end_is_an_edge(sim, guard):
+    """Lead (b) of the brief: the rounded elbow end of link 2 (beyond L2_s24…s26, x > 0.5 m in the link frame) carries
+    edge points pointing off the end, and each has sensors to bound it."""
+    end = [g for g in range(guard.count) if guard.points.link_names[g] == "link2"
+           and guard.points.position_in_link[g, 0] > 0.5]
+    assert len(end) >= 6
+    assert np.all(guard.points.outward_in_link[end, 0] > 0.4)  # off the end, along the arm
+    assert np.all((guard.sensors[end] >= 0).any(axis=1))
+    names = {sim.skin.names[i] for g in end for i in guard.check_sensors[g] if i >= 0}
+    assert {"L2_s24", "L2_s25", "L2_s26"} <= names
+
+
 def test_nothing_seen_is_d_far_and_the_row_is_the_velocity_across_the_edge(sim, guard):
     v_far = np.full(sim.skin.count, sim.physics.v_far)
     assert np.all(guard.estimate(v_far, None, 1.0) == 1.0)
@@ -68,47 +85,126 @@ def test_nothing_seen_is_d_far_and_the_row_is_the_velocity_across_the_edge(sim, 
         assert rows[g] @ qd == pytest.approx(vel @ (T1[:3, :3] @ guard.points.outward_in_link[g]), abs=1e-4)
 
 
-def test_zero_command_stays_zero_and_the_default_uses_edge_points(sim):
-    assert getattr(make_strategy("whap_hold_edges"), "needs_edge_points", False)
-    assert not getattr(make_strategy("whap_hold"), "needs_edge_points", False)
-    s = Simulation.default(strategy="whap_hold_edges")
+def _readings_of(sim, obstacle_in_link: ep.ObstacleArrays) -> np.ndarray:
+    """``(m,)`` noiseless readings of every sensor of the skin with one obstacle given in its link's frame (the
+    readings of a link's sensors do not depend on the pose when the obstacle moves with the link)."""
+    return ep._readings(sim.physics, sim.skin.position_in_link, sim.skin.normal_in_link, obstacle_in_link)[0]
+
+
+@pytest.mark.parametrize("g_name", ["elbow_end", "forearm_end"])
+@pytest.mark.parametrize("distance", [0.02, 0.05])
+def test_a_pipe_beside_an_edge_is_bounded_by_its_true_distance(sim, guard, g_name, distance):
+    """The calibration pipe beside an edge point (level, along the edge): the point's estimate is at most the
+    true distance (conservative) — the sensors of the *other* links see nothing, which the link's own test ignores
+    (the readings are the model's, noiseless)."""
+    if g_name == "elbow_end":
+        g = max((g for g in range(guard.count) if guard.points.link_names[g] == "link2"),
+                key=lambda g: guard.points.position_in_link[g, 0])
+    else:
+        g = max((g for g in range(guard.count) if guard.points.face_names[g] == "L3_in"),
+                key=lambda g: guard.points.position_in_link[g, 1])
+    p, u, n = (guard.points.position_in_link[g], guard.points.outward_in_link[g], guard.points.normal_in_link[g])
+    obs = ep._placements(p, u, n, np.array([distance]), (0.0,))
+    link = guard.points.link_names[g]
+    c = np.where(np.asarray(sim.skin.link_names) == link, _readings_of(sim, obs), sim.physics.v_far)
+    est = guard.estimate(c, None, 1.0)[g]
+    assert est <= distance + 1e-9, (g, est)
+    assert est < sim.calibration.d_max
+
+
+def test_a_pipe_over_the_face_is_not_claimed_by_the_far_edges(sim, guard):
+    """The pipe 20 mm over the forearm's inner face, along it (compare's escape set-up, here in the link frame):
+    the edge points at the face's far end (beyond L3_in_s6/s7, 300 mm along the face from the pipe's middle)
+    claim nothing near — the readings of the sensors under the pipe refute every placement beside that end."""
+    mid = np.array([0.0, 0.05, 0.105])  # over L3_in_s1/s3, the pipe along the face (link y)
+    n = np.array([0.0, 0.0, -1.0])
+    centre = mid + n * (0.020 + PIPE_RADIUS)
+    pipe = ep.Obstacle.cylinder("over", centre, np.array([0.0, 1.0, 0.0]), PIPE_RADIUS, 0.4)
+    obs = ep.ObstacleArrays(np.array([ep.KIND_CODE["cylinder"]]), centre[None], pipe.rotation_obstacle_to_world[None],
+                            pipe.half_sizes()[None])
+    c = np.where(np.asarray(sim.skin.link_names) == "link3", _readings_of(sim, obs), sim.physics.v_far)
+    est = guard.estimate(c, None, 1.0)
+    far_end = [g for g in range(guard.count) if guard.points.face_names[g] == "L3_in"
+               and guard.points.position_in_link[g, 1] > 0.35]
+    assert far_end and np.all(est[far_end] >= sim.calibration.d_min), est[far_end]
+
+
+def test_the_compiled_search_is_the_vectorised_reference(sim, guard):
+    rng = np.random.default_rng(3)
+    v_far = sim.physics.v_far
+    for _ in range(20):
+        c = v_far - np.abs(rng.normal(0.0, 0.15, size=sim.skin.count)) * (rng.random(sim.skin.count) < 0.4)
+        valid = rng.random(sim.skin.count) > 0.1
+        got = guard.estimate_by_elevation(c, valid, 1.0)
+        rows = np.flatnonzero(np.any(guard._has & valid[guard._idx] & (c[guard._idx] < guard.seen_below), axis=1))
+        want = np.full_like(got, 1.0)
+        if rows.size:
+            use = guard._chk_has[rows] & valid[guard._chk_idx[rows]]
+            ok = guard.consistent(c[guard._chk_idx[rows]], use, rows)
+            want[rows] = np.where(ok.any(axis=2), guard.model_distances[np.argmax(ok, axis=2)], 1.0)
+        assert np.array_equal(got, want)
+
+
+def test_an_unknown_rule_is_refused(sim):
+    with pytest.raises(ValueError, match="veto"):
+        EdgePointGuard(sim.skin, sim.robot, sim.physics, 0.003, sim.clearance_model, veto="nearest")
+
+
+def test_zero_command_stays_zero_and_the_default_uses_edge_points():
+    assert DEFAULT_STRATEGY == "whap_hold"
+    assert getattr(make_strategy("whap_hold"), "needs_edge_points", False)
+    assert make_strategy("whap_hold").edge_rule == "model"
+    assert not getattr(make_strategy("whap_hold_no_edges"), "needs_edge_points", False)
+    s = Simulation.default()
+    assert s.controller.edge_points is not None and s.controller.edge_points.veto == "model"
     s.reset(s.robot.home, seed=0)
     for _ in range(20):
         snap = s.step(np.zeros(6))
         assert np.all(snap.qd_applied == 0.0)
 
 
+def test_the_witness_rule_blocks_the_escape_the_model_rule_keeps_free():
+    """On the optimised layout the first rule's witness is missing or weak at the forearm's inner face: with the
+    pipe 20 mm over it, its edge points claim 0 mm and stop the waist (compare's escape ratio ~0). The model rule
+    finds the readings explained by nothing beside those edges."""
+    setups = cmp.scenario_setups()
+    witness = cmp.run_scenario(setups["escape_inside_dmin"], "whap_hold_edges_witness")
+    model = cmp.run_scenario(setups["escape_inside_dmin"], "whap_hold")
+    assert witness["escape_speed_ratio"] < 0.1
+    assert model["escape_speed_ratio"] >= 0.995
+
+
 _SIMS: dict = {}
 
 
-def _case(strategy, pose, frame, axis, seconds=cmp.HOLD_SECONDS):
-    s = cmp.hold_simulation("both_sides_forearm", strategy)
-    return cmp.run_hold_case(s, "both_sides_forearm", pose, frame, axis[:-1], 1 if axis[-1] == "+" else -1,
-                             seconds)
+def _case(strategy, pose, frame, axis, seconds=cmp.HOLD_SECONDS, scene="both_sides_forearm"):
+    s = cmp.hold_simulation(scene, strategy)
+    return cmp.run_hold_case(s, scene, pose, frame, axis[:-1], 1 if axis[-1] == "+" else -1, seconds)
 
 
 def test_the_elbow_end_stops_short_of_the_pipe_beside_it():
-    """hold_both_sides_forearm_home_tool_vx-: without edge points whap_hold meets pipe_outer with the upper arm's
-    rounded elbow end (its nearest sensor reading ~70 mm at contact, 0.94 s in); with the edge points it stops
-    before and rests (the full 20 s are the slow test below)."""
-    plain = _case("whap_hold", "home", "tool", "vx-", 4.0)
+    """hold_both_sides_forearm_home_tool_vx-: without the edge guard the hold strategy meets pipe_outer with the
+    upper arm's rounded elbow end (its nearest sensor reading ~98 mm at contact, 0.94 s in); with it (the default)
+    it stops before and rests (the full 20 s are the slow test below)."""
+    plain = _case("whap_hold_no_edges", "home", "tool", "vx-", 4.0)
     assert plain["contact_link"] == "link2" and plain["contact_cause"].startswith("sensing") and plain["contact_t"] < 2
-    edges = _case("whap_hold_edges", "home", "tool", "vx-", 4.0)
+    edges = _case("whap_hold", "home", "tool", "vx-", 4.0)
     assert edges["contact_link"] is None and edges["min_sensed_clearance_mm"] > 10.0, edges
     assert edges["settled"], edges
 
 
-#: the sensing-caused sensed-link contacts of the hold matrix on the default (optimised) skin with whap_hold (29,
-#: docs/hold_matrix.md) that the edge points remove (27; the two both_sides_forearm qr vx+ cases still touch)
+#: the sensing-caused sensed-link contacts of the hold matrix on the default (optimised) skin with the hold strategy
+#: without edge points (29, docs/hold_matrix.md) that the edge guard removes (25: all but the four link3 contacts
+#: on the forearm's inner face between L3_in_s1 and L3_in_s3, below)
 FIXED = [
-    ('default', 'qs', 'world', 'vy+'),
-    ('default', 'qs', 'tool', 'vy+'),
     ('both_sides_forearm', 'qz', 'world', 'vx-'),
     ('both_sides_forearm', 'qz', 'world', 'vz+'),
     ('both_sides_forearm', 'qz', 'world', 'wy-'),
     ('both_sides_forearm', 'qz', 'tool', 'vx-'),
     ('both_sides_forearm', 'qz', 'tool', 'vz+'),
     ('both_sides_forearm', 'qz', 'tool', 'wy-'),
+    ('both_sides_forearm', 'qr', 'world', 'vx+'),
+    ('both_sides_forearm', 'qr', 'tool', 'vx+'),
     ('both_sides_forearm', 'qn', 'world', 'vx-'),
     ('both_sides_forearm', 'qn', 'world', 'vz+'),
     ('both_sides_forearm', 'qn', 'world', 'wy+'),
@@ -126,14 +222,34 @@ FIXED = [
     ('both_sides_forearm', 'home', 'tool', 'wy-'),
     ('hazardous_waste_cell', 'qz', 'world', 'vy+'),
     ('hazardous_waste_cell', 'qz', 'tool', 'vy+'),
+]
+
+#: the four that remain with the default (single) estimate: the pipe touches the forearm's inner face *between*
+#: L3_in_s1 and L3_in_s3 (57 and 63 mm off their axes; they read 76–86 mm), not at an edge — the neighbour-fusion
+#: estimate (SimConfig.estimate = "fusion", issue 15) sees them and the arm rests short of the pipe
+INTERIOR = [
+    ('default', 'qs', 'world', 'vy+'),
+    ('default', 'qs', 'tool', 'vy+'),
     ('fig6_pipe', 'qz', 'world', 'vy+'),
     ('fig6_pipe', 'qz', 'tool', 'vy+'),
 ]
 
+
 @pytest.mark.slow
 @pytest.mark.parametrize("scene,pose,frame,axis", FIXED)
 def test_edge_points_remove_the_sensing_contacts(scene, pose, frame, axis):
-    s = _SIMS.get(scene) or _SIMS.setdefault(scene, cmp.hold_simulation(scene, "whap_hold_edges"))
+    s = _SIMS.get(scene) or _SIMS.setdefault(scene, cmp.hold_simulation(scene, "whap_hold"))
     r = cmp.run_hold_case(s, scene, pose, frame, axis[:-1], 1 if axis[-1] == "+" else -1)
     assert r["contact_link"] not in ("link2", "link3"), r
     assert r["settled"], r
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("scene,pose,frame,axis", INTERIOR)
+def test_the_interior_contacts_are_sensing_between_sensors_and_fusion_holds_them(scene, pose, frame, axis):
+    single = _case("whap_hold", pose, frame, axis, 6.0, scene)
+    assert single["contact_link"] == "link3" and single["contact_cause"].startswith("sensing"), single
+    s = cmp.hold_simulation(scene, "whap_hold")
+    s.set_estimate("fusion")
+    fused = cmp.run_hold_case(s, scene, pose, frame, axis[:-1], 1 if axis[-1] == "+" else -1)
+    assert fused["contact_link"] not in ("link2", "link3") and fused["settled"], fused

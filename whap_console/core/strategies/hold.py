@@ -40,12 +40,25 @@ The rule (strategy ``whap_hold``, the default):
    moving a sensor *away*, so for every trusted sensor nearer than ``d_max`` (``e_ic > 0``) the result is
    scaled down (one factor for all joints, keeping the direction) until ``J_i q̇_f ≤ max(J_i q̇_14, 0)``.
 
+5. The edge guard (on by default; ``whap_hold_no_edges`` without it): the rows that steps 1–4 filter are the
+   real sensors' plus one per *edge point* nearer than ``d_max`` — a virtual sensor on the bare edge of a
+   sensed face looking across it, where the paper's sensors (which look along the face's normal) do not
+   (:mod:`~whap_console.core.strategies.edge_points`, :func:`with_edge_rows`). Its distance is the nearest
+   obstacle beside the edge that explains every reading of the link near it through the sensor model (the
+   model rule); where the readings are explained only by an obstacle over a face, the edge point claims
+   nothing and the paper's rows act alone. Traced in the ``hold_*`` matrix: the upper arm's rounded elbow end,
+   swung in its own plane by q2/q3 into ``pipe_outer`` while its nearest sensors still read ~100 mm, now stops
+   short and rests (25 of the 29 sensing contacts; ``docs/hold_matrix.md``).
+
 What it keeps of the paper: wherever Eq. 14's answer still executes the commanded direction (κ ≥ κ_1) it *is*
 the answer, bit for bit — nothing near (``q̇_f = q̇_r``), the Fig. 6 waist approach (one joint filtered, κ = 1),
 sliding along an obstacle, escaping; ``q̇_r = 0`` gives ``q̇_f = 0`` (the box is ``{0}``: no repulsion). Where it
 departs: Eq. 14 is "a solution which considers each joint independently" (§4); when its answer has drifted
 from the command (κ < κ_1) this one couples the joints through the commanded twist and may slow or stop a
-joint Eq. 14 left free. The literal Eq. 14 stays available as strategy ``whap``.
+joint Eq. 14 left free; and where an edge point is nearer than ``d_max`` its row joins Eq. 14's (step 5), so the
+motion of that edge across it slows and stops as a real sensor's approach would (measured on the paper's cases:
+Fig. 6, the escape and the slide are unchanged — no edge point claims anything there). The literal Eq. 14 stays
+available as strategy ``whap``.
 """
 
 from __future__ import annotations
@@ -139,7 +152,9 @@ def approach_scale(sensor_jacobian: np.ndarray, e_c: np.ndarray, qd_eq14: np.nda
 def with_edge_rows(ctx: ControlContext, valid: np.ndarray | None):
     """The filter's rows: the real sensors' ``J``, ``c``, ``c_max``, ``c_min`` plus one row per edge point nearer
     than ``d_max`` (:mod:`~whap_console.core.strategies.edge_points`, beyond the paper) — its Eq. 15–16 row along
-    ``u`` and its conservative estimate as a unit-span Eq. 9 reading ``(d̂ − d_min)/(d_max − d_min)``.
+    ``u`` and its conservative estimate as a unit-span Eq. 9 reading ``(d̂ − d_min)/(d_max − d_min)``. The
+    estimate is computed from the sensors' own readings (``ctx.raw_readings``: before the neighbour fusion's
+    correction, which the edge points' sensor model does not know).
     Returns ``(J (m + a, n), c, c_max, c_min, edge points (a,) or None)``; without edge points the context's
     own arrays (the paper's rows)."""
     guard = ctx.edge_points
