@@ -33,7 +33,7 @@ edge — it is over a face, where the real sensors' rows of Eq. 14 hold it (the 
 pipe stay free: ``compare``'s ``escape_inside_dmin`` 1.00, ``slide_along_pipe`` 0.90), and the bound, which
 assumed it beside the edge, is not trusted. Both extremes agree on the far sensors that see nothing: a
 placement that the sensors beside it would see, but do not, is refuted too. The search runs as a compiled loop
-(:func:`_first_consistent`, the vectorised :meth:`EdgePointGuard.consistent` is its reference), sensors nearest
+(:func:`_edge_estimates`, the vectorised :meth:`EdgePointGuard.consistent` is its reference), sensors nearest
 first, so a refuted placement is usually left after one or two sensors.
 
 This replaces the first rule's witness (``veto="witness"``, strategy ``whap_hold_edges_witness``, kept for
@@ -101,22 +101,39 @@ except ImportError:  # pragma: no cover - exercised only where numba is missing
     _numba = None
 
 
-def _first_consistent_py(strongest, weakest, chk_idx, use, readings, rows, n_elev, n_dist, inv_sigma, chi2, out):
-    """For each row ``k`` (edge point ``rows[k]``) and elevation ``e``: the first distance index whose placement
-    is consistent (:meth:`EdgePointGuard.consistent`), ``-1`` if none; written to ``out`` ``(r, E)``. Sensors in
-    the order of ``chk_idx`` (nearest first), so a refuted placement is usually left after one or two sensors."""
-    S = chk_idx.shape[1]
-    for k in range(rows.shape[0]):
-        g = rows[k]
-        for e in range(n_elev):
-            out[k, e] = -1
-            for d in range(n_dist):
-                o = e * n_dist + d
+def _edge_estimates_py(strongest, weakest, chk_idx, chk_has, near_idx, near_has, seen_below, readings, valid,
+                       distances, inv_sigma, chi2, d_far, out):
+    """The model rule for every edge point and elevation, written to ``out`` ``(P, E)`` [m]: ``d_far`` unless one
+    of the point's near sensors sees something (a trusted reading below ``seen_below``), else the first distance
+    of ``distances`` ``(Dm,)`` whose placement is consistent (:meth:`EdgePointGuard.consistent`: summed squared
+    excess in σ at most ``chi2``), ``d_far`` if none is. Sensors in the order of ``chk_idx`` (nearest first), so a
+    refuted placement is usually left after one or two of them. ``valid`` ``(m,)`` bool."""
+    P, S = chk_idx.shape
+    K = near_idx.shape[1]
+    E = out.shape[1]
+    Dm = distances.shape[0]
+    for g in range(P):
+        seen = False
+        for j in range(K):
+            if near_has[g, j]:
+                i = near_idx[g, j]
+                if valid[i] and readings[i] < seen_below[g, j]:
+                    seen = True
+        for e in range(E):
+            out[g, e] = d_far
+        if not seen:
+            continue
+        for e in range(E):
+            for d in range(Dm):
+                o = e * Dm + d
                 chi = 0.0
                 for j in range(S):
-                    if not use[k, j]:
+                    if not chk_has[g, j]:
                         continue
-                    x = readings[chk_idx[g, j]]
+                    i = chk_idx[g, j]
+                    if not valid[i]:
+                        continue
+                    x = readings[i]
                     v = strongest[g, o, j] - x
                     w = x - weakest[g, o, j]
                     if w > v:
@@ -127,13 +144,13 @@ def _first_consistent_py(strongest, weakest, chk_idx, use, readings, rows, n_ele
                         if chi > chi2:
                             break
                 if chi <= chi2:
-                    out[k, e] = d
+                    out[g, e] = distances[d]
                     break
     return out
 
 
-_first_consistent = (_numba.njit(cache=True, nogil=True)(_first_consistent_py) if _numba is not None
-                     else _first_consistent_py)
+_edge_estimates = (_numba.njit(cache=True, nogil=True)(_edge_estimates_py) if _numba is not None
+                   else _edge_estimates_py)
 
 
 def _placements(p: np.ndarray, u: np.ndarray, n: np.ndarray, distances: np.ndarray,
@@ -315,6 +332,7 @@ class EdgePointGuard:
         self.v_far = v_far
         self.margin = margin
         self.sigma = max(float(noise_rms), 1e-6)
+        self._all_valid = np.ones(skin.count, dtype=np.bool_)
         self._has = self.sensors >= 0
         self._idx = np.where(self._has, self.sensors, 0)
         self.rows_by_point = sensor_rows_in_link(self.points.position_in_link, self.points.outward_in_link)
@@ -384,19 +402,11 @@ class EdgePointGuard:
         :data:`CHECK_RADIUS` (:meth:`consistent`); ``d_far`` where none of the point's own near sensors sees
         anything, or where nothing there explains what the sensors see (then what they see is not beside the
         edge: over a face, where the real sensors' rows of Eq. 14 hold it)."""
-        out = np.full((self.count, len(CHECK_ELEVATIONS_DEG)), float(d_far))
-        c_near = readings[self._idx]
-        use_near = self._has if valid is None else self._has & valid[self._idx]
-        rows = np.flatnonzero(np.any(use_near & (c_near < self.seen_below), axis=1))
-        if rows.size == 0:
-            return out
-        use = self._chk_has[rows] if valid is None else self._chk_has[rows] & valid[self._chk_idx[rows]]
-        first = np.empty((rows.size, len(CHECK_ELEVATIONS_DEG)), dtype=np.int64)
-        _first_consistent(self.strongest, self.weakest, self._chk_idx, use, np.asarray(readings, np.float64),
-                          rows.astype(np.int64), len(CHECK_ELEVATIONS_DEG), self.model_distances.size,
-                          1.0 / self.sigma, float(REFUTE_CHI2), first)
-        out[rows] = np.where(first >= 0, self.model_distances[np.maximum(first, 0)], float(d_far))
-        return out
+        out = np.empty((self.count, len(CHECK_ELEVATIONS_DEG)))
+        ok = self._all_valid if valid is None else np.asarray(valid, dtype=np.bool_)
+        return _edge_estimates(self.strongest, self.weakest, self._chk_idx, self._chk_has, self._idx, self._has,
+                               self.seen_below, np.asarray(readings, np.float64), ok, self.model_distances,
+                               1.0 / self.sigma, float(REFUTE_CHI2), float(d_far), out)
 
     def consistent(self, c: np.ndarray, use: np.ndarray, rows: np.ndarray) -> np.ndarray:
         """``(r, E, Dm)``: which placements beside edge points ``rows`` explain the readings ``c`` ``(r, S)`` [V]
