@@ -330,6 +330,8 @@ def build_parser() -> argparse.ArgumentParser:
     _csv_option(cmp_, "--poses", HOLD_POSES, "hold family: named poses (default: all)")
     _csv_option(cmp_, "--frames", HOLD_FRAMES, "hold family: twist frames (default: all)")
     _csv_option(cmp_, "--axes", HOLD_AXES, "hold family: twist axes, each held + and - (default: all)")
+    _choice_option(cmp_, "--estimate", ESTIMATES, default=None,
+                   help="hold family: the distance estimate of every scene (default: each scene's own, single)")
     _add_backend_args(cmp_)
     _add_quiet(cmp_)
 
@@ -460,7 +462,8 @@ def _dispatch(args) -> int:
             compare.run_hold(args.out, strategies=args.strategies, scenes=args.scenes,
                              poses=tuple(args.poses or compare.HOLD_POSES),
                              frames=tuple(args.frames or compare.HOLD_FRAMES),
-                             axes=tuple(args.axes or compare.HOLD_AXES), workers=args.workers or 1)
+                             axes=tuple(args.axes or compare.HOLD_AXES), workers=args.workers or 1,
+                             estimate=args.estimate)
             return 0
         run_compare(args.out, strategies=args.strategies, backend=args.backend,
                     workers=args.workers or (1 if args.backend == "local" else None),

@@ -317,11 +317,14 @@ def hold_scene_names() -> list[str]:
     return ["default"] + [p.stem for p in shipped_scenarios()]
 
 
-def hold_simulation(scene: str, strategy: str) -> Simulation:
+def hold_simulation(scene: str, strategy: str, estimate: str | None = None) -> Simulation:
     """The simulation of ``scene`` (``"default"`` = :meth:`Simulation.default`, else a shipped scenario's stem)
-    with ``strategy``."""
+    with ``strategy``; ``estimate`` (``"single"`` | ``"fusion"``) overrides the scene's distance estimate."""
     if scene == "default":
-        return Simulation.default(strategy=strategy)
+        sim = Simulation.default(strategy=strategy)
+        if estimate is not None:
+            sim.set_estimate(estimate)
+        return sim
     from whap_console.io.scenario import build_simulation, load_scenario, shipped_scenarios
 
     paths = {p.stem: p for p in shipped_scenarios()}
@@ -331,6 +334,8 @@ def hold_simulation(scene: str, strategy: str) -> Simulation:
         raise ConfigError(None, "scene", f"unknown scene '{scene}'", " | ".join(hold_scene_names()))
     sc = load_scenario(paths[scene])
     sc.config.strategy = strategy
+    if estimate is not None:
+        sc.config.estimate = estimate
     return build_simulation(sc)
 
 
@@ -456,22 +461,24 @@ def hold_cases(scenes=None, poses=HOLD_POSES, frames=HOLD_FRAMES, axes=HOLD_AXES
                         yield scene, pose, frame, axis, sign
 
 
-def _run_hold_chunk(chunk: list[tuple], seconds: float) -> list[dict]:
+def _run_hold_chunk(chunk: list[tuple], seconds: float, estimate: str | None = None) -> list[dict]:
     """One worker's share of :func:`run_hold`: ``(strategy, scene, pose, frame, axis, sign)`` cases, in order."""
     sims: dict[tuple[str, str], Simulation] = {}
     rows = []
     for strategy, scene, pose, frame, axis, sign in chunk:
         sim = sims.get((scene, strategy))
         if sim is None:
-            sim = sims[(scene, strategy)] = hold_simulation(scene, strategy)
+            sim = sims[(scene, strategy)] = hold_simulation(scene, strategy, estimate)
         rows.append(run_hold_case(sim, scene, pose, frame, axis, sign, seconds))
     return rows
 
 
 def run_hold(out_dir: Path | None = None, strategies: list[str] | None = None, scenes=None, poses=HOLD_POSES,
              frames=HOLD_FRAMES, axes=HOLD_AXES, seconds: float = HOLD_SECONDS,
-             progress: Callable[[str], None] | None = print, workers: int | None = 1) -> list[dict]:
+             progress: Callable[[str], None] | None = print, workers: int | None = 1,
+             estimate: str | None = None) -> list[dict]:
     """The ``hold_*`` family; writes ``hold.csv``, ``hold.json`` and ``hold.md`` (summary first) to ``out_dir``.
+    ``estimate``: ``"single"`` | ``"fusion"`` for every scene (default: each scene's own).
 
     ``workers``: local processes (``None``: every core); the cases are dealt out round-robin, each worker keeps
     one simulation per (scene, strategy), and the rows come back in the family's order (the same as with 1)."""
@@ -490,7 +497,7 @@ def run_hold(out_dir: Path | None = None, strategies: list[str] | None = None, s
         for scene in dict.fromkeys(c[1] for c in cases):
             if scene not in known:
                 raise ConfigError(None, "scene", f"unknown scene '{scene}'", " | ".join(known))
-        sim = hold_simulation(cases[0][1], cases[0][0])
+        sim = hold_simulation(cases[0][1], cases[0][0], estimate)
         for pose in poses:
             if pose not in sim.robot.named_poses:
                 raise ConfigError(None, "--poses", f"unknown pose '{pose}'", " | ".join(sim.robot.named_poses))
@@ -511,7 +518,7 @@ def run_hold(out_dir: Path | None = None, strategies: list[str] | None = None, s
         for strategy, scene, pose, frame, axis, sign in cases:
             sim = sims.get((scene, strategy))
             if sim is None:
-                sim = sims[(scene, strategy)] = hold_simulation(scene, strategy)
+                sim = sims[(scene, strategy)] = hold_simulation(scene, strategy, estimate)
             report(run_hold_case(sim, scene, pose, frame, axis, sign, seconds))
     else:
         from concurrent.futures import ProcessPoolExecutor
@@ -519,12 +526,12 @@ def run_hold(out_dir: Path | None = None, strategies: list[str] | None = None, s
         # round-robin in small slices, so every worker gets a mix of scenes and the bar moves
         slices = [cases[i:i + 4] for i in range(0, len(cases), 4)]
         with ProcessPoolExecutor(max_workers=workers) as pool:
-            for part in pool.map(_run_hold_chunk, slices, [seconds] * len(slices)):
+            for part in pool.map(_run_hold_chunk, slices, [seconds] * len(slices), [estimate] * len(slices)):
                 for r in part:
                     report(r)
     bar.close()
     if out_dir is not None:
-        write_hold_report(rows, out_dir)
+        write_hold_report(rows, out_dir, estimate)
         if progress:
             progress(f"wrote {Path(out_dir) / 'hold.md'}")
     return rows
@@ -550,7 +557,7 @@ def hold_summary(rows: list[dict]) -> dict:
     return out
 
 
-def write_hold_report(rows: list[dict], out_dir) -> None:
+def write_hold_report(rows: list[dict], out_dir, estimate: str | None = None) -> None:
     out_dir = output_directory(out_dir)
     with open(out_dir / "hold.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=HOLD_METRICS)
@@ -565,7 +572,9 @@ def write_hold_report(rows: list[dict], out_dir) -> None:
              f"and, over the last {HOLD_SETTLE:.0f} s, the arm at rest (every joint's mean |q̇| < {REST_SPEED} rad/s), "
              "moving away (true clearance growing), executing the command (tool twist within ~46° of it) or in free "
              "space (true clearance ≥ d_max). A contact is the protective stop (latched, at rest); a contact on a "
-             "sensed link whose sensors read farther than d_min at contact is a sensing case (cause listed).", "",
+             "sensed link whose sensors read farther than d_min at contact is a sensing case (cause listed). "
+             + (f"Distance estimate: **{estimate}** in every scene." if estimate else
+                "Distance estimate: each scene's own (the paper's single-sensor Eq. 9 in all shipped ones)."), "",
              "| strategy | cases | skipped (touching at start) | contacts by link | unsettled | failed | "
              "worst clearance, sensed links [mm] | worst clearance, all links [mm] |",
              "|---|---|---|---|---|---|---|---|"]
