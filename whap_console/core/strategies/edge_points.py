@@ -85,6 +85,10 @@ WITNESS_STEP = 0.02  #: [m] the witness lies at least this far inward (along −
 VETO_RATIO = 0.35  #: the witness's signal ``v_far − c`` at least this share of the edge sensor's: over the face
 CHECK_RADIUS = 0.25  #: [m] the model veto checks every sensor of the point's link within this distance of it
 CHECK_ELEVATIONS_DEG = (0.0, 10.0, 20.0, 30.0)  #: φ of the model rule's placements (one Eq. 14 row each)
+#: [m] the weakest explanation: a ball of the 60 mm pipe's radius. Not the campaign envelope's smallest ball
+#: (100 mm): measured, a 50 mm radius refutes placements that the 60 mm pipe beside the elbow end at another
+#: orientation than along the edge does give, and 6 of the 25 elbow-end hold cases touch again
+BALL_RADIUS = PIPE_RADIUS
 REFUTE_CHI2 = NOISE_SIGMAS ** 2  #: Σ (excess/σ)² over the check sensors above this refutes a placement
 MODEL_GRID_END = 0.10  #: [m] the model rule's distances (its rows act below the edge rows' d_max; see hold.py)
 FIT_STEP = 0.02  #: [m] the model veto's pipe axis sampled this often for the fit beside the link
@@ -119,6 +123,7 @@ def _edge_estimates_py(strongest, weakest, chk_idx, chk_has, near_idx, near_has,
                 i = near_idx[g, j]
                 if valid[i] and readings[i] < seen_below[g, j]:
                     seen = True
+
         for e in range(E):
             out[g, e] = d_far
         if not seen:
@@ -320,9 +325,12 @@ class EdgePointGuard:
                 self.placement_half_length[g] = half
                 pipe = _placements(p, u, n, self.model_distances, CHECK_ELEVATIONS_DEG, half)
                 k = pipe.kind_code.shape[0]
-                ball = ObstacleArrays(np.full(k, KIND_CODE["sphere"], dtype=int), pipe.position_in_world,
+                phi = np.radians(np.asarray(CHECK_ELEVATIONS_DEG))
+                w = np.cos(phi)[:, None] * u + np.sin(phi)[:, None] * n  # (E, 3)
+                centres = (p + (self.model_distances[None, :, None] + BALL_RADIUS) * w[:, None, :]).reshape(-1, 3)
+                ball = ObstacleArrays(np.full(k, KIND_CODE["sphere"], dtype=int), centres,
                                       np.repeat(np.eye(3)[None], k, axis=0),
-                                      np.tile(np.array([PIPE_RADIUS, 0.0, 0.0]), (k, 1)))
+                                      np.tile(np.array([BALL_RADIUS, 0.0, 0.0]), (k, 1)))
                 sp, sn = skin.position_in_link[chk], skin.normal_in_link[chk]
                 self.check_sensors[g, :chk.size] = chk
                 self.strongest[g, :, :chk.size] = _readings(sensor_model, sp, sn, pipe)
