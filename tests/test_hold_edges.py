@@ -226,12 +226,13 @@ FIXED = [
 
 #: the four that remain with the default (single) estimate: the pipe touches the forearm's inner face *between*
 #: L3_in_s1 and L3_in_s3 (57 and 63 mm off their axes; they read 76–86 mm), not at an edge — the neighbour-fusion
-#: estimate (SimConfig.estimate = "fusion", issue 15) sees them and the arm rests short of the pipe
+#: estimate (SimConfig.estimate = "fusion", issue 15) sees them: no contact; three rest short of the pipe, the
+#: fourth (fig6_pipe qz tool vy+) skims along it 0.6 mm away without settling (as without the edge guard)
 INTERIOR = [
-    ('default', 'qs', 'world', 'vy+'),
-    ('default', 'qs', 'tool', 'vy+'),
-    ('fig6_pipe', 'qz', 'world', 'vy+'),
-    ('fig6_pipe', 'qz', 'tool', 'vy+'),
+    ('default', 'qs', 'world', 'vy+', True),
+    ('default', 'qs', 'tool', 'vy+', True),
+    ('fig6_pipe', 'qz', 'world', 'vy+', True),
+    ('fig6_pipe', 'qz', 'tool', 'vy+', False),
 ]
 
 
@@ -245,11 +246,11 @@ def test_edge_points_remove_the_sensing_contacts(scene, pose, frame, axis):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("scene,pose,frame,axis", INTERIOR)
-def test_the_interior_contacts_are_sensing_between_sensors_and_fusion_holds_them(scene, pose, frame, axis):
+@pytest.mark.parametrize("scene,pose,frame,axis,settles", INTERIOR)
+def test_the_interior_contacts_are_sensing_between_sensors_and_fusion_holds_them(scene, pose, frame, axis, settles):
     single = _case("whap_hold", pose, frame, axis, 6.0, scene)
     assert single["contact_link"] == "link3" and single["contact_cause"].startswith("sensing"), single
-    s = cmp.hold_simulation(scene, "whap_hold")
-    s.set_estimate("fusion")
-    fused = cmp.run_hold_case(s, scene, pose, frame, axis[:-1], 1 if axis[-1] == "+" else -1)
-    assert fused["contact_link"] not in ("link2", "link3") and fused["settled"], fused
+    fused = cmp.run_hold_case(cmp.hold_simulation(scene, "whap_hold", "fusion"), scene, pose, frame, axis[:-1],
+                              1 if axis[-1] == "+" else -1)
+    assert fused["contact_link"] is None and fused["min_sensed_clearance_mm"] > 0.0, fused
+    assert fused["settled"] == settles, fused
