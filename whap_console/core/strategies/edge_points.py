@@ -52,8 +52,8 @@ is along ``u`` (level with the face) whatever the elevation that explained the r
 motion along its normal (the paper's Fig. 6 approach) is the real sensors' business and keeps Fig. 6 exactly
 (onset, zero and rest as with Eq. 14).
 
-What it is not: conservative for other obstacle shapes than the in-envelope class (a thin rod, a ball under
-100 mm is seen later, as by the paper's sensors), nor under noise larger than the test allows. It assumes one
+What it is not: conservative for obstacles that shield less than the ball (a thin rod, a ball under 60 mm is
+seen later, as by the paper's sensors), nor under noise larger than the test allows. It assumes one
 obstacle per neighbourhood (:data:`CHECK_RADIUS`, as :mod:`~whap_console.core.fusion` does): a second obstacle
 beside the edge while one lies over the face near it is explained away by the first. A large flat obstacle
 (a wall) beside the edge reads stronger than the long pipe at the far sensors, so it may be taken as over the
@@ -83,15 +83,15 @@ WATCHED_COS = math.cos(math.radians(30.0))  #: an edge whose ``u`` is within 30�
 WATCHED_DISTANCE = 0.15  #: [m] ... within this distance is watched by that sensor (a convex edge of two faces)
 WITNESS_STEP = 0.02  #: [m] the witness lies at least this far inward (along −u) of the edge sensor
 VETO_RATIO = 0.35  #: the witness's signal ``v_far − c`` at least this share of the edge sensor's: over the face
-CHECK_RADIUS = 0.25  #: [m] the model veto checks every sensor of the point's link within this distance of it
-CHECK_ELEVATIONS_DEG = (0.0, 10.0, 20.0, 30.0)  #: φ of the model rule's placements (one Eq. 14 row each)
+CHECK_RADIUS = 0.25  #: [m] the model rule tests every sensor of the point's link within this distance of it
+CHECK_ELEVATIONS_DEG = (0.0, 10.0, 20.0, 30.0)  #: φ of the model rule's placements (the bound: the nearest of all)
 #: [m] the weakest explanation: a ball of the 60 mm pipe's radius. Not the campaign envelope's smallest ball
 #: (100 mm): measured, a 50 mm radius refutes placements that the 60 mm pipe beside the elbow end at another
 #: orientation than along the edge does give, and 6 of the 25 elbow-end hold cases touch again
 BALL_RADIUS = PIPE_RADIUS
 REFUTE_CHI2 = NOISE_SIGMAS ** 2  #: Σ (excess/σ)² over the check sensors above this refutes a placement
-MODEL_GRID_END = 0.10  #: [m] the model rule's distances (its rows act below the edge rows' d_max; see hold.py)
-FIT_STEP = 0.02  #: [m] the model veto's pipe axis sampled this often for the fit beside the link
+MODEL_GRID_END = 0.10  #: [m] the model rule's farthest placement (an edge row acts only below d_max = 100 mm)
+FIT_STEP = 0.02  #: [m] the model rule's pipe axis sampled this often for the fit beside the link
 FIT_TOL = 0.001  #: [m] a pipe axis sample nearer than PIPE_RADIUS − this to the link enters it
 FIT_DISTANCES = (0.0, 0.01, 0.02, 0.035, 0.05, 0.075, 0.1, 0.15)  #: [m] coarse distances of the fit
 VETO_RULES = ("model", "witness")  #: the over-the-face test: the sensor model's own response (default) or a witness
@@ -123,7 +123,6 @@ def _edge_estimates_py(strongest, weakest, chk_idx, chk_has, near_idx, near_has,
                 i = near_idx[g, j]
                 if valid[i] and readings[i] < seen_below[g, j]:
                     seen = True
-
         for e in range(E):
             out[g, e] = d_far
         if not seen:
