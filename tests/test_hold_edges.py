@@ -55,6 +55,18 @@ def test_edge_points_lie_on_each_face_outline_pointing_off_it(sim):
         assert np.linalg.norm(rel, axis=1).min() > 0.5 * np.linalg.norm(face.sensor_uv, axis=1).min()
 
 
+def test_point_distances_of_one_link_are_that_links_column(sim):
+    """The edge guard's fit beside the link asks coal for its own link only (``links=``): the same column, the
+    others left ``inf``."""
+    kin = sim.robot.kinematics(sim.robot.home)
+    pts = np.random.default_rng(1).normal(size=(60, 3)) * 0.3
+    every = sim.clearance_model.point_distances(pts, kin)
+    one = sim.clearance_model.point_distances(pts, kin, links=("link3",))
+    col = sim.clearance_model.links.index("link3")
+    assert np.array_equal(every[:, col], one[:, col])
+    assert np.all(np.isinf(np.delete(one, col, axis=1)))
+
+
 def test_the_upper_arms_elbow_end_is_an_edge(sim, guard):
     """Lead (b) of the brief: the rounded elbow end of link 2 (beyond L2_s24…s26, x > 0.5 m in the link frame) carries
     edge points pointing off the end, and each has sensors to bound it."""

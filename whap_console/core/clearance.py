@@ -206,24 +206,28 @@ class ClearanceModel:
                     p_obs[row, k] = res.getNearestPoint2()
         return ClearanceResult(self.links, dist, p_link, p_obs)
 
-    def point_distances(self, points_in_world: np.ndarray, kin) -> np.ndarray:
+    def point_distances(self, points_in_world: np.ndarray, kin, links=None) -> np.ndarray:
         """``(P, L)`` [m]: signed distance from each world point to each link's collision geometry (coal;
         negative inside, approximate there for curved shapes), columns in the order of :attr:`links`.
 
         Args:
             points_in_world: ``(P, 3)`` [m].
             kin: the kinematic state (or a configuration ``(n,)``).
+            links: only these link names' columns are computed (the others stay ``inf``); default all.
         """
         self._place(kin)
         pts = np.asarray(points_in_world, dtype=float).reshape(-1, 3)
         out = np.full((pts.shape[0], len(self.links)), np.inf)
+        wanted = None if links is None else {self.links.index(name) for name in links}
         probe = coal.Sphere(1e-9)
         res = coal.DistanceResult()
         eye = np.eye(3)
         for g, go in enumerate(self.geom_model.geometryObjects):
+            col = self._link_row[g]
+            if wanted is not None and col not in wanted:
+                continue
             m = self.geom_data.oMg[g]
             tf = coal.Transform3s(m.rotation, m.translation)
-            col = self._link_row[g]
             for i, p in enumerate(pts):
                 res.clear()
                 d = coal.distance(go.geometry, tf, probe, coal.Transform3s(eye, p), self._request, res) + 1e-9

@@ -192,7 +192,7 @@ def _fitting_half_lengths(clearance_model, kin, link: str, rot: np.ndarray, tran
     axis_pts = centres[:, :, None, :] + s[None, None, :, None] * t  # (E, C, A, 3)
     world = axis_pts.reshape(-1, 3) @ rot.T + trans
     col = clearance_model.links.index(link)
-    d = clearance_model.point_distances(world, kin)[:, col].reshape(len(phi), coarse.size, s.size)
+    d = clearance_model.point_distances(world, kin, links=(link,))[:, col].reshape(len(phi), coarse.size, s.size)
     inside = d < PIPE_RADIUS - FIT_TOL
     abs_s = np.broadcast_to(np.abs(s), inside.shape)
     first = np.where(inside, abs_s, np.inf).min(axis=2)  # (E, C): nearest sample along the axis that enters
