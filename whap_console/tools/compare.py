@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -316,11 +317,14 @@ def hold_scene_names() -> list[str]:
     return ["default"] + [p.stem for p in shipped_scenarios()]
 
 
-def hold_simulation(scene: str, strategy: str) -> Simulation:
+def hold_simulation(scene: str, strategy: str, estimate: str | None = None) -> Simulation:
     """The simulation of ``scene`` (``"default"`` = :meth:`Simulation.default`, else a shipped scenario's stem)
-    with ``strategy``."""
+    with ``strategy``; ``estimate`` (``"single"`` | ``"fusion"``) overrides the scene's distance estimate."""
     if scene == "default":
-        return Simulation.default(strategy=strategy)
+        sim = Simulation.default(strategy=strategy)
+        if estimate is not None:
+            sim.set_estimate(estimate)
+        return sim
     from whap_console.io.scenario import build_simulation, load_scenario, shipped_scenarios
 
     paths = {p.stem: p for p in shipped_scenarios()}
@@ -330,6 +334,8 @@ def hold_simulation(scene: str, strategy: str) -> Simulation:
         raise ConfigError(None, "scene", f"unknown scene '{scene}'", " | ".join(hold_scene_names()))
     sc = load_scenario(paths[scene])
     sc.config.strategy = strategy
+    if estimate is not None:
+        sc.config.estimate = estimate
     return build_simulation(sc)
 
 
@@ -455,31 +461,77 @@ def hold_cases(scenes=None, poses=HOLD_POSES, frames=HOLD_FRAMES, axes=HOLD_AXES
                         yield scene, pose, frame, axis, sign
 
 
+def _run_hold_chunk(chunk: list[tuple], seconds: float, estimate: str | None = None) -> list[dict]:
+    """One worker's share of :func:`run_hold`: ``(strategy, scene, pose, frame, axis, sign)`` cases, in order."""
+    sims: dict[tuple[str, str], Simulation] = {}
+    rows = []
+    for strategy, scene, pose, frame, axis, sign in chunk:
+        sim = sims.get((scene, strategy))
+        if sim is None:
+            sim = sims[(scene, strategy)] = hold_simulation(scene, strategy, estimate)
+        rows.append(run_hold_case(sim, scene, pose, frame, axis, sign, seconds))
+    return rows
+
+
 def run_hold(out_dir: Path | None = None, strategies: list[str] | None = None, scenes=None, poses=HOLD_POSES,
              frames=HOLD_FRAMES, axes=HOLD_AXES, seconds: float = HOLD_SECONDS,
-             progress: Callable[[str], None] | None = print) -> list[dict]:
-    """The ``hold_*`` family; writes ``hold.csv``, ``hold.json`` and ``hold.md`` (summary first) to ``out_dir``."""
+             progress: Callable[[str], None] | None = print, workers: int | None = 1,
+             estimate: str | None = None) -> list[dict]:
+    """The ``hold_*`` family; writes ``hold.csv``, ``hold.json`` and ``hold.md`` (summary first) to ``out_dir``.
+    ``estimate``: ``"single"`` | ``"fusion"`` for every scene (default: each scene's own).
+
+    ``workers``: local processes (``None``: every core); the cases are dealt out round-robin, each worker keeps
+    one simulation per (scene, strategy), and the rows come back in the family's order (the same as with 1)."""
     from whap_console.core.strategies.registry import DEFAULT_STRATEGY
 
     strategies = strategies or [DEFAULT_STRATEGY]
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers <= 0):
+        from whap_console.core.errors import ConfigError
+
+        raise ConfigError(None, "--workers", f"got {workers!r}", "a positive integer")
+    cases = [(strategy, *case) for case in hold_cases(scenes, poses, frames, axes) for strategy in strategies]
+    if cases:  # fail fast on a bad scene or pose (a ConfigError here, not in a worker)
+        from whap_console.core.errors import ConfigError
+
+        known = hold_scene_names()
+        for scene in dict.fromkeys(c[1] for c in cases):
+            if scene not in known:
+                raise ConfigError(None, "scene", f"unknown scene '{scene}'", " | ".join(known))
+        sim = hold_simulation(cases[0][1], cases[0][0], estimate)
+        for pose in poses:
+            if pose not in sim.robot.named_poses:
+                raise ConfigError(None, "--poses", f"unknown pose '{pose}'", " | ".join(sim.robot.named_poses))
+    workers = min(workers or os.cpu_count() or 1, max(len(cases), 1))
+    bar = Progress(len(cases), "compare hold", unit="case", enabled=progress is not None)
     rows: list[dict] = []
-    sims: dict[tuple[str, str], Simulation] = {}
-    cases = list(hold_cases(scenes, poses, frames, axes))
-    bar = Progress(len(cases) * len(strategies), "compare hold", unit="case", enabled=progress is not None)
-    for scene, pose, frame, axis, sign in cases:
-        for strategy in strategies:
+
+    def report(r):
+        rows.append(r)
+        if progress and (not r["passed"] or r["contact_link"]):
+            progress(f"hold_{r['scene']}_{r['pose']}_{r['frame']}_{r['axis']} {r['strategy']}: contact "
+                     f"{r['contact_link']} {r['contact_obstacle']} end {r['end_state']} "
+                     f"(mean |q̇| {r['end_mean_qd_max']:.2g})")
+        bar.update(1, contacts=sum(bool(x["contact_link"]) for x in rows))
+
+    if workers <= 1:
+        sims: dict[tuple[str, str], Simulation] = {}
+        for strategy, scene, pose, frame, axis, sign in cases:
             sim = sims.get((scene, strategy))
             if sim is None:
-                sim = sims[(scene, strategy)] = hold_simulation(scene, strategy)
-            r = run_hold_case(sim, scene, pose, frame, axis, sign, seconds)
-            rows.append(r)
-            if progress and (not r["passed"] or r["contact_link"]):
-                progress(f"hold_{scene}_{pose}_{frame}_{r['axis']} {strategy}: contact {r['contact_link']} "
-                         f"{r['contact_obstacle']} end {r['end_state']} (mean |q̇| {r['end_mean_qd_max']:.2g})")
-            bar.update(1, contacts=sum(bool(x["contact_link"]) for x in rows))
+                sim = sims[(scene, strategy)] = hold_simulation(scene, strategy, estimate)
+            report(run_hold_case(sim, scene, pose, frame, axis, sign, seconds))
+    else:
+        from concurrent.futures import ProcessPoolExecutor
+
+        # round-robin in small slices, so every worker gets a mix of scenes and the bar moves
+        slices = [cases[i:i + 4] for i in range(0, len(cases), 4)]
+        with ProcessPoolExecutor(max_workers=workers) as pool:
+            for part in pool.map(_run_hold_chunk, slices, [seconds] * len(slices), [estimate] * len(slices)):
+                for r in part:
+                    report(r)
     bar.close()
     if out_dir is not None:
-        write_hold_report(rows, out_dir)
+        write_hold_report(rows, out_dir, estimate)
         if progress:
             progress(f"wrote {Path(out_dir) / 'hold.md'}")
     return rows
@@ -505,7 +557,7 @@ def hold_summary(rows: list[dict]) -> dict:
     return out
 
 
-def write_hold_report(rows: list[dict], out_dir) -> None:
+def write_hold_report(rows: list[dict], out_dir, estimate: str | None = None) -> None:
     out_dir = output_directory(out_dir)
     with open(out_dir / "hold.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=HOLD_METRICS)
@@ -520,7 +572,9 @@ def write_hold_report(rows: list[dict], out_dir) -> None:
              f"and, over the last {HOLD_SETTLE:.0f} s, the arm at rest (every joint's mean |q̇| < {REST_SPEED} rad/s), "
              "moving away (true clearance growing), executing the command (tool twist within ~46° of it) or in free "
              "space (true clearance ≥ d_max). A contact is the protective stop (latched, at rest); a contact on a "
-             "sensed link whose sensors read farther than d_min at contact is a sensing case (cause listed).", "",
+             "sensed link whose sensors read farther than d_min at contact is a sensing case (cause listed). "
+             + (f"Distance estimate: **{estimate}** in every scene." if estimate else
+                "Distance estimate: each scene's own (the paper's single-sensor Eq. 9 in all shipped ones)."), "",
              "| strategy | cases | skipped (touching at start) | contacts by link | unsettled | failed | "
              "worst clearance, sensed links [mm] | worst clearance, all links [mm] |",
              "|---|---|---|---|---|---|---|---|"]

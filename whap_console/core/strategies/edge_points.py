@@ -15,40 +15,50 @@ approach vector, the point's velocity from the link Jacobian). An edge across wh
 looks (its normal within 30° of ``u``, within :data:`WATCHED_DISTANCE`: the convex edge between two sensed faces)
 gets none: Eq. 14 has it.
 
-**Its distance** is a lower bound from the readings of the :data:`K_SENSORS` nearest sensors of the point's own
-face, through the sensor model's off-axis response (the paper's bench calibration, §3 Fig. 3, extended to the
-edge geometry; computed once per skin): the calibration object — the 60 mm pipe, :data:`PIPE_LENGTH` long, its
-axis along the edge — is placed with its nearest surface at distance ``d`` from the edge point, in directions
-``cos φ u + sin φ n`` (``φ`` in :data:`ELEVATIONS_DEG`: level with the face to 30° over it); ``R_s(d)`` is the
-*highest* (farthest-looking) reading sensor ``s`` gives over those placements at any distance up to ``d`` (a
-non-decreasing envelope). A reading ``c_s`` then proves ``d ≥ min{d : R_s(d) ≥ c_s}`` (the grid point below it).
-A reading within 5σ of ``v_far`` (``noise_rms``; at 3σ one of 49 sensors crosses it in 6 % of the periods)
-says nothing (as the paper's sensor says nothing beyond ``d_max``); a sensor that sees nothing proves the pipe
-farther than where its envelope drops 5σ below ``v_far``,
-and a sensor whose envelope stays within 5σ of ``v_far`` closer than ``d_min`` is not used for that point. The
-edge point's estimate is the largest of these bounds when at least one of its sensors sees something, else
-``d_far``.
+**Its distance — the model rule** (``veto="model"``, the default; computed once per skin from the sensor
+model, layout-independent): the point's bound is the nearest placement of an obstacle *beside the edge* that
+explains what the sensors read. A placement is the calibration object of Eq. 9 — the 60 mm pipe — with its
+nearest surface ``d`` from the edge point in the direction ``cos φ u + sin φ n`` (``φ`` in
+:data:`CHECK_ELEVATIONS_DEG`: level with the face to 30° over it; ``d`` every 2.5 mm up to
+:data:`MODEL_GRID_END`). For every sensor of the point's link within :data:`CHECK_RADIUS` (any face) the
+sensor model gives two readings per placement: the *strongest* an in-envelope obstacle there gives it — the
+pipe lying along the edge, :data:`PIPE_LENGTH` long or as long as fits beside the link
+(:func:`_fitting_half_lengths`: a straight pipe along the tangent of a concave outline runs into the link, and
+its readings would explain anything) — and the *weakest* — a ball of the pipe's radius. A reading outside that
+interval is an excess (in noise σ, :attr:`EdgePointGuard.sigma`); a placement whose summed squared excess over
+the sensors exceeds :data:`REFUTE_CHI2` (one sensor 5σ off, or several a little) is refuted. The point's estimate
+is the smallest ``d`` over the placements not refuted; ``d_far`` when none of its own near sensors sees anything
+(a reading 5σ below ``v_far``), or when every placement is refuted: what the sensors see is then not beside the
+edge — it is over a face, where the real sensors' rows of Eq. 14 hold it (the escape and the slide along the
+pipe stay free: ``compare``'s ``escape_inside_dmin`` 1.00, ``slide_along_pipe`` 0.90), and the bound, which
+assumed it beside the edge, is not trusted. Both extremes agree on the far sensors that see nothing: a
+placement that the sensors beside it would see, but do not, is refuted too. The search runs as a compiled loop
+(:func:`_edge_estimates`, the vectorised :meth:`EdgePointGuard.consistent` is its reference), sensors nearest
+first, so a refuted placement is usually left after one or two sensors.
 
-**The witness veto** (one obstacle per neighbourhood, as :mod:`~whap_console.core.fusion` assumes): a pipe *over*
-the face near its edge reads at the edge sensor like one beside the edge, but it also reaches the edge sensor's
-inward neighbour (the witness, at least :data:`WITNESS_STEP` further along ``−u``) about as well — a pipe beside
-the edge leaves the witness far weaker (traced: witness/edge signal ``v_far − c`` 0.15–0.32 beside the upper
-arm's elbow end, 0.38–1.0 with the pipe over the forearm's face). Where the witness's signal is at least
-:data:`VETO_RATIO` of the edge sensor's, the obstacle is over the face — the real sensors' rows of Eq. 14 hold it,
-and motion of the edge along the face (sliding) stays free — and the edge point gets ``d_far``.
+This replaces the first rule's witness (``veto="witness"``, strategy ``whap_hold_edges_witness``, kept for
+comparison): there, a reading ``c_s`` of the :data:`K_SENSORS` nearest sensors of the point's own face proved
+``d ≥ min{d : R_s(d) ≥ c_s}`` through the pipe's farthest-looking envelope ``R_s``, and the obstacle was taken
+as over the face when the edge sensor's inward neighbour (the witness, :data:`WITNESS_STEP` further along
+``−u``) saw at least :data:`VETO_RATIO` of the edge sensor's signal. On the optimised layout the witness is
+missing or weak at the forearm's inner face (``compare``'s escape 0.00, slide 0.003); the model rule needs no
+particular neighbour: every sensor near the point tests the hypothesis, on the point's face or another.
 
 **Its row in the filter**: the estimate becomes a reading of Eq. 9 with a unit span (``c = (d̂ − d_min)/(d_max −
-d_min)``, ``c_max = 1``, ``c_min = 0``) appended to the real sensors' rows of Eq. 14: the edge point slows from
-``d_max`` and stops at ``d_min`` when its own motion across the edge approaches, exactly as a real sensor does.
-Only edge points whose estimate is below ``d_max`` get a row (a handful, near an obstacle).
+d_min)``, ``c_max = 1``, ``c_min = 0``) appended to the real sensors' rows of Eq. 14 along ``u``: the edge point
+slows from ``d_max`` and stops at ``d_min`` when its own motion across the edge approaches, exactly as a real
+sensor does. Only edge points whose estimate is below ``d_max`` get a row (a handful, near an obstacle). The row
+is along ``u`` (level with the face) whatever the elevation that explained the readings: the face's own
+motion along its normal (the paper's Fig. 6 approach) is the real sensors' business and keeps Fig. 6 exactly
+(onset, zero and rest as with Eq. 14).
 
-What it is not: conservative for other obstacle shapes than the calibration pipe (a thin rod or a small ball is
-seen later, as by the paper's sensors), nor under noise larger than 5σ; and where a sensor's envelope stays within
-5σ of ``v_far`` closer than ``d_min`` (an edge point too far from every sensor) it cannot stop the point in time
-— :attr:`EdgePointGuard.blind_distance` lists that per point. The witness veto trusts one obstacle per
-neighbourhood: a second obstacle beside the edge while one lies over the face is hidden by it; a face edge whose
-sensors have no inward neighbour (a single row across ``u``) cannot be vetoed, and an obstacle over the face near
-such an edge slows the edge's motion along the face too.
+What it is not: conservative for obstacles that shield less than the ball (a thin rod, a ball under 60 mm is
+seen later, as by the paper's sensors), nor under noise larger than the test allows. It assumes one
+obstacle per neighbourhood (:data:`CHECK_RADIUS`, as :mod:`~whap_console.core.fusion` does): a second obstacle
+beside the edge while one lies over the face near it is explained away by the first. A large flat obstacle
+(a wall) beside the edge reads stronger than the long pipe at the far sensors, so it may be taken as over the
+face. Where the sensors barely see the space beside an edge (a faint reading at all of them), a near placement
+there is not refuted and the point slows its motion across the edge: the guard errs toward stopping early.
 """
 
 from __future__ import annotations
@@ -73,22 +83,122 @@ WATCHED_COS = math.cos(math.radians(30.0))  #: an edge whose ``u`` is within 30�
 WATCHED_DISTANCE = 0.15  #: [m] ... within this distance is watched by that sensor (a convex edge of two faces)
 WITNESS_STEP = 0.02  #: [m] the witness lies at least this far inward (along −u) of the edge sensor
 VETO_RATIO = 0.35  #: the witness's signal ``v_far − c`` at least this share of the edge sensor's: over the face
+CHECK_RADIUS = 0.25  #: [m] the model rule tests every sensor of the point's link within this distance of it
+CHECK_ELEVATIONS_DEG = (0.0, 10.0, 20.0, 30.0)  #: φ of the model rule's placements (the bound: the nearest of all)
+#: [m] the weakest explanation: a ball of the 60 mm pipe's radius. Not the campaign envelope's smallest ball
+#: (100 mm): measured, a 50 mm radius refutes placements that the 60 mm pipe beside the elbow end at another
+#: orientation than along the edge does give, and 6 of the 25 elbow-end hold cases touch again
+BALL_RADIUS = PIPE_RADIUS
+REFUTE_CHI2 = NOISE_SIGMAS ** 2  #: Σ (excess/σ)² over the check sensors above this refutes a placement
+MODEL_GRID_END = 0.10  #: [m] the model rule's farthest placement (an edge row acts only below d_max = 100 mm)
+FIT_STEP = 0.02  #: [m] the model rule's pipe axis sampled this often for the fit beside the link
+FIT_TOL = 0.001  #: [m] a pipe axis sample nearer than PIPE_RADIUS − this to the link enters it
+FIT_DISTANCES = (0.0, 0.01, 0.02, 0.035, 0.05, 0.075, 0.1, 0.15)  #: [m] coarse distances of the fit
+VETO_RULES = ("model", "witness")  #: the over-the-face test: the sensor model's own response (default) or a witness
 
 _CACHE: dict = {}
 
 
-def _placements(p: np.ndarray, u: np.ndarray, n: np.ndarray, distances: np.ndarray) -> ObstacleArrays:
+try:  # numba is a dependency (pyproject); without it the vectorised numpy form runs
+    import numba as _numba
+except ImportError:  # pragma: no cover - exercised only where numba is missing
+    _numba = None
+
+
+def _edge_estimates_py(strongest, weakest, chk_idx, chk_has, near_idx, near_has, seen_below, readings, valid,
+                       distances, inv_sigma, chi2, d_far, out):
+    """The model rule for every edge point and elevation, written to ``out`` ``(P, E)`` [m]: ``d_far`` unless one
+    of the point's near sensors sees something (a trusted reading below ``seen_below``), else the first distance
+    of ``distances`` ``(Dm,)`` whose placement is consistent (:meth:`EdgePointGuard.consistent`: summed squared
+    excess in σ at most ``chi2``), ``d_far`` if none is. Sensors in the order of ``chk_idx`` (nearest first), so a
+    refuted placement is usually left after one or two of them. ``valid`` ``(m,)`` bool."""
+    P, S = chk_idx.shape
+    K = near_idx.shape[1]
+    E = out.shape[1]
+    Dm = distances.shape[0]
+    for g in range(P):
+        seen = False
+        for j in range(K):
+            if near_has[g, j]:
+                i = near_idx[g, j]
+                if valid[i] and readings[i] < seen_below[g, j]:
+                    seen = True
+        for e in range(E):
+            out[g, e] = d_far
+        if not seen:
+            continue
+        for e in range(E):
+            for d in range(Dm):
+                o = e * Dm + d
+                chi = 0.0
+                for j in range(S):
+                    if not chk_has[g, j]:
+                        continue
+                    i = chk_idx[g, j]
+                    if not valid[i]:
+                        continue
+                    x = readings[i]
+                    v = strongest[g, o, j] - x
+                    w = x - weakest[g, o, j]
+                    if w > v:
+                        v = w
+                    if v > 0.0:
+                        v *= inv_sigma
+                        chi += v * v
+                        if chi > chi2:
+                            break
+                if chi <= chi2:
+                    out[g, e] = distances[d]
+                    break
+    return out
+
+
+_edge_estimates = (_numba.njit(cache=True, nogil=True)(_edge_estimates_py) if _numba is not None
+                   else _edge_estimates_py)
+
+
+def _placements(p: np.ndarray, u: np.ndarray, n: np.ndarray, distances: np.ndarray,
+                elevations_deg=ELEVATIONS_DEG, half_lengths: np.ndarray | None = None) -> ObstacleArrays:
     """The calibration pipe beside the edge at every distance of ``distances`` ``(D,)`` [m] and elevation of
-    :data:`ELEVATIONS_DEG`, its axis along the edge (``t = n × u``), packed ``(len(ELEVATIONS_DEG) · D)``."""
+    ``elevations_deg`` (``E``), its axis along the edge (``t = n × u``), packed ``(E · D)`` (elevation-major).
+    ``half_lengths``: ``(E, D)`` [m] each placement's half-length (default ``PIPE_LENGTH / 2``)."""
     t = np.cross(n, u)
     template = Obstacle.cylinder("edge_cal", p, t, PIPE_RADIUS, PIPE_LENGTH)
-    phi = np.radians(np.asarray(ELEVATIONS_DEG))
+    phi = np.radians(np.asarray(elevations_deg))
     w = np.cos(phi)[:, None] * u + np.sin(phi)[:, None] * n  # (E, 3)
     pos = (p + (distances[None, :, None] + PIPE_RADIUS) * w[:, None, :]).reshape(-1, 3)
     k = pos.shape[0]
+    half = np.repeat(template.half_sizes()[None], k, axis=0)
+    if half_lengths is not None:
+        half[:, 1] = np.asarray(half_lengths, float).reshape(-1)
     return ObstacleArrays(np.full(k, KIND_CODE["cylinder"], dtype=int), pos,
-                          np.repeat(template.rotation_obstacle_to_world[None], k, axis=0),
-                          np.repeat(template.half_sizes()[None], k, axis=0))
+                          np.repeat(template.rotation_obstacle_to_world[None], k, axis=0), half)
+
+
+def _fitting_half_lengths(clearance_model, kin, link: str, rot: np.ndarray, trans: np.ndarray, p: np.ndarray,
+                          u: np.ndarray, n: np.ndarray, distances: np.ndarray, elevations_deg) -> np.ndarray:
+    """``(E, D)`` [m]: the half-length of the longest calibration pipe, centred at each placement of
+    :func:`_placements`, that stays out of the link ``link``'s collision geometry (its axis sampled every
+    :data:`FIT_STEP` and kept :data:`PIPE_RADIUS` from the link), at most ``PIPE_LENGTH / 2``. A straight pipe
+    along the edge's tangent runs into the link where its outline turns concave (and, at a corner, across the
+    link): such a placement is not an obstacle beside the edge, and its readings would explain anything.
+    Computed on a coarse distance grid (:data:`FIT_DISTANCES`) and used for every distance at or above each."""
+    t = np.cross(n, u)
+    phi = np.radians(np.asarray(elevations_deg))
+    w = np.cos(phi)[:, None] * u + np.sin(phi)[:, None] * n  # (E, 3)
+    s = np.arange(-0.5 * PIPE_LENGTH, 0.5 * PIPE_LENGTH + 1e-9, FIT_STEP)  # (A,)
+    coarse = np.asarray(FIT_DISTANCES)
+    centres = p + (coarse[None, :, None] + PIPE_RADIUS) * w[:, None, :]  # (E, C, 3) in the link frame
+    axis_pts = centres[:, :, None, :] + s[None, None, :, None] * t  # (E, C, A, 3)
+    world = axis_pts.reshape(-1, 3) @ rot.T + trans
+    col = clearance_model.links.index(link)
+    d = clearance_model.point_distances(world, kin, links=(link,))[:, col].reshape(len(phi), coarse.size, s.size)
+    inside = d < PIPE_RADIUS - FIT_TOL
+    abs_s = np.broadcast_to(np.abs(s), inside.shape)
+    first = np.where(inside, abs_s, np.inf).min(axis=2)  # (E, C): nearest sample along the axis that enters
+    half_c = np.clip(first - 0.5 * FIT_STEP, FIT_STEP, 0.5 * PIPE_LENGTH)
+    which = np.clip(np.searchsorted(coarse, distances, side="right") - 1, 0, coarse.size - 1)  # (D,)
+    return half_c[:, which]
 
 
 def _readings(sensor_model, positions: np.ndarray, normals: np.ndarray, obstacles: ObstacleArrays) -> np.ndarray:
@@ -117,8 +227,13 @@ class EdgePointGuard:
             ``p`` (its envelope within 5σ of ``v_far``): a sensor that sees nothing proves ``d ≥`` this.
     """
 
-    def __init__(self, skin, robot, sensor_model, noise_rms: float, clearance_model=None, d_min: float = D_MIN):
+    def __init__(self, skin, robot, sensor_model, noise_rms: float, clearance_model=None, d_min: float = D_MIN,
+                 veto: str = "model"):
         from whap_console.core.skin_faces import face_edge_points
+
+        if veto not in VETO_RULES:
+            raise ValueError(f"veto must be one of {VETO_RULES}, not {veto!r}")
+        self.veto = veto
 
 
         pts = face_edge_points(skin, robot, clearance_model)
@@ -174,8 +289,57 @@ class EdgePointGuard:
                 self.blind_distance[g, j] = self.distances[int(np.argmax(blind))] if blind.any() else GRID_END
             useless = self.blind_distance[g, :near.size] < d_min  # it may not see the pipe before d_min here
             self.sensors[g, :near.size][useless] = -1
+        # the model rule's tables (module docstring): every sensor of the link within CHECK_RADIUS, the noiseless
+        # reading each in-envelope extreme gives it at every placement beside the edge (CHECK_ELEVATIONS_DEG ×
+        # model_distances): the long calibration pipe fitted beside the link (the strongest), a ball of its
+        # radius (the weakest)
+        self.model_distances = np.arange(0.0, MODEL_GRID_END + 0.5 * GRID_STEP, GRID_STEP)
+        Dm, E = self.model_distances.size, len(CHECK_ELEVATIONS_DEG)
+        S = 1
+        check_lists = []
+        for g in range(P):
+            same = np.flatnonzero(links == self.points.link_names[g])  # every sensor of the link, any face
+            dist = np.linalg.norm(skin.position_in_link[same] - self.points.position_in_link[g], axis=1)
+            order = np.argsort(dist, kind="stable")
+            check_lists.append(same[order][dist[order] <= CHECK_RADIUS])
+            S = max(S, check_lists[-1].size)
+        self.check_sensors = -np.ones((P, S), dtype=int)
+        self.strongest = np.zeros((P, E * Dm, S), dtype=np.float32)  # (P, O, S) [V], O elevation-major
+        self.weakest = np.full((P, E * Dm, S), np.float32(v_far + 1.0), dtype=np.float32)
+        self.placement_half_length = np.full((P, E, Dm), 0.5 * PIPE_LENGTH)
+        if self.veto == "model":
+            if clearance_model is None:
+                from whap_console.core.clearance import ClearanceModel
+
+                clearance_model = ClearanceModel(robot)
+            kin = robot.kinematics(robot.home)
+            for g, chk in enumerate(check_lists):
+                if chk.size == 0:
+                    continue
+                p, u, n = (self.points.position_in_link[g], self.points.outward_in_link[g],
+                           self.points.normal_in_link[g])
+                rot, trans = kin.rotation_translation(self.points.link_names[g])
+                half = _fitting_half_lengths(clearance_model, kin, self.points.link_names[g], rot, trans, p, u, n,
+                                             self.model_distances, CHECK_ELEVATIONS_DEG)
+                self.placement_half_length[g] = half
+                pipe = _placements(p, u, n, self.model_distances, CHECK_ELEVATIONS_DEG, half)
+                k = pipe.kind_code.shape[0]
+                phi = np.radians(np.asarray(CHECK_ELEVATIONS_DEG))
+                w = np.cos(phi)[:, None] * u + np.sin(phi)[:, None] * n  # (E, 3)
+                centres = (p + (self.model_distances[None, :, None] + BALL_RADIUS) * w[:, None, :]).reshape(-1, 3)
+                ball = ObstacleArrays(np.full(k, KIND_CODE["sphere"], dtype=int), centres,
+                                      np.repeat(np.eye(3)[None], k, axis=0),
+                                      np.tile(np.array([BALL_RADIUS, 0.0, 0.0]), (k, 1)))
+                sp, sn = skin.position_in_link[chk], skin.normal_in_link[chk]
+                self.check_sensors[g, :chk.size] = chk
+                self.strongest[g, :, :chk.size] = _readings(sensor_model, sp, sn, pipe)
+                self.weakest[g, :, :chk.size] = _readings(sensor_model, sp, sn, ball)
+        self._chk_has = self.check_sensors >= 0
+        self._chk_idx = np.where(self._chk_has, self.check_sensors, 0)
         self.v_far = v_far
         self.margin = margin
+        self.sigma = max(float(noise_rms), 1e-6)
+        self._all_valid = np.ones(skin.count, dtype=np.bool_)
         self._has = self.sensors >= 0
         self._idx = np.where(self._has, self.sensors, 0)
         self.rows_by_point = sensor_rows_in_link(self.points.position_in_link, self.points.outward_in_link)
@@ -184,18 +348,19 @@ class EdgePointGuard:
 
     @classmethod
     def cached(cls, skin, robot, sensor_model, noise_rms: float, clearance_model=None,
-               d_min: float = D_MIN) -> EdgePointGuard:
-        """One guard per (skin, robot, sensor model, noise) in this process (construction takes ~1–2 s)."""
+               d_min: float = D_MIN, veto: str = "model") -> EdgePointGuard:
+        """One guard per (skin, robot, sensor model, noise, veto rule) in this process (construction takes a few
+        seconds)."""
         desc = sensor_model.describe() if hasattr(sensor_model, "describe") else repr(sensor_model)
         key = (str(robot.urdf_path), skin.position_in_link.tobytes(), skin.normal_in_link.tobytes(),
-               tuple(skin.link_names), repr(desc), float(noise_rms), float(d_min))
+               tuple(skin.link_names), repr(desc), float(noise_rms), float(d_min), veto)
         guard = _CACHE.get(key)
         if guard is None:
             if clearance_model is None:
                 from whap_console.core.clearance import ClearanceModel
 
                 clearance_model = ClearanceModel(robot)
-            guard = _CACHE[key] = cls(skin, robot, sensor_model, noise_rms, clearance_model, d_min)
+            guard = _CACHE[key] = cls(skin, robot, sensor_model, noise_rms, clearance_model, d_min, veto)
         return guard
 
     @property
@@ -205,6 +370,8 @@ class EdgePointGuard:
     def estimate(self, readings: np.ndarray, valid: np.ndarray | None, d_far: float) -> np.ndarray:
         """``(P,)`` [m] each edge point's conservative distance from the readings ``(m,)`` [V] (module docstring);
         ``d_far`` where none of its sensors sees anything. Invalid sensors are ignored."""
+        if self.veto == "model":
+            return self._estimate_model(readings, valid, d_far)
         c = readings[self._idx]  # (P, K)
         use = self._has if valid is None else self._has & valid[self._idx]
         seen = use & (c < self.seen_below)
@@ -230,6 +397,36 @@ class EdgePointGuard:
         over_face = ok_w & (sig1 > self.margin) & (sigw >= VETO_RATIO * sig1)
         out[rows] = np.where(over_face, float(d_far), est)
         return out
+
+    def _estimate_model(self, readings: np.ndarray, valid: np.ndarray | None, d_far: float) -> np.ndarray:
+        """``(P,)`` the model rule's estimate: the smallest over the elevations of :meth:`estimate_by_elevation`."""
+        return self.estimate_by_elevation(readings, valid, d_far).min(axis=1)
+
+    def estimate_by_elevation(self, readings: np.ndarray, valid: np.ndarray | None, d_far: float) -> np.ndarray:
+        """``(P, E)`` [m], the model rule (module docstring): per edge point and elevation φ of
+        :data:`CHECK_ELEVATIONS_DEG`, the nearest distance (up to :data:`MODEL_GRID_END`) at which an obstacle
+        beside the edge in the direction ``cos φ u + sin φ n`` explains every reading of the point's link within
+        :data:`CHECK_RADIUS` (:meth:`consistent`); ``d_far`` where none of the point's own near sensors sees
+        anything, or where nothing there explains what the sensors see (then what they see is not beside the
+        edge: over a face, where the real sensors' rows of Eq. 14 hold it)."""
+        out = np.empty((self.count, len(CHECK_ELEVATIONS_DEG)))
+        ok = self._all_valid if valid is None else np.asarray(valid, dtype=np.bool_)
+        return _edge_estimates(self.strongest, self.weakest, self._chk_idx, self._chk_has, self._idx, self._has,
+                               self.seen_below, np.asarray(readings, np.float64), ok, self.model_distances,
+                               1.0 / self.sigma, float(REFUTE_CHI2), float(d_far), out)
+
+    def consistent(self, c: np.ndarray, use: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        """``(r, E, Dm)``: which placements beside edge points ``rows`` explain the readings ``c`` ``(r, S)`` [V]
+        of their check sensors (``use`` ``(r, S)``: trusted). Each sensor's reading should lie between what the
+        long calibration pipe along the edge (fitted beside the link) gives there — the strongest an in-envelope
+        obstacle there gives — and what a ball of the pipe's radius gives (the weakest); its excess outside that
+        interval, in noise σ, is summed in squares over the sensors, and a placement whose sum exceeds
+        :data:`REFUTE_CHI2` (one sensor 5σ outside, or several a little) is refuted."""
+        cc = c.astype(np.float32)[:, None, :]
+        over = np.maximum(np.maximum(self.strongest[rows] - cc, cc - self.weakest[rows]), np.float32(0.0))
+        over = np.where(use[:, None, :], over, np.float32(0.0)) * np.float32(1.0 / self.sigma)
+        ok = np.einsum("ros,ros->ro", over, over) <= REFUTE_CHI2
+        return ok.reshape(rows.size, len(CHECK_ELEVATIONS_DEG), self.model_distances.size)
 
     def rows(self, kin, points: np.ndarray) -> np.ndarray:
         """``(len(points), n)`` Eq. 15–16 rows of the edge points ``points``: each point's velocity across its
