@@ -96,7 +96,7 @@ def _assert_same(a, b):
 
 
 @pytest.mark.parametrize("products", ["loop", "blas"])
-@pytest.mark.parametrize("strategy", ["whap", "whap_hold"])
+@pytest.mark.parametrize("strategy", ["whap", "whap_hold_no_edges"])  # whap_hold with its edge guard: generic
 @pytest.mark.parametrize("frame", ["world", "tool"])
 def test_fused_step_is_the_numpy_reference_bit_for_bit(numpy_reference, strategy, frame, products):
     """Eq. 15's products by the kernel's own loop (where this machine's BLAS sums in its order, checked once
