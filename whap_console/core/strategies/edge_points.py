@@ -64,6 +64,7 @@ there is not refuted and the point slows its motion across the edge: the guard e
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 
@@ -356,11 +357,28 @@ class EdgePointGuard:
                tuple(skin.link_names), repr(desc), float(noise_rms), float(d_min), veto)
         guard = _CACHE.get(key)
         if guard is None:
-            if clearance_model is None:
-                from whap_console.core.clearance import ClearanceModel
+            def build():
+                model = clearance_model
+                if model is None:
+                    from whap_console.core.clearance import ClearanceModel
 
-                clearance_model = ClearanceModel(robot)
-            guard = _CACHE[key] = cls(skin, robot, sensor_model, noise_rms, clearance_model, d_min, veto)
+                    model = ClearanceModel(robot)
+                return cls(skin, robot, sensor_model, noise_rms, model, d_min, veto)
+
+            if cls is EdgePointGuard:  # across processes too (core/disk_cache.py): the build takes seconds
+                from whap_console.core import clearance, disk_cache, sensor_physics, skin_faces
+
+                try:
+                    urdf = Path(robot.urdf_path).read_bytes()
+                except (OSError, TypeError):
+                    urdf = repr(robot.urdf_path).encode()
+                dkey = disk_cache.cache_key("edge_guard", (*key, urdf, np.__version__),
+                                            (__file__, skin_faces.__file__, clearance.__file__,
+                                             sensor_physics.__file__))
+                guard, _ = disk_cache.cached_build(dkey, build)
+            else:
+                guard = build()
+            _CACHE[key] = guard
         return guard
 
     @property

@@ -1,0 +1,80 @@
+"""A small on-disk cache for derived tables that take seconds to build (e.g. the edge guard's tables, built once
+per skin, robot and sensor model): so that every new process — a command, a test's subprocess, a campaign
+worker — does not rebuild them.
+
+The key is a SHA-256 of everything the result depends on, which the caller passes, plus the source text of
+the modules that compute it (a code change invalidates the entry). Entries are pickles written atomically.
+The folder is ``$WHAP_CONSOLE_CACHE``, else ``$XDG_CACHE_HOME/whap-console``, else ``~/.cache/whap-console``;
+``WHAP_CONSOLE_CACHE=off`` disables it. Any failure to read or write falls back to building (a cache never
+changes a result, only when it is computed).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import os
+import pickle
+import tempfile
+from collections.abc import Callable, Iterable
+from pathlib import Path
+from typing import Any
+
+_SOURCES: dict[str, bytes] = {}
+
+
+def cache_dir() -> Path | None:
+    """The cache folder, or None when disabled (``WHAP_CONSOLE_CACHE=off``)."""
+    env = os.environ.get("WHAP_CONSOLE_CACHE")
+    if env is not None:
+        return None if env.strip().lower() in ("off", "0", "no", "") else Path(env)
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "whap-console"
+
+
+def _source(module_file: str) -> bytes:
+    if module_file not in _SOURCES:
+        try:
+            _SOURCES[module_file] = Path(module_file).read_bytes()
+        except OSError:
+            _SOURCES[module_file] = module_file.encode()
+    return _SOURCES[module_file]
+
+
+def cache_key(name: str, parts: Iterable[Any], modules: Iterable[str]) -> str:
+    """``name-<sha256>`` of ``parts`` (bytes as they are, anything else by ``repr``) and the source text of the
+    module files ``modules``."""
+    h = hashlib.sha256(name.encode())
+    for p in parts:
+        h.update(b"\0")
+        h.update(p if isinstance(p, bytes) else repr(p).encode())
+    for m in modules:
+        h.update(b"\1")
+        h.update(_source(m))
+    return f"{name}-{h.hexdigest()[:32]}"
+
+
+def cached_build(key: str, build: Callable[[], Any]) -> tuple[Any, bool]:
+    """The object stored under ``key`` (``True``: loaded), else ``build()`` stored there (``False``)."""
+    folder = cache_dir()
+    path = None if folder is None else folder / f"{key}.pkl"
+    if path is not None and path.is_file():
+        try:
+            with open(path, "rb") as f:
+                return pickle.load(f), True
+        except Exception:  # a truncated or foreign entry: rebuild and overwrite it
+            pass
+    obj = build()
+    if path is not None:
+        tmp = None
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=".pkl")
+            with os.fdopen(fd, "wb") as f:
+                pickle.dump(obj, f, protocol=pickle.HIGHEST_PROTOCOL)
+            os.replace(tmp, path)
+        except Exception:  # read-only home, full disk: the result stands, only uncached
+            if tmp is not None:
+                with contextlib.suppress(OSError):
+                    os.unlink(tmp)
+    return obj, False
