@@ -38,20 +38,11 @@ except ImportError:  # pragma: no cover - exercised only where numba is missing
 
 AVAILABLE = _numba is not None
 
+from whap_console.core.fast_kernels import _jit, _maximum  # noqa: E402  (one jit policy, one np.maximum)
+
 #: indices of :func:`kernel_constants`
 FAR_SHARE, NEAR_SHARE, INV_D_HALF_SQ, HALF_P, NEG_INV_NEAR, W0_SQ, KAPPA_SQ, NEG_HALF_INV_GAMMA_SQ, \
     NEG_INV_REAR, V_BIAS, FULL_SCALE = range(11)
-
-
-def _jit(fn):
-    if _numba is None:
-        return fn
-    return _numba.njit(cache=True, nogil=True)(fn)
-
-
-@_jit
-def _maximum(a, b):
-    return a if (a >= b or a != a) else b  # np.maximum, NaN-propagating
 
 
 @_jit
