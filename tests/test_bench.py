@@ -34,9 +34,14 @@ def _check_report(rep: dict) -> None:
         assert ("fused_share" in c) == (c["stage"] in FUSED_STAGES)
         if "fused_share" in c:
             assert 0.0 <= c["fused_share"] <= 1.0
-    if rep["kernels"] == "numba":  # Eq. 14 (and whap_hold moving away, κ = 1) always take the fused path
-        assert all(c["fused_share"] == 1.0 for c in cases if c["stage"] in ("control_step",
-                                                                           "control_step_whap_hold_away"))
+    if rep["kernels"] == "numba":  # Eq. 14 always takes the fused path; whap_hold moving away (κ = 1) does when
+        # it declares one (with its edge guard on, the default, it does not: its guard rows are not in the kernel)
+        from whap_console.core.strategies.registry import make_strategy
+
+        hold_fused = make_strategy("whap_hold", 0.03, 0.1).fused_path() is not None
+        assert all(c["fused_share"] == 1.0 for c in cases if c["stage"] == "control_step")
+        assert all(c["fused_share"] == (1.0 if hold_fused else 0.0) for c in cases
+                   if c["stage"] == "control_step_whap_hold_away")
     at = {c["stage"]: c["median_us"] for c in cases if (c["sensors"], c["obstacles"]) == (49, 4)}
     assert set(rep["ratios"]) == set(bench.TARGETS)
     for name, r in rep["ratios"].items():

@@ -25,7 +25,8 @@ Stages (all per cycle, µs):
   bench's pose it is the latter: Eq. 14 halves the waist while the wrist keeps compensating (κ ≈ 0.52);
   ``fused_share`` in the JSON says which share of the steps ran fused;
 * ``control_step_whap_hold_away`` — ``whap_hold`` at the same readings with the twist reversed (away from the
-  pipe, Eq. 14 leaves it whole, κ = 1): the cost of its fused branch, for comparison (no target);
+  pipe, Eq. 14 leaves it whole, κ = 1): the cost of its first branch, for comparison (no target) — fused when the
+  strategy declares a fused path (``whap_hold_no_edges`` does; the default with its edge guard does not);
 * ``sim_step`` — control step plus the sensor model (``measure``) and the skin's world poses at a new ``q``, as
   :meth:`Simulation.step` runs them (no ground-truth clearance);
 * ``clearance`` — the ground truth of one period: every link × obstacle distance with coal
