@@ -464,8 +464,7 @@ class Simulation:
         gain = np.where(out.qd_ref >= 0, out.gain_pos, out.gain_neg)
         if out.ik.near_singular:
             events.append(SceneEvent("near_singular", None))
-        if self.contact is None and dist.size and (self._tolerated or not clearance > 0.0):
-            self._check_contact(clr, q_before, events)  # (nothing to latch while every pair is clear)
+        self._check_contact(clr, clearance, q_before, events)
         snap = Snapshot(
             t=self.t, step=self.step_index, q=q_next.copy(), qd_ref=out.qd_ref.copy(),
             qd_filtered=out.qd_filtered.copy(), qd_applied=qd_applied, twist=twist.copy(),
@@ -488,12 +487,14 @@ class Simulation:
         self._q_backoff: np.ndarray | None = None  # the configuration one period before the contact
         self._tolerated: dict[tuple[int, int], float] = {}  # acknowledged touching pairs -> clearance [m]
 
-    def _check_contact(self, clr, q_before: np.ndarray, events: list) -> None:
+    def _check_contact(self, clr, clearance: float, q_before: np.ndarray, events: list) -> None:
         """After a step: latch a contact when the ground-truth clearance ``clr`` (a
         :class:`~whap_console.core.clearance.ClearanceResult`, ``(L, K)``) is ≤ 0 for any link × obstacle pair,
         except a pair the operator acknowledged while it touched, as long as it gets no deeper (driving away
-        from it stays possible). ``q_before`` is the configuration before this step's motion."""
-        if self.contact is not None or clr.distance.size == 0:
+        from it stays possible). ``clearance`` [m] is the step's minimum over ``clr`` (nothing to latch or to
+        forget while it is > 0 and no pair is tolerated); ``q_before`` the configuration before this step's
+        motion."""
+        if self.contact is not None or clr.distance.size == 0 or (not self._tolerated and clearance > 0.0):
             return
         d = clr.distance
         touching = d <= 0.0
