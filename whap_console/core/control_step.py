@@ -11,6 +11,7 @@ Nothing here reads ground truth: the controller only knows its joints and its se
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -62,13 +63,10 @@ class FusedControlOutput:
 
     The kernel (:func:`whap_console.core.fast_kernels.control_step`) hands back one fresh flat array per cycle;
     each attribute is a view of it (or, for the normals and the diagnostics, computed from it) made on first
-    access, so a cycle pays only for what its caller reads. Nothing is shared with the controller or a later
-    cycle: an output kept across steps stays as it was. Same attributes, shapes and dtypes as
+    access and kept, so a cycle pays only for what its caller reads. Nothing is shared with the controller or a
+    later cycle: an output kept across steps stays as it was. Same attributes, shapes and dtypes as
     :class:`ControlOutput` (``tests/test_fused_step.py`` compares them bit for bit).
     """
-
-    __slots__ = ("_r", "_kin", "_ctrl", "_kind", "_qd_ref", "_qd_f", "_gp", "_gn", "_ik", "_d", "_J", "_nrm",
-                 "_info")
 
     def __init__(self, result: np.ndarray, kin: KinematicState, controller: Controller, kind: int):
         self._r = result  # the kernel's flat result (fast_kernels.control_step)
@@ -81,90 +79,51 @@ class FusedControlOutput:
         a = _HEADER + k * n
         return self._r[a:a + n]
 
-    # each view is made on first access and kept (a missing slot raises AttributeError until then)
-    @property
+    @cached_property
     def qd_ref(self) -> np.ndarray:
-        try:
-            return self._qd_ref
-        except AttributeError:
-            self._qd_ref = v = self._row(0)
-            return v
+        return self._row(0)
 
-    @property
+    @cached_property
     def qd_filtered(self) -> np.ndarray:
-        try:
-            return self._qd_f
-        except AttributeError:
-            self._qd_f = v = self._row(1)
-            return v
+        return self._row(1)
 
-    @property
+    @cached_property
     def gain_pos(self) -> np.ndarray:
-        try:
-            return self._gp
-        except AttributeError:
-            self._gp = v = self._row(2)
-            return v
+        return self._row(2)
 
-    @property
+    @cached_property
     def gain_neg(self) -> np.ndarray:
-        try:
-            return self._gn
-        except AttributeError:
-            self._gn = v = self._row(3)
-            return v
+        return self._row(3)
 
-    @property
+    @cached_property
     def ik(self) -> IkResult:
-        try:
-            return self._ik
-        except AttributeError:
-            r = self._r
-            self._ik = ik = IkResult(self.qd_ref, float(r[_FK.FUSED_DAMPING]), float(r[_FK.FUSED_MANIPULABILITY]),
-                                     float(r[_FK.FUSED_SCALE]), self._row(8) != 0.0,
-                                     bool(r[_FK.FUSED_NEAR_SINGULAR]))
-            return ik
+        r = self._r
+        return IkResult(self.qd_ref, float(r[_FK.FUSED_DAMPING]), float(r[_FK.FUSED_MANIPULABILITY]),
+                        float(r[_FK.FUSED_SCALE]), self._row(8) != 0.0, bool(r[_FK.FUSED_NEAR_SINGULAR]))
 
-    @property
+    @cached_property
     def distance_estimate(self) -> np.ndarray:
-        try:
-            return self._d
-        except AttributeError:
-            n, m = self._ctrl._fused_n[0], self._ctrl._fused_m[0]
-            a = _HEADER + 9 * n
-            self._d = v = self._r[a:a + m]
-            return v
+        n, m = self._ctrl._fused_n[0], self._ctrl._fused_m[0]
+        a = _HEADER + 9 * n
+        return self._r[a:a + m]
 
-    @property
+    @cached_property
     def sensor_jacobian(self) -> np.ndarray:
-        try:
-            return self._J
-        except AttributeError:
-            n, m = self._ctrl._fused_n[0], self._ctrl._fused_m[0]
-            a = _HEADER + 9 * n + m
-            self._J = v = self._r[a:].reshape(m, n)
-            return v
+        n, m = self._ctrl._fused_n[0], self._ctrl._fused_m[0]
+        return self._r[_HEADER + 9 * n + m:].reshape(m, n)
 
-    @property
+    @cached_property
     def normal_in_world(self) -> np.ndarray:
-        try:
-            return self._nrm
-        except AttributeError:
-            self._nrm = v = self._ctrl.skin.normals_in_world(self._kin)
-            return v
+        return self._ctrl.skin.normals_in_world(self._kin)
 
-    @property
+    @cached_property
     def strategy_info(self) -> dict:
-        try:
-            return self._info
-        except AttributeError:
-            info = {"active_sensor_pos": self._row(6).astype(np.int64),
-                    "active_sensor_neg": self._row(7).astype(np.int64),
-                    "e_q_pos": self._row(4), "e_q_neg": self._row(5)}
-            if self._kind == _FK.FUSED_EQ14_DIRECTION:
-                info["direction_cos"] = float(self._r[_FK.FUSED_KAPPA])
-            self._info = info
-            return info
+        info = {"active_sensor_pos": self._row(6).astype(np.int64),
+                "active_sensor_neg": self._row(7).astype(np.int64),
+                "e_q_pos": self._row(4), "e_q_neg": self._row(5)}
+        if self._kind == _FK.FUSED_EQ14_DIRECTION:
+            info["direction_cos"] = float(self._r[_FK.FUSED_KAPPA])
+        return info
 
     def __repr__(self) -> str:
         return f"FusedControlOutput(qd_filtered={self.qd_filtered!r})"
