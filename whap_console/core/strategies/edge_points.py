@@ -69,6 +69,7 @@ from pathlib import Path
 import numpy as np
 
 from whap_console.core.constants import D_MIN, PIPE_RADIUS
+from whap_console.core.fast_kernels import _jit
 from whap_console.core.obstacles import KIND_CODE, Obstacle, ObstacleArrays
 from whap_console.core.sensor_jacobian import sensor_rows_in_link
 from whap_console.core.skin_faces import EdgePoints
@@ -98,12 +99,6 @@ FIT_DISTANCES = (0.0, 0.01, 0.02, 0.035, 0.05, 0.075, 0.1, 0.15)  #: [m] coarse 
 VETO_RULES = ("model", "witness")  #: the over-the-face test: the sensor model's own response (default) or a witness
 
 _CACHE: dict = {}
-
-
-try:  # numba is a dependency (pyproject); without it the vectorised numpy form runs
-    import numba as _numba
-except ImportError:  # pragma: no cover - exercised only where numba is missing
-    _numba = None
 
 
 def _edge_estimates_py(strongest, weakest, chk_idx, chk_has, near_idx, near_has, seen_below, readings, valid,
@@ -154,8 +149,7 @@ def _edge_estimates_py(strongest, weakest, chk_idx, chk_has, near_idx, near_has,
     return out
 
 
-_edge_estimates = (_numba.njit(cache=True, nogil=True)(_edge_estimates_py) if _numba is not None
-                   else _edge_estimates_py)
+_edge_estimates = _jit(_edge_estimates_py)  # the kernels' jit policy (plain Python without numba)
 
 
 def _placements(p: np.ndarray, u: np.ndarray, n: np.ndarray, distances: np.ndarray,
