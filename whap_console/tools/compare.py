@@ -461,9 +461,11 @@ def hold_cases(scenes=None, poses=HOLD_POSES, frames=HOLD_FRAMES, axes=HOLD_AXES
                         yield scene, pose, frame, axis, sign
 
 
-def _run_hold_chunk(chunk: list[tuple], seconds: float, estimate: str | None = None) -> list[dict]:
-    """One worker's share of :func:`run_hold`: ``(strategy, scene, pose, frame, axis, sign)`` cases, in order."""
-    sims: dict[tuple[str, str], Simulation] = {}
+def _run_hold_chunk(chunk: list[tuple], seconds: float, estimate: str | None = None,
+                    sims: dict | None = None) -> list[dict]:
+    """One worker's share of :func:`run_hold`: ``(strategy, scene, pose, frame, axis, sign)`` cases, in order,
+    with one simulation per (scene, strategy) kept in ``sims`` (a fresh dict per call by default)."""
+    sims = {} if sims is None else sims
     rows = []
     for strategy, scene, pose, frame, axis, sign in chunk:
         sim = sims.get((scene, strategy))
@@ -515,11 +517,8 @@ def run_hold(out_dir: Path | None = None, strategies: list[str] | None = None, s
 
     if workers <= 1:
         sims: dict[tuple[str, str], Simulation] = {}
-        for strategy, scene, pose, frame, axis, sign in cases:
-            sim = sims.get((scene, strategy))
-            if sim is None:
-                sim = sims[(scene, strategy)] = hold_simulation(scene, strategy, estimate)
-            report(run_hold_case(sim, scene, pose, frame, axis, sign, seconds))
+        for case in cases:
+            report(_run_hold_chunk([case], seconds, estimate, sims)[0])
     else:
         from concurrent.futures import ProcessPoolExecutor
 
