@@ -62,3 +62,13 @@ def test_cli_hold_family_user_errors_are_one_line(tmp_path, capsys):
     assert main(["compare", "--family", "hold", "--scenes", "default", "--poses", "qx", "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "unknown pose 'qx'" in err[0]
+
+
+def test_workers_give_the_serial_rows_in_the_familys_order():
+    """``--workers 2``: the cases dealt out to two processes come back as the serial run's rows, in order."""
+    kw = dict(strategies=["whap_hold"], scenes=["default"], poses=["home"], frames=["world"],
+              axes=["vy", "vz"], seconds=0.5, progress=None)
+    serial = run_hold(workers=1, **kw)
+    parallel = run_hold(workers=2, **kw)
+    assert len(serial) == 4
+    assert json.dumps(serial, sort_keys=True, default=str) == json.dumps(parallel, sort_keys=True, default=str)
