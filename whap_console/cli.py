@@ -14,6 +14,7 @@ import sys
 import threading
 from pathlib import Path
 
+from whap_console.core.constants import MAX_REAL_TIME_FACTOR
 from whap_console.core.errors import WhapError
 
 
@@ -41,7 +42,8 @@ _positive_float = _number(float, lambda v: 0 < v < float("inf"), "a positive num
 _port = _number(int, lambda v: 0 <= v <= 65535, "a port number 0-65535")
 _seed = _number(int, lambda v: 0 <= v < 2 ** 63, "an integer seed 0 … 2**63-1")
 _workers = _number(int, lambda v: 1 <= v <= 4096, "a worker count 1 … 4096")
-_real_time_factor = _number(float, lambda v: 0.0 < v <= 50.0, "a factor in (0, 50]")
+_real_time_factor = _number(float, lambda v: 0.0 < v <= MAX_REAL_TIME_FACTOR,
+                            f"a factor in (0, {MAX_REAL_TIME_FACTOR:g}]")
 _rate = _number(float, lambda v: 1.0 <= v <= 100000.0, "a rate in [1, 100000] Hz")
 _soak_seconds = _number(float, lambda v: 0 < v <= 7 * 86400, "a duration in (0, 604800] s")
 _grid = _number(float, lambda v: 0.001 <= v <= 0.1,
@@ -272,7 +274,8 @@ def _add_console_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rate", type=_rate, default=None,
                    help="control rate [Hz], 1 … 100000 (default from scenario: 100)")
     p.add_argument("--real-time-factor", type=_real_time_factor, default=1.0,
-                   help="simulated seconds per wall-clock second, (0, 50] (default 1: real time)")
+                   help=f"simulated seconds per wall-clock second, (0, {MAX_REAL_TIME_FACTOR:g}] "
+                        "(default 1: real time)")
 
 
 def _add_backend_args(p: argparse.ArgumentParser, workers: bool = True) -> None:

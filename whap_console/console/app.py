@@ -93,6 +93,7 @@ from whap_console.console.services.faults import FaultService
 from whap_console.console.services.fig6 import FIG6_SPEED, stage_fig6
 from whap_console.console.services.obstacles import ObstacleEditor
 from whap_console.console.services.recording import RecordingPathError, RecordingService
+from whap_console.core.constants import MAX_REAL_TIME_FACTOR
 from whap_console.core.errors import ConfigError
 from whap_console.core.obstacles import Obstacle
 from whap_console.io import scenario as scenario_io
@@ -108,7 +109,6 @@ PLOT_HISTORY_S = 60.0  #: [s] of plotted signals kept (Pause + the time slider s
 #: loop's thread, woken for its period, waits at most this long for the GIL while the UI or viser's event-loop
 #: thread encodes a scene update (measured: fewer overruns, see ``python -m whap_console.console.bench_scene``)
 SWITCH_INTERVAL_S = 0.0005
-MAX_REAL_TIME_FACTOR = 50.0  #: the fastest the console's loop may be asked to run against the wall clock
 
 
 class Console:
