@@ -98,6 +98,16 @@ def close_notices(page) -> None:
         pass
 
 
+def browser_driving_with_gizmo(c) -> tuple[int, object]:
+    """Wait until the browser on console ``c`` drives, every panel is built and the gizmo is in the driver's
+    scene; returns ``(driver client id, its viser client)``."""
+    wait_for(lambda: c.arbiter.driver is not None and c.panels and all(
+        p.ready for p in c.panels.values()), 30, "the browser to drive")
+    driver_id = next(iter(c.panels))
+    wait_for(lambda: c.scene.gizmo is not None and c.scene.gizmo[0] == driver_id, 20, "the gizmo")
+    return driver_id, c.panels[driver_id].client
+
+
 @contextmanager
 def console_in_chromium(**console_args):
     """A started :class:`~whap_console.console.app.Console` (free port) and a headless Chromium page on it:

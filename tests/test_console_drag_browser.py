@@ -7,7 +7,7 @@ import time
 
 import numpy as np
 import pytest
-from support import ARTIFACTS, close_notices, console_in_chromium, poll, wait_for
+from support import ARTIFACTS, browser_driving_with_gizmo, close_notices, console_in_chromium, poll, wait_for
 from test_console_browser import drag, project
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
@@ -26,11 +26,7 @@ def test_gizmo_drag_resolution_at_the_default_zoom_in_chromium():
 
     px = 40.0
     with console_in_chromium() as (c, browser, page):
-        wait_for(lambda: c.arbiter.driver is not None and c.panels and all(
-            p.ready for p in c.panels.values()), 30, "the browser to drive")
-        driver_id = next(iter(c.panels))
-        client = c.panels[driver_id].client
-        wait_for(lambda: c.scene.gizmo is not None and c.scene.gizmo[0] == driver_id, 20, "the gizmo")
+        driver_id, client = browser_driving_with_gizmo(c)
         wait_for(lambda: client.camera.image_height > 0 and c.scene.updates > 0, 60, "the first frames")
         time.sleep(2.0)
         close_notices(page)

@@ -10,7 +10,14 @@ import time
 
 import numpy as np
 import pytest
-from support import ARTIFACTS, close_notices, console_in_chromium, open_console_page, wait_for
+from support import (
+    ARTIFACTS,
+    browser_driving_with_gizmo,
+    close_notices,
+    console_in_chromium,
+    open_console_page,
+    wait_for,
+)
 from test_console_browser import drag, project
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
@@ -20,11 +27,7 @@ def test_viewer_banner_click_select_sensor_readout_and_refused_drag_in_chromium(
     from whap_console.console.scene import GIZMO_SCALE
 
     with console_in_chromium() as (c, browser, page):
-        wait_for(lambda: c.arbiter.driver is not None and c.panels and all(
-            p.ready for p in c.panels.values()), 30, "the browser to drive")
-        driver_id = next(iter(c.panels))
-        client = c.panels[driver_id].client
-        wait_for(lambda: c.scene.gizmo is not None and c.scene.gizmo[0] == driver_id, 20, "the gizmo")
+        driver_id, client = browser_driving_with_gizmo(c)
         time.sleep(2.0)  # first frames (SwiftShader is slow)
         close_notices(page)
         box = page.locator("canvas").first.bounding_box()
