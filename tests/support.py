@@ -145,6 +145,15 @@ def wait_for(cond, timeout: float = 2.0, what: str | None = None, step: float = 
     return v
 
 
+def wait_js(page, expression: str, what: str, timeout: float = 60.0):
+    """Wait until the JavaScript ``expression`` is truthy in ``page`` (or a frame).
+
+    Polled from Python with ``page.evaluate``, not Playwright's ``wait_for_function``: the latter re-evaluates a
+    string predicate with ``eval`` inside the page, which our pages' Content-Security-Policy (``script-src 'self'``)
+    refuses in some Chromium builds (seen in CI: ``EvalError ... 'unsafe-eval' is not an allowed source``)."""
+    return wait_for(lambda: page.evaluate(f"Boolean({expression})"), timeout, what, step=0.05)
+
+
 def poll(cond, seconds: float, step: float = 0.02) -> bool:
     """One attempt inside a retry loop (no :data:`MIN_TIMEOUT_S` floor): True as soon as ``cond()`` holds, False
     after ``seconds``. The retry loop around it is a :func:`wait_for` with a generous deadline."""

@@ -21,6 +21,7 @@ from support import wait_for
 from websockets.sync.client import connect
 
 from whap_console.console.app import Console
+from whap_console.console.viser_threads import LoopSafeEvent
 from whap_console.core.rotations import rotation_from_wxyz, wxyz_from_rotation
 from whap_console.sim.scenes import waist_rotation_twist
 
@@ -154,6 +155,11 @@ def test_drive_drag_slow_stop_and_clean_shutdown():
     try:
         w = ViserWire(c.url)
         wait_for(lambda: c.arbiter.driver == "viser-0", 10, "the first browser to drive")
+        # handle writes from the console's threads cannot race viser's loop (viser_threads): both buffers guarded
+        assert c.ui_stats["viser_thread_guard"] is True
+        assert type(c.server._websock_server._broadcast_buffer.message_event) is LoopSafeEvent
+        assert [type(cl._websock_connection.get_message_buffer().message_event) for cl in
+                c.server.get_clients().values()] == [LoopSafeEvent]
         enable = w.find_gui("Enable motion", "GuiCheckboxMessage")
         frame = w.find_gui("Twist frame", "GuiDropdownMessage")
         sliders = [w.find_gui(lbl, "GuiSliderMessage") for lbl in ("vx", "vy", "vz", "ωx", "ωy", "ωz")]

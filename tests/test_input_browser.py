@@ -20,7 +20,7 @@ import time
 import numpy as np
 import pytest
 import support
-from support import ARTIFACTS, CHROMIUM_ARGS, chromium_path
+from support import ARTIFACTS, CHROMIUM_ARGS, chromium_path, wait_js
 
 from whap_console.console.input.arbiter import InputArbiter
 from whap_console.console.input.input_server import InputServer
@@ -86,7 +86,8 @@ def setup(browser):
     errors: list[str] = []
     page.on("pageerror", lambda e: errors.append(str(e)))
     page.goto(srv.page_url(link=key))
-    page.wait_for_function("window.__whapInput && window.__whapInput.connected && window.__whapInput.config")
+    wait_js(page, "window.__whapInput && window.__whapInput.connected && window.__whapInput.config",
+            "the input page to connect and read its config")
     yield arb, srv, page
     ctx.close()
     srv.stop()

@@ -93,6 +93,7 @@ from whap_console.console.services.faults import FaultService
 from whap_console.console.services.fig6 import FIG6_SPEED, stage_fig6
 from whap_console.console.services.obstacles import ObstacleEditor
 from whap_console.console.services.recording import RecordingPathError, RecordingService
+from whap_console.console.viser_threads import guard_client, guard_server
 from whap_console.core.constants import MAX_REAL_TIME_FACTOR
 from whap_console.core.errors import ConfigError
 from whap_console.core.obstacles import Obstacle
@@ -313,6 +314,7 @@ class Console:
         self._stop.clear()
         try:
             self.server = viser.ViserServer(host=self.host, port=self.requested_port, verbose=self.verbose)
+            self.ui_stats["viser_thread_guard"] = guard_server(self.server)
             port = self.server.get_port()
             origins = {f"http://127.0.0.1:{port}", f"http://localhost:{port}", f"http://{self.public_host}:{port}"}
             self.policy.attach(self.server, origins)
@@ -419,6 +421,7 @@ class Console:
 
     # --- clients --------------------------------------------------------------------------------------------
     def _on_connect(self, client) -> None:
+        guard_client(client)  # before this client's first handle write (viser_threads)
         if self._stop.is_set():
             return
         admitted, headers = self.policy.admit(client.client_id)
