@@ -90,6 +90,7 @@ def wait_past_timeout(c: Console, log: MotionLog, n: int = 20) -> None:
     wait_for(enough, 30, f"{n} steps past the timeout")
 
 
+@pytest.mark.slow  # a console and a frozen page: over 1 s, the full run keeps it
 def test_frozen_page_stops_the_sliders_within_200ms_and_needs_a_fresh_move():
     c = Console(port=0).start()
     log = MotionLog(c)

@@ -54,6 +54,7 @@ def closed_within(ws, timeout: float) -> int | None:
     return None
 
 
+@pytest.mark.slow  # a console and raw sockets: over 1 s, the full run keeps it
 def test_foreign_origin_cannot_open_the_gui_socket():
     c = Console(port=0).start()  # no token: the first browser would drive
     try:

@@ -16,6 +16,7 @@ import threading
 import time
 
 import numpy as np
+import pytest
 from support import wait_for
 from test_console_server import ViserWire
 from websockets.sync.client import connect
@@ -25,6 +26,7 @@ from whap_console.console.app import Console
 TRIALS = 5
 
 
+@pytest.mark.slow  # a console, an input page and a takeover (~3 s): over 1 s, the full run keeps it
 def test_takeover_by_an_input_page_never_moves_the_arm():
     c = Console(port=0).start()
     c.arbiter.takeover_grace_s = 0.3  # nobody answers: the takeover completes 0.3 s after each request

@@ -55,6 +55,7 @@ def test_held_twist_is_the_headless_input_and_stop_zeroes_it():
     assert not hasattr(bare.operator, "slider_fraction")
 
 
+@pytest.mark.slow  # re-simulates a recording (~2.5 s): over 1 s, the full run keeps it
 def test_set_estimate_switches_the_controller_and_resimulates_bit_for_bit(tmp_path):
     from whap_console.io.recording import Recorder, load_recording, resimulate
 
@@ -223,6 +224,7 @@ def test_highlight_from_the_plot_buttons_and_from_a_sensor_click(console):
     assert not c.errors, c.errors
 
 
+@pytest.mark.slow  # seconds of a running console: over 1 s, the full run keeps it
 def test_pause_freezes_the_plots_while_the_loop_runs_and_the_slider_scrubs():
     c = Console(port=0, real_time_factor=4.0).start()  # 5 s of simulated history in ~1.3 s
     try:
@@ -280,6 +282,7 @@ def test_stop_latch_is_shown_next_to_stop_until_a_slider_resumes(console):
     w.close()
 
 
+@pytest.mark.slow  # a console run per estimate (~3 s): over 1 s, the full run keeps it
 def test_estimate_selector_is_posted_to_the_loop(console):
     c = console
     w = _driver(c)

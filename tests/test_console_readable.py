@@ -78,6 +78,7 @@ def fast_console():
         c.stop()
 
 
+@pytest.mark.slow  # two wire clients on a console: over 1 s, the full run keeps it
 def test_one_gizmo_for_the_driver_on_the_selected_obstacle_and_a_view_only_banner(console):
     c = console
     w = _driver(c)
@@ -266,6 +267,7 @@ def test_reset_scene_puts_the_scenario_obstacles_back(console):
     w.close()
 
 
+@pytest.mark.slow  # plays Fig. 6 to rest (~2.5 s): over 1 s, the full run keeps it
 def test_play_fig6_ends_at_rest_25_to_40_mm_from_the_pipe(fast_console):
     """Waits on the loop's own step log (:meth:`ControlLoop.step_log`), not for wall time: the run is over when
     the arm has rested for 50 steps *while driving* (status "driving", the Fig. 6 twist applied). On a loaded
@@ -452,6 +454,7 @@ def test_new_obstacles_spawn_in_view_and_clear_of_the_arm():
         assert model.point_distances(seg, c.sim.robot.kinematics(c.sim.q)).min() > 0.0, kind
 
 
+@pytest.mark.slow  # starts the console CLI in a subprocess: over 1 s, the full run keeps it
 def test_start_up_line_names_the_scenario():
     import os
     import signal
@@ -481,6 +484,7 @@ def test_start_up_line_names_the_scenario():
 
 
 # --- what the filter does -------------------------------------------------------------------------------------
+@pytest.mark.slow  # a running console: over 1 s, the full run keeps it
 def test_ghost_is_the_commanded_motion_ahead_and_rays_are_the_estimates(console):
     from whap_console.console import ghost
     from whap_console.sim.scenes import waist_rotation_twist

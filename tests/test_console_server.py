@@ -385,6 +385,7 @@ def test_transforms_round_trip():
     np.testing.assert_allclose(pin.Quaternion(xyzw_from_wxyz(q[0])).matrix(), r[0], atol=1e-12)
 
 
+@pytest.mark.slow  # records and replays through the GUI: over 1 s, the full run keeps it
 def test_record_button_and_replay(tmp_path):
     c = Console(port=0, recordings_dir=tmp_path).start()  # GUI recordings live in the recordings folder
     try:
@@ -477,6 +478,7 @@ def test_run_console_exits_cleanly_on_sigint():
     assert port_free(port)
 
 
+@pytest.mark.slow  # a console per scenario: over 1 s, the full run keeps it
 def test_console_opens_a_shipped_scenario():
     from whap_console.io.scenario import load_scenario, shipped_scenarios
 

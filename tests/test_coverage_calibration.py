@@ -83,6 +83,7 @@ def _approach_between(calibration: str) -> float:
     return lowest
 
 
+@pytest.mark.slow  # two held runs: over 1 s, the full run keeps it
 def test_the_coverage_calibration_keeps_more_clearance_between_sensors():
     """Closed loop: with the paper's calibration the face slides under the ball until a sensor comes within
     d_min of it (the free tangential motion of Eq. 14); with the coverage-aware one it stops well before."""

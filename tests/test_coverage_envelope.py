@@ -63,6 +63,7 @@ def test_envelope_is_in_the_markdown_and_json(report, tmp_path):
     assert all("envelope" in f for f in data["faces"])
 
 
+@pytest.mark.slow  # a fused coverage map: over 1 s, the full run keeps it
 def test_fusion_estimate_map_uses_the_controllers_fused_readings():
     """``coverage --estimate fusion``: the map evaluates what the controller would see with the neighbour-fusion
     estimate (never farther than the single estimate, so never less covered)."""

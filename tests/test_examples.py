@@ -66,6 +66,7 @@ def test_03_custom_skin():
     assert sparse and (int(sparse.group(1)), int(sparse.group(2))) == (49 - row, 22 - row), out
 
 
+@pytest.mark.slow  # runs an example script; test_01 stays in the fast lane: over 1 s, the full run keeps it
 def test_04_custom_strategy():
     out = run_example("04_custom_strategy.py")
     times = dict(re.findall(rf"(\w+)\s*: within 40 mm after {NUMBER} s", out))

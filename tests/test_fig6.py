@@ -61,6 +61,7 @@ def test_the_summary_names_the_default_skin_and_the_row_it_reads(fig6):
     assert ", ".join(summary["sensor_row"]) in stdout
 
 
+@pytest.mark.slow  # a second Fig. 6 run: over 1 s, the full run keeps it
 def test_the_first_layout_reproduces_too(tmp_path):
     """``--skin`` the first layout (its own row under the same path) and ``--estimate fusion``: the paper's numbers."""
     from whap_console.core.paths import PUMA560_SKIN_GRID
@@ -73,6 +74,7 @@ def test_the_first_layout_reproduces_too(tmp_path):
     assert 90 <= s["onset_mm"] <= 110 and 25 <= s["zero_mm"] <= 35 and 25 <= s["rest_clearance_mm"] <= 40
 
 
+@pytest.mark.slow  # a CLI run: over 1 s, the full run keeps it
 def test_a_skin_without_the_fig6_row_is_one_line(tmp_path):
     """A skin with no sensor under Fig. 6's path: exit 2, one line naming the problem, before any run."""
     from whap_console.core.sensor_skin import load_skin

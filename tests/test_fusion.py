@@ -105,7 +105,7 @@ def test_fig6_setup_is_unchanged(sim, fusion, gap):
     assert abs(fused.min() - single.min()) <= 0.001
 
 
-@pytest.mark.parametrize("speed", [pytest.param(50.0, marks=pytest.mark.slow), 200.0, 500.0])
+@pytest.mark.parametrize("speed", [pytest.param(v, marks=pytest.mark.slow) for v in (50.0, 200.0)] + [500.0])
 def test_fig6_reproduces_with_fusion(speed):
     s = summarise(run_speed(speed, estimate="fusion"))
     assert 90 <= s["onset_mm"] <= 110

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import support
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from support import examples
@@ -174,7 +175,7 @@ def test_plate_is_a_thin_box_facing_its_normal():
 @pytest.mark.parametrize("kind", ["sphere", "cylinder", "box", "plate"])
 def test_against_brute_force(kind):
     rng = np.random.default_rng({"sphere": 1, "cylinder": 2, "box": 3, "plate": 4}[kind])
-    for _ in range(3):
+    for _ in range(1 if support.FAST_LANE else 3):  # the fast lane checks one random obstacle per kind
         o = make(kind, rng)
         scale = 0.5 * float(np.max(o.half_sizes())) + 0.05
         p = o.position_in_world + rng.normal(size=(120, 3)) * scale

@@ -108,6 +108,7 @@ def test_both_sides_scenario_has_pipes_on_opposite_faces():
     assert len(sides) == 2 and float(sides[0] @ sides[1]) < -0.9
 
 
+@pytest.mark.slow  # regenerates the assets: over 1 s, the full run keeps it
 def test_generated_files_are_up_to_date():
     out = subprocess.run([sys.executable, str(ROOT / "scripts" / "generate_scenarios.py"), "--check"],
                          capture_output=True, text=True, timeout=120)

@@ -37,6 +37,7 @@ def faces(robot, cm):
     return sd.reference_faces(robot, cm)
 
 
+@pytest.mark.slow  # the face sampling fixture (~2.7 s): over 1 s, the full run keeps it
 def test_optimised_skin_covers_every_face_within_75_mm(faces):
     """Every sensed face: no point farther than 75 mm from its nearest sensor; the first layout leaves the
     forearm's front and back faces at ~185 mm (so the measure can fail)."""

@@ -112,6 +112,7 @@ def test_cli_stress(tmp_path):
     assert data["episode_steps"] == episode_steps(0.01, "console") > EPISODE_STEPS
 
 
+@pytest.mark.slow  # a soak run (~2.5 s): over 1 s, the full run keeps it
 def test_soak_smoke(capsys):
     """The soak benchmark (``whap-console soak``) runs, reports its numbers and stays healthy."""
     from whap_console.cli import main  # in this process (the subprocess start-up cost more than the soak)

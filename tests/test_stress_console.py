@@ -217,6 +217,7 @@ def test_progress_and_summary_count_the_same_thing():
     assert summary["whap"]["by_class"]["in"]["impact_speed"]["contacts"] == 3
 
 
+@pytest.mark.slow  # a console campaign through the CLI: over 1 s, the full run keeps it
 def test_cli_progress_line_and_summary_agree(tmp_path):
     r = subprocess.run([sys.executable, "-m", "whap_console.cli", "stress", "--episodes", "2", "--workers", "1",
                         "--batch-size", "1", "--out", str(tmp_path), "--strategies", "whap_hold,none", "--seed", "0"],
@@ -268,6 +269,7 @@ def test_resume_shortens_a_campaign_by_whole_batches(tmp_path):
     assert math.isfinite(full["strategies"]["none"]["min_clearance"])
 
 
+@pytest.mark.slow  # several console campaigns: over 1 s, the full run keeps it
 def test_campaigns_of_one_scene_set_combine_into_one_report(tmp_path):
     """``whap_hold`` and ``none`` run as two parallel campaigns report like one campaign with both."""
     from whap_console.core.errors import ConfigError

@@ -81,7 +81,7 @@ class FilterView:
             self.ghost_q = ghost_configuration(q, qd, robot.q_lower, robot.q_upper)
             poses = poses_from_se3(robot.kinematics(self.ghost_q).frame_placements(scene._moving_frame_ids))
             for n, (w, p) in zip(scene._moving_links, poses, strict=False):
-                set_pose(self.frames[n], w, p, False)
+                set_pose(self.frames[n], w, p)
         else:
             self.ghost_q = None
         for frame in self.frames.values():

@@ -9,8 +9,7 @@ Cost model (measured, see DEVELOPERS.md and :mod:`whap_console.console.bench_sce
   link frame, so they follow the link for free; a live update changes only ``batched_colors`` (~50 µs
   instead of ~2.5 ms for separate meshes).
 * Unchanged poses and colours are not re-sent.
-* Link poses are written through :func:`set_pose` (viser's own Set{Orientation,Position} messages queued
-  directly: the public setters' per-call ``np.allclose`` cost ~35 µs each, ~0.5 ms for the arm).
+* Link poses are written through :func:`set_pose`, viser's public setters only.
 
 Measured here (``python -m whap_console.console.bench_scene``): one full update (7 moving link frames + 49 colours,
 both changing) ≈ 0.23 ms median on the server.
@@ -30,7 +29,6 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
-from viser import _messages as _vmsg
 
 from whap_console.console import colors
 from whap_console.core.obstacles import Obstacle
@@ -49,41 +47,15 @@ SENSOR_LIFT = 0.0008  # [m] disks drawn this far above the link surface (no z-fi
 GIZMO_SCALE = 0.15
 
 
-# --- fast pose writes ------------------------------------------------------------------------------------------
-def _fast_pose_supported(handle) -> bool:
-    try:
-        impl = handle._impl
-        return (hasattr(_vmsg, "SetOrientationMessage") and hasattr(_vmsg, "SetPositionMessage")
-                and hasattr(impl.api, "_queue_scene_message") and impl.wxyz.shape == (4,)
-                and impl.position.shape == (3,))
-    except Exception:
-        return False
+# --- pose writes -----------------------------------------------------------------------------------------------
+def set_pose(handle, wxyz, position) -> None:
+    """Set a scene node's pose through viser's public setters (an unchanged value sends nothing).
 
-
-def set_pose(handle, wxyz, position, fast: bool) -> None:
-    """Set a scene node's pose.
-
-    ``fast``: write the handle's state and queue viser's ``SetOrientation``/``SetPosition`` messages directly
-    (~4 µs per message), skipping the public setters' per-call ``np.allclose`` + casting (~35 µs each, which
-    alone would cost ~0.5 ms for the arm). Same messages, same owner stamping (through the scene API's
-    ``_queue_scene_message``), checked for at start-up (:func:`_fast_pose_supported`); the public setters are
-    the fallback.
-    """
-    if not fast:
-        handle.wxyz = wxyz
-        handle.position = position
-        return
-    impl = handle._impl
-    wxyz = tuple(map(float, wxyz))
-    position = tuple(map(float, position))
-    cur = impl.wxyz
-    if max(abs(cur[0] - wxyz[0]), abs(cur[1] - wxyz[1]), abs(cur[2] - wxyz[2]), abs(cur[3] - wxyz[3])) > 1e-9:
-        cur[:] = wxyz
-        impl.api._queue_scene_message(_vmsg.SetOrientationMessage(impl.name, wxyz))
-    cur = impl.position
-    if max(abs(cur[0] - position[0]), abs(cur[1] - position[1]), abs(cur[2] - position[2])) > 1e-9:
-        cur[:] = position
-        impl.api._queue_scene_message(_vmsg.SetPositionMessage(impl.name, position))
+    No private shortcut: writing viser's handle state and queueing its messages directly saved ~60 µs per node
+    (public ~86 µs vs ~28 µs per node, measured on this 2-core machine under load), ~0.35 ms per arm update at
+    the scene's 30 Hz, ~1 % of a core; not worth depending on viser's internals."""
+    handle.wxyz = tuple(map(float, wxyz))
+    handle.position = tuple(map(float, position))
 
 
 # --- geometry helpers ------------------------------------------------------------------------------------------
@@ -213,7 +185,6 @@ class SceneView:
         self.link_frames: dict[str, object] = {}
         self._moving_links: list[str] = []
         self._moving_frame_ids: list[int] = []
-        self._fast = False
         self.sensor_batches: dict[str, tuple[object, np.ndarray]] = {}
         self.obstacle_nodes: dict[str, dict] = {}
         self._obstacle_ids = 0
@@ -276,9 +247,8 @@ class SceneView:
         for n in self.link_frames:
             if n not in self._moving_links:
                 wxyz, pos = pose_from_transform(ta[n])
-                set_pose(self.link_frames[n], wxyz, pos, fast=False)
+                set_pose(self.link_frames[n], wxyz, pos)
         self._moving_frame_ids = [self.robot.frame_id(n) for n in self._moving_links]
-        self._fast = all(_fast_pose_supported(self.link_frames[n]) for n in self._moving_links)
         self.clearance_line = sc.add_line_segments(
             "/clearance", points=np.zeros((1, 2, 3), np.float32), colors=colors.CLEARANCE_LINE,
             thickness=0.004, visible=False)
@@ -301,7 +271,7 @@ class SceneView:
                 q = q_sim[self._q_index]
                 poses = poses_from_se3(self.robot.kinematics(q).frame_placements(self._moving_frame_ids))
                 for n, (w, p) in zip(self._moving_links, poses, strict=False):
-                    set_pose(self.link_frames[n], w, p, self._fast)
+                    set_pose(self.link_frames[n], w, p)
                 self._last_q = q_sim.copy()
             if readings is not None:
                 rgb = self.sensor_rgb(readings, faulted, bypassed)
@@ -512,17 +482,7 @@ class SceneView:
             o = node["obstacle"]
             wxyz = tuple(map(float, wxyz_from_rotation(o.rotation_obstacle_to_world)))
             pos = tuple(map(float, o.position_in_world))
-            h = g["handle"]
-            # always re-send: the browser holds the dropped pose whatever the handle's state says
-            try:
-                impl = h._impl
-                impl.wxyz[:] = wxyz
-                impl.position[:] = pos
-                impl.api._queue_scene_message(_vmsg.SetOrientationMessage(impl.name, wxyz))
-                impl.api._queue_scene_message(_vmsg.SetPositionMessage(impl.name, pos))
-            except Exception:  # another viser: the public setters
-                h.wxyz = wxyz
-                h.position = pos
+            set_pose(g["handle"], wxyz, pos)  # the handle holds the dropped pose: this sends the simulated one
 
     def _bind_gizmo(self, name: str, gizmo) -> None:
         # async: runs on viser's event loop in message order (thread-pool callbacks may reorder start/end)
