@@ -155,6 +155,13 @@ def test_refused_drag_snaps_back_and_an_accepted_one_moves_the_shared_frame(cons
     assert np.allclose(c.sim.obstacles[0].position_in_world, target)
     last = [m for m in _messages(w, "SetPositionMessage", gizmo)][-1]
     assert np.allclose(last["position"], target, atol=1e-6), last
+    # the snap-back of a move itself (not only of the grab) reaches the dragging browser: viser re-broadcasts the
+    # dragged pose after the callback under the same key, which replaced a snap-back queued inside it
+    n_before = len(_messages(w, "SetPositionMessage", gizmo))
+    w.send({"type": "TransformControlsUpdateMessage", "name": gizmo, "wxyz": [float(v) for v in wxyz],
+            "position": [float(v) for v in target + np.array([0.0, 0.1, 0.0])], "owner": w.owner_of(gizmo)})
+    wait_for(lambda: len(_messages(w, "SetPositionMessage", gizmo)) > n_before, 5, "the snap back of a move")
+    assert np.allclose(_messages(w, "SetPositionMessage", gizmo)[-1]["position"], target, atol=1e-6)
     w.close()
 
 

@@ -23,6 +23,7 @@ Obstacle shapes and sensor disks are clickable (``on_pick``: select an obstacle,
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import threading
 from collections.abc import Callable
@@ -503,4 +504,7 @@ class SceneView:
                     node["frame"].wxyz = wxyz
                     node["frame"].position = pos
             if not ok:
-                self.revert_obstacle(name)
+                # after viser's own handler has finished: it re-broadcasts the dragged pose under the same
+                # redundancy key right after this callback (excluding the dragging browser), which would
+                # replace a snap-back queued here, so the browser would keep the dropped pose
+                asyncio.get_running_loop().call_soon(self.revert_obstacle, name)
