@@ -73,9 +73,9 @@ import numpy as np
 
 from whap_console.console import camera as camera_mod
 from whap_console.console.ghost import FilterView
-from whap_console.console.input import InputArbiter, InputServer, SpaceMouseSource, input_status_line
+from whap_console.console.input import InputArbiter, InputServer, SpaceMouseSource
 from whap_console.console.input.input_server import CONSOLE_LIMITS
-from whap_console.console.panel import ClientPanel, clearance_status_lines
+from whap_console.console.panel import ClientPanel
 from whap_console.console.plots import PlotHistory
 from whap_console.console.scene import SceneView
 from whap_console.console.services.driver import (
@@ -93,6 +93,7 @@ from whap_console.console.services.faults import FaultService
 from whap_console.console.services.fig6 import FIG6_SPEED, stage_fig6
 from whap_console.console.services.obstacles import ObstacleEditor
 from whap_console.console.services.recording import RecordingPathError, RecordingService
+from whap_console.console.ui_thread import UiThread
 from whap_console.console.viser_threads import guard_client, guard_server
 from whap_console.core.constants import MAX_REAL_TIME_FACTOR
 from whap_console.core.errors import ConfigError
@@ -157,7 +158,6 @@ class Console:
         self.v_far = float(self.sim.physics.v_far)
         self._q0 = self.sim.q.copy()
         self.initial_strategy = self.sim.config.strategy
-        self._estimate = self.sim.config.estimate  # then followed through the loop's "estimate" events
         self.faults = FaultService(self, self.sim)
         self.arbiter = InputArbiter(token=self.token, auto_driver=self.token is None,
                                     slider_timeout_s=SLIDER_TIMEOUT_S)
@@ -180,9 +180,7 @@ class Console:
         self._sync_requested = threading.Event()
         self._jobs: queue.Queue = queue.Queue(maxsize=8)
         self._jobs_thread: threading.Thread | None = None
-        self._events: list = []
-        self._events_lock = threading.Lock()
-        self._ui_thread: threading.Thread | None = None
+        self.ui = UiThread(self)
         self._stop = threading.Event()
         self.ui_stats: dict = {"scene_hz": 0.0, "scene_update_ms": 0.0}
         self.errors: list[str] = []
@@ -335,8 +333,7 @@ class Console:
                 self.server._websock_server.register_handler(cls, self.policy.count_message)
             self.server.on_client_connect(self._on_connect)
             self.server.on_client_disconnect(self._on_disconnect)
-            self._ui_thread = threading.Thread(target=self._ui_run, name="whap-console-ui", daemon=True)
-            self._ui_thread.start()
+            self.ui.start()
             self._jobs_thread = threading.Thread(target=self._jobs_run, name="whap-console-jobs", daemon=True)
             self._jobs_thread.start()
             if self._switch_interval is None:
@@ -390,9 +387,7 @@ class Console:
     def stop(self) -> None:
         """Stop everything (idempotent): UI thread, control loop, recorder, input server, viser server."""
         self._stop.set()
-        if self._ui_thread is not None:
-            self._ui_thread.join(3.0)
-            self._ui_thread = None
+        self.ui.join(3.0)
         if self._jobs_thread is not None:
             self._jobs.put(None)
             self._jobs_thread.join(3.0)
@@ -591,7 +586,7 @@ class Console:
 
     def current_estimate(self) -> str:
         """The distance estimate in use (``single`` / ``fusion``), as the loop last reported it."""
-        return self._estimate
+        return self.ui.estimate
 
     def may_drive(self, client_id: int | None) -> bool:
         return self.policy.is_driver(client_id) and self.replay is None
@@ -625,8 +620,7 @@ class Console:
         self.ui_stats["loop_thread_cpu_s"] = time.thread_time()
         self.history.push(snap)
         if snap.events:
-            with self._events_lock:
-                self._events.extend(snap.events)
+            self.ui.post_events(snap.events)
         self.recordings.on_snapshot(snap)
 
     # --- UI thread ------------------------------------------------------------------------------------------
@@ -634,126 +628,14 @@ class Console:
         if len(self.errors) < 200:
             self.errors.append(text)
 
-    def _ui_run(self) -> None:
-        period = 1.0 / self.scene_hz
-        plot_period = 1.0 / self.plot_hz
-        next_t = time.perf_counter()
-        last_plot = last_sync = 0.0
-        last_snap = None
-        window_start, window_n = time.perf_counter(), 0
-        while not self._stop.is_set():
-            now = time.perf_counter()
-            try:
-                self._process_events()
-                replay = self.replay
-                if replay is not None:
-                    replay.advance(now, self.scene)
-                snap = self.current_snapshot()
-                if snap is not None and snap is not last_snap:
-                    t0 = time.perf_counter()
-                    self._update_scene(snap)
-                    self.ui_stats["scene_update_ms"] = (time.perf_counter() - t0) * 1000
-                    last_snap = snap
-                    window_n += 1
-                if now - last_plot >= plot_period:
-                    last_plot = now
-                    self._update_panels(snap)
-                if now - last_sync >= 0.25 or self._sync_requested.is_set():
-                    self._sync_requested.clear()
-                    last_sync = now
-                    self.sync_panels()
-            except Exception as exc:  # never let the UI thread die
-                self._error(f"ui: {type(exc).__name__}: {exc}")
-            self.ui_stats["ui_thread_cpu_s"] = time.thread_time()
-            if now - window_start >= 1.0:
-                self.ui_stats["scene_hz"] = window_n / (now - window_start)
-                window_start, window_n = now, 0
-            next_t += period
-            delay = next_t - time.perf_counter()
-            if delay < -period:
-                next_t = time.perf_counter()
-                delay = 0.0
-            self._stop.wait(max(delay, 0.0))
-
     def current_snapshot(self):
         if self.replay is not None:
             return self.replay.current()
         return self.loop.latest()
 
-    def _process_events(self) -> None:
-        with self._events_lock:
-            events, self._events = self._events, []
-        for ev in events:
-            if ev and ev[0] == "estimate":
-                self._estimate = str(ev[1])
-        if self.editor.apply_events(events):
-            self.scene.set_obstacles(self.obstacles)
-            for p in self._panel_list():
-                p.refresh_obstacles()
-
-    def _update_scene(self, snap) -> None:
-        faulted, bypassed = self.faults.masks(snap, self.sim.skin.count)
-        self.scene.update(snap.q, snap.readings, faulted, bypassed, snap.closest_points)
-        self.scene.set_contact(getattr(snap, "contact", None))
-        fv = self.filter_view
-        if fv is not None and (fv.visible or fv._shown):
-            fv.update(snap, self.scene._last_rgb, self.calibration.d_max)
-            fv._shown = fv.visible
-
     def status_text(self, snap) -> str:
-        st = self.loop.stats
-        lines = []
-        if self.replay is not None:
-            lines.append(f"**REPLAY** {self.replay.describe()}")
-        rtf = "" if self.real_time_factor == 1.0 else f" ({self.real_time_factor:g}× real time)"
-        lines.append(f"**Control** {st.rate_hz:.0f} Hz{rtf} · step {st.step_time_median_ms:.2f} ms "
-                     f"(max {st.step_time_max_ms:.1f}) · overruns {st.overruns_per_s:.1f}/s")
-        if snap is None:
-            lines.append("waiting for the first step…")
-            return "  \n".join(lines)
-        clr = snap.clearance
-        lines += clearance_status_lines(snap, self.sim.skin.names, self.calibration.d_min, self.calibration.d_max)
-        op = self.loop.operator
-        status = op.input_status
-        speed = float(np.linalg.norm(snap.qd_applied))
-        now = self.arbiter.clock()
-        lines.append(f"**Motion** {'ENABLED' if op.enabled else 'off'} · input "
-                     f"{input_status_line(self.arbiter.current(now), now)} · frame {self.arbiter.frame} · "
-                     f"{snap.strategy} · estimate {self.current_estimate()} · |q̇| {speed:.2f} rad/s · t {snap.t:.1f} s")
-        warn = []
-        if snap.near_singular:
-            warn.append("near singularity")
-        if np.any(snap.at_limit):
-            names = [self.sim.robot.joint_names[j] for j in np.flatnonzero(snap.at_limit)]
-            warn.append("joint limit " + ", ".join(names))
-        fault = self.faults.warning(snap)
-        if fault:
-            warn.append(fault)
-        if status in ("input lost", "rearm deadman", "rearm sliders", "no input"):
-            hint = {"rearm sliders": " (move a slider to resume)", "rearm deadman": " (release and press the deadman)"}
-            if self.arbiter.active_source == "sliders" and status in ("input lost", "no input"):
-                hint[status] = " (the driver's embedded input page is silent: the sliders wait for its heartbeat)"
-            warn.append(f"input: {status}{hint.get(status, '')}")
-        if np.isfinite(clr) and clr <= self.calibration.d_min:
-            warn.append(f"true clearance below d_min ({self.calibration.d_min * 1000:.0f} mm)")
-        if self.loop.errors:
-            warn.append(f"loop error: {self.loop.errors[-1]}")
-        if warn:
-            lines.append("⚠ " + " · ".join(warn))
-        else:
-            lines.append("no warnings")
-        return "  \n".join(lines)
-
-    def _update_panels(self, snap) -> None:
-        text = self.status_text(snap)
-        fault_text = self.faults.text(snap) if self.faults.available else None
-        replay = self.replay
-        for p in self._panel_list():
-            try:
-                p.update_status(text, fault_text, getattr(snap, "contact", None))
-                p.update_plots(self.history, replay)
-            except Exception as exc:
-                self._error(f"panel update: {exc}")
+        """The status line every panel shows (:meth:`UiThread.status_text`)."""
+        return self.ui.status_text(snap)
 
 
 # --- CLI entry ------------------------------------------------------------------------------------------------
