@@ -1,6 +1,8 @@
 """Bad files and bad command-line values end with ONE line on stderr that names the file, the line or field and
 what is expected, exit code 2, and no traceback. Each case runs ``python -m whap_console.cli ...`` as a
-subprocess, as a user would."""
+subprocess, as a user would; in the fast lane (``-m "not slow"``) the cases without their own working folder run
+in this process instead (:func:`support.cli`: the same ``main``, the same assertions, an exception would fail the
+test), which saves an interpreter start-up per case."""
 
 from __future__ import annotations
 
@@ -10,6 +12,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import support
 
 ROOT = Path(__file__).resolve().parent.parent
 PUMA_URDF = ROOT / "assets" / "urdf" / "puma560.urdf"
@@ -27,6 +30,8 @@ def _first_fast(cases, every: int = 0, wrap: bool = False):
 
 
 def run_cli(*args: str, cwd: Path | None = None, timeout: float = 120) -> subprocess.CompletedProcess:
+    if support.FAST_LANE and cwd is None:
+        return support.cli(*args)
     env = dict(os.environ)
     env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
     return subprocess.run([sys.executable, "-m", "whap_console.cli", *args], capture_output=True, text=True,
