@@ -8,6 +8,7 @@ import subprocess
 import sys
 
 import pytest
+from support import wait_for
 
 from whap_console.sim.loop import LoopStats
 from whap_console.tools import bench
@@ -97,3 +98,28 @@ def test_loop_stats_overruns_are_per_second_over_the_last_window():
         st.tick(t + 2.0 + 0.01 * k, overrun=False, window=2.0)
     assert st.overruns_per_s == 0.0  # a rate over the window, not the running total
     assert st.overruns == 100
+
+
+def test_loop_stats_split_overruns_by_cause():
+    st = LoopStats()
+    st.tick(1.0, overrun=True, late_start_s=0.012, step_s=0.0005)  # woke 12 ms late, a short step
+    st.tick(1.01, overrun=True, late_start_s=0.001, step_s=0.015)  # on time, a 15 ms step
+    st.tick(1.02, overrun=False, late_start_s=0.030, step_s=0.040)  # not an overrun: not counted
+    assert (st.overruns, st.overruns_late_start, st.overruns_long_step) == (2, 1, 1)
+    assert st.worst_late_start_ms == pytest.approx(12.0) and st.worst_step_ms == pytest.approx(15.0)
+
+
+@pytest.mark.slow  # a default simulation (~1.5 s); the classification itself is tested above
+def test_a_running_loop_attributes_each_overrun_to_one_cause():
+    from whap_console.sim.loop import ControlLoop
+    from whap_console.sim.simulation import Simulation
+
+    loop = ControlLoop(Simulation.default(), rate_hz=2000.0)  # 0.5 ms periods: overruns will happen
+    loop.start()
+    try:
+        wait_for(lambda: loop.stats.overruns >= 5, 60, "some overruns at 2 kHz")
+    finally:
+        loop.stop()
+    st = loop.stats
+    assert st.overruns_late_start + st.overruns_long_step == st.overruns
+    assert st.worst_step_ms > 0.0

@@ -276,6 +276,8 @@ def _add_console_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--real-time-factor", type=_real_time_factor, default=1.0,
                    help=f"simulated seconds per wall-clock second, (0, {MAX_REAL_TIME_FACTOR:g}] "
                         "(default 1: real time)")
+    p.add_argument("--no-realtime", action="store_true",
+                   help="run the control loop at normal priority (default: SCHED_FIFO when the OS allows it)")
 
 
 def _add_backend_args(p: argparse.ArgumentParser, workers: bool = True) -> None:
@@ -438,7 +440,8 @@ def _dispatch(args) -> int:
 
         return run_console(host=args.host, port=args.port, input_port=args.input_port, token=args.token,
                            scenario=args.scenario, record=args.record, rate=args.rate, no_token=args.no_token,
-                           recordings=args.recordings, real_time_factor=args.real_time_factor)
+                           recordings=args.recordings, real_time_factor=args.real_time_factor,
+                           realtime=not args.no_realtime)
     if cmd == "info":
         return _info(args)
     if getattr(args, "quiet", False):

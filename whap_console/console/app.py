@@ -95,7 +95,7 @@ from whap_console.console.services.obstacles import ObstacleEditor
 from whap_console.console.services.recording import RecordingPathError, RecordingService
 from whap_console.console.ui_thread import UiThread
 from whap_console.console.viser_threads import guard_client, guard_server
-from whap_console.core.constants import MAX_REAL_TIME_FACTOR
+from whap_console.core.constants import CONSOLE_RT_PRIORITY, MAX_REAL_TIME_FACTOR
 from whap_console.core.errors import ConfigError
 from whap_console.core.obstacles import Obstacle
 from whap_console.io import scenario as scenario_io
@@ -127,6 +127,10 @@ class Console:
             hand needs). Above 1 the loop steps faster than the wall clock (demos, sim-time tests), below 1 slower
             (a slow-motion look at an approach); the simulated period and every result stay the same.
         sim: an already built :class:`Simulation` (tests); overrides ``scenario``.
+        realtime: run the control loop's thread under ``SCHED_FIFO`` (priority ``CONSOLE_RT_PRIORITY``) when the
+            OS allows it (default True; the status line says which it got): on a busy machine the loop is then
+            not woken late (measured side by side, two consoles each with a Chromium at load 13: 946 vs 209
+            overruns per minute). False: normal scheduling.
         scene_hz, plot_hz: UI refresh rates [Hz].
         recordings_dir: the one folder GUI recordings are written to and replayed from (default
             ``./recordings``, created when first recording).
@@ -135,7 +139,8 @@ class Console:
     def __init__(self, host: str = "127.0.0.1", port: int = 8080, input_port: int = 0, token: str | None = None,
                  scenario: str | Path | None = None, record: str | Path | None = None, rate: float | None = None,
                  sim: Simulation | None = None, scene_hz: float = 40.0, plot_hz: float = 10.0,
-                 verbose: bool = False, recordings_dir: str | Path = "recordings", real_time_factor: float = 1.0):
+                 verbose: bool = False, recordings_dir: str | Path = "recordings", real_time_factor: float = 1.0,
+                 realtime: bool = True):
         if not 0.0 < float(real_time_factor) <= MAX_REAL_TIME_FACTOR:
             raise ConfigError(None, "real_time_factor", f"{real_time_factor!r} is out of range",
                               f"a number in (0, {MAX_REAL_TIME_FACTOR:g}]")
@@ -166,7 +171,8 @@ class Console:
         self.policy = DriverPolicy(self.arbiter)
         self.arbiter.set_frame(self.sim.config.twist_frame)  # from now on the arbiter owns the frame
         self.loop = ControlLoop(self.sim, rate_hz=self.real_time_factor / self.sim.config.dt,
-                                input_source=self.arbiter)
+                                input_source=self.arbiter,
+                                realtime_priority=CONSOLE_RT_PRIORITY if realtime else None)
         self.history = PlotHistory(self.sim.robot.n, self.sim.skin.count, window_s=PLOT_HISTORY_S)
         self.editor = ObstacleEditor(self, self.sim.obstacles)
         self.recordings = RecordingService(self, Path(recordings_dir))
@@ -641,7 +647,7 @@ class Console:
 # --- CLI entry ------------------------------------------------------------------------------------------------
 def run_console(host: str = "127.0.0.1", port: int = 8080, input_port: int = 0, token: str | None = None,
                 scenario=None, record=None, rate: float | None = None, no_token: bool = False,
-                recordings: str | Path = "recordings", real_time_factor: float = 1.0) -> int:
+                recordings: str | Path = "recordings", real_time_factor: float = 1.0, realtime: bool = True) -> int:
     """Start the console, print its address, block until Ctrl-C (or SIGTERM), stop cleanly, return 0.
 
     Driving needs a token, as in Jupyter: ``token`` (``--token``) or else a fresh one per launch, printed in
@@ -656,7 +662,7 @@ def run_console(host: str = "127.0.0.1", port: int = 8080, input_port: int = 0, 
                          + ("" if token else "; anyone who can reach it may drive the arm — drop --no-token")
                          + "\n")
     console = Console(host=host, port=port, input_port=input_port, token=token, scenario=scenario, record=record,
-                      rate=rate, recordings_dir=recordings, real_time_factor=real_time_factor)
+                      rate=rate, recordings_dir=recordings, real_time_factor=real_time_factor, realtime=realtime)
     stop = threading.Event()
 
     def on_signal(signum, frame) -> None:

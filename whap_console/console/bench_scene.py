@@ -109,6 +109,7 @@ def cpu_of_running_console(seconds: float = 10.0, rate: float = 100.0, browser: 
             time.sleep(0.5)
         c0, w0, s0 = cpu_s(), time.perf_counter(), console.loop.stats.steps
         o0 = console.loop.stats.overruns
+        late0, long0 = console.loop.stats.overruns_late_start, console.loop.stats.overruns_long_step
         l0, u0 = console.ui_stats.get("loop_thread_cpu_s", 0.0), console.ui_stats.get("ui_thread_cpu_s", 0.0)
         t_end = w0 + seconds
         while time.perf_counter() < t_end:
@@ -125,6 +126,10 @@ def cpu_of_running_console(seconds: float = 10.0, rate: float = 100.0, browser: 
                 "scene_updates_hz": console.ui_stats.get("scene_hz", 0.0), "browser": browser, "moving": moving,
                 "seconds": wall, "overruns": console.loop.stats.overruns - o0,
                 "overruns_per_minute": 60.0 * (console.loop.stats.overruns - o0) / wall,
+                "overruns_late_start": console.loop.stats.overruns_late_start - late0,
+                "overruns_long_step": console.loop.stats.overruns_long_step - long0,
+                "worst_overrun_late_start_ms": console.loop.stats.worst_late_start_ms,
+                "worst_overrun_step_ms": console.loop.stats.worst_step_ms,
                 "nice_browser": nice_browser, "load_average": list(os.getloadavg()),
                 "step_time_median_ms": console.loop.stats.step_time_median_ms}
     finally:

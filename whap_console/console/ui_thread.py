@@ -131,8 +131,11 @@ class UiThread:
         if app.replay is not None:
             lines.append(f"**REPLAY** {app.replay.describe()}")
         rtf = "" if app.real_time_factor == 1.0 else f" ({app.real_time_factor:g}× real time)"
+        sched = app.loop.scheduling
+        prio = " · real-time priority" if sched.startswith("SCHED_FIFO") else (
+            f" · {sched}" if sched.startswith("normal (") else "")
         lines.append(f"**Control** {st.rate_hz:.0f} Hz{rtf} · step {st.step_time_median_ms:.2f} ms "
-                     f"(max {st.step_time_max_ms:.1f}) · overruns {st.overruns_per_s:.1f}/s")
+                     f"(max {st.step_time_max_ms:.1f}) · overruns {st.overruns_per_s:.1f}/s{prio}")
         if snap is None:
             lines.append("waiting for the first step…")
             return "  \n".join(lines)

@@ -30,6 +30,7 @@ COMMAND_EXCHANGE_PERIOD = 0.028  #: [s] §5: the SLAVE program exchanges joint p
 # --- beyond the paper: this tool's operator input and the sensor's specified envelope -----------------------
 CONSOLE_V_MAX = 0.25  #: [m/s] the console's linear speed at full slider deflection (``OperatorState.v_max``)
 CONSOLE_W_MAX = 0.5  #: [rad/s] the console's angular speed at full slider deflection (``OperatorState.w_max``)
+CONSOLE_RT_PRIORITY = 10  #: SCHED_FIFO priority the console asks for its control loop's thread (1–99)
 MAX_REAL_TIME_FACTOR = 50.0  #: the fastest the console's loop may be asked to run against the wall clock
 #: [m] §3/§5: the smallest pipe diameter in the detection envelope — the paper calibrates the sensor on it
 ENVELOPE_PIPE_DIAMETER = PIPE_DIAMETER

@@ -15,6 +15,7 @@ is on (and without a source).
 from __future__ import annotations
 
 import itertools
+import os
 import queue
 import threading
 import time
@@ -284,6 +285,10 @@ class LoopStats:
         step_time_median_ms, step_time_max_ms: over the last 200 steps [ms].
         overruns: periods whose step ended after the next deadline, since the start (a running total).
         overruns_per_s: overruns per second over the last window (what a status line should show).
+        overruns_late_start, overruns_long_step: the overruns split by cause (since the start): the step began
+            later than its scheduled start by more than it then took (the thread woke late: the OS or another
+            thread held the CPU or the GIL), or the step itself took longer (incl. the GIL waits inside it).
+        worst_late_start_ms, worst_step_ms: the largest start delay and step time of an overrun [ms].
         steps: steps since the start.
     """
 
@@ -292,14 +297,20 @@ class LoopStats:
     step_time_max_ms: float = 0.0
     overruns: int = 0
     overruns_per_s: float = 0.0
+    overruns_late_start: int = 0
+    overruns_long_step: int = 0
+    worst_late_start_ms: float = 0.0
+    worst_step_ms: float = 0.0
     steps: int = 0
     _window_start: float | None = None
     _window_steps: int = 0
     _window_overruns: int = 0
 
-    def tick(self, now: float, overrun: bool, window: float = 1.0) -> None:
-        """Count one step that ended at ``now`` [s] (``overrun``: after its deadline); when the current
-        window has lasted ``window`` seconds, publish its ``rate_hz`` and ``overruns_per_s`` and start anew."""
+    def tick(self, now: float, overrun: bool, window: float = 1.0, late_start_s: float = 0.0,
+             step_s: float = 0.0) -> None:
+        """Count one step that ended at ``now`` [s] (``overrun``: after its deadline; ``late_start_s`` [s]: how
+        much later than scheduled it began, ``step_s`` [s]: how long it took); when the current window has
+        lasted ``window`` seconds, publish its ``rate_hz`` and ``overruns_per_s`` and start anew."""
         if self._window_start is None:
             self._window_start = now
         self.steps += 1
@@ -307,11 +318,22 @@ class LoopStats:
         if overrun:
             self.overruns += 1
             self._window_overruns += 1
+            if late_start_s >= step_s:
+                self.overruns_late_start += 1
+            else:
+                self.overruns_long_step += 1
+            self.worst_late_start_ms = max(self.worst_late_start_ms, late_start_s * 1000.0)
+            self.worst_step_ms = max(self.worst_step_ms, step_s * 1000.0)
         span = now - self._window_start
         if span >= window:
             self.rate_hz = self._window_steps / span
             self.overruns_per_s = self._window_overruns / span
             self._window_start, self._window_steps, self._window_overruns = now, 0, 0
+
+
+#: [s] a SCHED_FIFO loop that is behind its schedule sleeps this long before the next step, so that an overloaded
+#: loop (e.g. a high real-time factor) cannot keep a core from every normal thread
+REALTIME_BEHIND_YIELD_S = 1e-4
 
 
 class ControlLoop:
@@ -324,9 +346,22 @@ class ControlLoop:
             returning an output with ``twist_fraction`` (6,), ``status``, ``driver_epoch`` and ``frame`` (the
             console's input arbiter, or :class:`HeldTwist` headless); optionally ``stop()`` (:class:`Stop`).
             Without one the twist is zero (status ``"no input"``).
+        realtime_priority: ask the OS to run the loop's thread under ``SCHED_FIFO`` at this priority (1–99;
+            Linux; root or ``CAP_SYS_NICE``), as real-time robot controllers do, so a busy machine (a browser's
+            software WebGL, a campaign) does not wake it late; None (default): normal scheduling. Refused by the
+            OS, the loop runs normally and says why in :attr:`scheduling`.
+
+    Attributes:
+        scheduling: how the loop's thread is scheduled, once it started (``"SCHED_FIFO 10"``,
+            ``"normal"``, or ``"normal (SCHED_FIFO refused: …)"``).
     """
 
-    def __init__(self, sim: Simulation, rate_hz: float | None = None, input_source=None):
+    def __init__(self, sim: Simulation, rate_hz: float | None = None, input_source=None,
+                 realtime_priority: int | None = None):
+        if realtime_priority is not None and not 1 <= int(realtime_priority) <= 99:
+            raise ValueError(f"realtime_priority must be in 1..99 or None, got {realtime_priority!r}")
+        self.realtime_priority = None if realtime_priority is None else int(realtime_priority)
+        self.scheduling = "not started"
         self.sim = sim
         self.period = 1.0 / rate_hz if rate_hz else sim.config.dt
         self.operator = OperatorState()
@@ -499,7 +534,19 @@ class ControlLoop:
                 self.errors.append(f"subscriber: {exc}")
         return snap
 
+    def _apply_scheduling(self) -> None:
+        """In the loop's thread: ask for ``SCHED_FIFO`` (see ``realtime_priority``); record the outcome."""
+        if self.realtime_priority is None:
+            self.scheduling = "normal"
+            return
+        try:  # pid 0: the calling thread (Linux schedules threads)
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.realtime_priority))
+            self.scheduling = f"SCHED_FIFO {self.realtime_priority}"
+        except (AttributeError, OSError) as exc:  # not Linux, or no permission
+            self.scheduling = f"normal (SCHED_FIFO refused: {getattr(exc, 'strerror', None) or exc})"
+
     def _run(self) -> None:
+        self._apply_scheduling()
         next_t = time.perf_counter()
         while not self._stop.is_set():
             t0 = time.perf_counter()
@@ -511,10 +558,14 @@ class ControlLoop:
                 self.stats.step_time_median_ms = float(np.median(arr) * 1000)
                 self.stats.step_time_max_ms = float(arr.max() * 1000)
                 self._times.clear()
+            late = max(0.0, t0 - next_t)  # next_t: this step's scheduled start
             next_t += self.period
             delay = next_t - time.perf_counter()
-            self.stats.tick(t1, overrun=delay <= 0)
+            self.stats.tick(t1, overrun=delay <= 0, late_start_s=late, step_s=t1 - t0)
             if delay > 0:
                 self._sleep_until(next_t)
-            elif delay < -5 * self.period:  # fell far behind: do not try to catch up in a burst
-                next_t = time.perf_counter()
+            else:
+                if delay < -5 * self.period:  # fell far behind: do not try to catch up in a burst
+                    next_t = time.perf_counter()
+                if self.realtime_priority is not None:  # behind under SCHED_FIFO: leave the core to others a moment
+                    time.sleep(REALTIME_BEHIND_YIELD_S)
