@@ -17,7 +17,8 @@ The rule (strategy ``whap_hold``, the default):
        minimise ‖ L (J_e diag(q̇_14) s − ẋ_e) ‖²   subject to  0 ≤ s_j ≤ 1,      q̇ = diag(q̇_14) s
 
    (``L = diag(1, 1, 1, ℓ, ℓ, ℓ)``, ℓ = :data:`ROTATION_LENGTH` [m] weighs a rotation error against a
-   translation error; scipy's ``lsq_linear``, bounded-variable least squares). Each joint keeps its
+   translation error; bounded-variable least squares, compiled in :mod:`~whap_console.core.box_lsq` and bit for
+   bit scipy's ``lsq_linear(method="bvls")``, the readable reference). Each joint keeps its
    reference sign and never exceeds Eq. 14's speed, so nothing moves that the operator's reference and the
    paper's filter did not allow — but a joint whose motion no longer serves the commanded twist (the wrist
    compensating a blocked waist) is reduced with it.
@@ -64,8 +65,8 @@ available as strategy ``whap``.
 from __future__ import annotations
 
 import numpy as np
-from scipy.optimize import lsq_linear
 
+from whap_console.core.box_lsq import unit_box_lsq
 from whap_console.core.strategies.base import ControlContext, FusedPath, StrategyOutput
 from whap_console.core.strategies.whap import _output
 from whap_console.core.whap_filter import _gains, whap_filter_eq14
@@ -85,6 +86,10 @@ def track_within_box(jacobian_ee: np.ndarray, twist: np.ndarray, qd_box: np.ndar
     Args:
         jacobian_ee: ``(6, n)`` ``J_e`` in the twist's frame. twist: ``(6,)`` ``ẋ_e`` [m/s, rad/s].
         qd_box: ``(n,)`` the per-joint bound [rad/s] (each joint between 0 and its value).
+
+    The box problem in ``s`` (``A = L J_e[:, a] diag(q̇_box[a])`` ``(6, k)`` over the joints ``a`` with a nonzero
+    bound, ``b = L ẋ_e``) goes to :func:`~whap_console.core.box_lsq.unit_box_lsq` (Stark–Parker BVLS, compiled;
+    scipy's ``lsq_linear(A, b, bounds=(0, 1), method="bvls", tol=1e-12)`` is its reference, bit for bit).
     """
     qd_box = np.asarray(qd_box, float)
     active = np.abs(qd_box) > _TINY
@@ -96,8 +101,7 @@ def track_within_box(jacobian_ee: np.ndarray, twist: np.ndarray, qd_box: np.ndar
     b = w * np.asarray(twist, float)
     if not np.any(np.abs(b) > _TINY):
         return out
-    res = lsq_linear(A, b, bounds=(0.0, 1.0), method="bvls", tol=1e-12)
-    x = np.clip(res.x, 0.0, 1.0)
+    x = np.clip(unit_box_lsq(A, b, tol=1e-12), 0.0, 1.0)
     x = np.where(x > 1.0 - 1e-12, 1.0, np.where(x < 1e-12, 0.0, x))  # round-off of an active bound: exactly on it
     out[active] = qd_box[active] * x
     return out
