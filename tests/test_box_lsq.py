@@ -175,3 +175,34 @@ def test_track_within_box_is_bit_for_bit_the_scipy_form():
         assert np.array_equal(fast, ref)
         moved += bool(np.any(fast != 0.0))
     assert moved > 700  # a third of the twists is below the step's 1e-12 floor, or the box is {0}
+
+
+def _outcome(fn, *args):
+    try:
+        return ("value", np.asarray(fn(*args)).tobytes())
+    except Exception as exc:  # noqa: BLE001 - what the reference raises is the expected outcome
+        return ("raises", type(exc))
+
+
+def _outcome_reference(*args):
+    with box_lsq.reference_solver():
+        return _outcome(hold.track_within_box, *args)
+
+
+def test_track_within_box_non_finite_and_odd_input_take_the_readable_form():
+    """A NaN in ``J_e`` or an infinite twist is not the kernel's: the numpy form (scipy) decides, as before; a zero
+    command or an all-zero box gives ``q̇ = 0`` on both paths; lists and Fortran-ordered arrays give the same bits."""
+    J = np.random.default_rng(3).normal(size=(6, 6))
+    box = np.full(6, 0.5)
+    twist = np.array([0.1, 0.0, 0.0, 0.0, 0.0, 0.0])
+    bad = J.copy()
+    bad[2, 3] = np.nan
+    inf_twist = np.array([np.inf, 0.0, 0.0, 0.0, 0.0, 0.0])
+    for args in ((bad, twist, box), (J, inf_twist, box)):
+        assert _outcome(hold.track_within_box, *args) == _outcome_reference(*args)
+    assert np.array_equal(hold.track_within_box(J, np.zeros(6), box), np.zeros(6))
+    assert np.array_equal(hold.track_within_box(J, twist, np.zeros(6)), np.zeros(6))
+    with box_lsq.reference_solver():
+        ref = hold.track_within_box(J, twist, box)
+    assert np.array_equal(hold.track_within_box(J, list(twist), list(box)), ref)
+    assert np.array_equal(hold.track_within_box(np.asfortranarray(J), twist, box), ref)

@@ -240,6 +240,59 @@ def bvls_unit_box(A, b, tol):
     return x, status
 
 
+@_jit
+def track_in_box(J, twist, qd_box, rotation_length, tiny, tol):
+    """``whap_hold``'s step 2 in one call (:func:`whap_console.core.strategies.hold.track_within_box`, whose
+    numpy form is the reference, bit for bit): ``A = L J[:, a] diag(q̇_box[a])`` ``(6, k)`` over the joints with
+    ``|q̇_box| > tiny``, ``b = L ẋ_e`` (``L = diag(1, 1, 1, ℓ, ℓ, ℓ)``, ℓ = ``rotation_length`` [m]), ``s`` by
+    :func:`bvls_unit_box`, bounds within 1e-12 snapped onto them, ``q̇ = q̇_box[a] s`` ``(n,)`` [rad/s].
+
+    Returns ``(q̇ (n,), ok)``; ``ok`` False (non-finite ``A`` or ``b``, a LAPACK failure): the caller runs the
+    reference, which says what happens."""
+    rows, n = J.shape
+    out = np.zeros(n)
+    cols = np.empty(n, dtype=np.int64)
+    k = 0
+    for j in range(n):
+        if abs(qd_box[j]) > tiny:
+            cols[k] = j
+            k += 1
+    if k == 0:
+        return out, True
+    w = np.empty(rows)
+    for i in range(rows):
+        w[i] = 1.0 if i < 3 else rotation_length
+    b = np.empty(rows)
+    moving = False
+    finite = True
+    for i in range(rows):
+        b[i] = w[i] * twist[i]
+        if abs(b[i]) > tiny:
+            moving = True
+        if not np.isfinite(b[i]):
+            finite = False
+    if not moving:
+        return out, True
+    A = np.empty((rows, k))
+    for i in range(rows):
+        for c in range(k):
+            v = (w[i] * J[i, cols[c]]) * qd_box[cols[c]]
+            A[i, c] = v
+            if not np.isfinite(v):
+                finite = False
+    if not finite:
+        return out, False
+    s, status = bvls_unit_box(A, b, tol)
+    if status < 0:
+        return out, False
+    upper = 1.0 - 1e-12
+    for c in range(k):
+        v = s[c]
+        v = 1.0 if v > upper else (0.0 if v < 1e-12 else v)
+        out[cols[c]] = qd_box[cols[c]] * v
+    return out, True
+
+
 def unit_box_lsq(A: np.ndarray, b: np.ndarray, tol: float = TOL) -> np.ndarray:
     """``(k,)`` ``s`` minimising ``‖A s − b‖²`` over ``0 ≤ s ≤ 1`` for ``A`` ``(m, k)``, ``b`` ``(m,)``: the
     compiled :func:`bvls_unit_box` for finite float64 input (bit for bit the reference here), else — numba
@@ -255,9 +308,14 @@ def unit_box_lsq(A: np.ndarray, b: np.ndarray, tol: float = TOL) -> np.ndarray:
     return unit_box_lsq_reference(A, b, tol)
 
 
+def compiled() -> bool:
+    """Whether the compiled solver runs (numba is there and no :func:`reference_solver` block is in effect)."""
+    return _use_compiled
+
+
 @contextlib.contextmanager
 def reference_solver():
-    """Within this block :func:`unit_box_lsq` calls scipy (the bench's *before*, measured in the same process)."""
+    """Within this block :func:`unit_box_lsq` (and the hold strategy's step 2) calls scipy (the bench's *before*, measured in the same process)."""
     global _use_compiled
     before = _use_compiled
     _use_compiled = False
@@ -272,3 +330,4 @@ def warm_up() -> None:
     if fast_kernels.AVAILABLE:
         A = np.array([[1.0, 0.0], [0.0, 1.0], [1.0, 1.0]])
         bvls_unit_box(A, np.array([2.0, -1.0, 0.5]), TOL)
+        track_in_box(np.eye(6), np.ones(6), np.ones(6), 0.5, 1e-12, TOL)

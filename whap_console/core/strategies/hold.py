@@ -66,6 +66,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from whap_console.core import box_lsq
 from whap_console.core.box_lsq import unit_box_lsq
 from whap_console.core.strategies.base import ControlContext, FusedPath, StrategyOutput
 from whap_console.core.strategies.whap import _output
@@ -79,6 +80,23 @@ MIN_PROGRESS = 0.05  #: off the command (κ < κ_1), executing less than this sh
 _TINY = 1e-12
 
 
+def box_problem(jacobian_ee: np.ndarray, twist: np.ndarray, qd_box: np.ndarray,
+                rotation_length: float = ROTATION_LENGTH):
+    """Step 2's bounded least-squares problem in the scale factors: ``(active (n,) bool, A (6, k), b (6,))`` with
+    ``A = L J_e[:, a] diag(q̇_box[a])`` over the ``k`` joints ``a`` with a nonzero bound and ``b = L ẋ_e``; None
+    when there is nothing to solve (every bound 0, or a zero command: the answer is ``q̇ = 0``)."""
+    qd_box = np.asarray(qd_box, float)
+    active = np.abs(qd_box) > _TINY
+    if not active.any():
+        return None
+    w = np.array([1.0, 1.0, 1.0, rotation_length, rotation_length, rotation_length])[: jacobian_ee.shape[0]]
+    A = (w[:, None] * jacobian_ee[:, active]) * qd_box[active][None, :]
+    b = w * np.asarray(twist, float)
+    if not np.any(np.abs(b) > _TINY):
+        return None
+    return active, A, b
+
+
 def track_within_box(jacobian_ee: np.ndarray, twist: np.ndarray, qd_box: np.ndarray,
                      rotation_length: float = ROTATION_LENGTH) -> np.ndarray:
     """Step 2: ``(n,)`` joint velocity ``diag(q̇_box) s`` with ``s ∈ [0, 1]ⁿ`` minimising the weighted twist error.
@@ -87,20 +105,24 @@ def track_within_box(jacobian_ee: np.ndarray, twist: np.ndarray, qd_box: np.ndar
         jacobian_ee: ``(6, n)`` ``J_e`` in the twist's frame. twist: ``(6,)`` ``ẋ_e`` [m/s, rad/s].
         qd_box: ``(n,)`` the per-joint bound [rad/s] (each joint between 0 and its value).
 
-    The box problem in ``s`` (``A = L J_e[:, a] diag(q̇_box[a])`` ``(6, k)`` over the joints ``a`` with a nonzero
-    bound, ``b = L ẋ_e``) goes to :func:`~whap_console.core.box_lsq.unit_box_lsq` (Stark–Parker BVLS, compiled;
-    scipy's ``lsq_linear(A, b, bounds=(0, 1), method="bvls", tol=1e-12)`` is its reference, bit for bit).
+    The box problem in ``s`` (:func:`box_problem`) is solved by Stark–Parker BVLS; with numba the whole step is one
+    compiled call (:func:`~whap_console.core.box_lsq.track_in_box`), bit for bit the readable form below, whose
+    solver is scipy's ``lsq_linear(A, b, bounds=(0, 1), method="bvls", tol=1e-12)`` (the reference; it also runs
+    inside :func:`~whap_console.core.box_lsq.reference_solver` and for input the kernel does not take).
     """
     qd_box = np.asarray(qd_box, float)
-    active = np.abs(qd_box) > _TINY
+    if box_lsq.compiled() and type(jacobian_ee) is np.ndarray and jacobian_ee.dtype == np.float64 \
+            and jacobian_ee.ndim == 2 and qd_box.ndim == 1 and qd_box.shape[0] == jacobian_ee.shape[1]:
+        tw = np.asarray(twist, float)
+        if tw.shape == (jacobian_ee.shape[0],):
+            out, ok = box_lsq.track_in_box(jacobian_ee, tw, qd_box, float(rotation_length), _TINY, 1e-12)
+            if ok:
+                return out
     out = np.zeros_like(qd_box)
-    if not active.any():
+    problem = box_problem(jacobian_ee, twist, qd_box, rotation_length)
+    if problem is None:
         return out
-    w = np.array([1.0, 1.0, 1.0, rotation_length, rotation_length, rotation_length])[: jacobian_ee.shape[0]]
-    A = (w[:, None] * jacobian_ee[:, active]) * qd_box[active][None, :]
-    b = w * np.asarray(twist, float)
-    if not np.any(np.abs(b) > _TINY):
-        return out
+    active, A, b = problem
     x = np.clip(unit_box_lsq(A, b, tol=1e-12), 0.0, 1.0)
     x = np.where(x > 1.0 - 1e-12, 1.0, np.where(x < 1e-12, 0.0, x))  # round-off of an active bound: exactly on it
     out[active] = qd_box[active] * x
