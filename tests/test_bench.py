@@ -17,6 +17,8 @@ STAGES = {"sensor_model", "sensor_model_numpy", "sensor_model_compiled", "kinema
           "control_step_whap_hold_away", "sim_step", "clearance"}
 
 
+#: the 49-sensor cases' own stages: the QP damper, and whap_hold's tracking step before (scipy) / after (compiled)
+AT_49 = {"control_step_qp_damper", "control_step_whap_hold_scipy", "box_solver", "box_solver_scipy"}
 FUSED_STAGES = {"control_step", "control_step_whap_hold", "control_step_whap_hold_away"}
 
 
@@ -27,7 +29,7 @@ def _check_report(rep: dict) -> None:
     assert keys == {(49, 1), (49, 4), (49, 16), (490, 4), (2450, 4), (4900, 4)}
     for key in keys:
         stages = {c["stage"] for c in cases if (c["sensors"], c["obstacles"]) == key}
-        assert stages == (STAGES | {"control_step_qp_damper"} if key[0] == 49 else STAGES)
+        assert stages == (STAGES | AT_49 if key[0] == 49 else STAGES)
     for c in cases:
         assert isinstance(c["median_us"], float) and c["median_us"] > 0.0
         # the share of fused control steps at the bench's readings: on the control steps, and only there
@@ -57,6 +59,15 @@ def _check_report(rep: dict) -> None:
     assert isinstance(slope["us_per_sensor"], float) and slope["max_relative_residual"] >= 0.0
     # the QP damper must really solve at the bench pose, or its ratio would measure a shortcut
     assert rep["qp_damper_status"] == "Solved"
+    # whap_hold's tracking step, measured side by side: the bench's steps really solve the box problem
+    t = rep["whap_hold_tracking"]
+    assert t["tracking_share"] == 1.0
+    assert t["control_step_scipy_us"] == at["control_step_whap_hold_scipy"]
+    assert t["control_step_compiled_us"] == at["control_step_whap_hold"]
+    assert t["box_solver_scipy_us"] == at["box_solver_scipy"] and t["box_solver_us"] == at["box_solver"]
+    assert t["control_step_speedup"] == pytest.approx(at["control_step_whap_hold_scipy"] / at["control_step_whap_hold"],
+                                                      abs=0.006)
+    assert t["box_solver_speedup"] == pytest.approx(at["box_solver_scipy"] / at["box_solver"], abs=0.006)
     assert rep["kernels"] in ("numba", "numpy (numba not installed)")
     assert len(rep["load_average"]["before"]) == 3 and rep["cpu_count"] >= 1
     json.dumps(rep)  # JSON-ready
@@ -97,3 +108,29 @@ def test_loop_stats_overruns_are_per_second_over_the_last_window():
         st.tick(t + 2.0 + 0.01 * k, overrun=False, window=2.0)
     assert st.overruns_per_s == 0.0  # a rate over the window, not the running total
     assert st.overruns == 100
+
+
+def test_bench_hold_case_reaches_the_tracking_step():
+    """The bench's whap_hold stage measures the branch that solves the box problem (Eq. 14 cuts, κ < κ_1), on
+    both of its q, and the captured problem has the compiled solver's answer equal to scipy's."""
+    import numpy as np
+
+    from whap_console.core import box_lsq
+    from whap_console.core.control_step import Controller
+    from whap_console.core.obstacles import ObstacleArrays
+    from whap_console.core.robot_model import RobotModel
+    from whap_console.core.sensor_physics import SensorPhysics, calibrate
+    from whap_console.core.sensor_skin import load_skin
+
+    robot, skin, physics = RobotModel.puma560(), load_skin(), SensorPhysics()
+    cal = calibrate(physics, skin.count)
+    q = robot.home.copy()
+    pos, nrm = skin.world_poses(robot.kinematics(q))
+    readings = physics.noiseless_readings(pos, nrm, ObstacleArrays.pack(bench._obstacles(robot, skin, 4)))
+    hold = Controller(robot, skin, cal, "whap_hold")
+    twist = np.array([0.0, 0.2, 0.0, 0.0, 0.0, 0.0])
+    A, b, share = bench._hold_box_problem(hold, [q, q + 1e-7], twist, readings)
+    assert share == 1.0 and A.shape[0] == 6 and 1 <= A.shape[1] <= 6
+    s = box_lsq.unit_box_lsq(A, b)
+    assert np.array_equal(s, box_lsq.unit_box_lsq_reference(A, b))
+    assert 0.0 < s.min() < 1.0 or 0.0 < s.max() < 1.0  # a real box problem: not every joint at a bound

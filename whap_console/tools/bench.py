@@ -21,9 +21,15 @@ Stages (all per cycle, µs):
   sensor Jacobians, filter, inverse Jacobian), i.e. :meth:`Controller.step`, with the paper's strategy ``whap``
   (the fused compiled step, :func:`whap_console.core.fast_kernels.control_step`);
 * ``control_step_whap_hold`` — the same with the default strategy ``whap_hold``: fused while Eq. 14's answer
-  still goes the commanded way (κ ≥ κ_1), its own tracking branch (scipy's ``lsq_linear``) otherwise — at the
+  still goes the commanded way (κ ≥ κ_1), its own tracking branch (the compiled box solver) otherwise — at the
   bench's pose it is the latter: Eq. 14 halves the waist while the wrist keeps compensating (κ ≈ 0.52);
   ``fused_share`` in the JSON says which share of the steps ran fused;
+* ``control_step_whap_hold_scipy`` (49 sensors) — ``control_step_whap_hold`` with the tracking step's box problem
+  solved by scipy's ``lsq_linear(method="bvls")`` (:func:`whap_console.core.box_lsq.reference_solver`, the path
+  before the compiled solver) instead of :func:`whap_console.core.box_lsq.bvls_unit_box`, interleaved with it in
+  the same run; ``box_solver`` / ``box_solver_scipy`` (49 sensors) the solver alone on that step's problem
+  (``A`` (6, k), ``b``); ``whap_hold_tracking`` in the JSON has the before/after medians, their ratios and
+  ``tracking_share`` (the share of the bench's ``whap_hold`` steps that solve a box problem);
 * ``control_step_whap_hold_away`` — ``whap_hold`` at the same readings with the twist reversed (away from the
   pipe, Eq. 14 leaves it whole, κ = 1): the cost of its first branch, for comparison (no target) — fused when the
   strategy declares a fused path (``whap_hold_no_edges`` does; the default with its edge guard does not);
@@ -55,6 +61,7 @@ import time
 
 import numpy as np
 
+from whap_console.core import box_lsq
 from whap_console.core.clearance import ClearanceModel
 from whap_console.core.constants import DEFAULT_NOISE_RMS
 from whap_console.core.control_step import Controller, FusedControlOutput
@@ -65,6 +72,7 @@ from whap_console.core.robot_model import RobotModel
 from whap_console.core.sensor_jacobian import SensorJacobian
 from whap_console.core.sensor_physics import SensorPhysics, calibrate
 from whap_console.core.sensor_skin import SensorSkin, load_skin
+from whap_console.core.strategies.hold import box_problem
 from whap_console.core.whap_filter import whap_filter_eq14
 from whap_console.sim.scenes import fig6_sensors, pipe_facing_sensors
 from whap_console.tools.progress import progress
@@ -233,12 +241,40 @@ def _run_case(robot, base, physics, factor: int, n_obs: int, quick: bool) -> lis
         qp, qp_readings, status = _qp_case(robot, skin, cal, physics, obs_arr, twist)
         stages["control_step_qp_damper"] = lambda: control_step(qp, qp_readings)
         extra["qp_damper_status"] = status
+        A, b, share = _hold_box_problem(hold, q_alt, twist, readings)
+        extra["tracking_share"] = share
+
+        def hold_scipy():
+            with box_lsq.reference_solver():
+                control_step(hold)
+
+        stages["control_step_whap_hold_scipy"] = hold_scipy
+        stages["box_solver"] = lambda: box_lsq.unit_box_lsq(A, b)
+        stages["box_solver_scipy"] = lambda: box_lsq.unit_box_lsq_reference(A, b)
     for stage, us in _time_blocks(stages, rounds, block).items():
         row = dict(sensors=m, obstacles=n_obs, stage=stage, median_us=round(us, 2), **extra)
         if stage in fused:
             row["fused_share"] = fused[stage]
         out.append(row)
     return out
+
+
+def _hold_box_problem(hold, q_alt, twist, readings):
+    """The box problem ``(A (6, k), b (6,))`` that ``whap_hold``'s tracking step solves at the bench's readings,
+    and the share of the bench's steps (its two ``q``) that solve one (step 2 runs when Eq. 14's answer is off
+    the command, κ < κ_1, and something was cut)."""
+    problems = []
+    for x in q_alt:
+        out = hold.step(x, twist, readings)
+        qd14 = out.strategy_info.get("qd_eq14")
+        cut = qd14 is not None and (bool(np.any(out.ik.limited_joints)) or not np.array_equal(qd14, out.qd_ref))
+        problem = box_problem(hold.robot.kinematics(x).ee_jacobian(hold.twist_frame), twist, qd14) if cut else None
+        problems.append(problem)
+    solved = [p for p in problems if p is not None]
+    if not solved:
+        raise RuntimeError("whap_hold does not reach its tracking step at the bench's readings")
+    _, A, b = solved[0]
+    return A, b, len(solved) / len(problems)
 
 
 def _qp_case(robot, skin, cal, physics, obs_arr, twist):
@@ -290,6 +326,13 @@ def bench_report(quick: bool = False) -> dict:
                         "met": bool(value <= bound if sense == "<=" else value >= bound)}
     cs4900 = next(r["median_us"] for r in cases if r["sensors"] == 4900 and r["stage"] == "control_step")
     qp_status = next(r["qp_damper_status"] for r in cases if "qp_damper_status" in r and r["obstacles"] == 4)
+    tracking = {"control_step_scipy_us": at["control_step_whap_hold_scipy"],
+                "control_step_compiled_us": at["control_step_whap_hold"],
+                "control_step_speedup": round(at["control_step_whap_hold_scipy"] / at["control_step_whap_hold"], 2),
+                "box_solver_scipy_us": at["box_solver_scipy"], "box_solver_us": at["box_solver"],
+                "box_solver_speedup": round(at["box_solver_scipy"] / at["box_solver"], 2),
+                "tracking_share": next(r["tracking_share"] for r in cases
+                                       if "tracking_share" in r and r["obstacles"] == 4)}
     return {
         "timer": "thread CPU time, median over interleaved blocks [µs]",
         "quick": bool(quick),
@@ -299,6 +342,7 @@ def bench_report(quick: bool = False) -> dict:
                                  "met": bool(cs4900 <= CONTROL_STEP_4900_TARGET_US)},
         "control_step_slope": _fit_slope(cases),
         "qp_damper_status": qp_status,
+        "whap_hold_tracking": tracking,
         "kernels": "numba" if fast_kernels.AVAILABLE else "numpy (numba not installed)",
         "kernels_first_call_s": None if first_call is None else round(first_call, 3),
         "load_average": {"before": [round(v, 2) for v in load_before],
@@ -333,6 +377,11 @@ def run_bench(as_json: bool = False, quick: bool = False) -> int:
     print(f"  control_step slope from 490 up      {sl['us_per_sensor'] * 1000:8.2f} ns/sensor, intercept "
           f"{sl['intercept_us']} µs, max relative residual {sl['max_relative_residual']}")
     print(f"  qp_damper at the bench pose: {rep['qp_damper_status']}")
+    t = rep["whap_hold_tracking"]
+    print(f"  whap_hold tracking step ({t['tracking_share']:.0%} of its bench steps): control step "
+          f"{t['control_step_scipy_us']:.1f} µs with scipy -> {t['control_step_compiled_us']:.1f} µs compiled "
+          f"({t['control_step_speedup']:.1f}x); box solver {t['box_solver_scipy_us']:.1f} -> {t['box_solver_us']:.1f} µs "
+          f"({t['box_solver_speedup']:.1f}x)")
     shares = {c["stage"]: c["fused_share"] for c in cases
               if "fused_share" in c and c["sensors"] == 49 and c["obstacles"] == 4}
     print("  fused control step at the bench's readings: "
