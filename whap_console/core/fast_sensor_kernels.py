@@ -38,7 +38,7 @@ except ImportError:  # pragma: no cover - exercised only where numba is missing
 
 AVAILABLE = _numba is not None
 
-from whap_console.core.fast_kernels import _jit, _maximum  # noqa: E402  (one jit policy, one np.maximum)
+from whap_console.core.fast_kernels import _jit, _jit_fma, _maximum  # noqa: E402  (one jit policy, np.maximum)
 
 #: indices of :func:`kernel_constants`
 FAR_SHARE, NEAR_SHARE, INV_D_HALF_SQ, HALF_P, NEG_INV_NEAR, W0_SQ, KAPPA_SQ, NEG_HALF_INV_GAMMA_SQ, \
@@ -296,6 +296,67 @@ def stage_readings(table, consts, work, out):
         out[1, i] = dmin
 
 
+@_jit_fma
+def skin_world_poses(in_link, link_start, rotations, translations, out):
+    """The skin's sensor centres and normals in the world (:meth:`SensorSkin.world_poses
+    <whap_console.core.sensor_skin.SensorSkin.world_poses>`) into ``out`` ``(2, m, 3)``: for the sensors
+    ``link_start[l] ≤ i < link_start[l + 1]`` of link ``l``, ``out[0, i] = R_l p_i + t_l`` [m] and
+    ``out[1, i] = R_l n_i`` from ``in_link`` ``(2, m, 3)`` (positions, normals in the link frame), ``rotations``
+    and ``translations`` (tuples of ``(3, 3)`` and ``(3,)``, one per link).
+
+    Each component is one fused multiply-add chain over the 3 axes in axis order, then ``+ t`` — the order and
+    rounding of OpenBLAS's dgemm kernel behind numpy's ``in_link @ R.T`` on the machines measured, so bit for bit
+    the numpy form; :func:`world_poses_match_numpy` checks that once per process and size, and the skin runs
+    the numpy form where it does not hold."""
+    for l in range(len(rotations)):
+        rot = rotations[l]
+        trans = translations[l]
+        for p in range(2):
+            for i in range(link_start[l], link_start[l + 1]):
+                for c in range(3):
+                    acc = 0.0
+                    for k in range(3):
+                        acc += in_link[p, i, k] * rot[c, k]
+                    if p == 0:
+                        acc = acc + trans[c]
+                    out[p, i, c] = acc
+
+
+_poses_ok: dict = {}  # sensors on one link -> the loop gives numpy's bits on this machine
+
+
+def world_poses_match_numpy(sizes, trials: int = 60) -> bool:
+    """Whether :func:`skin_world_poses` gives numpy's ``np.matmul(stack (2, m_l, 3), R.T[None]); [0] += t``
+    bit for bit for every per-link sensor count ``m_l`` of ``sizes``, on seeded random rotations (pinocchio's
+    column-major layout), translations and link-frame points of mixed scales; once per size and process."""
+    ok = AVAILABLE
+    for size in sizes:
+        key = int(size)
+        hit = _poses_ok.get(key)
+        if hit is None:
+            rng = np.random.default_rng(16)
+            hit = True
+            for _ in range(trials):
+                quat = rng.normal(size=4)
+                w, x, y, z = quat / np.linalg.norm(quat)
+                rot = np.asfortranarray([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                                         [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                                         [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+                trans = rng.normal(size=3) * rng.choice([0.01, 1.0])
+                stack = rng.normal(size=(2, key, 3)) * rng.choice([1e-3, 0.1, 1.0])
+                ref = np.empty((2, key, 3))
+                np.matmul(stack, rot.T[None], out=ref)
+                ref[0] += trans
+                out = np.empty((2, key, 3))
+                skin_world_poses(stack, np.array([0, key], np.int64), (rot,), (trans,), out)
+                if not np.array_equal(out, ref):
+                    hit = False
+                    break
+            _poses_ok[key] = hit
+        ok = ok and hit
+    return ok
+
+
 class Workspace:
     """The preallocated flat buffer of one problem size (``K`` obstacles with ``S`` tanh arguments per sensor,
     ``m`` sensors; reused every step) and its contiguous ``exp`` ``(2·K·m)`` and ``tanh`` ``(S·m)`` blocks."""
@@ -319,3 +380,4 @@ def warm_up() -> None:
     ws = Workspace(1, tanh_slots(table), 1)
     stage_arguments(np.full((2, 3, 1), 0.5), np.zeros((1, 3)), table, consts, ws.work)
     stage_readings(table, consts, ws.work, np.empty((2, 1)))
+    world_poses_match_numpy([1], trials=1)

@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from whap_console.core import fast_sensor_kernels as _fsk
 from whap_console.core.constants import DISC_DIAMETER, RING_INNER_DIAMETER, RING_WIDTH
 from whap_console.core.errors import ConfigError
 from whap_console.core.paths import PUMA560_SKIN
@@ -76,14 +77,27 @@ class SensorSkin:
         """Per link ``(name, slice, (2, m_l, 3) positions and normals in the link)`` when every link's sensors are
         one slice (world_poses' fast path), else None; rebuilt if ``position_in_link`` or ``normal_in_link`` is
         reassigned (the arrays themselves are read-only by convention, like the rest of the skin)."""
+        return self._stacks()[2]
+
+    def _stacks(self):
+        """``(position_in_link, normal_in_link, per-link stacks or None, compiled or None)``: the per-link stacks
+        of :meth:`_stacked_in_link` and, where the compiled world poses give numpy's bits for these link sizes
+        (:func:`~whap_console.core.fast_sensor_kernels.world_poses_match_numpy`), their arguments ``(links,
+        (2, m, 3) positions and normals in their links, link_start (L + 1,))``."""
         st = self._stacked
         if st is None or st[0] is not self.position_in_link or st[1] is not self.normal_in_link:
-            per_link = None
+            per_link = compiled = None
             if all(isinstance(ix, slice) for ix in self.indices_by_link.values()):
                 per_link = [(l, ix, np.stack([self.position_in_link[ix], self.normal_in_link[ix]]))
                             for l, ix in self.indices_by_link.items()]
-            st = self._stacked = (self.position_in_link, self.normal_in_link, per_link)
-        return st[2]
+                starts = [ix.start for _, ix, _ in per_link]
+                if (_fsk.AVAILABLE and sorted(starts) == starts and per_link and starts[0] == 0
+                        and _fsk.world_poses_match_numpy({ix.stop - ix.start for _, ix, _ in per_link})):
+                    compiled = (tuple(l for l, _, _ in per_link),
+                                np.ascontiguousarray(np.stack([self.position_in_link, self.normal_in_link])),
+                                np.array(starts + [per_link[-1][1].stop], dtype=np.int64))
+            st = self._stacked = (self.position_in_link, self.normal_in_link, per_link, compiled)
+        return st
 
     @property
     def count(self) -> int:
@@ -103,8 +117,14 @@ class SensorSkin:
             poses = memo.get(id(self))
             if poses is not None and poses[0] is self:
                 return poses[1], poses[2]
-        stacked = self._stacked_in_link()
-        if stacked is not None:  # each link's sensors in one slice: both products of a link in one call
+        _, _, stacked, compiled = self._stacks()
+        if compiled is not None:  # one compiled call, bit for bit the numpy form below (fast_sensor_kernels)
+            links, in_link, link_start = compiled
+            rts = [kin.rotation_translation(link) for link in links]
+            both = np.empty((2, self.count, 3))
+            _fsk.skin_world_poses(in_link, link_start, tuple([r for r, _ in rts]), tuple([t for _, t in rts]), both)
+            pos, nrm = both[0], both[1]
+        elif stacked is not None:  # each link's sensors in one slice: both products of a link in one call
             both = np.empty((2, self.count, 3))
             for link, idx, in_link in stacked:
                 rot, trans = kin.rotation_translation(link)
