@@ -9,6 +9,8 @@ keeps a simulation with the compiled solver equal to one with scipy (``track_wit
 
 from __future__ import annotations
 
+import contextlib
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -73,8 +75,11 @@ def test_compiled_solver_matches_scipy_on_random_problems(kind):
     n = 600
     for _ in range(n):
         A, b = _problem(rng, kind)
+        if rng.random() < 0.5:  # the memory order numpy's J[:, a] gives (the products follow it, as numpy's do)
+            A = np.asfortranarray(A)
         ref = _scipy(A, b)
         x, status = box_lsq.bvls_unit_box(A, b, TOL)
+        assert np.array_equal(box_lsq.unit_box_lsq(A, b), x)
         statuses.add(status)
         assert x.shape == ref.x.shape
         assert np.all(np.isfinite(x))
@@ -166,6 +171,8 @@ def test_track_within_box_is_bit_for_bit_the_scipy_form():
     for _ in range(1500):
         n = int(rng.integers(1, 8))
         J = rng.normal(size=(6, n))
+        if rng.random() < 0.5:
+            J = np.asfortranarray(J)  # pinocchio's Jacobians are column-major
         twist = rng.normal(size=6) * rng.choice([1e-13, 1e-3, 0.25])
         box = rng.uniform(-1.0, 1.0, size=n)
         box[rng.random(n) < 0.2] = 0.0
@@ -206,3 +213,33 @@ def test_track_within_box_non_finite_and_odd_input_take_the_readable_form():
         ref = hold.track_within_box(J, twist, box)
     assert np.array_equal(hold.track_within_box(J, list(twist), list(box)), ref)
     assert np.array_equal(hold.track_within_box(np.asfortranarray(J), twist, box), ref)
+
+
+def test_a_held_command_runs_bit_for_bit_as_with_scipy():
+    """The hold case where a C-ordered box matrix once changed the last bits (``hold_both_sides_forearm_home_tool_
+    vy+``: numpy's ``J[:, a]`` is Fortran-ordered, and ``A s`` / ``Aᵀ r`` follow the order into different BLAS
+    kernels): the whole trajectory, every q and every executed q̇, equal with the compiled step and with scipy."""
+    from whap_console.tools.compare import hold_simulation, hold_twist
+
+    def run(reference: bool):
+        sim = hold_simulation("both_sides_forearm", "whap_hold")
+        sim.reset(sim.robot.named_poses["home"], seed=0)
+        sim.set_twist_frame("tool")
+        twist = hold_twist("vy", 1)
+        out = []
+        with box_lsq.reference_solver() if reference else contextlib.nullcontext():
+            for _ in range(150):
+                snap = sim.step(twist)
+                out.append(np.concatenate([snap.q, snap.qd_applied]))
+        return np.array(out)
+
+    calls = []
+    kernel = box_lsq.track_in_box
+    box_lsq.track_in_box = lambda *a: calls.append(1) or kernel(*a)
+    try:
+        fast = run(False)
+    finally:
+        box_lsq.track_in_box = kernel
+    ref = run(True)
+    assert len(calls) >= 70  # the tracking step really ran (the first differing bits were at its 35th call)
+    assert np.array_equal(fast, ref)

@@ -122,6 +122,10 @@ def bvls_unit_box(A, b, tol):
     """Stark & Parker's BVLS on the unit box (module docstring): ``(s (k,), status)`` minimising ``‖A s − b‖²``
     over ``0 ≤ s ≤ 1`` for a finite C-ordered ``A`` ``(m, k)`` and ``b`` ``(m,)``.
 
+    ``A``'s memory order matters as it does to numpy: the products ``A s`` and ``Aᵀ r`` are BLAS dgemv calls
+    whose kernel (and so summation order) follows it, C-ordered or Fortran-ordered alike — pass the array scipy
+    would get (``track_in_box`` builds it in Fortran order, as numpy's ``J[:, a]`` is).
+
     ``status`` as scipy's: 3 the unconstrained solution is inside the box, 1 the KKT conditions hold within
     ``tol``, 2 the cost fell by less than ``tol`` of itself, 0 the iteration limit (``k`` releases); −1 a LAPACK
     failure (the caller then asks scipy). The steps, their order and their arithmetic follow scipy's
@@ -273,7 +277,7 @@ def track_in_box(J, twist, qd_box, rotation_length, tiny, tol):
             finite = False
     if not moving:
         return out, True
-    A = np.empty((rows, k))
+    A = np.empty((k, rows)).T  # Fortran order, as numpy's ``J[:, a]`` gives it: the products' BLAS calls follow
     for i in range(rows):
         for c in range(k):
             v = (w[i] * J[i, cols[c]]) * qd_box[cols[c]]
@@ -302,7 +306,9 @@ def unit_box_lsq(A: np.ndarray, b: np.ndarray, tol: float = TOL) -> np.ndarray:
     b = np.asarray(b)
     if (_use_compiled and A.dtype == np.float64 and b.dtype == np.float64 and A.ndim == 2 and b.ndim == 1
             and A.shape[0] == b.shape[0] and A.shape[1] > 0 and np.isfinite(A).all() and np.isfinite(b).all()):
-        x, status = bvls_unit_box(np.ascontiguousarray(A), np.ascontiguousarray(b), float(tol))
+        if not (A.flags.c_contiguous or A.flags.f_contiguous):
+            A = np.ascontiguousarray(A)  # what numpy's products do with a strided matrix: a C-ordered copy
+        x, status = bvls_unit_box(A, np.ascontiguousarray(b), float(tol))
         if status >= 0:
             return x
     return unit_box_lsq_reference(A, b, tol)
