@@ -206,3 +206,46 @@ def test_the_wrist_at_its_limit_leaves_nothing_creeping():
     tw = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.5])
     last = [np.abs(sim.step(tw).qd_applied).max() for _ in range(2000)][-100:]
     assert max(last) < 1e-3
+
+
+
+def _approach_cut_case(qd4: float, qd5: float):
+    """A held ωy (0.5 rad/s) whose joint 4 (``qd4`` [rad/s] of it) drives a sensor toward an obstacle in the
+    slowdown band, beside a leftover ωx (joint 3) and an ωz (joint 5, ``qd5``) that moves the sensor away:
+    Eq. 14 leaves κ < κ_1, tracking keeps joint 4 alone, and step 4 (no approach faster than under Eq. 14's
+    answer, where joint 5's retreat made room) cuts it."""
+    J = np.array([[0.0, 0.0, 0.0, 0.0, 1.0, -1.0]])
+    return _ctx(J, np.array([0.3]), np.array([0.0, 0.0, 0.0, 0.4, qd4, qd5]), np.eye(6),
+                np.array([0.0, 0.0, 0.0, 0.0, 0.5, 0.0]))
+
+
+def test_what_the_approach_guard_leaves_of_a_command_is_no_creep():
+    """Step 4b (issue 12's two unsettled hold cases, hazardous_waste_cell home ωy−: an edge row's noise let step 4
+    pass 0–27 % of a tracked q2 that executed 5.6 % of the command, a creep at 0.0013 rad/s for ever): when
+    step 4 leaves less than MIN_PROGRESS of the command executed, the result is 0; when it leaves more, it moves."""
+    from whap_console.core.strategies.hold import MIN_PROGRESS
+
+    out = WhapHold(edge_points=False)(_approach_cut_case(0.2, 0.04))
+    info = out.info
+    assert info["direction_cos"] < 0.7 and 0.0 < info["approach_scale"] < 1.0  # the case is what it says
+    assert info["progress"] >= MIN_PROGRESS > info["progress"] * info["approach_scale"]
+    assert np.all(out.qd_filtered == 0.0)
+    out = WhapHold(edge_points=False)(_approach_cut_case(0.4, 0.02))
+    info = out.info
+    assert info["direction_cos"] < 0.7 and 0.0 < info["approach_scale"] < 1.0
+    assert info["progress"] * info["approach_scale"] >= MIN_PROGRESS
+    assert out.qd_filtered[4] == pytest.approx(info["qd_eq14"][4] * info["approach_scale"])
+    assert np.all(np.delete(out.qd_filtered, 4) == 0.0)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("frame", ["world", "tool"])
+def test_the_held_pitch_in_the_cell_rests_instead_of_creeping(frame):
+    """hold_hazardous_waste_cell_home_{world,tool}_ωy− (the hold matrix's two unsettled cases before step 4b): the
+    arm rests (every joint's mean |q̇| over the last 2 s below 1e-3 rad/s) without contact, 40+ mm from the cell."""
+    from whap_console.tools.compare import hold_simulation, run_hold_case
+
+    r = run_hold_case(hold_simulation("hazardous_waste_cell", "whap_hold"), "hazardous_waste_cell", "home", frame,
+                      "wy", -1)
+    assert r["contact_link"] is None and r["end_state"] == "rest" and r["passed"], r
+    assert r["min_clearance_mm"] > 40.0, r

@@ -39,6 +39,12 @@ The rule (strategy ``whap_hold``, the default):
 4. No sensor may approach faster than under Eq. 14's own answer: a joint reduced in step 2 may have been
    moving a sensor *away*, so for every trusted sensor nearer than ``d_max`` (``e_ic > 0``) the result is
    scaled down (one factor for all joints, keeping the direction) until ``J_i q̇_f ≤ max(J_i q̇_14, 0)``.
+   Step 4b: if what step 4 leaves executes less than :data:`MIN_PROGRESS` of the command (step 3b's share, before
+   the direction factor, times step 4's), the result is 0 — the ramp of step 4 otherwise never reaches zero. Traced in
+   ``hold_hazardous_waste_cell_home_world_ωy−`` (and ``tool``): with q5 at its limit the tracked answer is q2
+   alone at 5.6 % of the command, just above step 3b's bound; an edge row near d_min, flickering with the
+   sensor noise, lets step 4 pass 0–27 % of it, and the arm crept toward the cell at a mean 0.0013 rad/s, 44 mm
+   away, for ever (never settling, by the hold matrix's 1e-3 rad/s). With step 4b it rests there.
 
 5. The edge guard (on by default; ``whap_hold_no_edges`` without it): the rows that steps 1–4 filter are the
    real sensors' plus one per *edge point* nearer than ``d_max`` — a virtual sensor on the bare edge of a
@@ -231,6 +237,8 @@ class WhapHold:
         qd_f = qd * factor
         guard = approach_scale(J, first.e_c, qd14, qd_f)
         qd_f = qd_f * guard
+        if progress * guard < MIN_PROGRESS:  # step 4b: what step 4 leaves of the command is a creep, not progress
+            qd_f = np.zeros_like(qd_f)
         out = _output(first, {**extra, "qd_eq14": qd14, "direction_factor": factor, "approach_scale": guard,
                               "progress": progress})
         out.qd_filtered = qd_f
