@@ -361,6 +361,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--resume", action="store_true",
                    help="continue an interrupted campaign in --out (same arguments): compute only missing batches")
     s.add_argument("--batch-size", type=_positive_int, default=None, help="episodes per work unit (default 10)")
+    s.add_argument("--cases", default=None, metavar="hold|HOLD_JSON",
+                   help="also replay held cases once per strategy with this campaign's --estimate: 'hold' (issue 12's "
+                        "sensing contacts of the hold matrix) or a compare --family hold hold.json (its sensed-link "
+                        "contacts)")
     _add_quiet(s)
 
     sw = _sub(sub, "sweep", "one stress campaign per point of a TOML parameter grid, one combined table")
@@ -481,7 +485,7 @@ def _dispatch(args) -> int:
         run_stress(args.episodes, args.out, workers=args.workers, strategies=args.strategies,
                    seed=args.seed, skin=args.skin, sensor=args.sensor, calibration=args.calibration,
                    backend=args.backend, ray_address=args.ray_address, resume=args.resume,
-                   batch_size=args.batch_size, estimate=args.estimate, operator=args.operator)
+                   batch_size=args.batch_size, estimate=args.estimate, operator=args.operator, cases=args.cases)
         return 0
     if cmd == "sweep":
         from whap_console.tools.sweep import run_sweep

@@ -843,6 +843,102 @@ def replay_episode(seed: int, index: int, strategy: str = "whap", sim: Simulatio
     return run_episode(sim, episode, strategy, episode_steps(sim.config.dt, operator))
 
 
+# --- replayed cases: issue 12's hold matrix ---------------------------------------------------------------
+#: Issue 12's remaining sensing contacts of the hold matrix (``compare --family hold``, the default ``whap_hold``,
+#: the paper's single-sensor estimate; docs/hold_matrix.md): a slider held at full deflection drives a sensed link
+#: into an obstacle its sensors read farther than d_min at contact. ``(scene, pose, frame, axis)``, each with its
+#: cause. A campaign with ``cases="hold"`` (``stress --cases hold``) replays them once per strategy with the
+#: campaign's distance estimate (with issue 15's neighbour fusion none of the five touches; one skims 0.6 mm away).
+HOLD_CASES = (
+    # the pipe across the forearm's inner face between L3_in_s1 and L3_in_s3 (120 mm apart, the paper's widest
+    # spacing), 57 and 63 mm off their axes: L3_in_s1/s2 read 76–80 mm at contact
+    ("default", "qs", "world", "vy+"),
+    ("default", "qs", "tool", "vy+"),
+    # the same between L3_in_s1 and s3 at qz: L3_in_s3 reads 40–43 mm at contact
+    ("fig6_pipe", "qz", "world", "vy+"),
+    ("fig6_pipe", "qz", "tool", "vy+"),
+    # the table's top, a plane at a slant, meets the forearm's front face 42 mm below L3_front_s3 (near its corner
+    # with the inner face), which reads 48 mm at a true 10 mm
+    ("hazardous_waste_cell", "home", "tool", "vx+"),
+)
+CASE_LISTS = {"hold": HOLD_CASES}  #: the named case lists of ``cases=`` / ``--cases``
+CASE_FIELDS = ("scene", "pose", "frame", "axis", "strategy", "contact_link", "contact_obstacle", "contact_t",
+               "contact_cause", "min_sensed_clearance_mm", "min_clearance_mm", "end_state", "passed")
+
+
+def load_cases(source) -> tuple[str, tuple[tuple[str, str, str, str], ...]]:
+    """``(label, cases)``: a name of :data:`CASE_LISTS`, or a ``hold.json`` of ``compare --family hold`` — its
+    cases with a contact on a sensed link (``link2``/``link3``). :class:`ConfigError` for anything else."""
+    name = str(source)
+    if name in CASE_LISTS:
+        return name, CASE_LISTS[name]
+    path = Path(name)
+    expected = " | ".join(CASE_LISTS) + " | a compare --family hold hold.json"
+    if not path.is_file():
+        raise ConfigError(None, "--cases", f"no case list or file '{name}'", expected)
+    try:
+        rows = json.loads(path.read_text())["cases"]
+        from whap_console.tools.compare import SENSED_LINKS
+
+        cases = tuple((str(r["scene"]), str(r["pose"]), str(r["frame"]), str(r["axis"])) for r in rows
+                      if r.get("contact_link") in SENSED_LINKS)
+    except (OSError, ValueError, KeyError, TypeError, UnicodeDecodeError) as e:
+        raise ConfigError(path, "cases", f"not a hold.json ({type(e).__name__}: {e})", expected) from None
+    for c in cases:
+        if c[3][-1:] not in ("+", "-"):
+            raise ConfigError(path, "cases", f"bad axis {c[3]!r}", "vx+ … wz-")
+    return str(path), cases
+
+
+def run_cases(cases, strategies: tuple[str, ...], estimate: str = "single", seconds: float | None = None,
+              progress: Callable[[str], None] | None = None) -> list[dict]:
+    """Each held case ``(scene, pose, frame, axis)`` of ``cases`` once per strategy, with the distance estimate
+    ``estimate`` in every scene (:func:`whap_console.tools.compare.run_hold_case`, seed 0, the hold matrix's 20 s
+    unless ``seconds``); one row of :data:`CASE_FIELDS` each, in order (strategy-major)."""
+    from whap_console.tools.compare import HOLD_SECONDS, hold_simulation, run_hold_case
+
+    rows, sims = [], {}
+    for strategy in strategies:
+        for scene, pose, frame, axis in cases:
+            sim = sims.get((scene, strategy))
+            if sim is None:
+                sim = sims[(scene, strategy)] = hold_simulation(scene, strategy, estimate)
+            r = run_hold_case(sim, scene, pose, frame, axis[:-1], 1 if axis[-1] == "+" else -1,
+                              HOLD_SECONDS if seconds is None else seconds)
+            row = {k: r[k] for k in CASE_FIELDS}
+            row["strategy"] = strategy
+            for k in ("contact_t", "min_sensed_clearance_mm", "min_clearance_mm"):
+                if row[k] is not None:
+                    row[k] = round(float(row[k]), 3)
+            rows.append(row)
+            if progress:
+                progress(f"stress: case hold_{scene}_{pose}_{frame}_{axis} {strategy}: "
+                         f"{'contact ' + r['contact_link'] if r['contact_link'] else 'no contact'}, "
+                         f"{r['end_state']}, min sensed clearance {r['min_sensed_clearance_mm']:.1f} mm")
+    return rows
+
+
+def _cases_markdown(block: dict) -> list[str]:
+    rows = block["rows"]
+    lines = ["", f"## Replayed cases (`{block['source']}`: issue 12's hold matrix)", "",
+             f"Each case holds one slider at full deflection for {block['seconds']:.0f} s from a named pose of a "
+             f"scene (the scene's own skin and sensor model; the campaign's estimate, **{block['estimate']}**), as "
+             "`compare --family hold` does. A contact on a sensed link fails the case; its cause is what the "
+             "sensors estimated at contact.", "",
+             "| strategy | cases | sensed-link contacts | worst sensed clearance [mm] |", "|---|---:|---:|---:|"]
+    for s in dict.fromkeys(r["strategy"] for r in rows):
+        mine = [r for r in rows if r["strategy"] == s]
+        lines.append(f"| {s} | {len(mine)} | {sum(not r['passed'] and bool(r['contact_link']) for r in mine)} | "
+                     f"{min(r['min_sensed_clearance_mm'] for r in mine):.1f} |")
+    lines += ["", "| case | strategy | contact | at [s] | cause | end | passed |", "|---|---|---|---:|---|---|---|"]
+    for r in rows:
+        contact = f"{r['contact_link']} ↔ {r['contact_obstacle']}" if r["contact_link"] else "–"
+        t = f"{r['contact_t']:.2f}" if r["contact_t"] is not None else "–"
+        lines.append(f"| hold_{r['scene']}_{r['pose']}_{r['frame']}_{r['axis']} | {r['strategy']} | {contact} | {t} | "
+                     f"{r['contact_cause'] or '–'} | {r['end_state']} | {'yes' if r['passed'] else 'NO'} |")
+    return lines
+
+
 # --- the report -------------------------------------------------------------------------------------------
 def _min(values) -> float:
     values = list(values)
@@ -1077,6 +1173,8 @@ def _markdown(report: dict) -> str:
             if len(v["contacts"]) > len(shown):
                 lines.append(f"| … {len(v['contacts']) - len(shown)} more in stress.json | | | | | | | | | | |")
         lines.append("")
+    if report.get("cases"):
+        lines += _cases_markdown(report["cases"]) + [""]
     return "\n".join(lines) + "\n"
 
 
@@ -1284,7 +1382,7 @@ def run_stress(episodes: int, out_dir, workers: int | None = None, strategies=("
                sensor: str = "whap", calibration: str = "on_axis", backend: str = "local",
                ray_address: str | None = None, resume: bool = False, batch_size: int | None = None,
                overrides: dict | None = None, scenarios: tuple[str, ...] | None = None,
-               estimate: str = "single", operator: str = "adversarial") -> dict:
+               estimate: str = "single", operator: str = "adversarial", cases: str | None = None) -> dict:
     """Run the campaign and write ``out_dir/stress.json``, ``stress.md``, ``episodes.parquet`` and ``run.json``;
     returns the report.
 
@@ -1307,6 +1405,9 @@ def run_stress(episodes: int, out_dir, workers: int | None = None, strategies=("
             the envelope classes and impact speeds in the report) or ``"adversarial"`` (aimed link points at
             0.5 m/s, :data:`SCENARIOS`; the Python default, whose report is what it always was).
         progress: called with the summary lines; not None also shows the progress bar (None: silent).
+        cases: also replay a case list once per strategy after the episodes (:func:`load_cases`: ``"hold"`` —
+            :data:`HOLD_CASES`, issue 12's sensing contacts of the hold matrix — or a ``compare --family hold``
+            ``hold.json``), with the campaign's ``estimate``; the report's ``cases`` block and its own section.
 
     ``stress.json`` / ``stress.md`` / ``episodes.parquet`` depend only on the arguments that define the
     campaign, never on the backend, the workers or a resume; how it ran (backend, workers, times, overhead)
@@ -1315,6 +1416,7 @@ def run_stress(episodes: int, out_dir, workers: int | None = None, strategies=("
     from whap_console.tools.campaign import Backend, BatchStore, batches, run_units, write_parquet
 
     strategies, scenarios = check_arguments(episodes, strategies, workers, batch_size, scenarios, operator)
+    case_source, case_list = load_cases(cases) if cases is not None else (None, ())
     where = Backend(backend, None if workers is None else int(workers), ray_address).check()
     batch_size = int(batch_size or DEFAULT_BATCH)
     out_dir = output_directory(out_dir)
@@ -1333,6 +1435,11 @@ def run_stress(episodes: int, out_dir, workers: int | None = None, strategies=("
                               progress=progress is not None, status=tally.update)
     results = [r for g in groups for r in g]
     rep = dict(base, strategies=summarise(results, strategies, operator))
+    if case_source is not None:
+        from whap_console.tools.compare import HOLD_SECONDS
+
+        rep["cases"] = {"source": case_source, "estimate": estimate, "seconds": HOLD_SECONDS,
+                        "rows": run_cases(case_list, strategies, estimate, progress=progress)}
     _write(out_dir, rep)
     write_parquet(groups, out_dir / "episodes.parquet")
     run = stats.as_dict()
@@ -1348,6 +1455,13 @@ def run_stress(episodes: int, out_dir, workers: int | None = None, strategies=("
             say(f"stress: {s}: {'in the envelope' if cls == 'in' else 'outside the envelope'}: {b['episodes']} "
                 f"episodes, {b['sensed_face_contacts']} {HEADLINE}, {b['contacts']} contacts in all, impact speed "
                 f"median {_mm_s(sp['median'])} m/s, p95 {_mm_s(sp['p95'])} m/s")
+    if case_source is not None:
+        for s in strategies:
+            mine = [r for r in rep["cases"]["rows"] if r["strategy"] == s]
+            bad = [r for r in mine if not r["passed"] and r["contact_link"]]
+            say(f"stress: {s}: replayed cases ({case_source}, estimate {estimate}): {len(bad)} of {len(mine)} with a "
+                "contact on a sensed link" + (": " + ", ".join(f"hold_{r['scene']}_{r['pose']}_{r['frame']}_{r['axis']}"
+                                                                for r in bad) if bad else ""))
     oh = stats.overhead_fraction
     say(f"stress: {stats.units_computed} batch(es) computed, {stats.units_resumed} resumed; {stats.backend} ×"
         f"{stats.workers}, {stats.wall_s:.1f} s wall, {stats.compute_s:.1f} s compute"
