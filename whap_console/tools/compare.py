@@ -571,7 +571,8 @@ def write_hold_report(rows: list[dict], out_dir, estimate: str | None = None) ->
              f"and, over the last {HOLD_SETTLE:.0f} s, the arm at rest (every joint's mean |q̇| < {REST_SPEED} rad/s), "
              "moving away (true clearance growing), executing the command (tool twist within ~46° of it) or in free "
              "space (true clearance ≥ d_max). A contact is the protective stop (latched, at rest); a contact on a "
-             "sensed link whose sensors read farther than d_min at contact is a sensing case (cause listed). "
+             "sensed link whose sensors read farther than d_min at contact is a sensing case (cause listed; "
+             "`whap-console stress --cases DIR/hold.json` replays the sensed-link contacts in a campaign). "
              + (f"Distance estimate: **{estimate}** in every scene." if estimate else
                 "Distance estimate: each scene's own (the paper's single-sensor Eq. 9 in all shipped ones)."), "",
              "| strategy | cases | skipped (touching at start) | contacts by link | unsettled | failed | "
