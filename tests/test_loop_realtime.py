@@ -85,3 +85,62 @@ def test_the_console_asks_for_it_and_its_status_line_says_so():
             assert "SCHED_FIFO refused" in line, line
     finally:
         c.stop()
+
+
+def _may_raise_nice() -> bool:
+    old = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+    try:
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), old - 1)
+    except OSError:
+        return False
+    os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), old)
+    return True
+
+
+def test_raise_threads_raises_every_thread_and_restore_gives_each_its_own_back():
+    from whap_console.console.priority import CONSOLE_NICE, raise_threads, restore_threads
+
+    stop = threading.Event()
+    worker = threading.Thread(target=stop.wait)
+    worker.start()
+    me, other = threading.get_native_id(), worker.native_id
+    before = {tid: os.getpriority(os.PRIO_PROCESS, tid) for tid in (me, other)}
+    try:
+        changed, why = raise_threads()
+        try:
+            if _may_raise_nice():
+                assert why is None and {me, other} <= set(changed)
+                assert os.getpriority(os.PRIO_PROCESS, me) == CONSOLE_NICE
+                assert os.getpriority(os.PRIO_PROCESS, other) == CONSOLE_NICE
+            else:
+                assert changed == {} and why
+        finally:
+            restore_threads(changed)
+        assert {tid: os.getpriority(os.PRIO_PROCESS, tid) for tid in (me, other)} == before
+    finally:
+        stop.set()
+        worker.join()
+
+
+def test_the_console_raises_its_threads_while_it_runs_only():
+    from whap_console.console.app import Console
+    from whap_console.console.priority import CONSOLE_NICE
+
+    me = threading.get_native_id()
+    before = os.getpriority(os.PRIO_PROCESS, me)
+    c = Console(port=0).start()
+    try:
+        if _may_raise_nice():
+            assert c.priority_refused is None
+            assert os.getpriority(os.PRIO_PROCESS, me) == CONSOLE_NICE
+            assert os.getpriority(os.PRIO_PROCESS, c.loop._thread.native_id) <= CONSOLE_NICE
+        else:
+            assert c.priority_refused
+    finally:
+        c.stop()
+    assert os.getpriority(os.PRIO_PROCESS, me) == before
+    c2 = Console(port=0, realtime=False).start()
+    try:
+        assert os.getpriority(os.PRIO_PROCESS, me) == before and c2.loop.scheduling != "SCHED_FIFO 10"
+    finally:
+        c2.stop()

@@ -77,6 +77,7 @@ from whap_console.console.input import InputArbiter, InputServer, SpaceMouseSour
 from whap_console.console.input.input_server import CONSOLE_LIMITS
 from whap_console.console.panel import ClientPanel
 from whap_console.console.plots import PlotHistory
+from whap_console.console.priority import raise_threads, restore_threads
 from whap_console.console.scene import SceneView
 from whap_console.console.services.driver import (
     COOKIE_NAME,
@@ -127,10 +128,12 @@ class Console:
             hand needs). Above 1 the loop steps faster than the wall clock (demos, sim-time tests), below 1 slower
             (a slow-motion look at an approach); the simulated period and every result stay the same.
         sim: an already built :class:`Simulation` (tests); overrides ``scenario``.
-        realtime: run the control loop's thread under ``SCHED_FIFO`` (priority ``CONSOLE_RT_PRIORITY``) when the
-            OS allows it (default True; the status line says which it got): on a busy machine the loop is then
-            not woken late (measured side by side, two consoles each with a Chromium at load 13: 946 vs 209
-            overruns per minute). False: normal scheduling.
+        realtime: run the control loop's thread under ``SCHED_FIFO`` (priority ``CONSOLE_RT_PRIORITY``) and the
+            process's other threads at nice ``CONSOLE_NICE`` while it runs (:mod:`~whap_console.console.priority`),
+            when the OS allows it (default True; the status line says what it got): on a busy machine the loop
+            is then not woken late nor kept waiting for a preempted thread's interpreter lock. Measured side by
+            side, two consoles each with a Chromium: normal 946 vs FIFO 209 overruns per minute (load 13);
+            FIFO 285 vs FIFO + nice 152 (load 12). False: normal scheduling.
         scene_hz, plot_hz: UI refresh rates [Hz].
         recordings_dir: the one folder GUI recordings are written to and replayed from (default
             ``./recordings``, created when first recording).
@@ -173,6 +176,9 @@ class Console:
         self.loop = ControlLoop(self.sim, rate_hz=self.real_time_factor / self.sim.config.dt,
                                 input_source=self.arbiter,
                                 realtime_priority=CONSOLE_RT_PRIORITY if realtime else None)
+        self.realtime = bool(realtime)
+        self._reniced: dict[int, int] = {}  # thread id -> its nice before start (priority.raise_threads)
+        self.priority_refused: str | None = None  # why the threads' priority could not be raised
         self.history = PlotHistory(self.sim.robot.n, self.sim.skin.count, window_s=PLOT_HISTORY_S)
         self.editor = ObstacleEditor(self, self.sim.obstacles)
         self.recordings = RecordingService(self, Path(recordings_dir))
@@ -346,6 +352,8 @@ class Console:
                 self._switch_interval = sys.getswitchinterval()
                 sys.setswitchinterval(min(SWITCH_INTERVAL_S, self._switch_interval))
             self.loop.start()
+            if self.realtime and not self._reniced:
+                self._reniced, self.priority_refused = raise_threads()
         except BaseException:
             self.stop()
             raise
@@ -393,6 +401,8 @@ class Console:
     def stop(self) -> None:
         """Stop everything (idempotent): UI thread, control loop, recorder, input server, viser server."""
         self._stop.set()
+        restore_threads(self._reniced)
+        self._reniced = {}
         self.ui.join(3.0)
         if self._jobs_thread is not None:
             self._jobs.put(None)

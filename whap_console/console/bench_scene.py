@@ -131,6 +131,7 @@ def cpu_of_running_console(seconds: float = 10.0, rate: float = 100.0, browser: 
                 "worst_overrun_late_start_ms": console.loop.stats.worst_late_start_ms,
                 "worst_overrun_step_ms": console.loop.stats.worst_step_ms,
                 "nice_browser": nice_browser, "load_average": list(os.getloadavg()),
+                "loop_scheduling": console.loop.scheduling,
                 "step_time_median_ms": console.loop.stats.step_time_median_ms}
     finally:
         if browser_obj is not None:
