@@ -57,6 +57,11 @@ minimum clearance, a breakdown by scenario and obstacle kind, and every contact'
 flattened to ``contact.step`` …; readable by pyarrow or pandas alone); ``DIR/run.json`` — how it ran
 (backend, workers, wall and compute time, overhead). The per-episode result is a dict: fields added to it
 later (e.g. by a new outcome measure) flow into the Parquet table as new columns without changes here.
+
+Replayed cases (``cases=`` / ``--cases``): beside the random episodes a campaign can replay a fixed list of held
+commands from the ``compare --family hold`` matrix — :data:`HOLD_CASES`, issue 12's remaining sensing contacts
+(``"hold"``), or the sensed-link contacts of a ``hold.json`` — once per strategy with the campaign's distance
+estimate (:func:`run_cases`); they go to the report's ``cases`` block and their own section of ``stress.md``.
 """
 
 from __future__ import annotations
