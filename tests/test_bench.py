@@ -12,8 +12,8 @@ import pytest
 from whap_console.sim.loop import LoopStats
 from whap_console.tools import bench
 
-STAGES = {"sensor_model", "sensor_model_numpy", "sensor_model_compiled", "kinematics", "sensor_jacobian",
-          "inverse_kinematics", "filter", "fusion", "control_step", "control_step_whap_hold",
+STAGES = {"sensor_model", "sensor_model_numpy", "sensor_model_compiled", "kinematics", "kinematics_world_poses",
+          "sensor_jacobian", "inverse_kinematics", "filter", "fusion", "control_step", "control_step_whap_hold",
           "control_step_whap_hold_away", "sim_step", "clearance"}
 
 

@@ -11,6 +11,9 @@ Stages (all per cycle, µs):
   distances (:meth:`SensorPhysics.sense <whap_console.core.sensor_physics.SensorPhysics.sense>`; equal to the
   numpy model to round-off only, so the simulation runs it only when ``Simulation.compiled_sensor_model``);
 * ``kinematics`` — pinocchio FK + all joint Jacobians (:meth:`RobotModel.kinematics`);
+* ``kinematics_world_poses`` — the same plus the skin's sensor poses in the world at that state
+  (:meth:`SensorSkin.world_poses <whap_console.core.sensor_skin.SensorSkin.world_poses>`, one compiled call), as
+  every simulated step starts;
 * ``sensor_jacobian`` — Eq. 15–16, J (m, n);
 * ``inverse_kinematics`` — Eq. 4 with damping and limits, as the controller runs it (compiled);
 * ``filter`` — the WHAP filter, Eq. 10–14;
@@ -198,6 +201,10 @@ def _run_case(robot, base, physics, factor: int, n_obs: int, quick: bool) -> lis
         k[0] ^= 1
         robot.kinematics(q_alt[k[0]])
 
+    def kin_world_poses():
+        k[0] ^= 1
+        skin.world_poses(robot.kinematics(q_alt[k[0]]))
+
     def control_step(ctrl=ctrl, readings=readings, twist=twist):
         k[0] ^= 1
         ctrl.step(q_alt[k[0]], twist, readings)
@@ -222,6 +229,7 @@ def _run_case(robot, base, physics, factor: int, n_obs: int, quick: bool) -> lis
         "sensor_model_numpy": lambda: physics.readings(pos, nrm, obs_arr, rng, DEFAULT_NOISE_RMS),
         "sensor_model_compiled": lambda: physics.sense(skin, state, obs_arr, rng, DEFAULT_NOISE_RMS),
         "kinematics": kin,
+        "kinematics_world_poses": kin_world_poses,
         "sensor_jacobian": sensor_jacobian,
         "inverse_kinematics": lambda: ctrl._reference_velocity(jac_ee, twist, q),  # the controller's Eq. 4
         "filter": lambda: whap_filter_eq14(jac, readings, cal.c_max, cal.c_min, qd_ref),
