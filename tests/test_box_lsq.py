@@ -72,7 +72,7 @@ def test_compiled_solver_matches_scipy_on_random_problems(kind):
     rng = np.random.default_rng(KINDS.index(kind) + 160)
     statuses = set()
     bitwise = 0
-    n = 600
+    n = examples(600)  # 4,200 problems over the kinds in the full suite, a quarter in the fast lane
     for _ in range(n):
         A, b = _problem(rng, kind)
         if rng.random() < 0.5:  # the memory order numpy's J[:, a] gives (the products follow it, as numpy's do)
@@ -168,7 +168,8 @@ def test_track_within_box_is_bit_for_bit_the_scipy_form():
     random Jacobians, twists and boxes — including joints with a zero bound and tiny twists."""
     rng = np.random.default_rng(16)
     moved = 0
-    for _ in range(1500):
+    count = examples(1500)
+    for _ in range(count):
         n = int(rng.integers(1, 8))
         J = rng.normal(size=(6, n))
         if rng.random() < 0.5:
@@ -181,7 +182,7 @@ def test_track_within_box_is_bit_for_bit_the_scipy_form():
             ref = hold.track_within_box(J, twist, box)
         assert np.array_equal(fast, ref)
         moved += bool(np.any(fast != 0.0))
-    assert moved > 700  # a third of the twists is below the step's 1e-12 floor, or the box is {0}
+    assert moved > 0.45 * count  # a third of the twists is below the step's 1e-12 floor, or the box is {0}
 
 
 def _outcome(fn, *args):
