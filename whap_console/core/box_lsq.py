@@ -321,7 +321,8 @@ def compiled() -> bool:
 
 @contextlib.contextmanager
 def reference_solver():
-    """Within this block :func:`unit_box_lsq` (and the hold strategy's step 2) calls scipy (the bench's *before*, measured in the same process)."""
+    """Within this block :func:`unit_box_lsq` (and the hold strategy's step 2) calls scipy (the bench's *before*,
+    measured in the same process)."""
     global _use_compiled
     before = _use_compiled
     _use_compiled = False

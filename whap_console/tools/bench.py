@@ -388,7 +388,8 @@ def run_bench(as_json: bool = False, quick: bool = False) -> int:
     t = rep["whap_hold_tracking"]
     print(f"  whap_hold tracking step ({t['tracking_share']:.0%} of its bench steps): control step "
           f"{t['control_step_scipy_us']:.1f} µs with scipy -> {t['control_step_compiled_us']:.1f} µs compiled "
-          f"({t['control_step_speedup']:.1f}x); box solver {t['box_solver_scipy_us']:.1f} -> {t['box_solver_us']:.1f} µs "
+          f"({t['control_step_speedup']:.1f}x); box solver {t['box_solver_scipy_us']:.1f} -> "
+          f"{t['box_solver_us']:.1f} µs "
           f"({t['box_solver_speedup']:.1f}x)")
     shares = {c["stage"]: c["fused_share"] for c in cases
               if "fused_share" in c and c["sensors"] == 49 and c["obstacles"] == 4}
