@@ -176,7 +176,6 @@ class Console:
         self.loop = ControlLoop(self.sim, rate_hz=self.real_time_factor / self.sim.config.dt,
                                 input_source=self.arbiter,
                                 realtime_priority=CONSOLE_RT_PRIORITY if realtime else None)
-        self.realtime = bool(realtime)
         self._reniced: dict[int, int] = {}  # thread id -> its nice before start (priority.raise_threads)
         self.priority_refused: str | None = None  # why the threads' priority could not be raised
         self.history = PlotHistory(self.sim.robot.n, self.sim.skin.count, window_s=PLOT_HISTORY_S)
@@ -352,7 +351,7 @@ class Console:
                 self._switch_interval = sys.getswitchinterval()
                 sys.setswitchinterval(min(SWITCH_INTERVAL_S, self._switch_interval))
             self.loop.start()
-            if self.realtime and not self._reniced:
+            if self.loop.realtime_priority is not None and not self._reniced:
                 self._reniced, self.priority_refused = raise_threads()
         except BaseException:
             self.stop()
