@@ -76,11 +76,11 @@ class ClientPanel:
         self.client = client
         self.client_id = client.client_id
         self.key = app.arbiter_key(client.client_id)
+        self.ready = False  # set before the panel is listed: the UI thread reads it from the list at once
+        self.removed = False
         with app._panels_lock:  # listed (not yet ready) before the arbiter knows the client
             app.panels[self.client_id] = self
         self.link = app.arbiter.connect(self.key)
-        self.ready = False
-        self.removed = False
         self._lock = threading.RLock()
         self._role = None
         self._touched: dict[int, float] = {}
