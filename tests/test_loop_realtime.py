@@ -87,60 +87,100 @@ def test_the_console_asks_for_it_and_its_status_line_says_so():
         c.stop()
 
 
-def _may_raise_nice() -> bool:
-    old = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
-    try:
-        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), old - 1)
-    except OSError:
-        return False
-    os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), old)
-    return True
+def _sched(tid: int) -> tuple[int, int, int]:
+    return os.sched_getscheduler(tid), os.sched_getparam(tid).sched_priority, os.getpriority(os.PRIO_PROCESS, tid)
 
 
-def test_raise_threads_raises_every_thread_and_restore_gives_each_its_own_back():
-    from whap_console.console.priority import CONSOLE_NICE, raise_threads, restore_threads
+def test_raise_threads_makes_the_given_threads_fifo_and_restore_gives_each_its_own_back():
+    from whap_console.console.priority import CONSOLE_THREAD_RT_PRIORITY, raise_threads, restore_threads
 
     stop = threading.Event()
-    worker = threading.Thread(target=stop.wait)
-    worker.start()
-    me, other = threading.get_native_id(), worker.native_id
-    before = {tid: os.getpriority(os.PRIO_PROCESS, tid) for tid in (me, other)}
+    workers = [threading.Thread(target=stop.wait) for _ in range(2)]
+    for w in workers:
+        w.start()
+    me, a, b = threading.get_native_id(), workers[0].native_id, workers[1].native_id
+    os.setpriority(os.PRIO_PROCESS, b, os.getpriority(os.PRIO_PROCESS, b) + 3)  # a thread with its own nice
+    before = {tid: _sched(tid) for tid in (me, a, b)}
     try:
-        changed, why = raise_threads()
+        changed, why = raise_threads([a, b])
         try:
-            if _may_raise_nice():
-                assert why is None and {me, other} <= set(changed)
-                assert os.getpriority(os.PRIO_PROCESS, me) == CONSOLE_NICE
-                assert os.getpriority(os.PRIO_PROCESS, other) == CONSOLE_NICE
+            if _os_grants_fifo():
+                assert why is None and set(changed) == {a, b}
+                for tid in (a, b):
+                    assert _sched(tid)[:2] == (os.SCHED_FIFO, CONSOLE_THREAD_RT_PRIORITY)
             else:
-                assert changed == {} and why
+                assert why
+            assert _sched(me) == before[me]  # not given: untouched
         finally:
             restore_threads(changed)
-        assert {tid: os.getpriority(os.PRIO_PROCESS, tid) for tid in (me, other)} == before
+        assert {tid: _sched(tid) for tid in (me, a, b)} == before
     finally:
         stop.set()
-        worker.join()
+        for w in workers:
+            w.join()
 
 
-def test_the_console_raises_its_threads_while_it_runs_only():
+def test_restore_resets_a_thread_that_inherited_fifo_after_the_raise():
+    from whap_console.console.priority import raise_threads, restore_threads
+
+    granted = _os_grants_fifo()
+    stop, child_tid = threading.Event(), []
+    ready = threading.Event()
+
+    def parent():
+        ready.wait()
+        child = threading.Thread(target=stop.wait)
+        child.start()
+        child_tid.append(child.native_id)
+        stop.wait()
+        child.join()
+
+    p = threading.Thread(target=parent)
+    p.start()
+    try:
+        changed, why = raise_threads([p.native_id])
+        ready.set()
+        wait_for(lambda: child_tid, timeout=60)
+        if not granted:  # refused: nothing became real-time, so nothing needs a reset
+            assert why and os.sched_getscheduler(child_tid[0]) == os.SCHED_OTHER
+            return
+        assert why is None
+        assert os.sched_getscheduler(child_tid[0]) == os.SCHED_FIFO  # Linux: a new thread inherits its creator's
+        restore_threads(changed, started_since=[p.native_id, child_tid[0]])
+        assert os.sched_getscheduler(child_tid[0]) == os.SCHED_OTHER
+        assert os.sched_getscheduler(p.native_id) == os.SCHED_OTHER
+    finally:
+        ready.set()
+        stop.set()
+        p.join()
+
+
+def test_the_console_raises_its_own_threads_while_it_runs_and_never_the_callers():
     from whap_console.console.app import Console
-    from whap_console.console.priority import CONSOLE_NICE
+    from whap_console.console.priority import CONSOLE_THREAD_RT_PRIORITY, thread_ids
 
     me = threading.get_native_id()
-    before = os.getpriority(os.PRIO_PROCESS, me)
+    before_me, before_ids = _sched(me), thread_ids()
     c = Console(port=0).start()
     try:
-        if _may_raise_nice():
+        ui = c.ui._thread.native_id
+        if _os_grants_fifo():
             assert c.priority_refused is None
-            assert os.getpriority(os.PRIO_PROCESS, me) == CONSOLE_NICE
-            assert os.getpriority(os.PRIO_PROCESS, c.loop._thread.native_id) <= CONSOLE_NICE
+            assert _sched(ui)[:2] == (os.SCHED_FIFO, CONSOLE_THREAD_RT_PRIORITY)
+            assert _sched(c.loop._thread.native_id)[:2] == (os.SCHED_FIFO, CONSOLE_RT_PRIORITY)
         else:
             assert c.priority_refused
+        assert _sched(me) == before_me  # the caller's thread (here pytest's) keeps its priority
+        for tid in before_ids & thread_ids():
+            assert os.sched_getscheduler(tid) == os.SCHED_OTHER
     finally:
         c.stop()
-    assert os.getpriority(os.PRIO_PROCESS, me) == before
+    assert _sched(me) == before_me
+    for tid in thread_ids():  # every thread the console left behind is back to normal scheduling
+        assert os.sched_getscheduler(tid) == os.SCHED_OTHER, tid
     c2 = Console(port=0, realtime=False).start()
     try:
-        assert os.getpriority(os.PRIO_PROCESS, me) == before and c2.loop.scheduling != "SCHED_FIFO 10"
+        assert c2.loop.scheduling != "SCHED_FIFO 10"
+        assert all(os.sched_getscheduler(t) == os.SCHED_OTHER for t in thread_ids())
     finally:
         c2.stop()

@@ -77,7 +77,7 @@ from whap_console.console.input import InputArbiter, InputServer, SpaceMouseSour
 from whap_console.console.input.input_server import CONSOLE_LIMITS
 from whap_console.console.panel import ClientPanel
 from whap_console.console.plots import PlotHistory
-from whap_console.console.priority import raise_threads, restore_threads
+from whap_console.console.priority import raise_threads, restore_threads, thread_ids
 from whap_console.console.scene import SceneView
 from whap_console.console.services.driver import (
     COOKIE_NAME,
@@ -129,11 +129,10 @@ class Console:
             (a slow-motion look at an approach); the simulated period and every result stay the same.
         sim: an already built :class:`Simulation` (tests); overrides ``scenario``.
         realtime: run the control loop's thread under ``SCHED_FIFO`` (priority ``CONSOLE_RT_PRIORITY``) and the
-            process's other threads at nice ``CONSOLE_NICE`` while it runs (:mod:`~whap_console.console.priority`),
-            when the OS allows it (default True; the status line says what it got): on a busy machine the loop
-            is then not woken late nor kept waiting for a preempted thread's interpreter lock. Measured side by
-            side, two consoles each with a Chromium: normal 946 vs FIFO 209 overruns per minute (load 13);
-            FIFO 285 vs FIFO + nice 152 (load 12). False: normal scheduling.
+            threads the console starts under ``SCHED_FIFO`` below it (``CONSOLE_THREAD_RT_PRIORITY``; refused:
+            nice ``CONSOLE_NICE``) while it runs (:mod:`~whap_console.console.priority`), when the OS allows it
+            (default True; the status line says what it got): on a busy machine the loop is then not woken late
+            nor kept waiting for a preempted thread's interpreter lock. False: normal scheduling.
         scene_hz, plot_hz: UI refresh rates [Hz].
         recordings_dir: the one folder GUI recordings are written to and replayed from (default
             ``./recordings``, created when first recording).
@@ -176,7 +175,7 @@ class Console:
         self.loop = ControlLoop(self.sim, rate_hz=self.real_time_factor / self.sim.config.dt,
                                 input_source=self.arbiter,
                                 realtime_priority=CONSOLE_RT_PRIORITY if realtime else None)
-        self._reniced: dict[int, int] = {}  # thread id -> its nice before start (priority.raise_threads)
+        self._reniced: dict = {}  # thread id -> its scheduling before start (priority.raise_threads)
         self.priority_refused: str | None = None  # why the threads' priority could not be raised
         self.history = PlotHistory(self.sim.robot.n, self.sim.skin.count, window_s=PLOT_HISTORY_S)
         self.editor = ObstacleEditor(self, self.sim.obstacles)
@@ -321,6 +320,7 @@ class Console:
         import viser
 
         self._stop.clear()
+        self._threads_before = thread_ids()  # the caller's threads: their priority is not the console's to raise
         try:
             self.server = viser.ViserServer(host=self.host, port=self.requested_port, verbose=self.verbose)
             self.ui_stats["viser_thread_guard"] = guard_server(self.server)
@@ -352,12 +352,17 @@ class Console:
                 sys.setswitchinterval(min(SWITCH_INTERVAL_S, self._switch_interval))
             self.loop.start()
             if self.loop.realtime_priority is not None and not self._reniced:
-                self._reniced, self.priority_refused = raise_threads()
+                self._reniced, self.priority_refused = raise_threads(self._own_threads())
         except BaseException:
             self.stop()
             raise
         self._started = True
         return self
+
+    def _own_threads(self) -> set[int]:
+        """The threads this console started (all but the control loop's, which schedules itself)."""
+        loop_thread = self.loop._thread
+        return thread_ids() - self._threads_before - {getattr(loop_thread, "native_id", None)}
 
     def _build_scene(self) -> None:
         s = self.server
@@ -400,7 +405,7 @@ class Console:
     def stop(self) -> None:
         """Stop everything (idempotent): UI thread, control loop, recorder, input server, viser server."""
         self._stop.set()
-        restore_threads(self._reniced)
+        restore_threads(self._reniced, started_since=self._own_threads() if self._reniced else ())
         self._reniced = {}
         self.ui.join(3.0)
         if self._jobs_thread is not None:

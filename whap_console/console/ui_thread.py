@@ -135,7 +135,9 @@ class UiThread:
         prio = " · real-time priority" if sched.startswith("SCHED_FIFO") else (
             f" · {sched}" if sched.startswith("normal (") else "")
         if app.priority_refused and sched.startswith("SCHED_FIFO"):
-            prio += f" (other threads at normal priority: {app.priority_refused})"
+            refused = app.priority_refused
+            prio += f" (other threads at {refused})" if refused.startswith("nice") else (
+                f" (other threads at normal priority: {refused})")
         lines.append(f"**Control** {st.rate_hz:.0f} Hz{rtf} · step {st.step_time_median_ms:.2f} ms "
                      f"(max {st.step_time_max_ms:.1f}) · overruns {st.overruns_per_s:.1f}/s{prio}")
         if snap is None:
