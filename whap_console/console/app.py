@@ -186,7 +186,7 @@ class Console:
         self.scene: SceneView | None = None
         self.filter_view: FilterView | None = None
         self.panels: dict[int, ClientPanel] = {}
-        self._panels_lock = threading.RLock()
+        self.panels_lock = threading.RLock()
         self._sync_requested = threading.Event()
         self._jobs: queue.Queue = queue.Queue(maxsize=8)
         self._jobs_thread: threading.Thread | None = None
@@ -454,7 +454,7 @@ class Console:
         self.policy.forget(client.client_id)
         if self.scene is not None:
             self.scene.forget_client(client.client_id)
-        with self._panels_lock:
+        with self.panels_lock:
             panel = self.panels.pop(client.client_id, None)
         if panel is not None:
             panel.close()  # the arbiter zeroes the twist if it was the driver
@@ -463,13 +463,13 @@ class Console:
         if not self._stop.is_set():
             self.sync_panels()
 
-    def _panel_list(self) -> list[ClientPanel]:
-        with self._panels_lock:
+    def panel_list(self) -> list[ClientPanel]:
+        with self.panels_lock:
             return [p for p in self.panels.values() if p.ready and not p.removed]
 
     def panel_of(self, key: str) -> ClientPanel | None:
         """The panel of the browser the arbiter calls ``key`` (``viser-<id>``), or None."""
-        return next((p for p in self._panel_list() if p.key == key), None)
+        return next((p for p in self.panel_list() if p.key == key), None)
 
     def notify(self, key: str, title: str, body: str, color: str = "blue", seconds: float = 4.0) -> bool:
         """A notification in the tab of the browser the arbiter calls ``key`` — the hook for the input side's
@@ -519,17 +519,17 @@ class Console:
             try:
                 fn()
             except Exception as exc:
-                self._error(f"job: {type(exc).__name__}: {exc}")
+                self.report_error(f"job: {type(exc).__name__}: {exc}")
 
     def sync_panels(self) -> None:
         """Mirror the loop/arbiter state into every panel (the UI thread; a new driver's motion-off is the
         loop's own takeover rule)."""
-        for p in self._panel_list():
+        for p in self.panel_list():
             try:
                 p.flush_pending()
                 p.sync()
             except Exception as exc:  # a browser that just left
-                self._error(f"panel sync: {exc}")
+                self.report_error(f"panel sync: {exc}")
         self.update_gizmo()
 
     def driver_panel(self) -> ClientPanel | None:
@@ -548,12 +548,12 @@ class Console:
             else:
                 self.scene.set_gizmo(p.client, p.selected, p.obstacles_widget.rotate)
         except Exception as exc:  # the driver's browser just left
-            self._error(f"gizmo: {exc}")
+            self.report_error(f"gizmo: {exc}")
 
     def _on_pick(self, client_id: int, kind: str, name: str, index: int | None) -> None:
         """A click in the 3-D view (viser's thread pool): an obstacle selects it in that browser's panel, a
         sensor disk shows its name, reading and estimate there and highlights it (3-D and plot line)."""
-        with self._panels_lock:
+        with self.panels_lock:
             panel = self.panels.get(client_id)
         if panel is None or not panel.ready:
             return
@@ -576,7 +576,7 @@ class Console:
             try:
                 self.scene.set_highlight(panel.client, index)
             except Exception as exc:  # the browser just left
-                self._error(f"highlight: {exc}")
+                self.report_error(f"highlight: {exc}")
 
     def sensor_readout(self, index: int) -> str:
         """Markdown: sensor ``index``'s name, link, reading [V] and distance estimate (Eq. 9 inverted) [mm]."""
@@ -644,7 +644,23 @@ class Console:
         self.recordings.on_snapshot(snap)
 
     # --- UI thread ------------------------------------------------------------------------------------------
-    def _error(self, text: str) -> None:
+    def stopping(self) -> bool:
+        """Whether :meth:`stop` has been called (the UI thread's loop condition)."""
+        return self._stop.is_set()
+
+    def wait_stop(self, timeout: float) -> bool:
+        """Sleep up to ``timeout`` [s], waking at once on :meth:`stop`; True if stopping."""
+        return self._stop.wait(max(timeout, 0.0))
+
+    def take_sync_request(self) -> bool:
+        """Whether a panel sync was requested since the last call (and clear the request)."""
+        if self._sync_requested.is_set():
+            self._sync_requested.clear()
+            return True
+        return False
+
+    def report_error(self, text: str) -> None:
+        """Keep ``text`` in :attr:`errors` (the first 200): a callback's or the UI thread's failure."""
         if len(self.errors) < 200:
             self.errors.append(text)
 

@@ -78,7 +78,7 @@ class ClientPanel:
         self.key = app.arbiter_key(client.client_id)
         self.ready = False  # set before the panel is listed: the UI thread reads it from the list at once
         self.removed = False
-        with app._panels_lock:  # listed (not yet ready) before the arbiter knows the client
+        with app.panels_lock:  # listed (not yet ready) before the arbiter knows the client
             app.panels[self.client_id] = self
         self.link = app.arbiter.connect(self.key)
         self._lock = threading.RLock()
@@ -89,7 +89,7 @@ class ClientPanel:
             self.build()
         except BaseException:
             app.arbiter.disconnect(self.key)
-            with app._panels_lock:
+            with app.panels_lock:
                 app.panels.pop(self.client_id, None)
             raise
         self.ready = True
@@ -244,7 +244,7 @@ class ClientPanel:
             try:
                 fn(event)
             except Exception as exc:
-                self.app._error(f"gui callback: {type(exc).__name__}: {exc}")
+                self.app.report_error(f"gui callback: {type(exc).__name__}: {exc}")
 
         register(cb)
 
@@ -261,7 +261,7 @@ class ClientPanel:
             try:
                 pending.fn(pending.event)
             except Exception as exc:
-                self.app._error(f"gui callback: {type(exc).__name__}: {exc}")
+                self.app.report_error(f"gui callback: {type(exc).__name__}: {exc}")
 
     def _zero_sliders(self) -> None:
         self.motion.zero_sliders()

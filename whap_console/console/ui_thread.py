@@ -53,7 +53,7 @@ class UiThread:
         last_plot = last_sync = 0.0
         last_snap = None
         window_start, window_n = time.perf_counter(), 0
-        while not app._stop.is_set():
+        while not app.stopping():
             now = time.perf_counter()
             try:
                 self._process_events()
@@ -70,12 +70,11 @@ class UiThread:
                 if now - last_plot >= plot_period:
                     last_plot = now
                     self._update_panels(snap)
-                if now - last_sync >= 0.25 or app._sync_requested.is_set():
-                    app._sync_requested.clear()
+                if app.take_sync_request() or now - last_sync >= 0.25:
                     last_sync = now
                     app.sync_panels()
             except Exception as exc:  # never let the UI thread die
-                app._error(f"ui: {type(exc).__name__}: {exc}")
+                app.report_error(f"ui: {type(exc).__name__}: {exc}")
             app.ui_stats["ui_thread_cpu_s"] = time.thread_time()
             if now - window_start >= 1.0:
                 app.ui_stats["scene_hz"] = window_n / (now - window_start)
@@ -85,7 +84,7 @@ class UiThread:
             if delay < -period:
                 next_t = time.perf_counter()
                 delay = 0.0
-            app._stop.wait(max(delay, 0.0))
+            app.wait_stop(delay)
 
     def _process_events(self) -> None:
         app = self.app
@@ -96,7 +95,7 @@ class UiThread:
                 self.estimate = str(ev[1])
         if app.editor.apply_events(events):
             app.scene.set_obstacles(app.obstacles)
-            for p in app._panel_list():
+            for p in app.panel_list():
                 p.refresh_obstacles()
 
     def _update_scene(self, snap) -> None:
@@ -114,12 +113,12 @@ class UiThread:
         text = self.status_text(snap)
         fault_text = app.faults.text(snap) if app.faults.available else None
         replay = app.replay
-        for p in app._panel_list():
+        for p in app.panel_list():
             try:
                 p.update_status(text, fault_text, getattr(snap, "contact", None))
                 p.update_plots(app.history, replay)
             except Exception as exc:
-                app._error(f"panel update: {exc}")
+                app.report_error(f"panel update: {exc}")
 
     # --- the status line ------------------------------------------------------------------------------------
     def status_text(self, snap) -> str:

@@ -95,7 +95,7 @@ class RecordingService:
                 rec.append(snap)
             except Exception as exc:
                 self.recorder = None
-                self.app._error(f"recorder stopped: {exc}")
+                self.app.report_error(f"recorder stopped: {exc}")
 
     def start(self, path) -> None:
         """Start recording to ``path`` (the Recorder is created in the loop thread, where the simulation lives)."""
@@ -128,7 +128,7 @@ class RecordingService:
             self.saved = rec.close()
             return self.saved
         except Exception as exc:
-            self.app._error(f"recorder: {exc}")
+            self.app.report_error(f"recorder: {exc}")
             return None
 
     def toggle(self, panel) -> None:
@@ -140,7 +140,7 @@ class RecordingService:
                 try:
                     panel.client.send_file_download(Path(path).name, Path(path).read_bytes())
                 except Exception as exc:
-                    self.app._error(f"download: {exc}")
+                    self.app.report_error(f"download: {exc}")
         else:
             text = panel.replay_path.value.strip() or time.strftime("whap-%Y%m%d-%H%M%S.whaprec")
             try:
