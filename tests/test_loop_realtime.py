@@ -184,3 +184,21 @@ def test_the_console_raises_its_own_threads_while_it_runs_and_never_the_callers(
         assert all(os.sched_getscheduler(t) == os.SCHED_OTHER for t in thread_ids())
     finally:
         c2.stop()
+
+
+def test_a_second_console_keeps_its_threads_raised_when_the_first_stops():
+    from whap_console.console.app import Console
+    from whap_console.console.priority import CONSOLE_THREAD_RT_PRIORITY
+
+    c1 = Console(port=0).start()
+    c2 = Console(port=0).start()
+    try:
+        ui2 = c2.ui._thread.native_id
+        c1.stop()
+        if _os_grants_fifo():
+            assert _sched(ui2)[:2] == (os.SCHED_FIFO, CONSOLE_THREAD_RT_PRIORITY)
+            assert _sched(c2.loop._thread.native_id)[:2] == (os.SCHED_FIFO, CONSOLE_RT_PRIORITY)
+    finally:
+        c1.stop()
+        c2.stop()
+    assert os.sched_getscheduler(threading.get_native_id()) == os.SCHED_OTHER

@@ -28,6 +28,7 @@ from pathlib import Path
 CONSOLE_THREAD_RT_PRIORITY = 5  #: SCHED_FIFO priority of the console's threads (the control loop's is higher)
 CONSOLE_NICE = -10  #: the fallback when SCHED_FIFO is refused: the nice value of the console's threads
 _TASKS = Path("/proc/self/task")
+_RAISED: set[int] = set()  # threads some running console raised and has not restored yet (two consoles in a process)
 
 
 @dataclass(frozen=True)
@@ -81,23 +82,29 @@ def raise_threads(tids: Iterable[int], rt_priority: int = CONSOLE_THREAD_RT_PRIO
         except (AttributeError, OSError) as exc:  # not Linux, or no permission for the nice value either
             restore_threads(changed)
             return {}, getattr(exc, "strerror", None) or str(exc)
+    _RAISED.update(changed)
     return changed, None if refused is None else f"nice {nice} (SCHED_FIFO refused: {refused})"
 
 
-def restore_threads(changed: dict[int, ThreadScheduling], started_since: Iterable[int] = ()) -> None:
+def restore_threads(changed: dict[int, ThreadScheduling], started_since: Iterable[int] = (),
+                    rt_priority: int = CONSOLE_THREAD_RT_PRIORITY) -> None:
     """Give each thread in ``changed`` (from :func:`raise_threads`) its previous scheduling, if it still runs, and
-    each thread of ``started_since`` that inherited ``SCHED_FIFO`` from one of them normal scheduling.
+    each thread of ``started_since`` that inherited ``SCHED_FIFO`` ``rt_priority`` from one of them normal
+    scheduling (a control loop's own higher priority is its own).
 
-    Lowering a priority needs no permission, so this cannot be refused."""
+    A thread another running console raised is left to that console. Lowering a priority needs no permission, so
+    this cannot be refused."""
+    _RAISED.difference_update(changed)
     for tid, old in changed.items():
         try:
             os.sched_setscheduler(tid, old.policy, os.sched_param(old.priority))
             os.setpriority(os.PRIO_PROCESS, tid, old.nice)
         except OSError:  # the thread ended
             continue
-    for tid in set(started_since) - set(changed):
+    for tid in set(started_since) - set(changed) - _RAISED:
         try:
-            if os.sched_getscheduler(tid) == os.SCHED_FIFO:
+            if (os.sched_getscheduler(tid) == os.SCHED_FIFO
+                    and os.sched_getparam(tid).sched_priority == rt_priority):  # inherited, not a loop's own
                 os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
         except OSError:
             continue
