@@ -434,8 +434,11 @@ class Simulation:
             qd_applied = np.zeros_like(qd_applied)
         q_before = self.q
         robot = self.robot
-        # np.clip's values (NaN-propagating min/max), without its wrapper
-        q_next = qd_applied * dt
+        # np.clip's values (NaN-propagating min/max), without its wrapper. q_next is a fresh array of numpy's
+        # own float64 dtype: q̇ may be a view of a compiled kernel's result, whose dtype numba unpickles from its
+        # cache as an equal but distinct object, and the controller's fused path takes only the canonical one
+        # (without this, every step after an episode's first took the generic path).
+        q_next = np.multiply(qd_applied, dt, out=np.empty(robot.n))
         np.add(q_before, q_next, out=q_next)
         np.maximum(q_next, robot.q_lower, out=q_next)
         np.minimum(q_next, robot.q_upper, out=q_next)
