@@ -19,6 +19,7 @@ Everything is deterministic given the seed.
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from dataclasses import dataclass, field, replace
 
@@ -26,7 +27,7 @@ import numpy as np
 
 from whap_console.core.clearance import ClearanceModel
 from whap_console.core.constants import D_MAX, D_MIN, DEFAULT_NOISE_RMS, SENSOR_PERIOD
-from whap_console.core.control_step import Controller
+from whap_console.core.control_step import Controller, FusedControlOutput
 from whap_console.core.errors import ConfigError
 from whap_console.core.events import SceneEvent
 from whap_console.core.fusion import ESTIMATES, NeighbourFusion
@@ -43,6 +44,9 @@ from whap_console.core.sensor_physics import (
 )
 from whap_console.core.sensor_skin import load_skin
 from whap_console.core.strategies.registry import DEFAULT_STRATEGY
+
+_isfinite = math.isfinite
+_FK = None  # whap_console.core.fast_kernels, imported with the first fused output (it loads numba)
 
 CALIBRATIONS = ("on_axis", "coverage")  #: see :attr:`SimConfig.calibration`
 DT_RANGE = (1e-5, 1.0)  #: [s] accepted control periods (100 kHz … 1 Hz), as in scenario files
@@ -408,7 +412,7 @@ class Simulation:
 
     def step(self, twist) -> Snapshot:
         twist = np.asarray(twist, dtype=float).reshape(6)
-        if not np.isfinite(twist).all():
+        if not all(map(_isfinite, twist.tolist())):  # np.isfinite(twist).all(), without numpy's reduction layers
             twist = np.zeros(6)
         dt = self.config.dt
         if self.compiled_sensor_model and hasattr(self.physics, "sense"):  # opt-in: the compiled kernel
@@ -428,7 +432,9 @@ class Simulation:
             events += ev
         kin = self.kinematics()
         out = self.controller.step(self.q, twist, readings, valid, kin=kin)
-        self._pipeline.append(out.qd_filtered.copy())
+        qd_ref, qd_filtered, gain_pos, gain_neg, distance_estimate, manipulability, damping, near_singular, \
+            command = _control_fields(out, self.robot.n)
+        self._pipeline.append(command)
         qd_applied = self._pipeline.popleft()
         if self.contact is not None:  # protective stop latched: the arm does not move
             qd_applied = np.zeros_like(qd_applied)
@@ -464,19 +470,19 @@ class Simulation:
             clearance = float("inf")
             clearance_by_link = np.full(len(clr.links), np.inf)
         at_limit = (q_next <= self._near_lower) | (q_next >= self._near_upper)
-        gain = np.where(out.qd_ref >= 0, out.gain_pos, out.gain_neg)
-        if out.ik.near_singular:
+        gain = np.where(qd_ref >= 0, gain_pos, gain_neg)
+        if near_singular:
             events.append(SceneEvent("near_singular", None))
         self._check_contact(clr, clearance, q_before, events)
         snap = Snapshot(
-            t=self.t, step=self.step_index, q=q_next.copy(), qd_ref=out.qd_ref.copy(),
-            qd_filtered=out.qd_filtered.copy(), qd_applied=qd_applied, twist=twist.copy(),
-            readings=np.array(readings, dtype=float), valid=valid, gain_pos=np.array(out.gain_pos),
-            gain_neg=np.array(out.gain_neg), gain=gain, sensor_distance=true_d,
-            distance_estimate=np.array(out.distance_estimate), clearance=clearance,
+            t=self.t, step=self.step_index, q=q_next.copy(), qd_ref=qd_ref,
+            qd_filtered=qd_filtered, qd_applied=qd_applied, twist=twist.copy(),
+            readings=np.array(readings, dtype=float), valid=valid, gain_pos=gain_pos,
+            gain_neg=gain_neg, gain=gain, sensor_distance=true_d,
+            distance_estimate=distance_estimate, clearance=clearance,
             clearance_by_link=clearance_by_link,
-            closest_points=closest, manipulability=out.ik.manipulability, damping=out.ik.damping,
-            near_singular=bool(out.ik.near_singular), at_limit=at_limit, strategy=self.config.strategy,
+            closest_points=closest, manipulability=manipulability, damping=damping,
+            near_singular=near_singular, at_limit=at_limit, strategy=self.config.strategy,
             faults=faults, events=events, contact=self.contact)
         self.last = snap
         return snap
@@ -541,6 +547,37 @@ class Simulation:
         self.contact = None
         self._scene_events.append(SceneEvent("contact_ack", c.link, c.obstacle))
         return True
+
+
+def _control_fields(out, n: int) -> tuple:
+    """What a snapshot keeps of the controller's output ``out`` (``n`` joints), as copies the snapshot owns:
+    ``(qd_ref, qd_filtered, gain_pos, gain_neg, distance_estimate, manipulability, damping, near_singular,
+    command)``, ``command`` a further copy of ``qd_filtered`` for the command-delay pipeline.
+
+    A :class:`~whap_console.core.control_step.FusedControlOutput` is read from the compiled kernel's flat result
+    (its documented layout, :data:`~whap_console.core.fast_kernels.FUSED_JOINT_ROWS`): the four joint rows in one
+    copy, the estimate in another — the values its attributes would give, without building them (issue 16: a
+    speed path, bookkeeping only); any other output through its attributes."""
+    if type(out) is FusedControlOutput:
+        global _FK
+        fk = _FK
+        if fk is None:
+            from whap_console.core import fast_kernels as fk
+
+            _FK = fk
+        r = out._r.view(np.float64)  # numpy's own float64 dtype (see Simulation.step)
+        a = fk.FUSED_HEADER
+        rows = r[a:a + 4 * n].copy()
+        m = out._ctrl._fused_m[0]
+        b = a + 9 * n
+        return (rows[:n], rows[n:2 * n], rows[2 * n:3 * n], rows[3 * n:], r[b:b + m].copy(),
+                float(r[fk.FUSED_MANIPULABILITY]), float(r[fk.FUSED_DAMPING]), bool(r[fk.FUSED_NEAR_SINGULAR]),
+                r[a + n:a + 2 * n].copy())
+    ik = out.ik
+    qd_filtered = out.qd_filtered
+    return (out.qd_ref.copy(), qd_filtered.copy(), np.array(out.gain_pos), np.array(out.gain_neg),
+            np.array(out.distance_estimate), ik.manipulability, ik.damping, bool(ik.near_singular),
+            qd_filtered.copy())
 
 
 def _check_poses(obstacles: list[Obstacle]) -> None:
