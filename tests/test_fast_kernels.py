@@ -275,6 +275,33 @@ def test_pinv_is_numpys_bit_for_bit(compiled, monkeypatch):
         fast_kernels.pinv(np.full((3, 6), np.nan), 1e-6)
 
 
+def test_aim_twist_is_the_stress_operators_numpy_bit_for_bit():
+    """The stress operator's twist in one compiled call equals its numpy reference (``tools/stress.py``) on random
+    configurations, links, points and directions; rank-deficient point Jacobians (a point on a joint axis at
+    the base) included; non-finite input goes to the reference."""
+    from whap_console.core.robot_model import RobotModel
+    from whap_console.tools import stress
+
+    robot = RobotModel.puma560()
+    rng = np.random.default_rng(7)
+    links = ("link1", "link2", "link3", "link4", "link5", "link6")
+    cases = 0
+    for t in range(400):
+        kin = robot.kinematics(rng.uniform(robot.q_lower, robot.q_upper))
+        point = rng.normal(scale=0.2, size=3) if t % 9 else np.zeros(3)
+        direction = rng.normal(size=3)
+        direction /= np.linalg.norm(direction)
+        aim = stress.Aim(links[t % len(links)], point, direction, speed=float(rng.uniform(0.05, 1.0)))
+        compiled = stress._aim_twist(kin, aim)
+        assert compiled.dtype is np.dtype(np.float64)
+        assert np.array_equal(compiled, stress._aim_twist_reference(kin, aim))
+        cases += 1
+    assert cases == 400
+    bad = stress.Aim("link3", np.zeros(3), np.array([np.nan, 0.0, 1.0]))
+    assert fast_kernels.aim_twist(np.full((6, 6), np.nan), np.eye(3), np.zeros((3, 3)), bad.direction_in_world,
+                                  0.5, np.eye(6), 1e-6) is None
+
+
 def test_ik_kernel_is_reference_joint_velocity_bit_for_bit():
     from whap_console.core.control_step import Controller
     from whap_console.core.differential_ik import reference_joint_velocity

@@ -455,6 +455,30 @@ def pinv(a: np.ndarray, rcond: float) -> np.ndarray:
 
 
 @_jit
+def _aim_twist(jac, rot, skew, direction, speed, jac_ee, rcond):
+    jp = np.dot(rot, jac[:3] - np.dot(skew, jac[3:]))
+    qd = np.dot(_pinv(jp, rcond), direction * speed)
+    return np.dot(jac_ee, qd)
+
+
+def aim_twist(jac: np.ndarray, rot: np.ndarray, skew: np.ndarray, direction: np.ndarray, speed: float,
+              jac_ee: np.ndarray, rcond: float) -> np.ndarray | None:
+    """The stress operator's twist (:func:`whap_console.tools.stress._aim_twist`, its readable reference) in one
+    compiled call: the world velocity Jacobian of a point ``p`` fixed on a link, ``J_p = R (J_v − [p]× J_ω)``
+    ``(3, n)`` (``jac`` the link's ``(6, n)`` Jacobian in its own frame, ``rot`` ``(3, 3)`` its world rotation,
+    ``skew`` ``[p]×``), the joint speeds ``q̇ = J_p⁺ (d · speed)`` (``d`` ``(3,)``, :func:`pinv`'s arithmetic) and
+    the twist ``J_e q̇`` ``(6,)`` (``jac_ee`` the tool's world Jacobian) — every product numba's BLAS call, as
+    numpy's ``@`` (bit for bit, ``tests/test_fast_kernels.py``). None where it does not apply (numba missing,
+    other dtypes, non-finite input or an SVD that does not converge): the caller then runs the reference."""
+    if not AVAILABLE:
+        return None
+    try:
+        return _aim_twist(jac, rot, skew, direction, float(speed), jac_ee, float(rcond)).view(np.float64)
+    except Exception:  # types numba does not take, non-finite input, no convergence: the numpy reference decides
+        return None
+
+
+@_jit
 def reference_velocity(J, x, q, q_lower, q_upper, qd_max, dt, sigma_threshold, lambda_max):
     """Eq. 4 with damping near singularities and the joint limits, as
     :func:`~whap_console.core.differential_ik.reference_joint_velocity` (``weights=None``): the thin SVD

@@ -83,7 +83,7 @@ from whap_console.core.constants import (
     PIPE_RADIUS,
 )
 from whap_console.core.errors import ConfigError
-from whap_console.core.fast_kernels import pinv
+from whap_console.core.fast_kernels import aim_twist, pinv
 from whap_console.core.obstacles import Obstacle, rotation_with_z_along
 from whap_console.core.paths import output_directory
 from whap_console.core.strategies.registry import strategy_names
@@ -346,7 +346,21 @@ def _point_jacobian_world(kin, link: str, point_in_link: np.ndarray, skew: np.nd
 
 
 def _aim_twist(kin, aim: Aim, skew: np.ndarray | None = None) -> np.ndarray:
-    """The world twist whose joint motion (Eq. 4) moves the aimed point along its direction at its speed."""
+    """The world twist whose joint motion (Eq. 4) moves the aimed point along its direction at its speed: one
+    compiled call (:func:`whap_console.core.fast_kernels.aim_twist`, bit for bit the lines below, which run where
+    it does not apply)."""
+    if skew is None:
+        skew = _skew(aim.point_in_link)
+    rot, _ = kin.rotation_translation(aim.link)
+    tw = aim_twist(kin.link_jacobian_local(aim.link), rot, skew, aim.direction_in_world, aim.speed,
+                   kin.ee_jacobian("world"), 1e-6)
+    if tw is not None:
+        return tw
+    return _aim_twist_reference(kin, aim, skew)
+
+
+def _aim_twist_reference(kin, aim: Aim, skew: np.ndarray | None = None) -> np.ndarray:
+    """:func:`_aim_twist` in numpy (the readable reference)."""
     jp = _point_jacobian_world(kin, aim.link, aim.point_in_link, skew)
     qd = pinv(jp, rcond=1e-6) @ (aim.direction_in_world * aim.speed)  # np.linalg.pinv's arithmetic, bit for bit
     return kin.ee_jacobian("world") @ qd
