@@ -260,3 +260,24 @@ def test_a_stress_campaign_is_the_same_with_the_compiled_sensing(monkeypatch, op
 def test_a_long_stress_campaign_is_the_same_with_the_compiled_sensing(monkeypatch, operator, episodes, estimate):
     assert _campaign(operator, episodes, estimate) == _campaign_with_the_numpy_model(monkeypatch, operator,
                                                                                     episodes, estimate)
+
+
+def test_the_kept_scene_follows_reassigned_and_moved_pose_arrays():
+    """``measure`` keeps the obstacle poses' products with the obstacle arrays (issue 16): an obstacle moved in
+    place, a pose array replaced by another with other values, and a model for which the compiled path does
+    not apply, sharing the same arrays, each read as the reference does."""
+    rng = np.random.default_rng(11)
+    physics = SensorPhysics()
+    odd = SensorPhysics(SensorPhysicsParams(decay_exponent=3.0))
+    arrays = ObstacleArrays.pack(_random_obstacles(rng, 3))
+    pos, nrm = _random_sensors(rng, 40)
+    for step in range(12):
+        if step % 3 == 1:
+            arrays.position_in_world[0] += 0.004  # moved in place
+        elif step % 3 == 2:
+            arrays.position_in_world = arrays.position_in_world + rng.normal(scale=0.01, size=(3, 3))  # replaced
+            arrays.rotation_obstacle_to_world = arrays.rotation_obstacle_to_world[::-1].copy()
+        for model in (physics, odd):
+            got = model.measure(pos, nrm, arrays, np.random.default_rng(step), 0.003)
+            want = _reference(model, pos, nrm, arrays, np.random.default_rng(step), 0.003)
+            assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])

@@ -76,7 +76,7 @@ weaker than on-centre at every distance, and monotone), ``ℓ_b`` 4 mm, ``noise_
 from __future__ import annotations
 
 import math
-import threading
+from threading import get_ident as _get_ident
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
@@ -368,6 +368,8 @@ class SensorPhysics:
                                         self._neg_half_inv_gamma_sq, self._neg_inv_rear, p.v_bias, p.full_scale])
         # fast_sensor_kernels reproduces _power's multiplications only
         self._half_p_multiplies = 0.5 * p.decay_exponent in (1.0, 2.0, 3.0, 4.0)
+        # the model the compiled sensing reproduces: this class (not a subclass) with such an exponent
+        self._compiled_model = type(self) is SensorPhysics and self._half_p_multiplies
         self._workspaces: dict = {}  # (thread, K, tanh slots, m) -> fast_sensor_kernels.Workspace
 
     @property
@@ -487,7 +489,9 @@ class SensorPhysics:
         """
         pos = np.asarray(position_in_world, dtype=float)
         nrm = np.asarray(normal_in_world, dtype=float)
-        fast = self._measure_compiled(pos, nrm, obstacles, stacked)
+        if not _sensor_kernels_warm:
+            SensorPhysics.warm_up()
+        fast = self._measure_compiled_unchecked(pos, nrm, obstacles, stacked) if _sensor_kernels_exact else None
         if fast is not None:
             v, true_d = fast
             return self._add_noise(v, rng, noise_rms), true_d
@@ -528,37 +532,35 @@ class SensorPhysics:
         return self._measure_compiled_unchecked(pos, nrm, obstacles, stacked)
 
     def _measure_compiled_unchecked(self, pos: np.ndarray, nrm: np.ndarray, obstacles: ObstacleArrays, stacked):
-        k = obstacles.count
-        fsk = _fast_sensor_kernels()
-        if not (k and fsk.AVAILABLE and type(self) is SensorPhysics and self._half_p_multiplies) \
-                or obstacles.position_in_world.shape[0] != k or pos.ndim != 2 or pos.shape[1] != 3 \
-                or nrm.shape != pos.shape:
+        if not self._compiled_model:
             return None
-        m = pos.shape[0]
-        # numpy's products, the same expressions on the same arrays as in distance_details and shielding; those
-        # of the obstacle poses alone are kept while the poses stay bit for bit the same
+        # the per-scene part (obstacle poses' products, the kernels' table) is kept on the obstacle arrays while
+        # their pose arrays are the same objects holding the same bytes (they may be moved in place)
+        derived = obstacles.__dict__.get("_derived")
+        plan = derived.get("_fast_sensor_plan") if derived is not None else None
         rot = obstacles.rotation_obstacle_to_world
         opos = obstacles.position_in_world
-        pose_key = (rot.tobytes(), opos.tobytes())
-        cached = obstacles.__dict__.get("_fast_sensor_pose")
-        if cached is not None and cached[0] == pose_key:
-            rot_flat_t, obstacle_rot = cached[1], cached[2]
-        else:
-            rot_t = rot.transpose(0, 2, 1)
-            rot_flat_t = rot_t.reshape(3 * k, 3)
-            obstacle_rot = (rot_t @ opos[:, :, None]).reshape(k, 3)
-            obstacles.__dict__["_fast_sensor_pose"] = (pose_key, rot_flat_t, obstacle_rot)
+        if plan is None or plan[0] is not rot or plan[1] is not opos or plan[2] != rot.tobytes() \
+                or plan[3] != opos.tobytes():
+            plan = self._compiled_plan(obstacles)
+            if plan is None:
+                return None
+        if pos.ndim != 2 or pos.shape[1] != 3 or nrm.shape != pos.shape:
+            return None
+        k, rot_flat_t, obstacle_rot, table, n_tanh = plan[4:]
+        m = pos.shape[0]
+        # numpy's products, the same expressions on the same arrays as in distance_details and shielding
         if stacked is not None:  # (2, m, 3): the products with pos.T and nrm.T in one call
             rotated = np.matmul(rot_flat_t, stacked.transpose(0, 2, 1))
         else:
             rotated = np.empty((2, 3 * k, m))
             rotated[0] = rot_flat_t @ pos.T
             rotated[1] = rot_flat_t @ nrm.T
-        table, n_tanh = obstacles.derived("fast_sensor_table", _fast_sensor_table)
-        key = (threading.get_ident(), k, n_tanh, m)
+        key = (_get_ident(), k, n_tanh, m)
         ws = self._workspaces.get(key)
         if ws is None:
-            ws = self._workspaces[key] = fsk.Workspace(k, n_tanh, m)
+            ws = self._workspaces[key] = _fast_sensor_kernels().Workspace(k, n_tanh, m)
+        fsk = _sensor_kernels
         consts = self._kernel_consts
         if not fsk.stage_arguments(rotated, obstacle_rot, table, consts, ws.work):
             return None  # a sensor centre inside or on an obstacle: the reference's nearest-face branch
@@ -567,6 +569,25 @@ class SensorPhysics:
         out = np.empty((2, m))
         fsk.stage_readings(table, consts, ws.work, out)
         return out[0], out[1]
+
+    def _compiled_plan(self, obstacles: ObstacleArrays):
+        """What :meth:`_measure_compiled_unchecked` keeps per scene: ``(rotation array, position array, their
+        bytes, K, R_kᵀ stacked (3K, 3), R_kᵀ p_k (K, 3), the kernels' obstacle table, its tanh slots)``, stored
+        with the obstacle arrays' derived data; None where the compiled path does not apply (no obstacle,
+        another model or exponent, numba missing, inconsistent arrays)."""
+        k = obstacles.count
+        fsk = _fast_sensor_kernels()
+        rot = obstacles.rotation_obstacle_to_world
+        opos = obstacles.position_in_world
+        if not (k and fsk.AVAILABLE and self._compiled_model) or opos.shape[0] != k:
+            return None
+        rot_t = rot.transpose(0, 2, 1)
+        rot_flat_t = rot_t.reshape(3 * k, 3)
+        obstacle_rot = (rot_t @ opos[:, :, None]).reshape(k, 3)
+        table, n_tanh = obstacles.derived("fast_sensor_table", _fast_sensor_table)
+        plan = (rot, opos, rot.tobytes(), opos.tobytes(), k, rot_flat_t, obstacle_rot, table, n_tanh)
+        obstacles.__dict__.setdefault("_derived", {})["_fast_sensor_plan"] = plan
+        return plan
 
     def readings_and_distance(self, position_in_world: np.ndarray, normal_in_world: np.ndarray,
                               obstacles: ObstacleArrays, rng: np.random.Generator | None,
