@@ -322,11 +322,29 @@ def skin_world_poses(in_link, link_start, rotations, translations, out):
                     out[p, i, c] = acc
 
 
+@_jit_fma
+def skin_world_poses_homogeneous(in_link, link_start, placements, out):
+    """:func:`skin_world_poses` with each link's placement as its ``(4, 4)`` homogeneous matrix (``R`` its upper
+    left block, ``t`` its last column; a tuple, one per link): the same loops, the same values read, so the same
+    bits (one pinocchio call per link instead of two array conversions: the simulation's sensing step)."""
+    for l in range(len(placements)):
+        h = placements[l]
+        for p in range(2):
+            for i in range(link_start[l], link_start[l + 1]):
+                for c in range(3):
+                    acc = 0.0
+                    for k in range(3):
+                        acc += in_link[p, i, k] * h[c, k]
+                    if p == 0:
+                        acc = acc + h[c, 3]
+                    out[p, i, c] = acc
+
+
 _poses_ok: dict = {}  # sensors on one link -> the loop gives numpy's bits on this machine
 
 
 def world_poses_match_numpy(sizes, trials: int = 60) -> bool:
-    """Whether :func:`skin_world_poses` gives numpy's ``np.matmul(stack (2, m_l, 3), R.T[None]); [0] += t``
+    """Whether :func:`skin_world_poses` (and :func:`skin_world_poses_homogeneous`) gives numpy's ``np.matmul(stack (2, m_l, 3), R.T[None]); [0] += t``
     bit for bit for every per-link sensor count ``m_l`` of ``sizes``, on seeded random rotations (pinocchio's
     column-major layout), translations and link-frame points of mixed scales; once per size and process."""
     ok = AVAILABLE
@@ -349,7 +367,12 @@ def world_poses_match_numpy(sizes, trials: int = 60) -> bool:
                 ref[0] += trans
                 out = np.empty((2, key, 3))
                 skin_world_poses(stack, np.array([0, key], np.int64), (rot,), (trans,), out)
-                if not np.array_equal(out, ref):
+                homogeneous = np.eye(4)  # pinocchio's SE3.homogeneous: row-major (4, 4)
+                homogeneous[:3, :3] = rot
+                homogeneous[:3, 3] = trans
+                out_h = np.empty((2, key, 3))
+                skin_world_poses_homogeneous(stack, np.array([0, key], np.int64), (homogeneous,), out_h)
+                if not (np.array_equal(out, ref) and np.array_equal(out_h, ref)):
                     hit = False
                     break
             _poses_ok[key] = hit

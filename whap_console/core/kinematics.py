@@ -68,6 +68,12 @@ class KinematicState:
             rt = self._placements[link] = (m.rotation, m.translation)
         return rt
 
+    def placements_homogeneous(self, frame_ids: tuple) -> tuple:
+        """The ``(4, 4)`` world placements of the frames ``frame_ids`` (fresh arrays, one pinocchio call each: the
+        skin's compiled world poses read ``R`` and ``t`` from them)."""
+        omf = self._omf
+        return tuple([omf[f].homogeneous for f in frame_ids])
+
     def transform_link_to_world(self, link: str) -> np.ndarray:
         """``(4, 4)`` homogeneous placement of ``link`` in the world frame."""
         return self._omf[self.robot.frame_id(link)].homogeneous

@@ -146,6 +146,7 @@ def _kind_i64(obstacles: ObstacleArrays) -> np.ndarray:
     return np.ascontiguousarray(obstacles.kind_code, dtype=np.int64)
 
 
+_F64 = np.dtype(np.float64)
 _kernels = None
 _sensor_kernels = None
 _sensor_kernels_warm = False
@@ -487,8 +488,11 @@ class SensorPhysics:
         (:meth:`~whap_console.core.sensor_skin.SensorSkin.stacked_world_poses`): both rotations into the obstacle
         frames are then one matmul call (the same two BLAS products).
         """
-        pos = np.asarray(position_in_world, dtype=float)
-        nrm = np.asarray(normal_in_world, dtype=float)
+        pos, nrm = position_in_world, normal_in_world
+        if type(pos) is not np.ndarray or pos.dtype != _F64:
+            pos = np.asarray(pos, dtype=float)
+        if type(nrm) is not np.ndarray or nrm.dtype != _F64:
+            nrm = np.asarray(nrm, dtype=float)
         if not _sensor_kernels_warm:
             SensorPhysics.warm_up()
         fast = self._measure_compiled_unchecked(pos, nrm, obstacles, stacked) if _sensor_kernels_exact else None
@@ -656,7 +660,9 @@ class SensorPhysics:
             raise ConfigError(None, "noise_rms", f"must be a finite number >= 0, got {noise_rms!r}")
         if sigma == 0.0:
             return v
-        return v + rng.normal(0.0, sigma, size=v.shape)
+        noisy = rng.normal(0.0, sigma, size=v.shape)
+        noisy += v  # v + noise (the same sum, into the draw's array)
+        return noisy
 
     # --- the bench setups of Fig. 3 ---------------------------------------------------------------
     def on_axis_reading(self, target: str, distance: float | np.ndarray, offset: float = 0.0) -> np.ndarray:

@@ -72,6 +72,7 @@ class SensorSkin:
             contiguous = idx.size and np.array_equal(idx, np.arange(idx[0], idx[-1] + 1))
             self.indices_by_link[l] = slice(int(idx[0]), int(idx[-1]) + 1) if contiguous else idx
         self._stacked = None  # world_poses' per-link stacks, built on first use (_stacked_in_link)
+        self._frames = None  # (robot model, links, their frame ids): world_poses' compiled path
 
     def _stacked_in_link(self):
         """Per link ``(name, slice, (2, m_l, 3) positions and normals in the link)`` when every link's sensors are
@@ -120,10 +121,13 @@ class SensorSkin:
         _, _, stacked, compiled = self._stacks()
         if compiled is not None:  # one compiled call, bit for bit the numpy form below (fast_sensor_kernels)
             links, in_link, link_start = compiled
-            rts = [kin.rotation_translation(link) for link in links]
-            both = np.empty((2, self.count, 3))
-            _fsk.skin_world_poses(in_link, link_start, tuple([r for r, _ in rts]), tuple([t for _, t in rts]), both)
-            pos, nrm = both[0], both[1]
+            robot = kin.robot
+            frames = self._frames
+            if frames is None or frames[0] is not robot or frames[1] is not links:  # the links' frames in this model
+                frames = self._frames = (robot, links, tuple(robot.frame_id(link) for link in links))
+            both = np.empty(in_link.shape)  # (2, m, 3)
+            _fsk.skin_world_poses_homogeneous(in_link, link_start, kin.placements_homogeneous(frames[2]), both)
+            pos, nrm = both
         elif stacked is not None:  # each link's sensors in one slice: both products of a link in one call
             both = np.empty((2, self.count, 3))
             for link, idx, in_link in stacked:
