@@ -23,7 +23,7 @@ _UNPICKLED_F64 = pickle.loads(pickle.dumps(np.dtype(np.float64)))
 
 
 def test_unpickled_dtype_is_equal_but_not_numpys():
-    assert _UNPICKLED_F64 == np.dtype(np.float64) and _UNPICKLED_F64 is not np.dtype(np.float64)
+    assert np.dtype(np.float64) == _UNPICKLED_F64 and _UNPICKLED_F64 is not np.dtype(np.float64)
 
 
 @pytest.mark.parametrize("strategy", ["whap", "whap_hold_no_edges"])  # the strategies that declare it

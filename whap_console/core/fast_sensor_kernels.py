@@ -344,9 +344,10 @@ _poses_ok: dict = {}  # sensors on one link -> the loop gives numpy's bits on th
 
 
 def world_poses_match_numpy(sizes, trials: int = 60) -> bool:
-    """Whether :func:`skin_world_poses` (and :func:`skin_world_poses_homogeneous`) gives numpy's ``np.matmul(stack (2, m_l, 3), R.T[None]); [0] += t``
-    bit for bit for every per-link sensor count ``m_l`` of ``sizes``, on seeded random rotations (pinocchio's
-    column-major layout), translations and link-frame points of mixed scales; once per size and process."""
+    """Whether :func:`skin_world_poses` and :func:`skin_world_poses_homogeneous` give numpy's
+    ``np.matmul(stack (2, m_l, 3), R.T[None]); [0] += t`` bit for bit for every per-link sensor count ``m_l`` of
+    ``sizes``, on seeded random rotations (pinocchio's column-major layout), translations and link-frame points of
+    mixed scales; once per size and process."""
     ok = AVAILABLE
     for size in sizes:
         key = int(size)

@@ -76,10 +76,10 @@ weaker than on-centre at every distance, and monotone), ``ℓ_b`` 4 mm, ``noise_
 from __future__ import annotations
 
 import math
-from threading import get_ident as _get_ident
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
+from threading import get_ident as _get_ident
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
