@@ -297,9 +297,27 @@ def test_aim_twist_is_the_stress_operators_numpy_bit_for_bit():
         assert np.array_equal(compiled, stress._aim_twist_reference(kin, aim))
         cases += 1
     assert cases == 400
+    assert fast_kernels._aim_twist_exact  # the self-check passed here: the compiled path ran above
     bad = stress.Aim("link3", np.zeros(3), np.array([np.nan, 0.0, 1.0]))
     assert fast_kernels.aim_twist(np.full((6, 6), np.nan), np.eye(3), np.zeros((3, 3)), bad.direction_in_world,
                                   0.5, np.eye(6), 1e-6) is None
+
+
+def test_aim_twist_steps_aside_where_its_self_check_fails(monkeypatch):
+    """A machine whose BLAS rounds otherwise: the self-check says so and the operator's numpy reference runs."""
+    from whap_console.core.robot_model import RobotModel
+    from whap_console.tools import stress
+
+    monkeypatch.setattr(fast_kernels, "_aim_twist_exact", None)
+    monkeypatch.setattr(fast_kernels, "_aim_twist", lambda *a: np.zeros(6))  # a kernel that rounds "otherwise"
+    robot = RobotModel.puma560()
+    kin = robot.kinematics(robot.home)
+    aim = stress.Aim("link3", np.array([0.1, 0.0, 0.05]), np.array([0.0, 1.0, 0.0]))
+    assert fast_kernels.aim_twist(kin.link_jacobian_local("link3"), kin.rotation_translation("link3")[0],
+                                  stress._skew(aim.point_in_link), aim.direction_in_world, 0.5,
+                                  kin.ee_jacobian("world"), 1e-6) is None
+    assert fast_kernels._aim_twist_exact is False
+    assert np.array_equal(stress._aim_twist(kin, aim), stress._aim_twist_reference(kin, aim))
 
 
 def test_ik_kernel_is_reference_joint_velocity_bit_for_bit():

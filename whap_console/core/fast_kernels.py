@@ -470,12 +470,42 @@ def aim_twist(jac: np.ndarray, rot: np.ndarray, skew: np.ndarray, direction: np.
     the twist ``J_e q̇`` ``(6,)`` (``jac_ee`` the tool's world Jacobian) — every product numba's BLAS call, as
     numpy's ``@`` (bit for bit, ``tests/test_fast_kernels.py``). None where it does not apply (numba missing,
     other dtypes, non-finite input or an SVD that does not converge): the caller then runs the reference."""
+    global _aim_twist_exact
     if not AVAILABLE:
+        return None
+    if _aim_twist_exact is None:
+        _aim_twist_exact = _aim_twist_matches_numpy()
+    if not _aim_twist_exact:
         return None
     try:
         return _aim_twist(jac, rot, skew, direction, float(speed), jac_ee, float(rcond)).view(np.float64)
     except Exception:  # types numba does not take, non-finite input, no convergence: the numpy reference decides
         return None
+
+
+_aim_twist_exact = None  # aim_twist's once-per-process self-check (None: not run yet)
+
+
+def _aim_twist_matches_numpy(trials: int = 40) -> bool:
+    """Whether :func:`aim_twist` gives numpy's bits on this machine (numba's BLAS, scipy's, against numpy's
+    own), on seeded random inputs in pinocchio's layouts (row-major Jacobians, a column-major rotation); where it
+    does not, the caller's numpy reference runs."""
+    rng = np.random.default_rng(16)
+    for _ in range(trials):
+        jac = rng.normal(size=(6, 6))
+        rot = np.asfortranarray(np.linalg.qr(rng.normal(size=(3, 3)))[0])
+        p = rng.normal(scale=0.2, size=3)
+        skew = np.array([[0.0, -p[2], p[1]], [p[2], 0.0, -p[0]], [-p[1], p[0], 0.0]])
+        direction = rng.normal(size=3)
+        jac_ee = rng.normal(size=(6, 6))
+        want = jac_ee @ (np.linalg.pinv(rot @ (jac[:3] - skew @ jac[3:]), rcond=1e-6) @ (direction * 0.5))
+        try:
+            got = _aim_twist(jac, rot, skew, direction, 0.5, jac_ee, 1e-6)
+        except Exception:
+            return False
+        if not np.array_equal(got, want):
+            return False
+    return True
 
 
 @_jit
