@@ -285,3 +285,25 @@ def test_campaigns_of_one_scene_set_combine_into_one_report(tmp_path):
     run_stress(2, tmp_path / "other", strategies=("none",), **dict(kw, seed=4))
     with pytest.raises(ConfigError, match="differs in seed"):
         combine_campaigns([tmp_path / "hold", tmp_path / "other"], tmp_path / "x")
+
+
+def test_combine_names_the_default_skin_either_way(tmp_path):
+    """A campaign run without ``--skin`` (manifest ``skin: null``) and one naming the default skin's file combine:
+    the skins are compared as files, not as the names given; another skin file is still refused."""
+    import shutil
+
+    from whap_console.core.errors import ConfigError
+    from whap_console.core.paths import PUMA560_SKIN, PUMA560_SKIN_GRID
+    from whap_console.tools.stress import combine_campaigns
+
+    kw = dict(seed=5, progress=None, operator="console", batch_size=1, workers=1)
+    run_stress(1, tmp_path / "a", strategies=("none",), **kw)
+    copy = tmp_path / "skin.toml"
+    shutil.copyfile(PUMA560_SKIN, copy)
+    run_stress(1, tmp_path / "d", strategies=("uniform_slowdown",), skin=str(copy), **kw)
+    assert json.loads((tmp_path / "a" / "parts" / "manifest.json").read_text())["skin"] is None
+    rep = combine_campaigns([tmp_path / "a", tmp_path / "d"], tmp_path / "ad")
+    assert set(rep["strategies"]) == {"none", "uniform_slowdown"}
+    run_stress(1, tmp_path / "g", strategies=("uniform_slowdown",), skin=str(PUMA560_SKIN_GRID), **kw)
+    with pytest.raises(ConfigError, match="differs in skin"):
+        combine_campaigns([tmp_path / "a", tmp_path / "g"], tmp_path / "x")

@@ -1329,6 +1329,24 @@ def campaign_base(job: StressJob, episodes: int, batch_size: int, probe: Simulat
     return base
 
 
+def _skin_identity(skin) -> str:
+    """What a campaign's manifest ``skin`` names, comparable across campaigns: the SHA-256 of the file's bytes
+    (``None`` is the default skin, :data:`~whap_console.core.paths.PUMA560_SKIN`; a relative path is tried from
+    the working directory, then from the source tree), or the name as given if no such file is readable."""
+    import hashlib
+
+    from whap_console.core.paths import PUMA560_SKIN
+
+    path = PUMA560_SKIN if skin is None else Path(skin)
+    tries = [path] if path.is_absolute() else [Path.cwd() / path, PUMA560_SKIN.parents[2] / path]
+    for p in tries:
+        try:
+            return "sha256:" + hashlib.sha256(p.read_bytes()).hexdigest()
+        except OSError:
+            continue
+    return str(skin)
+
+
 def combine_campaigns(directories, out_dir) -> dict:
     """One report over campaigns that ran the same episodes with different strategies (e.g. ``whap_hold`` and
     ``none`` as two parallel runs): the same seed, skin, sensor, calibration, estimate, overrides, operator
@@ -1345,7 +1363,8 @@ def combine_campaigns(directories, out_dir) -> dict:
             heads.append(json.loads((d / "stress.json").read_text()))
         except (OSError, ValueError) as exc:
             raise ConfigError(d, "campaign", f"unreadable ({exc})", "a finished stress campaign's directory") from None
-    same = [{k: v for k, v in i.items() if k not in ("strategies", "episodes")} for i in idents]
+    same = [{k: v for k, v in i.items() if k not in ("strategies", "episodes")} | {"skin": _skin_identity(i.get("skin"))}
+            for i in idents]
     for d, x in zip(dirs[1:], same[1:], strict=True):
         if x != same[0]:
             diff = sorted(k for k in set(x) | set(same[0]) if x.get(k) != same[0].get(k))
