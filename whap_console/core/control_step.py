@@ -162,6 +162,7 @@ class Controller:
         self.noise_rms = None
         self.clearance_model = None
         self.edge_points = None
+        self.cell_points = None  # the skin's cell corners, for a strategy with needs_cell_points (built on first use)
         self._fused_setup(robot, skin, calibration)
         self.set_strategy(strategy)
         from whap_console.core import fast_kernels
@@ -230,6 +231,7 @@ class Controller:
         self._fused_for = strategy
         self._fused_kind = kind = -1
         if fp is None or not self._fused_links or getattr(strategy, "needs_edge_points", False) \
+                or getattr(strategy, "needs_cell_points", False) \
                 or getattr(strategy, "needs_tangential_jacobian", False):
             return kind
         kind = _FUSED_KINDS.get(fp.kind, -1)
@@ -266,6 +268,13 @@ class Controller:
                                                      self.calibration.d_min,
                                                      veto=getattr(self.strategy, "edge_rule", "model"))
         return self.edge_points
+
+    def _cell_points(self):
+        if self.cell_points is None:
+            from whap_console.core.strategies.cell_points import CellPoints
+
+            self.cell_points = CellPoints.cached(self.skin, self.robot, self.clearance_model)
+        return self.cell_points
 
     def step(self, q: np.ndarray, twist: np.ndarray, readings: np.ndarray, valid: np.ndarray | None = None,
              kin: KinematicState | None = None) -> ControlOutput:
@@ -314,6 +323,8 @@ class Controller:
         if getattr(self.strategy, "needs_edge_points", False):
             ctx.kin, ctx.edge_points, ctx.d_far = kin, self._edge_points(), self.calibration.d_far
             ctx.raw_readings = raw_readings
+        if getattr(self.strategy, "needs_cell_points", False):  # each sensor's cell corners (beyond the paper)
+            ctx.kin, ctx.cell_points = kin, self._cell_points()
         if getattr(self.strategy, "needs_tangential_jacobian", False):
             ctx.tangential_jacobian = self.sensor_jacobian.compute_tangential(kin, self._J_tangential)
         out: StrategyOutput = self.strategy(ctx)

@@ -58,6 +58,9 @@ class ControlContext:
             :class:`~whap_console.core.strategies.edge_points.EdgePointGuard`, the estimate's ceiling [m] and the
             sensors' own readings ``(m,)`` [V] before the neighbour fusion's correction (``readings`` is
             corrected under ``SimConfig.estimate = "fusion"``; the edge points' model is of the sensors' own).
+        cell_points: for a strategy whose ``needs_cell_points`` is True (else None): the skin's
+            :class:`~whap_console.core.strategies.cell_points.CellPoints` (each sensor's cell corners, beyond the
+            paper); ``kin`` is set then too.
     """
 
     q: np.ndarray
@@ -83,6 +86,7 @@ class ControlContext:
     edge_points: object | None = None
     d_far: float | None = None
     raw_readings: np.ndarray | None = None
+    cell_points: object | None = None
 
 
 @dataclass

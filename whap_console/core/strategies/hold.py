@@ -57,6 +57,19 @@ The rule (strategy ``whap_hold``, the default):
    swung in its own plane by q2/q3 into ``pipe_outer`` while its nearest sensors still read ~100 mm, now stops
    short and rests (25 of the 29 sensing contacts; ``docs/hold_matrix.md``).
 
+6. The cell points (on by default; ``whap_hold_no_cells`` without them and step 7): for every trusted sensor
+   nearer than ``d_max`` the filter also gets one row per corner of the sensor's *cell* on its face, with the
+   sensor's reading (:mod:`~whap_console.core.strategies.cell_points`, :func:`with_cell_rows`): a rotation about
+   the sensor that sweeps a face point 40–70 mm off its axis into the obstacle slows and stops as the centre's
+   approach does. Traced in issue 15's console campaign (seed 0, fusion): 17 of 179 in-envelope contacts on sensed
+   faces had an estimate of 0–29 mm at contact (e.g. index 161: the 60 mm pipe 41 mm off ``L3_front_s3``'s axis).
+7. The Eq. 7 guard (with the cell points): Eq. 14 treats each joint alone, so two joints moving one row in
+   opposite directions each leave the other's share (index 161: q2 and q3 drive a corner of ``L3_front_s3``'s cell
+   at 0.08–0.2 m/s with its reading at ``d_min``). The result of steps 1–6, in either branch, is scaled by the
+   largest factor that keeps every row nearer than ``d_max`` within Eq. 10's allowed approach
+   ``max(ż_r, 0)(c − c_min)/(c_max − c_min)`` (+ :data:`EQ7_TOLERANCE`), its direction kept (:func:`eq7_scale`).
+   Where Eq. 14's answer meets Eq. 7 (one row and one joint, Fig. 6's waist approach) it is untouched.
+
 What it keeps of the paper: wherever Eq. 14's answer still executes the commanded direction (κ ≥ κ_1) it *is*
 the answer, bit for bit — nothing near (``q̇_f = q̇_r``), the Fig. 6 waist approach (one joint filtered, κ = 1),
 sliding along an obstacle, escaping; ``q̇_r = 0`` gives ``q̇_f = 0`` (the box is ``{0}``: no repulsion). Where it
@@ -84,6 +97,7 @@ COS_FULL = 0.7  #: κ_1: within ~46° → full speed (linear ramp between)
 MIN_FACTOR = 0.1  #: a direction factor below this is 0: the ramp would otherwise creep toward κ_0 for ever
 MIN_PROGRESS = 0.05  #: off the command (κ < κ_1), executing less than this share of it along its direction → stop
 _TINY = 1e-12
+EQ7_TOLERANCE = 0.002  #: [m/s] step 7: a row may approach this much faster than Eq. 10 allows (round-off, sliding)
 
 
 def box_problem(jacobian_ee: np.ndarray, twist: np.ndarray, qd_box: np.ndarray,
@@ -181,6 +195,33 @@ def approach_scale(sensor_jacobian: np.ndarray, e_c: np.ndarray, qd_eq14: np.nda
     return float(np.clip(np.min(allowed[over] / z[over]), 0.0, 1.0))
 
 
+def eq7_scale(J: np.ndarray, c: np.ndarray, c_max: np.ndarray, c_min: np.ndarray, e_c: np.ndarray,
+              qd_ref: np.ndarray, qd: np.ndarray, tol: float = EQ7_TOLERANCE) -> float:
+    """Step 7: the largest ``t ∈ [0, 1]`` with ``J_i (t q̇) ≤ ż_if + tol`` for every row with ``e_ic > 0``.
+
+    ``ż_if = max(J_i q̇_r, 0) (c_i − c_imin)/(c_imax − c_imin)`` is Eq. 10's allowed approach speed [m/s]: the
+    inequality of Eq. 7, which Eq. 8 meets for every row and Eq. 14 only for a single one (two joints moving a
+    row in opposite directions each leave the other's share; ``whap_filter``'s module docstring). Beyond the paper:
+    Eq. 14's answer is kept when it meets Eq. 7 (Fig. 6's one-joint approach does, exactly) and scaled down, its
+    direction kept, when it does not.
+
+    Args:
+        J: ``(r, n)`` the rows [m/s per rad/s]. c, c_max, c_min: ``(r,)`` [V]. e_c: ``(r,)`` Eq. 11's errors [V]
+            (0: beyond ``d_max`` or untrusted). qd_ref, qd: ``(n,)`` [rad/s]. tol: [m/s] approach tolerated.
+    """
+    rows = e_c > 0.0
+    if not rows.any():
+        return 1.0
+    Jr = J[rows]
+    z = Jr @ qd
+    g = np.clip((c[rows] - c_min[rows]) / (c_max[rows] - c_min[rows]), 0.0, 1.0)
+    allowed = np.maximum(Jr @ qd_ref, 0.0) * g + tol
+    over = z > allowed
+    if not over.any():
+        return 1.0
+    return float(np.clip(np.min(allowed[over] / z[over]), 0.0, 1.0))
+
+
 def with_edge_rows(ctx: ControlContext, valid: np.ndarray | None):
     """The filter's rows: the real sensors' ``J``, ``c``, ``c_max``, ``c_min`` plus one row per edge point nearer
     than ``d_max`` (:mod:`~whap_console.core.strategies.edge_points`, beyond the paper) — its Eq. 15–16 row along
@@ -207,6 +248,30 @@ def with_edge_rows(ctx: ControlContext, valid: np.ndarray | None):
     return J, c, c_max, c_min, act
 
 
+def with_cell_rows(ctx: ControlContext, J, c, c_max, c_min, valid: np.ndarray | None):
+    """The filter's rows plus one per cell corner of every trusted sensor nearer than ``d_max`` (reading below
+    ``c_max``; :mod:`~whap_console.core.strategies.cell_points`, beyond the paper): the corner's Eq. 15–16 row
+    along its sensor's normal with its sensor's reading, ``c_max`` and ``c_min``. ``J, c, c_max, c_min``: the rows
+    so far (the real sensors' first, as :func:`with_edge_rows` returns them). Returns ``(J, c, c_max, c_min,
+    count)``; without cell points or a near sensor the arrays as given and 0."""
+    cells = ctx.cell_points
+    if cells is None or ctx.kin is None:
+        return J, c, c_max, c_min, 0
+    m = ctx.readings.shape[0]
+    near = ctx.readings < ctx.c_max
+    if valid is not None:
+        near &= valid[:m]
+    sensors = np.flatnonzero(near)
+    if sensors.size == 0:
+        return J, c, c_max, c_min, 0
+    pts = cells.points_of(sensors)
+    if pts.size == 0:
+        return J, c, c_max, c_min, 0
+    own = cells.owner[pts]
+    return (np.vstack([J, cells.rows(ctx.kin, pts)]), np.concatenate([c, ctx.readings[own]]),
+            np.concatenate([c_max, ctx.c_max[own]]), np.concatenate([c_min, ctx.c_min[own]]), int(pts.size))
+
+
 def _sensor_indices_only(result, m: int):
     """The active-sensor indices of Eq. 14's result with edge-point rows (``≥ m``) shown as ``-1``."""
     for name in ("active_sensor_pos", "active_sensor_neg"):
@@ -223,17 +288,19 @@ class WhapHold:
     label = "WHAP, held command tracked within Eq. 14's bounds (beyond the paper)"
 
     def __init__(self, rotation_length: float = ROTATION_LENGTH, cos_stop: float = COS_STOP,
-                 cos_full: float = COS_FULL, edge_points: bool = True, edge_rule: str = "model"):
+                 cos_full: float = COS_FULL, edge_points: bool = True, edge_rule: str = "model",
+                 cell_points: bool = False):
         self.rotation_length = float(rotation_length)
         self.cos_stop = float(cos_stop)
         self.cos_full = float(cos_full)
         self.needs_edge_points = bool(edge_points)
         self.edge_rule = str(edge_rule)  # the edge points' over-the-face rule (edge_points.VETO_RULES)
+        self.needs_cell_points = bool(cell_points)  # step 6: each near sensor's cell corners get rows too
 
     def fused_path(self) -> FusedPath | None:
-        """The first branch (Eq. 14's answer when κ ≥ κ_1) in the fused compiled step; None with edge points or
-        for a subclass with its own call. Keep it in step with ``__call__``'s first branch."""
-        if self.needs_edge_points or type(self).__call__ is not WhapHold.__call__:
+        """The first branch (Eq. 14's answer when κ ≥ κ_1) in the fused compiled step; None with edge or cell
+        points or for a subclass with its own call. Keep it in step with ``__call__``'s first branch."""
+        if self.needs_edge_points or self.needs_cell_points or type(self).__call__ is not WhapHold.__call__:
             return None
         return FusedPath("eq14_direction", self.rotation_length, self.cos_full)
 
@@ -242,8 +309,11 @@ class WhapHold:
         J, c, c_max, c_min, edge = with_edge_rows(ctx, valid)
         if edge is not None and valid is not None:
             valid = np.concatenate([valid, np.ones(edge.size, dtype=bool)])
+        J, c, c_max, c_min, cells = with_cell_rows(ctx, J, c, c_max, c_min, valid)
+        if cells and valid is not None:
+            valid = np.concatenate([valid, np.ones(cells, dtype=bool)])
         first = whap_filter_eq14(J, c, c_max, c_min, ctx.qd_ref, valid, check=False)
-        if edge is not None:
+        if edge is not None or cells:
             first = _sensor_indices_only(first, ctx.sensor_jacobian.shape[0])
         qd14 = first.qd_filtered
         limited = ctx.limited is not None and bool(np.any(ctx.limited))
@@ -252,7 +322,8 @@ class WhapHold:
                                          self.cos_full)
         extra = {"direction_cos": kappa} if edge is None else {"direction_cos": kappa, "edge_points": edge}
         if kappa >= self.cos_full:  # Eq. 14's answer still goes the commanded way: it is the answer
-            return _output(first, extra)
+            out = _output(first, extra)
+            return self._eq7_guard(out, ctx, J, c, c_max, c_min, first) if self.needs_cell_points else out
         qd = track_within_box(ctx.jacobian_ee, ctx.twist, qd14, self.rotation_length) if cut else qd14
         if cut:
             factor, kappa = direction_factor(ctx.jacobian_ee, ctx.twist, qd, self.rotation_length, self.cos_stop,
@@ -269,4 +340,14 @@ class WhapHold:
                               "progress": progress})
         out.qd_filtered = qd_f
         out.gain_pos, out.gain_neg = _gains(ctx.qd_ref, qd_f)  # Fig. 6b's filter value q̇_f/q̇_r, as Eq. 14's
+        return self._eq7_guard(out, ctx, J, c, c_max, c_min, first) if self.needs_cell_points else out
+
+    def _eq7_guard(self, out: StrategyOutput, ctx: ControlContext, J, c, c_max, c_min, first) -> StrategyOutput:
+        """Step 7 (with the cell points): Eq. 7 for every row nearer than ``d_max`` — the result scaled down
+        (:func:`eq7_scale`) until no row approaches faster than Eq. 10 allows."""
+        t = eq7_scale(J, c, c_max, c_min, first.e_c, ctx.qd_ref, out.qd_filtered)
+        out.info["eq7_scale"] = t
+        if t < 1.0:
+            out.qd_filtered = out.qd_filtered * t
+            out.gain_pos, out.gain_neg = _gains(ctx.qd_ref, out.qd_filtered)
         return out

@@ -18,8 +18,12 @@ DEFAULT_STRATEGY = "whap_hold"
 
 #: name -> (human label, factory taking (d_min, d_max))
 STRATEGIES: dict[str, tuple[str, object]] = {
-    "whap_hold": ("WHAP, held command tracked within Eq. 14's bounds, with the edge guard (beyond the paper; "
-                  "default)", lambda d_min, d_max: WhapHold(edge_points=True, edge_rule="model")),
+    "whap_hold": ("WHAP, held command tracked within Eq. 14's bounds, with the edge guard and the cell points "
+                  "(beyond the paper; default)",
+                  lambda d_min, d_max: WhapHold(edge_points=True, edge_rule="model", cell_points=True)),
+    "whap_hold_no_cells": ("WHAP hold with the edge guard, without the cell points and Eq. 7 guard (beyond the "
+                           "paper; the default before issue 15's control cases)",
+                           lambda d_min, d_max: WhapHold(edge_points=True, edge_rule="model")),
     "whap_hold_no_edges": ("WHAP, held command tracked within Eq. 14's bounds, no edge guard (beyond the paper)",
                            lambda d_min, d_max: WhapHold(edge_points=False)),
     "whap_hold_edges_witness": ("WHAP hold with the first edge points' witness veto (beyond the paper; "
