@@ -99,10 +99,10 @@ def test_eq7_scale_catches_what_eq14_leaves():
 
 def test_the_default_has_them_and_the_old_default_stays():
     hold = make_strategy(DEFAULT_STRATEGY)
-    assert isinstance(hold, WhapHold) and hold.needs_cell_points and hold.needs_edge_points
+    assert isinstance(hold, WhapHold) and hold.needs_cell_points and hold.needs_edge_points and hold.edge_normal_rows
     assert hold.fused_path() is None
     old = make_strategy("whap_hold_no_cells")
-    assert not old.needs_cell_points and old.needs_edge_points
+    assert not old.needs_cell_points and old.needs_edge_points and not old.edge_normal_rows
     assert make_strategy("whap_hold_no_edges").fused_path() is not None  # still the fused compiled path
 
 

@@ -70,6 +70,15 @@ The rule (strategy ``whap_hold``, the default):
    ``max(ż_r, 0)(c − c_min)/(c_max − c_min)`` (+ :data:`EQ7_TOLERANCE`), its direction kept (:func:`eq7_scale`).
    Where Eq. 14's answer meets Eq. 7 (one row and one joint, Fig. 6's waist approach) it is untouched.
 
+8. The edge points along the normal too (with the cell points, in the default): each edge point nearer than
+   ``d_max`` one of whose own sensors reads something nearer than ``d_max`` gets a second row, its approach along
+   its face's normal, with the same estimate (step 5 gives it only the row across the edge). Traced in issue 15's campaign: 124 of 132 upper-arm contacts were on the face's long
+   side edges in its elbow half, 29–61 mm (median 45) from the nearest sensor, the obstacle in front of the face
+   and over the edge, the face driven along its normal into it while the sensors read 35–110 mm; where the edge
+   points' model places an obstacle beside the edge, its normal approach now slows and stops as well. Conservative:
+   the placements lie at 0–30° over the face plane, so the normal approach toward them is at most the distance's
+   rate.
+
 What it keeps of the paper: wherever Eq. 14's answer still executes the commanded direction (κ ≥ κ_1) it *is*
 the answer, bit for bit — nothing near (``q̇_f = q̇_r``), the Fig. 6 waist approach (one joint filtered, κ = 1),
 sliding along an obstacle, escaping; ``q̇_r = 0`` gives ``q̇_f = 0`` (the box is ``{0}``: no repulsion). Where it
@@ -222,7 +231,21 @@ def eq7_scale(J: np.ndarray, c: np.ndarray, c_max: np.ndarray, c_min: np.ndarray
     return float(np.clip(np.min(allowed[over] / z[over]), 0.0, 1.0))
 
 
-def with_edge_rows(ctx: ControlContext, valid: np.ndarray | None):
+def _edge_normal_rows(guard, kin, points: np.ndarray) -> np.ndarray:
+    """``(len(points), n)`` the edge points' Eq. 15–16 rows along their face's normal (not across the edge)."""
+    from whap_console.core.sensor_jacobian import sensor_rows_in_link
+
+    P = guard.points
+    jcl = sensor_rows_in_link(P.position_in_link[points], P.normal_in_link[points])
+    out = np.empty((points.size, kin.robot.n))
+    links = guard._link_of[points]
+    for li in np.unique(links):
+        sel = links == li
+        out[sel] = jcl[sel] @ kin.link_jacobian_local(guard._links[li])
+    return out
+
+
+def with_edge_rows(ctx: ControlContext, valid: np.ndarray | None, normal: bool = False):
     """The filter's rows: the real sensors' ``J``, ``c``, ``c_max``, ``c_min`` plus one row per edge point nearer
     than ``d_max`` (:mod:`~whap_console.core.strategies.edge_points`, beyond the paper) — its Eq. 15–16 row along
     ``u`` and its conservative estimate as a unit-span Eq. 9 reading ``(d̂ − d_min)/(d_max − d_min)``. The
@@ -240,6 +263,14 @@ def with_edge_rows(ctx: ControlContext, valid: np.ndarray | None):
     if act.size == 0:
         return ctx.sensor_jacobian, ctx.readings, ctx.c_max, ctx.c_min, None
     est, extra_rows = est[act], guard.rows(ctx.kin, act)
+    if normal:  # the same points' approach along the face normal too (beyond the paper), where one of the
+        # point's own sensors reads something nearer than d_max (a faint reading everywhere leaves a near placement
+        # unrefuted: across the edge that errs toward stopping early, along the normal it would slow Fig. 6's approach)
+        sensors, has = guard._idx[act], guard._has[act]
+        seen = (has & (ctx.readings[sensors] < ctx.c_max[sensors])).any(axis=1)
+        if seen.any():
+            extra_rows = np.vstack([extra_rows, _edge_normal_rows(guard, ctx.kin, act[seen])])
+            est, act = np.concatenate([est, est[seen]]), np.concatenate([act, act[seen]])
     span = ctx.d_max - ctx.d_min
     J = np.vstack([ctx.sensor_jacobian, extra_rows])
     c = np.concatenate([ctx.readings, (est - ctx.d_min) / span])
@@ -289,13 +320,14 @@ class WhapHold:
 
     def __init__(self, rotation_length: float = ROTATION_LENGTH, cos_stop: float = COS_STOP,
                  cos_full: float = COS_FULL, edge_points: bool = True, edge_rule: str = "model",
-                 cell_points: bool = False):
+                 cell_points: bool = False, edge_normal_rows: bool = False):
         self.rotation_length = float(rotation_length)
         self.cos_stop = float(cos_stop)
         self.cos_full = float(cos_full)
         self.needs_edge_points = bool(edge_points)
         self.edge_rule = str(edge_rule)  # the edge points' over-the-face rule (edge_points.VETO_RULES)
         self.needs_cell_points = bool(cell_points)  # step 6: each near sensor's cell corners get rows too
+        self.edge_normal_rows = bool(edge_normal_rows)  # step 5: the edge points' normal approach limited too
 
     def fused_path(self) -> FusedPath | None:
         """The first branch (Eq. 14's answer when κ ≥ κ_1) in the fused compiled step; None with edge or cell
@@ -306,7 +338,7 @@ class WhapHold:
 
     def __call__(self, ctx: ControlContext) -> StrategyOutput:
         valid = None if bool(ctx.valid.all()) else ctx.valid
-        J, c, c_max, c_min, edge = with_edge_rows(ctx, valid)
+        J, c, c_max, c_min, edge = with_edge_rows(ctx, valid, self.edge_normal_rows)
         if edge is not None and valid is not None:
             valid = np.concatenate([valid, np.ones(edge.size, dtype=bool)])
         J, c, c_max, c_min, cells = with_cell_rows(ctx, J, c, c_max, c_min, valid)

@@ -18,11 +18,12 @@ DEFAULT_STRATEGY = "whap_hold"
 
 #: name -> (human label, factory taking (d_min, d_max))
 STRATEGIES: dict[str, tuple[str, object]] = {
-    "whap_hold": ("WHAP, held command tracked within Eq. 14's bounds, with the edge guard and the cell points "
-                  "(beyond the paper; default)",
-                  lambda d_min, d_max: WhapHold(edge_points=True, edge_rule="model", cell_points=True)),
-    "whap_hold_no_cells": ("WHAP hold with the edge guard, without the cell points and Eq. 7 guard (beyond the "
-                           "paper; the default before issue 15's control cases)",
+    "whap_hold": ("WHAP, held command tracked within Eq. 14's bounds, with the edge guard (across and along the "
+                  "face normal) and the cell points (beyond the paper; default)",
+                  lambda d_min, d_max: WhapHold(edge_points=True, edge_rule="model", cell_points=True,
+                                                edge_normal_rows=True)),
+    "whap_hold_no_cells": ("WHAP hold with the edge guard across the edges only, without the cell points and the "
+                           "Eq. 7 guard (beyond the paper; the default before issue 15's control cases)",
                            lambda d_min, d_max: WhapHold(edge_points=True, edge_rule="model")),
     "whap_hold_no_edges": ("WHAP, held command tracked within Eq. 14's bounds, no edge guard (beyond the paper)",
                            lambda d_min, d_max: WhapHold(edge_points=False)),
