@@ -1363,8 +1363,8 @@ def combine_campaigns(directories, out_dir) -> dict:
             heads.append(json.loads((d / "stress.json").read_text()))
         except (OSError, ValueError) as exc:
             raise ConfigError(d, "campaign", f"unreadable ({exc})", "a finished stress campaign's directory") from None
-    same = [{k: v for k, v in i.items() if k not in ("strategies", "episodes")} | {"skin": _skin_identity(i.get("skin"))}
-            for i in idents]
+    same = [{k: v for k, v in i.items() if k not in ("strategies", "episodes")}
+            | {"skin": _skin_identity(i.get("skin"))} for i in idents]
     for d, x in zip(dirs[1:], same[1:], strict=True):
         if x != same[0]:
             diff = sorted(k for k in set(x) | set(same[0]) if x.get(k) != same[0].get(k))

@@ -72,12 +72,12 @@ The rule (strategy ``whap_hold``, the default):
 
 8. The edge points along the normal too (with the cell points, in the default): each edge point nearer than
    ``d_max`` one of whose own sensors reads something nearer than ``d_max`` gets a second row, its approach along
-   its face's normal, with the same estimate (step 5 gives it only the row across the edge). Traced in issue 15's campaign: 124 of 132 upper-arm contacts were on the face's long
-   side edges in its elbow half, 29–61 mm (median 45) from the nearest sensor, the obstacle in front of the face
-   and over the edge, the face driven along its normal into it while the sensors read 35–110 mm; where the edge
-   points' model places an obstacle beside the edge, its normal approach now slows and stops as well. Conservative:
-   the placements lie at 0–30° over the face plane, so the normal approach toward them is at most the distance's
-   rate.
+   its face's normal, with the same estimate (step 5 gives it only the row across the edge). Traced in issue 15's
+   campaign: 124 of 132 upper-arm contacts were on the face's long side edges in its elbow half, 29–61 mm (median
+   45) from the nearest sensor, the obstacle in front of the face and over the edge, the face driven along its
+   normal into it while the sensors read 35–110 mm; where the edge points' model places an obstacle beside the
+   edge, its normal approach now slows and stops as well. Conservative: the placements lie at 0–30° over the face
+   plane, so the normal approach toward them is at most the distance's rate.
 
 What it keeps of the paper: wherever Eq. 14's answer still executes the commanded direction (κ ≥ κ_1) it *is*
 the answer, bit for bit — nothing near (``q̇_f = q̇_r``), the Fig. 6 waist approach (one joint filtered, κ = 1),
