@@ -8,6 +8,9 @@ the fused-path dtype fix, the compiled stress operator, the clearance and per-st
   --estimate single`` (the command the issue's 3× target is measured with);
 * the default ``stress`` (console operator, ``whap_hold``, the neighbour-fusion estimate, the default skin).
 
+The console digest was re-recorded for whap_hold's steps 6–8 (issue 15's cell points and edge rows, branch
+envelope7 at 1f026e1, without the speed work: the merged tree gives the same digest).
+
 A change that is meant to change results (a strategy, the fusion estimate, the sensor model) re-records them —
 with the reason in its commit; a change that is only meant to be faster must leave them as they are.
 """
@@ -25,7 +28,7 @@ from whap_console.tools.stress import StressJob
 EPISODES = 20
 MAIN_DIGEST = {
     "adversarial": "70fc33d5a200b706414479a2bcf40234c9f18de88237bd1c89ff2e362623bf65",
-    "console": "4bafdd343013ee43bdf03d11930e16fff9aaf24ba205ec7d124edfcbf6c33929",
+    "console": "fc04378f3ee3126503325e91c04881ed59ea5f9b74fb2f3042f4fbd794e3b636",
 }
 
 
