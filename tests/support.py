@@ -84,6 +84,7 @@ def chromium(args=WEBGL_ARGS):
 def open_console_page(browser, url: str, viewport: dict | None = None):
     """A new page on the console at ``url``, returned once viser's canvas is there."""
     page = browser.new_page(viewport=viewport or VIEWPORT)
+    page.set_default_timeout(120_000)  # a software-rendered page on a loaded 2-core machine answers late
     page.goto(url)
     page.wait_for_selector("canvas", timeout=60000)
     return page

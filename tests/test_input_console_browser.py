@@ -30,6 +30,7 @@ def _launch(pw):
 
 def _open(browser, url, width=1400, height=900):
     ctx = browser.new_context(viewport={"width": width, "height": height})
+    ctx.set_default_timeout(120_000)  # two software-rendered pages on 2 cores: an action may wait long for a frame
     ctx.add_init_script(FAKE_PAD)
     page = ctx.new_page()
     page.goto(url)
@@ -136,13 +137,13 @@ def test_takeover_in_two_browsers():
                 wait_for(lambda: len(c.panels) == 2, 60, "B's panel")
                 # 1. B asks, A keeps control (a long window: a loaded machine may take seconds to show it)
                 c.arbiter.takeover_grace_s = 60.0
-                b.get_by_role("button", name="Take control").click()
+                b.get_by_role("button", name="Take control").click(no_wait_after=True)  # its effect is awaited below
                 wait_for(lambda: c.arbiter.takeover is not None, 60, "B's request")
                 a.get_by_text("Another browser asks to drive").first.wait_for(timeout=60000)
                 keep = a.get_by_role("button", name="Keep control")
                 keep.wait_for(timeout=60000)
                 a.screenshot(path=str(ARTIFACTS / "console_takeover_asked.png"))
-                keep.click()
+                keep.click(no_wait_after=True)
                 wait_for(lambda: c.arbiter.takeover is None, 60, "A's answer")
                 assert c.arbiter.driver == driver_a
                 b.get_by_text("The driver kept control.").first.wait_for(timeout=60000)
@@ -150,7 +151,7 @@ def test_takeover_in_two_browsers():
                 c.arbiter.takeover_grace_s = 3.0
 
                 def ask() -> bool:
-                    b.get_by_role("button", name="Take control").click()
+                    b.get_by_role("button", name="Take control").click(no_wait_after=True)  # awaited below
                     return poll(lambda: c.arbiter.takeover is not None, 1.0)
 
                 wait_for(ask, 60, "B's second request", step=0.5)
