@@ -78,3 +78,27 @@ def cached_build(key: str, build: Callable[[], Any]) -> tuple[Any, bool]:
                 with contextlib.suppress(OSError):
                     os.unlink(tmp)
     return obj, False
+
+
+def per_skin(memo: dict, name: str, skin, robot, extra: tuple, modules: Iterable[str], build: Callable[[], Any],
+             disk: bool = True) -> Any:
+    """A table that depends on the robot and the skin's geometry (and ``extra``): ``build()`` once per process
+    (``memo``, keyed by the URDF path, the sensors' link poses and link names, ``extra``) and, with ``disk``, once
+    per machine (:func:`cached_build`, keyed also by the URDF file's bytes, numpy's version and the source of
+    ``modules``). The edge guard's and the cell points' tables."""
+    key = (str(robot.urdf_path), skin.position_in_link.tobytes(), skin.normal_in_link.tobytes(),
+           tuple(skin.link_names), *extra)
+    table = memo.get(key)
+    if table is None:
+        if disk:
+            import numpy as np
+
+            try:
+                urdf = Path(robot.urdf_path).read_bytes()
+            except (OSError, TypeError):
+                urdf = repr(robot.urdf_path).encode()
+            table, _ = cached_build(cache_key(name, (*key, urdf, np.__version__), modules), build)
+        else:
+            table = build()
+        memo[key] = table
+    return table

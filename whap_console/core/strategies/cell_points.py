@@ -30,11 +30,9 @@ the tilt would have cleared it. It only ever removes motion (Eq. 14 never repels
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 
-from whap_console.core.sensor_jacobian import sensor_rows_in_link
+from whap_console.core.sensor_jacobian import point_rows, sensor_rows_in_link
 
 GRID = 0.005  #: [m] sampling pitch of the face regions the cells are cut from
 SIMPLIFY = 0.0015  #: [m] a hull vertex this close to the chord of its two neighbours is dropped (8 a cell on average)
@@ -119,32 +117,14 @@ class CellPoints:
     @classmethod
     def cached(cls, skin, robot, clearance_model=None) -> CellPoints:
         """One per (robot, skin geometry) in this process (the face regions take a second or two)."""
-        key = (str(robot.urdf_path), skin.position_in_link.tobytes(), skin.normal_in_link.tobytes(),
-               tuple(skin.link_names))
-        cells = _CACHE.get(key)
-        if cells is None:
-            def build():
-                model = clearance_model
-                if model is None:
-                    from whap_console.core.clearance import ClearanceModel
+        from whap_console.core import clearance, disk_cache, skin_faces
 
-                    model = ClearanceModel(robot)
-                return cls(skin, robot, model)
+        def build():
+            return cls(skin, robot, clearance.ClearanceModel(robot) if clearance_model is None else clearance_model)
 
-            if cls is CellPoints:  # across processes too (core/disk_cache.py): the face regions take seconds
-                from whap_console.core import clearance, disk_cache, skin_faces
-
-                try:
-                    urdf = Path(robot.urdf_path).read_bytes()
-                except (OSError, TypeError):
-                    urdf = repr(robot.urdf_path).encode()
-                dkey = disk_cache.cache_key("cell_points", (*key, urdf, np.__version__),
-                                            (__file__, skin_faces.__file__, clearance.__file__))
-                cells, _ = disk_cache.cached_build(dkey, build)
-            else:
-                cells = build()
-            _CACHE[key] = cells
-        return cells
+        # across processes too (core/disk_cache.py) for this class: the face regions take seconds
+        return disk_cache.per_skin(_CACHE, "cell_points", skin, robot, (), (__file__, skin_faces.__file__,
+                                   clearance.__file__), build, disk=cls is CellPoints)
 
     def points_of(self, sensors: np.ndarray) -> np.ndarray:
         """``(k,)`` the cell points of the skin indices ``sensors``, sensor by sensor."""
@@ -154,9 +134,4 @@ class CellPoints:
     def rows(self, kin, points: np.ndarray) -> np.ndarray:
         """``(len(points), n)`` Eq. 15–16 rows of the cell points ``points``: each corner's velocity along its
         sensor's normal per joint velocity [m/s per rad/s]."""
-        out = np.empty((points.size, kin.robot.n))
-        links = self._link_of[points]
-        for li in np.unique(links):
-            sel = links == li
-            out[sel] = self.rows_by_point[points[sel]] @ kin.link_jacobian_local(self._links[li])
-        return out
+        return point_rows(kin, self.rows_by_point, self._links, self._link_of, points)

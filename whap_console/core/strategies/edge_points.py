@@ -64,14 +64,13 @@ there is not refuted and the point slows its motion across the edge: the guard e
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import numpy as np
 
 from whap_console.core.constants import D_MIN, PIPE_RADIUS
 from whap_console.core.fast_kernels import _jit
 from whap_console.core.obstacles import KIND_CODE, Obstacle, ObstacleArrays
-from whap_console.core.sensor_jacobian import sensor_rows_in_link
+from whap_console.core.sensor_jacobian import point_rows, sensor_rows_in_link
 from whap_console.core.skin_faces import EdgePoints
 
 K_SENSORS = 2  #: real sensors per edge point (the nearest of the face it bounds)
@@ -347,33 +346,17 @@ class EdgePointGuard:
         """One guard per (skin, robot, sensor model, noise, veto rule) in this process (construction takes a few
         seconds)."""
         desc = sensor_model.describe() if hasattr(sensor_model, "describe") else repr(sensor_model)
-        key = (str(robot.urdf_path), skin.position_in_link.tobytes(), skin.normal_in_link.tobytes(),
-               tuple(skin.link_names), repr(desc), float(noise_rms), float(d_min), veto)
-        guard = _CACHE.get(key)
-        if guard is None:
-            def build():
-                model = clearance_model
-                if model is None:
-                    from whap_console.core.clearance import ClearanceModel
+        from whap_console.core import clearance, disk_cache, sensor_physics, skin_faces
 
-                    model = ClearanceModel(robot)
-                return cls(skin, robot, sensor_model, noise_rms, model, d_min, veto)
+        def build():
+            model = clearance.ClearanceModel(robot) if clearance_model is None else clearance_model
+            return cls(skin, robot, sensor_model, noise_rms, model, d_min, veto)
 
-            if cls is EdgePointGuard:  # across processes too (core/disk_cache.py): the build takes seconds
-                from whap_console.core import clearance, disk_cache, sensor_physics, skin_faces
-
-                try:
-                    urdf = Path(robot.urdf_path).read_bytes()
-                except (OSError, TypeError):
-                    urdf = repr(robot.urdf_path).encode()
-                dkey = disk_cache.cache_key("edge_guard", (*key, urdf, np.__version__),
-                                            (__file__, skin_faces.__file__, clearance.__file__,
-                                             sensor_physics.__file__))
-                guard, _ = disk_cache.cached_build(dkey, build)
-            else:
-                guard = build()
-            _CACHE[key] = guard
-        return guard
+        # across processes too (core/disk_cache.py) for this class: the build takes seconds
+        extra = (repr(desc), float(noise_rms), float(d_min), veto)
+        return disk_cache.per_skin(_CACHE, "edge_guard", skin, robot, extra,
+                                   (__file__, skin_faces.__file__, clearance.__file__, sensor_physics.__file__),
+                                   build, disk=cls is EdgePointGuard)
 
     @property
     def count(self) -> int:
@@ -443,9 +426,4 @@ class EdgePointGuard:
     def rows(self, kin, points: np.ndarray) -> np.ndarray:
         """``(len(points), n)`` Eq. 15–16 rows of the edge points ``points``: each point's velocity across its
         edge (along ``u``) per joint velocity [m/s per rad/s]."""
-        out = np.empty((points.size, kin.robot.n))
-        links = self._link_of[points]
-        for li in np.unique(links):
-            sel = links == li
-            out[sel] = self.rows_by_point[points[sel]] @ kin.link_jacobian_local(self._links[li])
-        return out
+        return point_rows(kin, self.rows_by_point, self._links, self._link_of, points)
