@@ -1,5 +1,5 @@
-"""The skin's world poses in one compiled call (``fast_sensor_kernels.skin_world_poses``) are bit for bit the numpy
-form they replace (per link ``np.matmul(stack (2, m_l, 3), R.T[None])`` and ``[0] += t``, the BLAS products), on
+"""The skin's world poses in one compiled call (``fast_sensor_kernels.skin_world_poses_homogeneous``) are bit for
+bit the numpy form they replace (per link ``np.matmul(stack (2, m_l, 3), R.T[None])`` and ``[0] += t``, the BLAS products), on
 random configurations of the shipped skins and of a dense one; where the self-check fails the numpy form runs."""
 
 from __future__ import annotations
@@ -78,7 +78,6 @@ def test_where_the_self_check_fails_the_numpy_form_runs(robot, monkeypatch):
     skin = SensorSkin(base.names, base.link_names, base.position_in_link, base.normal_in_link)
     assert skin._stacks()[3] is None and skin._stacked_in_link() is not None
     calls = []
-    monkeypatch.setattr(fsk, "skin_world_poses", lambda *a: calls.append(a))
     monkeypatch.setattr(fsk, "skin_world_poses_homogeneous", lambda *a: calls.append(a))
     kin = robot.kinematics(robot.home)
     pos, nrm = skin.world_poses(kin)
@@ -96,9 +95,9 @@ def test_reassigned_skin_arrays_rebuild_the_kernel_arguments(robot):
     assert np.array_equal(after, _numpy_form(skin, robot.kinematics(robot.home))[0])
 
 
-def test_the_homogeneous_kernel_is_the_rotation_translation_kernel_bit_for_bit(robot):
-    """The simulation's path reads R and t from pinocchio's (4, 4) placements: the same bits as the kernel that
-    takes them as separate arrays, link by link, on random configurations of the shipped skins."""
+def test_the_homogeneous_kernel_is_the_numpy_form_bit_for_bit(robot):
+    """The simulation's path reads R and t from pinocchio's (4, 4) placements: the same bits as the numpy form
+    (R and t per link, one matmul), link by link, on random configurations of the shipped skins."""
     rng = np.random.default_rng(5)
     for path in (PUMA560_SKIN, PUMA560_SKIN_GRID):
         skin = load_skin(path)
@@ -106,10 +105,9 @@ def test_the_homogeneous_kernel_is_the_rotation_translation_kernel_bit_for_bit(r
         frames = tuple(robot.frame_id(link) for link in links)
         for _ in range(100):
             kin = robot.kinematics(rng.uniform(robot.q_lower, robot.q_upper))
-            rts = [kin.rotation_translation(link) for link in links]
-            a = np.empty((2, skin.count, 3))
-            fsk.skin_world_poses(in_link, link_start, tuple(r for r, _ in rts), tuple(t for _, t in rts), a)
+            want = _numpy_form(skin, kin)
             b = np.empty((2, skin.count, 3))
             fsk.skin_world_poses_homogeneous(in_link, link_start, kin.placements_homogeneous(frames), b)
-            assert np.array_equal(a, b)
-            assert np.array_equal(skin.world_poses(kin)[0], a[0]) and np.array_equal(skin.world_poses(kin)[1], a[1])
+            assert np.array_equal(b, want)
+            pos, nrm = skin.world_poses(kin)
+            assert np.array_equal(pos, want[0]) and np.array_equal(nrm, want[1])

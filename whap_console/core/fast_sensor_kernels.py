@@ -297,36 +297,18 @@ def stage_readings(table, consts, work, out):
 
 
 @_jit_fma
-def skin_world_poses(in_link, link_start, rotations, translations, out):
+def skin_world_poses_homogeneous(in_link, link_start, placements, out):
     """The skin's sensor centres and normals in the world (:meth:`SensorSkin.world_poses
     <whap_console.core.sensor_skin.SensorSkin.world_poses>`) into ``out`` ``(2, m, 3)``: for the sensors
     ``link_start[l] ≤ i < link_start[l + 1]`` of link ``l``, ``out[0, i] = R_l p_i + t_l`` [m] and
-    ``out[1, i] = R_l n_i`` from ``in_link`` ``(2, m, 3)`` (positions, normals in the link frame), ``rotations``
-    and ``translations`` (tuples of ``(3, 3)`` and ``(3,)``, one per link).
+    ``out[1, i] = R_l n_i`` from ``in_link`` ``(2, m, 3)`` (positions, normals in the link frame) and each link's
+    placement as its ``(4, 4)`` homogeneous matrix (``R`` its upper left block, ``t`` its last column; a tuple, one
+    per link — one pinocchio call per link).
 
     Each component is one fused multiply-add chain over the 3 axes in axis order, then ``+ t`` — the order and
     rounding of OpenBLAS's dgemm kernel behind numpy's ``in_link @ R.T`` on the machines measured, so bit for bit
     the numpy form; :func:`world_poses_match_numpy` checks that once per process and size, and the skin runs
     the numpy form where it does not hold."""
-    for l in range(len(rotations)):
-        rot = rotations[l]
-        trans = translations[l]
-        for p in range(2):
-            for i in range(link_start[l], link_start[l + 1]):
-                for c in range(3):
-                    acc = 0.0
-                    for k in range(3):
-                        acc += in_link[p, i, k] * rot[c, k]
-                    if p == 0:
-                        acc = acc + trans[c]
-                    out[p, i, c] = acc
-
-
-@_jit_fma
-def skin_world_poses_homogeneous(in_link, link_start, placements, out):
-    """:func:`skin_world_poses` with each link's placement as its ``(4, 4)`` homogeneous matrix (``R`` its upper
-    left block, ``t`` its last column; a tuple, one per link): the same loops, the same values read, so the same
-    bits (one pinocchio call per link instead of two array conversions: the simulation's sensing step)."""
     for l in range(len(placements)):
         h = placements[l]
         for p in range(2):
@@ -344,7 +326,7 @@ _poses_ok: dict = {}  # sensors on one link -> the loop gives numpy's bits on th
 
 
 def world_poses_match_numpy(sizes, trials: int = 60) -> bool:
-    """Whether :func:`skin_world_poses` (and :func:`skin_world_poses_homogeneous`) gives numpy's
+    """Whether :func:`skin_world_poses_homogeneous` gives numpy's
     ``np.matmul(stack (2, m_l, 3), R.T[None]); [0] += t`` bit for bit for every per-link sensor count ``m_l`` of
     ``sizes``, on seeded random rotations (pinocchio's column-major layout), translations and link-frame points of
     mixed scales; once per size and process."""
@@ -366,14 +348,12 @@ def world_poses_match_numpy(sizes, trials: int = 60) -> bool:
                 ref = np.empty((2, key, 3))
                 np.matmul(stack, rot.T[None], out=ref)
                 ref[0] += trans
-                out = np.empty((2, key, 3))
-                skin_world_poses(stack, np.array([0, key], np.int64), (rot,), (trans,), out)
                 homogeneous = np.eye(4)  # pinocchio's SE3.homogeneous: row-major (4, 4)
                 homogeneous[:3, :3] = rot
                 homogeneous[:3, 3] = trans
                 out_h = np.empty((2, key, 3))
                 skin_world_poses_homogeneous(stack, np.array([0, key], np.int64), (homogeneous,), out_h)
-                if not (np.array_equal(out, ref) and np.array_equal(out_h, ref)):
+                if not np.array_equal(out_h, ref):
                     hit = False
                     break
             _poses_ok[key] = hit
