@@ -1,6 +1,7 @@
 """The skin's world poses in one compiled call (``fast_sensor_kernels.skin_world_poses_homogeneous``) are bit for
 bit the numpy form they replace (per link ``np.matmul(stack (2, m_l, 3), R.T[None])`` and ``[0] += t``, the BLAS
-products), on random configurations of the shipped skins and of a dense one; where the self-check fails the numpy form runs."""
+products), on random configurations of the shipped skins and of a dense one; where the self-check fails the numpy
+form runs."""
 
 from __future__ import annotations
 
