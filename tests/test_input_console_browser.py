@@ -47,12 +47,15 @@ def _server_rate(c: Console, source: str, seconds: float = 2.0) -> float:
 
 
 def _input_frame(page):
-    """The embedded input page's frame, once it is there (the panel may rebuild its iframe while the page loads;
-    its folder is opened if a rebuild left it closed)."""
+    """The embedded input page, as a frame *locator*: it is resolved again on every action, so a rebuild of the
+    iframe while the page loads (the panel may rebuild it; its folder is opened if a rebuild left it closed) or a
+    renderer process swap of the out-of-process frame does not leave the test holding a closed frame (a held
+    ``Frame`` raised "Target page, context or browser has been closed" in a clean-clone CI run)."""
     if not any("link=" in f.url for f in page.frames):
         page.get_by_text("Gamepad / keyboard page").first.click()
-    return wait_for(lambda: next((f for f in page.frames if "link=" in f.url and not f.is_detached()), None), 60,
-                    "the embedded input page's frame")
+    wait_for(lambda: next((f for f in page.frames if "link=" in f.url and not f.is_detached()), None), 60,
+             "the embedded input page's frame")
+    return page.frame_locator('iframe[title="whap-console input"]')
 
 
 def test_embedded_page_streams_fast_enough_for_its_watchdog():
@@ -104,9 +107,10 @@ def test_embedded_page_streams_fast_enough_for_its_watchdog():
                          "the rate in the panel's status")
                 status = next(iter(c.panels.values())).status_md.content
                 assert "input keyboard: " in status, status
-                wait_for(lambda: "(watchdog needs ≥ 10 Hz)" in child.inner_text("#srv-rate"), 30, "the page's rate")
+                wait_for(lambda: "(watchdog needs ≥ 10 Hz)" in child.locator("#srv-rate").inner_text(), 30,
+                         "the page's rate")
                 print(f"keyboard held in the embedded page: {kb_rate:.0f} Hz at the server, {kb_losses} watchdog "
-                      f"losses in {kb_window:.1f} s; page: {child.inner_text('#srv-rate')!r}; panel: "
+                      f"losses in {kb_window:.1f} s; page: {child.locator('#srv-rate').inner_text()!r}; panel: "
                       f"{next(ln for ln in status.splitlines() if 'watchdog needs' in ln)!r}")
                 page.mouse.move(660, 450)
                 page.screenshot(path=str(ARTIFACTS / "console_input_rate.png"))
