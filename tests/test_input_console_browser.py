@@ -139,8 +139,11 @@ def test_takeover_in_two_browsers():
                 driver_a = wait_for(lambda: c.arbiter.driver, 60, "A to drive")
                 _, b = _open(browser, c.url, 1100, 800)
                 wait_for(lambda: len(c.panels) == 2, 60, "B's panel")
-                # 1. B asks, A keeps control (a long window: a loaded machine may take seconds to show it)
-                c.arbiter.takeover_grace_s = 60.0
+                # 1. B asks, A keeps control. The window is long: A's click ends it as soon as it lands, but on a
+                # machine loaded 3-4x over its 2 cores showing the notice, the button and the screenshot took over
+                # the 60 s this window used to be (a clean-clone CI run: the request timed out, B drove, the
+                # button was gone before A's click)
+                c.arbiter.takeover_grace_s = 900.0
                 b.get_by_role("button", name="Take control").click(no_wait_after=True)  # its effect is awaited below
                 wait_for(lambda: c.arbiter.takeover is not None, 60, "B's request")
                 a.get_by_text("Another browser asks to drive").first.wait_for(timeout=60000)

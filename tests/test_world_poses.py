@@ -68,8 +68,16 @@ def test_compiled_world_poses_are_bit_for_bit_the_numpy_form(robot):
             assert skin.world_poses(kin)[0] is pos  # memoised on the state
 
 
-def test_the_self_check_holds_here_for_every_link_size():
-    assert fsk.world_poses_match_numpy(range(1, 80))
+def test_the_self_check_holds_here_for_the_shipped_skins_link_sizes():
+    """The compiled path runs for what the console, the bench and the campaigns use. Bit-for-bit agreement with
+    numpy's product is a property of the machine's BLAS (e.g. on an AVX-512 machine with OpenBLAS 0.3.31 a link of
+    one sensor differs in the last bit): sizes where it fails take the numpy form (the next test), so only the
+    shipped skins' per-link sizes are asserted here and the other sizes are printed."""
+    sizes = sorted({ix.stop - ix.start for skin in _skins() for ix in skin.indices_by_link.values()})
+    assert fsk.world_poses_match_numpy(sizes), sizes
+    other = [s for s in range(1, 80) if not fsk.world_poses_match_numpy([s])]
+    print(f"link sizes 1-79 where this machine's numpy product differs from the kernel (numpy form runs): {other}")
+    assert len(other) < 79  # the check is not vacuous: the kernel agrees with numpy somewhere beyond the skins
 
 
 def test_where_the_self_check_fails_the_numpy_form_runs(robot, monkeypatch):
