@@ -399,3 +399,32 @@ def test_thread_safety_smoke():
         stop.set()
         t.join()
     assert not errors
+
+
+def test_rate_by_bisection_counts_what_the_window_scan_counted():
+    """``_rate`` (bisection, read every control period) counts the receipts ``t`` with ``now - W < t <= now``, as
+    the scan from the newest receipt it replaced did, receipts after ``now`` (a frame that arrived after the loop
+    read its clock) included in neither."""
+    from collections import deque
+
+    from whap_console.console.input.arbiter import RATE_WINDOW_S, _rate
+
+    def scan(receipts, now):
+        n = 0
+        for t in reversed(receipts):
+            if now - t >= RATE_WINDOW_S:
+                break
+            if t <= now:
+                n += 1
+        return n / RATE_WINDOW_S
+
+    rng = np.random.default_rng(3)
+    for _ in range(500):
+        times = np.cumsum(rng.exponential(rng.choice([0.001, 0.01, 0.1]), rng.integers(0, 300)))
+        if rng.random() < 0.3 and times.size:
+            times = np.round(times, 2)  # ties, and receipts exactly one window before now
+        receipts = deque(times.tolist(), maxlen=1024)
+        for now in [0.0, *(rng.uniform(-0.5, (times[-1] if times.size else 1.0) + 1.5, 5).tolist()),
+                    *(times[rng.integers(0, times.size, 3)].tolist() if times.size else []),
+                    *((times[rng.integers(0, times.size, 2)] + RATE_WINDOW_S).tolist() if times.size else [])]:
+            assert _rate(receipts, now) == scan(receipts, now), (now, list(receipts)[:5])

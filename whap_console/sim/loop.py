@@ -15,6 +15,7 @@ is on (and without a source).
 from __future__ import annotations
 
 import itertools
+import math
 import os
 import queue
 import threading
@@ -30,6 +31,8 @@ from whap_console.core.constants import CONSOLE_V_MAX, CONSOLE_W_MAX
 from whap_console.core.obstacles import Obstacle
 from whap_console.sim.simulation import MAX_ANGULAR_SPEED, MAX_LINEAR_SPEED, Simulation, Snapshot
 
+_isfinite = math.isfinite
+
 
 @dataclass
 class OperatorState:
@@ -42,11 +45,22 @@ class OperatorState:
     input_status: str = "no input"
 
     def twist(self, fraction: np.ndarray) -> np.ndarray:
+        """``(6,)`` [m/s, rad/s]: ``fraction`` with non-finite entries zeroed and clipped to [-1, 1], times
+        ``[v_max·3, ω_max·3] · speed_scale`` (clipped to [0, 1]); zero unless enabled.
+
+        Six scalars in plain Python (the same IEEE products as the numpy form ``clip(nan_to_num(f), -1, 1) *
+        (scale · s)``, bit for bit, ``tests/test_loop.py``): it runs once per control period, and numpy's
+        ``nan_to_num``/``clip`` wrappers cost ~20 µs here (issue 16)."""
         if not self.enabled:
             return np.zeros(6)
-        f = np.clip(np.nan_to_num(np.asarray(fraction, float), nan=0.0, posinf=0.0, neginf=0.0), -1.0, 1.0)
-        scale = np.array([self.v_max] * 3 + [self.w_max] * 3) * float(np.clip(self.speed_scale, 0.0, 1.0))
-        return f * scale
+        s = self.speed_scale
+        s = 0.0 if s < 0.0 else (1.0 if s > 1.0 else float(s))
+        v, w = self.v_max * s, self.w_max * s
+        out = []
+        for i, x in enumerate(np.asarray(fraction, float).reshape(6).tolist()):
+            x = (-1.0 if x < -1.0 else (1.0 if x > 1.0 else x)) if _isfinite(x) else 0.0
+            out.append(x * (v if i < 3 else w))
+        return np.array(out)
 
 
 @dataclass(frozen=True)

@@ -57,6 +57,7 @@ Thread safety: every public method takes one re-entrant lock; the websocket thre
 
 from __future__ import annotations
 
+import bisect
 import hashlib
 import hmac
 import secrets
@@ -166,13 +167,13 @@ class _Stream:
 def _rate(receipts: deque, now: float) -> float:
     """[1/s] receipts within the last ``RATE_WINDOW_S`` before ``now`` (receipts are in time order: only the
     newest ones are visited)."""
-    n = 0
-    for t in reversed(receipts):
-        if now - t >= RATE_WINDOW_S:
-            break
-        if t <= now:
-            n += 1
-    return n / RATE_WINDOW_S
+    # the receipts t with now - W < t <= now, by bisection (the control loop reads this every period; a 100 Hz
+    # stream keeps ~100 receipts in the window)
+    # stream keeps ~100 receipts in the window); the window's test is ``now - t < W`` as computed (rounding
+    # included), and ``-(now - t)`` grows with ``t``
+    first = bisect.bisect_right(receipts, -RATE_WINDOW_S, key=lambda t: -(now - t))
+    n = bisect.bisect_right(receipts, now) - first
+    return max(n, 0) / RATE_WINDOW_S
 
 
 def _finite_fraction(v) -> np.ndarray | None:
