@@ -508,6 +508,8 @@ class ControlLoop:
         return None if current is None else getattr(current(time.monotonic()), "driver_epoch", None)
 
     def _drain(self, q: queue.SimpleQueue, limit: int | None = None) -> None:
+        if q.empty():  # the common case each period: no exception raised and caught for an empty queue
+            return
         n = 0
         while limit is None or n < limit:
             try:
