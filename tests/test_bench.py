@@ -25,6 +25,11 @@ FUSED_STAGES = {"control_step", "control_step_whap_hold", "control_step_whap_hol
 
 def _check_report(rep: dict) -> None:
     assert rep["timer"].startswith("thread CPU time")
+    idle = rep["sim_step_after_idle"]  # the console's step after the loop's idle gaps, against back to back
+    assert idle["gaps_ms"] == [g * 1000.0 for g in bench.IDLE_GAPS_S] and idle["gaps_ms"][0] == 0.0
+    assert all(isinstance(v, float) and v > 0.0 for v in idle["sim_step_median_us"])
+    assert idle["ratio_to_back_to_back"][0] == 1.0 and len(idle["ratio_to_back_to_back"]) == len(idle["gaps_ms"])
+    assert idle["scheduling"] in ("SCHED_FIFO 10", "normal") and idle["steps"] > 0
     cases = rep["cases"]
     keys = {(c["sensors"], c["obstacles"]) for c in cases}
     assert keys == {(49, 1), (49, 4), (49, 16), (490, 4), (2450, 4), (4900, 4)}

@@ -42,7 +42,11 @@ Stages (all per cycle, µs):
   (:meth:`ClearanceModel.compute <whap_console.core.clearance.ClearanceModel.compute>`, the simulation's call);
 * ``control_step_qp_damper`` (49 sensors only) — the same control step with the QP velocity damper, on readings
   taken with the arm moved 35 mm toward the pipe so that its damper rows bind and Clarabel runs
-  (``qp_damper_status`` in the JSON says what it did).
+  (``qp_damper_status`` in the JSON says what it did);
+* ``sim_step_after_idle`` (its own section of the JSON, wall clock) — the console's default simulated step after
+  an idle gap of 0–9.5 ms, as the 100 Hz loop runs it, and its ratio to back to back (:func:`idle_gap_report`):
+  on a shared or virtual machine a step after the loop's 9.5 ms sleep costs several times the back-to-back figure
+  the stages above report.
 
 Timing: the machine is shared, so every figure is *thread CPU time* (``time.thread_time_ns``: time spent
 waiting for a core is not counted), measured over blocks of calls; the stages of a case are interleaved
@@ -317,6 +321,62 @@ def _fit_slope(rows: list[dict]) -> dict:
             "intercept_us": round(float(a), 2), "max_relative_residual": round(float(resid.max()), 4)}
 
 
+IDLE_GAPS_S = (0.0, 0.0005, 0.001, 0.002, 0.0095)  #: [s] idle before a step; 9.5 ms: the console's 100 Hz loop
+
+
+def idle_gap_report(steps: int = 120, rounds: int = 2, gaps=IDLE_GAPS_S) -> dict:
+    """The simulated step as the console's loop runs it — after an idle gap — against back to back.
+
+    The loop sleeps between its steps (9.5 ms of each 10 ms period at 100 Hz), and on a shared or virtual machine
+    the caches and predictors it left warm are then partly another tenant's: the same step costs more after a
+    longer idle. This measures it on the console's default simulation (:meth:`Simulation.default` with the fault
+    monitor, the twist held toward the pipe until the arm rests at it, so the default strategy's tracking branch
+    runs): ``steps`` steps per gap and round, the gaps interleaved round by round, each step timed by wall clock
+    (``time.perf_counter``: the thread runs throughout, its CPU time inflates alike) in a thread under
+    ``SCHED_FIFO`` where the OS allows it, as the console's loop. A machine figure, beyond the paper (issue 16).
+
+    Returns ``{"gaps_ms", "sim_step_median_us", "ratio_to_back_to_back", "scheduling", "steps"}``.
+    """
+    import threading
+
+    from whap_console.core.constants import CONSOLE_V_MAX
+    from whap_console.core.faults import install_faults
+    from whap_console.sim.simulation import Simulation
+
+    sim = Simulation.default()
+    install_faults(sim)
+    twist = np.array([0.0, 0.0, -0.6 * CONSOLE_V_MAX, 0.0, 0.0, 0.0])  # world -z: the forearm onto the pipe
+    for _ in range(1200):
+        sim.step(twist)
+    times: dict[float, list[int]] = {g: [] for g in gaps}
+    result: dict = {}
+
+    def run() -> None:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
+            result["scheduling"] = "SCHED_FIFO 10"
+        except (AttributeError, OSError, PermissionError):
+            result["scheduling"] = "normal"
+        for _ in range(rounds):
+            for gap in gaps:
+                out = times[gap]
+                for _ in range(steps):
+                    if gap:
+                        time.sleep(gap)
+                    t0 = time.perf_counter_ns()
+                    sim.step(twist)
+                    out.append(time.perf_counter_ns() - t0)
+
+    thread = threading.Thread(target=run, name="bench-idle-gap")
+    thread.start()
+    thread.join()
+    med = [float(np.median(times[g])) / 1000.0 for g in gaps]
+    base = med[list(gaps).index(0.0)] if 0.0 in gaps else med[0]
+    return {"gaps_ms": [round(g * 1000.0, 3) for g in gaps], "sim_step_median_us": [round(m, 1) for m in med],
+            "ratio_to_back_to_back": [round(m / base, 2) for m in med], "scheduling": result.get("scheduling"),
+            "steps": steps * rounds}
+
+
 def bench_report(quick: bool = False) -> dict:
     """The whole bench as one JSON-ready dict: ``cases`` (see :func:`bench_cases`), ``ratios`` against the
     targets of issue 16 (49 sensors × 4 obstacles), ``control_step_4900_us``, ``control_step_slope``, the
@@ -326,6 +386,7 @@ def bench_report(quick: bool = False) -> dict:
     load_before = os.getloadavg()
     first_call = fast_kernels.warm_up() if fast_kernels.AVAILABLE else None
     cases = bench_cases(quick)
+    idle = idle_gap_report(steps=30 if quick else 120, rounds=1 if quick else 2)
     at = {r["stage"]: r["median_us"] for r in cases if r["sensors"] == 49 and r["obstacles"] == 4}
     ratios = {}
     for name, (num, den, bound, sense) in TARGETS.items():
@@ -351,6 +412,7 @@ def bench_report(quick: bool = False) -> dict:
         "control_step_slope": _fit_slope(cases),
         "qp_damper_status": qp_status,
         "whap_hold_tracking": tracking,
+        "sim_step_after_idle": idle,
         "kernels": "numba" if fast_kernels.AVAILABLE else "numpy (numba not installed)",
         "kernels_first_call_s": None if first_call is None else round(first_call, 3),
         "load_average": {"before": [round(v, 2) for v in load_before],
@@ -395,4 +457,9 @@ def run_bench(as_json: bool = False, quick: bool = False) -> int:
               if "fused_share" in c and c["sensors"] == 49 and c["obstacles"] == 4}
     print("  fused control step at the bench's readings: "
           + ", ".join(f"{stage} {share:.0%}" for stage, share in shares.items()))
+    idle = rep["sim_step_after_idle"]
+    print(f"the console's simulated step after an idle gap (wall clock, median of {idle['steps']}, "
+          f"{idle['scheduling']}): " + " · ".join(
+              f"{g:g} ms {us:.0f} µs ({r:.1f}×)" for g, us, r in zip(idle["gaps_ms"], idle["sim_step_median_us"],
+                                                                  idle["ratio_to_back_to_back"], strict=True)))
     return 0
