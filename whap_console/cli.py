@@ -403,6 +403,10 @@ def build_parser() -> argparse.ArgumentParser:
                          "puma560_skin_grid.toml)")
     ds.add_argument("--seed", type=_seed, default=0, help="seed of the optimiser's restarts (default 0)")
     ds.add_argument("--grid", type=_positive_float, default=0.005, help="face sampling pitch [m] (0.005)")
+    ds.add_argument("--edge-weight", action="append", default=[], metavar="W|LINK=W",
+                    help="weight w of the face edges' points in the minimax objective max(R_interior, w·E), 1 … 4; "
+                         "one number for every link or LINK=W, repeatable (1: the covering radius alone; default "
+                         "link2=1.45, the PUMA's default skin; links not named: 1)")
     ds.add_argument("--report", type=Path, default=None, help="coverage report directory (default: beside --out)")
     ds.add_argument("--out", type=Path, required=True, help="the skin TOML file to write")
     _add_quiet(ds)
@@ -518,10 +522,11 @@ def _dispatch(args) -> int:
 
         return run_soak(args.seconds, args.rate, as_json=args.json)
     if cmd == "design-skin":
-        from whap_console.tools.design_skin import parse_budgets, parse_spacing, run_design_skin
+        from whap_console.tools.design_skin import parse_budgets, parse_edge_weight, parse_spacing, run_design_skin
 
         run_design_skin(args.urdf, parse_budgets(args.link), args.out, parse_spacing(args.spacing), args.template,
-                        args.seed, args.grid, args.report)
+                        args.seed, args.grid, args.report,
+                        edge_weight=parse_edge_weight(args.edge_weight))
         return 0
     if cmd == "coverage":
         from whap_console.tools.coverage import run_coverage

@@ -20,6 +20,27 @@ per link so that the **covering radius** of every sensed face — the largest di
    onto the surface) — until the layout stops changing; several seeded restarts, the best kept. Candidates
    closer than ``spacing_min`` to another sensor of the same link (any face) are excluded, so rings never
    overlap and the paper's 50 mm minimum holds.
+
+   **The edge term (beyond the paper).** With face points ``p`` (``(P, 2)`` [m]) and centres ``c_j`` (``(k, 2)``
+   [m]), ``d_p = min_j ‖p − c_j‖`` [m]:
+
+   * Eq. R, the covering radius: ``R = max_p d_p``;
+   * Eq. E, the edge distance: ``E = max_{p ∈ ∂F} d_p`` over the points of the face region's outline ``∂F``
+     (:func:`edge_points`: a face point with a 4-neighbour of the sampling grid off the face — the face's own
+     edges and where another link covers it);
+   * Eq. W, the minimised objective: ``J = max(max_{p ∉ ∂F} d_p, w·E)`` — a weighted k-centre, the outline's
+     points weighing ``w`` ≥ 1 (``edge_weight``; Lloyd's cell 1-centre minimises the largest *weighted* distance
+     to its cell, the farthest-point start is weighted too). ``w = 1`` is the plain covering radius (Eq. R, the
+     layout before this term, bit for bit); ``w > 1`` bounds the outline by ``E ≤ J / w`` and pulls the outer
+     sensors toward the edges, at the price of a larger ``R`` (``R ≤ J``). Why: an obstacle over a face's edge
+     is read by the outer sensors only, and a minimax layout leaves slack where the covering radius does not
+     bind — the PUMA's upper arm with ``w = 1`` had its outer sensors 42–53 mm inside the long edges in its
+     elbow half (``R`` 60.8 mm, side edges up to 60 mm); with ``w = 1.45`` (:data:`EDGE_WEIGHT`) ``R`` is
+     71.1 mm and the side edges are within 50 mm (median 32 mm). On faces where the covering radius already
+     binds at the outline (the forearm's: ``R = E``) the term does not lower ``R`` or ``E``, but it changes the
+     Lloyd path and so the layout (on the forearm's inner face it moved Fig. 6's row: the fusion estimate's zero
+     then 36.9 mm, outside Fig. 6's 30 ± 5 mm); the weight is per link, and the PUMA's default skin weighs the
+     upper arm only (:data:`EDGE_WEIGHTS`).
 4. **Spacing repair**: faces are designed one after another on a link, each avoiding the sensors already
    placed; a second pass redesigns every face against all the others.
 
@@ -44,6 +65,10 @@ from whap_console.core.sensor_skin import SensorSkin
 from whap_console.core.skin_faces import DEFAULT_GRID, face_region, find_faces
 
 SPACING = (0.050, 0.120)  #: [m] the paper's centre-to-centre spacing range (§3)
+EDGE_WEIGHT = 1.45  #: ``w`` of the edge term (Eq. W) on the PUMA's upper arm (link 2)
+#: per link, the edge weights of the PUMA's default skin and ``design-skin``'s default (links not named: 1)
+EDGE_WEIGHTS = {"link2": EDGE_WEIGHT}
+
 RESTARTS = 12  #: seeded restarts of the minimax Lloyd iterations per face and count
 MAX_ROUNDS = 40  #: Lloyd rounds per restart (it usually stops changing within 10–20)
 SURFACE_TOL = 0.003  #: [m] a sensor centre farther than this from its link's collision geometry is off it
@@ -62,6 +87,8 @@ class DesignFace:
         points: ``(P, 2)`` face points in ``(u, v)`` [m] (the demand points of the covering radius).
         candidates: ``(C, 2)`` the points where a sensor centre keeps its ring on the face [m].
         area: [m²] (points × grid²).
+        edge: ``(P,)`` bool, the points on the face region's outline (:func:`edge_points`; computed from
+            ``points`` when not given) — the demand points of the edge distance.
     """
 
     name: str
@@ -73,6 +100,14 @@ class DesignFace:
     points: np.ndarray
     candidates: np.ndarray
     area: float
+    edge: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.edge is None:
+            self.edge = edge_points(self.points)
+        self.edge = np.asarray(self.edge, dtype=bool).reshape(-1)
+        if self.edge.shape[0] != self.points.shape[0]:
+            raise ValueError(f"face {self.name}: edge mask of {self.edge.shape[0]} for {self.points.shape[0]} points")
 
     def to_link(self, uv: np.ndarray) -> np.ndarray:
         """``(k, 3)`` link-frame points [m] of ``(k, 2)`` face coordinates [m]."""
@@ -82,11 +117,15 @@ class DesignFace:
 
 @dataclass
 class FaceLayout:
-    """The designed sensors of one face: ``uv (k, 2)`` [m] and the covering radius [m]."""
+    """The designed sensors of one face: ``uv (k, 2)`` [m], the covering radius ``radius`` [m] (Eq. R below),
+    the edge distance ``edge`` [m] (Eq. E) and the minimised ``objective`` [m] (``max(radius, w·edge)``, Eq. W).
+    """
 
     face: DesignFace
     uv: np.ndarray
     radius: float
+    edge: float = math.nan
+    objective: float = math.nan
 
 
 @dataclass
@@ -98,16 +137,23 @@ class DesignResult:
         layouts: per face, in the template's face order.
         spacing: ``(min, max)`` [m] of each sensor's nearest same-link neighbour distance over the skin.
         log: the progress lines printed.
+        edge_weight: per link, ``w`` of the edge term it was designed with (Eq. W).
     """
 
     skin: SensorSkin
     layouts: list[FaceLayout]
     spacing: tuple[float, float]
     log: list[str] = field(default_factory=list)
+    edge_weight: dict[str, float] = field(default_factory=dict)
 
     def radii(self) -> dict[str, float]:
         """Covering radius per face [m]."""
         return {lay.face.name: lay.radius for lay in self.layouts}
+
+    def edge_distances(self) -> dict[str, float]:
+        """Edge distance per face [m] (the largest distance from a point of the face's outline to its nearest
+        sensor)."""
+        return {lay.face.name: lay.edge for lay in self.layouts}
 
 
 # --- faces ---------------------------------------------------------------------------------------------
@@ -152,11 +198,36 @@ def surface_faces(template: SensorSkin, robot, clearance_model, ring_radius: flo
 
 
 # --- one face ------------------------------------------------------------------------------------------
+def edge_points(points: np.ndarray) -> np.ndarray:
+    """``(P,)`` bool: the points of a face sampled on a regular grid (``points (P, 2)`` [m], the pitch their
+    nearest-neighbour distance) that lie on the region's outline — a 4-neighbour of the grid is not a face point
+    (the face's own edges, and where another link covers it)."""
+    points = np.asarray(points, float).reshape(-1, 2)
+    if points.shape[0] < 2:
+        return np.ones(points.shape[0], dtype=bool)
+    pitch = float(cKDTree(points).query(points, k=2)[0][:, 1].min())
+    ij = np.round((points - points.min(axis=0)) / pitch).astype(int)
+    img = np.zeros(tuple(ij.max(axis=0) + 3), dtype=bool)
+    img[ij[:, 0] + 1, ij[:, 1] + 1] = True
+    inner = ndimage.binary_erosion(img)  # the default structure: the 4-neighbourhood
+    return ~inner[ij[:, 0] + 1, ij[:, 1] + 1]
+
+
 def covering_radius(points: np.ndarray, centres: np.ndarray) -> tuple[float, np.ndarray]:
     """``(R, nearest)``: the largest distance [m] from ``points (P, 2)`` to their nearest of ``centres (k, 2)``,
-    and each point's nearest centre index ``(P,)``."""
+    and each point's nearest centre index ``(P,)`` (Eq. R: ``R = max_p min_j ‖p − c_j‖``)."""
     d, idx = cKDTree(centres).query(points)
     return float(d.max()), idx
+
+
+def face_measures(face: DesignFace, centres: np.ndarray, edge_weight: float = 1.0) -> tuple[float, float, float]:
+    """``(R, E, J)`` [m] of ``centres (k, 2)`` on ``face``: the covering radius (Eq. R), the edge distance
+    ``E = max_{p on the outline} min_j ‖p − c_j‖`` (Eq. E) and the objective ``J = max(R_interior, w·E)``
+    (Eq. W, ``w = edge_weight``)."""
+    d, _ = cKDTree(centres).query(face.points)
+    weights = np.where(face.edge, float(edge_weight), 1.0)
+    edge = float(d[face.edge].max()) if face.edge.any() else 0.0
+    return float(d.max()), edge, float((weights * d).max())
 
 
 def _allowed(candidates: np.ndarray, others: np.ndarray, spacing_min: float) -> np.ndarray:
@@ -167,17 +238,25 @@ def _allowed(candidates: np.ndarray, others: np.ndarray, spacing_min: float) -> 
     return d >= spacing_min - 1e-12
 
 
-def _lloyd(points, candidates, cand_tree, idx, spacing_min, blocked, rounds):
-    """Minimax Lloyd iterations from candidate indices ``idx (k,)``; returns ``(idx, radius)``."""
+def _weighted_radius(points, weights, centres):
+    """``(max_p w_p·d_p, nearest)``: the weighted covering radius [m] (Eq. W) and each point's nearest centre."""
+    d, idx = cKDTree(centres).query(points)
+    return float((weights * d).max()), idx
+
+
+def _lloyd(points, weights, candidates, cand_tree, idx, spacing_min, blocked, rounds):
+    """Minimax Lloyd iterations from candidate indices ``idx (k,)`` on the weighted covering radius
+    ``max_p w_p·d_p`` (``weights (P,)``; all 1: the plain covering radius); returns ``(idx, objective)``."""
     k = idx.size
     best_r, best_idx = math.inf, idx.copy()
     for _ in range(rounds):
-        r, nearest = covering_radius(points, candidates[idx])
+        r, nearest = _weighted_radius(points, weights, candidates[idx])
         if r < best_r - 1e-12:
             best_r, best_idx = r, idx.copy()
         new = idx.copy()
         for j in range(k):
-            cell = points[nearest == j]
+            mine = nearest == j
+            cell, cell_w = points[mine], weights[mine]
             if cell.shape[0] == 0:
                 continue
             lo, hi = cell.min(axis=0), cell.max(axis=0)
@@ -193,21 +272,25 @@ def _lloyd(points, candidates, cand_tree, idx, spacing_min, blocked, rounds):
             near = near[ok]
             if near.size == 0:
                 continue
-            # the cell's discrete 1-centre: the candidate minimising the largest distance to the cell
-            far = np.linalg.norm(candidates[near][:, None, :] - cell[None, :, :], axis=-1).max(axis=1)
+            # the cell's discrete (weighted) 1-centre: the candidate minimising the largest weighted distance to
+            # the cell; it lies in the cell's convex hull, so within the circle around its bounding box
+            far = (np.linalg.norm(candidates[near][:, None, :] - cell[None, :, :], axis=-1) * cell_w).max(axis=1)
             new[j] = near[int(np.argmin(far))]
         if np.array_equal(new, idx):
             break
         idx = new
-    r, _ = covering_radius(points, candidates[idx])
+    r, _ = _weighted_radius(points, weights, candidates[idx])
     if r < best_r - 1e-12:
         best_r, best_idx = r, idx.copy()
     return best_idx, best_r
 
 
 def design_face(face: DesignFace, k: int, spacing_min: float = SPACING[0], fixed: np.ndarray | None = None,
-                seed: int = 0, restarts: int = RESTARTS, rounds: int = MAX_ROUNDS) -> FaceLayout:
-    """Place ``k`` sensors on ``face`` minimising its covering radius (module docstring, step 3).
+                seed: int = 0, restarts: int = RESTARTS, rounds: int = MAX_ROUNDS,
+                edge_weight: float = 1.0) -> FaceLayout:
+    """Place ``k`` sensors on ``face`` minimising its covering radius (module docstring, step 3), with the edge
+    term: the objective is ``J = max(R_interior, w·E)`` (Eq. W), ``w = edge_weight`` ≥ 1; ``w = 1`` is the plain
+    covering radius (Eq. R, the previous layout, bit for bit).
 
     Args:
         face: the sampled face.
@@ -215,7 +298,9 @@ def design_face(face: DesignFace, k: int, spacing_min: float = SPACING[0], fixed
         spacing_min: [m] minimum centre distance to any other sensor (this face's and ``fixed``).
         fixed: ``(q, 3)`` link-frame centres [m] of sensors already placed on other faces of the link.
         seed: seeds the restarts (restart 0 starts from the candidate nearest the face's centroid).
+        edge_weight: ``w`` [-], the weight of the face outline's points (:attr:`DesignFace.edge`).
     """
+    w = check_edge_weight(edge_weight)
     if k < 1:
         raise ConfigError(None, f"face {face.name}", f"needs at least one sensor, got {k}")
     cand = face.candidates
@@ -231,6 +316,7 @@ def design_face(face: DesignFace, k: int, spacing_min: float = SPACING[0], fixed
         raise ConfigError(None, f"face {face.name}", "every candidate is within the minimum spacing of another "
                           "face's sensors")
     tree = cKDTree(cand)
+    weights = np.where(face.edge, w, 1.0)
     rng = np.random.default_rng(seed)
     best = None
     for r in range(max(1, restarts)):
@@ -240,8 +326,8 @@ def design_face(face: DesignFace, k: int, spacing_min: float = SPACING[0], fixed
         else:
             first = int(rng.choice(free))
         idx = [first]
-        dist = np.linalg.norm(face.points - cand[first], axis=1)
-        while len(idx) < k:  # farthest-point initialisation, snapped to an allowed candidate
+        dist = weights * np.linalg.norm(face.points - cand[first], axis=1)
+        while len(idx) < k:  # (weighted) farthest-point initialisation, snapped to an allowed candidate
             target = face.points[int(np.argmax(dist))]
             ok = ~blocked & _allowed(cand, cand[idx], spacing_min)
             if not ok.any():
@@ -250,13 +336,26 @@ def design_face(face: DesignFace, k: int, spacing_min: float = SPACING[0], fixed
             choice = np.flatnonzero(ok)
             j = int(choice[np.argmin(np.linalg.norm(cand[choice] - target, axis=1))])
             idx.append(j)
-            dist = np.minimum(dist, np.linalg.norm(face.points - cand[j], axis=1))
-        idx, radius = _lloyd(face.points, cand, tree, np.array(idx), spacing_min, blocked, rounds)
-        if best is None or radius < best[1] - 1e-12:
-            best = (idx, radius)
+            dist = np.minimum(dist, weights * np.linalg.norm(face.points - cand[j], axis=1))
+        idx, objective = _lloyd(face.points, weights, cand, tree, np.array(idx), spacing_min, blocked, rounds)
+        if best is None or objective < best[1] - 1e-12:
+            best = (idx, objective)
     uv = cand[best[0]]
     order = np.lexsort((np.round(uv[:, 1], 6), np.round(uv[:, 0], 6)))  # names follow u, then v
-    return FaceLayout(face, uv[order], best[1])
+    radius, edge, objective = face_measures(face, uv, w)
+    return FaceLayout(face, uv[order], radius, edge, objective)
+
+
+def check_edge_weight(edge_weight) -> float:
+    """The edge weight ``w`` of Eq. W as a float from 1 to 4, or :class:`ConfigError` (``--edge-weight``)."""
+    try:
+        w = float(edge_weight)
+    except (TypeError, ValueError):
+        w = math.nan
+    if not (math.isfinite(w) and 1.0 <= w <= 4.0):
+        raise ConfigError(None, "--edge-weight", f"got {edge_weight!r}",
+                          f"a number from 1 (the covering radius alone) to 4, e.g. {EDGE_WEIGHT:g}")
+    return w
 
 
 # --- one link ------------------------------------------------------------------------------------------
@@ -273,12 +372,13 @@ def _spaced(points: np.ndarray, fixed: np.ndarray, spacing_min: float) -> bool:
 
 
 def design_link(faces: list[DesignFace], n: int, spacing_min: float = SPACING[0], seed: int = 0,
-                progress=None, restarts: int = RESTARTS) -> list[FaceLayout]:
+                progress=None, restarts: int = RESTARTS, edge_weight: float = 1.0) -> list[FaceLayout]:
     """``n`` sensors over one link's ``faces`` (module docstring, steps 2–4); layouts in the faces' order.
 
     Allocation: each face's covering radius is computed for counts around its area share (share − 1 …
     share + 2, at least 1), and the split of ``n`` with the smallest largest radius (then the smallest sum) is
-    kept; then the faces are designed in turn, each avoiding the sensors already placed, and once more each
+    kept (the radius here is each face's objective, Eq. W, with ``edge_weight``; with 1 the covering radius);
+    then the faces are designed in turn, each avoiding the sensors already placed, and once more each
     against all the others (the spacing repair).
     """
     if n < len(faces):
@@ -292,18 +392,19 @@ def design_link(faces: list[DesignFace], n: int, spacing_min: float = SPACING[0]
         ks = [k for k in range(max(1, share - 1), share + 3) if k <= n - (len(faces) - 1)]
         for k in ks:
             try:
-                table[f.name, k] = design_face(f, k, spacing_min, None, seed, restarts)
+                table[f.name, k] = design_face(f, k, spacing_min, None, seed, restarts, edge_weight=edge_weight)
             except ConfigError:  # does not fit: not an option
                 continue
             if progress:
-                progress(f"  {f.link}: {f.name} with {k} sensors: covering radius "
-                         f"{table[f.name, k].radius * 1000:.1f} mm")
+                lay = table[f.name, k]
+                progress(f"  {f.link}: {f.name} with {k} sensors: covering radius {lay.radius * 1000:.1f} mm, "
+                         f"edge distance {lay.edge * 1000:.1f} mm")
         options.append([k for k in ks if (f.name, k) in table])
     best = None
     for combo in itertools.product(*options):
         if sum(combo) != n:
             continue
-        radii = [table[f.name, k].radius for f, k in zip(faces, combo, strict=True)]
+        radii = [table[f.name, k].objective for f, k in zip(faces, combo, strict=True)]
         key = (max(radii), sum(radii))
         if best is None or key < best[0]:
             best = (key, combo)
@@ -324,12 +425,12 @@ def design_link(faces: list[DesignFace], n: int, spacing_min: float = SPACING[0]
         fixed = _fixed_except(layouts, f.name)
         lay = table.get((f.name, k))
         if lay is None or not _spaced(f.to_link(lay.uv), fixed, spacing_min):
-            lay = design_face(f, k, spacing_min, fixed, seed, restarts)
+            lay = design_face(f, k, spacing_min, fixed, seed, restarts, edge_weight=edge_weight)
         layouts[f.name] = lay
     for f, k in zip(faces, counts, strict=True):  # the repair pass: every face against all the others
         fixed = _fixed_except(layouts, f.name)
         if not _spaced(f.to_link(layouts[f.name].uv), fixed, spacing_min):
-            layouts[f.name] = design_face(f, k, spacing_min, fixed, seed, restarts)
+            layouts[f.name] = design_face(f, k, spacing_min, fixed, seed, restarts, edge_weight=edge_weight)
     return [layouts[f.name] for f in faces]
 
 
@@ -347,7 +448,7 @@ def _nearest_same_link(skin: SensorSkin) -> np.ndarray:
 
 def design_skin(robot, template: SensorSkin, budgets: dict[str, int], clearance_model=None,
                 spacing: tuple[float, float] = SPACING, grid: float = DEFAULT_GRID, seed: int = 0,
-                progress=None) -> DesignResult:
+                progress=None, edge_weight: float | dict[str, float] = 1.0) -> DesignResult:
     """Design a skin: ``budgets[link]`` sensors on the faces ``template`` marks on each link.
 
     Args:
@@ -360,6 +461,9 @@ def design_skin(robot, template: SensorSkin, budgets: dict[str, int], clearance_
         grid: [m] sampling pitch of the faces.
         seed: the restarts' seed.
         progress: a callable taking one line (``print``), or ``None``.
+        edge_weight: ``w`` of the edge term (Eq. W; module docstring, step 3): 1 minimises the covering radius
+            alone; above 1 the face's outline must also be within ``J / w`` of a sensor. One number for every
+            link, or ``{link: w}`` (links not named: 1; e.g. :data:`EDGE_WEIGHTS`).
 
     Returns:
         a :class:`DesignResult`; sensors are named ``<face>_s<k>`` in face order, ``k`` along ``u`` then ``v``.
@@ -371,6 +475,14 @@ def design_skin(robot, template: SensorSkin, budgets: dict[str, int], clearance_
         if progress:
             progress(line)
 
+    if isinstance(edge_weight, dict):
+        for link in edge_weight:
+            if link not in budgets:
+                raise ConfigError(None, f"--edge-weight {link}", f"link '{link}' has no sensor budget",
+                                  " | ".join(budgets) or "a --link of the budget")
+        weights = {link: check_edge_weight(edge_weight.get(link, 1.0)) for link in budgets}
+    else:
+        weights = dict.fromkeys(budgets, check_edge_weight(edge_weight))
     lo, hi = float(spacing[0]), float(spacing[1])
     if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo < hi):
         raise ConfigError(None, "--spacing", f"got {spacing!r}", "min,max in metres with 0 < min < max")
@@ -394,10 +506,11 @@ def design_skin(robot, template: SensorSkin, budgets: dict[str, int], clearance_
     for link, n in budgets.items():
         mine = [f for f in faces if f.link == link]
         say(f"{link}: {n} sensors over {len(mine)} faces (" + ", ".join(
-            f"{f.name} {f.area * 1e4:.0f} cm²" for f in mine) + ")")
-        layouts += design_link(mine, n, lo, seed, say)
+            f"{f.name} {f.area * 1e4:.0f} cm²" for f in mine) + f"), edge weight {weights[link]:g}")
+        layouts += design_link(mine, n, lo, seed, say, edge_weight=weights[link])
         for lay in layouts[-len(mine):]:
-            say(f"  {lay.face.name}: {lay.uv.shape[0]} sensors, covering radius {lay.radius * 1000:.1f} mm")
+            say(f"  {lay.face.name}: {lay.uv.shape[0]} sensors, covering radius {lay.radius * 1000:.1f} mm, "
+                f"edge distance {lay.edge * 1000:.1f} mm")
     names, links, pos, nrm = [], [], [], []
     for lay in layouts:
         for k, p in enumerate(lay.face.to_link(lay.uv)):
@@ -413,7 +526,7 @@ def design_skin(robot, template: SensorSkin, budgets: dict[str, int], clearance_
     say(f"spacing: nearest neighbour {span[0] * 1000:.1f}–{span[1] * 1000:.1f} mm "
         f"(the paper's range {lo * 1000:.0f}–{hi * 1000:.0f} mm"
         + ("" if span[1] <= hi + 1e-9 else f"; {int((finite > hi + 1e-9).sum())} sensors beyond it") + ")")
-    return DesignResult(skin, layouts, span, log)
+    return DesignResult(skin, layouts, span, log, weights)
 
 
 # --- measuring and checking any skin ------------------------------------------------------------------
@@ -557,10 +670,13 @@ def designed_skin_toml(result: DesignResult, title: str, notes: list[str] = (),
     :mod:`whap_console.core.sensor_skin`), with a header of its per-face covering radii and ``notes``."""
     skin = result.skin
     lines = [f"# {title}",
-             "# Generated by whap_console.core.skin_design (minimax k-centre layout on the link surfaces).",
-             "# Per-face covering radius (largest distance from a face point to its nearest sensor on the face):"]
+             "# Generated by whap_console.core.skin_design (minimax k-centre layout on the link surfaces; edge weight "
+             + ", ".join(f"{k} {v:g}" for k, v in result.edge_weight.items()) + ").",
+             "# Per-face covering radius (largest distance from a face point to its nearest sensor on the face) and",
+             "# edge distance (the same from a point of the face's outline):"]
     for lay in result.layouts:
-        lines.append(f"#   {lay.face.name} ({lay.face.link}): {lay.uv.shape[0]} sensors, {lay.radius * 1000:.1f} mm")
+        lines.append(f"#   {lay.face.name} ({lay.face.link}): {lay.uv.shape[0]} sensors, {lay.radius * 1000:.1f} mm, "
+                     f"edge {lay.edge * 1000:.1f} mm")
     lines.append(f"# Nearest-neighbour spacing {result.spacing[0] * 1000:.1f}–{result.spacing[1] * 1000:.1f} mm.")
     lines += [f"# {n}" for n in notes]
     lines += ["", "[skin]"]
@@ -575,10 +691,12 @@ def designed_skin_toml(result: DesignResult, title: str, notes: list[str] = (),
     return "\n".join(lines)
 
 
-def generate_optimised_puma_skin(path, template_path, fig6_row=None, progress=print) -> DesignResult:
+def generate_optimised_puma_skin(path, template_path, fig6_row=None, progress=print,
+                                 edge_weight: float | dict[str, float] | None = None) -> DesignResult:
     """Write the PUMA 560's default skin — the optimised layout: the paper's counts (27 on link 2, 22 on link 3) on
-    the faces the first layout ``template_path`` marks, seed 0 — to ``path``. Called by
-    ``scripts/generate_puma_assets.py``.
+    the faces the first layout ``template_path`` marks, seed 0, the edge term with ``edge_weight`` (Eq. W;
+    default :data:`EDGE_WEIGHTS`: 1.45 on the upper arm, 1 on the forearm, whose covering radius already binds at
+    its outline) — to ``path``. Called by ``scripts/generate_puma_assets.py``.
 
     ``fig6_row``: a callable ``skin -> [sensor names]`` (:func:`whap_console.sim.scenes.fig6_sensors`), whose
     answer for the new layout the file's header names as the sensors under Fig. 6's pipe path."""
@@ -591,7 +709,10 @@ def generate_optimised_puma_skin(path, template_path, fig6_row=None, progress=pr
     robot = RobotModel.puma560()
     clearance_model = ClearanceModel(robot)
     template = load_skin(template_path)
-    result = design_skin(robot, template, {"link2": 27, "link3": 22}, clearance_model, progress=progress)
+    if edge_weight is None:
+        edge_weight = EDGE_WEIGHTS
+    result = design_skin(robot, template, {"link2": 27, "link3": 22}, clearance_model, progress=progress,
+                         edge_weight=edge_weight)
     check_layout(result.skin, robot, clearance_model, spacing_min=SPACING[0])
     notes = [f"The faces are those of {Path(template_path).name} (the first layout, kept for comparison)."]
     if fig6_row is not None:
@@ -599,7 +720,9 @@ def generate_optimised_puma_skin(path, template_path, fig6_row=None, progress=pr
         notes.append("Fig. 6's pipe runs along the forearm's inner face over " + (", ".join(row) if row else
                                                                                   "no sensor") + ".")
     text = designed_skin_toml(result, "WHAP sensor skin of the PUMA 560 (the default): the paper's counts (27 on "
-                              "link 2, 22 on link 3) and 50–120 mm spacing, the smallest covering radius found.",
+                              "link 2, 22 on link 3) and 50–120 mm spacing, the smallest covering radius found"
+                              + (" with the face edges weighted." if any(w != 1.0 for w in
+                                                                          result.edge_weight.values()) else "."),
                               notes, "puma560")
     Path(path).write_text(text)
     if progress:
