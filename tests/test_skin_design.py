@@ -49,6 +49,12 @@ def test_optimised_skin_covers_every_face_within_75_mm(faces):
     assert all(r <= 0.075 for r in r_opt.values()), r_opt
     assert r_paper["L3_front"] > 0.15 and r_paper["L3_back"] > 0.15
     assert max(r_opt.values()) < max(r_paper.values())
+    # the edge term (Eq. W, w = 1.45 on the upper arm): its outline within 50 mm of a sensor; the covering radius
+    # alone (w = 1) left it 60.2 mm (the outer sensors of the elbow half 42–53 mm inside the long edges)
+    e_opt = sd.face_edge_distances(opt, faces)
+    print({k: round(v * 1000, 1) for k, v in e_opt.items()})
+    assert e_opt["L2"] <= 0.0505 < r_opt["L2"], (e_opt, r_opt)
+    assert all(e <= r + 1e-12 for e, r in zip(e_opt.values(), r_opt.values(), strict=True))
 
 
 def test_optimised_skin_keeps_the_papers_counts_and_spacing(robot, cm):
@@ -100,6 +106,58 @@ def test_design_face_finds_the_known_optimum_and_is_deterministic():
     # the minimum spacing is a constraint: 4 sensors 120 mm apart do not fit on this face
     with pytest.raises(ConfigError, match="do not fit"):
         sd.design_face(face, 4, spacing_min=0.120)
+
+
+def test_edge_points_are_the_faces_outline():
+    """A 200 × 100 mm face on a 5 mm grid (40 × 20 points): its outline is the 116 points of the border rows."""
+    face = _rectangle_face()
+    assert face.points.shape[0] == 800 and face.edge.sum() == 116
+    border = (np.abs(face.points[:, 0]) > 0.095) | (np.abs(face.points[:, 1]) > 0.045)
+    assert np.array_equal(face.edge, border)
+
+
+def _stadium_face(length=0.360, width=0.150, grid=0.005, ring=0.019) -> sd.DesignFace:
+    """A flat stadium (the upper arm's shape, half its size): a ``length`` × ``width`` [m] face with round ends."""
+    r, half = width / 2, length / 2
+    us, vs = np.arange(-half + grid / 2, half, grid), np.arange(-r + grid / 2, r, grid)
+    uu, vv = np.meshgrid(us, vs)
+    pts = np.column_stack([uu.ravel(), vv.ravel()])
+
+    def inside(p):
+        cu = np.clip(p[:, 0], -(half - r), half - r)
+        return r - np.hypot(p[:, 0] - cu, p[:, 1])
+
+    pts = pts[inside(pts) > 0]
+    return sd.DesignFace("stadium", "link", np.zeros(3), np.array([0, 0, 1.0]), np.array([1.0, 0, 0]),
+                         np.array([0, 1.0, 0]), pts, pts[inside(pts) >= ring], pts.shape[0] * grid * grid)
+
+
+@pytest.mark.slow  # two designs of 7 sensors (~4 s)
+def test_edge_term_moves_the_outer_sensors_to_the_edges():
+    """Eq. W on a stadium face, 7 sensors: with the edge weight 1.45 the sensors sit nearer the outline and the
+    outline nearer its sensors than with the covering radius alone (w = 1), which leaves slack at the long edges;
+    the objective is max(R_interior, w·E)."""
+    from scipy.spatial import cKDTree
+
+    face = _stadium_face()
+    plain = sd.design_face(face, 7, restarts=4)
+    edged = sd.design_face(face, 7, restarts=4, edge_weight=1.45)
+    outline = face.points[face.edge]
+
+    def to_outline(lay):  # each sensor's distance to the face's outline, and the outline's to its nearest sensor
+        return cKDTree(outline).query(lay.uv)[0], cKDTree(lay.uv).query(outline)[0]
+
+    (s_plain, o_plain), (s_edged, o_edged) = to_outline(plain), to_outline(edged)
+    print(plain.radius, plain.edge, edged.radius, edged.edge, s_plain.mean(), s_edged.mean(), np.median(o_plain),
+          np.median(o_edged))
+    assert plain.objective == plain.radius and np.isclose(plain.edge, o_plain.max())
+    assert np.isclose(edged.edge, o_edged.max()) and edged.objective >= max(1.45 * edged.edge, edged.radius) - 1e-12
+    assert edged.edge < plain.edge - 0.002  # the outline's worst point nearer a sensor
+    assert np.median(o_edged) < np.median(o_plain) - 0.005  # and the outline as a whole
+    assert s_edged.mean() < s_plain.mean() - 0.005  # the sensors moved outward
+    assert np.array_equal(sd.design_face(face, 7, restarts=4, edge_weight=1.0).uv, plain.uv)  # w = 1: the default
+    with pytest.raises(ConfigError, match="--edge-weight: got 0.5"):
+        sd.design_face(face, 7, edge_weight=0.5)
 
 
 def _skin_with(skin: SensorSkin, i: int, position=None, normal=None) -> SensorSkin:
@@ -190,6 +248,10 @@ def test_validate_rejects_a_non_unit_normal(tmp_path, capsys):
     (["--link", "link9=5"], "--link link9: unknown link"),
     (["--link", "link2=27", "--spacing", "0.12,0.05"], "--spacing"),
     (["--link", "link2=27", "--spacing", "0.02,0.12"], "rings of 38 mm overlap"),
+    (["--link", "link2=27", "--edge-weight", "0.5"], "--edge-weight: got '0.5'"),
+    (["--link", "link2=27", "--edge-weight", "1.2", "--edge-weight", "link2=1.3"], "--edge-weight: got"),
+    (["--link", "link2=27", "--edge-weight", "link2=x"], "--edge-weight: got 'x'"),
+    (["--link", "link3=22", "--edge-weight", "link2=1.4"], "--edge-weight link2: link 'link2' has no sensor budget"),
 ])
 def test_design_skin_bad_arguments_are_one_line(tmp_path, capsys, argv, match):
     assert main(["design-skin", *argv, "--out", str(tmp_path / "s.toml")]) == 2
@@ -209,13 +271,19 @@ def test_design_skin_command_writes_a_skin_and_its_coverage_report(tmp_path, fac
     """The command end to end on the forearm's budget: progress on the terminal, the skin, the coverage map."""
     out = tmp_path / "forearm.toml"
     proc = subprocess.run([sys.executable, "-m", "whap_console.cli", "design-skin", "--link", "link3=22",
-                           "--out", str(out)], capture_output=True, text=True, timeout=600)
+                           "--edge-weight", "link3=1.2", "--out", str(out)], capture_output=True, text=True,
+                          timeout=600)
     assert proc.returncode == 0, proc.stderr
     assert "allocation" in proc.stdout and "covering radius" in proc.stdout and "pipe60" in proc.stdout
+    assert "edge weight 1.2" in proc.stdout and "| covering radius [mm] | edge distance [mm] |" in proc.stdout
     skin = load_skin(out)
     assert skin.count == 22 and set(skin.link_names) == {"link3"}
-    radii = sd.face_covering_radii(skin, [f for f in faces if f.link == "link3"])
+    mine = [f for f in faces if f.link == "link3"]
+    radii, edges = sd.face_covering_radii(skin, mine), sd.face_edge_distances(skin, mine)
     assert all(r <= 0.075 for r in radii.values()), radii
+    for name, e in edges.items():  # the report's table row of each face: its covering radius and edge distance
+        assert f"| {name} | link3 | " in proc.stdout and f"| {radii[name] * 1000:.1f} | {e * 1000:.1f} |" in proc.stdout
+    assert "edge weight link3 1.2" in out.read_text()
     report = tmp_path / "forearm_coverage"
     assert (report / "coverage.json").is_file() and (report / "coverage.png").stat().st_size > 10_000
 

@@ -558,6 +558,20 @@ def face_covering_radii(skin: SensorSkin, faces: list[DesignFace]) -> dict[str, 
     return out
 
 
+def face_edge_distances(skin: SensorSkin, faces: list[DesignFace]) -> dict[str, float]:
+    """``{face name: edge distance [m]}`` of ``skin`` on the reference ``faces`` (Eq. E of the module docstring):
+    the largest in-plane distance from a point of the face's outline (:attr:`DesignFace.edge`) to the nearest of
+    the skin's sensors on that face; ``inf`` for a face without sensors."""
+    out = {}
+    for f, idx in zip(faces, assign_to_faces(skin, faces), strict=True):
+        if idx.size == 0:
+            out[f.name] = math.inf
+            continue
+        rel = skin.position_in_link[idx] - f.origin
+        out[f.name] = covering_radius(f.points[f.edge], np.column_stack([rel @ f.u, rel @ f.v]))[0]
+    return out
+
+
 def reference_faces(robot, clearance_model=None, template: SensorSkin | None = None,
                     grid: float = DEFAULT_GRID) -> list[DesignFace]:
     """The sensed faces of ``template`` on ``robot``'s surface.
