@@ -9,7 +9,9 @@ the fused-path dtype fix, the compiled stress operator, the clearance and per-st
 * the default ``stress`` (console operator, ``whap_hold``, the neighbour-fusion estimate, the default skin).
 
 The console digest was re-recorded for whap_hold's steps 6–8 (issue 15's cell points and edge rows, branch
-envelope7 at 1f026e1, without the speed work: the merged tree gives the same digest).
+envelope7 at 1f026e1, without the speed work: the merged tree gives the same digest), and again for the default
+skin regenerated with the edge term (issue 15, branch envelope8: the upper arm's sensors moved, and with them the
+campaign's obstacles, which are placed in front of a random sensor).
 
 A change that is meant to change results (a strategy, the fusion estimate, the sensor model) re-records them —
 with the reason in its commit; a change that is only meant to be faster must leave them as they are.
@@ -28,7 +30,7 @@ from whap_console.tools.stress import StressJob
 EPISODES = 20
 MAIN_DIGEST = {
     "adversarial": "70fc33d5a200b706414479a2bcf40234c9f18de88237bd1c89ff2e362623bf65",
-    "console": "fc04378f3ee3126503325e91c04881ed59ea5f9b74fb2f3042f4fbd794e3b636",
+    "console": "0215ca6b808d6254d0e098aade19f0916d1d2714933a68ebed68b0915a9aa67f",
 }
 
 
