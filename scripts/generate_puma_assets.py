@@ -34,7 +34,10 @@ the forearm's inner face down to the elbow end, the exposed part of its outer fa
 
 * ``puma560_skin.toml``, **the default**: the optimised layout
   (:func:`whap_console.core.skin_design.generate_optimised_puma_skin`, seed 0): the paper's counts, 27 on link 2
-  and 22 on link 3, 50–120 mm apart, placed to minimise each face's covering radius (≤ 75 mm on every face).
+  and 22 on link 3, 50–120 mm apart, placed to minimise each face's covering radius (≤ 75 mm on every face),
+  with the edge term on the upper arm (beyond the paper: its outline's points weigh 1.45 in the minimax objective,
+  ``EDGE_WEIGHTS``, which pulls its outer sensors toward the long edges — edge distance 50 mm, covering radius
+  71 mm; the forearm's faces keep the covering radius alone).
 * ``puma560_skin_grid.toml``, **the first layout, kept for comparison** (:func:`build_skin`): a 9 × 3 grid at
   78 × 80 mm pitch on the upper arm, reaching to 50 mm from the rounded ends; on the forearm 10 on the inner
   face, 6 on the exposed part of the outer face, 3 on each of the front and back faces (which leaves points of
