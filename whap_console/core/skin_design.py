@@ -34,8 +34,8 @@ per link so that the **covering radius** of every sensed face — the largest di
      layout before this term, bit for bit); ``w > 1`` bounds the outline by ``E ≤ J / w`` and pulls the outer
      sensors toward the edges, at the price of a larger ``R`` (``R ≤ J``). Why: an obstacle over a face's edge
      is read by the outer sensors only, and a minimax layout leaves slack where the covering radius does not
-     bind — the PUMA's upper arm with ``w = 1`` had its outer sensors 42–53 mm inside the long edges in its
-     elbow half (``R`` 60.8 mm, side edges up to 60 mm); with ``w = 1.45`` (:data:`EDGE_WEIGHT`) ``R`` is
+     bind — the PUMA's upper arm with ``w = 1`` had the last four outer sensors of its elbow half 40–56 mm
+     inside the long edges (``R`` 60.8 mm, side edges up to 60 mm); with ``w = 1.45`` (:data:`EDGE_WEIGHT`) ``R`` is
      71.1 mm and the side edges are within 50 mm (median 32 mm). On faces where the covering radius already
      binds at the outline (the forearm's: ``R = E``) the term does not lower ``R`` or ``E``, but it changes the
      Lloyd path and so the layout (on the forearm's inner face it moved Fig. 6's row: the fusion estimate's zero
