@@ -26,15 +26,21 @@ def sensor_rows_in_link(position_in_link: np.ndarray, normal_in_link: np.ndarray
 
 
 def point_rows(kin, rows_in_link: np.ndarray, link_names: list[str], link_of: np.ndarray,
-               points: np.ndarray) -> np.ndarray:
+               points: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
     """Eq. 15 for a chosen subset of points: ``(len(points), n)`` rows ``(J_cl)_i J_ql`` of the points ``points``
     (indices into ``rows_in_link`` ``(P, 6)``, Eq. 16's rows in their link frames; ``link_of`` ``(P,)`` their link
     as an index into ``link_names``) at the kinematic state ``kin`` — each point's velocity along its row's
-    direction per joint velocity [m/s per rad/s], one product per link (the edge guard's and the cell points'
-    virtual sensors, beyond the paper)."""
-    out = np.empty((points.size, kin.robot.n))
+    direction per joint velocity [m/s per rad/s], one product per link, links in ascending index (the edge
+    guard's and the cell points' virtual sensors, beyond the paper). ``out``: a ``(len(points), n)`` array to
+    write them into (a slice of the filter's row block), else a new one."""
+    if out is None:
+        out = np.empty((points.size, kin.robot.n))
     links = link_of[points]
-    for li in np.unique(links):
+    present = set(links.tolist())  # the links of these points (a handful: no np.unique per step)
+    if len(present) == 1:  # one link: every point's row in one product, the same one as with a mask
+        out[...] = rows_in_link[points] @ kin.link_jacobian_local(link_names[present.pop()])
+        return out
+    for li in sorted(present):
         sel = links == li
         out[sel] = rows_in_link[points[sel]] @ kin.link_jacobian_local(link_names[li])
     return out

@@ -131,7 +131,7 @@ class CellPoints:
         p = self.of_sensor[np.asarray(sensors, dtype=np.intp)].ravel()
         return p[p >= 0]
 
-    def rows(self, kin, points: np.ndarray) -> np.ndarray:
+    def rows(self, kin, points: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """``(len(points), n)`` Eq. 15–16 rows of the cell points ``points``: each corner's velocity along its
-        sensor's normal per joint velocity [m/s per rad/s]."""
-        return point_rows(kin, self.rows_by_point, self._links, self._link_of, points)
+        sensor's normal per joint velocity [m/s per rad/s] (into ``out`` if given)."""
+        return point_rows(kin, self.rows_by_point, self._links, self._link_of, points, out)

@@ -423,7 +423,17 @@ class EdgePointGuard:
         ok = np.einsum("ros,ros->ro", over, over) <= REFUTE_CHI2
         return ok.reshape(rows.size, len(CHECK_ELEVATIONS_DEG), self.model_distances.size)
 
-    def rows(self, kin, points: np.ndarray) -> np.ndarray:
+    def rows(self, kin, points: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """``(len(points), n)`` Eq. 15–16 rows of the edge points ``points``: each point's velocity across its
-        edge (along ``u``) per joint velocity [m/s per rad/s]."""
-        return point_rows(kin, self.rows_by_point, self._links, self._link_of, points)
+        edge (along ``u``) per joint velocity [m/s per rad/s] (into ``out`` if given)."""
+        return point_rows(kin, self.rows_by_point, self._links, self._link_of, points, out)
+
+    def normal_rows(self, kin, points: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """``(len(points), n)`` the edge points' Eq. 15–16 rows along their face's normal ``n`` (not across the
+        edge; ``whap_hold``'s step 8) [m/s per rad/s], into ``out`` if given. Eq. 16's rows ``[n, p × n]`` are
+        built once per guard (row by row the same numbers as :func:`sensor_rows_in_link` of a subset)."""
+        table = self.__dict__.get("_normal_rows_by_point")
+        if table is None:  # not in a guard pickled before it existed: built on first use
+            table = self._normal_rows_by_point = sensor_rows_in_link(self.points.position_in_link,
+                                                                     self.points.normal_in_link)
+        return point_rows(kin, table, self._links, self._link_of, points, out)

@@ -92,6 +92,8 @@ available as strategy ``whap``.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from whap_console.core import box_lsq
@@ -195,7 +197,11 @@ def approach_scale(sensor_jacobian: np.ndarray, e_c: np.ndarray, qd_eq14: np.nda
     rows = e_c > 0.0
     if not rows.any():
         return 1.0
-    J = sensor_jacobian[rows]
+    return _approach_scale_rows(sensor_jacobian[rows], qd_eq14, qd)
+
+
+def _approach_scale_rows(J: np.ndarray, qd_eq14: np.ndarray, qd: np.ndarray) -> float:
+    """:func:`approach_scale` on its rows ``J`` ``(r, n)`` (those with ``e_ic > 0``, ``r ≥ 1``)."""
     z = J @ qd
     allowed = np.maximum(J @ qd_eq14, 0.0)
     over = z > allowed + 1e-12
@@ -221,7 +227,12 @@ def eq7_scale(J: np.ndarray, c: np.ndarray, c_max: np.ndarray, c_min: np.ndarray
     rows = e_c > 0.0
     if not rows.any():
         return 1.0
-    Jr = J[rows]
+    return _eq7_scale_rows(J[rows], rows, c, c_max, c_min, qd_ref, qd, tol)
+
+
+def _eq7_scale_rows(Jr: np.ndarray, rows: np.ndarray, c: np.ndarray, c_max: np.ndarray, c_min: np.ndarray,
+                    qd_ref: np.ndarray, qd: np.ndarray, tol: float = EQ7_TOLERANCE) -> float:
+    """:func:`eq7_scale` on its rows: ``Jr = J[rows]`` ``(r, n)``, ``rows`` ``(m,)`` the mask ``e_ic > 0`` (any)."""
     z = Jr @ qd
     g = np.clip((c[rows] - c_min[rows]) / (c_max[rows] - c_min[rows]), 0.0, 1.0)
     allowed = np.maximum(Jr @ qd_ref, 0.0) * g + tol
@@ -303,6 +314,77 @@ def with_cell_rows(ctx: ControlContext, J, c, c_max, c_min, valid: np.ndarray | 
             np.concatenate([c_max, ctx.c_max[own]]), np.concatenate([c_min, ctx.c_min[own]]), int(pts.size))
 
 
+def filter_rows(ctx: ControlContext, valid: np.ndarray | None, normal: bool = False):
+    """:func:`with_edge_rows` then :func:`with_cell_rows` in one pass, bit for bit theirs (their readable form is
+    the reference, ``tests/test_hold_strategy.py``): the rows are written once into one block each (``J``, ``c``,
+    ``c_max``, ``c_min``) instead of stacked twice, the trust mask extended with them. Beyond the paper.
+
+    Returns ``(J (m + a + k, n), c, c_max, c_min, valid or None, edge points (a,) or None, cell rows k)``; without
+    edge or cell rows the context's own arrays and ``valid`` as given."""
+    m = ctx.readings.shape[0]
+    kin = ctx.kin
+    guard = ctx.edge_points
+    act = seen = None
+    if guard is not None and kin is not None:
+        d_far = ctx.d_far if ctx.d_far is not None else 1.0
+        own = ctx.raw_readings if ctx.raw_readings is not None else ctx.readings
+        est = guard.estimate(own, valid, d_far)
+        act = np.flatnonzero(est < ctx.d_max)
+        if act.size == 0:
+            act = None
+        else:
+            est = est[act]
+            if normal:  # with_edge_rows' rule: one of the point's own sensors reads nearer than d_max
+                sensors = guard._idx[act]
+                seen = (guard._has[act] & (ctx.readings[sensors] < ctx.c_max[sensors])).any(axis=1)
+                if not seen.any():
+                    seen = None
+    pts = None
+    cells = ctx.cell_points
+    if cells is not None and kin is not None:
+        near = ctx.readings < ctx.c_max
+        if valid is not None:
+            near &= valid[:m]
+        sensors = np.flatnonzero(near)
+        if sensors.size:
+            pts = cells.points_of(sensors)
+            if pts.size == 0:
+                pts = None
+    if act is None and pts is None:
+        return ctx.sensor_jacobian, ctx.readings, ctx.c_max, ctx.c_min, valid, None, 0
+    a = 0 if act is None else act.size
+    s = 0 if seen is None else int(np.count_nonzero(seen))
+    k = 0 if pts is None else pts.size
+    total = m + a + s + k
+    J = np.empty((total, ctx.sensor_jacobian.shape[1]))
+    c, c_max, c_min = np.empty(total), np.empty(total), np.empty(total)
+    J[:m], c[:m], c_max[:m], c_min[:m] = ctx.sensor_jacobian, ctx.readings, ctx.c_max, ctx.c_min
+    edge = None
+    if act is not None:
+        o = m + a
+        guard.rows(kin, act, J[m:o])
+        span = ctx.d_max - ctx.d_min
+        c[m:o] = (est - ctx.d_min) / span
+        if seen is not None:
+            guard.normal_rows(kin, act[seen], J[o:o + s])
+            c[o:o + s] = (est[seen] - ctx.d_min) / span
+            edge = np.concatenate([act, act[seen]])
+        else:
+            edge = act
+        c_max[m:o + s] = 1.0
+        c_min[m:o + s] = 0.0
+    if pts is not None:
+        o = m + a + s
+        cells.rows(kin, pts, J[o:])
+        owner = cells.owner[pts]
+        c[o:], c_max[o:], c_min[o:] = ctx.readings[owner], ctx.c_max[owner], ctx.c_min[owner]
+    if valid is not None:
+        full = np.ones(total, dtype=bool)
+        full[:m] = valid
+        valid = full
+    return J, c, c_max, c_min, valid, edge, k
+
+
 def _sensor_indices_only(result, m: int):
     """The active-sensor indices of Eq. 14's result with edge-point rows (``≥ m``) shown as ``-1``."""
     for name in ("active_sensor_pos", "active_sensor_neg"):
@@ -328,6 +410,7 @@ class WhapHold:
         self.edge_rule = str(edge_rule)  # the edge points' over-the-face rule (edge_points.VETO_RULES)
         self.needs_cell_points = bool(cell_points)  # step 6: each near sensor's cell corners get rows too
         self.edge_normal_rows = bool(edge_normal_rows)  # step 5: the edge points' normal approach limited too
+        self._weights: dict = {}  # rows of J_e -> L's diagonal (1, 1, 1, ℓ, ℓ, ℓ)[:rows]
 
     def fused_path(self) -> FusedPath | None:
         """The first branch (Eq. 14's answer when κ ≥ κ_1) in the fused compiled step; None with edge or cell
@@ -337,6 +420,85 @@ class WhapHold:
         return FusedPath("eq14_direction", self.rotation_length, self.cos_full)
 
     def __call__(self, ctx: ControlContext) -> StrategyOutput:
+        """Steps 1–8 (module docstring). The same arithmetic as :meth:`reference_call` — bit for bit,
+        ``tests/test_hold_strategy.py`` — with fewer numpy calls: the rows built in one pass (:func:`filter_rows`),
+        the executed twist ``L J_e q̇`` computed once per candidate ``q̇`` and shared by steps 3 and 3b, the rows
+        nearer than ``d_max`` selected once for steps 4 and 7."""
+        m = ctx.readings.shape[0]
+        valid = None if ctx.valid.all() else ctx.valid
+        J, c, c_max, c_min, valid, edge, cells = filter_rows(ctx, valid, self.edge_normal_rows)
+        qd_ref = ctx.qd_ref
+        first = whap_filter_eq14(J, c, c_max, c_min, qd_ref, valid, check=False)
+        if J.shape[0] > m:  # edge or cell rows
+            first = _sensor_indices_only(first, m)
+        qd14 = first.qd_filtered
+        limited = ctx.limited
+        limited = limited is not None and bool(limited.any() if type(limited) is np.ndarray else np.any(limited))
+        cut = limited or not (qd14.shape == qd_ref.shape and (qd14 == qd_ref).all())  # np.array_equal
+        jac = ctx.jacobian_ee
+        weights = self.__dict__.setdefault("_weights", {})  # (a subclass may not call __init__)
+        w = weights.get(jac.shape[0])
+        if w is None:
+            w = weights[jac.shape[0]] = np.array([1.0, 1.0, 1.0, self.rotation_length, self.rotation_length,
+                                                         self.rotation_length])[: jac.shape[0]]
+        want = w * np.asarray(ctx.twist, float)  # L ẋ_e
+        want2 = float(want @ want)
+        nw = math.sqrt(want2)  # np.linalg.norm's arithmetic: the square root of the dot product
+        done = w * (jac @ qd14)  # L J_e q̇_14
+        along = float(done @ want)
+        factor, kappa = self._direction(done, along, nw)
+        extra = {"direction_cos": kappa} if edge is None else {"direction_cos": kappa, "edge_points": edge}
+        if kappa >= self.cos_full:  # Eq. 14's answer still goes the commanded way: it is the answer
+            out = _output(first, extra)
+            if not self.needs_cell_points:
+                return out
+            near = first.e_c > 0.0
+            return self._eq7_fast(out, ctx, J[near] if near.any() else None, near, c, c_max, c_min)
+        near = first.e_c > 0.0
+        Jr = J[near] if near.any() else None  # the rows nearer than d_max (steps 4 and 7)
+        if cut:
+            qd = track_within_box(jac, ctx.twist, qd14, self.rotation_length)
+            done = w * (jac @ qd)
+            along = float(done @ want)
+            factor, kappa = self._direction(done, along, nw)
+        else:
+            qd = qd14
+        progress = 1.0 if want2 <= _TINY * _TINY else along / want2  # command_progress
+        if progress < MIN_PROGRESS:  # step 3b: a leftover of a blocked command, not a slower execution of it
+            factor = 0.0
+        qd_f = qd * factor
+        guard = 1.0 if Jr is None else _approach_scale_rows(Jr, qd14, qd_f)
+        qd_f = qd_f * guard
+        if progress * guard < MIN_PROGRESS:  # step 4b: what step 4 leaves of the command is a creep, not progress
+            qd_f = np.zeros_like(qd_f)
+        out = _output(first, {**extra, "qd_eq14": qd14, "direction_factor": factor, "approach_scale": guard,
+                              "progress": progress})
+        out.qd_filtered = qd_f
+        out.gain_pos, out.gain_neg = _gains(qd_ref, qd_f)  # Fig. 6b's filter value q̇_f/q̇_r, as Eq. 14's
+        return self._eq7_fast(out, ctx, Jr, near, c, c_max, c_min) if self.needs_cell_points else out
+
+    def _direction(self, done: np.ndarray, along: float, nw: float) -> tuple[float, float]:
+        """:func:`direction_factor` from ``L ẋ_f`` ``(6,)``, ``⟨Lẋ_f, Lẋ_e⟩`` and ``‖Lẋ_e‖`` (plain floats, the same
+        operations in the same order)."""
+        nd = math.sqrt(float(done @ done))
+        if nd <= _TINY or nw <= _TINY:
+            return (1.0 if nd <= _TINY else 0.0), 1.0
+        kappa = along / (nd * nw)
+        f = min(max((kappa - self.cos_stop) / (self.cos_full - self.cos_stop), 0.0), 1.0)  # np.clip (no −0 here)
+        return (f if f >= MIN_FACTOR else 0.0), kappa
+
+    def _eq7_fast(self, out: StrategyOutput, ctx: ControlContext, Jr, near, c, c_max, c_min) -> StrategyOutput:
+        """:meth:`_eq7_guard` with the rows nearer than ``d_max`` already selected (``Jr`` None: there are none)."""
+        t = 1.0 if Jr is None else _eq7_scale_rows(Jr, near, c, c_max, c_min, ctx.qd_ref, out.qd_filtered)
+        out.info["eq7_scale"] = t
+        if t < 1.0:
+            out.qd_filtered = out.qd_filtered * t
+            out.gain_pos, out.gain_neg = _gains(ctx.qd_ref, out.qd_filtered)
+        return out
+
+    def reference_call(self, ctx: ControlContext) -> StrategyOutput:
+        """Steps 1–8 in their readable form, one function per step (the reference :meth:`__call__` is tested
+        equal to, bit for bit)."""
         valid = None if bool(ctx.valid.all()) else ctx.valid
         J, c, c_max, c_min, edge = with_edge_rows(ctx, valid, self.edge_normal_rows)
         if edge is not None and valid is not None:
