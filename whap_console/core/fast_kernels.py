@@ -876,9 +876,10 @@ def warm_up() -> float:
     whap_readings_on_links(np.zeros(1, np.int64), pos, pos + 1.0, np.eye(3)[None], pos, np.eye(3)[None],
                            pos + 0.5, np.zeros(1, np.int64), pos + 0.1, pos + 0.1, np.ones(1), np.zeros(1),
                            np.ones(11), np.empty(1), np.empty(1))
-    from whap_console.core import box_lsq  # whap_hold's tracking step (its own module: it imports this one)
+    from whap_console.core import box_lsq, hold_kernels  # whap_hold's (their own modules: they import this one)
 
     box_lsq.warm_up()
+    hold_kernels.matches_numpy()  # whap_hold's tail: compiled or loaded, and checked once against numpy's form
     return time.perf_counter() - t0
 
 

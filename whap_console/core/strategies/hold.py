@@ -96,7 +96,7 @@ import math
 
 import numpy as np
 
-from whap_console.core import box_lsq
+from whap_console.core import box_lsq, hold_kernels
 from whap_console.core.box_lsq import unit_box_lsq
 from whap_console.core.strategies.base import ControlContext, FusedPath, StrategyOutput
 from whap_console.core.strategies.whap import _output
@@ -422,11 +422,12 @@ class WhapHold:
     def __call__(self, ctx: ControlContext) -> StrategyOutput:
         """Steps 1–8 (module docstring). The same arithmetic as :meth:`reference_call` — bit for bit,
         ``tests/test_hold_strategy.py`` — with fewer numpy calls: the rows built in one pass (:func:`filter_rows`),
-        the executed twist ``L J_e q̇`` computed once per candidate ``q̇`` and shared by steps 3 and 3b, the rows
-        nearer than ``d_max`` selected once for steps 4 and 7."""
+        then steps 3–4b and 7 in one compiled call (:func:`~whap_console.core.hold_kernels.hold_tail`) where it
+        applies, else in numpy (:meth:`_tail`: the executed twist ``L J_e q̇`` computed once per candidate ``q̇``
+        and shared by steps 3 and 3b, the rows nearer than ``d_max`` selected once for steps 4 and 7)."""
         m = ctx.readings.shape[0]
         valid = None if ctx.valid.all() else ctx.valid
-        J, c, c_max, c_min, valid, edge, cells = filter_rows(ctx, valid, self.edge_normal_rows)
+        J, c, c_max, c_min, valid, edge, _ = filter_rows(ctx, valid, self.edge_normal_rows)
         qd_ref = ctx.qd_ref
         first = whap_filter_eq14(J, c, c_max, c_min, qd_ref, valid, check=False)
         if J.shape[0] > m:  # edge or cell rows
@@ -440,8 +441,56 @@ class WhapHold:
         w = weights.get(jac.shape[0])
         if w is None:
             w = weights[jac.shape[0]] = np.array([1.0, 1.0, 1.0, self.rotation_length, self.rotation_length,
-                                                         self.rotation_length])[: jac.shape[0]]
-        want = w * np.asarray(ctx.twist, float)  # L ẋ_e
+                                                   self.rotation_length])[: jac.shape[0]]
+        twist = ctx.twist if type(ctx.twist) is np.ndarray and ctx.twist.dtype == np.float64 \
+            else np.asarray(ctx.twist, float)
+        out = self._tail_compiled(ctx, first, J, c, c_max, c_min, edge, qd14, cut, jac, twist, w)
+        if out is None:
+            out = self._tail(ctx, first, J, c, c_max, c_min, edge, qd14, cut, jac, twist, w)
+        return out
+
+    def _tail_compiled(self, ctx, first, J, c, c_max, c_min, edge, qd14, cut, jac, twist, w, check: bool = True):
+        """Steps 3–4b and 7 through :func:`~whap_console.core.hold_kernels.hold_tail`, or None where it does not
+        apply (numba missing, the box solver's reference in effect, other dtypes or layouts, or the kernel not
+        equal to numpy's form on this machine: :func:`~whap_console.core.hold_kernels.matches_numpy`)."""
+        kernels = hold_kernels
+        if not (kernels.AVAILABLE and box_lsq.compiled() and (not check or kernels.matches_numpy())):
+            return None
+        qd_ref, e_c = ctx.qd_ref, first.e_c
+        for a in (J, c, c_max, c_min, e_c, qd_ref, qd14, jac, twist):
+            if type(a) is not np.ndarray or a.dtype != np.float64 or not (a.flags.c_contiguous or a.flags.f_contiguous):
+                return None
+        n = qd14.shape[0]
+        if J.ndim != 2 or jac.ndim != 2 or jac.shape != (twist.shape[0], n) or qd_ref.shape != (n,) \
+                or J.shape[1] != n or not c.shape == c_max.shape == c_min.shape == e_c.shape == (J.shape[0],):
+            return None
+        params = self.__dict__.get("_tail_params")
+        if params is None:
+            params = self._tail_params = np.array([self.cos_stop, self.cos_full, MIN_FACTOR, MIN_PROGRESS, _TINY,
+                                                   1e-12, EQ7_TOLERANCE, self.rotation_length,
+                                                   1.0 if self.needs_cell_points else 0.0])
+        r = kernels.hold_tail(J, c, c_max, c_min, e_c, qd_ref, qd14, jac, twist, w, bool(cut), params)
+        if r[kernels.H_STATUS] != kernels.OK:
+            return None
+        h = kernels.HEADER
+        kappa = float(r[kernels.H_KAPPA])
+        extra = {"direction_cos": kappa} if edge is None else {"direction_cos": kappa, "edge_points": edge}
+        if r[kernels.H_BRANCH] == 0.0:
+            out = _output(first, extra)
+        else:
+            extra.update({"qd_eq14": qd14, "direction_factor": float(r[kernels.H_FACTOR]),
+                          "approach_scale": float(r[kernels.H_GUARD]), "progress": float(r[kernels.H_PROGRESS])})
+            out = _output(first, extra)
+        if self.needs_cell_points:
+            out.info["eq7_scale"] = float(r[kernels.H_EQ7])
+        if r[kernels.H_NEW_GAINS] != 0.0:
+            out.qd_filtered, out.gain_pos, out.gain_neg = r[h:h + n], r[h + n:h + 2 * n], r[h + 2 * n:h + 3 * n]
+        return out
+
+    def _tail(self, ctx, first, J, c, c_max, c_min, edge, qd14, cut, jac, twist, w):
+        """Steps 3–4b and 7 in numpy (:meth:`reference_call`'s operations, fewer calls)."""
+        qd_ref = ctx.qd_ref
+        want = w * twist  # L ẋ_e
         want2 = float(want @ want)
         nw = math.sqrt(want2)  # np.linalg.norm's arithmetic: the square root of the dot product
         done = w * (jac @ qd14)  # L J_e q̇_14
@@ -457,7 +506,7 @@ class WhapHold:
         near = first.e_c > 0.0
         Jr = J[near] if near.any() else None  # the rows nearer than d_max (steps 4 and 7)
         if cut:
-            qd = track_within_box(jac, ctx.twist, qd14, self.rotation_length)
+            qd = track_within_box(jac, twist, qd14, self.rotation_length)
             done = w * (jac @ qd)
             along = float(done @ want)
             factor, kappa = self._direction(done, along, nw)
