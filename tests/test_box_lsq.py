@@ -19,7 +19,7 @@ from hypothesis.extra.numpy import arrays
 from scipy.optimize import lsq_linear
 from support import examples
 
-from whap_console.core import box_lsq, fast_kernels
+from whap_console.core import box_lsq, fast_kernels, hold_kernels
 from whap_console.core.strategies import hold
 
 pytestmark = pytest.mark.skipif(not fast_kernels.AVAILABLE, reason="numba not installed")
@@ -235,12 +235,20 @@ def test_a_held_command_runs_bit_for_bit_as_with_scipy():
         return np.array(out)
 
     calls = []
-    kernel = box_lsq.track_in_box
+    kernel, tail = box_lsq.track_in_box, hold_kernels.hold_tail
     box_lsq.track_in_box = lambda *a: calls.append(1) or kernel(*a)
+
+    def counted_tail(*a):  # whap_hold's compiled tail calls track_in_box inside itself when it solves step 2
+        r = tail(*a)
+        if a[10] and r[hold_kernels.H_BRANCH] == 1.0:
+            calls.append(1)
+        return r
+
+    hold_kernels.hold_tail = counted_tail
     try:
         fast = run(False)
     finally:
-        box_lsq.track_in_box = kernel
+        box_lsq.track_in_box, hold_kernels.hold_tail = kernel, tail
     ref = run(True)
     assert len(calls) >= 70  # the tracking step really ran (the first differing bits were at its 35th call)
     assert np.array_equal(fast, ref)
