@@ -108,6 +108,7 @@ COS_FULL = 0.7  #: κ_1: within ~46° → full speed (linear ramp between)
 MIN_FACTOR = 0.1  #: a direction factor below this is 0: the ramp would otherwise creep toward κ_0 for ever
 MIN_PROGRESS = 0.05  #: off the command (κ < κ_1), executing less than this share of it along its direction → stop
 _TINY = 1e-12
+_F64 = np.dtype(np.float64)
 EQ7_TOLERANCE = 0.002  #: [m/s] step 7: a row may approach this much faster than Eq. 10 allows (round-off, sliding)
 
 
@@ -387,10 +388,8 @@ def filter_rows(ctx: ControlContext, valid: np.ndarray | None, normal: bool = Fa
 
 def _sensor_indices_only(result, m: int):
     """The active-sensor indices of Eq. 14's result with edge-point rows (``≥ m``) shown as ``-1``."""
-    for name in ("active_sensor_pos", "active_sensor_neg"):
-        a = getattr(result, name, None)
-        if a is not None:
-            setattr(result, name, np.where(np.asarray(a) >= m, -1, a))
+    for a in (result.active_sensor_pos, result.active_sensor_neg):  # fresh arrays of this result: in place
+        a[a >= m] = -1
     return result
 
 
@@ -457,12 +456,18 @@ class WhapHold:
         if not (kernels.AVAILABLE and box_lsq.compiled() and (not check or kernels.matches_numpy())):
             return None
         qd_ref, e_c = ctx.qd_ref, first.e_c
+        f64 = _F64
         for a in (J, c, c_max, c_min, e_c, qd_ref, qd14, jac, twist):
-            if type(a) is not np.ndarray or a.dtype != np.float64 or not (a.flags.c_contiguous or a.flags.f_contiguous):
+            if type(a) is not np.ndarray or a.dtype != f64:  # (a numba result's dtype is equal, not the same object)
                 return None
         n = qd14.shape[0]
-        if J.ndim != 2 or jac.ndim != 2 or jac.shape != (twist.shape[0], n) or qd_ref.shape != (n,) \
-                or J.shape[1] != n or not c.shape == c_max.shape == c_min.shape == e_c.shape == (J.shape[0],):
+        r = J.shape[0] if J.ndim == 2 else -1
+        # shapes, and contiguous operands (the strides numpy's products see; np.ndarray.flags costs more)
+        if J.strides != (8 * n, 8) or jac.shape != (twist.shape[0], n) or jac.strides not in ((8, 8 * jac.shape[0]),
+                                                                                            (8 * n, 8)) \
+                or qd_ref.shape != (n,) or not c.shape == c_max.shape == c_min.shape == e_c.shape == (r,) \
+                or not c.strides == c_max.strides == c_min.strides == e_c.strides == qd_ref.strides \
+                == qd14.strides == twist.strides == (8,):
             return None
         params = self.__dict__.get("_tail_params")
         if params is None:
