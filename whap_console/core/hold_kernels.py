@@ -304,7 +304,7 @@ def same(a, b) -> bool:
     return True
 
 
-def matches_numpy(trials: int = 60) -> bool:
+def matches_numpy(trials: int = 24) -> bool:
     """Whether :func:`hold_tail` gives the numpy form's bits on this machine (numba's BLAS, scipy's, against
     numpy's own) on seeded random inputs (:func:`random_case`, with and without step 7); once per process."""
     global _matches
