@@ -548,13 +548,19 @@ def face_covering_radii(skin: SensorSkin, faces: list[DesignFace]) -> dict[str, 
     largest in-plane distance from a point of the face to the nearest of the skin's sensors on that face
     (:func:`assign_to_faces`); ``inf`` for a face without sensors. The same surface samples for every skin,
     so two skins compare point for point."""
+    return _face_radii(skin, faces, lambda f: f.points)
+
+
+def _face_radii(skin: SensorSkin, faces: list[DesignFace], demand) -> dict[str, float]:
+    """``{face name: the largest distance [m] from a point of demand(face) (k, 2) to the nearest of the skin's
+    sensors on that face}``; ``inf`` for a face without sensors."""
     out = {}
     for f, idx in zip(faces, assign_to_faces(skin, faces), strict=True):
         if idx.size == 0:
             out[f.name] = math.inf
             continue
         rel = skin.position_in_link[idx] - f.origin
-        out[f.name] = covering_radius(f.points, np.column_stack([rel @ f.u, rel @ f.v]))[0]
+        out[f.name] = covering_radius(demand(f), np.column_stack([rel @ f.u, rel @ f.v]))[0]
     return out
 
 
@@ -562,14 +568,7 @@ def face_edge_distances(skin: SensorSkin, faces: list[DesignFace]) -> dict[str, 
     """``{face name: edge distance [m]}`` of ``skin`` on the reference ``faces`` (Eq. E of the module docstring):
     the largest in-plane distance from a point of the face's outline (:attr:`DesignFace.edge`) to the nearest of
     the skin's sensors on that face; ``inf`` for a face without sensors."""
-    out = {}
-    for f, idx in zip(faces, assign_to_faces(skin, faces), strict=True):
-        if idx.size == 0:
-            out[f.name] = math.inf
-            continue
-        rel = skin.position_in_link[idx] - f.origin
-        out[f.name] = covering_radius(f.points[f.edge], np.column_stack([rel @ f.u, rel @ f.v]))[0]
-    return out
+    return _face_radii(skin, faces, lambda f: f.points[f.edge])
 
 
 def reference_faces(robot, clearance_model=None, template: SensorSkin | None = None,

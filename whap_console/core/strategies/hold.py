@@ -518,17 +518,8 @@ class WhapHold:
         else:
             qd = qd14
         progress = 1.0 if want2 <= _TINY * _TINY else along / want2  # command_progress
-        if progress < MIN_PROGRESS:  # step 3b: a leftover of a blocked command, not a slower execution of it
-            factor = 0.0
-        qd_f = qd * factor
-        guard = 1.0 if Jr is None else _approach_scale_rows(Jr, qd14, qd_f)
-        qd_f = qd_f * guard
-        if progress * guard < MIN_PROGRESS:  # step 4b: what step 4 leaves of the command is a creep, not progress
-            qd_f = np.zeros_like(qd_f)
-        out = _output(first, {**extra, "qd_eq14": qd14, "direction_factor": factor, "approach_scale": guard,
-                              "progress": progress})
-        out.qd_filtered = qd_f
-        out.gain_pos, out.gain_neg = _gains(qd_ref, qd_f)  # Fig. 6b's filter value q̇_f/q̇_r, as Eq. 14's
+        out = _steps_3b_to_4b(first, extra, qd14, qd, factor, progress, qd_ref,
+                              lambda qd_f: 1.0 if Jr is None else _approach_scale_rows(Jr, qd14, qd_f))
         return self._eq7_fast(out, ctx, Jr, near, c, c_max, c_min) if self.needs_cell_points else out
 
     def _direction(self, done: np.ndarray, along: float, nw: float) -> tuple[float, float]:
@@ -577,17 +568,8 @@ class WhapHold:
             factor, kappa = direction_factor(ctx.jacobian_ee, ctx.twist, qd, self.rotation_length, self.cos_stop,
                                              self.cos_full)
         progress = command_progress(ctx.jacobian_ee, ctx.twist, qd, self.rotation_length)
-        if progress < MIN_PROGRESS:  # step 3b: a leftover of a blocked command, not a slower execution of it
-            factor = 0.0
-        qd_f = qd * factor
-        guard = approach_scale(J, first.e_c, qd14, qd_f)
-        qd_f = qd_f * guard
-        if progress * guard < MIN_PROGRESS:  # step 4b: what step 4 leaves of the command is a creep, not progress
-            qd_f = np.zeros_like(qd_f)
-        out = _output(first, {**extra, "qd_eq14": qd14, "direction_factor": factor, "approach_scale": guard,
-                              "progress": progress})
-        out.qd_filtered = qd_f
-        out.gain_pos, out.gain_neg = _gains(ctx.qd_ref, qd_f)  # Fig. 6b's filter value q̇_f/q̇_r, as Eq. 14's
+        out = _steps_3b_to_4b(first, extra, qd14, qd, factor, progress, ctx.qd_ref,
+                              lambda qd_f: approach_scale(J, first.e_c, qd14, qd_f))
         return self._eq7_guard(out, ctx, J, c, c_max, c_min, first) if self.needs_cell_points else out
 
     def _eq7_guard(self, out: StrategyOutput, ctx: ControlContext, J, c, c_max, c_min, first) -> StrategyOutput:
@@ -599,3 +581,22 @@ class WhapHold:
             out.qd_filtered = out.qd_filtered * t
             out.gain_pos, out.gain_neg = _gains(ctx.qd_ref, out.qd_filtered)
         return out
+
+
+def _steps_3b_to_4b(first, extra: dict, qd14, qd, factor: float, progress: float, qd_ref, guard_of) -> StrategyOutput:
+    """Steps 3b–4b of :class:`WhapHold` on the tracked ``qd`` ``(n,)`` [rad/s] with step 3's ``factor`` and its
+    ``progress``: 3b zeroes the factor below :data:`MIN_PROGRESS`, step 4 scales by ``guard_of(q̇_f)`` (the
+    approach scale), 4b zeroes a creep; the output with Fig. 6b's filter values ``q̇_f/q̇_r`` (one piece for
+    the fast call and :meth:`WhapHold.reference_call`)."""
+    if progress < MIN_PROGRESS:  # step 3b: a leftover of a blocked command, not a slower execution of it
+        factor = 0.0
+    qd_f = qd * factor
+    guard = guard_of(qd_f)
+    qd_f = qd_f * guard
+    if progress * guard < MIN_PROGRESS:  # step 4b: what step 4 leaves of the command is a creep, not progress
+        qd_f = np.zeros_like(qd_f)
+    out = _output(first, {**extra, "qd_eq14": qd14, "direction_factor": factor, "approach_scale": guard,
+                          "progress": progress})
+    out.qd_filtered = qd_f
+    out.gain_pos, out.gain_neg = _gains(qd_ref, qd_f)  # Fig. 6b's filter value q̇_f/q̇_r, as Eq. 14's
+    return out
