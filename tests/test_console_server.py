@@ -495,3 +495,38 @@ def test_console_opens_a_shipped_scenario():
         wait_for(lambda: c.loop.stats.rate_hz > 150, 5, "200 Hz")
     finally:
         c.stop()
+
+
+def test_an_edit_whose_callback_has_not_run_is_not_mirrored_back():
+    """The UI thread's mirror leaves a driver's edit alone while its callback has not run (on a loaded machine
+    viser's event loop ran an unchecked checkbox's callback after the 1.5 s grace: the mirror had put the old value
+    back and the callback read it), and mirrors again once the callback ran and the grace is over."""
+    from whap_console.console import panel as panel_mod
+
+    c = Console(port=0).start()
+    try:
+        w = ViserWire(c.url)
+        wait_for(lambda: 0 in c.panels and c.panels[0].ready and c.arbiter.driver == "viser-0", 30, "the panel")
+        p = c.panels[0]
+        cb = p.pose.filter_cb
+        uuid = cb._impl.uuid
+        t_msg = time.monotonic() - (panel_mod.EDIT_GRACE_S + 1.0)  # a message older than the grace
+        c.gui_edits[uuid] = t_msg
+        p._touched.pop(id(cb), None)
+        assert p._recently_edited(cb)  # its callback has not run: still in flight
+        p._touched[id(cb)] = t_msg - 0.5  # a touch from an earlier edit does not end this one
+        assert p._recently_edited(cb)
+        p._touched[id(cb)] = t_msg + 0.1  # the callback ran, and the grace since is over
+        assert not p._recently_edited(cb)
+        c.gui_edits[uuid] = time.monotonic() - panel_mod.EDIT_PENDING_MAX_S - 1.0
+        p._touched.pop(id(cb), None)
+        assert not p._recently_edited(cb)  # a message whose callback never came is not in flight for ever
+        # and through the wire: unchecking the box hides the filter view for good (the callback touches it)
+        w.set_value(w.find_gui("Show what the filter does", "GuiCheckboxMessage"), True)
+        wait_for(lambda: c.filter_view.visible, 30, "the filter view on")
+        w.set_value(w.find_gui("Show what the filter does", "GuiCheckboxMessage"), False)
+        wait_for(lambda: not c.filter_view.visible, 30, "the filter view off")
+        assert id(cb) in p._touched and p._touched[id(cb)] >= c.gui_edits[uuid]
+        w.close()
+    finally:
+        c.stop()

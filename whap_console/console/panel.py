@@ -48,6 +48,7 @@ __all__ = ["AXIS_LABELS", "EDIT_GRACE_S", "POSES", "ROLE_DRIVER", "ROLE_VIEWER",
            "clearance_status_lines"]
 
 EDIT_GRACE_S = 1.5  # [s] a control the user just changed is not overwritten by the mirrored state
+EDIT_PENDING_MAX_S = 15.0  # [s] ... nor while its callback has not run yet (a loaded machine), at most this long
 
 
 @dataclass(frozen=True)
@@ -155,14 +156,21 @@ class ClientPanel:
     def _recently_edited(self, handle) -> bool:
         """Edited by the driver within ``EDIT_GRACE_S``: by our callback (:meth:`_touch`) or, marked before
         viser applies the value (so the UI thread's mirror can never overwrite an edit in flight), by
-        :meth:`DriverPolicy.count_message` (viser keeps an element's uuid in ``handle._impl.uuid``)."""
+        :meth:`DriverPolicy.count_message` (viser keeps an element's uuid in ``handle._impl.uuid``). An edit whose
+        callback has not run yet (no :meth:`_touch` since the message) stays in flight up to
+        ``EDIT_PENDING_MAX_S``: on a loaded machine viser's callback pool ran an unchecked checkbox's callback
+        more than ``EDIT_GRACE_S`` after the message, the mirror had put the old value back in between, and the
+        callback then read it (the user's edit was lost)."""
         now = time.monotonic()
-        t = self._touched.get(id(handle))
-        if t is not None and now - t < EDIT_GRACE_S:
+        touched = self._touched.get(id(handle))
+        if touched is not None and now - touched < EDIT_GRACE_S:
             return True
         impl = getattr(handle, "_impl", None)
         t = self.app.gui_edits.get(getattr(impl, "uuid", None))
-        return t is not None and now - t < EDIT_GRACE_S
+        if t is None:
+            return False
+        pending = touched is None or touched < t
+        return now - t < (EDIT_PENDING_MAX_S if pending else EDIT_GRACE_S)
 
     def _driver_only(self, event) -> bool:
         if not self._from_user(event):
@@ -240,6 +248,7 @@ class ClientPanel:
                 return
             if driver_only and not self._driver_only(event):
                 return
+            self._touch(event.target)  # this edit's callback runs now: its in-flight mark ends (_recently_edited)
             self._pending.pop(id(event.target), None)
             try:
                 fn(event)
@@ -258,6 +267,7 @@ class ClientPanel:
                 return
             if pending.driver_only and not self.is_driver:
                 continue
+            self._touch(pending.event.target)
             try:
                 pending.fn(pending.event)
             except Exception as exc:
