@@ -176,8 +176,7 @@ class ClientPanel:
         if not self._from_user(event):
             return False
         if self.is_driver:
-            self._touch(event.target)
-            return True
+            return True  # the gate (:meth:`_on`) touches the control before its callback runs
         self.notify("View only", "Another browser is driving. Press “Take control” first.", "yellow",
                     throttle=True)
         self.request_sync(force=True)  # put the mirrored values back (UI thread)

@@ -49,7 +49,7 @@ class OperatorState:
         ``[v_max·3, ω_max·3] · speed_scale`` (clipped to [0, 1]); zero unless enabled.
 
         Six scalars in plain Python (the same IEEE products as the numpy form ``clip(nan_to_num(f), -1, 1) *
-        (scale · s)``, bit for bit, ``tests/test_loop.py``): it runs once per control period, and numpy's
+        (scale · s)``, bit for bit, ``tests/test_loop_operator.py``): it runs once per control period, and numpy's
         ``nan_to_num``/``clip`` wrappers cost ~20 µs here (issue 16)."""
         if not self.enabled:
             return np.zeros(6)

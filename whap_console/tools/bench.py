@@ -355,7 +355,7 @@ def idle_gap_report(steps: int = 120, rounds: int = 2, gaps=IDLE_GAPS_S) -> dict
         try:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
             result["scheduling"] = "SCHED_FIFO 10"
-        except (AttributeError, OSError, PermissionError):
+        except (AttributeError, OSError):  # not Linux, or no permission
             result["scheduling"] = "normal"
         for _ in range(rounds):
             for gap in gaps:

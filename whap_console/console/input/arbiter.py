@@ -168,12 +168,10 @@ def _rate(receipts: deque, now: float) -> float:
     """[1/s] receipts within the last ``RATE_WINDOW_S`` before ``now`` (receipts are in time order: only the
     newest ones are visited)."""
     # the receipts t with now - W < t <= now, by bisection (the control loop reads this every period; a 100 Hz
-    # stream keeps ~100 receipts in the window)
     # stream keeps ~100 receipts in the window); the window's test is ``now - t < W`` as computed (rounding
-    # included), and ``-(now - t)`` grows with ``t``
+    # included), and ``-(now - t)`` grows with ``t``; every receipt before ``first`` is also before ``now``
     first = bisect.bisect_right(receipts, -RATE_WINDOW_S, key=lambda t: -(now - t))
-    n = bisect.bisect_right(receipts, now) - first
-    return max(n, 0) / RATE_WINDOW_S
+    return (bisect.bisect_right(receipts, now) - first) / RATE_WINDOW_S
 
 
 def _finite_fraction(v) -> np.ndarray | None:
