@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 from support import (
     ARTIFACTS,
+    MIN_TIMEOUT_S,
     browser_driving_with_gizmo,
     close_notices,
     console_in_chromium,
@@ -34,20 +35,30 @@ def test_viewer_banner_click_select_sensor_readout_and_refused_drag_in_chromium(
         cam = client.camera
 
         # --- click a sensor disk: its name, reading and estimate appear in the panel ---------------------
+        # A loaded browser may not have built the scene (or reported its camera) when the first click lands, and
+        # a click on a mesh it has not loaded selects nothing: click the disks facing the camera in turn, with the
+        # camera as the browser reports it at each click, until a read-out appears (a deadline, not a timing).
         skin = c.sim.skin
         pos, nrm = skin.world_poses(c.sim.robot.kinematics(c.sim.q))
-        to_cam = np.asarray(cam.position) - pos
-        facing = np.einsum("ij,ij->i", nrm, to_cam / np.linalg.norm(to_cam, axis=1)[:, None])
         pipe = c.sim.obstacles[0]
         clicked = None
-        for i in np.argsort(-facing)[:6]:
-            page.mouse.click(*project(cam, pos[i], box))
-            try:
-                page.get_by_text(f"Sensor {skin.names[i]}").first.wait_for(timeout=8000)
-                clicked = skin.names[i]
-                break
-            except Exception:
-                continue
+        t_end = time.monotonic() + 3 * MIN_TIMEOUT_S
+        while clicked is None and time.monotonic() < t_end:
+            cam = client.camera
+            to_cam = np.asarray(cam.position) - pos
+            facing = np.einsum("ij,ij->i", nrm, to_cam / np.linalg.norm(to_cam, axis=1)[:, None])
+            close_notices(page)
+            for i in np.argsort(-facing)[:6]:
+                x, y = project(cam, pos[i], box)
+                if not (box["x"] < x < box["x"] + box["width"] and box["y"] < y < box["y"] + box["height"]):
+                    continue
+                page.mouse.click(x, y)
+                try:
+                    page.get_by_text(f"Sensor {skin.names[i]}").first.wait_for(timeout=8000)
+                    clicked = skin.names[i]
+                    break
+                except Exception:
+                    continue
         assert clicked is not None, "no sensor read-out after clicking the disks facing the camera"
         readout = page.get_by_text(f"Sensor {clicked}").first.locator("xpath=..")
         assert "estimate" in readout.inner_text() and " V" in readout.inner_text(), readout.inner_text()
