@@ -233,13 +233,12 @@ FIXED = [
     ('both_sides_forearm', 'home', 'tool', 'wy+'),
     ('both_sides_forearm', 'home', 'tool', 'wy-'),
     # the default skin with the edge term (issue 15, w = 1.45 on the upper arm; L2_s25/s26 now 26 mm from the
-    # elbow end's tip, before 41–46 mm): the edge point at the tip holds the arm at ~10 mm for 6 s, then its
-    # placements beside the edge are all refuted (d_far: the vertical riser across the end reads unlike the model's
-    # pipe along the edge or its ball) and the upper arm's end sweeps into pipe_riser at 8.1 s, L2_s25 reading 89 mm
-    pytest.param('hazardous_waste_cell', 'qz', 'world', 'vy+', marks=pytest.mark.xfail(strict=True, reason=(
-        "edge-term layout: the elbow end's edge point refutes its placements (d_far) and link2 meets pipe_riser"))),
-    pytest.param('hazardous_waste_cell', 'qz', 'tool', 'vy+', marks=pytest.mark.xfail(strict=True, reason=(
-        "edge-term layout: the elbow end's edge point refutes its placements (d_far) and link2 meets pipe_riser"))),
+    # elbow end's tip, before 41–46 mm): the edge point at the tip held the arm at ~10 mm for 6 s, then the readings
+    # of the face's inner sensors (L2_s16…s23), stronger than a 0.4 m pipe beside the tip gives, refuted every
+    # placement (d_far) and the end swept into the 2 m pipe_riser at 8.1 s; the model rule's strongest
+    # explanation is now a pipe as long as fits, up to edge_points.MODEL_PIPE_LENGTH = 2 m
+    ('hazardous_waste_cell', 'qz', 'world', 'vy+'),
+    ('hazardous_waste_cell', 'qz', 'tool', 'vy+'),
 ]
 
 #: the four that remain with the default (single) estimate: the pipe touches the forearm's inner face *between*

@@ -22,7 +22,7 @@ nearest surface ``d`` from the edge point in the direction ``cos φ u + sin φ n
 :data:`CHECK_ELEVATIONS_DEG`: level with the face to 30° over it; ``d`` every 2.5 mm up to
 :data:`MODEL_GRID_END`). For every sensor of the point's link within :data:`CHECK_RADIUS` (any face) the
 sensor model gives two readings per placement: the *strongest* an in-envelope obstacle there gives it — the
-pipe lying along the edge, :data:`PIPE_LENGTH` long or as long as fits beside the link
+pipe lying along the edge, :data:`MODEL_PIPE_LENGTH` (2 m) long or as long as fits beside the link
 (:func:`_fitting_half_lengths`: a straight pipe along the tangent of a concave outline runs into the link, and
 its readings would explain anything) — and the *weakest* — a ball of the pipe's radius. A reading outside that
 interval is an excess (in noise σ, :attr:`EdgePointGuard.sigma`); a placement whose summed squared excess over
@@ -77,6 +77,10 @@ K_SENSORS = 2  #: real sensors per edge point (the nearest of the face it bounds
 MAX_SENSOR_DISTANCE = 0.10  #: [m] ... within this distance of the point
 ELEVATIONS_DEG = (0.0, 15.0, 30.0)  #: φ: the pipe's direction from the edge point, from ``u`` toward ``n``
 PIPE_LENGTH = 0.4  #: [m] the calibration pipe's length (shorter shields less: the scenes' pipes are 0.4 m)
+#: [m] the model rule's strongest explanation: a pipe this long beside the edge, or as long as fits (an in-envelope
+#: pipe may be long: ``hazardous_waste_cell``'s 2 m ``pipe_riser`` beside the upper arm's elbow end reads stronger
+#: at the face's inner sensors than the 0.4 m pipe can, and refuted every placement there while the end swept in)
+MODEL_PIPE_LENGTH = 2.0
 GRID_STEP = 0.0025  #: [m] distance grid of the envelopes
 GRID_END = 0.20  #: [m]
 NOISE_SIGMAS = 5.0  #: a reading within this many noise σ of v_far says nothing (3σ: 6 % of steps saw noise somewhere)
@@ -170,17 +174,19 @@ def _placements(p: np.ndarray, u: np.ndarray, n: np.ndarray, distances: np.ndarr
 
 
 def _fitting_half_lengths(clearance_model, kin, link: str, rot: np.ndarray, trans: np.ndarray, p: np.ndarray,
-                          u: np.ndarray, n: np.ndarray, distances: np.ndarray, elevations_deg) -> np.ndarray:
+                          u: np.ndarray, n: np.ndarray, distances: np.ndarray, elevations_deg,
+                          length: float = PIPE_LENGTH) -> np.ndarray:
     """``(E, D)`` [m]: the half-length of the longest calibration pipe, centred at each placement of
     :func:`_placements`, that stays out of the link ``link``'s collision geometry (its axis sampled every
-    :data:`FIT_STEP` and kept :data:`PIPE_RADIUS` from the link), at most ``PIPE_LENGTH / 2``. A straight pipe
+    :data:`FIT_STEP` and kept :data:`PIPE_RADIUS` from the link), at most ``length / 2`` (the model rule:
+    :data:`MODEL_PIPE_LENGTH`). A straight pipe
     along the edge's tangent runs into the link where its outline turns concave (and, at a corner, across the
     link): such a placement is not an obstacle beside the edge, and its readings would explain anything.
     Computed on a coarse distance grid (:data:`FIT_DISTANCES`) and used for every distance at or above each."""
     t = np.cross(n, u)
     phi = np.radians(np.asarray(elevations_deg))
     w = np.cos(phi)[:, None] * u + np.sin(phi)[:, None] * n  # (E, 3)
-    s = np.arange(-0.5 * PIPE_LENGTH, 0.5 * PIPE_LENGTH + 1e-9, FIT_STEP)  # (A,)
+    s = np.arange(-0.5 * length, 0.5 * length + 1e-9, FIT_STEP)  # (A,)
     coarse = np.asarray(FIT_DISTANCES)
     centres = p + (coarse[None, :, None] + PIPE_RADIUS) * w[:, None, :]  # (E, C, 3) in the link frame
     axis_pts = centres[:, :, None, :] + s[None, None, :, None] * t  # (E, C, A, 3)
@@ -190,7 +196,7 @@ def _fitting_half_lengths(clearance_model, kin, link: str, rot: np.ndarray, tran
     inside = d < PIPE_RADIUS - FIT_TOL
     abs_s = np.broadcast_to(np.abs(s), inside.shape)
     first = np.where(inside, abs_s, np.inf).min(axis=2)  # (E, C): nearest sample along the axis that enters
-    half_c = np.clip(first - 0.5 * FIT_STEP, FIT_STEP, 0.5 * PIPE_LENGTH)
+    half_c = np.clip(first - 0.5 * FIT_STEP, FIT_STEP, 0.5 * length)
     which = np.clip(np.searchsorted(coarse, distances, side="right") - 1, 0, coarse.size - 1)  # (D,)
     return half_c[:, which]
 
@@ -300,7 +306,7 @@ class EdgePointGuard:
         self.check_sensors = -np.ones((P, S), dtype=int)
         self.strongest = np.zeros((P, E * Dm, S), dtype=np.float32)  # (P, O, S) [V], O elevation-major
         self.weakest = np.full((P, E * Dm, S), np.float32(v_far + 1.0), dtype=np.float32)
-        self.placement_half_length = np.full((P, E, Dm), 0.5 * PIPE_LENGTH)
+        self.placement_half_length = np.full((P, E, Dm), 0.5 * MODEL_PIPE_LENGTH)
         if self.veto == "model":
             if clearance_model is None:
                 from whap_console.core.clearance import ClearanceModel
@@ -314,7 +320,7 @@ class EdgePointGuard:
                            self.points.normal_in_link[g])
                 rot, trans = kin.rotation_translation(self.points.link_names[g])
                 half = _fitting_half_lengths(clearance_model, kin, self.points.link_names[g], rot, trans, p, u, n,
-                                             self.model_distances, CHECK_ELEVATIONS_DEG)
+                                             self.model_distances, CHECK_ELEVATIONS_DEG, MODEL_PIPE_LENGTH)
                 self.placement_half_length[g] = half
                 pipe = _placements(p, u, n, self.model_distances, CHECK_ELEVATIONS_DEG, half)
                 k = pipe.kind_code.shape[0]
@@ -353,7 +359,7 @@ class EdgePointGuard:
             return cls(skin, robot, sensor_model, noise_rms, model, d_min, veto)
 
         # across processes too (core/disk_cache.py) for this class: the build takes seconds
-        extra = (repr(desc), float(noise_rms), float(d_min), veto)
+        extra = (repr(desc), float(noise_rms), float(d_min), veto, MODEL_PIPE_LENGTH)
         return disk_cache.per_skin(_CACHE, "edge_guard", skin, robot, extra,
                                    (__file__, skin_faces.__file__, clearance.__file__, sensor_physics.__file__),
                                    build, disk=cls is EdgePointGuard)
