@@ -6,7 +6,11 @@ A skin is a TOML file of ``[[sensor]]`` tables (name, link, position and outward
 Here we take the default 49 sensors, remove the row on the forearm's inner face that the Fig. 6 pipe runs
 over (``scenes.fig6_sensors``: L3_in_s1, s3, s5, s6), save the result as TOML, load it back (validated, like
 any skin file) and drive the same approach with both skins. The remaining row sees the pipe off its axis and
-reads it as much farther away than it is: the arm runs into it. The filter only knows what its sensors see.
+reads it as much farther away than it is: with the paper's filter (``whap``, Eq. 14 on the real sensors) the arm
+runs into it — the filter only knows what its sensors see. The default strategy (``whap_hold``) adds virtual
+sensors on the faces' bare edges whose distance is the nearest obstacle over or beside the edge that explains
+the readings (beyond the paper): with the sparse skin it stops the arm farther from the pipe than the paper's
+skin does, but short of it.
 """
 
 import tempfile
@@ -30,8 +34,10 @@ with tempfile.TemporaryDirectory() as tmp:
     path = Path(tmp) / "sparse_skin.toml"
     path.write_text(sparse.to_toml())  # the shipped skin's format: edit it by hand if you like
     print("one entry:", path.read_text().split("[[sensor]]")[1].strip().replace("\n", "; "))
-    for label, skin_file in (("paper skin ", SimConfig.skin), ("sparse skin", str(path))):  # default, then sparse
-        sim = Simulation(SimConfig(skin=skin_file, twist_frame="tool"), obstacles=pipe)  # loads + checks it
+    runs = (("paper skin ", SimConfig.skin, "whap"), ("sparse skin", str(path), "whap"),
+            ("sparse skin", str(path), SimConfig.strategy))  # the paper's filter, then the default strategy
+    for label, skin_file, strategy in runs:
+        sim = Simulation(SimConfig(skin=skin_file, twist_frame="tool", strategy=strategy), obstacles=pipe)
         twist = waist_rotation_twist(sim.robot, 0.2)  # the Fig. 6 approach at 200 mm/s
         closest = np.inf
         for _ in range(600):
@@ -39,4 +45,5 @@ with tempfile.TemporaryDirectory() as tmp:
             closest = min(closest, snap.clearance)
         outcome = f"stops {closest * 1000:.1f} mm from the pipe" if closest > 0 else \
             f"CONTACT: the arm goes {-closest * 1000:.0f} mm into the pipe"
-        print(f"{label}: {sim.skin.count} sensors ({sim.skin.link_names.count('link3')} on the forearm), {outcome}")
+        print(f"{label}: {sim.skin.count} sensors ({sim.skin.link_names.count('link3')} on the forearm), "
+              f"{strategy}: {outcome}")

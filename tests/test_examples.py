@@ -59,11 +59,13 @@ def test_02_reproduce_fig6():
 def test_03_custom_skin():
     out = run_example("03_custom_skin.py")
     assert 'one entry: name = "L2_s0"; link = "link2"' in out
-    paper = re.search(rf"paper skin : 49 sensors \(22 on the forearm\), stops {NUMBER} mm", out)
+    paper = re.search(rf"paper skin : 49 sensors \(22 on the forearm\), whap: stops {NUMBER} mm", out)
     assert paper and 29.0 < float(paper.group(1)) < 31.0, out
-    sparse = re.search(r"sparse skin: (\d+) sensors \((\d+) on the forearm\), CONTACT", out)
+    sparse = re.search(r"sparse skin: (\d+) sensors \((\d+) on the forearm\), whap: CONTACT", out)
     row = len(fig6_sensors(load_skin()))  # the example removes the Fig. 6 row
     assert sparse and (int(sparse.group(1)), int(sparse.group(2))) == (49 - row, 22 - row), out
+    held = re.search(rf"sparse skin: \d+ sensors \(\d+ on the forearm\), whap_hold: stops {NUMBER} mm", out)
+    assert held and 30.0 < float(held.group(1)) < 100.0, out  # the edge points' bound: short of the pipe
 
 
 @pytest.mark.slow  # runs an example script; test_01 stays in the fast lane: over 1 s, the full run keeps it

@@ -19,7 +19,7 @@ gets none: Eq. 14 has it.
 model, layout-independent): the point's bound is the nearest placement of an obstacle *beside the edge* that
 explains what the sensors read. A placement is the calibration object of Eq. 9 — the 60 mm pipe — with its
 nearest surface ``d`` from the edge point in the direction ``cos φ u + sin φ n`` (``φ`` in
-:data:`CHECK_ELEVATIONS_DEG`: level with the face to 30° over it; ``d`` every 2.5 mm up to
+:data:`CHECK_ELEVATIONS_DEG`: level with the face up to 90° over it, over the edge line; ``d`` every 2.5 mm up to
 :data:`MODEL_GRID_END`). For every sensor of the point's link within :data:`CHECK_RADIUS` (any face) the
 sensor model gives two readings per placement: the *strongest* an in-envelope obstacle there gives it — the
 pipe lying along the edge, :data:`MODEL_PIPE_LENGTH` (2 m) long or as long as fits beside the link
@@ -47,10 +47,12 @@ particular neighbour: every sensor near the point tests the hypothesis, on the p
 **Its row in the filter**: the estimate becomes a reading of Eq. 9 with a unit span (``c = (d̂ − d_min)/(d_max −
 d_min)``, ``c_max = 1``, ``c_min = 0``) appended to the real sensors' rows of Eq. 14 along ``u``: the edge point
 slows from ``d_max`` and stops at ``d_min`` when its own motion across the edge approaches, exactly as a real
-sensor does. Only edge points whose estimate is below ``d_max`` get a row (a handful, near an obstacle). The row
-is along ``u`` (level with the face) whatever the elevation that explained the readings: the face's own
-motion along its normal (the paper's Fig. 6 approach) is the real sensors' business and keeps Fig. 6 exactly
-(onset, zero and rest as with Eq. 14).
+sensor does. Only edge points whose estimate is below ``d_max`` get a row (a handful, near an obstacle). That
+row's estimate is the nearest placement level with the face (0–:data:`ACROSS_MAX_DEG`); ``whap_hold``'s step 8
+adds a row along the face's normal whose estimate is the nearest at any elevation, up to over the edge line
+(:meth:`EdgePointGuard.estimates`): an obstacle over the edge is approached along the normal, not across the edge.
+Where the real sensors see the obstacle on their axes (the paper's Fig. 6 approach) the placements beside the
+edge are refuted and Fig. 6 stays exact (onset, zero and rest as with Eq. 14, ``tests/test_hold_strategy.py``).
 
 What it is not: conservative for obstacles that shield less than the ball (a thin rod, a ball under 60 mm is
 seen later, as by the paper's sensors), nor under noise larger than the test allows. It assumes one
@@ -89,7 +91,12 @@ WATCHED_DISTANCE = 0.15  #: [m] ... within this distance is watched by that sens
 WITNESS_STEP = 0.02  #: [m] the witness lies at least this far inward (along −u) of the edge sensor
 VETO_RATIO = 0.35  #: the witness's signal ``v_far − c`` at least this share of the edge sensor's: over the face
 CHECK_RADIUS = 0.25  #: [m] the model rule tests every sensor of the point's link within this distance of it
-CHECK_ELEVATIONS_DEG = (0.0, 10.0, 20.0, 30.0)  #: φ of the model rule's placements (the bound: the nearest of all)
+#: φ of the model rule's placements: level with the face to 30° over it — the bound across the edge, the nearest of
+#: these — and on up to 90°, over the edge line itself — with the level ones, the bound along the face's normal
+#: (:meth:`EdgePointGuard.estimates`)
+CHECK_ELEVATIONS_DEG = (0.0, 10.0, 20.0, 30.0, 45.0, 60.0, 75.0, 90.0)
+ACROSS_MAX_DEG = 30.0  #: [deg] the placements up to this elevation bound the motion across the edge (along ``u``)
+_N_ACROSS = sum(1 for e in CHECK_ELEVATIONS_DEG if e <= ACROSS_MAX_DEG)  # the first ones (the tuple is ascending)
 #: [m] the weakest explanation: a ball of the 60 mm pipe's radius. Not the campaign envelope's smallest ball
 #: (100 mm): measured, a 50 mm radius refutes placements that the 60 mm pipe beside the elbow end at another
 #: orientation than along the edge does give, and 6 of the 25 elbow-end hold cases touch again
@@ -398,6 +405,17 @@ class EdgePointGuard:
         over_face = ok_w & (sig1 > self.margin) & (sigw >= VETO_RATIO * sig1)
         out[rows] = np.where(over_face, float(d_far), est)
         return out
+
+    def estimates(self, readings: np.ndarray, valid: np.ndarray | None, d_far: float) -> tuple[np.ndarray, np.ndarray]:
+        """``(across (P,), normal (P,))`` [m]: each edge point's bound for its motion across the edge (along ``u``:
+        the nearest placement up to :data:`ACROSS_MAX_DEG` over the face plane) and along its face's normal (the
+        nearest at any elevation of :data:`CHECK_ELEVATIONS_DEG`, up to over the edge line: an obstacle over the
+        edge is approached along the normal, not across the edge). The witness rule has one bound for both."""
+        if self.veto != "model":
+            est = self.estimate(readings, valid, d_far)
+            return est, est
+        by = self.estimate_by_elevation(readings, valid, d_far)
+        return by[:, :_N_ACROSS].min(axis=1), by.min(axis=1)
 
     def _estimate_model(self, readings: np.ndarray, valid: np.ndarray | None, d_far: float) -> np.ndarray:
         """``(P,)`` the model rule's estimate: the smallest over the elevations of :meth:`estimate_by_elevation`."""

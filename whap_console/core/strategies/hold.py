@@ -76,8 +76,11 @@ The rule (strategy ``whap_hold``, the default):
    campaign: 124 of 132 upper-arm contacts were on the face's long side edges in its elbow half, 29–61 mm (median
    45) from the nearest sensor, the obstacle in front of the face and over the edge, the face driven along its
    normal into it while the sensors read 35–110 mm; where the edge points' model places an obstacle beside the
-   edge, its normal approach now slows and stops as well. Conservative: the placements lie at 0–30° over the face
-   plane, so the normal approach toward them is at most the distance's rate.
+   edge, its normal approach now slows and stops as well. The normal row's distance is the nearest placement at
+   any elevation up to over the edge line (0–90°, :meth:`EdgePointGuard.estimates`), the row across the edge keeps
+   the level ones (0–30°): an obstacle over the edge is approached along the normal (on A8's 77 in-envelope
+   contacts, replayed: 43 remain with the over-the-edge placements, 74 without; letting them bound the motion
+   across the edge too left 39 but slowed ``compare``'s escape to 0.98).
 
 What it keeps of the paper: wherever Eq. 14's answer still executes the commanded direction (κ ≥ κ_1) it *is*
 the answer, bit for bit — nothing near (``q̇_f = q̇_r``), the Fig. 6 waist approach (one joint filtered, κ = 1),
@@ -270,19 +273,22 @@ def with_edge_rows(ctx: ControlContext, valid: np.ndarray | None, normal: bool =
         return ctx.sensor_jacobian, ctx.readings, ctx.c_max, ctx.c_min, None
     d_far = ctx.d_far if ctx.d_far is not None else 1.0
     own = ctx.raw_readings if ctx.raw_readings is not None else ctx.readings
-    est = guard.estimate(own, valid, d_far)
-    act = np.flatnonzero(est < ctx.d_max)
+    across, along = guard.estimates(own, valid, d_far)
+    act = np.flatnonzero(across < ctx.d_max)
+    est = across[act]
+    extra_rows = guard.rows(ctx.kin, act) if act.size else np.empty((0, ctx.sensor_jacobian.shape[1]))
+    if normal:  # the points' approach along the face normal too (beyond the paper), with the bound of every
+        # elevation up to over the edge, where one of the point's own sensors reads something nearer than d_max (a
+        # faint reading everywhere leaves a near placement unrefuted: across the edge that errs toward stopping
+        # early, along the normal it would slow Fig. 6's approach)
+        cand = np.flatnonzero(along < ctx.d_max)
+        sensors, has = guard._idx[cand], guard._has[cand]
+        nrm = cand[(has & (ctx.readings[sensors] < ctx.c_max[sensors])).any(axis=1)]
+        if nrm.size:
+            extra_rows = np.vstack([extra_rows, _edge_normal_rows(guard, ctx.kin, nrm)])
+            est, act = np.concatenate([est, along[nrm]]), np.concatenate([act, nrm])
     if act.size == 0:
         return ctx.sensor_jacobian, ctx.readings, ctx.c_max, ctx.c_min, None
-    est, extra_rows = est[act], guard.rows(ctx.kin, act)
-    if normal:  # the same points' approach along the face normal too (beyond the paper), where one of the
-        # point's own sensors reads something nearer than d_max (a faint reading everywhere leaves a near placement
-        # unrefuted: across the edge that errs toward stopping early, along the normal it would slow Fig. 6's approach)
-        sensors, has = guard._idx[act], guard._has[act]
-        seen = (has & (ctx.readings[sensors] < ctx.c_max[sensors])).any(axis=1)
-        if seen.any():
-            extra_rows = np.vstack([extra_rows, _edge_normal_rows(guard, ctx.kin, act[seen])])
-            est, act = np.concatenate([est, est[seen]]), np.concatenate([act, act[seen]])
     span = ctx.d_max - ctx.d_min
     J = np.vstack([ctx.sensor_jacobian, extra_rows])
     c = np.concatenate([ctx.readings, (est - ctx.d_min) / span])
@@ -325,21 +331,20 @@ def filter_rows(ctx: ControlContext, valid: np.ndarray | None, normal: bool = Fa
     m = ctx.readings.shape[0]
     kin = ctx.kin
     guard = ctx.edge_points
-    act = seen = None
+    act = nrm = None
     if guard is not None and kin is not None:
         d_far = ctx.d_far if ctx.d_far is not None else 1.0
         own = ctx.raw_readings if ctx.raw_readings is not None else ctx.readings
-        est = guard.estimate(own, valid, d_far)
-        act = np.flatnonzero(est < ctx.d_max)
+        across, along = guard.estimates(own, valid, d_far)
+        act = np.flatnonzero(across < ctx.d_max)
+        if normal:  # with_edge_rows' rule: one of the point's own sensors reads nearer than d_max
+            cand = np.flatnonzero(along < ctx.d_max)
+            sensors = guard._idx[cand]
+            nrm = cand[(guard._has[cand] & (ctx.readings[sensors] < ctx.c_max[sensors])).any(axis=1)]
+            if nrm.size == 0:
+                nrm = None
         if act.size == 0:
             act = None
-        else:
-            est = est[act]
-            if normal:  # with_edge_rows' rule: one of the point's own sensors reads nearer than d_max
-                sensors = guard._idx[act]
-                seen = (guard._has[act] & (ctx.readings[sensors] < ctx.c_max[sensors])).any(axis=1)
-                if not seen.any():
-                    seen = None
     pts = None
     cells = ctx.cell_points
     if cells is not None and kin is not None:
@@ -351,27 +356,27 @@ def filter_rows(ctx: ControlContext, valid: np.ndarray | None, normal: bool = Fa
             pts = cells.points_of(sensors)
             if pts.size == 0:
                 pts = None
-    if act is None and pts is None:
+    if act is None and nrm is None and pts is None:
         return ctx.sensor_jacobian, ctx.readings, ctx.c_max, ctx.c_min, valid, None, 0
     a = 0 if act is None else act.size
-    s = 0 if seen is None else int(np.count_nonzero(seen))
+    s = 0 if nrm is None else nrm.size
     k = 0 if pts is None else pts.size
     total = m + a + s + k
     J = np.empty((total, ctx.sensor_jacobian.shape[1]))
     c, c_max, c_min = np.empty(total), np.empty(total), np.empty(total)
     J[:m], c[:m], c_max[:m], c_min[:m] = ctx.sensor_jacobian, ctx.readings, ctx.c_max, ctx.c_min
     edge = None
-    if act is not None:
+    if a + s:
         o = m + a
-        guard.rows(kin, act, J[m:o])
         span = ctx.d_max - ctx.d_min
-        c[m:o] = (est - ctx.d_min) / span
-        if seen is not None:
-            guard.normal_rows(kin, act[seen], J[o:o + s])
-            c[o:o + s] = (est[seen] - ctx.d_min) / span
-            edge = np.concatenate([act, act[seen]])
-        else:
-            edge = act
+        if act is not None:
+            guard.rows(kin, act, J[m:o])
+            c[m:o] = (across[act] - ctx.d_min) / span
+        if nrm is not None:
+            guard.normal_rows(kin, nrm, J[o:o + s])
+            c[o:o + s] = (along[nrm] - ctx.d_min) / span
+        edge = np.concatenate([act if act is not None else np.empty(0, dtype=int),
+                               nrm if nrm is not None else np.empty(0, dtype=int)])
         c_max[m:o + s] = 1.0
         c_min[m:o + s] = 0.0
     if pts is not None:
