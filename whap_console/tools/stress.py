@@ -966,8 +966,9 @@ def _min(values) -> float:
 
 def sensed_face_contact(record: dict) -> bool:
     """The campaign's headline count — a *contact on a sensed face*: the episode ended in contact, a touching
-    link carries sensors and the contact point lies on a face that carries sensors (not on its edges or
-    unsensed sides). The one definition behind the summary (``sensed_face_contacts``) and the progress bar."""
+    link carries sensors and the contact point lies in the plane of a face that carries sensors (within
+    :data:`FACE_TOLERANCE` of a sensor's plane: the face's edges count, the link's unsensed sides do not). The one
+    definition behind the summary (``sensed_face_contacts``) and the progress bar."""
     c = record["contact"]
     return bool(c is not None and c["sensed"] and c.get("on_sensed_face"))
 
