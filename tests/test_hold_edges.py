@@ -124,6 +124,25 @@ def test_a_pipe_beside_an_edge_is_bounded_by_its_true_distance(sim, guard, g_nam
     assert est < sim.calibration.d_max
 
 
+def test_a_pipe_over_the_edge_bounds_the_normal_row_not_the_row_across(sim, guard):
+    """The calibration pipe directly over an edge point (elevation 90°, 40 mm, along the edge): the bound of the
+    point's row along the face normal (every elevation) is at most the true 40 mm at nearly every edge point — the
+    level placements alone (the bound across the edge, the rule before) refute it there and say ``d_far``."""
+    links = np.asarray(sim.skin.link_names)
+    across_far = normal_ok = 0
+    for g in range(guard.count):
+        p, u, n = (guard.points.position_in_link[g], guard.points.outward_in_link[g], guard.points.normal_in_link[g])
+        obs = ep._placements(p, u, n, np.array([0.04]), (90.0,))
+        c = np.where(links == guard.points.link_names[g], _readings_of(sim, obs), sim.physics.v_far)
+        across, normal = guard.estimates(c, None, 1.0)
+        by = guard.estimate_by_elevation(c, None, 1.0)
+        assert across[g] == by[g, :ep._N_ACROSS].min() and normal[g] == by[g].min()
+        across_far += across[g] >= sim.calibration.d_max
+        normal_ok += normal[g] <= 0.04 + 1e-9
+    assert normal_ok >= 0.95 * guard.count, (normal_ok, guard.count)
+    assert across_far >= 0.9 * guard.count, (across_far, guard.count)
+
+
 def test_a_pipe_over_the_face_is_not_claimed_by_the_far_edges(sim, guard):
     """The pipe 20 mm over the forearm's inner face, along it (compare's escape set-up, here in the link frame):
     the edge points at the face's far end (beyond L3_in_s6/s7, 300 mm along the face from the pipe's middle)

@@ -54,6 +54,12 @@ adds a row along the face's normal whose estimate is the nearest at any elevatio
 Where the real sensors see the obstacle on their axes (the paper's Fig. 6 approach) the placements beside the
 edge are refuted and Fig. 6 stays exact (onset, zero and rest as with Eq. 14, ``tests/test_hold_strategy.py``).
 
+Its price: the bound is the *nearest* placement that explains the readings, and near a bare edge many do. The
+calibration pipe alone, noiseless, on the default skin's 128 edge points (median, p90): directly over the edge
+the normal row reaches d_min when the pipe is still 120, 150 mm away; at 60° over the face 100, 110 mm; level
+beside the edge the row across it 60, 70 mm — the arm's approach toward an obstacle over or beside a bare edge
+stops earlier than the paper's 30 mm over a sensor.
+
 What it is not: conservative for obstacles that shield less than the ball (a thin rod, a ball under 60 mm is
 seen later, as by the paper's sensors), nor under noise larger than the test allows. It assumes one
 obstacle per neighbourhood (:data:`CHECK_RADIUS`, as :mod:`~whap_console.core.fusion` does): a second obstacle
