@@ -187,19 +187,18 @@ def _placements(p: np.ndarray, u: np.ndarray, n: np.ndarray, distances: np.ndarr
 
 
 def _fitting_half_lengths(clearance_model, kin, link: str, rot: np.ndarray, trans: np.ndarray, p: np.ndarray,
-                          u: np.ndarray, n: np.ndarray, distances: np.ndarray, elevations_deg,
-                          length: float = PIPE_LENGTH) -> np.ndarray:
+                          u: np.ndarray, n: np.ndarray, distances: np.ndarray, elevations_deg) -> np.ndarray:
     """``(E, D)`` [m]: the half-length of the longest calibration pipe, centred at each placement of
     :func:`_placements`, that stays out of the link ``link``'s collision geometry (its axis sampled every
-    :data:`FIT_STEP` and kept :data:`PIPE_RADIUS` from the link), at most ``length / 2`` (the model rule:
-    :data:`MODEL_PIPE_LENGTH`). A straight pipe
+    :data:`FIT_STEP` and kept :data:`PIPE_RADIUS` from the link), at most ``MODEL_PIPE_LENGTH / 2``. A straight
+    pipe
     along the edge's tangent runs into the link where its outline turns concave (and, at a corner, across the
     link): such a placement is not an obstacle beside the edge, and its readings would explain anything.
     Computed on a coarse distance grid (:data:`FIT_DISTANCES`) and used for every distance at or above each."""
     t = np.cross(n, u)
     phi = np.radians(np.asarray(elevations_deg))
     w = np.cos(phi)[:, None] * u + np.sin(phi)[:, None] * n  # (E, 3)
-    s = np.arange(-0.5 * length, 0.5 * length + 1e-9, FIT_STEP)  # (A,)
+    s = np.arange(-0.5 * MODEL_PIPE_LENGTH, 0.5 * MODEL_PIPE_LENGTH + 1e-9, FIT_STEP)  # (A,)
     coarse = np.asarray(FIT_DISTANCES)
     centres = p + (coarse[None, :, None] + PIPE_RADIUS) * w[:, None, :]  # (E, C, 3) in the link frame
     axis_pts = centres[:, :, None, :] + s[None, None, :, None] * t  # (E, C, A, 3)
@@ -209,7 +208,7 @@ def _fitting_half_lengths(clearance_model, kin, link: str, rot: np.ndarray, tran
     inside = d < PIPE_RADIUS - FIT_TOL
     abs_s = np.broadcast_to(np.abs(s), inside.shape)
     first = np.where(inside, abs_s, np.inf).min(axis=2)  # (E, C): nearest sample along the axis that enters
-    half_c = np.clip(first - 0.5 * FIT_STEP, FIT_STEP, 0.5 * length)
+    half_c = np.clip(first - 0.5 * FIT_STEP, FIT_STEP, 0.5 * MODEL_PIPE_LENGTH)
     which = np.clip(np.searchsorted(coarse, distances, side="right") - 1, 0, coarse.size - 1)  # (D,)
     return half_c[:, which]
 
@@ -333,7 +332,7 @@ class EdgePointGuard:
                            self.points.normal_in_link[g])
                 rot, trans = kin.rotation_translation(self.points.link_names[g])
                 half = _fitting_half_lengths(clearance_model, kin, self.points.link_names[g], rot, trans, p, u, n,
-                                             self.model_distances, CHECK_ELEVATIONS_DEG, MODEL_PIPE_LENGTH)
+                                             self.model_distances, CHECK_ELEVATIONS_DEG)
                 self.placement_half_length[g] = half
                 pipe = _placements(p, u, n, self.model_distances, CHECK_ELEVATIONS_DEG, half)
                 k = pipe.kind_code.shape[0]
