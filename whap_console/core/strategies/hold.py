@@ -321,6 +321,9 @@ def with_cell_rows(ctx: ControlContext, J, c, c_max, c_min, valid: np.ndarray | 
             np.concatenate([c_max, ctx.c_max[own]]), np.concatenate([c_min, ctx.c_min[own]]), int(pts.size))
 
 
+_NO_POINTS = np.empty(0, dtype=np.intp)  # no edge point (filter_rows)
+
+
 def filter_rows(ctx: ControlContext, valid: np.ndarray | None, normal: bool = False):
     """:func:`with_edge_rows` then :func:`with_cell_rows` in one pass, bit for bit theirs (their readable form is
     the reference, ``tests/test_hold_strategy.py``): the rows are written once into one block each (``J``, ``c``,
@@ -331,7 +334,7 @@ def filter_rows(ctx: ControlContext, valid: np.ndarray | None, normal: bool = Fa
     m = ctx.readings.shape[0]
     kin = ctx.kin
     guard = ctx.edge_points
-    act = nrm = None
+    act = nrm = _NO_POINTS  # the edge points with a row across their edge / along their face's normal
     if guard is not None and kin is not None:
         d_far = ctx.d_far if ctx.d_far is not None else 1.0
         own = ctx.raw_readings if ctx.raw_readings is not None else ctx.readings
@@ -341,10 +344,6 @@ def filter_rows(ctx: ControlContext, valid: np.ndarray | None, normal: bool = Fa
             cand = np.flatnonzero(along < ctx.d_max)
             sensors = guard._idx[cand]
             nrm = cand[(guard._has[cand] & (ctx.readings[sensors] < ctx.c_max[sensors])).any(axis=1)]
-            if nrm.size == 0:
-                nrm = None
-        if act.size == 0:
-            act = None
     pts = None
     cells = ctx.cell_points
     if cells is not None and kin is not None:
@@ -356,10 +355,9 @@ def filter_rows(ctx: ControlContext, valid: np.ndarray | None, normal: bool = Fa
             pts = cells.points_of(sensors)
             if pts.size == 0:
                 pts = None
-    if act is None and nrm is None and pts is None:
+    a, s = act.size, nrm.size
+    if a + s == 0 and pts is None:
         return ctx.sensor_jacobian, ctx.readings, ctx.c_max, ctx.c_min, valid, None, 0
-    a = 0 if act is None else act.size
-    s = 0 if nrm is None else nrm.size
     k = 0 if pts is None else pts.size
     total = m + a + s + k
     J = np.empty((total, ctx.sensor_jacobian.shape[1]))
@@ -369,14 +367,13 @@ def filter_rows(ctx: ControlContext, valid: np.ndarray | None, normal: bool = Fa
     if a + s:
         o = m + a
         span = ctx.d_max - ctx.d_min
-        if act is not None:
+        if a:
             guard.rows(kin, act, J[m:o])
             c[m:o] = (across[act] - ctx.d_min) / span
-        if nrm is not None:
+        if s:
             guard.normal_rows(kin, nrm, J[o:o + s])
             c[o:o + s] = (along[nrm] - ctx.d_min) / span
-        edge = np.concatenate([act if act is not None else np.empty(0, dtype=int),
-                               nrm if nrm is not None else np.empty(0, dtype=int)])
+        edge = np.concatenate([act, nrm])
         c_max[m:o + s] = 1.0
         c_min[m:o + s] = 0.0
     if pts is not None:
