@@ -213,11 +213,13 @@ def edge_points(points: np.ndarray) -> np.ndarray:
     return ~inner[ij[:, 0] + 1, ij[:, 1] + 1]
 
 
-def covering_radius(points: np.ndarray, centres: np.ndarray) -> tuple[float, np.ndarray]:
+def covering_radius(points: np.ndarray, centres: np.ndarray,
+                    weights: np.ndarray | None = None) -> tuple[float, np.ndarray]:
     """``(R, nearest)``: the largest distance [m] from ``points (P, 2)`` to their nearest of ``centres (k, 2)``,
-    and each point's nearest centre index ``(P,)`` (Eq. R: ``R = max_p min_j ‖p − c_j‖``)."""
+    and each point's nearest centre index ``(P,)`` (Eq. R: ``R = max_p min_j ‖p − c_j‖``); with ``weights (P,)``
+    the weighted radius ``max_p w_p·d_p`` (Eq. W)."""
     d, idx = cKDTree(centres).query(points)
-    return float(d.max()), idx
+    return float((d if weights is None else weights * d).max()), idx
 
 
 def face_measures(face: DesignFace, centres: np.ndarray, edge_weight: float = 1.0) -> tuple[float, float, float]:
@@ -238,19 +240,13 @@ def _allowed(candidates: np.ndarray, others: np.ndarray, spacing_min: float) -> 
     return d >= spacing_min - 1e-12
 
 
-def _weighted_radius(points, weights, centres):
-    """``(max_p w_p·d_p, nearest)``: the weighted covering radius [m] (Eq. W) and each point's nearest centre."""
-    d, idx = cKDTree(centres).query(points)
-    return float((weights * d).max()), idx
-
-
 def _lloyd(points, weights, candidates, cand_tree, idx, spacing_min, blocked, rounds):
     """Minimax Lloyd iterations from candidate indices ``idx (k,)`` on the weighted covering radius
     ``max_p w_p·d_p`` (``weights (P,)``; all 1: the plain covering radius); returns ``(idx, objective)``."""
     k = idx.size
     best_r, best_idx = math.inf, idx.copy()
     for _ in range(rounds):
-        r, nearest = _weighted_radius(points, weights, candidates[idx])
+        r, nearest = covering_radius(points, candidates[idx], weights)
         if r < best_r - 1e-12:
             best_r, best_idx = r, idx.copy()
         new = idx.copy()
@@ -279,7 +275,7 @@ def _lloyd(points, weights, candidates, cand_tree, idx, spacing_min, blocked, ro
         if np.array_equal(new, idx):
             break
         idx = new
-    r, _ = _weighted_radius(points, weights, candidates[idx])
+    r, _ = covering_radius(points, candidates[idx], weights)
     if r < best_r - 1e-12:
         best_r, best_idx = r, idx.copy()
     return best_idx, best_r
