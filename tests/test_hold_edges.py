@@ -176,6 +176,30 @@ def test_the_compiled_search_is_the_vectorised_reference(sim, guard):
         assert np.array_equal(got, want)
 
 
+def test_the_bounds_are_the_minima_of_the_search_by_slot(sim, guard):
+    """``estimates`` (one pass, each slot searched only below the bound so far) gives exactly the minima of
+    ``estimate_by_elevation``: across over the level slots, along the normal over every slot where the gate is
+    open, and the across bound where it is shut."""
+    rng = np.random.default_rng(5)
+    links = np.asarray(sim.skin.link_names)
+    found = 0
+    for g in range(0, guard.count, 6):  # the 60 mm pipe over (or beside) an edge point, a little noise
+        p, u, n = (guard.points.position_in_link[g], guard.points.outward_in_link[g], guard.points.normal_in_link[g])
+        obs = ep._placements(p, u, n, np.array([rng.uniform(0.0, 0.08)]), (float(rng.choice([0.0, 60.0, 90.0])),))
+        c = np.where(links == guard.points.link_names[g], _readings_of(sim, obs), sim.physics.v_far)
+        c = c + rng.normal(0.0, 0.002, size=c.size)
+        valid = rng.random(sim.skin.count) > 0.05
+        gate = rng.random(guard.count) < 0.5
+        by = guard.estimate_by_elevation(c, valid, 1.0)
+        found += int(np.sum(by[:, ep._N_ACROSS:].min(axis=1) < by[:, :ep._N_ACROSS].min(axis=1)))
+        across, normal = guard.estimates(c, valid, 1.0, gate)
+        want_across = by[:, :ep._N_ACROSS].min(axis=1)
+        assert np.array_equal(across, want_across)
+        assert np.array_equal(normal, np.where(gate, by.min(axis=1), want_across))
+        assert np.array_equal(guard.estimates(c, valid, 1.0)[1], by.min(axis=1))
+    assert found >= 20, found  # the readings do give normal bounds nearer than the ones across
+
+
 def test_an_unknown_rule_is_refused(sim):
     with pytest.raises(ValueError, match="veto"):
         EdgePointGuard(sim.skin, sim.robot, sim.physics, 0.003, sim.clearance_model, veto="nearest")

@@ -103,6 +103,17 @@ CHECK_RADIUS = 0.25  #: [m] the model rule tests every sensor of the point's lin
 CHECK_ELEVATIONS_DEG = (0.0, 10.0, 20.0, 30.0, 45.0, 60.0, 75.0, 90.0)
 ACROSS_MAX_DEG = 30.0  #: [deg] the placements up to this elevation bound the motion across the edge (along ``u``)
 _N_ACROSS = sum(1 for e in CHECK_ELEVATIONS_DEG if e <= ACROSS_MAX_DEG)  # the first ones (the tuple is ascending)
+#: [deg] the model rule's pipes *crossing* the edge, directly over the edge line: their axis this far from the edge's
+#: tangent toward across it (90°: straight across, over the face); each is one more slot after the elevations, and
+#: bounds the row along the normal only
+CROSSING_ANGLES_DEG = (45.0, 90.0, 135.0)
+CROSSING_TILTS_DEG = (0.0, 20.0)  #: [deg] ... rising from the face's plane this much as it runs inward
+CROSSING_OUTSIDE = 0.3  #: [m] a crossing pipe reaches this far beyond the edge line
+#: [m] the bands of a crossing pipe's inward end, from the edge line over the face (capped where it would enter the
+#: link): one slot per band and axis, whose readings must all lie between the pipe ending at the band's two bounds
+CROSSING_BANDS = ((0.0, 0.05), (0.05, 0.1), (0.1, 0.2), (0.2, 0.4), (0.4, 1.0))
+_N_CROSSING = len(CROSSING_ANGLES_DEG) * len(CROSSING_TILTS_DEG)  # crossing axes
+N_SLOTS = len(CHECK_ELEVATIONS_DEG) + _N_CROSSING * len(CROSSING_BANDS)  #: placement slots per edge point
 #: [m] the weakest explanation: a ball of the 60 mm pipe's radius. Not the campaign envelope's smallest ball
 #: (100 mm): measured, a 50 mm radius refutes placements that the 60 mm pipe beside the elbow end at another
 #: orientation than along the edge does give, and 6 of the 25 elbow-end hold cases touch again
@@ -112,6 +123,10 @@ MODEL_GRID_END = 0.10  #: [m] the model rule's farthest placement (an edge row a
 FIT_STEP = 0.02  #: [m] the model rule's pipe axis sampled this often for the fit beside the link
 FIT_TOL = 0.001  #: [m] a pipe axis sample nearer than PIPE_RADIUS − this to the link enters it
 FIT_DISTANCES = (0.0, 0.01, 0.02, 0.035, 0.05, 0.075, 0.1, 0.15)  #: [m] coarse distances of the fit
+#: the at-the-edge rule: an edge sensor whose face's inward sensors all see its obstacle less than this share as
+#: strongly reads an obstacle at the edge, not over the face (measured: the Fig. 6 pipe along the inner face, over
+#: the sensor row and the face's ends, gives 0.79–0.92 at the edge points the model rule refutes)
+AT_EDGE_RATIO = 0.7
 VETO_RULES = ("model", "witness")  #: the over-the-face test: the sensor model's own response (default) or a witness
 
 _CACHE: dict = {}
@@ -168,49 +183,127 @@ def _edge_estimates_py(strongest, weakest, chk_idx, chk_has, near_idx, near_has,
 _edge_estimates = _jit(_edge_estimates_py)  # the kernels' jit policy (plain Python without numba)
 
 
+def _edge_bounds_py(strongest, weakest, chk_idx, chk_has, near_idx, near_has, seen_below, normal_gate, readings,
+                    valid, distances, inv_sigma, chi2, d_far, n_across, across, normal):
+    """:meth:`EdgePointGuard.estimates` in one pass, written to ``across`` and ``normal`` ``(P,)`` [m]: the
+    smallest distance of :func:`_edge_estimates_py` over the first ``n_across`` slots, and over every slot —
+    each slot searched only below the bound found so far (the same minima, fewer placements), the slots
+    past ``n_across`` only at the points of ``normal_gate`` ``(P,)`` bool (elsewhere ``normal`` is ``across``)."""
+    P, S = chk_idx.shape
+    K = near_idx.shape[1]
+    Dm = distances.shape[0]
+    E = strongest.shape[1] // Dm
+    for g in range(P):
+        seen = False
+        for j in range(K):
+            if near_has[g, j]:
+                i = near_idx[g, j]
+                if valid[i] and readings[i] < seen_below[g, j]:
+                    seen = True
+        best = Dm
+        across[g] = d_far
+        for e in range(E if seen else 0):
+            if e == n_across:
+                across[g] = d_far if best == Dm else distances[best]
+                if not normal_gate[g]:
+                    break
+            for d in range(best):
+                o = e * Dm + d
+                chi = 0.0
+                for j in range(S):
+                    if not chk_has[g, j]:
+                        continue
+                    i = chk_idx[g, j]
+                    if not valid[i]:
+                        continue
+                    x = readings[i]
+                    v = strongest[g, o, j] - x
+                    w = x - weakest[g, o, j]
+                    if w > v:
+                        v = w
+                    if v > 0.0:
+                        v *= inv_sigma
+                        chi += v * v
+                        if chi > chi2:
+                            break
+                if chi <= chi2:
+                    best = d
+                    break
+        if seen and E == n_across:
+            across[g] = d_far if best == Dm else distances[best]
+        normal[g] = d_far if best == Dm else distances[best]
+    return across, normal
+
+
+_edge_bounds = _jit(_edge_bounds_py)
+
+
 def _placements(p: np.ndarray, u: np.ndarray, n: np.ndarray, distances: np.ndarray,
                 elevations_deg=ELEVATIONS_DEG, half_lengths: np.ndarray | None = None) -> ObstacleArrays:
     """The calibration pipe beside the edge at every distance of ``distances`` ``(D,)`` [m] and elevation of
     ``elevations_deg`` (``E``), its axis along the edge (``t = n × u``), packed ``(E · D)`` (elevation-major).
     ``half_lengths``: ``(E, D)`` [m] each placement's half-length (default ``PIPE_LENGTH / 2``)."""
-    t = np.cross(n, u)
-    template = Obstacle.cylinder("edge_cal", p, t, PIPE_RADIUS, PIPE_LENGTH)
-    phi = np.radians(np.asarray(elevations_deg))
-    w = np.cos(phi)[:, None] * u + np.sin(phi)[:, None] * n  # (E, 3)
-    pos = (p + (distances[None, :, None] + PIPE_RADIUS) * w[:, None, :]).reshape(-1, 3)
-    k = pos.shape[0]
-    half = np.repeat(template.half_sizes()[None], k, axis=0)
-    if half_lengths is not None:
-        half[:, 1] = np.asarray(half_lengths, float).reshape(-1)
-    return ObstacleArrays(np.full(k, KIND_CODE["cylinder"], dtype=int), pos,
-                          np.repeat(template.rotation_obstacle_to_world[None], k, axis=0), half)
+    centres = _beside_centres(p, u, n, distances, elevations_deg)
+    axes = np.repeat(np.cross(n, u)[None], centres.shape[0], axis=0)
+    half = np.full(centres.shape[:2], 0.5 * PIPE_LENGTH) if half_lengths is None else half_lengths
+    return _pipes(centres, axes, half)
 
 
-def _fitting_half_lengths(clearance_model, kin, link: str, rot: np.ndarray, trans: np.ndarray, p: np.ndarray,
-                          u: np.ndarray, n: np.ndarray, distances: np.ndarray, elevations_deg) -> np.ndarray:
-    """``(E, D)`` [m]: the half-length of the longest calibration pipe, centred at each placement of
-    :func:`_placements`, that stays out of the link ``link``'s collision geometry (its axis sampled every
-    :data:`FIT_STEP` and kept :data:`PIPE_RADIUS` from the link), at most ``MODEL_PIPE_LENGTH / 2``. A straight
-    pipe
-    along the edge's tangent runs into the link where its outline turns concave (and, at a corner, across the
-    link): such a placement is not an obstacle beside the edge, and its readings would explain anything.
-    Computed on a coarse distance grid (:data:`FIT_DISTANCES`) and used for every distance at or above each."""
-    t = np.cross(n, u)
-    phi = np.radians(np.asarray(elevations_deg))
-    w = np.cos(phi)[:, None] * u + np.sin(phi)[:, None] * n  # (E, 3)
+def _fitting_half_lengths(clearance_model, kin, link: str, rot: np.ndarray, trans: np.ndarray,
+                          centres: np.ndarray, axes: np.ndarray, distances: np.ndarray) -> np.ndarray:
+    """``(E, D)`` [m]: the half-length of the longest calibration pipe centred at ``centres`` ``(E, C, 3)`` (in
+    the link's frame, on the coarse distance grid :data:`FIT_DISTANCES` ``(C,)``) along ``axes`` ``(E, 3)`` that
+    stays out of the link ``link``'s collision geometry (its axis sampled every :data:`FIT_STEP` and kept
+    :data:`PIPE_RADIUS` from the link), at most ``MODEL_PIPE_LENGTH / 2``, for every distance of ``distances``
+    ``(D,)`` (each takes the fit of the coarse distance at or below it). A straight pipe along the edge's tangent
+    runs into the link where its outline turns concave (and, at a corner, across the link): such a placement is
+    not an obstacle beside the edge, and its readings would explain anything."""
     s = np.arange(-0.5 * MODEL_PIPE_LENGTH, 0.5 * MODEL_PIPE_LENGTH + 1e-9, FIT_STEP)  # (A,)
     coarse = np.asarray(FIT_DISTANCES)
-    centres = p + (coarse[None, :, None] + PIPE_RADIUS) * w[:, None, :]  # (E, C, 3) in the link frame
-    axis_pts = centres[:, :, None, :] + s[None, None, :, None] * t  # (E, C, A, 3)
+    axis_pts = centres[:, :, None, :] + s[None, None, :, None] * axes[:, None, None, :]  # (E, C, A, 3)
     world = axis_pts.reshape(-1, 3) @ rot.T + trans
     col = clearance_model.links.index(link)
-    d = clearance_model.point_distances(world, kin, links=(link,))[:, col].reshape(len(phi), coarse.size, s.size)
+    d = clearance_model.point_distances(world, kin, links=(link,))[:, col].reshape(axes.shape[0], coarse.size, s.size)
     inside = d < PIPE_RADIUS - FIT_TOL
     abs_s = np.broadcast_to(np.abs(s), inside.shape)
     first = np.where(inside, abs_s, np.inf).min(axis=2)  # (E, C): nearest sample along the axis that enters
     half_c = np.clip(first - 0.5 * FIT_STEP, FIT_STEP, 0.5 * MODEL_PIPE_LENGTH)
     which = np.clip(np.searchsorted(coarse, distances, side="right") - 1, 0, coarse.size - 1)  # (D,)
     return half_c[:, which]
+
+
+def _beside_centres(p: np.ndarray, u: np.ndarray, n: np.ndarray, distances: np.ndarray, elevations_deg):
+    """``(E, D, 3)``: the centre of the calibration pipe (or ball) beside the edge point ``p`` whose nearest
+    surface is ``distances`` ``(D,)`` [m] from it in the direction ``cos φ u + sin φ n`` (φ: ``elevations_deg``)."""
+    phi = np.radians(np.asarray(elevations_deg))
+    w = np.cos(phi)[:, None] * u + np.sin(phi)[:, None] * n  # (E, 3)
+    return p + (distances[None, :, None] + PIPE_RADIUS) * w[:, None, :]
+
+
+def _crossing_axes(u: np.ndarray, n: np.ndarray, angles_deg, tilts_deg) -> np.ndarray:
+    """``(K, 3)``: the axes of the pipes crossing the edge over it, for every angle of ``angles_deg`` (from the
+    edge's tangent ``t = n × u`` toward ``−u``, into the face; 90°: straight across) and tilt of ``tilts_deg``
+    (rising from the face's plane toward ``n`` as the pipe runs inward), ``K = len(angles) · len(tilts)``
+    (angle-major). Each axis points inward, over the face."""
+    t = np.cross(n, u)
+    th = np.radians(np.asarray(angles_deg, float))[:, None]
+    al = np.radians(np.asarray(tilts_deg, float))[None, :]
+    flat = np.cos(th)[..., None] * t - np.sin(th)[..., None] * u  # (A, 1, 3)
+    axes = np.cos(al)[..., None] * flat + np.sin(al)[..., None] * n  # (A, T, 3)
+    return axes.reshape(-1, 3)
+
+
+def _pipes(centres: np.ndarray, axes: np.ndarray, half_lengths: np.ndarray) -> ObstacleArrays:
+    """The calibration pipes (radius :data:`PIPE_RADIUS`) centred at ``centres`` ``(K, D, 3)`` along ``axes``
+    ``(K, 3)`` with ``half_lengths`` ``(K, D)`` [m], packed ``(K · D)`` (``K``-major)."""
+    k, dn = centres.shape[:2]
+    rot = np.stack([Obstacle.cylinder("cal", np.zeros(3), a, PIPE_RADIUS, PIPE_LENGTH).rotation_obstacle_to_world
+                    for a in axes])  # (K, 3, 3)
+    half = np.zeros((k * dn, 3))
+    half[:, 0] = PIPE_RADIUS
+    half[:, 1] = np.asarray(half_lengths, float).reshape(-1)
+    return ObstacleArrays(np.full(k * dn, KIND_CODE["cylinder"], dtype=int), centres.reshape(-1, 3),
+                          np.repeat(rot, dn, axis=0), half)
 
 
 def _readings(sensor_model, positions: np.ndarray, normals: np.ndarray, obstacles: ObstacleArrays) -> np.ndarray:
@@ -274,6 +367,15 @@ class EdgePointGuard:
             if inward.any():
                 cand = own[inward]
                 self.witness[g] = cand[int(np.argmin(np.linalg.norm(rel[inward], axis=1)))]
+        inward = []
+        for g in range(P):  # the sensors of the point's own face at least WITNESS_STEP inward of its edge sensor
+            own = np.asarray(self.points.face_sensors[g], dtype=int)
+            rel = skin.position_in_link[own] - skin.position_in_link[self.edge_sensor[g]]
+            far = np.linalg.norm(skin.position_in_link[own] - self.points.position_in_link[g], axis=1)
+            inward.append(own[(rel @ self.points.outward_in_link[g] <= -WITNESS_STEP) & (far <= CHECK_RADIUS)])
+        self.inward_sensors = -np.ones((P, max([1] + [a.size for a in inward])), dtype=int)
+        for g, a in enumerate(inward):
+            self.inward_sensors[g, :a.size] = a
         self.distances = np.arange(0.0, GRID_END + 0.5 * GRID_STEP, GRID_STEP)
         D = self.distances.size
         self.sensors = -np.ones((P, K_SENSORS), dtype=int)
@@ -306,7 +408,7 @@ class EdgePointGuard:
         # model_distances): the long calibration pipe fitted beside the link (the strongest), a ball of its
         # radius (the weakest)
         self.model_distances = np.arange(0.0, MODEL_GRID_END + 0.5 * GRID_STEP, GRID_STEP)
-        Dm, E = self.model_distances.size, len(CHECK_ELEVATIONS_DEG)
+        Dm, E = self.model_distances.size, N_SLOTS
         S = 1
         check_lists = []
         for g in range(P):
@@ -316,7 +418,7 @@ class EdgePointGuard:
             check_lists.append(same[order][dist[order] <= CHECK_RADIUS])
             S = max(S, check_lists[-1].size)
         self.check_sensors = -np.ones((P, S), dtype=int)
-        self.strongest = np.zeros((P, E * Dm, S), dtype=np.float32)  # (P, O, S) [V], O elevation-major
+        self.strongest = np.zeros((P, E * Dm, S), dtype=np.float32)  # (P, O, S) [V], O slot-major
         self.weakest = np.full((P, E * Dm, S), np.float32(v_far + 1.0), dtype=np.float32)
         self.placement_half_length = np.full((P, E, Dm), 0.5 * MODEL_PIPE_LENGTH)
         if self.veto == "model":
@@ -325,33 +427,58 @@ class EdgePointGuard:
 
                 clearance_model = ClearanceModel(robot)
             kin = robot.kinematics(robot.home)
+            coarse = np.asarray(FIT_DISTANCES)
             for g, chk in enumerate(check_lists):
                 if chk.size == 0:
                     continue
                 p, u, n = (self.points.position_in_link[g], self.points.outward_in_link[g],
                            self.points.normal_in_link[g])
-                rot, trans = kin.rotation_translation(self.points.link_names[g])
-                half = _fitting_half_lengths(clearance_model, kin, self.points.link_names[g], rot, trans, p, u, n,
-                                             self.model_distances, CHECK_ELEVATIONS_DEG)
-                self.placement_half_length[g] = half
-                pipe = _placements(p, u, n, self.model_distances, CHECK_ELEVATIONS_DEG, half)
-                k = pipe.kind_code.shape[0]
-                phi = np.radians(np.asarray(CHECK_ELEVATIONS_DEG))
-                w = np.cos(phi)[:, None] * u + np.sin(phi)[:, None] * n  # (E, 3)
-                centres = (p + (self.model_distances[None, :, None] + BALL_RADIUS) * w[:, None, :]).reshape(-1, 3)
-                ball = ObstacleArrays(np.full(k, KIND_CODE["sphere"], dtype=int), centres,
-                                      np.repeat(np.eye(3)[None], k, axis=0),
-                                      np.tile(np.array([BALL_RADIUS, 0.0, 0.0]), (k, 1)))
+                link = self.points.link_names[g]
+                rot, trans = kin.rotation_translation(link)
+                # beside the edge (slots 0 … E_b − 1): the long pipe along the edge (strongest), the ball (weakest)
+                along = np.repeat(np.cross(n, u)[None], len(CHECK_ELEVATIONS_DEG), axis=0)
+                half = _fitting_half_lengths(clearance_model, kin, link, rot, trans,
+                                             _beside_centres(p, u, n, coarse, CHECK_ELEVATIONS_DEG), along,
+                                             self.model_distances)
+                centres = _beside_centres(p, u, n, self.model_distances, CHECK_ELEVATIONS_DEG)
+                pipe = _pipes(centres, along, half)
+                ball = ObstacleArrays(np.full(centres.shape[0] * Dm, KIND_CODE["sphere"], dtype=int),
+                                      centres.reshape(-1, 3), np.repeat(np.eye(3)[None], centres.shape[0] * Dm, axis=0),
+                                      np.tile(np.array([BALL_RADIUS, 0.0, 0.0]), (centres.shape[0] * Dm, 1)))
                 sp, sn = skin.position_in_link[chk], skin.normal_in_link[chk]
                 self.check_sensors[g, :chk.size] = chk
-                self.strongest[g, :, :chk.size] = _readings(sensor_model, sp, sn, pipe)
-                self.weakest[g, :, :chk.size] = _readings(sensor_model, sp, sn, ball)
+                nb = len(CHECK_ELEVATIONS_DEG) * Dm
+                self.placement_half_length[g, :len(CHECK_ELEVATIONS_DEG)] = half
+                self.strongest[g, :nb, :chk.size] = _readings(sensor_model, sp, sn, pipe)
+                self.weakest[g, :nb, :chk.size] = _readings(sensor_model, sp, sn, ball)
+                if not CROSSING_ANGLES_DEG:
+                    continue
+                # over the edge line, crossing it (the remaining slots): a pipe whose axis passes PIPE_RADIUS +
+                # d over the edge point, from CROSSING_OUTSIDE beyond the edge line to its inward end over the face;
+                # one slot per axis and band of that end (CROSSING_EXTENTS): the strongest ends at the band's
+                # farther bound, the weakest at its nearer one (the fit beside the link caps both)
+                axes = _crossing_axes(u, n, CROSSING_ANGLES_DEG, CROSSING_TILTS_DEG)
+                k = axes.shape[0]
+                up = np.repeat(_beside_centres(p, u, n, coarse, (90.0,)), k, axis=0)
+                fit = _fitting_half_lengths(clearance_model, kin, link, rot, trans, up, axes, self.model_distances)
+                q = np.repeat(_beside_centres(p, u, n, self.model_distances, (90.0,)), k, axis=0)  # (k, Dm, 3)
+                for b, (near_end, far_end) in enumerate(CROSSING_BANDS):
+                    lo, hi = np.minimum(near_end, fit), np.minimum(far_end, fit)  # (k, Dm)
+                    slots = slice(nb + b * k * Dm, nb + (b + 1) * k * Dm)
+                    for end, table in ((hi, self.strongest), (lo, self.weakest)):
+                        half = 0.5 * (end + CROSSING_OUTSIDE)
+                        centre = q + (0.5 * (end - CROSSING_OUTSIDE))[..., None] * axes[:, None, :]
+                        table[g, slots, :chk.size] = _readings(sensor_model, sp, sn, _pipes(centre, axes, half))
+                    e0 = len(CHECK_ELEVATIONS_DEG) + b * k
+                    self.placement_half_length[g, e0:e0 + k] = 0.5 * (hi + CROSSING_OUTSIDE)
         self._chk_has = self.check_sensors >= 0
         self._chk_idx = np.where(self._chk_has, self.check_sensors, 0)
         self.v_far = v_far
         self.margin = margin
         self.sigma = max(float(noise_rms), 1e-6)
         self._all_valid = np.ones(skin.count, dtype=np.bool_)
+        self._all_points = np.ones(P, dtype=np.bool_)
+        self._no_points = np.zeros(P, dtype=np.bool_)
         self._has = self.sensors >= 0
         self._idx = np.where(self._has, self.sensors, 0)
         self.rows_by_point = sensor_rows_in_link(self.points.position_in_link, self.points.outward_in_link)
@@ -371,7 +498,8 @@ class EdgePointGuard:
             return cls(skin, robot, sensor_model, noise_rms, model, d_min, veto)
 
         # across processes too (core/disk_cache.py) for this class: the build takes seconds
-        extra = (repr(desc), float(noise_rms), float(d_min), veto, MODEL_PIPE_LENGTH)
+        extra = (repr(desc), float(noise_rms), float(d_min), veto, MODEL_PIPE_LENGTH, CHECK_ELEVATIONS_DEG,
+                 CROSSING_ANGLES_DEG, CROSSING_TILTS_DEG, CROSSING_OUTSIDE, CROSSING_BANDS)
         return disk_cache.per_skin(_CACHE, "edge_guard", skin, robot, extra,
                                    (__file__, skin_faces.__file__, clearance.__file__, sensor_physics.__file__),
                                    build, disk=cls is EdgePointGuard)
@@ -411,16 +539,53 @@ class EdgePointGuard:
         out[rows] = np.where(over_face, float(d_far), est)
         return out
 
-    def estimates(self, readings: np.ndarray, valid: np.ndarray | None, d_far: float) -> tuple[np.ndarray, np.ndarray]:
+    def estimates(self, readings: np.ndarray, valid: np.ndarray | None, d_far: float,
+                  normal_points: np.ndarray | None = None,
+                  sensor_distance: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """``(across (P,), normal (P,))`` [m]: each edge point's bound for its motion across the edge (along ``u``:
         the nearest placement up to :data:`ACROSS_MAX_DEG` over the face plane) and along its face's normal (the
-        nearest at any elevation of :data:`CHECK_ELEVATIONS_DEG`, up to over the edge line: an obstacle over the
-        edge is approached along the normal, not across the edge). The witness rule has one bound for both."""
+        nearest of every slot, up to over the edge line and the pipes crossing it: an obstacle over the edge is
+        approached along the normal, not across the edge) — the minima of :meth:`estimate_by_elevation`, found
+        in one pass (:func:`_edge_bounds`).
+
+        Args:
+            readings: ``(m,)`` the sensors' own readings [V].
+            valid: ``(m,)`` bool, trusted readings (None: all).
+            d_far: the bound where nothing is near [m].
+            normal_points: ``(P,)`` bool; given, the normal bound is searched only there (``whap_hold``'s step 8
+                gives the points that get a normal row), elsewhere it is the bound across.
+            sensor_distance: ``(m,)`` [m] the sensors' own distance estimates; given, the *at-the-edge rule*
+                (module docstring) bounds the motion across the edge where the model rule found nothing.
+
+        The witness rule has one bound for both."""
         if self.veto != "model":
             est = self.estimate(readings, valid, d_far)
             return est, est
-        by = self.estimate_by_elevation(readings, valid, d_far)
-        return by[:, :_N_ACROSS].min(axis=1), by.min(axis=1)
+        ok = self._all_valid if valid is None else np.asarray(valid, dtype=np.bool_)
+        gate = self._all_points if normal_points is None else np.asarray(normal_points, dtype=np.bool_)
+        across, normal = np.empty(self.count), np.empty(self.count)
+        _edge_bounds(self.strongest, self.weakest, self._chk_idx, self._chk_has, self._idx, self._has,
+                     self.seen_below, gate, np.asarray(readings, np.float64), ok, self.model_distances,
+                     1.0 / self.sigma, float(REFUTE_CHI2), float(d_far), _N_ACROSS, across, normal)
+        if sensor_distance is not None:
+            across = self.at_the_edge(readings, ok, sensor_distance, across, d_far)
+        return across, normal
+
+    def at_the_edge(self, readings: np.ndarray, valid: np.ndarray, sensor_distance: np.ndarray,
+                    across: np.ndarray, d_far: float) -> np.ndarray:
+        """``(P,)`` [m] the bound across each edge with the at-the-edge rule (module docstring): where ``across``
+        is ``d_far`` (nothing beside the edge explains the readings) and the point's edge sensor sees something
+        (its signal ``v_far − c`` above the 5σ margin) that every sensor of its face further inward sees less
+        than :data:`AT_EDGE_RATIO` as strongly, the smallest ``sensor_distance`` ``(m,)`` [m] of the point's
+        own near sensors. ``valid`` ``(m,)`` bool: an untrusted sensor sees nothing."""
+        sig = np.where(valid, self.v_far - np.asarray(readings, np.float64), 0.0)
+        edge = sig[self.edge_sensor]
+        inward = np.where(self.inward_sensors >= 0, sig[np.maximum(self.inward_sensors, 0)], 0.0).max(axis=1)
+        at_edge = (across >= d_far) & (edge > self.margin) & (inward < AT_EDGE_RATIO * edge)
+        if not at_edge.any():
+            return across
+        own = np.where(self._has & valid[self._idx], np.asarray(sensor_distance)[self._idx], d_far).min(axis=1)
+        return np.where(at_edge, np.minimum(own, d_far), across)
 
     def _estimate_model(self, readings: np.ndarray, valid: np.ndarray | None, d_far: float) -> np.ndarray:
         """``(P,)`` the model rule's estimate: the smallest over the elevations of :meth:`estimate_by_elevation`."""
@@ -433,7 +598,7 @@ class EdgePointGuard:
         :data:`CHECK_RADIUS` (:meth:`consistent`); ``d_far`` where none of the point's own near sensors sees
         anything, or where nothing there explains what the sensors see (then what they see is not beside the
         edge: over a face, where the real sensors' rows of Eq. 14 hold it)."""
-        out = np.empty((self.count, len(CHECK_ELEVATIONS_DEG)))
+        out = np.empty((self.count, N_SLOTS))
         ok = self._all_valid if valid is None else np.asarray(valid, dtype=np.bool_)
         return _edge_estimates(self.strongest, self.weakest, self._chk_idx, self._chk_has, self._idx, self._has,
                                self.seen_below, np.asarray(readings, np.float64), ok, self.model_distances,
@@ -450,7 +615,7 @@ class EdgePointGuard:
         over = np.maximum(np.maximum(self.strongest[rows] - cc, cc - self.weakest[rows]), np.float32(0.0))
         over = np.where(use[:, None, :], over, np.float32(0.0)) * np.float32(1.0 / self.sigma)
         ok = np.einsum("ros,ros->ro", over, over) <= REFUTE_CHI2
-        return ok.reshape(rows.size, len(CHECK_ELEVATIONS_DEG), self.model_distances.size)
+        return ok.reshape(rows.size, N_SLOTS, self.model_distances.size)
 
     def rows(self, kin, points: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """``(len(points), n)`` Eq. 15–16 rows of the edge points ``points``: each point's velocity across its

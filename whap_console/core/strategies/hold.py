@@ -260,6 +260,12 @@ def _edge_normal_rows(guard, kin, points: np.ndarray) -> np.ndarray:
     return out
 
 
+def _normal_gate(guard, ctx: ControlContext) -> np.ndarray:
+    """``(P,)`` bool: the edge points one of whose own near sensors reads nearer than ``d_max`` (below its
+    ``c_max``): only these get a row along their face's normal (``whap_hold``'s step 8)."""
+    return (guard._has & (ctx.readings[guard._idx] < ctx.c_max[guard._idx])).any(axis=1)
+
+
 def with_edge_rows(ctx: ControlContext, valid: np.ndarray | None, normal: bool = False):
     """The filter's rows: the real sensors' ``J``, ``c``, ``c_max``, ``c_min`` plus one row per edge point nearer
     than ``d_max`` (:mod:`~whap_console.core.strategies.edge_points`, beyond the paper) — its Eq. 15–16 row along
@@ -273,17 +279,17 @@ def with_edge_rows(ctx: ControlContext, valid: np.ndarray | None, normal: bool =
         return ctx.sensor_jacobian, ctx.readings, ctx.c_max, ctx.c_min, None
     d_far = ctx.d_far if ctx.d_far is not None else 1.0
     own = ctx.raw_readings if ctx.raw_readings is not None else ctx.readings
-    across, along = guard.estimates(own, valid, d_far)
+    # the points' approach along the face normal too (beyond the paper), with the bound of every slot up to over
+    # the edge, where one of the point's own sensors reads something nearer than d_max (a faint reading everywhere
+    # leaves a near placement unrefuted: across the edge that errs toward stopping early, along the normal it would
+    # slow Fig. 6's approach)
+    gate = _normal_gate(guard, ctx) if normal else guard._no_points
+    across, along = guard.estimates(own, valid, d_far, gate, ctx.distance_estimate)
     act = np.flatnonzero(across < ctx.d_max)
     est = across[act]
     extra_rows = guard.rows(ctx.kin, act) if act.size else np.empty((0, ctx.sensor_jacobian.shape[1]))
-    if normal:  # the points' approach along the face normal too (beyond the paper), with the bound of every
-        # elevation up to over the edge, where one of the point's own sensors reads something nearer than d_max (a
-        # faint reading everywhere leaves a near placement unrefuted: across the edge that errs toward stopping
-        # early, along the normal it would slow Fig. 6's approach)
-        cand = np.flatnonzero(along < ctx.d_max)
-        sensors, has = guard._idx[cand], guard._has[cand]
-        nrm = cand[(has & (ctx.readings[sensors] < ctx.c_max[sensors])).any(axis=1)]
+    if normal:
+        nrm = np.flatnonzero(gate & (along < ctx.d_max))
         if nrm.size:
             extra_rows = np.vstack([extra_rows, _edge_normal_rows(guard, ctx.kin, nrm)])
             est, act = np.concatenate([est, along[nrm]]), np.concatenate([act, nrm])
@@ -338,12 +344,11 @@ def filter_rows(ctx: ControlContext, valid: np.ndarray | None, normal: bool = Fa
     if guard is not None and kin is not None:
         d_far = ctx.d_far if ctx.d_far is not None else 1.0
         own = ctx.raw_readings if ctx.raw_readings is not None else ctx.readings
-        across, along = guard.estimates(own, valid, d_far)
+        gate = _normal_gate(guard, ctx) if normal else guard._no_points  # with_edge_rows' rule
+        across, along = guard.estimates(own, valid, d_far, gate, ctx.distance_estimate)
         act = np.flatnonzero(across < ctx.d_max)
-        if normal:  # with_edge_rows' rule: one of the point's own sensors reads nearer than d_max
-            cand = np.flatnonzero(along < ctx.d_max)
-            sensors = guard._idx[cand]
-            nrm = cand[(guard._has[cand] & (ctx.readings[sensors] < ctx.c_max[sensors])).any(axis=1)]
+        if normal:
+            nrm = np.flatnonzero(gate & (along < ctx.d_max))
     pts = None
     cells = ctx.cell_points
     if cells is not None and kin is not None:
