@@ -229,7 +229,7 @@ def _edge_bounds_py(strongest, weakest, chk_idx, chk_has, near_idx, near_has, se
                 if chi <= chi2:
                     best = d
                     break
-        if seen and E == n_across:
+        if seen and n_across == E:
             across[g] = d_far if best == Dm else distances[best]
         normal[g] = d_far if best == Dm else distances[best]
     return across, normal
