@@ -200,6 +200,52 @@ def test_the_bounds_are_the_minima_of_the_search_by_slot(sim, guard):
     assert found >= 20, found  # the readings do give normal bounds nearer than the ones across
 
 
+def test_the_at_the_edge_rule_bounds_the_row_across_only_for_an_obstacle_at_the_edge(sim, guard):
+    """Where the model rule refutes every placement (``d_far``), an edge sensor that sees more than every sensor
+    further inward of its face bounds the row across by its own near sensors' estimate; an obstacle that the
+    inward sensors see as strongly (over the face) leaves it ``d_far``. Untrusted inward sensors see nothing."""
+    v_far = sim.physics.v_far
+    g = next(g for g in range(guard.count) if (guard.inward_sensors[g] >= 0).sum() >= 2)
+    s1 = guard.edge_sensor[g]
+    inward = guard.inward_sensors[g][guard.inward_sensors[g] >= 0]
+    c = np.full(sim.skin.count, v_far)
+    c[s1] = v_far - 1.0
+    dist = np.full(sim.skin.count, 1.0)
+    own = guard.sensors[g][guard.sensors[g] >= 0]
+    dist[own] = np.linspace(0.05, 0.07, own.size)
+    ok = np.ones(sim.skin.count, dtype=bool)
+    refuted = np.full(guard.count, 1.0)
+    c_edge = c.copy()
+    c_edge[inward] = v_far - 0.5  # inward sees half as much: at the edge
+    assert guard.at_the_edge(c_edge, ok, dist, refuted, 1.0)[g] == pytest.approx(dist[own].min())
+    c_over = c.copy()
+    c_over[inward[0]] = v_far - 0.9  # one inward sensor sees it about as well: over the face
+    assert guard.at_the_edge(c_over, ok, dist, refuted, 1.0)[g] == 1.0
+    untrusted = ok.copy()
+    untrusted[inward[0]] = False
+    assert guard.at_the_edge(c_over, untrusted, dist, refuted, 1.0)[g] == pytest.approx(dist[own].min())
+    found = refuted.copy()
+    found[g] = 0.08  # the model rule's own bound is kept
+    assert guard.at_the_edge(c_edge, ok, dist, found, 1.0)[g] == 0.08
+    assert np.all(guard.at_the_edge(np.full(sim.skin.count, v_far), ok, dist, refuted, 1.0) == 1.0)  # sees nothing
+
+
+@pytest.mark.slow  # three console episodes of up to 5 s, twice
+@pytest.mark.parametrize("index", [326, 3179, 5455])
+def test_campaign_side_edge_contacts_are_stopped_by_the_at_the_edge_rule(index, monkeypatch):
+    """Issue 15's campaign A9 (seed 0, fusion): the upper arm's side edge in its elbow half swept in its own
+    plane into the 60 mm pipe (326, 5455) or a pipe (3179) tilted down past the edge, every placement beside the
+    edge refuted. Without the at-the-edge rule (its ratio 0) the default touches; with it, it stops short."""
+    from whap_console.tools.stress import replay_episode
+
+    kw = dict(estimate="fusion", operator="console")
+    new = replay_episode(0, index, DEFAULT_STRATEGY, **kw)
+    monkeypatch.setattr(ep, "AT_EDGE_RATIO", 0.0)
+    old = replay_episode(0, index, DEFAULT_STRATEGY, **kw)
+    assert old["contact"] is not None and old["contact"]["links"] == ["link2"] and old["contact"]["on_sensed_face"]
+    assert new["contact"] is None and new["min_clearance_sensed"] > 0.0
+
+
 def test_an_unknown_rule_is_refused(sim):
     with pytest.raises(ValueError, match="veto"):
         EdgePointGuard(sim.skin, sim.robot, sim.physics, 0.003, sim.clearance_model, veto="nearest")

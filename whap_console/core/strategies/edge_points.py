@@ -44,6 +44,27 @@ as over the face when the edge sensor's inward neighbour (the witness, :data:`WI
 missing or weak at the forearm's inner face (``compare``'s escape 0.00, slide 0.003); the model rule needs no
 particular neighbour: every sensor near the point tests the hypothesis, on the point's face or another.
 
+**Pipes crossing the edge** (the slots after the elevations; the bound along the normal only): an obstacle
+over the face that reaches across the edge — a pipe crossing it, tilted or level — reads stronger at the face's
+inner sensors than any placement along the edge explains, and every placement beside the edge is refuted. Each
+crossing slot is one pipe axis through the point ``PIPE_RADIUS + d`` over the edge point
+(:data:`CROSSING_ANGLES_DEG` from the edge's tangent, rising inward by :data:`CROSSING_TILTS_DEG`), from
+:data:`CROSSING_OUTSIDE` beyond the edge line to an inward end in one band of :data:`CROSSING_BANDS`: the
+strongest reading of the slot is the pipe ending at the band's far bound, the weakest at its near bound — one
+family per slot, so a sensor cannot be explained by the long pipe and its neighbour by a short one (a test per
+sensor across all bands, tried first, took the Fig. 6 pipe along the inner face for a pipe crossing its end
+60 mm nearer, and stopped Fig. 6's approach 96 mm from the pipe).
+
+**The at-the-edge rule** (:meth:`EdgePointGuard.at_the_edge`, the bound across the edge): where the model rule
+refutes every placement, what the sensors see may still reach beyond the edge — a pipe tilted down past it, a
+box over it — where the real sensors' rows (along their normals) do not hold the face's motion in its own
+plane. When the point's edge sensor sees something that every sensor of its face further inward
+(:data:`WITNESS_STEP`) sees less than :data:`AT_EDGE_RATIO` as strongly — the obstacle is nearer the edge than
+over the face — the bound across the edge is the smallest distance estimate of the point's own near sensors
+(the one the filter uses: fused under ``estimate = "fusion"``). An obstacle over the face (the escape and the
+slide of ``compare``: the Fig. 6 pipe along the face, over the sensor row and both ends) reads about as strongly
+inward (0.79–0.92 of the edge sensor's signal) and keeps the motion across the edge free.
+
 **Its row in the filter**: the estimate becomes a reading of Eq. 9 with a unit span (``c = (d̂ − d_min)/(d_max −
 d_min)``, ``c_max = 1``, ``c_min = 0``) appended to the real sensors' rows of Eq. 14 along ``u``: the edge point
 slows from ``d_max`` and stops at ``d_min`` when its own motion across the edge approaches, exactly as a real

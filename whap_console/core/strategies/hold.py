@@ -53,7 +53,9 @@ The rule (strategy ``whap_hold``, the default):
    (:mod:`~whap_console.core.strategies.edge_points`, :func:`with_edge_rows`). Its distance is the nearest
    obstacle beside the edge that explains every reading of the link near it through the sensor model (the
    model rule); where the readings are explained only by an obstacle over a face, the edge point claims
-   nothing and the paper's rows act alone. Traced in the ``hold_*`` matrix: the upper arm's rounded elbow end,
+   nothing and the paper's rows act alone — unless the point's edge sensor sees the obstacle more strongly than
+   every sensor of its face further inward (the at-the-edge rule: then its own near sensors' estimate bounds
+   the row). Traced in the ``hold_*`` matrix: the upper arm's rounded elbow end,
    swung in its own plane by q2/q3 into ``pipe_outer`` while its nearest sensors still read ~100 mm, now stops
    short and rests (25 of the 29 sensing contacts; ``docs/hold_matrix.md``).
 
