@@ -182,7 +182,7 @@ def test_the_bounds_are_the_minima_of_the_search_by_slot(sim, guard):
     open, and the across bound where it is shut."""
     rng = np.random.default_rng(5)
     links = np.asarray(sim.skin.link_names)
-    found = 0
+    found = ruled = 0
     for g in range(0, guard.count, 6):  # the 60 mm pipe over (or beside) an edge point, a little noise
         p, u, n = (guard.points.position_in_link[g], guard.points.outward_in_link[g], guard.points.normal_in_link[g])
         obs = ep._placements(p, u, n, np.array([rng.uniform(0.0, 0.08)]), (float(rng.choice([0.0, 60.0, 90.0])),))
@@ -197,7 +197,13 @@ def test_the_bounds_are_the_minima_of_the_search_by_slot(sim, guard):
         assert np.array_equal(across, want_across)
         assert np.array_equal(normal, np.where(gate, by.min(axis=1), want_across))
         assert np.array_equal(guard.estimates(c, valid, 1.0)[1], by.min(axis=1))
+        dist = rng.uniform(0.0, 0.2, size=sim.skin.count)  # the at-the-edge rule, compiled = its reference
+        with_rule = guard.estimates(c, valid, 1.0, gate, dist)
+        assert np.array_equal(with_rule[0], guard.at_the_edge(c, valid, dist, across, 1.0))
+        assert np.array_equal(with_rule[1], normal)
+        ruled += int(np.sum(with_rule[0] != across))
     assert found >= 20, found  # the readings do give normal bounds nearer than the ones across
+    assert ruled >= 5, ruled  # ... and the at-the-edge rule acts
 
 
 def test_the_at_the_edge_rule_bounds_the_row_across_only_for_an_obstacle_at_the_edge(sim, guard):

@@ -133,6 +133,7 @@ CROSSING_OUTSIDE = 0.3  #: [m] a crossing pipe reaches this far beyond the edge 
 #: [m] the bands of a crossing pipe's inward end, from the edge line over the face (capped where it would enter the
 #: link): one slot per band and axis, whose readings must all lie between the pipe ending at the band's two bounds
 CROSSING_BANDS = ((0.0, 0.05), (0.05, 0.1), (0.1, 0.2), (0.2, 0.4), (0.4, 1.0))
+PRECHECK_SENSORS = 3  #: the nearest check sensors whose prefix envelopes can refute a whole slot at once
 _N_CROSSING = len(CROSSING_ANGLES_DEG) * len(CROSSING_TILTS_DEG)  # crossing axes
 N_SLOTS = len(CHECK_ELEVATIONS_DEG) + _N_CROSSING * len(CROSSING_BANDS)  #: placement slots per edge point
 #: [m] the weakest explanation: a ball of the 60 mm pipe's radius. Not the campaign envelope's smallest ball
@@ -151,6 +152,7 @@ AT_EDGE_RATIO = 0.7
 VETO_RULES = ("model", "witness")  #: the over-the-face test: the sensor model's own response (default) or a witness
 
 _CACHE: dict = {}
+_NONE = np.empty(0)  # no sensor distances: the at-the-edge rule off (_edge_bounds)
 
 
 def _edge_estimates_py(strongest, weakest, chk_idx, chk_has, near_idx, near_has, seen_below, readings, valid,
@@ -204,13 +206,21 @@ def _edge_estimates_py(strongest, weakest, chk_idx, chk_has, near_idx, near_has,
 _edge_estimates = _jit(_edge_estimates_py)  # the kernels' jit policy (plain Python without numba)
 
 
-def _edge_bounds_py(strongest, weakest, chk_idx, chk_has, near_idx, near_has, seen_below, normal_gate, readings,
-                    valid, distances, inv_sigma, chi2, d_far, n_across, across, normal):
+def _edge_bounds_py(strongest, weakest, prefix_strongest, prefix_weakest, chk_idx, chk_has, near_idx, near_has,
+                    seen_below, normal_gate, readings, valid, distances, inv_sigma, chi2, d_far, n_across,
+                    edge_sensor, inward, sensor_distance, v_far, margin, ratio, across, normal):
     """:meth:`EdgePointGuard.estimates` in one pass, written to ``across`` and ``normal`` ``(P,)`` [m]: the
     smallest distance of :func:`_edge_estimates_py` over the first ``n_across`` slots, and over every slot —
     each slot searched only below the bound found so far (the same minima, fewer placements), the slots
-    past ``n_across`` only at the points of ``normal_gate`` ``(P,)`` bool (elsewhere ``normal`` is ``across``)."""
+    past ``n_across`` only at the points of ``normal_gate`` ``(P,)`` bool (elsewhere ``normal`` is ``across``).
+    ``prefix_strongest``/``prefix_weakest`` ``(P, E, Dm, J)``: the slot's strongest / weakest reading at the first
+    ``J`` check sensors up to each distance; one of them more than ``sqrt(chi2)`` σ outside refutes every
+    placement of the slot still to be searched, which is then skipped. With ``sensor_distance`` ``(m,)`` [m] (not
+    empty), the at-the-edge rule of :meth:`EdgePointGuard.at_the_edge` (its reference) where nothing explains
+    the readings beside the edge: ``edge_sensor`` ``(P,)``, ``inward`` ``(P, I)`` (``-1`` = none), ``ratio``."""
     P, S = chk_idx.shape
+    J = prefix_strongest.shape[3]
+    thr = math.sqrt(chi2) / inv_sigma * (1.0 + 1e-9)  # a reading clearly outside (round-off never skips)
     K = near_idx.shape[1]
     Dm = distances.shape[0]
     E = strongest.shape[1] // Dm
@@ -222,12 +232,23 @@ def _edge_bounds_py(strongest, weakest, chk_idx, chk_has, near_idx, near_has, se
                 if valid[i] and readings[i] < seen_below[g, j]:
                     seen = True
         best = Dm
-        across[g] = d_far
+        best_across = -1  # the bound across, once the slots up to n_across are searched
         for e in range(E if seen else 0):
             if e == n_across:
-                across[g] = d_far if best == Dm else distances[best]
+                best_across = best
                 if not normal_gate[g]:
                     break
+            if best == 0:
+                break
+            skip = False
+            for j in range(J):
+                if chk_has[g, j] and valid[chk_idx[g, j]]:
+                    x = readings[chk_idx[g, j]]
+                    if prefix_strongest[g, e, best - 1, j] - x > thr or x - prefix_weakest[g, e, best - 1, j] > thr:
+                        skip = True
+                        break
+            if skip:
+                continue
             for d in range(best):
                 o = e * Dm + d
                 chi = 0.0
@@ -250,9 +271,27 @@ def _edge_bounds_py(strongest, weakest, chk_idx, chk_has, near_idx, near_has, se
                 if chi <= chi2:
                     best = d
                     break
-        if seen and n_across == E:
-            across[g] = d_far if best == Dm else distances[best]
+        if best_across < 0:  # the search ended before n_across (nothing seen, or a placement at 0)
+            best_across = best
+        across[g] = d_far if best_across == Dm else distances[best_across]
         normal[g] = d_far if best == Dm else distances[best]
+        if best_across == Dm and sensor_distance.shape[0] > 0:
+            i = edge_sensor[g]
+            sig = v_far - readings[i] if valid[i] else 0.0
+            if sig > margin:
+                at_edge = True
+                for j in range(inward.shape[1]):
+                    k = inward[g, j]
+                    if k >= 0 and valid[k] and v_far - readings[k] >= ratio * sig:
+                        at_edge = False
+                        break
+                if at_edge:
+                    own = d_far
+                    for j in range(K):
+                        k = near_idx[g, j]
+                        if near_has[g, j] and valid[k] and sensor_distance[k] < own:
+                            own = sensor_distance[k]
+                    across[g] = own
     return across, normal
 
 
@@ -494,6 +533,14 @@ class EdgePointGuard:
                     self.placement_half_length[g, e0:e0 + k] = 0.5 * (hi + CROSSING_OUTSIDE)
         self._chk_has = self.check_sensors >= 0
         self._chk_idx = np.where(self._chk_has, self.check_sensors, 0)
+        # per slot and nearest check sensors, the strongest reading any placement up to each distance gives and
+        # the weakest (prefix min / max over d): a reading outside by more than the refutation's 5σ refutes every
+        # placement of the slot up to there at once (:func:`_edge_bounds_py` skips the slot)
+        J = min(PRECHECK_SENSORS, S)
+        st = self.strongest[:, :, :J].reshape(P, E, Dm, J)
+        wk = self.weakest[:, :, :J].reshape(P, E, Dm, J)
+        self._prefix_strongest = np.minimum.accumulate(st, axis=2)
+        self._prefix_weakest = np.maximum.accumulate(wk, axis=2)
         self.v_far = v_far
         self.margin = margin
         self.sigma = max(float(noise_rms), 1e-6)
@@ -585,11 +632,12 @@ class EdgePointGuard:
         ok = self._all_valid if valid is None else np.asarray(valid, dtype=np.bool_)
         gate = self._all_points if normal_points is None else np.asarray(normal_points, dtype=np.bool_)
         across, normal = np.empty(self.count), np.empty(self.count)
-        _edge_bounds(self.strongest, self.weakest, self._chk_idx, self._chk_has, self._idx, self._has,
+        _edge_bounds(self.strongest, self.weakest, self._prefix_strongest, self._prefix_weakest, self._chk_idx,
+                     self._chk_has, self._idx, self._has,
                      self.seen_below, gate, np.asarray(readings, np.float64), ok, self.model_distances,
-                     1.0 / self.sigma, float(REFUTE_CHI2), float(d_far), _N_ACROSS, across, normal)
-        if sensor_distance is not None:
-            across = self.at_the_edge(readings, ok, sensor_distance, across, d_far)
+                     1.0 / self.sigma, float(REFUTE_CHI2), float(d_far), _N_ACROSS, self.edge_sensor,
+                     self.inward_sensors, _NONE if sensor_distance is None else np.asarray(sensor_distance, np.float64),
+                     self.v_far, self.margin, float(AT_EDGE_RATIO), across, normal)
         return across, normal
 
     def at_the_edge(self, readings: np.ndarray, valid: np.ndarray, sensor_distance: np.ndarray,
@@ -598,7 +646,8 @@ class EdgePointGuard:
         is ``d_far`` (nothing beside the edge explains the readings) and the point's edge sensor sees something
         (its signal ``v_far − c`` above the 5σ margin) that every sensor of its face further inward sees less
         than :data:`AT_EDGE_RATIO` as strongly, the smallest ``sensor_distance`` ``(m,)`` [m] of the point's
-        own near sensors. ``valid`` ``(m,)`` bool: an untrusted sensor sees nothing."""
+        own near sensors. ``valid`` ``(m,)`` bool: an untrusted sensor sees nothing. The readable reference of
+        the rule as :meth:`estimates` runs it (compiled in :func:`_edge_bounds`)."""
         sig = np.where(valid, self.v_far - np.asarray(readings, np.float64), 0.0)
         edge = sig[self.edge_sensor]
         inward = np.where(self.inward_sensors >= 0, sig[np.maximum(self.inward_sensors, 0)], 0.0).max(axis=1)
