@@ -71,6 +71,41 @@ def test_sigkilled_campaign_resumes_to_the_same_report(tmp_path):
         assert (out / name).read_bytes() == (reference / name).read_bytes(), name
 
 
+def _session_processes(sid: int) -> set[int]:
+    """The processes of session ``sid`` still alive (Linux ``/proc``; zombies, whose exit is only not collected
+    yet, are not alive)."""
+    alive = set()
+    for p in Path("/proc").iterdir():
+        if not p.name.isdigit():
+            continue
+        try:
+            fields = (p / "stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[3]) == sid and fields[0] != "Z":  # state, ppid, pgrp, session
+            alive.add(int(p.name))
+    return alive
+
+
+@pytest.mark.slow  # a campaign's pool started and orphaned: ~5 s
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads the process table from /proc (Linux)")
+def test_pool_workers_end_when_the_driver_is_killed_alone(tmp_path):
+    """The driver killed by SIGKILL without its process group (a scheduler that kills one PID): its pool
+    workers notice within a poll and end, instead of computing on (they once ran 40 minutes after their
+    driver). Waits for the condition, not for a time."""
+    out = tmp_path / "orphaned"
+    proc = subprocess.Popen(_cli(out), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        _wait_for(lambda: len(_session_processes(proc.pid)) >= 1 + WORKERS, 600, proc)  # the pool is up
+    finally:
+        proc.kill()  # the driver only
+        proc.wait(timeout=60)
+    end = time.monotonic() + 120
+    while _session_processes(proc.pid):  # the workers, and the resource tracker they kept open
+        assert time.monotonic() < end, f"pool workers outlived their driver: {_session_processes(proc.pid)}"
+        time.sleep(0.05)
+
+
 def test_resume_with_other_arguments_is_refused_in_one_line(tmp_path):
     run_stress(2, tmp_path, workers=1, seed=1, batch_size=1, progress=None)
     r = cli("stress", "--episodes", "2", "--batch-size", "1", "--workers", "1", "--seed", "2", "--out", tmp_path,

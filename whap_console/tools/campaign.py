@@ -7,7 +7,8 @@ A *job* is a picklable object with ``setup()`` (run once in each worker: build t
 runs a list of units on a :class:`Backend`:
 
 * ``local`` — ``workers == 1``: in this process; otherwise a :class:`concurrent.futures.ProcessPoolExecutor`
-  (spawn start method), at most one unit in flight per worker;
+  (spawn start method), at most one unit in flight per worker; a worker whose driver is gone (killed alone,
+  without its process group) ends within :data:`PARENT_POLL_S`;
 * ``ray`` — one Ray actor per worker (``num_cpus=1`` each; default: every CPU of the cluster), each built once
   and fed one unit at a time; the driver collects results as they complete (``ray.wait``) and writes them.
   ``ray_address=None`` starts a local Ray instance (``num_cpus=workers``), ``"auto"`` joins a running cluster,
@@ -231,9 +232,24 @@ _JOB: Any = None
 _JOB_READY = False
 
 
-def _local_init(job) -> None:
+PARENT_POLL_S = 0.5  #: [s] a pool worker checks this often that the campaign's driver is still alive
+
+
+def _exit_with_parent(parent: int) -> None:
+    """A pool worker's watchdog thread: when the driver is gone (killed without its process group: its worker is
+    re-parented), the worker ends at once instead of finishing its unit and then waiting on a dead pipe."""
+    while os.getppid() == parent:
+        time.sleep(PARENT_POLL_S)
+    os._exit(3)
+
+
+def _local_init(job, driver: int) -> None:
     global _JOB, _JOB_READY
     _JOB, _JOB_READY = job, False
+    import threading
+
+    # the driver's PID as it handed it over: a worker still starting when the driver died is re-parented already
+    threading.Thread(target=_exit_with_parent, args=(driver,), name="exit-with-driver", daemon=True).start()
 
 
 def _timed_unit(job, ready: bool, i: int, unit) -> tuple[int, str, float, float]:
@@ -406,7 +422,7 @@ def _run_pool(job, units, todo, workers, dispatch, accept) -> None:
 
     queue = list(reversed(todo))
     with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_local_init,
-                             initargs=(job,)) as pool:
+                             initargs=(job, os.getpid())) as pool:
         running = set()
 
         def submit():
