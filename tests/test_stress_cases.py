@@ -62,19 +62,20 @@ def test_a_case_replays_as_a_held_case():
 @pytest.mark.slow
 def test_the_campaign_replays_the_hold_cases(tmp_path):
     """``run_stress(..., cases="hold")``: the five cases run for 20 s with each estimate and are in stress.json and
-    stress.md. Single (the paper's Eq. 9): all five are sensing contacts on link 3 (issue 12's closing note lists
-    them): the four on the forearm's inner face, and ``hazardous_waste_cell home tool vx+``, the table's top at a
-    slant under the forearm's front face, where L3_front_s3 still estimates ~35 mm at contact — a marginal case:
-    on the edge-term layout with the model rule's 0.4 m pipe it rested 6 mm short, with the 2 m pipe (issue 15,
-    ``edge_points.MODEL_PIPE_LENGTH``) the arm's path beside the table differs and it touches again; fusion
-    (issue 15): none touches a sensed link."""
+    stress.md. Single (the paper's Eq. 9): the four on the forearm's inner face are sensing contacts on link 3
+    (issue 12's closing note lists them); ``hazardous_waste_cell home tool vx+``, the table's top at a slant under
+    the forearm's front face (L3_front_s3 estimated ~35 mm at contact), is a marginal case: it rested 6 mm short on
+    the edge-term layout with the model rule's 0.4 m pipe, touched with the 2 m pipe (issue 15,
+    ``edge_points.MODEL_PIPE_LENGTH``), and rests again with the at-the-edge rule; fusion (issue 15): none touches
+    a sensed link."""
     single = run_stress(1, tmp_path / "single", workers=1, strategies=("whap_hold",), progress=None, cases="hold",
                         operator="console")
     rows = single["cases"]["rows"]
     assert [(r["scene"], r["pose"], r["frame"], r["axis"]) for r in rows] == list(HOLD_CASES)
-    assert all(r["contact_link"] == "link3" and r["contact_cause"].startswith("sensing") for r in rows), rows
     cell = next(r for r in rows if r["scene"] == "hazardous_waste_cell")
-    assert cell["contact_obstacle"] == "table", cell
+    inner = [r for r in rows if r is not cell]
+    assert all(r["contact_link"] == "link3" and r["contact_cause"].startswith("sensing") for r in inner), rows
+    assert cell["contact_link"] is None and cell["min_sensed_clearance_mm"] > 0.0, cell
     saved = json.loads((tmp_path / "single" / "stress.json").read_text())
     assert saved["cases"]["rows"] == rows and saved["cases"]["estimate"] == "single"
     md = (tmp_path / "single" / "stress.md").read_text()
