@@ -108,13 +108,18 @@ def test_the_default_has_them_and_the_old_default_stays():
 
 @pytest.mark.slow  # two console episodes of up to 5 s: ~10 s
 @pytest.mark.parametrize("index", [161, 6110])
-def test_campaign_control_contacts_are_stopped(index):
+def test_campaign_control_contacts_are_stopped(index, monkeypatch):
     """Campaign A's control cases (seed 0): the 60 mm pipe at ``L3_front_s3``, 41–53 mm off its axis, read at
     0 mm at contact, swept in by the operator's tool-frame rotation. The old default touches; the default stops
-    short, bit for bit replayed."""
+    short, bit for bit replayed — by its cell points: with the edge guard's later at-the-edge rule off in both
+    (which alone also stops index 161)."""
+    from whap_console.core.strategies import edge_points
     from whap_console.tools.stress import replay_episode
 
     kw = dict(estimate="fusion", operator="console")
+    now = replay_episode(0, index, DEFAULT_STRATEGY, **kw)
+    assert now["contact"] is None and now["min_clearance_sensed"] > 0.0
+    monkeypatch.setattr(edge_points, "AT_EDGE_RATIO", 0.0)
     old = replay_episode(0, index, "whap_hold_no_cells", **kw)
     new = replay_episode(0, index, DEFAULT_STRATEGY, **kw)
     assert old["contact"] is not None and old["contact"]["cause"] == "control"

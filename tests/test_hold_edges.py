@@ -338,13 +338,14 @@ FIXED = [
 
 #: the four that remain with the default (single) estimate: the pipe touches the forearm's inner face *between*
 #: L3_in_s1 and L3_in_s3 (57 and 63 mm off their axes; they read 76–86 mm), not at an edge — the neighbour-fusion
-#: estimate (SimConfig.estimate = "fusion", issue 15) sees them: no contact; three rest short of the pipe, the
-#: fourth (fig6_pipe qz tool vy+) skims along it 0.6 mm away without settling (as without the edge guard)
+#: estimate (SimConfig.estimate = "fusion", issue 15) sees them: no contact, all four rest short of the pipe (the
+#: fourth, fig6_pipe qz tool vy+, skimmed along it 0.6 mm away without settling until the edge guard's
+#: at-the-edge rule: it rests 29 mm away)
 INTERIOR = [
     ('default', 'qs', 'world', 'vy+', True),
     ('default', 'qs', 'tool', 'vy+', True),
     ('fig6_pipe', 'qz', 'world', 'vy+', True),
-    ('fig6_pipe', 'qz', 'tool', 'vy+', False),
+    ('fig6_pipe', 'qz', 'tool', 'vy+', True),
 ]
 
 

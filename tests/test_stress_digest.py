@@ -13,7 +13,8 @@ envelope7 at 1f026e1, without the speed work: the merged tree gives the same dig
 skin regenerated with the edge term (issue 15, branch envelope8: the upper arm's sensors moved, and with them the
 campaign's obstacles, which are placed in front of a random sensor), and for the edge guard's model rule explaining
 readings with a pipe up to 2 m long beside an edge (issue 15, ``edge_points.MODEL_PIPE_LENGTH``; was 0.4 m), and
-for the edge points' normal rows bounded by placements up to over the edge line (``ACROSS_MAX_DEG``, 45–90°).
+for the edge points' normal rows bounded by placements up to over the edge line (``ACROSS_MAX_DEG``, 45–90°), and
+for the at-the-edge rule and the pipes crossing an edge (``edge_points.AT_EDGE_RATIO``, ``CROSSING_BANDS``).
 
 A change that is meant to change results (a strategy, the fusion estimate, the sensor model) re-records them —
 with the reason in its commit; a change that is only meant to be faster must leave them as they are.
@@ -32,7 +33,7 @@ from whap_console.tools.stress import StressJob
 EPISODES = 20
 MAIN_DIGEST = {
     "adversarial": "70fc33d5a200b706414479a2bcf40234c9f18de88237bd1c89ff2e362623bf65",
-    "console": "23b9b52031c7f19a5d282771acc24d16963307630b3b7ffb8e2062538111a5f2",
+    "console": "862f1d1acc948f3149dc0f8a11108b6a4f6fa6b82c5a5b515b2f606ed7ab9d85",
 }
 
 

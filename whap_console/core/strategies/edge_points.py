@@ -117,7 +117,10 @@ WATCHED_COS = math.cos(math.radians(30.0))  #: an edge whose ``u`` is within 30�
 WATCHED_DISTANCE = 0.15  #: [m] ... within this distance is watched by that sensor (a convex edge of two faces)
 WITNESS_STEP = 0.02  #: [m] the witness lies at least this far inward (along −u) of the edge sensor
 VETO_RATIO = 0.35  #: the witness's signal ``v_far − c`` at least this share of the edge sensor's: over the face
-CHECK_RADIUS = 0.25  #: [m] the model rule tests every sensor of the point's link within this distance of it
+CHECK_RADIUS = 0.25  #: [m] the model rule tests every sensor of the point's link within this distance of it ...
+#: ... the nearest this many of them (the default skin has at most 22 there; a dense skin — the bench's 4,900 sensors —
+#: would otherwise make the tables of every placement gigabytes)
+CHECK_MAX = 24
 #: φ of the model rule's placements: level with the face to 30° over it — the bound across the edge, the nearest of
 #: these — and on up to 90°, over the edge line itself — with the level ones, the bound along the face's normal
 #: (:meth:`EdgePointGuard.estimates`)
@@ -155,6 +158,33 @@ _CACHE: dict = {}
 _NONE = np.empty(0)  # no sensor distances: the at-the-edge rule off (_edge_bounds)
 
 
+def _consistent_py(strongest, weakest, chk_idx, chk_has, readings, valid, inv_sigma, chi2, g, o):
+    """Whether placement ``o`` of edge point ``g`` explains the trusted readings (:meth:`EdgePointGuard.consistent`
+    for one placement): the summed squared excess in σ over its check sensors, nearest first, at most ``chi2``
+    (left as soon as it is exceeded)."""
+    chi = 0.0
+    for j in range(chk_idx.shape[1]):
+        if not chk_has[g, j]:
+            continue
+        i = chk_idx[g, j]
+        if not valid[i]:
+            continue
+        x = readings[i]
+        v = strongest[g, o, j] - x
+        w = x - weakest[g, o, j]
+        if w > v:
+            v = w
+        if v > 0.0:
+            v *= inv_sigma
+            chi += v * v
+            if chi > chi2:
+                return False
+    return True
+
+
+_consistent = _jit(_consistent_py)
+
+
 def _edge_estimates_py(strongest, weakest, chk_idx, chk_has, near_idx, near_has, seen_below, readings, valid,
                        distances, inv_sigma, chi2, d_far, out):
     """The model rule for every edge point and elevation, written to ``out`` ``(P, E)`` [m]: ``d_far`` unless one
@@ -162,7 +192,7 @@ def _edge_estimates_py(strongest, weakest, chk_idx, chk_has, near_idx, near_has,
     of ``distances`` ``(Dm,)`` whose placement is consistent (:meth:`EdgePointGuard.consistent`: summed squared
     excess in σ at most ``chi2``), ``d_far`` if none is. Sensors in the order of ``chk_idx`` (nearest first), so a
     refuted placement is usually left after one or two of them. ``valid`` ``(m,)`` bool."""
-    P, S = chk_idx.shape
+    P = chk_idx.shape[0]
     K = near_idx.shape[1]
     E = out.shape[1]
     Dm = distances.shape[0]
@@ -179,25 +209,7 @@ def _edge_estimates_py(strongest, weakest, chk_idx, chk_has, near_idx, near_has,
             continue
         for e in range(E):
             for d in range(Dm):
-                o = e * Dm + d
-                chi = 0.0
-                for j in range(S):
-                    if not chk_has[g, j]:
-                        continue
-                    i = chk_idx[g, j]
-                    if not valid[i]:
-                        continue
-                    x = readings[i]
-                    v = strongest[g, o, j] - x
-                    w = x - weakest[g, o, j]
-                    if w > v:
-                        v = w
-                    if v > 0.0:
-                        v *= inv_sigma
-                        chi += v * v
-                        if chi > chi2:
-                            break
-                if chi <= chi2:
+                if _consistent(strongest, weakest, chk_idx, chk_has, readings, valid, inv_sigma, chi2, g, e * Dm + d):
                     out[g, e] = distances[d]
                     break
     return out
@@ -218,7 +230,7 @@ def _edge_bounds_py(strongest, weakest, prefix_strongest, prefix_weakest, chk_id
     placement of the slot still to be searched, which is then skipped. With ``sensor_distance`` ``(m,)`` [m] (not
     empty), the at-the-edge rule of :meth:`EdgePointGuard.at_the_edge` (its reference) where nothing explains
     the readings beside the edge: ``edge_sensor`` ``(P,)``, ``inward`` ``(P, I)`` (``-1`` = none), ``ratio``."""
-    P, S = chk_idx.shape
+    P = chk_idx.shape[0]
     J = prefix_strongest.shape[3]
     thr = math.sqrt(chi2) / inv_sigma * (1.0 + 1e-9)  # a reading clearly outside (round-off never skips)
     K = near_idx.shape[1]
@@ -250,25 +262,7 @@ def _edge_bounds_py(strongest, weakest, prefix_strongest, prefix_weakest, chk_id
             if skip:
                 continue
             for d in range(best):
-                o = e * Dm + d
-                chi = 0.0
-                for j in range(S):
-                    if not chk_has[g, j]:
-                        continue
-                    i = chk_idx[g, j]
-                    if not valid[i]:
-                        continue
-                    x = readings[i]
-                    v = strongest[g, o, j] - x
-                    w = x - weakest[g, o, j]
-                    if w > v:
-                        v = w
-                    if v > 0.0:
-                        v *= inv_sigma
-                        chi += v * v
-                        if chi > chi2:
-                            break
-                if chi <= chi2:
+                if _consistent(strongest, weakest, chk_idx, chk_has, readings, valid, inv_sigma, chi2, g, e * Dm + d):
                     best = d
                     break
         if best_across < 0:  # the search ended before n_across (nothing seen, or a placement at 0)
@@ -475,7 +469,7 @@ class EdgePointGuard:
             same = np.flatnonzero(links == self.points.link_names[g])  # every sensor of the link, any face
             dist = np.linalg.norm(skin.position_in_link[same] - self.points.position_in_link[g], axis=1)
             order = np.argsort(dist, kind="stable")
-            check_lists.append(same[order][dist[order] <= CHECK_RADIUS])
+            check_lists.append(same[order][dist[order] <= CHECK_RADIUS][:CHECK_MAX])
             S = max(S, check_lists[-1].size)
         self.check_sensors = -np.ones((P, S), dtype=int)
         self.strongest = np.zeros((P, E * Dm, S), dtype=np.float32)  # (P, O, S) [V], O slot-major
@@ -522,15 +516,20 @@ class EdgePointGuard:
                 up = np.repeat(_beside_centres(p, u, n, coarse, (90.0,)), k, axis=0)
                 fit = _fitting_half_lengths(clearance_model, kin, link, rot, trans, up, axes, self.model_distances)
                 q = np.repeat(_beside_centres(p, u, n, self.model_distances, (90.0,)), k, axis=0)  # (k, Dm, 3)
-                for b, (near_end, far_end) in enumerate(CROSSING_BANDS):
-                    lo, hi = np.minimum(near_end, fit), np.minimum(far_end, fit)  # (k, Dm)
-                    slots = slice(nb + b * k * Dm, nb + (b + 1) * k * Dm)
-                    for end, table in ((hi, self.strongest), (lo, self.weakest)):
-                        half = 0.5 * (end + CROSSING_OUTSIDE)
-                        centre = q + (0.5 * (end - CROSSING_OUTSIDE))[..., None] * axes[:, None, :]
-                        table[g, slots, :chk.size] = _readings(sensor_model, sp, sn, _pipes(centre, axes, half))
-                    e0 = len(CHECK_ELEVATIONS_DEG) + b * k
-                    self.placement_half_length[g, e0:e0 + k] = 0.5 * (hi + CROSSING_OUTSIDE)
+                ends = sorted({x for band in CROSSING_BANDS for x in band})  # a band's bound is its neighbour's
+                for x in ends:
+                    end = np.minimum(x, fit)  # (k, Dm)
+                    half = 0.5 * (end + CROSSING_OUTSIDE)
+                    centre = q + (0.5 * (end - CROSSING_OUTSIDE))[..., None] * axes[:, None, :]
+                    r = _readings(sensor_model, sp, sn, _pipes(centre, axes, half))
+                    for b, (near_end, far_end) in enumerate(CROSSING_BANDS):
+                        slots = slice(nb + b * k * Dm, nb + (b + 1) * k * Dm)
+                        if far_end == x:
+                            self.strongest[g, slots, :chk.size] = r
+                            e0 = len(CHECK_ELEVATIONS_DEG) + b * k
+                            self.placement_half_length[g, e0:e0 + k] = half
+                        if near_end == x:
+                            self.weakest[g, slots, :chk.size] = r
         self._chk_has = self.check_sensors >= 0
         self._chk_idx = np.where(self._chk_has, self.check_sensors, 0)
         # per slot and nearest check sensors, the strongest reading any placement up to each distance gives and
@@ -566,7 +565,7 @@ class EdgePointGuard:
             return cls(skin, robot, sensor_model, noise_rms, model, d_min, veto)
 
         # across processes too (core/disk_cache.py) for this class: the build takes seconds
-        extra = (repr(desc), float(noise_rms), float(d_min), veto, MODEL_PIPE_LENGTH, CHECK_ELEVATIONS_DEG,
+        extra = (repr(desc), float(noise_rms), float(d_min), veto, MODEL_PIPE_LENGTH, CHECK_ELEVATIONS_DEG, CHECK_MAX,
                  CROSSING_ANGLES_DEG, CROSSING_TILTS_DEG, CROSSING_OUTSIDE, CROSSING_BANDS)
         return disk_cache.per_skin(_CACHE, "edge_guard", skin, robot, extra,
                                    (__file__, skin_faces.__file__, clearance.__file__, sensor_physics.__file__),
