@@ -63,3 +63,26 @@ def test_the_edge_guard_from_the_cache_is_the_built_one(tmp_path, monkeypatch):
         if isinstance(value, np.ndarray):
             assert np.array_equal(value, other), name
     assert again.points.link_names == built.points.link_names
+
+
+def test_the_folder_is_bounded_least_recently_used_first(tmp_path, monkeypatch):
+    """After a write, the least recently used entries go until the folder holds at most
+    ``$WHAP_CONSOLE_CACHE_MAX_MB``; a read marks an entry used; the entry just written always stays."""
+    import os
+
+    monkeypatch.setenv("WHAP_CONSOLE_CACHE", str(tmp_path))
+    monkeypatch.setenv("WHAP_CONSOLE_CACHE_MAX_MB", "0.25")  # 262,144 bytes: two of the ~100 kB entries below
+    table = lambda: np.zeros(12_500)  # noqa: E731  (100 kB pickled)
+    disk_cache.cached_build("a", table)
+    disk_cache.cached_build("b", table)
+    os.utime(tmp_path / "a.pkl", (1000.0, 1000.0))  # a is older than b ...
+    os.utime(tmp_path / "b.pkl", (2000.0, 2000.0))
+    assert disk_cache.cached_build("a", table)[1]  # ... until it is read: now b is the least recently used
+    disk_cache.cached_build("c", table)  # 300 kB > the bound
+    assert sorted(p.name for p in tmp_path.glob("*.pkl")) == ["a.pkl", "c.pkl"]
+    monkeypatch.setenv("WHAP_CONSOLE_CACHE_MAX_MB", "0.01")  # smaller than one entry: only the new one stays
+    disk_cache.cached_build("d", table)
+    assert [p.name for p in tmp_path.glob("*.pkl")] == ["d.pkl"]
+    assert disk_cache.max_bytes() == int(0.01 * 1024 * 1024)
+    monkeypatch.setenv("WHAP_CONSOLE_CACHE_MAX_MB", "lots")
+    assert disk_cache.max_bytes() == int(disk_cache.DEFAULT_MAX_MB * 1024 * 1024)  # unreadable: the default

@@ -7,6 +7,11 @@ the modules that compute it (a code change invalidates the entry). Entries are p
 The folder is ``$WHAP_CONSOLE_CACHE``, else ``$XDG_CACHE_HOME/whap-console``, else ``~/.cache/whap-console``;
 ``WHAP_CONSOLE_CACHE=off`` disables it. Any failure to read or write falls back to building (a cache never
 changes a result, only when it is computed).
+
+Its size is bounded: after each write the least recently used entries (a read marks an entry used) are removed
+until the folder's entries hold at most ``$WHAP_CONSOLE_CACHE_MAX_MB`` (default :data:`DEFAULT_MAX_MB`); every
+code change makes new keys, and the old entries would otherwise stay for ever (one development day here left
+32 GB).
 """
 
 from __future__ import annotations
@@ -21,6 +26,7 @@ from pathlib import Path
 from typing import Any
 
 _SOURCES: dict[str, bytes] = {}
+DEFAULT_MAX_MB = 2048.0  #: [MB] the cache folder's bound unless ``$WHAP_CONSOLE_CACHE_MAX_MB`` says otherwise
 
 
 def cache_dir() -> Path | None:
@@ -61,7 +67,10 @@ def cached_build(key: str, build: Callable[[], Any]) -> tuple[Any, bool]:
     if path is not None and path.is_file():
         try:
             with open(path, "rb") as f:
-                return pickle.load(f), True
+                obj = pickle.load(f)
+            with contextlib.suppress(OSError):
+                os.utime(path)  # used now: the last to be evicted
+            return obj, True
         except Exception:  # a truncated or foreign entry: rebuild and overwrite it
             pass
     obj = build()
@@ -73,11 +82,47 @@ def cached_build(key: str, build: Callable[[], Any]) -> tuple[Any, bool]:
             with os.fdopen(fd, "wb") as f:
                 pickle.dump(obj, f, protocol=pickle.HIGHEST_PROTOCOL)
             os.replace(tmp, path)
+            prune(folder, keep=path)
         except Exception:  # read-only home, full disk: the result stands, only uncached
             if tmp is not None:
                 with contextlib.suppress(OSError):
                     os.unlink(tmp)
     return obj, False
+
+
+def max_bytes() -> int:
+    """The cache folder's bound [bytes]: ``$WHAP_CONSOLE_CACHE_MAX_MB`` (a number of MB), else
+    :data:`DEFAULT_MAX_MB`."""
+    env = os.environ.get("WHAP_CONSOLE_CACHE_MAX_MB")
+    try:
+        mb = float(env) if env is not None else DEFAULT_MAX_MB
+    except ValueError:
+        mb = DEFAULT_MAX_MB
+    return int(max(mb, 0.0) * 1024 * 1024)
+
+
+def prune(folder: Path, keep: Path | None = None, limit: int | None = None) -> list[Path]:
+    """Remove the least recently used entries (``*.pkl``, by modification time: a read touches it) of ``folder``
+    until they hold at most ``limit`` bytes (default :func:`max_bytes`); never ``keep``. Returns what was removed.
+    Entries another process removes or replaces meanwhile are skipped."""
+    limit = max_bytes() if limit is None else limit
+    entries = []
+    for p in folder.glob("*.pkl"):
+        with contextlib.suppress(OSError):
+            st = p.stat()
+            entries.append((st.st_mtime, st.st_size, p))
+    total = sum(size for _, size, _ in entries)
+    removed = []
+    for _, size, p in sorted(entries, key=lambda e: e[0]):
+        if total <= limit:
+            break
+        if keep is not None and p == keep:
+            continue
+        with contextlib.suppress(OSError):
+            p.unlink()
+            removed.append(p)
+            total -= size
+    return removed
 
 
 def per_skin(memo: dict, name: str, skin, robot, extra: tuple, modules: Iterable[str], build: Callable[[], Any],
