@@ -67,6 +67,22 @@ def test_point_distances_of_one_link_are_that_links_column(sim):
     assert np.all(np.isinf(np.delete(one, col, axis=1)))
 
 
+def test_point_distances_below_a_bound_are_exact_and_the_rest_at_least_the_bound(sim):
+    """``below=``: the fit beside the link asks only "nearer than the pipe's radius?"; points that far from a
+    shape's bounding box are not asked of coal. Every value under the bound is coal's own, every other one is a
+    lower bound of it and at least the bound."""
+    kin = sim.robot.kinematics(sim.robot.home)
+    pos, _ = sim.skin.world_poses(kin)
+    rng = np.random.default_rng(2)
+    pts = np.concatenate([pos + rng.normal(size=pos.shape) * 0.03, rng.normal(size=(200, 3)) * 0.6])
+    exact = sim.clearance_model.point_distances(pts, kin)
+    bounded = sim.clearance_model.point_distances(pts, kin, below=PIPE_RADIUS)
+    near = exact < PIPE_RADIUS
+    assert near.sum() > 30 and (~near & np.isfinite(exact)).sum() > 100
+    assert np.array_equal(bounded[near], exact[near])
+    assert np.all(bounded[~near] >= PIPE_RADIUS) and np.all(bounded[~near] <= exact[~near] + 1e-12)
+
+
 def test_the_upper_arms_elbow_end_is_an_edge(sim, guard):
     """Lead (b) of the brief: the rounded elbow end of link 2 (beyond L2_s24…s26, x > 0.5 m in the link frame) carries
     edge points pointing off the end, and each has sensors to bound it."""

@@ -246,7 +246,17 @@ class ClearanceModel:
                     p_obs[row, k] = res.getNearestPoint2()
         return ClearanceResult(self.links, dist, p_link, p_obs)
 
-    def point_distances(self, points_in_world: np.ndarray, kin, links=None) -> np.ndarray:
+    def _local_box(self, g: int) -> tuple[np.ndarray, np.ndarray]:
+        """``(lo (3,), hi (3,))`` [m]: geometry object ``g``'s bounding box in its own frame (coal's local AABB)."""
+        boxes = self.__dict__.setdefault("_boxes", {})
+        if g not in boxes:
+            geometry = self.geom_model.geometryObjects[g].geometry
+            geometry.computeLocalAABB()
+            aabb = geometry.aabb_local
+            boxes[g] = (np.array(aabb.min_, dtype=float), np.array(aabb.max_, dtype=float))
+        return boxes[g]
+
+    def point_distances(self, points_in_world: np.ndarray, kin, links=None, below: float | None = None) -> np.ndarray:
         """``(P, L)`` [m]: signed distance from each world point to each link's collision geometry (coal;
         negative inside, approximate there for curved shapes), columns in the order of :attr:`links`.
 
@@ -254,6 +264,9 @@ class ClearanceModel:
             points_in_world: ``(P, 3)`` [m].
             kin: the kinematic state (or a configuration ``(n,)``).
             links: only these link names' columns are computed (the others stay ``inf``); default all.
+            below: [m] given, a point at least this far from a shape's bounding box (in the shape's frame) is not
+                asked of coal for that shape: its value there is the distance to the box, a lower bound, itself
+                ``≥ below``. Every value below ``below`` is exact (a caller that only asks "nearer than …?").
         """
         self._place(kin)
         pts = np.asarray(points_in_world, dtype=float).reshape(-1, 3)
@@ -268,7 +281,16 @@ class ClearanceModel:
                 continue
             m = self.geom_data.oMg[g]
             tf = coal.Transform3s(m.rotation, m.translation)
-            for i, p in enumerate(pts):
+            ask = range(pts.shape[0])
+            if below is not None:
+                lo, hi = self._local_box(g)
+                local = (pts - m.translation) @ m.rotation  # the shape's frame
+                box = np.linalg.norm(np.maximum(np.maximum(lo - local, local - hi), 0.0), axis=1)
+                far = box >= below
+                out[far, col] = np.minimum(out[far, col], box[far])
+                ask = np.flatnonzero(~far)
+            for i in ask:
+                p = pts[i]
                 res.clear()
                 d = coal.distance(go.geometry, tf, probe, coal.Transform3s(eye, p), self._request, res) + 1e-9
                 if d < out[i, col]:

@@ -317,7 +317,8 @@ def _fitting_half_lengths(clearance_model, kin, link: str, rot: np.ndarray, tran
     axis_pts = centres[:, :, None, :] + s[None, None, :, None] * axes[:, None, None, :]  # (E, C, A, 3)
     world = axis_pts.reshape(-1, 3) @ rot.T + trans
     col = clearance_model.links.index(link)
-    d = clearance_model.point_distances(world, kin, links=(link,))[:, col].reshape(axes.shape[0], coarse.size, s.size)
+    d = clearance_model.point_distances(world, kin, links=(link,), below=PIPE_RADIUS)[:, col]
+    d = d.reshape(axes.shape[0], coarse.size, s.size)
     inside = d < PIPE_RADIUS - FIT_TOL
     abs_s = np.broadcast_to(np.abs(s), inside.shape)
     first = np.where(inside, abs_s, np.inf).min(axis=2)  # (E, C): nearest sample along the axis that enters
