@@ -185,6 +185,19 @@ def _consistent_py(strongest, weakest, chk_idx, chk_has, readings, valid, inv_si
 _consistent = _jit(_consistent_py)
 
 
+def _sees_py(near_idx, near_has, seen_below, readings, valid, g):
+    """Whether one of edge point ``g``'s own near sensors sees something: a trusted reading below ``seen_below``."""
+    for j in range(near_idx.shape[1]):
+        if near_has[g, j]:
+            i = near_idx[g, j]
+            if valid[i] and readings[i] < seen_below[g, j]:
+                return True
+    return False
+
+
+_sees = _jit(_sees_py)
+
+
 def _edge_estimates_py(strongest, weakest, chk_idx, chk_has, near_idx, near_has, seen_below, readings, valid,
                        distances, inv_sigma, chi2, d_far, out):
     """The model rule for every edge point and elevation, written to ``out`` ``(P, E)`` [m]: ``d_far`` unless one
@@ -193,16 +206,10 @@ def _edge_estimates_py(strongest, weakest, chk_idx, chk_has, near_idx, near_has,
     excess in σ at most ``chi2``), ``d_far`` if none is. Sensors in the order of ``chk_idx`` (nearest first), so a
     refuted placement is usually left after one or two of them. ``valid`` ``(m,)`` bool."""
     P = chk_idx.shape[0]
-    K = near_idx.shape[1]
     E = out.shape[1]
     Dm = distances.shape[0]
     for g in range(P):
-        seen = False
-        for j in range(K):
-            if near_has[g, j]:
-                i = near_idx[g, j]
-                if valid[i] and readings[i] < seen_below[g, j]:
-                    seen = True
+        seen = _sees(near_idx, near_has, seen_below, readings, valid, g)
         for e in range(E):
             out[g, e] = d_far
         if not seen:
@@ -237,12 +244,7 @@ def _edge_bounds_py(strongest, weakest, prefix_strongest, prefix_weakest, chk_id
     Dm = distances.shape[0]
     E = strongest.shape[1] // Dm
     for g in range(P):
-        seen = False
-        for j in range(K):
-            if near_has[g, j]:
-                i = near_idx[g, j]
-                if valid[i] and readings[i] < seen_below[g, j]:
-                    seen = True
+        seen = _sees(near_idx, near_has, seen_below, readings, valid, g)
         best = Dm
         best_across = -1  # the bound across, once the slots up to n_across are searched
         for e in range(E if seen else 0):
