@@ -414,22 +414,18 @@ class EdgePointGuard:
         P = self.points.count
         self.edge_sensor = -np.ones(P, dtype=int)
         self.witness = -np.ones(P, dtype=int)
-        for g in range(P):  # the nearest sensor of the point's own face, and its inward neighbour
+        inward = []  # per point: the sensors of its own face at least WITNESS_STEP inward of its edge sensor
+        for g in range(P):  # the nearest sensor of the point's own face, and its inward neighbour (the witness)
             own = np.asarray(self.points.face_sensors[g], dtype=int)
             d = np.linalg.norm(skin.position_in_link[own] - self.points.position_in_link[g], axis=1)
             s1 = own[int(np.argmin(d))]
             self.edge_sensor[g] = s1
             rel = skin.position_in_link[own] - skin.position_in_link[s1]
-            inward = rel @ self.points.outward_in_link[g] <= -WITNESS_STEP
-            if inward.any():
-                cand = own[inward]
-                self.witness[g] = cand[int(np.argmin(np.linalg.norm(rel[inward], axis=1)))]
-        inward = []
-        for g in range(P):  # the sensors of the point's own face at least WITNESS_STEP inward of its edge sensor
-            own = np.asarray(self.points.face_sensors[g], dtype=int)
-            rel = skin.position_in_link[own] - skin.position_in_link[self.edge_sensor[g]]
-            far = np.linalg.norm(skin.position_in_link[own] - self.points.position_in_link[g], axis=1)
-            inward.append(own[(rel @ self.points.outward_in_link[g] <= -WITNESS_STEP) & (far <= CHECK_RADIUS)])
+            further_in = rel @ self.points.outward_in_link[g] <= -WITNESS_STEP
+            if further_in.any():
+                cand = own[further_in]
+                self.witness[g] = cand[int(np.argmin(np.linalg.norm(rel[further_in], axis=1)))]
+            inward.append(own[further_in & (d <= CHECK_RADIUS)])
         self.inward_sensors = -np.ones((P, max([1] + [a.size for a in inward])), dtype=int)
         for g, a in enumerate(inward):
             self.inward_sensors[g, :a.size] = a
