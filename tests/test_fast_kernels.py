@@ -376,3 +376,40 @@ def test_sensing_from_link_placements_equals_world_poses_and_the_numpy_model():
         a = physics.sense(skin, kin, arrays, np.random.default_rng(9), 0.003)[0]
         b = physics.readings(pos, nrm, arrays, np.random.default_rng(9), 0.003)
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)
+
+
+WARM_THEN_RUN = r"""
+import json, sys
+import numpy as np
+from numba.core.registry import CPUDispatcher
+from whap_console.core import box_lsq, fast_kernels, fast_sensor_kernels, hold_kernels
+from whap_console.core.strategies import edge_points
+from whap_console.sim.simulation import Simulation
+
+modules = (fast_kernels, fast_sensor_kernels, box_lsq, hold_kernels, edge_points)
+kernels = {f"{m.__name__}.{k}": v for m in modules for k, v in vars(m).items() if isinstance(v, CPUDispatcher)}
+sims = [Simulation.default(strategy=s, estimate=e)  # built: the controller and the sensor model warm up
+        for s, e in (("whap_hold", "single"), ("whap_hold", "fusion"), ("whap", "single"))]
+before = {k: len(v.signatures) for k, v in kernels.items()}
+for sim in sims:
+    for i in range(60):  # toward the pipe: its sensors see it, the edge guard and the tail run
+        sim.step([0.0, 0.0, -0.3, 0.0, 0.0, 0.0] if i < 40 else np.zeros(6))
+print(json.dumps({k: [str(s) for s in v.signatures[before[k]:]] for k, v in kernels.items()
+                  if len(v.signatures) > before[k]}))
+"""
+
+
+@pytest.mark.skipif(not fast_kernels.AVAILABLE, reason="numba missing")
+def test_after_the_warm_up_a_simulation_compiles_nothing():
+    """The warm-up (``ensure_warm``, run when a controller is built) passes every kernel the argument types the
+    running simulation does (read-only calibration arrays, the edge guard's float32 tables): in a fresh process
+    a console's first steps load nothing and compile nothing (a compile holds the GIL for seconds on a cold
+    install, and a console's loop, web server and watchdog with it)."""
+    import json
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-c", WARM_THEN_RUN], capture_output=True, text=True, timeout=900)
+    assert out.returncode == 0, out.stderr[-3000:]
+    compiled = json.loads(out.stdout.strip().splitlines()[-1])
+    assert compiled == {}, compiled

@@ -858,7 +858,9 @@ def warm_up() -> float:
     v = np.ones(2)
     eq14_prepare(J, v, v, 1e-9, True, out)
     eq14_prepare(J, v, v, 1e-9, False, out)
-    eq14_core(out, out @ v, v * 0.5, v, v, v, 1e-12)
+    fixed = v.copy()
+    fixed.setflags(write=False)  # c_max and its span are a skin's calibration: read-only arrays
+    eq14_core(out, out @ v, v * 0.5, fixed, fixed, v, 1e-12)
     limit_velocity(v, v * 0.0, -v, v, v, 0.01, True)
     jac = np.eye(6)
     reference_velocity(jac, np.ones(6), np.zeros(6), -np.ones(6), np.ones(6), np.ones(6), 0.01, 0.04, 0.05)
@@ -877,9 +879,11 @@ def warm_up() -> float:
                            pos + 0.5, np.zeros(1, np.int64), pos + 0.1, pos + 0.1, np.ones(1), np.zeros(1),
                            np.ones(11), np.empty(1), np.empty(1))
     from whap_console.core import box_lsq, hold_kernels  # whap_hold's (their own modules: they import this one)
+    from whap_console.core.strategies import edge_points
 
     box_lsq.warm_up()
     hold_kernels.matches_numpy()  # whap_hold's tail: compiled or loaded, and checked once against numpy's form
+    edge_points.warm_up()  # whap_hold's edge guard
     return time.perf_counter() - t0
 
 

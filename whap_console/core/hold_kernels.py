@@ -256,6 +256,8 @@ def random_case(rng: np.random.Generator, n: int = 6) -> dict:
         twist = np.zeros(6)
     qd_ref = np.linalg.lstsq(jac, twist, rcond=None)[0] * (rng.random(n) > 0.1)
     limited = rng.random(n) < 0.05
+    for a in (c_max, c_min):  # as a skin's calibration is (SensorPhysics)
+        a.setflags(write=False)
     return {"J": J, "c": c, "c_max": c_max, "c_min": c_min, "qd_ref": qd_ref, "jac": jac, "twist": twist,
             "limited": limited}
 

@@ -294,6 +294,23 @@ def _edge_bounds_py(strongest, weakest, prefix_strongest, prefix_weakest, chk_id
 _edge_bounds = _jit(_edge_bounds_py)
 
 
+def warm_up() -> None:
+    """Compile (first run) or load from the cache (later runs) :func:`_edge_bounds` and :func:`_edge_estimates`
+    with the argument types :class:`EdgePointGuard` passes (its tables ``float32``, its indices ``int64``): one
+    edge point, one check sensor, one slot — a console's first step then compiles nothing."""
+    f32 = np.float32
+    one = np.ones((1, 1, 1), f32)
+    idx, has = np.zeros((1, 1), np.int64), np.ones((1, 1), np.bool_)
+    seen_below, readings, valid = np.full((1, 1), 2.0), np.ones(1), np.ones(1, np.bool_)
+    distances = np.array([0.05])
+    across, normal = np.empty(1), np.empty(1)
+    _edge_bounds(one, one, np.ones((1, 1, 1, 1), f32), np.ones((1, 1, 1, 1), f32), idx, has, idx, has, seen_below,
+                 valid, readings, valid, distances, 25.0, 9.0, 0.1, 1, np.zeros(1, np.int64), np.full((1, 1), -1),
+                 np.full(1, 0.08), 4.0, 0.1, AT_EDGE_RATIO, across, normal)
+    _edge_estimates(one, one, idx, has, idx, has, seen_below, readings, valid, distances, 25.0, 9.0, 0.1,
+                    np.empty((1, 1)))
+
+
 def _placements(p: np.ndarray, u: np.ndarray, n: np.ndarray, distances: np.ndarray,
                 elevations_deg=ELEVATIONS_DEG, half_lengths: np.ndarray | None = None) -> ObstacleArrays:
     """The calibration pipe beside the edge at every distance of ``distances`` ``(D,)`` [m] and elevation of
