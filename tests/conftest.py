@@ -35,3 +35,16 @@ def ray_instance():
     yield ray
     if started:
         ray.shutdown()
+
+
+@pytest.fixture(scope="session", autouse=True)
+def compiled_and_cached():
+    """Once per test process (each xdist worker), before its first test: the default simulation built and
+    stepped — the compiled kernels compiled (a clean clone has no numba cache: about a minute on 2 cores, with
+    the GIL held for seconds at a time) or loaded, and the default skin's edge guard built into the disk cache.
+    Without it, whichever test came first paid that inside its own deadlines (a clean-clone CI run: the first
+    console test's keyboard driver "did not move the arm" in 60 s)."""
+    from whap_console.sim.simulation import Simulation
+
+    Simulation.default().step([0.0, 0.0, -0.1, 0.0, 0.0, 0.0])
+    yield

@@ -49,7 +49,7 @@ def project(camera, point, box) -> tuple[float, float]:
 def labelled(page, label: str):
     """The element a viser panel label (``<label for=...>``) belongs to."""
     lab = page.locator("label", has_text=label).filter(has_text=label).first
-    lab.wait_for(timeout=20000)
+    lab.wait_for(timeout=60000)
     target = lab.get_attribute("for")
     return page.locator(f'[id="{target}"]')
 

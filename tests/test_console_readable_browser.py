@@ -91,7 +91,7 @@ def test_viewer_banner_click_select_sensor_readout_and_refused_drag_in_chromium(
 
         # --- a second tab is a viewer: banner, no gizmo --------------------------------------------------
         viewer = open_console_page(browser, c.url)
-        viewer.get_by_text("VIEW ONLY").first.wait_for(timeout=30000)
+        viewer.get_by_text("VIEW ONLY").first.wait_for(timeout=120000)  # a second software-rendered page
         wait_for(lambda: len(c.panels) == 2, 20, "the viewer's panel")
         assert c.scene.gizmo[0] == driver_id  # the gizmo stays with the driver
         time.sleep(2.0)

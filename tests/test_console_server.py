@@ -457,7 +457,7 @@ def test_run_console_exits_cleanly_on_sigint():
     proc = subprocess.Popen([sys.executable, "-m", "whap_console.cli", "--port", str(port)], stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True, env=env, cwd=Path(__file__).resolve().parents[1])
     try:
-        t_end = time.monotonic() + 40
+        t_end = time.monotonic() + 180  # a deadline, not a timing: a cold clone on a loaded machine compiles first
         lines = []
         while time.monotonic() < t_end:
             line = proc.stdout.readline()
@@ -530,3 +530,31 @@ def test_an_edit_whose_callback_has_not_run_is_not_mirrored_back():
         w.close()
     finally:
         c.stop()
+
+
+def test_a_slow_start_says_why(monkeypatch, capsys):
+    """A console that takes longer than ``SLOW_START_NOTICE_S`` to build (on a cold install it compiles the
+    kernels and builds the edge guard, about a minute) prints one line saying so on stderr; a quick one does not."""
+    from whap_console.console import app
+
+    class Built(Exception):
+        pass
+
+    class SlowConsole:
+        def __init__(self, **kwargs):
+            wait_for(lambda: app.SLOW_START_NOTICE in capsys.readouterr().err, 30, "the notice")
+            raise Built
+
+    class QuickConsole:
+        def __init__(self, **kwargs):
+            raise Built
+
+    monkeypatch.setattr(app, "SLOW_START_NOTICE_S", 0.05)
+    monkeypatch.setattr(app, "Console", SlowConsole)
+    with pytest.raises(Built):
+        app.run_console(port=0)
+    monkeypatch.setattr(app, "SLOW_START_NOTICE_S", 30.0)
+    monkeypatch.setattr(app, "Console", QuickConsole)
+    with pytest.raises(Built):
+        app.run_console(port=0)
+    assert app.SLOW_START_NOTICE not in capsys.readouterr().err

@@ -675,6 +675,11 @@ class Console:
 
 
 # --- CLI entry ------------------------------------------------------------------------------------------------
+SLOW_START_NOTICE_S = 3.0  #: [s] a start that takes longer says why (a cold install compiles the kernels)
+SLOW_START_NOTICE = ("whap-console: preparing: the first start after an install compiles the control kernels and "
+                     "builds the skin's edge guard (about a minute on 2 cores); later starts load both from the cache")
+
+
 def run_console(host: str = "127.0.0.1", port: int = 8080, input_port: int = 0, token: str | None = None,
                 scenario=None, record=None, rate: float | None = None, no_token: bool = False,
                 recordings: str | Path = "recordings", real_time_factor: float = 1.0, realtime: bool = True) -> int:
@@ -691,8 +696,15 @@ def run_console(host: str = "127.0.0.1", port: int = 8080, input_port: int = 0, 
         sys.stderr.write(f"whap-console: warning: binding {host!r} exposes the console beyond this machine"
                          + ("" if token else "; anyone who can reach it may drive the arm — drop --no-token")
                          + "\n")
-    console = Console(host=host, port=port, input_port=input_port, token=token, scenario=scenario, record=record,
-                      rate=rate, recordings_dir=recordings, real_time_factor=real_time_factor, realtime=realtime)
+    notice = threading.Timer(SLOW_START_NOTICE_S, lambda: sys.stderr.write(SLOW_START_NOTICE + "\n"))
+    notice.daemon = True
+    notice.start()
+    try:
+        console = Console(host=host, port=port, input_port=input_port, token=token, scenario=scenario, record=record,
+                          rate=rate, recordings_dir=recordings, real_time_factor=real_time_factor,
+                          realtime=realtime)
+    finally:
+        notice.cancel()
     stop = threading.Event()
 
     def on_signal(signum, frame) -> None:
