@@ -28,9 +28,9 @@ def _launch(pw):
     return pw.chromium.launch(executable_path=chromium_path(), headless=True, args=WEBGL_ARGS)
 
 
-def _open(browser, url, width=1400, height=900):
-    ctx = browser.new_context(viewport={"width": width, "height": height})
-    ctx.set_default_timeout(120_000)  # two software-rendered pages on 2 cores: an action may wait long for a frame
+def _open(browser, url, width=1400, height=900, scale=1.0, timeout_s=120.0):
+    ctx = browser.new_context(viewport={"width": width, "height": height}, device_scale_factor=scale)
+    ctx.set_default_timeout(1000 * timeout_s)  # software-rendered pages on 2 cores: an action may wait for a frame
     ctx.add_init_script(FAKE_PAD)
     page = ctx.new_page()
     page.goto(url)
@@ -148,11 +148,12 @@ def test_takeover_in_two_browsers():
         with sync_playwright() as pw:
             browser = _launch(pw)
             try:
-                # two software-rendered pages on 2 cores: small windows (SwiftShader's frame time grows with the
-                # pixels: 800x600 renders 2-3x the frames of 1100x800 here), so that each answers its clicks sooner
-                _, a = _open(browser, c.url, 800, 600)
+                # two software-rendered pages on 2 cores: small windows, B's at half resolution (SwiftShader's frame
+                # time grows with the pixels: 800x600 renders 2-3x the frames of 1100x800 here), and deadlines of
+                # 5 min per action (a clean-clone CI run beside CPU-bound tests: B's click waited out 120 s)
+                _, a = _open(browser, c.url, 800, 600, timeout_s=300.0)
                 driver_a = wait_for(lambda: c.arbiter.driver, 60, "A to drive")
-                _, b = _open(browser, c.url, 800, 600)
+                _, b = _open(browser, c.url, 800, 600, scale=0.5, timeout_s=300.0)
                 wait_for(lambda: len(c.panels) == 2, 60, "B's panel")
                 # 1. B asks, A keeps control. The window is long: A's click ends it as soon as it lands, but on a
                 # machine loaded 3-4x over its 2 cores showing the notice, the button and the screenshot took over
@@ -160,15 +161,15 @@ def test_takeover_in_two_browsers():
                 # button was gone before A's click)
                 c.arbiter.takeover_grace_s = 900.0
                 b.get_by_role("button", name="Take control").click(no_wait_after=True)  # its effect is awaited below
-                wait_for(lambda: c.arbiter.takeover is not None, 60, "B's request")
-                a.get_by_text("Another browser asks to drive").first.wait_for(timeout=60000)
+                wait_for(lambda: c.arbiter.takeover is not None, 300, "B's request")
+                a.get_by_text("Another browser asks to drive").first.wait_for()
                 keep = a.get_by_role("button", name="Keep control")
-                keep.wait_for(timeout=60000)
+                keep.wait_for()
                 a.screenshot(path=str(ARTIFACTS / "console_takeover_asked.png"))
                 keep.click(no_wait_after=True)
-                wait_for(lambda: c.arbiter.takeover is None, 60, "A's answer")
+                wait_for(lambda: c.arbiter.takeover is None, 300, "A's answer")
                 assert c.arbiter.driver == driver_a
-                b.get_by_text("The driver kept control.").first.wait_for(timeout=60000)
+                b.get_by_text("The driver kept control.").first.wait_for()
                 # 2. B asks again after the 3 s hold-off; A says nothing: B drives 3 s later (server clock)
                 c.arbiter.takeover_grace_s = 3.0
 
@@ -176,14 +177,14 @@ def test_takeover_in_two_browsers():
                     b.get_by_role("button", name="Take control").click(no_wait_after=True)  # awaited below
                     return poll(lambda: c.arbiter.takeover is not None, 1.0)
 
-                wait_for(ask, 60, "B's second request", step=0.5)
+                wait_for(ask, 300, "B's second request", step=0.5)
                 tk = c.arbiter.takeover
                 assert tk.deadline_s - tk.requested_s == 3.0
                 t_change = wait_for(lambda: next((t for t, d in changes if d == tk.requester), None), 60,
                                     "the takeover to complete")
                 assert t_change >= tk.deadline_s
-                a.get_by_text("Control taken").first.wait_for(timeout=60000)
-                b.get_by_text("You are driving.").first.wait_for(timeout=60000)
+                a.get_by_text("Control taken").first.wait_for()
+                b.get_by_text("You are driving.").first.wait_for()
                 print(f"\ntakeover in Chromium: completed {1000 * (t_change - tk.deadline_s):.1f} ms after the "
                       "3 s deadline (server clock)")
                 assert not c.errors, c.errors
