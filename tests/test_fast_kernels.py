@@ -399,6 +399,7 @@ print(json.dumps({k: [str(s) for s in v.signatures[before[k]:]] for k, v in kern
 """
 
 
+@pytest.mark.slow  # a fresh process that builds three simulations
 @pytest.mark.skipif(not fast_kernels.AVAILABLE, reason="numba missing")
 def test_after_the_warm_up_a_simulation_compiles_nothing():
     """The warm-up (``ensure_warm``, run when a controller is built) passes every kernel the argument types the
