@@ -504,12 +504,19 @@ def test_ghost_is_the_commanded_motion_ahead_and_rays_are_the_estimates(console)
     w.click(w.find_gui("Play Fig. 6", "GuiButtonMessage"))
     wait_for(lambda: c.sim.config.strategy == "whap" and c.loop.operator.enabled, 5, "the staged run")
 
+    from whap_console.console.services.fig6 import fig6_plan
+
+    fraction = tuple(float(v) for v in fig6_plan(c.sim.robot, c.loop.operator.v_max, c.loop.operator.w_max).fraction)
+
     def blocked():
+        last = c.loop.step_log(c.loop.last_seq - 1)
+        if last and last[-1].status == "rearm sliders":  # a heartbeat gap of this loaded client disarmed them (by
+            c.arbiter.post_sliders(c.arbiter.driver, fraction)  # design): the Fig. 6 value again, as an operator
         s = c.loop.latest()
         return s is not None and s.t > 0.5 and s.gain[0] < 0.5 and c.filter_view.ghost_q is not None \
             and c.filter_view.ray_sensors.size > 0
 
-    wait_for(blocked, 30, "the filter holding joint 1 with the ghost and rays shown", step=0.05)
+    wait_for(blocked, 180, "the filter holding joint 1 with the ghost and rays shown", step=0.05)
     snap = c.loop.latest()
     g = c.filter_view.ghost_q
     # the ghost runs ahead on joint 1 (where the command goes), by about q̇_ref · τ

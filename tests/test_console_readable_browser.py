@@ -117,8 +117,9 @@ def test_play_fig6_button_in_chromium_ends_at_rest_25_to_40_mm_from_the_pipe():
                          else None)
         seq0 = c.loop.last_seq
         button = page.get_by_role("button", name="Play Fig. 6")
-        if not button.is_visible():  # its folder may be collapsed
-            page.get_by_text("Pose & strategy").first.click()
+        # its folder is open by default: wait until the page has drawn it (clicking the folder's title while the
+        # loaded page had not yet drawn the button closed the folder: a clean-clone CI run waited out 120 s)
+        button.wait_for()
         button.scroll_into_view_if_needed()
         button.click()
         wait_for(lambda: c.loop.operator.enabled and c.sim.config.strategy == "whap", 60, "the staged experiment")
