@@ -81,6 +81,22 @@ def chromium(args=WEBGL_ARGS):
             browser.close()
 
 
+def fig6_rearm(c):
+    """For a test that waits on the staged Fig. 6 run of console ``c``: a function to call while it waits. Where
+    the loop's last step reads "rearm sliders" (a heartbeat gap of the loaded client zeroed them, by design) it
+    posts the Fig. 6 slider value again as the driver, as an operator reading it would; returns whether it did."""
+    from whap_console.console.services.fig6 import fig6_plan
+
+    fraction = tuple(float(v) for v in fig6_plan(c.sim.robot, c.loop.operator.v_max, c.loop.operator.w_max).fraction)
+
+    def rearm() -> bool:
+        last = c.loop.step_log(c.loop.last_seq - 1)
+        return bool(last) and last[-1].status == "rearm sliders" and c.arbiter.post_sliders(c.arbiter.driver,
+                                                                                             fraction)
+
+    return rearm
+
+
 def open_console_page(browser, url: str, viewport: dict | None = None):
     """A new page on the console at ``url``, returned once viser's canvas is there."""
     page = browser.new_page(viewport=viewport or VIEWPORT)

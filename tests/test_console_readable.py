@@ -9,7 +9,7 @@ import time
 
 import numpy as np
 import pytest
-from support import wait_for
+from support import fig6_rearm, wait_for
 from test_console_server import ViserWire
 
 from whap_console.console import labels
@@ -281,8 +281,6 @@ def test_play_fig6_ends_at_rest_25_to_40_mm_from_the_pipe(fast_console):
     machine the driver's page heartbeat (a thread of this test) can pause longer than SLIDER_TIMEOUT_S: the
     console then zeroes the sliders (by design) and the arm rests wherever it was (42 mm, 115 mm were seen);
     the test re-sends the Fig. 6 slider value then, as an operator reading "rearm sliders" would."""
-    from whap_console.console.services.fig6 import fig6_plan
-
     c = fast_console
     clearance: dict[int, tuple[float, str]] = {}  # loop seq -> (true clearance [m], strategy), in the loop thread
     resets: list[int] = []  # loop seq of the steps right after a reset (the staging's)
@@ -301,14 +299,13 @@ def test_play_fig6_ends_at_rest_25_to_40_mm_from_the_pipe(fast_console):
     # the run: from the first step after the staging's reset to home
     first = wait_for(lambda: next((q for q in resets if q > seq0), None), 30, "the first step of the staged run")
     staged = c.loop.step_log(first - 1)[0]
-    fraction = tuple(float(v) for v in fig6_plan(c.sim.robot, c.loop.operator.v_max, c.loop.operator.w_max).fraction)
+    rearm = fig6_rearm(c)
     rearms = 0
 
     def at_rest():
         nonlocal rearms
+        rearms += rearm()  # the page paused (load); an operator moves the slider again
         run = c.loop.step_log(staged.seq - 1)
-        if run[-1].status == "rearm sliders":  # the page paused (load); an operator moves the slider again
-            rearms += c.arbiter.post_sliders("viser-0", fraction)
         tail = run[-50:]
         return len(run) > 150 and run[-1].t > 1.0 and all(s.status == "driving" and np.any(s.twist) for s in tail) \
             and max(s.qd_applied_norm for s in tail) < 1e-3  # [rad/s]
@@ -504,14 +501,10 @@ def test_ghost_is_the_commanded_motion_ahead_and_rays_are_the_estimates(console)
     w.click(w.find_gui("Play Fig. 6", "GuiButtonMessage"))
     wait_for(lambda: c.sim.config.strategy == "whap" and c.loop.operator.enabled, 5, "the staged run")
 
-    from whap_console.console.services.fig6 import fig6_plan
-
-    fraction = tuple(float(v) for v in fig6_plan(c.sim.robot, c.loop.operator.v_max, c.loop.operator.w_max).fraction)
+    rearm = fig6_rearm(c)
 
     def blocked():
-        last = c.loop.step_log(c.loop.last_seq - 1)
-        if last and last[-1].status == "rearm sliders":  # a heartbeat gap of this loaded client disarmed them (by
-            c.arbiter.post_sliders(c.arbiter.driver, fraction)  # design): the Fig. 6 value again, as an operator
+        rearm()
         s = c.loop.latest()
         return s is not None and s.t > 0.5 and s.gain[0] < 0.5 and c.filter_view.ghost_q is not None \
             and c.filter_view.ray_sensors.size > 0

@@ -16,6 +16,7 @@ from support import (
     browser_driving_with_gizmo,
     close_notices,
     console_in_chromium,
+    fig6_rearm,
     open_console_page,
     wait_for,
 )
@@ -106,8 +107,6 @@ def test_play_fig6_button_in_chromium_ends_at_rest_25_to_40_mm_from_the_pipe():
     the arm rests 25–40 mm from the pipe. Waits on the loop's own step log, not for wall time; a heartbeat gap
     of the loaded browser disarms the sliders (by design) and the test re-sends the Fig. 6 slider value then, as
     an operator reading "rearm sliders" would (see test_console_readable's headless twin)."""
-    from whap_console.console.services.fig6 import fig6_plan
-
     with console_in_chromium() as (c, browser, page):
         wait_for(lambda: c.arbiter.driver is not None and c.panels and all(
             p.ready for p in c.panels.values()), 60, "the browser to drive")
@@ -125,13 +124,11 @@ def test_play_fig6_button_in_chromium_ends_at_rest_25_to_40_mm_from_the_pipe():
         wait_for(lambda: c.loop.operator.enabled and c.sim.config.strategy == "whap", 60, "the staged experiment")
         first = wait_for(lambda: next((q for q in resets if q > seq0), None), 60, "the first step of the staged run")
         staged = c.loop.step_log(first - 1)[0]
-        fraction = tuple(float(v) for v in fig6_plan(c.sim.robot, c.loop.operator.v_max,
-                                                     c.loop.operator.w_max).fraction)
+        rearm = fig6_rearm(c)
 
         def at_rest() -> bool:
+            rearm()
             run = c.loop.step_log(staged.seq - 1)
-            if run[-1].status == "rearm sliders":
-                c.arbiter.post_sliders(c.arbiter.driver, fraction)
             tail = run[-50:]
             return len(run) > 150 and all(s.status == "driving" and np.any(s.twist) for s in tail) \
                 and max(s.qd_applied_norm for s in tail) < 1e-3  # [rad/s]
